@@ -1,0 +1,372 @@
+//! [`GpuContext`]: the one instance/adapter/device/queue of the process, its limits, buffer
+//! helpers and readback with a timeout.
+
+use std::sync::Arc;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use bytemuck::Pod;
+use serde::Serialize;
+use wgpu::util::DeviceExt;
+
+/// How long any wait on the device may take before it counts as hung. Generous because
+/// lavapipe runs kernels on the CPU of a shared 2-core machine.
+const DEVICE_WAIT_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// Errors of the GPU layer.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error(
+        "no GPU adapter found (backends tried: {tried}). For software Vulkan install Mesa's lavapipe: \
+         `apt-get install mesa-vulkan-drivers` (Debian/Ubuntu); WGPU_BACKEND=gl tries OpenGL"
+    )]
+    NoAdapter { tried: String },
+    #[error("could not open the device on adapter {adapter}: {source}")]
+    RequestDevice {
+        adapter: String,
+        #[source]
+        source: wgpu::RequestDeviceError,
+    },
+    #[error("GPU validation error in {what}: {message}")]
+    Validation { what: String, message: String },
+    #[error("GPU ran out of memory in {what}")]
+    OutOfMemory { what: String },
+    #[error("waiting for the GPU timed out or failed after {seconds:.0} s in {what}: {message}")]
+    Hung {
+        what: String,
+        seconds: f64,
+        message: String,
+    },
+    #[error("reading back {what} failed: {message}")]
+    Readback { what: String, message: String },
+    #[error("{what}: expected {expected} values, got {got}")]
+    BadSize {
+        what: String,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{what} needs {needed} bytes but the device allows {limit} bytes per binding")]
+    TooLarge {
+        what: String,
+        needed: u64,
+        limit: u64,
+    },
+}
+
+/// What `mosaicnav info` prints about the adapter.
+#[derive(Clone, Debug, Serialize)]
+pub struct AdapterReport {
+    pub name: String,
+    pub backend: String,
+    pub device_type: String,
+    pub driver: String,
+    pub driver_info: String,
+    pub vendor_id: u32,
+    pub device_id: u32,
+    pub limits: LimitsReport,
+}
+
+/// The limits the device was opened with (the ones the kernels may rely on).
+#[derive(Clone, Debug, Serialize)]
+pub struct LimitsReport {
+    pub max_storage_buffer_binding_size: u64,
+    pub max_buffer_size: u64,
+    pub max_compute_workgroup_storage_size: u32,
+    pub max_compute_invocations_per_workgroup: u32,
+    pub max_compute_workgroups_per_dimension: u32,
+    pub max_storage_buffers_per_shader_stage: u32,
+    pub max_texture_dimension_2d: u32,
+}
+
+/// The process's one GPU device. Made once, passed by reference to every kernel.
+pub struct GpuContext {
+    pub adapter: wgpu::Adapter,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub limits: wgpu::Limits,
+    info: wgpu::AdapterInfo,
+}
+
+impl GpuContext {
+    /// Opens the first usable adapter: Vulkan, then OpenGL (or what `WGPU_BACKEND` names).
+    pub fn new() -> Result<Self, GpuError> {
+        let order: Vec<wgpu::Backends> = match wgpu::Backends::from_env() {
+            Some(b) => vec![b],
+            None => vec![wgpu::Backends::VULKAN, wgpu::Backends::GL],
+        };
+        let mut tried = Vec::new();
+        for backends in order {
+            tried.push(format!("{backends:?}"));
+            let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+            desc.backends = backends;
+            desc.flags = wgpu::InstanceFlags::default().with_env();
+            let instance = wgpu::Instance::new(desc);
+            let options = wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                force_fallback_adapter: false,
+                compatible_surface: None,
+                apply_limit_buckets: false,
+            };
+            let Ok(adapter) = pollster::block_on(instance.request_adapter(&options)) else {
+                continue;
+            };
+            return Self::open(adapter);
+        }
+        Err(GpuError::NoAdapter {
+            tried: tried.join(", "),
+        })
+    }
+
+    fn open(adapter: wgpu::Adapter) -> Result<Self, GpuError> {
+        let info = adapter.get_info();
+        let limits = if info.backend == wgpu::Backend::Gl {
+            wgpu::Limits::downlevel_defaults()
+        } else {
+            wgpu::Limits::default()
+        };
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("mosaicnav"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc)).map_err(|e| {
+            GpuError::RequestDevice {
+                adapter: info.name.clone(),
+                source: e,
+            }
+        })?;
+        // Errors outside an error scope would otherwise panic inside wgpu; every operation that
+        // can fail runs inside a scope, so anything reaching here is logged rather than fatal.
+        device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
+            eprintln!("mosaicnav: uncaptured GPU error: {e}");
+        }));
+        Ok(Self {
+            adapter,
+            device,
+            queue,
+            limits,
+            info,
+        })
+    }
+
+    /// The adapter's description and the limits in use.
+    pub fn report(&self) -> AdapterReport {
+        let l = &self.limits;
+        AdapterReport {
+            name: self.info.name.clone(),
+            backend: format!("{:?}", self.info.backend),
+            device_type: format!("{:?}", self.info.device_type),
+            driver: self.info.driver.clone(),
+            driver_info: self.info.driver_info.clone(),
+            vendor_id: self.info.vendor,
+            device_id: self.info.device,
+            limits: LimitsReport {
+                max_storage_buffer_binding_size: l.max_storage_buffer_binding_size,
+                max_buffer_size: l.max_buffer_size,
+                max_compute_workgroup_storage_size: l.max_compute_workgroup_storage_size,
+                max_compute_invocations_per_workgroup: l.max_compute_invocations_per_workgroup,
+                max_compute_workgroups_per_dimension: l.max_compute_workgroups_per_dimension,
+                max_storage_buffers_per_shader_stage: l.max_storage_buffers_per_shader_stage,
+                max_texture_dimension_2d: l.max_texture_dimension_2d,
+            },
+        }
+    }
+
+    /// One line naming the adapter, for logs.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({:?}, {:?}, driver {} {})",
+            self.info.name,
+            self.info.backend,
+            self.info.device_type,
+            self.info.driver,
+            self.info.driver_info
+        )
+    }
+
+    /// True for software adapters (lavapipe, llvmpipe), whose timings measure the CPU.
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
+    /// Runs `f` inside validation and out-of-memory error scopes and turns what they caught
+    /// into an `Err` naming `what`.
+    pub fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T, GpuError> {
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f();
+        let v = pollster::block_on(validation.pop());
+        let o = pollster::block_on(oom.pop());
+        if let Some(e) = v {
+            return Err(GpuError::Validation {
+                what: what.to_string(),
+                message: e.to_string(),
+            });
+        }
+        if o.is_some() {
+            return Err(GpuError::OutOfMemory {
+                what: what.to_string(),
+            });
+        }
+        Ok(out)
+    }
+
+    fn check_binding_size(&self, what: &str, bytes: u64) -> Result<(), GpuError> {
+        let limit = self
+            .limits
+            .max_storage_buffer_binding_size
+            .min(self.limits.max_buffer_size);
+        if bytes > limit {
+            return Err(GpuError::TooLarge {
+                what: what.to_string(),
+                needed: bytes,
+                limit,
+            });
+        }
+        Ok(())
+    }
+
+    /// A storage buffer initialised from `data` (also usable as a copy source).
+    pub fn storage_buffer_init<T: Pod>(
+        &self,
+        label: &str,
+        data: &[T],
+    ) -> Result<wgpu::Buffer, GpuError> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        // wgpu refuses zero-sized bindings: an empty table still gets one element of room.
+        let padded;
+        let contents = if bytes.is_empty() {
+            padded = [0u8; 16];
+            &padded[..]
+        } else {
+            bytes
+        };
+        self.check_binding_size(label, contents.len() as u64)?;
+        self.scoped(label, || {
+            self.device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some(label),
+                    contents,
+                    usage: wgpu::BufferUsages::STORAGE
+                        | wgpu::BufferUsages::COPY_SRC
+                        | wgpu::BufferUsages::COPY_DST,
+                })
+        })
+    }
+
+    /// An uninitialised storage buffer of `bytes` bytes (rounded up to 16).
+    pub fn storage_buffer(&self, label: &str, bytes: u64) -> Result<wgpu::Buffer, GpuError> {
+        let size = bytes.max(16).div_ceil(16) * 16;
+        self.check_binding_size(label, size)?;
+        self.scoped(label, || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage: wgpu::BufferUsages::STORAGE
+                    | wgpu::BufferUsages::COPY_SRC
+                    | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            })
+        })
+    }
+
+    /// A uniform buffer holding one `T`.
+    pub fn uniform_buffer<T: Pod>(&self, label: &str, value: &T) -> Result<wgpu::Buffer, GpuError> {
+        self.scoped(label, || {
+            self.device
+                .create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                    label: Some(label),
+                    contents: bytemuck::bytes_of(value),
+                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                })
+        })
+    }
+
+    /// Submits recorded work and waits for it (with the device timeout).
+    pub fn submit_and_wait(
+        &self,
+        what: &str,
+        encoder: wgpu::CommandEncoder,
+    ) -> Result<(), GpuError> {
+        let index = self.queue.submit(Some(encoder.finish()));
+        self.wait(what, Some(index))
+    }
+
+    fn wait(&self, what: &str, index: Option<wgpu::SubmissionIndex>) -> Result<(), GpuError> {
+        self.device
+            .poll(wgpu::PollType::Wait {
+                submission_index: index,
+                timeout: Some(DEVICE_WAIT_TIMEOUT),
+            })
+            .map(|_| ())
+            .map_err(|e| GpuError::Hung {
+                what: what.to_string(),
+                seconds: DEVICE_WAIT_TIMEOUT.as_secs_f64(),
+                message: e.to_string(),
+            })
+    }
+
+    /// Copies a whole storage buffer back to the host as `T`s.
+    pub fn read_buffer<T: Pod>(&self, buffer: &wgpu::Buffer) -> Result<Vec<T>, GpuError> {
+        self.read_buffers(&[buffer]).map(|mut v| v.remove(0))
+    }
+
+    /// Copies several storage buffers back in one submission and one wait.
+    pub fn read_buffers<T: Pod>(&self, buffers: &[&wgpu::Buffer]) -> Result<Vec<Vec<T>>, GpuError> {
+        let what = "readback";
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
+        let mut staging = Vec::with_capacity(buffers.len());
+        for b in buffers {
+            let s = self.scoped(what, || {
+                self.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("readback staging"),
+                    size: b.size(),
+                    usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                })
+            })?;
+            encoder.copy_buffer_to_buffer(b, 0, &s, 0, b.size());
+            staging.push(s);
+        }
+        self.submit_and_wait(what, encoder)?;
+        let mut out = Vec::with_capacity(staging.len());
+        for s in &staging {
+            let (tx, rx) = mpsc::channel();
+            s.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+            self.wait(what, None)?;
+            match rx.recv_timeout(DEVICE_WAIT_TIMEOUT) {
+                Ok(Ok(())) => {}
+                Ok(Err(e)) => {
+                    return Err(GpuError::Readback {
+                        what: what.to_string(),
+                        message: e.to_string(),
+                    });
+                }
+                Err(e) => {
+                    return Err(GpuError::Readback {
+                        what: what.to_string(),
+                        message: format!("map callback never ran: {e}"),
+                    });
+                }
+            }
+            let view = s.get_mapped_range(..).map_err(|e| GpuError::Readback {
+                what: what.to_string(),
+                message: e.to_string(),
+            })?;
+            let usable = view.len() / std::mem::size_of::<T>() * std::mem::size_of::<T>();
+            out.push(bytemuck::pod_collect_to_vec(&view[..usable]));
+            drop(view);
+            s.unmap();
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,189 @@
+//! Corner strength (Shi–Tomasi minimum eigenvalue) and per-cell maxima on the device
+//! (`shaders/corners.wgsl`), and their CPU twins. Point selection (`matching::points`) reads
+//! back only the cell maxima, never the response image.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::kernel::encoder;
+use super::{Binding, ComputeKernel, GpuContext, GpuError, GpuImage, groups_for};
+
+const SHADER: &str = include_str!("../../shaders/corners.wgsl");
+const TILE: u32 = 16;
+const CELL_GROUP: u32 = 64;
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct Params {
+    w: u32,
+    h: u32,
+    radius: u32,
+    cell: u32,
+    cells_x: u32,
+    cells_y: u32,
+    margin: u32,
+    _pad: u32,
+}
+
+/// The best pixel of one grid cell.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellMax {
+    pub x: u32,
+    pub y: u32,
+    /// Minimum eigenvalue of the structure tensor there; −1 when the cell had no admissible
+    /// pixel.
+    pub response: f32,
+}
+
+/// What to compute: the box radius of the structure tensor, the cell size, and the border
+/// margin (pixels) inside which no point may be chosen.
+#[derive(Clone, Copy, Debug)]
+pub struct CornerParams {
+    pub radius: u32,
+    pub cell: u32,
+    pub margin: u32,
+}
+
+/// The three corner kernels (gradients, response, cell maxima).
+pub struct CornerKernel {
+    gradients: ComputeKernel,
+    response: ComputeKernel,
+    cell_max: ComputeKernel,
+}
+
+impl CornerKernel {
+    pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
+        let b = [
+            Binding::Uniform,
+            Binding::StorageRead,
+            Binding::StorageReadWrite,
+        ];
+        Ok(Self {
+            gradients: ComputeKernel::new(ctx, "corners.gradients", SHADER, "gradients", &b)?,
+            response: ComputeKernel::new(ctx, "corners.response", SHADER, "response", &b)?,
+            cell_max: ComputeKernel::new(ctx, "corners.cell_max", SHADER, "cell_max", &b)?,
+        })
+    }
+
+    /// Cell maxima of the corner response of `img` (row-major cells).
+    pub fn cell_maxima(
+        &self,
+        ctx: &GpuContext,
+        img: &GpuImage,
+        params: CornerParams,
+    ) -> Result<(Vec<CellMax>, u32, u32), GpuError> {
+        let (w, h) = (img.width, img.height);
+        let cell = params.cell.max(1);
+        let (cx, cy) = (w.div_ceil(cell), h.div_ceil(cell));
+        let p = Params {
+            w,
+            h,
+            radius: params.radius,
+            cell,
+            cells_x: cx,
+            cells_y: cy,
+            margin: params.margin,
+            _pad: 0,
+        };
+        let n = u64::from(w) * u64::from(h);
+        let ubuf = ctx.uniform_buffer("corners params", &p)?;
+        let products = ctx.storage_buffer("corners products", n * 3 * 4)?;
+        let response = ctx.storage_buffer("corners response", n * 4)?;
+        let cells = ctx.storage_buffer("corners cells", u64::from(cx * cy) * 16)?;
+        let mut enc = encoder(ctx, "corners");
+        let tiles = (groups_for(w, TILE), groups_for(h, TILE), 1);
+        let bg = self.gradients.bind(ctx, &[&ubuf, &img.buffer, &products])?;
+        self.gradients.record(&mut enc, &bg, tiles);
+        let bg = self.response.bind(ctx, &[&ubuf, &products, &response])?;
+        self.response.record(&mut enc, &bg, tiles);
+        let bg = self.cell_max.bind(ctx, &[&ubuf, &response, &cells])?;
+        self.cell_max
+            .record(&mut enc, &bg, (groups_for(cx * cy, CELL_GROUP), 1, 1));
+        ctx.submit_and_wait("corners", enc)?;
+        let raw: Vec<f32> = ctx.read_buffer(&cells)?;
+        let out = raw
+            .chunks_exact(4)
+            .take((cx * cy) as usize)
+            .map(|c| CellMax {
+                x: c[0] as u32,
+                y: c[1] as u32,
+                response: c[2],
+            })
+            .collect();
+        Ok((out, cx, cy))
+    }
+}
+
+/// CPU twin of the corner response (reference, slow): λmin of the box-summed structure
+/// tensor of central-difference gradients; 0 within `radius + 1` of the border.
+pub fn response_reference(img: &[f32], w: usize, h: usize, radius: usize) -> Vec<f32> {
+    let px = |x: usize, y: usize| f64::from(img[y * w + x]);
+    let grad = |x: usize, y: usize| -> (f64, f64) {
+        if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
+            return (0.0, 0.0);
+        }
+        (
+            0.5 * (px(x + 1, y) - px(x - 1, y)),
+            0.5 * (px(x, y + 1) - px(x, y - 1)),
+        )
+    };
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            if x < radius + 1 || y < radius + 1 || x + radius + 1 >= w || y + radius + 1 >= h {
+                continue;
+            }
+            let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
+            for yy in y - radius..=y + radius {
+                for xx in x - radius..=x + radius {
+                    let (gx, gy) = grad(xx, yy);
+                    a += gx * gx;
+                    b += gx * gy;
+                    c += gy * gy;
+                }
+            }
+            let hd = 0.5 * (a - c);
+            out[y * w + x] = (0.5 * (a + c) - (hd * hd + b * b).sqrt()) as f32;
+        }
+    }
+    out
+}
+
+/// CPU twin of the cell maxima (reference): same cells, margin and tie rule as the shader.
+pub fn cell_maxima_reference(
+    response: &[f32],
+    w: usize,
+    h: usize,
+    params: CornerParams,
+) -> Vec<CellMax> {
+    let cell = params.cell.max(1) as usize;
+    let margin = params.margin as usize;
+    let (cx, cy) = (w.div_ceil(cell), h.div_ceil(cell));
+    let mut out = Vec::with_capacity(cx * cy);
+    for j in 0..cy {
+        for i in 0..cx {
+            let x0 = (i * cell).max(margin);
+            let y0 = (j * cell).max(margin);
+            let x1 = ((i + 1) * cell).min(w - margin.min(w));
+            let y1 = ((j + 1) * cell).min(h - margin.min(h));
+            let mut best = CellMax {
+                x: 0,
+                y: 0,
+                response: -1.0,
+            };
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    let v = response[y * w + x];
+                    if v > best.response {
+                        best = CellMax {
+                            x: x as u32,
+                            y: y as u32,
+                            response: v,
+                        };
+                    }
+                }
+            }
+            out.push(best);
+        }
+    }
+    out
+}

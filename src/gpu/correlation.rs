@@ -1,0 +1,510 @@
+//! Batched area correlation on the device (`shaders/correlation.wgsl`): templates sampled
+//! through a per-point estimate, ZNCC over search windows for all points in one dispatch,
+//! sub-pixel peaks with a distinctiveness measure; and the CPU twins of the three kernels.
+//!
+//! ZNCC (OpenCV's `TM_CCOEFF_NORMED`) at displacement d, template t (n = T² pixels, mean t̄):
+//!   ncc(d) = Σ (t(k) − t̄) w(k+d) / ( ‖t − t̄‖ · sqrt(Σ w(k+d)² − (Σ w(k+d))²/n) ).
+//! Only the peaks (8 floats per point) come back to the host.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::kernel::encoder;
+use super::{Binding, ComputeKernel, GpuContext, GpuError, GpuImage, groups_for};
+
+const SHADER: &str = include_str!("../../shaders/correlation.wgsl");
+/// Must match `SHARED_FLOATS` in the shader: template + window band in workgroup memory.
+const SHARED_FLOATS: u32 = 3968;
+/// The 4-wide strips may read up to 3 floats past the band (results discarded).
+const STRIP_OVERRUN: u32 = 4;
+const GROUP: u32 = 64;
+const MAX_GROUPS_PER_DIM: u32 = 65535;
+/// Score the shader writes for a template without variance.
+pub const FLAT_SCORE: f32 = -2.0;
+
+/// Where one point's template comes from and where its window sits.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct PointGeom {
+    /// Rows of H_BA (B pixel → A pixel at the levels in use), 4th column unused.
+    pub h_ba: [[f32; 4]; 3],
+    /// Window centre in B (integer pixel): the predicted position of the point.
+    pub centre: [i32; 2],
+    pub _pad: [i32; 2],
+}
+
+impl PointGeom {
+    pub fn new(h_ba: &nalgebra::Matrix3<f64>, centre: [i32; 2]) -> Self {
+        let r = |i: usize| {
+            [
+                h_ba[(i, 0)] as f32,
+                h_ba[(i, 1)] as f32,
+                h_ba[(i, 2)] as f32,
+                0.0,
+            ]
+        };
+        Self {
+            h_ba: [r(0), r(1), r(2)],
+            centre,
+            _pad: [0; 2],
+        }
+    }
+}
+
+/// Template size T and window size W (both odd, W − T even): search radius (W − T)/2.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CorrelationShape {
+    pub template: u32,
+    pub window: u32,
+    /// Second-best peaks must lie farther than this (positions, Chebyshev) from the best.
+    pub exclusion: u32,
+}
+
+impl CorrelationShape {
+    pub fn positions(&self) -> u32 {
+        self.window - self.template + 1
+    }
+    pub fn radius(&self) -> u32 {
+        (self.window - self.template) / 2
+    }
+}
+
+/// The peak of one point's score surface.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Peak {
+    /// Sub-pixel displacement from the window centre, B pixels.
+    pub dx: f32,
+    pub dy: f32,
+    pub score: f32,
+    /// Best local maximum outside the exclusion zone (−1 when none).
+    pub second: f32,
+    /// The template had no variance.
+    pub flat: bool,
+    /// The peak lies on the border of the score surface: the true one may be outside.
+    pub at_border: bool,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct TemplateParams {
+    src_w: u32,
+    src_h: u32,
+    t: u32,
+    n_points: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct ZnccParams {
+    img_w: u32,
+    img_h: u32,
+    t: u32,
+    win: u32,
+    n_pos: u32,
+    band_rows: u32,
+    n_points: u32,
+    _pad: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct PeakParams {
+    n_pos: u32,
+    n_points: u32,
+    exclusion: u32,
+    _pad: u32,
+}
+
+/// The three correlation kernels.
+pub struct CorrelationKernel {
+    templates: ComputeKernel,
+    zncc: ComputeKernel,
+    peaks: ComputeKernel,
+}
+
+/// Device buffers of one correlation call, kept when a caller wants the score surfaces.
+pub struct CorrelationRun {
+    pub peaks: Vec<Peak>,
+    scores: wgpu::Buffer,
+    templates: wgpu::Buffer,
+}
+
+impl CorrelationKernel {
+    pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
+        use Binding::*;
+        Ok(Self {
+            templates: ComputeKernel::new(
+                ctx,
+                "correlation.templates",
+                SHADER,
+                "sample_templates",
+                &[Uniform, StorageRead, StorageRead, StorageReadWrite],
+            )?,
+            zncc: ComputeKernel::new(
+                ctx,
+                "correlation.zncc",
+                SHADER,
+                "zncc",
+                &[
+                    Uniform,
+                    StorageRead,
+                    StorageRead,
+                    StorageRead,
+                    StorageReadWrite,
+                ],
+            )?,
+            peaks: ComputeKernel::new(
+                ctx,
+                "correlation.peaks",
+                SHADER,
+                "find_peaks",
+                &[Uniform, StorageRead, StorageReadWrite],
+            )?,
+        })
+    }
+
+    /// Rows of positions per workgroup so that template + window band fit workgroup memory.
+    pub fn band_rows(shape: CorrelationShape) -> Result<u32, GpuError> {
+        let (t, w) = (shape.template, shape.window);
+        let avail = SHARED_FLOATS.saturating_sub(t * t + STRIP_OVERRUN);
+        let max_rows = (avail / w).saturating_sub(t - 1);
+        if max_rows == 0 {
+            return Err(GpuError::TooLarge {
+                what: format!("correlation of a {t}×{t} template in a {w}×{w} window"),
+                needed: u64::from((t * t + t * w + STRIP_OVERRUN) * 4),
+                limit: u64::from(SHARED_FLOATS * 4),
+            });
+        }
+        let n_pos = shape.positions();
+        let bands = n_pos.div_ceil(max_rows);
+        Ok(n_pos.div_ceil(bands))
+    }
+
+    fn check_shape(shape: CorrelationShape) -> Result<(), GpuError> {
+        let (t, w) = (shape.template, shape.window);
+        if t < 3 || t % 2 == 0 || w < t || (w - t) % 2 != 0 {
+            return Err(GpuError::BadSize {
+                what: format!(
+                    "correlation shape (template {t}, window {w}): both odd, window ≥ template, template ≥ 3"
+                ),
+                expected: 0,
+                got: 0,
+            });
+        }
+        Ok(())
+    }
+
+    /// Correlates every point: templates from `a` through each point's H_BA, windows in `b`.
+    pub fn correlate(
+        &self,
+        ctx: &GpuContext,
+        a: &GpuImage,
+        b: &GpuImage,
+        geoms: &[PointGeom],
+        shape: CorrelationShape,
+    ) -> Result<CorrelationRun, GpuError> {
+        Self::check_shape(shape)?;
+        let n = geoms.len() as u32;
+        let (t, win) = (shape.template, shape.window);
+        let n_pos = shape.positions();
+        if n == 0 {
+            return Ok(CorrelationRun {
+                peaks: Vec::new(),
+                scores: ctx.storage_buffer("correlation scores", 16)?,
+                templates: ctx.storage_buffer("correlation templates", 16)?,
+            });
+        }
+        if n > MAX_GROUPS_PER_DIM {
+            return Err(GpuError::BadSize {
+                what: format!("correlation batch (at most {MAX_GROUPS_PER_DIM} points)"),
+                expected: MAX_GROUPS_PER_DIM as usize,
+                got: n as usize,
+            });
+        }
+        let band_rows = Self::band_rows(shape)?;
+        let bands = n_pos.div_ceil(band_rows);
+        let r = shape.radius() as i32;
+        let half = (t / 2) as i32;
+        let origins: Vec<[i32; 2]> = geoms
+            .iter()
+            .map(|g| [g.centre[0] - r - half, g.centre[1] - r - half])
+            .collect();
+
+        let geom_buf = ctx.storage_buffer_init("correlation geoms", geoms)?;
+        let origin_buf = ctx.storage_buffer_init("correlation origins", &origins)?;
+        let templates =
+            ctx.storage_buffer("correlation templates", u64::from(n) * u64::from(t * t) * 4)?;
+        let scores = ctx.storage_buffer(
+            "correlation scores",
+            u64::from(n) * u64::from(n_pos * n_pos) * 4,
+        )?;
+        let peaks_buf = ctx.storage_buffer("correlation peaks", u64::from(n) * 32)?;
+        let tparams = ctx.uniform_buffer(
+            "correlation template params",
+            &TemplateParams {
+                src_w: a.width,
+                src_h: a.height,
+                t,
+                n_points: n,
+            },
+        )?;
+        let zparams = ctx.uniform_buffer(
+            "correlation zncc params",
+            &ZnccParams {
+                img_w: b.width,
+                img_h: b.height,
+                t,
+                win,
+                n_pos,
+                band_rows,
+                n_points: n,
+                _pad: 0,
+            },
+        )?;
+        let pparams = ctx.uniform_buffer(
+            "correlation peak params",
+            &PeakParams {
+                n_pos,
+                n_points: n,
+                exclusion: shape.exclusion,
+                _pad: 0,
+            },
+        )?;
+
+        let mut enc = encoder(ctx, "correlation");
+        let tgroups = groups_for(n * t * t, GROUP);
+        let bg = self
+            .templates
+            .bind(ctx, &[&tparams, &a.buffer, &geom_buf, &templates])?;
+        self.templates.record(
+            &mut enc,
+            &bg,
+            (
+                tgroups.min(MAX_GROUPS_PER_DIM),
+                tgroups.div_ceil(MAX_GROUPS_PER_DIM),
+                1,
+            ),
+        );
+        let bg = self.zncc.bind(
+            ctx,
+            &[&zparams, &b.buffer, &templates, &origin_buf, &scores],
+        )?;
+        self.zncc.record(&mut enc, &bg, (bands, n, 1));
+        let bg = self.peaks.bind(ctx, &[&pparams, &scores, &peaks_buf])?;
+        self.peaks.record(&mut enc, &bg, (n, 1, 1));
+        ctx.submit_and_wait("correlation", enc)?;
+
+        let raw: Vec<f32> = ctx.read_buffer(&peaks_buf)?;
+        let peaks = raw
+            .chunks_exact(8)
+            .take(n as usize)
+            .map(|p| {
+                let flags = p[4] as u32;
+                Peak {
+                    dx: p[0],
+                    dy: p[1],
+                    score: p[2],
+                    second: p[3],
+                    flat: flags & 1 != 0,
+                    at_border: flags & 2 != 0,
+                }
+            })
+            .collect();
+        Ok(CorrelationRun {
+            peaks,
+            scores,
+            templates,
+        })
+    }
+}
+
+impl CorrelationRun {
+    /// The score surfaces (n_points × P × P), for tests and diagnostics.
+    pub fn scores(&self, ctx: &GpuContext, shape: CorrelationShape) -> Result<Vec<f32>, GpuError> {
+        let p = shape.positions() as usize;
+        let mut v: Vec<f32> = ctx.read_buffer(&self.scores)?;
+        v.truncate(self.peaks.len() * p * p);
+        Ok(v)
+    }
+
+    /// The sampled templates (n_points × T²), for tests and diagnostics.
+    pub fn templates(
+        &self,
+        ctx: &GpuContext,
+        shape: CorrelationShape,
+    ) -> Result<Vec<f32>, GpuError> {
+        let t = shape.template as usize;
+        let mut v: Vec<f32> = ctx.read_buffer(&self.templates)?;
+        v.truncate(self.peaks.len() * t * t);
+        Ok(v)
+    }
+}
+
+/// A host image view for the CPU twins.
+#[derive(Clone, Copy)]
+pub struct HostImage<'a> {
+    pub data: &'a [f32],
+    pub width: usize,
+    pub height: usize,
+}
+
+impl HostImage<'_> {
+    fn at(&self, x: i64, y: i64) -> f64 {
+        let cx = x.clamp(0, self.width as i64 - 1) as usize;
+        let cy = y.clamp(0, self.height as i64 - 1) as usize;
+        f64::from(self.data[cy * self.width + cx])
+    }
+
+    fn bilinear(&self, x: f64, y: f64) -> f64 {
+        let (fx, fy) = (x.floor(), y.floor());
+        let (ax, ay) = (x - fx, y - fy);
+        let (x0, y0) = (fx as i64, fy as i64);
+        let top = self.at(x0, y0) * (1.0 - ax) + self.at(x0 + 1, y0) * ax;
+        let bottom = self.at(x0, y0 + 1) * (1.0 - ax) + self.at(x0 + 1, y0 + 1) * ax;
+        top * (1.0 - ay) + bottom * ay
+    }
+}
+
+/// CPU twin of `sample_templates` (reference, slow): n_points × T² values.
+pub fn templates_reference(a: HostImage, geoms: &[PointGeom], t: u32) -> Vec<f32> {
+    let t = t as i64;
+    let half = t / 2;
+    let mut out = Vec::with_capacity(geoms.len() * (t * t) as usize);
+    for g in geoms {
+        let row = |i: usize| {
+            [
+                f64::from(g.h_ba[i][0]),
+                f64::from(g.h_ba[i][1]),
+                f64::from(g.h_ba[i][2]),
+            ]
+        };
+        let (h0, h1, h2) = (row(0), row(1), row(2));
+        for v in -half..=half {
+            for u in -half..=half {
+                let qx = f64::from(g.centre[0]) + u as f64;
+                let qy = f64::from(g.centre[1]) + v as f64;
+                let z = h2[0] * qx + h2[1] * qy + h2[2];
+                let x = (h0[0] * qx + h0[1] * qy + h0[2]) / z;
+                let y = (h1[0] * qx + h1[1] * qy + h1[2]) / z;
+                out.push(a.bilinear(x, y) as f32);
+            }
+        }
+    }
+    out
+}
+
+/// CPU twin of `zncc` (reference, slow, f64): n_points × P² scores.
+pub fn zncc_reference(
+    b: HostImage,
+    templates: &[f32],
+    centres: &[[i32; 2]],
+    shape: CorrelationShape,
+) -> Vec<f32> {
+    let t = shape.template as usize;
+    let p = shape.positions() as usize;
+    let r = shape.radius() as i64;
+    let half = (t / 2) as i64;
+    let n = (t * t) as f64;
+    let mut out = Vec::with_capacity(centres.len() * p * p);
+    for (i, c) in centres.iter().enumerate() {
+        let tpl = &templates[i * t * t..(i + 1) * t * t];
+        let mean = tpl.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+        let var: f64 = tpl.iter().map(|&v| (f64::from(v) - mean).powi(2)).sum();
+        let flat = var <= 1e-9 * n;
+        let ox = i64::from(c[0]) - r - half;
+        let oy = i64::from(c[1]) - r - half;
+        for py in 0..p {
+            for px in 0..p {
+                if flat {
+                    out.push(FLAT_SCORE);
+                    continue;
+                }
+                let (mut cross, mut s, mut q) = (0.0, 0.0, 0.0);
+                for ty in 0..t {
+                    for tx in 0..t {
+                        let w = b.at(ox + (px + tx) as i64, oy + (py + ty) as i64) - mean;
+                        cross += (f64::from(tpl[ty * t + tx]) - mean) * w;
+                        s += w;
+                        q += w * w;
+                    }
+                }
+                let den = q - s * s / n;
+                let score = if den > 1e-9 * n {
+                    (cross / (var.sqrt() * den.sqrt())).clamp(-1.0, 1.0)
+                } else {
+                    0.0
+                };
+                out.push(score as f32);
+            }
+        }
+    }
+    out
+}
+
+/// CPU twin of `find_peaks` (reference): same tie rules, parabola and exclusion zone.
+pub fn peaks_reference(scores: &[f32], n_pos: usize, exclusion: usize) -> Vec<Peak> {
+    let total = n_pos * n_pos;
+    scores
+        .chunks_exact(total)
+        .map(|s| {
+            let mut bi = 0;
+            for k in 1..total {
+                if s[k] > s[bi] {
+                    bi = k;
+                }
+            }
+            let best = s[bi];
+            let (bx, by) = ((bi % n_pos) as i64, (bi / n_pos) as i64);
+            let last = n_pos as i64 - 1;
+            let at = |x: i64, y: i64| s[(y as usize) * n_pos + x as usize];
+            let mut second = -1.0f32;
+            for k in 0..total {
+                let (x, y) = ((k % n_pos) as i64, (k / n_pos) as i64);
+                if (x - bx).abs().max((y - by).abs()) <= exclusion as i64 || s[k] <= second {
+                    continue;
+                }
+                let mut is_max = true;
+                for dy in -1..=1 {
+                    for dx in -1..=1 {
+                        let (nx, ny) = (x + dx, y + dy);
+                        if (dx != 0 || dy != 0)
+                            && (0..=last).contains(&nx)
+                            && (0..=last).contains(&ny)
+                            && at(nx, ny) > s[k]
+                        {
+                            is_max = false;
+                        }
+                    }
+                }
+                if is_max {
+                    second = s[k];
+                }
+            }
+            let parabola = |a: f32, c: f32| {
+                let d = a - 2.0 * best + c;
+                if d < 0.0 { 0.5 * (a - c) / d } else { 0.0 }
+            };
+            let mut at_border = false;
+            let mut fx = bx as f32;
+            let mut fy = by as f32;
+            if bx > 0 && bx < last {
+                fx += parabola(at(bx - 1, by), at(bx + 1, by));
+            } else {
+                at_border = true;
+            }
+            if by > 0 && by < last {
+                fy += parabola(at(bx, by - 1), at(bx, by + 1));
+            } else {
+                at_border = true;
+            }
+            let centre = (n_pos / 2) as f32;
+            Peak {
+                dx: fx - centre,
+                dy: fy - centre,
+                score: best,
+                second,
+                flat: best <= FLAT_SCORE,
+                at_border,
+            }
+        })
+        .collect()
+}

@@ -1,0 +1,15 @@
+//! mosaicnav: seafloor video mosaics built on the GPU, and navigation over them using the
+//! mosaic as the only map — the system of Gracias, van der Zwaan, Bernardino and
+//! Santos-Victor, "Results on Underwater Mosaic-based Navigation" (OCEANS 2002), rebuilt on
+//! wgpu compute shaders.
+//!
+//! Stages, in the direction data flows (later modules use earlier ones, never the reverse):
+//! - [`gpu`]: the one device, buffers, and one struct per compute kernel (`shaders/*.wgsl`).
+//! - [`raster`]: image types and file I/O.
+//! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
+//! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
+
+pub mod geometry;
+pub mod gpu;
+pub mod matching;
+pub mod raster;

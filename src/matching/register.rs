@@ -1,0 +1,652 @@
+//! Pairwise registration, coarse to fine.
+//!
+//! 1. Both images go to the device once and get Gaussian pyramids.
+//! 2. Starting hypotheses: the prior when one is given; otherwise the Fourier–Mellin
+//!    candidates at a coarse level (any rotation, zoom) plus the identity.
+//! 3. At the coarsest level every hypothesis is tried in one batched correlation with a
+//!    wide search radius and a similarity fit; the one with most inliers wins.
+//! 4. At each finer level: points in A, templates sampled through the current estimate
+//!    (so rotation and zoom do not decorrelate them), small search windows in B, a robust
+//!    fit of the requested model. The finest level runs twice (templates resampled through
+//!    the refined estimate), then LM refinement on its inliers.
+//!
+//! Small windows at every level instead of one wide window at full resolution are what make
+//! this fast: work per point is T²·(2r+1)² with r ≈ 3.
+//!
+//! Level coordinates follow `x_l = (x + 0.5)/2^l − 0.5`. When B is a zoomed-out view of A
+//! (H_AB shrinks), templates are sampled from a coarser level of A so they are not aliased.
+
+use nalgebra::Point2;
+use serde::Serialize;
+
+use super::MatchError;
+use super::initializer::{self, GreyView, InitializerConfig};
+use super::points::{PointConfig, select_points};
+use crate::geometry::{
+    self, Correspondence, Homography, MotionModel, Reliability, RobustConfig, RobustFit,
+    fit_robust, level_change, normalize, transfer,
+};
+use crate::gpu::corners::{CornerKernel, CornerParams};
+use crate::gpu::correlation::{CorrelationKernel, CorrelationShape, PointGeom};
+use crate::gpu::pyramid::{GpuPyramid, PyramidKernel};
+use crate::gpu::{GpuContext, GpuImage};
+use crate::raster::GreyImage;
+
+/// Tuning of pairwise registration. `Default` is what `mosaicnav register` uses.
+#[derive(Clone, Debug)]
+pub struct RegistrationConfig {
+    pub model: MotionModel,
+    /// Points per level (the finest level uses `fine_points`).
+    pub points: usize,
+    pub fine_points: usize,
+    /// Template size T (odd) at every level.
+    pub template: u32,
+    /// Search radius at the coarsest level, where the starting hypothesis may be off by
+    /// several coarse pixels (a prior 10° / 10 % / 20 px off is ~12 px at the corners).
+    pub coarse_radius: u32,
+    /// Search radius at finer levels: the estimate from the level above is good to about a
+    /// pixel there.
+    pub fine_radius: u32,
+    /// Pyramid: the coarsest level keeps its smaller side at least this large.
+    pub coarsest_side: u32,
+    /// Fourier–Mellin runs at the finest level whose larger side is at most this.
+    pub initializer_side: u32,
+    /// Matches scoring below this ZNCC are refused.
+    pub min_score: f32,
+    /// Matches whose best peak beats the second-best by less than this are refused
+    /// (repetitive texture).
+    pub min_distinctiveness: f32,
+    /// Robust fit; `threshold_px` is in pixels of the level being fitted.
+    pub robust: RobustConfig,
+    /// Extra passes at the finest level with templates resampled through the refined model.
+    pub fine_passes: usize,
+}
+
+impl Default for RegistrationConfig {
+    fn default() -> Self {
+        Self {
+            model: MotionModel::Projective,
+            points: 300,
+            fine_points: 600,
+            template: 15,
+            coarse_radius: 8,
+            fine_radius: 3,
+            coarsest_side: 64,
+            initializer_side: 256,
+            min_score: 0.6,
+            min_distinctiveness: 0.02,
+            robust: RobustConfig {
+                threshold_px: 1.0,
+                ..RobustConfig::default()
+            },
+            fine_passes: 3,
+        }
+    }
+}
+
+/// What happened at one level.
+#[derive(Clone, Debug, Serialize)]
+pub struct LevelReport {
+    pub level: usize,
+    pub a_level: usize,
+    pub points: usize,
+    pub matches: usize,
+    pub inliers: usize,
+    pub rms_px: f64,
+}
+
+/// A registered pair: `h` maps A's pixels to B's (x_B ~ h x_A), h[2][2] = 1.
+#[derive(Clone, Debug)]
+pub struct Registration {
+    pub h: Homography,
+    pub model: MotionModel,
+    /// Accepted correlation matches at the finest level.
+    pub matches: usize,
+    pub inliers: usize,
+    /// RMS transfer error of the inliers in B pixels.
+    pub rms_px: f64,
+    pub reliability: Reliability,
+    /// The inlier correspondences, full-resolution pixels.
+    pub correspondences: Vec<Correspondence>,
+    pub levels: Vec<LevelReport>,
+    /// How the starting estimate was found.
+    pub start: StartKind,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartKind {
+    Prior,
+    Initializer,
+    Identity,
+}
+
+/// An image on the device with its pyramid, ready to be registered many times (a mosaic
+/// registers each frame against several others).
+pub struct PreparedImage {
+    pub pyramid: GpuPyramid,
+    pub width: usize,
+    pub height: usize,
+}
+
+/// The kernels registration needs, built once.
+pub struct Registrar {
+    pyramid: PyramidKernel,
+    corners: CornerKernel,
+    correlation: CorrelationKernel,
+}
+
+/// Pyramid depth cap: 2^7 = 128× reduction is more than any frame needs.
+const MAX_LEVELS: usize = 8;
+/// The pyramid goes down to this smaller side.
+const PYRAMID_MIN_SIDE: u32 = 12;
+/// Exclusion radius (positions) around the best peak when looking for the second best.
+const PEAK_EXCLUSION: u32 = 2;
+/// Templates must sample A at least this far (pixels) inside its border.
+const TEMPLATE_MARGIN: f64 = 1.0;
+
+struct Hypothesis {
+    h: Homography,
+    kind: StartKind,
+}
+
+struct LevelFit {
+    fit: RobustFit,
+    correspondences: Vec<Correspondence>,
+    report: LevelReport,
+}
+
+impl Registrar {
+    pub fn new(ctx: &GpuContext) -> Result<Self, MatchError> {
+        Ok(Self {
+            pyramid: PyramidKernel::new(ctx)?,
+            corners: CornerKernel::new(ctx)?,
+            correlation: CorrelationKernel::new(ctx)?,
+        })
+    }
+
+    /// The correlation kernel, for callers that batch their own points (map matching).
+    pub fn correlation(&self) -> &CorrelationKernel {
+        &self.correlation
+    }
+
+    /// Uploads an image and builds its pyramid.
+    pub fn prepare(
+        &self,
+        ctx: &GpuContext,
+        img: &GreyImage,
+        cfg: &RegistrationConfig,
+    ) -> Result<PreparedImage, MatchError> {
+        let min = (cfg.template + 2 * cfg.fine_radius + 2) as usize;
+        if img.width < min || img.height < min {
+            return Err(MatchError::ImageTooSmall {
+                which: "input",
+                width: img.width,
+                height: img.height,
+                min,
+            });
+        }
+        if img.data.iter().any(|v| !v.is_finite()) {
+            return Err(MatchError::NotRegistered {
+                reason: "the image holds non-finite values".into(),
+            });
+        }
+        let base = GpuImage::upload(ctx, "image", &img.data, img.width as u32, img.height as u32)?;
+        // Deeper than matching ever starts: a zoomed-out partner samples templates from
+        // levels below the coarsest matching level.
+        let pyramid = self
+            .pyramid
+            .build(ctx, base, MAX_LEVELS, PYRAMID_MIN_SIDE)?;
+        Ok(PreparedImage {
+            pyramid,
+            width: img.width,
+            height: img.height,
+        })
+    }
+
+    /// Registers A to B from host images (uploads both).
+    pub fn register(
+        &self,
+        ctx: &GpuContext,
+        a: &GreyImage,
+        b: &GreyImage,
+        prior: Option<&Homography>,
+        cfg: &RegistrationConfig,
+    ) -> Result<Registration, MatchError> {
+        let pa = self.prepare(ctx, a, cfg)?;
+        let pb = self.prepare(ctx, b, cfg)?;
+        self.register_prepared(ctx, &pa, &pb, prior, cfg)
+    }
+
+    /// Registers two prepared images. `prior` maps A's pixels to B's.
+    pub fn register_prepared(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        prior: Option<&Homography>,
+        cfg: &RegistrationConfig,
+    ) -> Result<Registration, MatchError> {
+        let hypotheses = match prior {
+            Some(h) => {
+                let h = normalize(h)
+                    .filter(|h| h.iter().all(|v| v.is_finite()))
+                    .ok_or_else(|| MatchError::BadPrior {
+                        reason: "not finite or h[2][2] = 0".into(),
+                    })?;
+                geometry::check_homography(&h, a.width as f64, a.height as f64).map_err(|e| {
+                    MatchError::BadPrior {
+                        reason: e.to_string(),
+                    }
+                })?;
+                vec![Hypothesis {
+                    h,
+                    kind: StartKind::Prior,
+                }]
+            }
+            None => self.initial_hypotheses(ctx, a, b, cfg)?,
+        };
+
+        let coarsest = coarsest_level(b, cfg.coarsest_side);
+        let mut reports = Vec::new();
+        let coarse_model = if cfg.model == MotionModel::Translation {
+            MotionModel::Translation
+        } else {
+            MotionModel::Similarity
+        };
+        let (mut h, start) = self.choose_hypothesis(
+            ctx,
+            a,
+            b,
+            coarsest,
+            &hypotheses,
+            coarse_model,
+            cfg,
+            &mut reports,
+        )?;
+
+        for level in (0..coarsest).rev() {
+            let passes = if level == 0 {
+                cfg.fine_passes.max(1)
+            } else {
+                1
+            };
+            for pass in 0..passes {
+                let last = level == 0 && pass + 1 == passes;
+                let lf = self.match_level(
+                    ctx,
+                    a,
+                    b,
+                    level,
+                    &[&h],
+                    cfg.model,
+                    cfg.fine_radius,
+                    cfg,
+                    last,
+                )?;
+                let lf =
+                    lf.into_iter()
+                        .next()
+                        .flatten()
+                        .ok_or_else(|| MatchError::NotRegistered {
+                            reason: format!("no usable points at level {level}"),
+                        })?;
+                if !lf.fit.is_reliable() {
+                    return Err(MatchError::NotRegistered {
+                        reason: format!(
+                            "level {level}: {} inliers of {} matches ({:?})",
+                            lf.fit.num_inliers,
+                            lf.correspondences.len(),
+                            lf.fit.reliability
+                        ),
+                    });
+                }
+                h = lf.fit.h;
+                reports.push(lf.report.clone());
+                if last {
+                    return self.finish(a, h, lf, cfg, reports, start);
+                }
+            }
+        }
+        // Tiny images: the coarsest level was full resolution, decided in choose_hypothesis.
+        let lf = self
+            .match_level(ctx, a, b, 0, &[&h], cfg.model, cfg.fine_radius, cfg, true)?
+            .into_iter()
+            .next()
+            .flatten()
+            .ok_or_else(|| MatchError::NotRegistered {
+                reason: "no usable points at full resolution".into(),
+            })?;
+        reports.push(lf.report.clone());
+        let h = lf.fit.h;
+        self.finish(a, h, lf, cfg, reports, start)
+    }
+
+    fn finish(
+        &self,
+        a: &PreparedImage,
+        h: Homography,
+        lf: LevelFit,
+        cfg: &RegistrationConfig,
+        levels: Vec<LevelReport>,
+        start: StartKind,
+    ) -> Result<Registration, MatchError> {
+        if !lf.fit.is_reliable() {
+            return Err(MatchError::NotRegistered {
+                reason: format!(
+                    "{} inliers of {} matches ({:?})",
+                    lf.fit.num_inliers,
+                    lf.correspondences.len(),
+                    lf.fit.reliability
+                ),
+            });
+        }
+        geometry::check_homography(&h, a.width as f64, a.height as f64).map_err(|e| {
+            MatchError::NotRegistered {
+                reason: format!("the fitted homography is implausible: {e}"),
+            }
+        })?;
+        let inliers: Vec<Correspondence> = lf
+            .correspondences
+            .iter()
+            .zip(&lf.fit.inliers)
+            .filter(|(_, i)| **i)
+            .map(|(c, _)| *c)
+            .collect();
+        Ok(Registration {
+            h,
+            model: cfg.model,
+            matches: lf.correspondences.len(),
+            inliers: lf.fit.num_inliers,
+            rms_px: lf.fit.rms_px,
+            reliability: lf.fit.reliability,
+            correspondences: inliers,
+            levels,
+            start,
+        })
+    }
+
+    /// Fourier–Mellin candidates at a coarse level, plus the identity.
+    fn initial_hypotheses(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        cfg: &RegistrationConfig,
+    ) -> Result<Vec<Hypothesis>, MatchError> {
+        let mut out = vec![Hypothesis {
+            h: Homography::identity(),
+            kind: StartKind::Identity,
+        }];
+        let levels = a.pyramid.levels.len().min(b.pyramid.levels.len());
+        let level = (0..levels)
+            .find(|&l| {
+                let (ia, ib) = (&a.pyramid.levels[l], &b.pyramid.levels[l]);
+                ia.width.max(ia.height).max(ib.width).max(ib.height) <= cfg.initializer_side
+            })
+            .unwrap_or(levels - 1);
+        let (ia, ib) = (&a.pyramid.levels[level], &b.pyramid.levels[level]);
+        let pixels = ctx.read_buffers::<f32>(&[&ia.buffer, &ib.buffer])?;
+        let va = GreyView {
+            data: &pixels[0][..(ia.width * ia.height) as usize],
+            width: ia.width as usize,
+            height: ia.height as usize,
+        };
+        let vb = GreyView {
+            data: &pixels[1][..(ib.width * ib.height) as usize],
+            width: ib.width as usize,
+            height: ib.height as usize,
+        };
+        // A flat or tiny coarse image only means Fourier–Mellin has nothing to say; the
+        // identity hypothesis and the correlation stage still get their chance.
+        if let Ok(candidates) = initializer::fourier_mellin(va, vb, &InitializerConfig::default()) {
+            let f = f64::from(1u32 << level);
+            for c in candidates {
+                out.push(Hypothesis {
+                    h: level_change(&c.h, 1.0 / f, 1.0 / f),
+                    kind: StartKind::Initializer,
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    /// Tries every hypothesis at the coarsest level in one batch; keeps the best fit.
+    #[allow(clippy::too_many_arguments)]
+    fn choose_hypothesis(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        level: usize,
+        hypotheses: &[Hypothesis],
+        model: MotionModel,
+        cfg: &RegistrationConfig,
+        reports: &mut Vec<LevelReport>,
+    ) -> Result<(Homography, StartKind), MatchError> {
+        let hs: Vec<&Homography> = hypotheses.iter().map(|h| &h.h).collect();
+        let fits = self.match_level(ctx, a, b, level, &hs, model, cfg.coarse_radius, cfg, false)?;
+        let mut best: Option<(usize, LevelFit)> = None;
+        for (i, f) in fits.into_iter().enumerate() {
+            let Some(f) = f else { continue };
+            if std::env::var_os("MOSAICNAV_DEBUG").is_some() {
+                eprintln!(
+                    "hypothesis {i} {:?}: {:?} {:?}",
+                    hypotheses[i].kind, f.report, f.fit.reliability
+                );
+            }
+            if !f.fit.is_reliable() {
+                continue;
+            }
+            let better = match &best {
+                None => true,
+                Some((_, b)) => f.fit.num_inliers > b.fit.num_inliers,
+            };
+            if better {
+                best = Some((i, f));
+            }
+        }
+        match best {
+            Some((i, f)) => {
+                reports.push(f.report.clone());
+                Ok((f.fit.h, hypotheses[i].kind))
+            }
+            None => Err(MatchError::NotRegistered {
+                reason: format!(
+                    "no starting hypothesis ({} tried) found consistent matches at the coarsest level {level}: \
+                     no overlap, too little texture, or motion beyond the search range",
+                    hypotheses.len()
+                ),
+            }),
+        }
+    }
+
+    /// Matches at one B level for each hypothesis (one batched correlation), fits `model`
+    /// robustly per hypothesis. `None` where a hypothesis had no usable points.
+    #[allow(clippy::too_many_arguments)]
+    fn match_level(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        level: usize,
+        hypotheses: &[&Homography],
+        model: MotionModel,
+        radius: u32,
+        cfg: &RegistrationConfig,
+        finest: bool,
+    ) -> Result<Vec<Option<LevelFit>>, MatchError> {
+        let shape = CorrelationShape {
+            template: cfg.template,
+            window: cfg.template + 2 * radius,
+            exclusion: PEAK_EXCLUSION,
+        };
+        let img_b = &b.pyramid.levels[level];
+        let fb = f64::from(1u32 << level);
+        let half = f64::from(cfg.template / 2);
+        let reach = f64::from(radius) + half;
+
+        struct Pending {
+            hyp: usize,
+            a_pt: Point2<f64>,
+            centre: [i32; 2],
+        }
+        // Hypotheses may want different A levels; batch per A level.
+        let mut by_a_level: Vec<(usize, Vec<PointGeom>, Vec<Pending>)> = Vec::new();
+        let mut point_counts = vec![0usize; hypotheses.len()];
+        for (hi, h_full) in hypotheses.iter().enumerate() {
+            // B zoomed out relative to A ⇒ sample templates from a coarser A level.
+            let s_ba = 1.0 / geometry::scale_of(h_full);
+            let extra = if s_ba.is_finite() && s_ba > 1.0 {
+                s_ba.log2().round().max(0.0) as usize
+            } else {
+                0
+            };
+            let a_level = (level + extra).min(a.pyramid.levels.len() - 1);
+            let fa = f64::from(1u32 << a_level);
+            let img_a = &a.pyramid.levels[a_level];
+            let h_l = level_change(h_full, fa, fb);
+            let Some(h_ba) = h_l.try_inverse().and_then(|m| normalize(&m)) else {
+                continue;
+            };
+            let count = if finest { cfg.fine_points } else { cfg.points };
+            let spacing =
+                ((f64::from(img_a.width) * f64::from(img_a.height) / (2.0 * count as f64))
+                    .sqrt()
+                    .floor() as u32)
+                    .clamp(4, 64);
+            let pcfg = PointConfig {
+                count,
+                spacing,
+                ..PointConfig::default()
+            };
+            let margin = (half as u32) + 1;
+            let (cells, cx, _) = self.corners.cell_maxima(
+                ctx,
+                img_a,
+                CornerParams {
+                    radius: pcfg.radius,
+                    cell: spacing,
+                    margin,
+                },
+            )?;
+            let pts = select_points(&cells, cx, &pcfg);
+            let (wa, ha) = (f64::from(img_a.width), f64::from(img_a.height));
+            let (wb, hb) = (f64::from(img_b.width), f64::from(img_b.height));
+            let slot = match by_a_level.iter().position(|(l, _, _)| *l == a_level) {
+                Some(s) => s,
+                None => {
+                    by_a_level.push((a_level, Vec::new(), Vec::new()));
+                    by_a_level.len() - 1
+                }
+            };
+            for p in pts {
+                let Some(c) = transfer(&h_l, &p) else {
+                    continue;
+                };
+                let (cx, cy) = (c.x.round(), c.y.round());
+                if cx - reach < 0.0
+                    || cy - reach < 0.0
+                    || cx + reach > wb - 1.0
+                    || cy + reach > hb - 1.0
+                {
+                    continue;
+                }
+                // The template footprint, mapped back into A, must lie inside A.
+                let inside = [(-half, -half), (half, -half), (half, half), (-half, half)]
+                    .iter()
+                    .all(|&(u, v)| {
+                        transfer(&h_ba, &Point2::new(cx + u, cy + v)).is_some_and(|q| {
+                            q.x >= TEMPLATE_MARGIN
+                                && q.y >= TEMPLATE_MARGIN
+                                && q.x <= wa - 1.0 - TEMPLATE_MARGIN
+                                && q.y <= ha - 1.0 - TEMPLATE_MARGIN
+                        })
+                    });
+                if !inside {
+                    continue;
+                }
+                let Some(a_pt) = transfer(&h_ba, &Point2::new(cx, cy)) else {
+                    continue;
+                };
+                let centre = [cx as i32, cy as i32];
+                by_a_level[slot].1.push(PointGeom::new(&h_ba, centre));
+                by_a_level[slot].2.push(Pending {
+                    hyp: hi,
+                    a_pt: Point2::new((a_pt.x + 0.5) * fa - 0.5, (a_pt.y + 0.5) * fa - 0.5),
+                    centre,
+                });
+                point_counts[hi] += 1;
+            }
+        }
+
+        // Correspondences per hypothesis, in full-resolution pixels.
+        let mut corr: Vec<Vec<Correspondence>> = vec![Vec::new(); hypotheses.len()];
+        let mut a_levels = vec![level; hypotheses.len()];
+        for (a_level, geoms, pending) in &by_a_level {
+            let run = self.correlation.correlate(
+                ctx,
+                &a.pyramid.levels[*a_level],
+                img_b,
+                geoms,
+                shape,
+            )?;
+            for (p, pk) in pending.iter().zip(&run.peaks) {
+                a_levels[p.hyp] = *a_level;
+                let distinct = pk.second < -0.5 || pk.score - pk.second >= cfg.min_distinctiveness;
+                if pk.flat || pk.at_border || pk.score < cfg.min_score || !distinct {
+                    continue;
+                }
+                let bx = f64::from(p.centre[0]) + f64::from(pk.dx);
+                let by = f64::from(p.centre[1]) + f64::from(pk.dy);
+                corr[p.hyp].push(Correspondence::new(
+                    p.a_pt,
+                    Point2::new((bx + 0.5) * fb - 0.5, (by + 0.5) * fb - 0.5),
+                ));
+            }
+        }
+
+        let mut out = Vec::with_capacity(hypotheses.len());
+        let mut robust = cfg.robust.clone();
+        // The threshold is in level pixels; correspondences are at full resolution.
+        robust.threshold_px = cfg.robust.threshold_px * fb;
+        robust.refine = robust.refine && finest;
+        for (hi, c) in corr.into_iter().enumerate() {
+            if c.len() < model.min_samples() {
+                out.push(None);
+                continue;
+            }
+            let fit = match fit_robust(model, &c, &robust) {
+                Ok(f) => f,
+                Err(_) => {
+                    out.push(None);
+                    continue;
+                }
+            };
+            let report = LevelReport {
+                level,
+                a_level: a_levels[hi],
+                points: point_counts[hi],
+                matches: c.len(),
+                inliers: fit.num_inliers,
+                rms_px: fit.rms_px,
+            };
+            out.push(Some(LevelFit {
+                fit,
+                correspondences: c,
+                report,
+            }));
+        }
+        Ok(out)
+    }
+}
+
+/// The deepest level of `b` whose smaller side is still at least `min_side` (level 0 when
+/// even that is smaller).
+fn coarsest_level(b: &PreparedImage, min_side: u32) -> usize {
+    b.pyramid
+        .levels
+        .iter()
+        .rposition(|l| l.width.min(l.height) >= min_side)
+        .unwrap_or(0)
+}

@@ -1,0 +1,193 @@
+//! Image types and file I/O: f32 grey (for matching) and f32 RGB planar images, decoded from
+//! PNG, JPEG, TIFF and PNM/PGM (8- or 16-bit, grey or colour) through the `image` crate.
+//!
+//! Values are linear in the file's code values, scaled to [0, 1] (8-bit: /255, 16-bit:
+//! /65535). Grey from colour uses Rec. 601 luma weights, as OpenCV's `IMREAD_GRAYSCALE` does,
+//! so results compare with the peers directly.
+//!
+//! (Named `raster` rather than `image` so it never shadows the `image` crate.)
+
+use std::path::{Path, PathBuf};
+
+/// Rec. 601 luma weights (R, G, B).
+const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
+
+/// Errors of image I/O.
+#[derive(Debug, thiserror::Error)]
+pub enum RasterError {
+    #[error("cannot read image {path}: {message}")]
+    Read { path: PathBuf, message: String },
+    #[error("cannot decode image {path}: {message}")]
+    Decode { path: PathBuf, message: String },
+    #[error("image {path} is empty ({width}×{height})")]
+    Empty {
+        path: PathBuf,
+        width: u32,
+        height: u32,
+    },
+    #[error("cannot write image {path}: {message}")]
+    Write { path: PathBuf, message: String },
+    #[error("image data of {got} values does not fill {width}×{height}×{channels}")]
+    BadSize {
+        width: usize,
+        height: usize,
+        channels: usize,
+        got: usize,
+    },
+}
+
+/// A grey image, row-major f32 in [0, 1].
+#[derive(Clone, Debug, PartialEq)]
+pub struct GreyImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl GreyImage {
+    pub fn new(width: usize, height: usize, data: Vec<f32>) -> Result<Self, RasterError> {
+        if data.len() != width * height {
+            return Err(RasterError::BadSize {
+                width,
+                height,
+                channels: 1,
+                got: data.len(),
+            });
+        }
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
+    }
+
+    pub fn filled(width: usize, height: usize, value: f32) -> Self {
+        Self {
+            width,
+            height,
+            data: vec![value; width * height],
+        }
+    }
+
+    pub fn get(&self, x: usize, y: usize) -> f32 {
+        self.data[y * self.width + x]
+    }
+
+    /// Writes an 8-bit grey PNG (values clamped to [0, 1]).
+    pub fn save_png(&self, path: &Path) -> Result<(), RasterError> {
+        let bytes: Vec<u8> = self
+            .data
+            .iter()
+            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .collect();
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, bytes)
+            .ok_or_else(|| RasterError::BadSize {
+                width: self.width,
+                height: self.height,
+                channels: 1,
+                got: self.data.len(),
+            })?;
+        img.save(path).map_err(|e| RasterError::Write {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    }
+}
+
+/// A colour image, planar f32 RGB in [0, 1] (plane c at c·w·h).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RgbImage {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl RgbImage {
+    /// Luma (Rec. 601).
+    pub fn to_grey(&self) -> GreyImage {
+        let n = self.width * self.height;
+        let data = (0..n)
+            .map(|i| {
+                LUMA[0] * self.data[i] + LUMA[1] * self.data[n + i] + LUMA[2] * self.data[2 * n + i]
+            })
+            .collect();
+        GreyImage {
+            width: self.width,
+            height: self.height,
+            data,
+        }
+    }
+}
+
+fn decode(path: &Path) -> Result<image::DynamicImage, RasterError> {
+    let bytes = std::fs::read(path).map_err(|e| RasterError::Read {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    if bytes.is_empty() {
+        return Err(RasterError::Decode {
+            path: path.to_path_buf(),
+            message: "the file is empty".into(),
+        });
+    }
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| RasterError::Decode {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    let img = reader.decode().map_err(|e| RasterError::Decode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    if img.width() == 0 || img.height() == 0 {
+        return Err(RasterError::Empty {
+            path: path.to_path_buf(),
+            width: img.width(),
+            height: img.height(),
+        });
+    }
+    Ok(img)
+}
+
+/// Loads any supported file as grey f32 (colour is converted to luma).
+pub fn load_grey(path: &Path) -> Result<GreyImage, RasterError> {
+    let img = decode(path)?;
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let data: Vec<f32> = match img {
+        image::DynamicImage::ImageLuma8(g) => {
+            g.into_raw().iter().map(|&v| f32::from(v) / 255.0).collect()
+        }
+        image::DynamicImage::ImageLuma16(g) => g
+            .into_raw()
+            .iter()
+            .map(|&v| f32::from(v) / 65535.0)
+            .collect(),
+        other => {
+            // Colour (or grey with alpha): through 32-bit float RGB, then luma.
+            let rgb = other.into_rgb32f();
+            rgb.pixels()
+                .map(|p| LUMA[0] * p[0] + LUMA[1] * p[1] + LUMA[2] * p[2])
+                .collect()
+        }
+    };
+    GreyImage::new(w, h, data)
+}
+
+/// Loads any supported file as planar RGB f32 (grey files give three equal planes).
+pub fn load_rgb(path: &Path) -> Result<RgbImage, RasterError> {
+    let img = decode(path)?.into_rgb32f();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let n = w * h;
+    let mut data = vec![0.0f32; 3 * n];
+    for (i, p) in img.pixels().enumerate() {
+        data[i] = p[0];
+        data[n + i] = p[1];
+        data[2 * n + i] = p[2];
+    }
+    Ok(RgbImage {
+        width: w,
+        height: h,
+        data,
+    })
+}
