@@ -12,4 +12,6 @@
 pub mod geometry;
 pub mod gpu;
 pub mod matching;
+pub mod plan;
 pub mod raster;
+

@@ -132,8 +132,11 @@ fn register(a: PathBuf, b: PathBuf, model: &str, prior: Option<&str>, json: bool
     let prior = prior.map(parse_matrix).transpose()?;
     let img_a = raster::load_grey(&a)?;
     let img_b = raster::load_grey(&b)?;
+    let t_load = t0.elapsed().as_secs_f64();
     let ctx = GpuContext::new()?;
+    let t_ctx = t0.elapsed().as_secs_f64();
     let registrar = Registrar::new(&ctx)?;
+    let t_kernels = t0.elapsed().as_secs_f64();
     let cfg = RegistrationConfig {
         model,
         ..RegistrationConfig::default()
@@ -160,6 +163,7 @@ fn register(a: PathBuf, b: PathBuf, model: &str, prior: Option<&str>, json: bool
             "start": reg.start,
             "levels": reg.levels,
             "seconds": elapsed,
+            "timing_s": {"load": t_load, "device": t_ctx - t_load, "kernels": t_kernels - t_ctx, "register": elapsed - t_kernels},
         });
         println!("{out}");
     } else {

@@ -1,5 +1,5 @@
 //! Batched area correlation on the device (`shaders/correlation.wgsl`): templates sampled
-//! through a per-point estimate, ZNCC over search windows for all points in one dispatch,
+//! (cubic convolution) through a per-point estimate, ZNCC over search windows for all points in one dispatch,
 //! sub-pixel peaks with a distinctiveness measure; and the CPU twins of the three kernels.
 //!
 //! ZNCC (OpenCV's `TM_CCOEFF_NORMED`) at displacement d, template t (n = T² pixels, mean t̄):
@@ -354,13 +354,27 @@ impl HostImage<'_> {
         f64::from(self.data[cy * self.width + cx])
     }
 
-    fn bilinear(&self, x: f64, y: f64) -> f64 {
+    /// Keys' cubic convolution (a = −0.5), as the shader samples templates.
+    fn cubic(&self, x: f64, y: f64) -> f64 {
+        let weights = |f: f64| {
+            let (f2, f3) = (f * f, f * f * f);
+            [
+                -0.5 * f3 + f2 - 0.5 * f,
+                1.5 * f3 - 2.5 * f2 + 1.0,
+                -1.5 * f3 + 2.0 * f2 + 0.5 * f,
+                0.5 * f3 - 0.5 * f2,
+            ]
+        };
         let (fx, fy) = (x.floor(), y.floor());
-        let (ax, ay) = (x - fx, y - fy);
-        let (x0, y0) = (fx as i64, fy as i64);
-        let top = self.at(x0, y0) * (1.0 - ax) + self.at(x0 + 1, y0) * ax;
-        let bottom = self.at(x0, y0 + 1) * (1.0 - ax) + self.at(x0 + 1, y0 + 1) * ax;
-        top * (1.0 - ay) + bottom * ay
+        let (wx, wy) = (weights(x - fx), weights(y - fy));
+        let (x0, y0) = (fx as i64 - 1, fy as i64 - 1);
+        let mut acc = 0.0;
+        for (j, wyj) in wy.iter().enumerate() {
+            for (i, wxi) in wx.iter().enumerate() {
+                acc += wyj * wxi * self.at(x0 + i as i64, y0 + j as i64);
+            }
+        }
+        acc
     }
 }
 
@@ -385,7 +399,7 @@ pub fn templates_reference(a: HostImage, geoms: &[PointGeom], t: u32) -> Vec<f32
                 let z = h2[0] * qx + h2[1] * qy + h2[2];
                 let x = (h0[0] * qx + h0[1] * qy + h0[2]) / z;
                 let y = (h1[0] * qx + h1[1] * qy + h1[2]) / z;
-                out.push(a.bilinear(x, y) as f32);
+                out.push(a.cubic(x, y) as f32);
             }
         }
     }

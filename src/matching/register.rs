@@ -138,6 +138,11 @@ pub struct Registrar {
 
 /// Pyramid depth cap: 2^7 = 128× reduction is more than any frame needs.
 const MAX_LEVELS: usize = 8;
+/// The identity start is accepted without the initializer when at least this share of the
+/// correlated points are inliers of its coarse fit.
+const IDENTITY_ACCEPT_SHARE: f64 = 0.6;
+/// Selected points per (A level, count), shared by the passes of one registration.
+type PointCache = std::collections::HashMap<(usize, usize), Vec<Point2<f64>>>;
 /// The pyramid goes down to this smaller side.
 const PYRAMID_MIN_SIDE: u32 = 12;
 /// Exclusion radius (positions) around the best peak when looking for the second best.
@@ -227,7 +232,34 @@ impl Registrar {
         prior: Option<&Homography>,
         cfg: &RegistrationConfig,
     ) -> Result<Registration, MatchError> {
-        let hypotheses = match prior {
+        let t_start = std::time::Instant::now();
+        let dbg = std::env::var_os("MOSAICNAV_DEBUG").is_some();
+        let coarsest = coarsest_level(b, cfg.coarsest_side);
+        let mut reports = Vec::new();
+        let mut points = PointCache::new();
+        let coarse_model = if cfg.model == MotionModel::Translation {
+            MotionModel::Translation
+        } else {
+            MotionModel::Similarity
+        };
+        let choose = |hyps: &[Hypothesis],
+                          min_share: Option<f64>,
+                          reports: &mut Vec<LevelReport>,
+                          points: &mut PointCache| {
+            self.choose_hypothesis(
+                ctx,
+                a,
+                b,
+                coarsest,
+                hyps,
+                coarse_model,
+                cfg,
+                min_share,
+                reports,
+                points,
+            )
+        };
+        let (mut h, start) = match prior {
             Some(h) => {
                 let h = normalize(h)
                     .filter(|h| h.iter().all(|v| v.is_finite()))
@@ -239,31 +271,36 @@ impl Registrar {
                         reason: e.to_string(),
                     }
                 })?;
-                vec![Hypothesis {
+                let hyps = [Hypothesis {
                     h,
                     kind: StartKind::Prior,
-                }]
+                }];
+                choose(&hyps, None, &mut reports, &mut points)?
             }
-            None => self.initial_hypotheses(ctx, a, b, cfg)?,
+            None => {
+                // Pairs from video move little: the identity settles most of them, and the
+                // global initializer runs only when it does not.
+                let identity = [Hypothesis {
+                    h: Homography::identity(),
+                    kind: StartKind::Identity,
+                }];
+                match choose(
+                    &identity,
+                    Some(IDENTITY_ACCEPT_SHARE),
+                    &mut reports,
+                    &mut points,
+                ) {
+                    Ok(found) => found,
+                    Err(_) => {
+                        let hyps = self.initial_hypotheses(ctx, a, b, cfg)?;
+                        choose(&hyps, None, &mut reports, &mut points)?
+                    }
+                }
+            }
         };
-
-        let coarsest = coarsest_level(b, cfg.coarsest_side);
-        let mut reports = Vec::new();
-        let coarse_model = if cfg.model == MotionModel::Translation {
-            MotionModel::Translation
-        } else {
-            MotionModel::Similarity
-        };
-        let (mut h, start) = self.choose_hypothesis(
-            ctx,
-            a,
-            b,
-            coarsest,
-            &hypotheses,
-            coarse_model,
-            cfg,
-            &mut reports,
-        )?;
+        if dbg {
+            eprintln!("start {start:?} {:.3}", t_start.elapsed().as_secs_f64());
+        }
 
         for level in (0..coarsest).rev() {
             let passes = if level == 0 {
@@ -283,6 +320,7 @@ impl Registrar {
                     cfg.fine_radius,
                     cfg,
                     last,
+                    &mut points,
                 )?;
                 let lf =
                     lf.into_iter()
@@ -302,6 +340,12 @@ impl Registrar {
                     });
                 }
                 h = lf.fit.h;
+                if dbg {
+                    eprintln!(
+                        "level {level} pass {pass} {:.3}",
+                        t_start.elapsed().as_secs_f64()
+                    );
+                }
                 reports.push(lf.report.clone());
                 if last {
                     return self.finish(a, h, lf, cfg, reports, start);
@@ -310,7 +354,18 @@ impl Registrar {
         }
         // Tiny images: the coarsest level was full resolution, decided in choose_hypothesis.
         let lf = self
-            .match_level(ctx, a, b, 0, &[&h], cfg.model, cfg.fine_radius, cfg, true)?
+            .match_level(
+                ctx,
+                a,
+                b,
+                0,
+                &[&h],
+                cfg.model,
+                cfg.fine_radius,
+                cfg,
+                true,
+                &mut points,
+            )?
             .into_iter()
             .next()
             .flatten()
@@ -411,7 +466,8 @@ impl Registrar {
         Ok(out)
     }
 
-    /// Tries every hypothesis at the coarsest level in one batch; keeps the best fit.
+    /// Tries every hypothesis at the coarsest level in one batch; keeps the best fit. With
+    /// `min_share`, a fit counts only if that share of the correlated points are inliers.
     #[allow(clippy::too_many_arguments)]
     fn choose_hypothesis(
         &self,
@@ -422,10 +478,23 @@ impl Registrar {
         hypotheses: &[Hypothesis],
         model: MotionModel,
         cfg: &RegistrationConfig,
+        min_share: Option<f64>,
         reports: &mut Vec<LevelReport>,
+        points: &mut PointCache,
     ) -> Result<(Homography, StartKind), MatchError> {
         let hs: Vec<&Homography> = hypotheses.iter().map(|h| &h.h).collect();
-        let fits = self.match_level(ctx, a, b, level, &hs, model, cfg.coarse_radius, cfg, false)?;
+        let fits = self.match_level(
+            ctx,
+            a,
+            b,
+            level,
+            &hs,
+            model,
+            cfg.coarse_radius,
+            cfg,
+            false,
+            points,
+        )?;
         let mut best: Option<(usize, LevelFit)> = None;
         for (i, f) in fits.into_iter().enumerate() {
             let Some(f) = f else { continue };
@@ -436,6 +505,9 @@ impl Registrar {
                 );
             }
             if !f.fit.is_reliable() {
+                continue;
+            }
+            if min_share.is_some_and(|m| (f.fit.num_inliers as f64) < m * f.report.points as f64) {
                 continue;
             }
             let better = match &best {
@@ -475,6 +547,7 @@ impl Registrar {
         radius: u32,
         cfg: &RegistrationConfig,
         finest: bool,
+        points: &mut PointCache,
     ) -> Result<Vec<Option<LevelFit>>, MatchError> {
         let shape = CorrelationShape {
             template: cfg.template,
@@ -521,16 +594,20 @@ impl Registrar {
                 ..PointConfig::default()
             };
             let margin = (half as u32) + 1;
-            let (cells, cx, _) = self.corners.cell_maxima(
-                ctx,
-                img_a,
-                CornerParams {
-                    radius: pcfg.radius,
-                    cell: spacing,
-                    margin,
-                },
-            )?;
-            let pts = select_points(&cells, cx, &pcfg);
+            let key = (a_level, count);
+            if !points.contains_key(&key) {
+                let (cells, cx, _) = self.corners.cell_maxima(
+                    ctx,
+                    img_a,
+                    CornerParams {
+                        radius: pcfg.radius,
+                        cell: spacing,
+                        margin,
+                    },
+                )?;
+                points.insert(key, select_points(&cells, cx, &pcfg));
+            }
+            let pts = points[&key].clone();
             let (wa, ha) = (f64::from(img_a.width), f64::from(img_a.height));
             let (wb, hb) = (f64::from(img_b.width), f64::from(img_b.height));
             let slot = match by_a_level.iter().position(|(l, _, _)| *l == a_level) {
@@ -580,6 +657,7 @@ impl Registrar {
             }
         }
 
+        let t_corr = std::time::Instant::now();
         // Correspondences per hypothesis, in full-resolution pixels.
         let mut corr: Vec<Vec<Correspondence>> = vec![Vec::new(); hypotheses.len()];
         let mut a_levels = vec![level; hypotheses.len()];
@@ -606,6 +684,9 @@ impl Registrar {
             }
         }
 
+        if std::env::var_os("MOSAICNAV_DEBUG").is_some() {
+            eprintln!("  correlate {:.3}", t_corr.elapsed().as_secs_f64());
+        }
         let mut out = Vec::with_capacity(hypotheses.len());
         let mut robust = cfg.robust.clone();
         // The threshold is in level pixels; correspondences are at full resolution.

@@ -1,0 +1,124 @@
+//! What the tests need from the machine, and how a missing piece is reported.
+//!
+//! A test that needs the GPU, `../shared/data` or the peers' Python fails when that is
+//! missing. Locally (never when `CI` is set) `MOSAICNAV_ALLOW_SKIP=1` turns that failure into
+//! a skip that prints why; the default is to fail, because cargo hides the output of passing
+//! tests and a quiet skip would read as a pass.
+
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use mosaicnav::gpu::GpuContext;
+
+fn may_skip() -> bool {
+    std::env::var_os("CI").is_none() && std::env::var_os("MOSAICNAV_ALLOW_SKIP").is_some()
+}
+
+/// Fails (or, where allowed, skips) with `why`. Returns `None` when the caller should skip.
+pub fn missing<T>(why: &str) -> Option<T> {
+    if may_skip() {
+        eprintln!("SKIPPED (MOSAICNAV_ALLOW_SKIP): {why}");
+        None
+    } else {
+        panic!("{why} (set MOSAICNAV_ALLOW_SKIP=1 to skip locally)");
+    }
+}
+
+/// The shared device, opened once for the whole binary; logs the adapter the first time.
+pub fn gpu() -> Option<&'static GpuContext> {
+    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
+    let ctx = CTX.get_or_init(|| {
+        let r = GpuContext::new().map_err(|e| e.to_string());
+        if let Ok(c) = &r {
+            eprintln!("tests run on GPU adapter: {}", c.describe());
+        }
+        r
+    });
+    match ctx {
+        Ok(c) => Some(c),
+        Err(e) => missing(&format!("GPU tests need an adapter: {e}")),
+    }
+}
+
+/// `../shared/data/<sub>`, the real image sets.
+pub fn data(sub: &str) -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(sub);
+    if p.is_dir() {
+        Some(p)
+    } else {
+        missing(&format!(
+            "this test needs the real image set {} (the ../shared folder beside the checkout)",
+            p.display()
+        ))
+    }
+}
+
+/// The Python with OpenCV that `../shared/peers/setup.sh` made, and `peer.py`.
+pub fn peer() -> Option<(PathBuf, PathBuf)> {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/peers/peer.py");
+    let python = std::env::var_os("MOSAICNAV_PEER_PYTHON")
+        .map(PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME")
+                .map(|h| PathBuf::from(h).join(".cache/mosaicnav-peers/bin/python"))
+        });
+    match python {
+        Some(py) if py.exists() && script.exists() => Some((py, script)),
+        _ => missing(
+            "this test compares with the peer: run ../shared/peers/setup.sh (or set MOSAICNAV_PEER_PYTHON)",
+        ),
+    }
+}
+
+/// A seeded pseudo-random generator for test data (SplitMix64).
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Self(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// A smooth random texture in [0, 1]: white noise blurred by a few box passes, contrast
+/// stretched. Smooth enough that bilinear/cubic sampling is meaningful, rich enough for ZNCC.
+pub fn texture(w: usize, h: usize, seed: u64) -> Vec<f32> {
+    let mut rng = Rng::new(seed);
+    let mut v: Vec<f64> = (0..w * h).map(|_| rng.unit()).collect();
+    for _ in 0..3 {
+        let mut out = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0;
+                let mut n = 0.0;
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let (xx, yy) = (x as i64 + dx, y as i64 + dy);
+                        if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
+                            s += v[yy as usize * w + xx as usize];
+                            n += 1.0;
+                        }
+                    }
+                }
+                out[y * w + x] = s / n;
+            }
+        }
+        v = out;
+    }
+    let (lo, hi) = v
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    v.iter().map(|x| ((x - lo) / (hi - lo)) as f32).collect()
+}

@@ -1,0 +1,12 @@
+//! The one integration-test binary (wgpu links once). Each module is one area:
+//! - `shaders`: every WGSL file parses, validates and stays within portable limits.
+//! - `kernels`: every GPU kernel against its CPU twin.
+//! - `registration`: accuracy on real data with true homographies, agreement with the peer
+//!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
+//!
+//! GPU, data and peer requirements never pass silently: see `common`.
+
+mod common;
+mod kernels;
+mod registration;
+mod shaders;

@@ -1,0 +1,417 @@
+//! Pairwise registration on real data: accuracy against true homographies (Oxford "boat"),
+//! agreement with the peer a user would pick instead (SIFT + OpenCV's MAGSAC++, run by
+//! `../shared/peers/peer.py`), real underwater pairs, and bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
+use mosaicnav::matching::{MatchError, Registrar, Registration, RegistrationConfig};
+use mosaicnav::raster::{self, GreyImage};
+
+use crate::common::{data, gpu, peer, texture};
+
+fn read_h(path: &Path) -> Homography {
+    let text = std::fs::read_to_string(path).unwrap();
+    let v: Vec<f64> = text.split_whitespace().map(|s| s.parse().unwrap()).collect();
+    let h = Homography::from_row_slice(&v);
+    h / h[(2, 2)]
+}
+
+fn register(a: &GreyImage, b: &GreyImage, prior: Option<&Homography>, model: MotionModel) -> Result<mosaicnav::matching::Registration, MatchError> {
+    let ctx = gpu().expect("checked by caller");
+    let registrar = Registrar::new(ctx).unwrap();
+    let cfg = RegistrationConfig { model, ..RegistrationConfig::default() };
+    registrar.register(ctx, a, b, prior, &cfg)
+}
+
+/// A prior off the truth by `deg` degrees of rotation and `scale` about A's centre, then by
+/// `shift` pixels in B: the perturbation the issue sets for img4..img6.
+fn perturbed(truth: &Homography, w: f64, h: f64, deg: f64, scale: f64, shift: f64) -> Homography {
+    let (cx, cy) = ((w - 1.0) / 2.0, (h - 1.0) / 2.0);
+    let to_centre = similarity(1.0, 0.0, -cx, -cy);
+    let back = similarity(1.0, 0.0, cx, cy);
+    let rot = similarity(scale, deg.to_radians(), 0.0, 0.0);
+    let shift = similarity(1.0, 0.0, shift, 0.0);
+    shift * truth * back * rot * to_centre
+}
+
+/// Mean distance between where `h1` and `h2` send a 5×5 grid spanning the box `lo`..`hi` of
+/// A: compares two answers where the data supports them, not at extrapolated corners.
+fn region_distance(h1: &Homography, h2: &Homography, lo: [f64; 2], hi: [f64; 2]) -> f64 {
+    const STEPS: usize = 5;
+    let mut sum = 0.0;
+    for j in 0..STEPS {
+        for i in 0..STEPS {
+            let x = lo[0] + (hi[0] - lo[0]) * i as f64 / (STEPS - 1) as f64;
+            let y = lo[1] + (hi[1] - lo[1]) * j as f64 / (STEPS - 1) as f64;
+            let p = nalgebra::Point2::new(x, y);
+            let (a, b) = (transfer(h1, &p).unwrap(), transfer(h2, &p).unwrap());
+            sum += (a - b).norm();
+        }
+    }
+    sum / (STEPS * STEPS) as f64
+}
+
+/// The bounding box in A of a registration's inliers.
+fn inlier_box(reg: &Registration) -> ([f64; 2], [f64; 2]) {
+    let mut lo = [f64::MAX; 2];
+    let mut hi = [f64::MIN; 2];
+    for c in &reg.correspondences {
+        lo = [lo[0].min(c.src.x), lo[1].min(c.src.y)];
+        hi = [hi[0].max(c.src.x), hi[1].max(c.src.y)];
+    }
+    (lo, hi)
+}
+
+#[test]
+fn boat_without_prior_within_0_3_px_of_truth() {
+    let (Some(_), Some(dir)) = (gpu(), data("boat")) else { return };
+    let a = raster::load_grey(&dir.join("img1.pgm")).unwrap();
+    for k in [2, 3] {
+        let b = raster::load_grey(&dir.join(format!("img{k}.pgm"))).unwrap();
+        let truth = read_h(&dir.join(format!("H1to{k}p")));
+        let reg = register(&a, &b, None, MotionModel::Projective).unwrap();
+        let err = mean_corner_error(&reg.h, &truth, a.width as f64, a.height as f64);
+        eprintln!("boat 1→{k}: corner error {err:.3} px, {} inliers of {} matches, rms {:.3} px", reg.inliers, reg.matches, reg.rms_px);
+        // The issue's bound: SIFT + MAGSAC++ gets 0.23 / 0.20 px on these two pairs.
+        assert!(err <= 0.3, "boat 1→{k}: mean corner error {err:.3} px > 0.3 px");
+    }
+}
+
+/// Runs `peer.py register` on a pair and returns its homography and inlier count, `None`
+/// when the peer found no model.
+fn peer_register(a: &Path, b: &Path, model: &str) -> Option<(Option<Homography>, usize, usize)> {
+    let (py, script) = peer()?;
+    let out = Command::new(py)
+        .arg(script)
+        .args(["--repeat", "0", "register"])
+        .arg(a)
+        .arg(b)
+        .args(["--model", model])
+        .output()
+        .expect("peer runs");
+    assert!(out.status.success(), "peer failed: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("peer prints JSON");
+    let inliers = v["inliers"].as_u64().unwrap_or(0) as usize;
+    let matches = v["matches"].as_u64().unwrap_or(0) as usize;
+    let h = v["h"].as_array().map(|rows| {
+        let vals: Vec<f64> = rows
+            .iter()
+            .flat_map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
+            .collect();
+        Homography::from_row_slice(&vals)
+    });
+    Some((h, inliers, matches))
+}
+
+#[test]
+fn boat_with_perturbed_prior_converges_and_matches_sift() {
+    let (Some(_), Some(dir)) = (gpu(), data("boat")) else { return };
+    let a = raster::load_grey(&dir.join("img1.pgm")).unwrap();
+    let (w, h) = (a.width as f64, a.height as f64);
+    for k in [4, 5, 6] {
+        let path_b = dir.join(format!("img{k}.pgm"));
+        let b = raster::load_grey(&path_b).unwrap();
+        let truth = read_h(&dir.join(format!("H1to{k}p")));
+        let prior = perturbed(&truth, w, h, 10.0, 1.1, 20.0);
+        let from_prior = register(&a, &b, Some(&prior), MotionModel::Projective).unwrap();
+        let from_truth = register(&a, &b, Some(&truth), MotionModel::Projective).unwrap();
+        let err = mean_corner_error(&from_prior.h, &truth, w, h);
+        let (lo, hi) = inlier_box(&from_prior);
+        let drift = region_distance(&from_prior.h, &from_truth.h, lo, hi);
+        let Some((Some(sift), sift_inliers, _)) = peer_register(&dir.join("img1.pgm"), &path_b, "homography") else {
+            panic!("the peer found no homography for boat 1→{k}");
+        };
+        let sift_err = mean_corner_error(&sift, &truth, w, h);
+        let vs_sift = mean_corner_error(&from_prior.h, &sift, w, h);
+        eprintln!(
+            "boat 1→{k}: corner error vs truth {err:.2} px (SIFT+MAGSAC++ {sift_err:.2} px, {sift_inliers} inliers), vs SIFT {vs_sift:.2} px, \
+             true-prior vs perturbed-prior results {drift:.3} px apart over the inliers, {} inliers",
+            from_prior.inliers
+        );
+        // A prior 10°/10 %/20 px off must lead where the true prior leads: the basin of
+        // convergence is what this pair tests, measured where the inliers are (the zoomed-out
+        // view pins the perspective terms only weakly, so corners would measure noise).
+        // 1 px: the zoomed-out view (scale 0.4–0.5) pins the perspective terms weakly, and
+        // the two runs keep slightly different inlier sets (~0.5 px rms each); SIFT's answer
+        // and ours differ by about as much.
+        assert!(drift <= 1.0, "boat 1→{k}: perturbed prior ends {drift:.3} px from the true-prior result");
+        // The published homographies for these zooms are matched by neither method to 1 px
+        // (SIFT+MAGSAC++ is 1.7–9.7 px off them here, and its answer and ours differ by
+        // ~1–2 px, in different directions), so the bound is against the peer: no farther
+        // from the truth than SIFT + 0.5 px.
+        assert!(err <= sift_err + 0.5, "boat 1→{k}: {err:.2} px vs truth, SIFT gets {sift_err:.2} px");
+    }
+}
+
+/// High-pass: the image minus its (2r+1)² box mean, which removes the uneven lighting that
+/// would otherwise dominate a whole-overlap correlation.
+fn high_pass(img: &GreyImage, r: usize) -> Vec<f64> {
+    let (w, h) = (img.width, img.height);
+    let mut out = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (x0, x1, y0, y1) = (x.saturating_sub(r), (x + r).min(w - 1), y.saturating_sub(r), (y + r).min(h - 1));
+            let mut s = 0.0;
+            for yy in y0..=y1 {
+                for xx in x0..=x1 {
+                    s += f64::from(img.get(xx, yy));
+                }
+            }
+            out[y * w + x] = f64::from(img.get(x, y)) - s / ((x1 - x0 + 1) * (y1 - y0 + 1)) as f64;
+        }
+    }
+    out
+}
+
+/// ZNCC over the overlap between B and A warped by `h` (bilinear), both high-passed.
+fn overlap_zncc(a: &GreyImage, b: &GreyImage, h: &Homography) -> f64 {
+    const HIGH_PASS_RADIUS: usize = 4;
+    let (ha, hb) = (high_pass(a, HIGH_PASS_RADIUS), high_pass(b, HIGH_PASS_RADIUS));
+    let inv = h.try_inverse().unwrap();
+    let mut pairs = Vec::new();
+    for y in 0..b.height {
+        for x in 0..b.width {
+            let Some(q) = transfer(&inv, &nalgebra::Point2::new(x as f64, y as f64)) else { continue };
+            let (x0, y0) = (q.x.floor(), q.y.floor());
+            if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= a.width as f64 || y0 + 1.0 >= a.height as f64 {
+                continue;
+            }
+            let (fx, fy) = (q.x - x0, q.y - y0);
+            let at = |xx: f64, yy: f64| ha[yy as usize * a.width + xx as usize];
+            let v = (at(x0, y0) * (1.0 - fx) + at(x0 + 1.0, y0) * fx) * (1.0 - fy)
+                + (at(x0, y0 + 1.0) * (1.0 - fx) + at(x0 + 1.0, y0 + 1.0) * fx) * fy;
+            pairs.push((v, hb[y * b.width + x]));
+        }
+    }
+    let n = pairs.len() as f64;
+    let (ma, mb) = (pairs.iter().map(|p| p.0).sum::<f64>() / n, pairs.iter().map(|p| p.1).sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (u, v) in pairs {
+        sab += (u - ma) * (v - mb);
+        saa += (u - ma) * (u - ma);
+        sbb += (v - mb) * (v - mb);
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+/// Brown & Lowe's pair-confidence rule, as OpenCV's stitcher applies it.
+const PEER_CONFIDENCE_BASE: f64 = 8.0;
+const PEER_CONFIDENCE_SLOPE: f64 = 0.3;
+
+/// The peer's uncertainty over the matched region: σ·k·sqrt(dof/n) with σ = 1 px for SIFT
+/// keypoints and k = 3 (a box larger than its features' spread); never below 1 px.
+fn peer_tolerance(model: MotionModel, inliers: usize) -> f64 {
+    const SIFT_SIGMA_PX: f64 = 1.0;
+    const CORNER_EXTRAPOLATION: f64 = 3.0;
+    (SIFT_SIGMA_PX * CORNER_EXTRAPOLATION * (model.dof() as f64 / inliers as f64).sqrt()).max(1.0)
+}
+
+/// Registers each consecutive pair of `names`; returns how many comparisons with the peer
+/// were made.
+fn underwater_pairs_agree_with_peer(set: &str, names: &[String]) -> usize {
+    let (Some(_), Some(dir)) = (gpu(), data(set)) else { return usize::MAX };
+    let mut compared = 0;
+    for pair in names.windows(2) {
+        let (pa, pb): (PathBuf, PathBuf) = (dir.join(&pair[0]), dir.join(&pair[1]));
+        let a = raster::load_grey(&pa).unwrap();
+        let b = raster::load_grey(&pb).unwrap();
+        for (model, peer_model) in [(MotionModel::Similarity, "similarity"), (MotionModel::Projective, "homography")] {
+            let reg = register(&a, &b, None, model)
+                .unwrap_or_else(|e| panic!("{set} {} → {} ({model:?}) did not register: {e}", pair[0], pair[1]));
+            // `register` returns only fits its reliability verdict accepts (inliers well
+            // above the minimal sample, as section III-A of the paper asks).
+            eprintln!("{set} {}→{} {peer_model}: {} inliers of {} matches", pair[0], pair[1], reg.inliers, reg.matches);
+            let Some((peer_h, peer_inliers, peer_matches)) = peer_register(&pa, &pb, peer_model) else {
+                return usize::MAX;
+            };
+            // "Where the peer succeeds": OpenCV's own stitcher accepts a pair when
+            // inliers > 8 + 0.3 · matches (Brown & Lowe 2007); below that SIFT's answer rests
+            // on a few features (on skerki6 often all on the amphorae, which stand off the
+            // sea floor) and is no reference.
+            let confident = peer_inliers as f64 > PEER_CONFIDENCE_BASE + PEER_CONFIDENCE_SLOPE * peer_matches as f64;
+            let Some(peer_h) = peer_h.filter(|_| confident) else {
+                eprintln!(
+                    "{set} {}→{} {peer_model}: peer has {peer_inliers} inliers of {peer_matches} matches, not confident, not compared",
+                    pair[0], pair[1]
+                );
+                continue;
+            };
+            let (lo, hi) = inlier_box(&reg);
+            let d = region_distance(&reg.h, &peer_h, lo, hi);
+            let tol = peer_tolerance(model, peer_inliers);
+            eprintln!(
+                "{set} {}→{} {peer_model}: ours {} inliers rms {:.2} px; SIFT {peer_inliers} inliers; distance over our inliers' box {d:.2} px (tolerance {tol:.2})",
+                pair[0], pair[1], reg.inliers, reg.rms_px
+            );
+            if d > tol {
+                // Disagreement beyond the peer's own uncertainty: on non-planar scenes (the
+                // amphorae of skerki6) SIFT's few features may all sit off the sea floor. Then
+                // the images decide: our homography must align them at least as well as the
+                // peer's, by the ZNCC of the high-passed overlap.
+                let (ours, theirs) = (overlap_zncc(&a, &b, &reg.h), overlap_zncc(&a, &b, &peer_h));
+                eprintln!("    disagreement: overlap ZNCC ours {ours:.3}, SIFT {theirs:.3}");
+                assert!(
+                    ours >= theirs,
+                    "{set} {}→{} {peer_model}: {d:.2} px from SIFT (tolerance {tol:.2} px) and aligns worse (ZNCC {ours:.3} < {theirs:.3})",
+                    pair[0],
+                    pair[1]
+                );
+            }
+            compared += 1;
+        }
+    }
+    compared
+}
+
+#[test]
+fn sparus_consecutive_frames_agree_with_sift() {
+    // Every fourth pair and the two duplicate-frame pairs (21=22, 23=24) keep the run short.
+    let names: Vec<String> = [1, 2, 5, 6, 9, 10, 13, 14, 17, 18, 21, 22, 23, 24]
+        .iter()
+        .map(|k| format!("f{k:03}.png"))
+        .collect();
+    let compared: usize = names
+        .chunks(2)
+        .map(|pair| underwater_pairs_agree_with_peer("sparus", pair))
+        .fold(0, usize::saturating_add);
+    assert!(compared >= 4, "sparus: only {compared} comparisons with a successful peer");
+}
+
+#[test]
+fn skerki_consecutive_frames_agree_with_sift() {
+    // SIFT rarely succeeds on this low-texture set (it finds 0–8 inliers on most pairs); every
+    // pair must still register, and agree with the peer wherever it does succeed.
+    let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();
+    underwater_pairs_agree_with_peer("skerki6", &names);
+}
+
+#[test]
+fn duplicate_frames_register_to_identity() {
+    let (Some(_), Some(dir)) = (gpu(), data("sparus")) else { return };
+    let a = raster::load_grey(&dir.join("f021.png")).unwrap();
+    let b = raster::load_grey(&dir.join("f022.png")).unwrap();
+    assert_eq!(a, b, "the data README says these frames are identical");
+    let reg = register(&a, &b, None, MotionModel::Projective).unwrap();
+    let err = mean_corner_error(&reg.h, &Homography::identity(), a.width as f64, a.height as f64);
+    // Identical images: every peak is exact, so only f32 rounding remains (≪ 0.05 px).
+    assert!(err < 0.05, "identical frames: {err:.4} px from identity");
+}
+
+#[test]
+fn large_rotation_and_zoom_without_prior() {
+    let Some(_) = gpu() else { return };
+    // A synthetic pair with exact truth: B = A warped by a similarity of 150°, zoom 0.8.
+    let (w, h) = (320usize, 240usize);
+    let a = GreyImage::new(w, h, texture(w, h, 11)).unwrap();
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let truth = similarity(1.0, 0.0, cx + 6.0, cy - 4.0)
+        * similarity(0.8, 150f64.to_radians(), 0.0, 0.0)
+        * similarity(1.0, 0.0, -cx, -cy);
+    let inv = truth.try_inverse().unwrap();
+    let mut data = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let p = inv * nalgebra::Vector3::new(x as f64, y as f64, 1.0);
+            let (sx, sy) = (p.x / p.z, p.y / p.z);
+            let (x0, y0) = (sx.floor(), sy.floor());
+            if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= w as f64 || y0 + 1.0 >= h as f64 {
+                data[y * w + x] = 0.5;
+                continue;
+            }
+            let (fx, fy) = (sx - x0, sy - y0);
+            let at = |xx: f64, yy: f64| f64::from(a.data[yy as usize * w + xx as usize]);
+            let v = (at(x0, y0) * (1.0 - fx) + at(x0 + 1.0, y0) * fx) * (1.0 - fy)
+                + (at(x0, y0 + 1.0) * (1.0 - fx) + at(x0 + 1.0, y0 + 1.0) * fx) * fy;
+            data[y * w + x] = v as f32;
+        }
+    }
+    let b = GreyImage::new(w, h, data).unwrap();
+    let reg = register(&a, &b, None, MotionModel::Similarity).unwrap();
+    let err = mean_corner_error(&reg.h, &truth, w as f64, h as f64);
+    // B was resampled bilinearly once (a small blur, no shift): 0.2 px is generous.
+    assert!(err < 0.2, "150° / 0.8 zoom pair: {err:.3} px from truth (start {:?})", reg.start);
+}
+
+#[test]
+fn textureless_and_unrelated_images_are_not_registered() {
+    let Some(_) = gpu() else { return };
+    let (w, h) = (200usize, 150usize);
+    let black = GreyImage::filled(w, h, 0.0);
+    let grey = GreyImage::filled(w, h, 0.5);
+    let tex = GreyImage::new(w, h, texture(w, h, 21)).unwrap();
+    let other = GreyImage::new(w, h, texture(w, h, 22)).unwrap();
+    for (name, a, b) in [("black", &black, &tex), ("flat", &tex, &grey), ("unrelated", &tex, &other)] {
+        match register(a, b, None, MotionModel::Projective) {
+            Err(MatchError::NotRegistered { reason }) => eprintln!("{name}: not registered ({reason})"),
+            Ok(r) => panic!("{name}: made up a homography {:?} from {} inliers", r.h, r.inliers),
+            Err(e) => panic!("{name}: wrong error kind: {e}"),
+        }
+    }
+}
+
+fn cli(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_mosaicnav")).args(args).output().expect("binary runs")
+}
+
+#[test]
+fn cli_register_prints_the_documented_json() {
+    let (Some(_), Some(dir)) = (gpu(), data("boat")) else { return };
+    let out = cli(&[
+        "register",
+        dir.join("img1.pgm").to_str().unwrap(),
+        dir.join("img2.pgm").to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let h = v["h"].as_array().unwrap();
+    assert_eq!(h.len(), 3);
+    assert!((h[2][2].as_f64().unwrap() - 1.0).abs() < 1e-12, "h[2][2] must be 1: {v}");
+    assert_eq!(v["model"], "homography");
+    assert!(v["inliers"].as_u64().unwrap() <= v["matches"].as_u64().unwrap());
+    assert!(v["rms_px"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn cli_rejects_bad_input_clearly() {
+    let Some(_) = gpu() else { return };
+    let tmp = std::env::temp_dir().join(format!("mosaicnav-bad-input-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).unwrap();
+    let empty = tmp.join("empty.png");
+    std::fs::write(&empty, b"").unwrap();
+    let garbage = tmp.join("garbage.png");
+    std::fs::write(&garbage, b"\x89PNG\r\n\x1a\nthis is not a png").unwrap();
+    let good = tmp.join("good.png");
+    GreyImage::new(64, 48, texture(64, 48, 3)).unwrap().save_png(&good).unwrap();
+    let truncated = tmp.join("truncated.png");
+    let bytes = std::fs::read(&good).unwrap();
+    std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
+    let tiny = tmp.join("tiny.png");
+    GreyImage::new(8, 8, texture(8, 8, 4)).unwrap().save_png(&tiny).unwrap();
+    let black = tmp.join("black.png");
+    GreyImage::filled(64, 48, 0.0).save_png(&black).unwrap();
+    let s = |p: &PathBuf| p.to_str().unwrap().to_string();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["register".into(), s(&tmp.join("missing.png")), s(&good)], "cannot read image"),
+        (vec!["register".into(), s(&empty), s(&good)], "empty"),
+        (vec!["register".into(), s(&garbage), s(&good)], "cannot decode"),
+        (vec!["register".into(), s(&truncated), s(&good)], "cannot decode"),
+        (vec!["register".into(), s(&tiny), s(&good)], "too small"),
+        (vec!["register".into(), s(&black), s(&good)], "not registered"),
+        (vec!["register".into(), s(&good), s(&good), "--model".into(), "spline".into()], "homography"),
+        (vec!["register".into(), s(&good), s(&good), "--prior".into(), "1,0,0,0,1".into()], "9 comma-separated"),
+        (vec!["register".into(), s(&good), s(&good), "--prior".into(), "0,0,0,0,0,0,0,0,0".into()], "prior"),
+    ];
+    for (args, want) in cases {
+        let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = cli(&argv);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{argv:?} succeeded");
+        assert!(!err.contains("panicked"), "{argv:?} panicked: {err}");
+        assert!(err.to_lowercase().contains(want), "{argv:?}: expected '{want}' in: {err}");
+        assert!(out.stdout.is_empty(), "{argv:?} printed a result: {}", String::from_utf8_lossy(&out.stdout));
+    }
+    std::fs::remove_dir_all(&tmp).ok();
+}
