@@ -14,4 +14,3 @@ pub mod gpu;
 pub mod matching;
 pub mod plan;
 pub mod raster;
-

@@ -145,14 +145,6 @@ fn register(a: PathBuf, b: PathBuf, model: &str, prior: Option<&str>, json: bool
         .register(&ctx, &img_a, &img_b, prior.as_ref(), &cfg)
         .with_context(|| format!("registering {} to {}", a.display(), b.display()))?;
     let elapsed = t0.elapsed().as_secs_f64();
-    if let Some(path) = std::env::var_os("MOSAICNAV_DUMP") {
-        let c: Vec<[f64; 4]> = reg
-            .correspondences
-            .iter()
-            .map(|c| [c.src.x, c.src.y, c.dst.x, c.dst.y])
-            .collect();
-        std::fs::write(path, serde_json::to_string(&c)?)?;
-    }
     if json {
         let out = json!({
             "h": rows(&reg.h),

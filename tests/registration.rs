@@ -13,15 +13,26 @@ use crate::common::{data, gpu, peer, texture};
 
 fn read_h(path: &Path) -> Homography {
     let text = std::fs::read_to_string(path).unwrap();
-    let v: Vec<f64> = text.split_whitespace().map(|s| s.parse().unwrap()).collect();
+    let v: Vec<f64> = text
+        .split_whitespace()
+        .map(|s| s.parse().unwrap())
+        .collect();
     let h = Homography::from_row_slice(&v);
     h / h[(2, 2)]
 }
 
-fn register(a: &GreyImage, b: &GreyImage, prior: Option<&Homography>, model: MotionModel) -> Result<mosaicnav::matching::Registration, MatchError> {
+fn register(
+    a: &GreyImage,
+    b: &GreyImage,
+    prior: Option<&Homography>,
+    model: MotionModel,
+) -> Result<mosaicnav::matching::Registration, MatchError> {
     let ctx = gpu().expect("checked by caller");
     let registrar = Registrar::new(ctx).unwrap();
-    let cfg = RegistrationConfig { model, ..RegistrationConfig::default() };
+    let cfg = RegistrationConfig {
+        model,
+        ..RegistrationConfig::default()
+    };
     registrar.register(ctx, a, b, prior, &cfg)
 }
 
@@ -66,16 +77,24 @@ fn inlier_box(reg: &Registration) -> ([f64; 2], [f64; 2]) {
 
 #[test]
 fn boat_without_prior_within_0_3_px_of_truth() {
-    let (Some(_), Some(dir)) = (gpu(), data("boat")) else { return };
+    let (Some(_), Some(dir)) = (gpu(), data("boat")) else {
+        return;
+    };
     let a = raster::load_grey(&dir.join("img1.pgm")).unwrap();
     for k in [2, 3] {
         let b = raster::load_grey(&dir.join(format!("img{k}.pgm"))).unwrap();
         let truth = read_h(&dir.join(format!("H1to{k}p")));
         let reg = register(&a, &b, None, MotionModel::Projective).unwrap();
         let err = mean_corner_error(&reg.h, &truth, a.width as f64, a.height as f64);
-        eprintln!("boat 1→{k}: corner error {err:.3} px, {} inliers of {} matches, rms {:.3} px", reg.inliers, reg.matches, reg.rms_px);
+        eprintln!(
+            "boat 1→{k}: corner error {err:.3} px, {} inliers of {} matches, rms {:.3} px",
+            reg.inliers, reg.matches, reg.rms_px
+        );
         // The bound: SIFT + MAGSAC++ gets 0.23 / 0.20 px on these two pairs.
-        assert!(err <= 0.3, "boat 1→{k}: mean corner error {err:.3} px > 0.3 px");
+        assert!(
+            err <= 0.3,
+            "boat 1→{k}: mean corner error {err:.3} px > 0.3 px"
+        );
     }
 }
 
@@ -91,7 +110,11 @@ fn peer_register(a: &Path, b: &Path, model: &str) -> Option<(Option<Homography>,
         .args(["--model", model])
         .output()
         .expect("peer runs");
-    assert!(out.status.success(), "peer failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "peer failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("peer prints JSON");
     let inliers = v["inliers"].as_u64().unwrap_or(0) as usize;
     let matches = v["matches"].as_u64().unwrap_or(0) as usize;
@@ -107,7 +130,9 @@ fn peer_register(a: &Path, b: &Path, model: &str) -> Option<(Option<Homography>,
 
 #[test]
 fn boat_with_perturbed_prior_converges_and_matches_sift() {
-    let (Some(_), Some(dir)) = (gpu(), data("boat")) else { return };
+    let (Some(_), Some(dir)) = (gpu(), data("boat")) else {
+        return;
+    };
     let a = raster::load_grey(&dir.join("img1.pgm")).unwrap();
     let (w, h) = (a.width as f64, a.height as f64);
     for k in [4, 5, 6] {
@@ -120,7 +145,9 @@ fn boat_with_perturbed_prior_converges_and_matches_sift() {
         let err = mean_corner_error(&from_prior.h, &truth, w, h);
         let (lo, hi) = inlier_box(&from_prior);
         let drift = region_distance(&from_prior.h, &from_truth.h, lo, hi);
-        let Some((Some(sift), sift_inliers, _)) = peer_register(&dir.join("img1.pgm"), &path_b, "homography") else {
+        let Some((Some(sift), sift_inliers, _)) =
+            peer_register(&dir.join("img1.pgm"), &path_b, "homography")
+        else {
             panic!("the peer found no homography for boat 1→{k}");
         };
         let sift_err = mean_corner_error(&sift, &truth, w, h);
@@ -136,12 +163,18 @@ fn boat_with_perturbed_prior_converges_and_matches_sift() {
         // 1 px: the zoomed-out view (scale 0.4–0.5) pins the perspective terms weakly, and
         // the two runs keep slightly different inlier sets (~0.5 px rms each); SIFT's answer
         // and ours differ by about as much.
-        assert!(drift <= 1.0, "boat 1→{k}: perturbed prior ends {drift:.3} px from the true-prior result");
+        assert!(
+            drift <= 1.0,
+            "boat 1→{k}: perturbed prior ends {drift:.3} px from the true-prior result"
+        );
         // The published homographies for these zooms are matched by neither method to 1 px
         // (SIFT+MAGSAC++ is 1.7–9.7 px off them here, and its answer and ours differ by
         // ~1–2 px, in different directions), so the bound is against the peer: no farther
         // from the truth than SIFT + 0.5 px.
-        assert!(err <= sift_err + 0.5, "boat 1→{k}: {err:.2} px vs truth, SIFT gets {sift_err:.2} px");
+        assert!(
+            err <= sift_err + 0.5,
+            "boat 1→{k}: {err:.2} px vs truth, SIFT gets {sift_err:.2} px"
+        );
     }
 }
 
@@ -152,7 +185,12 @@ fn high_pass(img: &GreyImage, r: usize) -> Vec<f64> {
     let mut out = vec![0.0; w * h];
     for y in 0..h {
         for x in 0..w {
-            let (x0, x1, y0, y1) = (x.saturating_sub(r), (x + r).min(w - 1), y.saturating_sub(r), (y + r).min(h - 1));
+            let (x0, x1, y0, y1) = (
+                x.saturating_sub(r),
+                (x + r).min(w - 1),
+                y.saturating_sub(r),
+                (y + r).min(h - 1),
+            );
             let mut s = 0.0;
             for yy in y0..=y1 {
                 for xx in x0..=x1 {
@@ -168,12 +206,17 @@ fn high_pass(img: &GreyImage, r: usize) -> Vec<f64> {
 /// ZNCC over the overlap between B and A warped by `h` (bilinear), both high-passed.
 fn overlap_zncc(a: &GreyImage, b: &GreyImage, h: &Homography) -> f64 {
     const HIGH_PASS_RADIUS: usize = 4;
-    let (ha, hb) = (high_pass(a, HIGH_PASS_RADIUS), high_pass(b, HIGH_PASS_RADIUS));
+    let (ha, hb) = (
+        high_pass(a, HIGH_PASS_RADIUS),
+        high_pass(b, HIGH_PASS_RADIUS),
+    );
     let inv = h.try_inverse().unwrap();
     let mut pairs = Vec::new();
     for y in 0..b.height {
         for x in 0..b.width {
-            let Some(q) = transfer(&inv, &nalgebra::Point2::new(x as f64, y as f64)) else { continue };
+            let Some(q) = transfer(&inv, &nalgebra::Point2::new(x as f64, y as f64)) else {
+                continue;
+            };
             let (x0, y0) = (q.x.floor(), q.y.floor());
             if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= a.width as f64 || y0 + 1.0 >= a.height as f64 {
                 continue;
@@ -186,7 +229,10 @@ fn overlap_zncc(a: &GreyImage, b: &GreyImage, h: &Homography) -> f64 {
         }
     }
     let n = pairs.len() as f64;
-    let (ma, mb) = (pairs.iter().map(|p| p.0).sum::<f64>() / n, pairs.iter().map(|p| p.1).sum::<f64>() / n);
+    let (ma, mb) = (
+        pairs.iter().map(|p| p.0).sum::<f64>() / n,
+        pairs.iter().map(|p| p.1).sum::<f64>() / n,
+    );
     let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
     for (u, v) in pairs {
         sab += (u - ma) * (v - mb);
@@ -211,26 +257,40 @@ fn peer_tolerance(model: MotionModel, inliers: usize) -> f64 {
 /// Registers each consecutive pair of `names`; returns how many comparisons with the peer
 /// were made.
 fn underwater_pairs_agree_with_peer(set: &str, names: &[String]) -> usize {
-    let (Some(_), Some(dir)) = (gpu(), data(set)) else { return usize::MAX };
+    let (Some(_), Some(dir)) = (gpu(), data(set)) else {
+        return usize::MAX;
+    };
     let mut compared = 0;
     for pair in names.windows(2) {
         let (pa, pb): (PathBuf, PathBuf) = (dir.join(&pair[0]), dir.join(&pair[1]));
         let a = raster::load_grey(&pa).unwrap();
         let b = raster::load_grey(&pb).unwrap();
-        for (model, peer_model) in [(MotionModel::Similarity, "similarity"), (MotionModel::Projective, "homography")] {
-            let reg = register(&a, &b, None, model)
-                .unwrap_or_else(|e| panic!("{set} {} → {} ({model:?}) did not register: {e}", pair[0], pair[1]));
+        for (model, peer_model) in [
+            (MotionModel::Similarity, "similarity"),
+            (MotionModel::Projective, "homography"),
+        ] {
+            let reg = register(&a, &b, None, model).unwrap_or_else(|e| {
+                panic!(
+                    "{set} {} → {} ({model:?}) did not register: {e}",
+                    pair[0], pair[1]
+                )
+            });
             // `register` returns only fits its reliability verdict accepts (inliers well
             // above the minimal sample, as section III-A of the paper asks).
-            eprintln!("{set} {}→{} {peer_model}: {} inliers of {} matches", pair[0], pair[1], reg.inliers, reg.matches);
-            let Some((peer_h, peer_inliers, peer_matches)) = peer_register(&pa, &pb, peer_model) else {
+            eprintln!(
+                "{set} {}→{} {peer_model}: {} inliers of {} matches",
+                pair[0], pair[1], reg.inliers, reg.matches
+            );
+            let Some((peer_h, peer_inliers, peer_matches)) = peer_register(&pa, &pb, peer_model)
+            else {
                 return usize::MAX;
             };
             // "Where the peer succeeds": OpenCV's own stitcher accepts a pair when
             // inliers > 8 + 0.3 · matches (Brown & Lowe 2007); below that SIFT's answer rests
             // on a few features (on skerki6 often all on the amphorae, which stand off the
             // sea floor) and is no reference.
-            let confident = peer_inliers as f64 > PEER_CONFIDENCE_BASE + PEER_CONFIDENCE_SLOPE * peer_matches as f64;
+            let confident = peer_inliers as f64
+                > PEER_CONFIDENCE_BASE + PEER_CONFIDENCE_SLOPE * peer_matches as f64;
             let Some(peer_h) = peer_h.filter(|_| confident) else {
                 eprintln!(
                     "{set} {}→{} {peer_model}: peer has {peer_inliers} inliers of {peer_matches} matches, not confident, not compared",
@@ -276,7 +336,10 @@ fn sparus_consecutive_frames_agree_with_sift() {
         .chunks(2)
         .map(|pair| underwater_pairs_agree_with_peer("sparus", pair))
         .fold(0, usize::saturating_add);
-    assert!(compared >= 4, "sparus: only {compared} comparisons with a successful peer");
+    assert!(
+        compared >= 4,
+        "sparus: only {compared} comparisons with a successful peer"
+    );
 }
 
 #[test]
@@ -289,12 +352,19 @@ fn skerki_consecutive_frames_agree_with_sift() {
 
 #[test]
 fn duplicate_frames_register_to_identity() {
-    let (Some(_), Some(dir)) = (gpu(), data("sparus")) else { return };
+    let (Some(_), Some(dir)) = (gpu(), data("sparus")) else {
+        return;
+    };
     let a = raster::load_grey(&dir.join("f021.png")).unwrap();
     let b = raster::load_grey(&dir.join("f022.png")).unwrap();
     assert_eq!(a, b, "the data README says these frames are identical");
     let reg = register(&a, &b, None, MotionModel::Projective).unwrap();
-    let err = mean_corner_error(&reg.h, &Homography::identity(), a.width as f64, a.height as f64);
+    let err = mean_corner_error(
+        &reg.h,
+        &Homography::identity(),
+        a.width as f64,
+        a.height as f64,
+    );
     // Identical images: every peak is exact, so only f32 rounding remains (≪ 0.05 px).
     assert!(err < 0.05, "identical frames: {err:.4} px from identity");
 }
@@ -331,7 +401,11 @@ fn large_rotation_and_zoom_without_prior() {
     let reg = register(&a, &b, None, MotionModel::Similarity).unwrap();
     let err = mean_corner_error(&reg.h, &truth, w as f64, h as f64);
     // B was resampled bilinearly once (a small blur, no shift): 0.2 px is generous.
-    assert!(err < 0.2, "150° / 0.8 zoom pair: {err:.3} px from truth (start {:?})", reg.start);
+    assert!(
+        err < 0.2,
+        "150° / 0.8 zoom pair: {err:.3} px from truth (start {:?})",
+        reg.start
+    );
 }
 
 #[test]
@@ -342,33 +416,54 @@ fn textureless_and_unrelated_images_are_not_registered() {
     let grey = GreyImage::filled(w, h, 0.5);
     let tex = GreyImage::new(w, h, texture(w, h, 21)).unwrap();
     let other = GreyImage::new(w, h, texture(w, h, 22)).unwrap();
-    for (name, a, b) in [("black", &black, &tex), ("flat", &tex, &grey), ("unrelated", &tex, &other)] {
+    for (name, a, b) in [
+        ("black", &black, &tex),
+        ("flat", &tex, &grey),
+        ("unrelated", &tex, &other),
+    ] {
         match register(a, b, None, MotionModel::Projective) {
-            Err(MatchError::NotRegistered { reason }) => eprintln!("{name}: not registered ({reason})"),
-            Ok(r) => panic!("{name}: made up a homography {:?} from {} inliers", r.h, r.inliers),
+            Err(MatchError::NotRegistered { reason }) => {
+                eprintln!("{name}: not registered ({reason})")
+            }
+            Ok(r) => panic!(
+                "{name}: made up a homography {:?} from {} inliers",
+                r.h, r.inliers
+            ),
             Err(e) => panic!("{name}: wrong error kind: {e}"),
         }
     }
 }
 
 fn cli(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_mosaicnav")).args(args).output().expect("binary runs")
+    Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(args)
+        .output()
+        .expect("binary runs")
 }
 
 #[test]
 fn cli_register_prints_the_documented_json() {
-    let (Some(_), Some(dir)) = (gpu(), data("boat")) else { return };
+    let (Some(_), Some(dir)) = (gpu(), data("boat")) else {
+        return;
+    };
     let out = cli(&[
         "register",
         dir.join("img1.pgm").to_str().unwrap(),
         dir.join("img2.pgm").to_str().unwrap(),
         "--json",
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let h = v["h"].as_array().unwrap();
     assert_eq!(h.len(), 3);
-    assert!((h[2][2].as_f64().unwrap() - 1.0).abs() < 1e-12, "h[2][2] must be 1: {v}");
+    assert!(
+        (h[2][2].as_f64().unwrap() - 1.0).abs() < 1e-12,
+        "h[2][2] must be 1: {v}"
+    );
     assert_eq!(v["model"], "homography");
     assert!(v["inliers"].as_u64().unwrap() <= v["matches"].as_u64().unwrap());
     assert!(v["rms_px"].as_f64().unwrap() > 0.0);
@@ -384,25 +479,70 @@ fn cli_rejects_bad_input_clearly() {
     let garbage = tmp.join("garbage.png");
     std::fs::write(&garbage, b"\x89PNG\r\n\x1a\nthis is not a png").unwrap();
     let good = tmp.join("good.png");
-    GreyImage::new(64, 48, texture(64, 48, 3)).unwrap().save_png(&good).unwrap();
+    GreyImage::new(64, 48, texture(64, 48, 3))
+        .unwrap()
+        .save_png(&good)
+        .unwrap();
     let truncated = tmp.join("truncated.png");
     let bytes = std::fs::read(&good).unwrap();
     std::fs::write(&truncated, &bytes[..bytes.len() / 2]).unwrap();
     let tiny = tmp.join("tiny.png");
-    GreyImage::new(8, 8, texture(8, 8, 4)).unwrap().save_png(&tiny).unwrap();
+    GreyImage::new(8, 8, texture(8, 8, 4))
+        .unwrap()
+        .save_png(&tiny)
+        .unwrap();
     let black = tmp.join("black.png");
     GreyImage::filled(64, 48, 0.0).save_png(&black).unwrap();
     let s = |p: &PathBuf| p.to_str().unwrap().to_string();
     let cases: Vec<(Vec<String>, &str)> = vec![
-        (vec!["register".into(), s(&tmp.join("missing.png")), s(&good)], "cannot read image"),
+        (
+            vec!["register".into(), s(&tmp.join("missing.png")), s(&good)],
+            "cannot read image",
+        ),
         (vec!["register".into(), s(&empty), s(&good)], "empty"),
-        (vec!["register".into(), s(&garbage), s(&good)], "cannot decode"),
-        (vec!["register".into(), s(&truncated), s(&good)], "cannot decode"),
+        (
+            vec!["register".into(), s(&garbage), s(&good)],
+            "cannot decode",
+        ),
+        (
+            vec!["register".into(), s(&truncated), s(&good)],
+            "cannot decode",
+        ),
         (vec!["register".into(), s(&tiny), s(&good)], "too small"),
-        (vec!["register".into(), s(&black), s(&good)], "not registered"),
-        (vec!["register".into(), s(&good), s(&good), "--model".into(), "spline".into()], "homography"),
-        (vec!["register".into(), s(&good), s(&good), "--prior".into(), "1,0,0,0,1".into()], "9 comma-separated"),
-        (vec!["register".into(), s(&good), s(&good), "--prior".into(), "0,0,0,0,0,0,0,0,0".into()], "prior"),
+        (
+            vec!["register".into(), s(&black), s(&good)],
+            "not registered",
+        ),
+        (
+            vec![
+                "register".into(),
+                s(&good),
+                s(&good),
+                "--model".into(),
+                "spline".into(),
+            ],
+            "homography",
+        ),
+        (
+            vec![
+                "register".into(),
+                s(&good),
+                s(&good),
+                "--prior".into(),
+                "1,0,0,0,1".into(),
+            ],
+            "9 comma-separated",
+        ),
+        (
+            vec![
+                "register".into(),
+                s(&good),
+                s(&good),
+                "--prior".into(),
+                "0,0,0,0,0,0,0,0,0".into(),
+            ],
+            "prior",
+        ),
     ];
     for (args, want) in cases {
         let argv: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -410,8 +550,15 @@ fn cli_rejects_bad_input_clearly() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{argv:?} succeeded");
         assert!(!err.contains("panicked"), "{argv:?} panicked: {err}");
-        assert!(err.to_lowercase().contains(want), "{argv:?}: expected '{want}' in: {err}");
-        assert!(out.stdout.is_empty(), "{argv:?} printed a result: {}", String::from_utf8_lossy(&out.stdout));
+        assert!(
+            err.to_lowercase().contains(want),
+            "{argv:?}: expected '{want}' in: {err}"
+        );
+        assert!(
+            out.stdout.is_empty(),
+            "{argv:?} printed a result: {}",
+            String::from_utf8_lossy(&out.stdout)
+        );
     }
     std::fs::remove_dir_all(&tmp).ok();
 }

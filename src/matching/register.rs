@@ -232,8 +232,6 @@ impl Registrar {
         prior: Option<&Homography>,
         cfg: &RegistrationConfig,
     ) -> Result<Registration, MatchError> {
-        let t_start = std::time::Instant::now();
-        let dbg = std::env::var_os("MOSAICNAV_DEBUG").is_some();
         let coarsest = coarsest_level(b, cfg.coarsest_side);
         let mut reports = Vec::new();
         let mut points = PointCache::new();
@@ -243,9 +241,9 @@ impl Registrar {
             MotionModel::Similarity
         };
         let choose = |hyps: &[Hypothesis],
-                          min_share: Option<f64>,
-                          reports: &mut Vec<LevelReport>,
-                          points: &mut PointCache| {
+                      min_share: Option<f64>,
+                      reports: &mut Vec<LevelReport>,
+                      points: &mut PointCache| {
             self.choose_hypothesis(
                 ctx,
                 a,
@@ -298,9 +296,6 @@ impl Registrar {
                 }
             }
         };
-        if dbg {
-            eprintln!("start {start:?} {:.3}", t_start.elapsed().as_secs_f64());
-        }
 
         for level in (0..coarsest).rev() {
             let passes = if level == 0 {
@@ -340,12 +335,6 @@ impl Registrar {
                     });
                 }
                 h = lf.fit.h;
-                if dbg {
-                    eprintln!(
-                        "level {level} pass {pass} {:.3}",
-                        t_start.elapsed().as_secs_f64()
-                    );
-                }
                 reports.push(lf.report.clone());
                 if last {
                     return self.finish(a, h, lf, cfg, reports, start);
@@ -498,12 +487,6 @@ impl Registrar {
         let mut best: Option<(usize, LevelFit)> = None;
         for (i, f) in fits.into_iter().enumerate() {
             let Some(f) = f else { continue };
-            if std::env::var_os("MOSAICNAV_DEBUG").is_some() {
-                eprintln!(
-                    "hypothesis {i} {:?}: {:?} {:?}",
-                    hypotheses[i].kind, f.report, f.fit.reliability
-                );
-            }
             if !f.fit.is_reliable() {
                 continue;
             }
@@ -656,8 +639,6 @@ impl Registrar {
                 point_counts[hi] += 1;
             }
         }
-
-        let t_corr = std::time::Instant::now();
         // Correspondences per hypothesis, in full-resolution pixels.
         let mut corr: Vec<Vec<Correspondence>> = vec![Vec::new(); hypotheses.len()];
         let mut a_levels = vec![level; hypotheses.len()];
@@ -682,10 +663,6 @@ impl Registrar {
                     Point2::new((bx + 0.5) * fb - 0.5, (by + 0.5) * fb - 0.5),
                 ));
             }
-        }
-
-        if std::env::var_os("MOSAICNAV_DEBUG").is_some() {
-            eprintln!("  correlate {:.3}", t_corr.elapsed().as_secs_f64());
         }
         let mut out = Vec::with_capacity(hypotheses.len());
         let mut robust = cfg.robust.clone();
