@@ -8,7 +8,10 @@
 //! - [`raster`]: image types and file I/O.
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
+//! - [`plan`]: cost map from the valid region, Dijkstra, waypoints (paper section III-B).
+//! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
 
+pub mod demo;
 pub mod geometry;
 pub mod gpu;
 pub mod matching;

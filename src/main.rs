@@ -33,6 +33,18 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run the pipeline stages built so far on built-in data and report what they measured.
+    Demo {
+        /// Where the pictures and demo.json go.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+        /// Seed of the procedural world.
+        #[arg(long, default_value_t = 2002)]
+        seed: u64,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Register image A to image B: the homography mapping A's pixels to B's.
     Register {
         a: PathBuf,
@@ -66,6 +78,7 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info { json } => info(json),
+        Command::Demo { out, seed, json } => demo(&out, seed, json),
         Command::Register {
             a,
             b,
@@ -74,6 +87,33 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => register(a, b, &model, prior.as_deref(), json),
     }
+}
+
+fn demo(out: &std::path::Path, seed: u64, json: bool) -> Result<()> {
+    let ctx = GpuContext::new()?;
+    let r = mosaicnav::demo::run(&ctx, out, seed)?;
+    if json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    println!("mosaicnav demo on {}", r.adapter);
+    println!(
+        "registration of two {}×{} views (rotation {}°, zoom {}, tilt), no prior:",
+        r.view[0], r.view[1], r.truth_rotation_deg, r.truth_zoom
+    );
+    println!(
+        "  corner error vs truth {:.3} px, {} inliers of {} matches, rms {:.3} px, {:.0} ms",
+        r.corner_error_px,
+        r.inliers,
+        r.matches,
+        r.rms_px,
+        r.register_seconds * 1e3
+    );
+    println!("outputs:");
+    for p in &r.outputs {
+        println!("  {}", p.display());
+    }
+    Ok(())
 }
 
 fn info(json: bool) -> Result<()> {
