@@ -9,7 +9,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use serde_json::json;
 
-use mosaicnav::geometry::{Homography, MotionModel};
+use mosaicnav::geometry::{Homography, MotionModel, RobustMethod};
 use mosaicnav::gpu::GpuContext;
 use mosaicnav::matching::{Registrar, RegistrationConfig};
 use mosaicnav::raster;
@@ -52,6 +52,9 @@ enum Command {
         /// Motion model: translation, similarity, affine or homography.
         #[arg(long, default_value = "homography")]
         model: String,
+        /// Robust estimator: msac, ransac or lmeds.
+        #[arg(long, default_value = "msac")]
+        robust: String,
         /// Prior A→B homography: 9 comma-separated numbers, row-major.
         #[arg(long, allow_hyphen_values = true)]
         prior: Option<String>,
@@ -83,9 +86,10 @@ fn run(cli: Cli) -> Result<()> {
             a,
             b,
             model,
+            robust,
             prior,
             json,
-        } => register(a, b, &model, prior.as_deref(), json),
+        } => register(a, b, &model, &robust, prior.as_deref(), json),
     }
 }
 
@@ -166,9 +170,22 @@ fn rows(h: &Homography) -> Vec<Vec<f64>> {
         .collect()
 }
 
-fn register(a: PathBuf, b: PathBuf, model: &str, prior: Option<&str>, json: bool) -> Result<()> {
+fn register(
+    a: PathBuf,
+    b: PathBuf,
+    model: &str,
+    robust: &str,
+    prior: Option<&str>,
+    json: bool,
+) -> Result<()> {
     let t0 = Instant::now();
     let model: MotionModel = model.parse()?;
+    let method = match robust {
+        "msac" => RobustMethod::Msac,
+        "ransac" => RobustMethod::Ransac,
+        "lmeds" => RobustMethod::Lmeds,
+        other => bail!("unknown robust estimator '{other}': use msac, ransac or lmeds"),
+    };
     let prior = prior.map(parse_matrix).transpose()?;
     let img_a = raster::load_grey(&a)?;
     let img_b = raster::load_grey(&b)?;
@@ -177,10 +194,11 @@ fn register(a: PathBuf, b: PathBuf, model: &str, prior: Option<&str>, json: bool
     let t_ctx = t0.elapsed().as_secs_f64();
     let registrar = Registrar::new(&ctx)?;
     let t_kernels = t0.elapsed().as_secs_f64();
-    let cfg = RegistrationConfig {
+    let mut cfg = RegistrationConfig {
         model,
         ..RegistrationConfig::default()
     };
+    cfg.robust.method = method;
     let reg = registrar
         .register(&ctx, &img_a, &img_b, prior.as_ref(), &cfg)
         .with_context(|| format!("registering {} to {}", a.display(), b.display()))?;

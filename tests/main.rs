@@ -1,6 +1,7 @@
 //! The one integration-test binary (wgpu links once). Each module is one area:
 //! - `shaders`: every WGSL file parses, validates and stays within portable limits.
 //! - `kernels`: every GPU kernel against its CPU twin.
+//! - `raster`: image formats and depths, the adapter report and the no-adapter message.
 //! - `registration`: accuracy on real data with true homographies, agreement with the peer
 //!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
 //!
@@ -8,5 +9,6 @@
 
 mod common;
 mod kernels;
+mod raster;
 mod registration;
 mod shaders;

@@ -467,6 +467,32 @@ fn cli_register_prints_the_documented_json() {
     assert_eq!(v["model"], "homography");
     assert!(v["inliers"].as_u64().unwrap() <= v["matches"].as_u64().unwrap());
     assert!(v["rms_px"].as_f64().unwrap() > 0.0);
+
+    // LMedS instead of MSAC lands on the same answer (within the pair's 0.3 px bound, doubled
+    // because LMedS's inlier threshold comes from its own noise estimate).
+    let out = cli(&[
+        "register",
+        dir.join("img1.pgm").to_str().unwrap(),
+        dir.join("img2.pgm").to_str().unwrap(),
+        "--robust",
+        "lmeds",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let vals: Vec<f64> = v["h"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
+        .collect();
+    let truth = read_h(&dir.join("H1to2p"));
+    let err = mean_corner_error(&Homography::from_row_slice(&vals), &truth, 850.0, 680.0);
+    assert!(err <= 0.6, "LMedS: {err:.3} px from truth");
 }
 
 #[test]
