@@ -22,6 +22,8 @@ const VIEW_H: usize = 480;
 /// Octaves of value noise in the texture: from blobs a quarter of the view wide down to
 /// 4-pixel grains, like sand with pebbles.
 const OCTAVES: u32 = 6;
+/// Supersampling of the demo views (4 × 4 samples per pixel).
+const DEMO_SUPERSAMPLING: usize = 4;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
@@ -84,30 +86,39 @@ fn texture_at(seed: u64, x: f64, y: f64) -> f64 {
     (sum / norm - 0.5) * 2.0 + 0.5
 }
 
-/// A view of the texture through `h_view_to_world`, 4× supersampled (area filtering).
-fn render(seed: u64, h_view_to_world: &Homography) -> GreyImage {
-    const SS: usize = 4;
-    let mut data = vec![0.0f32; VIEW_W * VIEW_H];
-    for y in 0..VIEW_H {
-        for x in 0..VIEW_W {
+/// A `width × height` view of the procedural texture through `h_view_to_world`, with
+/// `ss × ss` supersampling (area filtering). Exact ground truth for tests of the geometry
+/// stages until the simulator's renderer replaces it.
+pub fn render_view(
+    seed: u64,
+    h_view_to_world: &Homography,
+    width: usize,
+    height: usize,
+    ss: usize,
+) -> GreyImage {
+    const SS_MIN: usize = 1;
+    let ss = ss.max(SS_MIN);
+    let mut data = vec![0.0f32; width * height];
+    for y in 0..height {
+        for x in 0..width {
             let mut acc = 0.0;
-            for j in 0..SS {
-                for i in 0..SS {
+            for j in 0..ss {
+                for i in 0..ss {
                     let p = Point2::new(
-                        x as f64 + (i as f64 + 0.5) / SS as f64 - 0.5,
-                        y as f64 + (j as f64 + 0.5) / SS as f64 - 0.5,
+                        x as f64 + (i as f64 + 0.5) / ss as f64 - 0.5,
+                        y as f64 + (j as f64 + 0.5) / ss as f64 - 0.5,
                     );
                     if let Some(q) = transfer(h_view_to_world, &p) {
                         acc += texture_at(seed, q.x, q.y);
                     }
                 }
             }
-            data[y * VIEW_W + x] = (acc / (SS * SS) as f64).clamp(0.0, 1.0) as f32;
+            data[y * width + x] = (acc / (ss * ss) as f64).clamp(0.0, 1.0) as f32;
         }
     }
     GreyImage {
-        width: VIEW_W,
-        height: VIEW_H,
+        width,
+        height,
         data,
     }
 }
@@ -130,8 +141,14 @@ pub fn run(ctx: &GpuContext, out: &Path, seed: u64) -> Result<DemoReport, DemoEr
         * similarity(zoom, rot_deg.to_radians(), 0.0, 0.0)
         * similarity(1.0, 0.0, -cx, -cy);
     let h_b_to_world = h_a_to_b.try_inverse().unwrap_or_else(Homography::identity);
-    let a = render(seed, &Homography::identity());
-    let b = render(seed, &h_b_to_world);
+    let a = render_view(
+        seed,
+        &Homography::identity(),
+        VIEW_W,
+        VIEW_H,
+        DEMO_SUPERSAMPLING,
+    );
+    let b = render_view(seed, &h_b_to_world, VIEW_W, VIEW_H, DEMO_SUPERSAMPLING);
     let (pa, pb) = (out.join("view_a.png"), out.join("view_b.png"));
     a.save_png(&pa)?;
     b.save_png(&pb)?;

@@ -8,6 +8,7 @@
 //! - [`raster`]: image types and file I/O.
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
+//! - [`mosaic`]: sequential motion, topology inference, global alignment (paper section II).
 //! - [`plan`]: cost map from the valid region, Dijkstra, waypoints (paper section III-B).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
 
@@ -15,5 +16,6 @@ pub mod demo;
 pub mod geometry;
 pub mod gpu;
 pub mod matching;
+pub mod mosaic;
 pub mod plan;
 pub mod raster;

@@ -9,6 +9,7 @@
 
 mod common;
 mod kernels;
+mod mosaic;
 mod raster;
 mod registration;
 mod shaders;

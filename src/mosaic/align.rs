@@ -1,0 +1,458 @@
+//! Global alignment: the set of frame-to-mosaic homographies that minimises the (robustly
+//! weighted) distances over all point matches of all verified pairs.
+//!
+//! For a match (x in frame i, y in frame j) the residual, measured in the mosaic and scaled
+//! back to frame pixels, is
+//!   r = (π(H_i x) − π(H_j y)) / s_ij,    s_ij = sqrt(s_i s_j),  s_k = sqrt|det H_k[2×2]|,
+//! where π divides by the third coordinate. The scale s_ij is held fixed within an outer
+//! iteration: without it the cost would reward shrinking every frame but the reference.
+//! Each frame's H is parameterised by its motion model (translation 2, similarity 4, affine
+//! 6, projective 8 parameters, `h33 = 1`); the reference frame is fixed (the gauge).
+//!
+//! Levenberg–Marquardt on this cost: the normal equations JᵀW J are block-sparse (a block
+//! per frame on the diagonal, one per verified pair off it), so they are kept as blocks and
+//! solved by conjugate gradients with a block-Jacobi preconditioner: memory grows with the
+//! number of pairs, never with frames², and each CG step is one pass over the pair blocks.
+//! Huber weights (IRLS) make the cost robust to the matches that slipped past the pairwise
+//! robust fits.
+
+use std::collections::HashMap;
+
+use nalgebra::{DMatrix, DVector, Point2};
+
+use super::MosaicError;
+use crate::geometry::{Correspondence, Homography, MotionModel, normalize, scale_of};
+
+/// A verified pair and its inlier matches: `src` in frame `i`, `dst` in frame `j`.
+#[derive(Clone, Debug)]
+pub struct PairMatches {
+    pub i: usize,
+    pub j: usize,
+    pub matches: Vec<Correspondence>,
+}
+
+/// Tuning of the global solve.
+#[derive(Clone, Debug)]
+pub struct AlignConfig {
+    pub model: MotionModel,
+    /// Huber threshold in frame pixels: residuals beyond it count linearly.
+    pub huber_px: f64,
+    pub max_iterations: usize,
+    /// Stop when the cost improves by less than this fraction.
+    pub tolerance: f64,
+    /// Conjugate-gradient iterations per LM step, and their relative residual target.
+    pub cg_iterations: usize,
+    pub cg_tolerance: f64,
+    /// At most this many matches per pair enter the solve (evenly subsampled): a pair's
+    /// geometry is pinned by a few dozen well-spread points, and the solve stays linear in
+    /// pairs.
+    pub max_matches_per_pair: usize,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        Self {
+            model: MotionModel::Similarity,
+            huber_px: 2.0,
+            max_iterations: 30,
+            tolerance: 1e-7,
+            cg_iterations: 400,
+            cg_tolerance: 1e-10,
+            max_matches_per_pair: 64,
+        }
+    }
+}
+
+/// What the solve did.
+#[derive(Clone, Debug)]
+pub struct AlignReport {
+    pub iterations: usize,
+    pub initial_rms_px: f64,
+    pub final_rms_px: f64,
+    /// RMS residual per pair, frame pixels (same order as the input pairs).
+    pub pair_rms_px: Vec<f64>,
+}
+
+fn param_count(model: MotionModel) -> usize {
+    model.dof()
+}
+
+/// The model's parameters of `h` (normalised so h33 = 1).
+fn params_of(model: MotionModel, h: &Homography) -> Vec<f64> {
+    match model {
+        MotionModel::Translation => vec![h[(0, 2)], h[(1, 2)]],
+        MotionModel::Similarity => vec![
+            0.5 * (h[(0, 0)] + h[(1, 1)]),
+            0.5 * (h[(1, 0)] - h[(0, 1)]),
+            h[(0, 2)],
+            h[(1, 2)],
+        ],
+        MotionModel::Affine => vec![
+            h[(0, 0)],
+            h[(0, 1)],
+            h[(0, 2)],
+            h[(1, 0)],
+            h[(1, 1)],
+            h[(1, 2)],
+        ],
+        MotionModel::Projective => vec![
+            h[(0, 0)],
+            h[(0, 1)],
+            h[(0, 2)],
+            h[(1, 0)],
+            h[(1, 1)],
+            h[(1, 2)],
+            h[(2, 0)],
+            h[(2, 1)],
+        ],
+    }
+}
+
+fn h_of(model: MotionModel, p: &[f64]) -> Homography {
+    match model {
+        MotionModel::Translation => Homography::new(1.0, 0.0, p[0], 0.0, 1.0, p[1], 0.0, 0.0, 1.0),
+        MotionModel::Similarity => {
+            Homography::new(p[0], -p[1], p[2], p[1], p[0], p[3], 0.0, 0.0, 1.0)
+        }
+        MotionModel::Affine => Homography::new(p[0], p[1], p[2], p[3], p[4], p[5], 0.0, 0.0, 1.0),
+        MotionModel::Projective => {
+            Homography::new(p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], 1.0)
+        }
+    }
+}
+
+/// π(H(p) x) and its 2 × k Jacobian with respect to p.
+fn project_with_jacobian(
+    model: MotionModel,
+    h: &Homography,
+    x: &Point2<f64>,
+) -> (Point2<f64>, [[f64; 8]; 2]) {
+    let (u, v) = (x.x, x.y);
+    let z = h[(2, 0)] * u + h[(2, 1)] * v + h[(2, 2)];
+    let px = (h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)]) / z;
+    let py = (h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)]) / z;
+    let mut j = [[0.0; 8]; 2];
+    match model {
+        MotionModel::Translation => {
+            j[0][0] = 1.0;
+            j[1][1] = 1.0;
+        }
+        MotionModel::Similarity => {
+            // h11 = h22 = a, h21 = −h12 = b.
+            j[0] = [u, -v, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+            j[1] = [v, u, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+        }
+        MotionModel::Affine => {
+            j[0] = [u, v, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+            j[1] = [0.0, 0.0, 0.0, u, v, 1.0, 0.0, 0.0];
+        }
+        MotionModel::Projective => {
+            j[0] = [
+                u / z,
+                v / z,
+                1.0 / z,
+                0.0,
+                0.0,
+                0.0,
+                -px * u / z,
+                -px * v / z,
+            ];
+            j[1] = [
+                0.0,
+                0.0,
+                0.0,
+                u / z,
+                v / z,
+                1.0 / z,
+                -py * u / z,
+                -py * v / z,
+            ];
+        }
+    }
+    (Point2::new(px, py), j)
+}
+
+/// The block-sparse normal equations: diagonal blocks per free frame, one block per pair.
+struct Normal {
+    k: usize,
+    diag: Vec<DMatrix<f64>>,
+    /// (a, b, block) with a < b free-frame indices: block = J_aᵀ W J_b.
+    off: Vec<(usize, usize, DMatrix<f64>)>,
+    rhs: Vec<DVector<f64>>,
+}
+
+impl Normal {
+    fn apply(&self, x: &[DVector<f64>], lambda: f64, out: &mut [DVector<f64>]) {
+        for (o, (d, xi)) in out.iter_mut().zip(self.diag.iter().zip(x)) {
+            *o = d * xi;
+            for r in 0..self.k {
+                o[r] += lambda * d[(r, r)] * xi[r];
+            }
+        }
+        for (a, b, m) in &self.off {
+            out[*a] += m * &x[*b];
+            out[*b] += m.transpose() * &x[*a];
+        }
+    }
+}
+
+fn dot(a: &[DVector<f64>], b: &[DVector<f64>]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x.dot(y)).sum()
+}
+
+/// Preconditioned conjugate gradients on (A + λ diag A) x = rhs.
+fn solve_cg(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVector<f64>> {
+    let k = n.k;
+    let precond: Vec<DMatrix<f64>> = n
+        .diag
+        .iter()
+        .map(|d| {
+            let mut m = d.clone();
+            for r in 0..k {
+                m[(r, r)] += lambda * d[(r, r)] + 1e-12;
+            }
+            m.try_inverse().unwrap_or_else(|| DMatrix::identity(k, k))
+        })
+        .collect();
+    let m = n.diag.len();
+    let mut x = vec![DVector::zeros(k); m];
+    let mut r = n.rhs.clone();
+    let mut z: Vec<DVector<f64>> = precond.iter().zip(&r).map(|(p, ri)| p * ri).collect();
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let r0 = dot(&r, &r).sqrt().max(1e-300);
+    let mut ap = vec![DVector::zeros(k); m];
+    for _ in 0..cfg.cg_iterations {
+        n.apply(&p, lambda, &mut ap);
+        let pap = dot(&p, &ap);
+        if pap <= 0.0 || !pap.is_finite() {
+            break;
+        }
+        let alpha = rz / pap;
+        for i in 0..m {
+            x[i] += alpha * &p[i];
+            r[i] -= alpha * &ap[i];
+        }
+        if dot(&r, &r).sqrt() / r0 < cfg.cg_tolerance {
+            break;
+        }
+        for i in 0..m {
+            z[i] = &precond[i] * &r[i];
+        }
+        let rz_new = dot(&r, &z);
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for i in 0..m {
+            p[i] = &z[i] + beta * &p[i];
+        }
+    }
+    x
+}
+
+/// Evenly spaced subset of at most `max` matches.
+fn subsample(m: &[Correspondence], max: usize) -> Vec<Correspondence> {
+    if m.len() <= max {
+        return m.to_vec();
+    }
+    (0..max).map(|t| m[t * m.len() / max]).collect()
+}
+
+/// Refines `h_to_mosaic` (one per frame; `None` for frames not in the solve) in place, with
+/// frame `reference` fixed.
+pub fn align(
+    h_to_mosaic: &mut [Option<Homography>],
+    reference: usize,
+    pairs: &[PairMatches],
+    cfg: &AlignConfig,
+) -> Result<AlignReport, MosaicError> {
+    let model = cfg.model;
+    let k = param_count(model);
+    // Free frames: present, not the reference, and in at least one pair.
+    let mut free_index: HashMap<usize, usize> = HashMap::new();
+    let mut free_frames = Vec::new();
+    for p in pairs {
+        for f in [p.i, p.j] {
+            if h_to_mosaic.get(f).and_then(|h| h.as_ref()).is_none() {
+                return Err(MosaicError::Inconsistent {
+                    reason: format!(
+                        "pair ({}, {}) names frame {f}, which has no estimate",
+                        p.i, p.j
+                    ),
+                });
+            }
+            if f != reference && !free_index.contains_key(&f) {
+                free_index.insert(f, free_frames.len());
+                free_frames.push(f);
+            }
+        }
+    }
+    let subsampled: Vec<Vec<Correspondence>> = pairs
+        .iter()
+        .map(|p| subsample(&p.matches, cfg.max_matches_per_pair))
+        .collect();
+    let mut params: Vec<Vec<f64>> = h_to_mosaic
+        .iter()
+        .map(|h| {
+            h.and_then(|h| normalize(&h))
+                .map(|h| params_of(model, &h))
+                .unwrap_or_default()
+        })
+        .collect();
+
+    let eval = |params: &[Vec<f64>], scales: &[f64], huber: f64| -> (f64, f64, Vec<f64>) {
+        let mut cost = 0.0;
+        let mut sq = 0.0;
+        let mut count = 0usize;
+        let mut per_pair = Vec::with_capacity(pairs.len());
+        for (p, ms) in pairs.iter().zip(&subsampled) {
+            let (hi, hj) = (h_of(model, &params[p.i]), h_of(model, &params[p.j]));
+            let s = (scales[p.i] * scales[p.j]).sqrt();
+            let mut pair_sq = 0.0;
+            for m in ms {
+                let (a, _) = project_with_jacobian(model, &hi, &m.src);
+                let (b, _) = project_with_jacobian(model, &hj, &m.dst);
+                let e = (a - b).norm() / s;
+                pair_sq += e * e;
+                cost += if e <= huber {
+                    e * e
+                } else {
+                    2.0 * huber * e - huber * huber
+                };
+            }
+            sq += pair_sq;
+            count += ms.len();
+            per_pair.push((pair_sq / ms.len().max(1) as f64).sqrt());
+        }
+        (cost, (sq / count.max(1) as f64).sqrt(), per_pair)
+    };
+
+    let scales_of = |params: &[Vec<f64>]| -> Vec<f64> {
+        params
+            .iter()
+            .map(|p| {
+                if p.is_empty() {
+                    1.0
+                } else {
+                    scale_of(&h_of(model, p)).max(1e-9)
+                }
+            })
+            .collect()
+    };
+    let mut scales = scales_of(&params);
+    let (mut cost, initial_rms, _) = eval(&params, &scales, cfg.huber_px);
+    if !cost.is_finite() {
+        return Err(MosaicError::Inconsistent {
+            reason: "the initial estimate maps matches to infinity".into(),
+        });
+    }
+    let mut lambda = 1e-4;
+    let mut iterations = 0;
+    for _ in 0..cfg.max_iterations {
+        iterations += 1;
+        // Normal equations at the current estimate (IRLS weights from current residuals).
+        let mut normal = Normal {
+            k,
+            diag: vec![DMatrix::zeros(k, k); free_frames.len()],
+            off: Vec::new(),
+            rhs: vec![DVector::zeros(k); free_frames.len()],
+        };
+        let mut off_blocks: HashMap<(usize, usize), DMatrix<f64>> = HashMap::new();
+        for (p, ms) in pairs.iter().zip(&subsampled) {
+            let (hi, hj) = (h_of(model, &params[p.i]), h_of(model, &params[p.j]));
+            let s = (scales[p.i] * scales[p.j]).sqrt();
+            let (fi, fj) = (free_index.get(&p.i).copied(), free_index.get(&p.j).copied());
+            for m in ms {
+                let (a, ja) = project_with_jacobian(model, &hi, &m.src);
+                let (b, jb) = project_with_jacobian(model, &hj, &m.dst);
+                let r = [(a.x - b.x) / s, (a.y - b.y) / s];
+                let e = (r[0] * r[0] + r[1] * r[1]).sqrt();
+                let w = if e <= cfg.huber_px {
+                    1.0
+                } else {
+                    cfg.huber_px / e
+                };
+                for row in 0..2 {
+                    let ga: Vec<f64> = (0..k).map(|c| ja[row][c] / s).collect();
+                    let gb: Vec<f64> = (0..k).map(|c| -jb[row][c] / s).collect();
+                    if let Some(a_idx) = fi {
+                        for c1 in 0..k {
+                            normal.rhs[a_idx][c1] -= w * ga[c1] * r[row];
+                            for c2 in 0..k {
+                                normal.diag[a_idx][(c1, c2)] += w * ga[c1] * ga[c2];
+                            }
+                        }
+                    }
+                    if let Some(b_idx) = fj {
+                        for c1 in 0..k {
+                            normal.rhs[b_idx][c1] -= w * gb[c1] * r[row];
+                            for c2 in 0..k {
+                                normal.diag[b_idx][(c1, c2)] += w * gb[c1] * gb[c2];
+                            }
+                        }
+                    }
+                    if let (Some(a_idx), Some(b_idx)) = (fi, fj) {
+                        let (lo, hi_idx, g_lo, g_hi) = if a_idx < b_idx {
+                            (a_idx, b_idx, &ga, &gb)
+                        } else {
+                            (b_idx, a_idx, &gb, &ga)
+                        };
+                        let blk = off_blocks
+                            .entry((lo, hi_idx))
+                            .or_insert_with(|| DMatrix::zeros(k, k));
+                        for c1 in 0..k {
+                            for c2 in 0..k {
+                                blk[(c1, c2)] += w * g_lo[c1] * g_hi[c2];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        normal.off = off_blocks
+            .into_iter()
+            .map(|((a, b), m)| (a, b, m))
+            .collect();
+        normal.off.sort_by_key(|(a, b, _)| (*a, *b));
+
+        let mut improved = false;
+        for _ in 0..8 {
+            let step = solve_cg(&normal, lambda, cfg);
+            let mut trial = params.clone();
+            for (fi, f) in free_frames.iter().enumerate() {
+                for c in 0..k {
+                    trial[*f][c] += step[fi][c];
+                }
+            }
+            let (trial_cost, _, _) = eval(&trial, &scales, cfg.huber_px);
+            if trial_cost.is_finite() && trial_cost < cost {
+                let gain = (cost - trial_cost) / cost.max(1e-300);
+                params = trial;
+                lambda = (lambda / 10.0).max(1e-12);
+                improved = true;
+                if gain < cfg.tolerance {
+                    improved = false;
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        // Refresh the scale normalisation and the cost it defines.
+        scales = scales_of(&params);
+        cost = eval(&params, &scales, cfg.huber_px).0;
+        if !improved {
+            break;
+        }
+    }
+    for (f, h) in h_to_mosaic.iter_mut().enumerate() {
+        if h.is_some() && !params[f].is_empty() {
+            *h = Some(h_of(model, &params[f]));
+        }
+    }
+    let (_, final_rms, pair_rms) = eval(&params, &scales, cfg.huber_px);
+    Ok(AlignReport {
+        iterations,
+        initial_rms_px: initial_rms,
+        final_rms_px: final_rms,
+        pair_rms_px: pair_rms,
+    })
+}

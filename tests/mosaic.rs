@@ -1,0 +1,162 @@
+//! Mosaic geometry on synthetic sequences with exact truth: views of the procedural world
+//! through known homographies, with sensor noise, so registration errors accumulate along the
+//! chain and global alignment has something to remove.
+
+use mosaicnav::demo::render_view;
+use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity};
+use mosaicnav::matching::Registrar;
+use mosaicnav::mosaic::{self, FrameStatus, MosaicConfig, MosaicError};
+use mosaicnav::raster::GreyImage;
+
+use crate::common::{Rng, gpu};
+
+const W: usize = 240;
+const H: usize = 180;
+/// Sensor noise σ as a fraction of full scale (≈ 5 code values of 8 bit).
+const NOISE: f64 = 0.02;
+
+fn noisy(mut img: GreyImage, rng: &mut Rng) -> GreyImage {
+    for v in &mut img.data {
+        // Box–Muller.
+        let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+        let g = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+        *v = (f64::from(*v) + NOISE * g).clamp(0.0, 1.0) as f32;
+    }
+    img
+}
+
+/// A loop: `n` views around a circle, heading along the path, altitude jitter (zoom ±4 %).
+/// Returns frames and their true view→world homographies.
+fn loop_survey(n: usize, radius: f64, seed: u64) -> (Vec<GreyImage>, Vec<Homography>) {
+    let mut rng = Rng::new(seed);
+    let (cx, cy) = ((W as f64 - 1.0) / 2.0, (H as f64 - 1.0) / 2.0);
+    let centre = (600.0, 500.0);
+    let mut frames = Vec::new();
+    let mut truth = Vec::new();
+    for k in 0..n {
+        let t = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
+        let (px, py) = (centre.0 + radius * t.cos(), centre.1 + radius * t.sin());
+        let zoom = 1.0 + 0.04 * (2.0 * rng.unit() - 1.0);
+        let heading = t + std::f64::consts::FRAC_PI_2;
+        let h = similarity(1.0, 0.0, px, py)
+            * similarity(zoom, heading, 0.0, 0.0)
+            * similarity(1.0, 0.0, -cx, -cy);
+        frames.push(noisy(render_view(seed, &h, W, H, 2), &mut rng));
+        truth.push(h);
+    }
+    (frames, truth)
+}
+
+/// Truth re-expressed in the mosaic frame (frame 0's pixels).
+fn relative_truth(truth: &[Homography]) -> Vec<Homography> {
+    let inv0 = truth[0].try_inverse().unwrap();
+    truth.iter().map(|t| inv0 * t).collect()
+}
+
+fn rms_corner_error(est: &[Option<Homography>], truth: &[Homography]) -> f64 {
+    let errs: Vec<f64> = est
+        .iter()
+        .zip(truth)
+        .map(|(e, t)| mean_corner_error(&e.expect("every frame placed"), t, W as f64, H as f64))
+        .collect();
+    (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt()
+}
+
+#[test]
+fn loop_closes_and_global_alignment_removes_the_drift() {
+    let Some(ctx) = gpu() else { return };
+    let (frames, truth) = loop_survey(48, 200.0, 7);
+    let truth = relative_truth(&truth);
+    let registrar = Registrar::new(ctx).unwrap();
+    let cfg = MosaicConfig {
+        model: MotionModel::Similarity,
+        ..MosaicConfig::default()
+    };
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &cfg).unwrap();
+    assert_eq!(geo.components, 1);
+    assert!(
+        geo.frames
+            .iter()
+            .all(|f| f.status == FrameStatus::Registered)
+    );
+    let loop_pairs = geo.pairs.iter().filter(|p| !p.consecutive).count();
+    assert!(
+        loop_pairs > 0,
+        "topology found no non-consecutive pair on a closed loop"
+    );
+    let seq = rms_corner_error(&geo.sequential, &truth);
+    let aligned: Vec<Option<Homography>> = geo.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
+    let glob = rms_corner_error(&aligned, &truth);
+    // The loop-closure gap: where the last frame sits, before and after.
+    let last = truth.len() - 1;
+    let gap_seq = mean_corner_error(
+        &geo.sequential[last].unwrap(),
+        &truth[last],
+        W as f64,
+        H as f64,
+    );
+    let gap_glob = mean_corner_error(&aligned[last].unwrap(), &truth[last], W as f64, H as f64);
+    eprintln!(
+        "loop of {}: {} pairs ({loop_pairs} non-consecutive); RMS corner error sequential {seq:.3} px, global {glob:.3} px; \
+         loop-closure gap {gap_seq:.3} → {gap_glob:.3} px; align {:?}",
+        frames.len(),
+        geo.pairs.len(),
+        geo.align
+            .as_ref()
+            .map(|a| (a.iterations, a.initial_rms_px, a.final_rms_px))
+    );
+    // The issue's bounds: ≤ 0.5 px after alignment, and the loop gap shrunk at least 10×.
+    assert!(
+        glob <= 0.5,
+        "RMS corner error after global alignment {glob:.3} px > 0.5 px"
+    );
+    assert!(
+        gap_glob * 10.0 <= gap_seq.max(1e-9) || gap_glob < 0.05,
+        "loop gap {gap_seq:.3} → {gap_glob:.3} px: not 10× smaller"
+    );
+}
+
+#[test]
+fn duplicates_and_bad_frames_are_reported_not_chained() {
+    let Some(ctx) = gpu() else { return };
+    let (mut frames, _) = loop_survey(24, 160.0, 9);
+    frames.truncate(10);
+    // A duplicate (as real video has) and a black frame in the middle.
+    frames[4] = frames[3].clone();
+    frames[6] = GreyImage::filled(W, H, 0.0);
+    let registrar = Registrar::new(ctx).unwrap();
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
+    assert_eq!(geo.frames[4].status, FrameStatus::Duplicate { of: 3 });
+    assert!(
+        matches!(geo.frames[6].status, FrameStatus::Unregistered { .. }),
+        "{:?}",
+        geo.frames[6].status
+    );
+    assert!(geo.frames[6].h_frame_to_mosaic.is_none());
+    // The chain bridges the black frame: 7 is registered to 5 and stays in one component.
+    assert_eq!(geo.frames[7].status, FrameStatus::Registered);
+    assert_eq!(geo.components, 1);
+}
+
+#[test]
+fn bad_sequences_are_clear_errors() {
+    let Some(ctx) = gpu() else { return };
+    let registrar = Registrar::new(ctx).unwrap();
+    assert!(matches!(
+        mosaic::estimate(ctx, &registrar, &[], &MosaicConfig::default()),
+        Err(MosaicError::Empty)
+    ));
+    let a = GreyImage::filled(W, H, 0.5);
+    let b = GreyImage::filled(W + 2, H, 0.5);
+    match mosaic::estimate(ctx, &registrar, &[a.clone(), b], &MosaicConfig::default()) {
+        Err(MosaicError::SizeMismatch { index: 1, .. }) => {}
+        other => panic!("expected a size mismatch, got {other:?}"),
+    }
+    // One frame: a mosaic of itself.
+    let (frames, _) = loop_survey(1, 160.0, 3);
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
+    assert_eq!(
+        geo.frames[0].h_frame_to_mosaic,
+        Some(Homography::identity())
+    );
+}
