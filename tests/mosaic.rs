@@ -160,3 +160,57 @@ fn bad_sequences_are_clear_errors() {
         Some(Homography::identity())
     );
 }
+
+fn real_sequence_is_one_component(set: &str, names: &[String]) {
+    let (Some(ctx), Some(dir)) = (gpu(), crate::common::data(set)) else {
+        return;
+    };
+    let frames: Vec<GreyImage> = names
+        .iter()
+        .map(|n| mosaicnav::raster::load_grey(&dir.join(n)).unwrap())
+        .collect();
+    let registrar = Registrar::new(ctx).unwrap();
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
+    let placed = geo
+        .frames
+        .iter()
+        .filter(|f| f.h_frame_to_mosaic.is_some())
+        .count();
+    eprintln!(
+        "{set}: {} frames, {placed} placed, {} components, {} pairs ({} non-consecutive), align {:?}",
+        frames.len(),
+        geo.components,
+        geo.pairs.len(),
+        geo.pairs.iter().filter(|p| !p.consecutive).count(),
+        geo.align
+            .as_ref()
+            .map(|a| (a.iterations, a.initial_rms_px, a.final_rms_px))
+    );
+    for (k, f) in geo.frames.iter().enumerate() {
+        assert!(
+            f.status != FrameStatus::Registered || f.h_frame_to_mosaic.is_some(),
+            "{set} frame {k} registered but not placed"
+        );
+        if let FrameStatus::Unregistered { reason } = &f.status {
+            panic!("{set} frame {k} not registered: {reason}");
+        }
+    }
+    assert_eq!(
+        geo.components, 1,
+        "{set} split into {} components",
+        geo.components
+    );
+    assert_eq!(placed, frames.len());
+}
+
+#[test]
+fn sparus_aligns_into_one_component() {
+    let names: Vec<String> = (1..=24).map(|k| format!("f{k:03}.png")).collect();
+    real_sequence_is_one_component("sparus", &names);
+}
+
+#[test]
+fn skerki_aligns_into_one_component() {
+    let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();
+    real_sequence_is_one_component("skerki6", &names);
+}

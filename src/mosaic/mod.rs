@@ -63,6 +63,10 @@ pub struct MosaicConfig {
     pub max_rounds: usize,
     /// Unregistrable frames bridged in a row before a new component starts.
     pub max_skip: usize,
+    /// Non-consecutive pairs are not added to a frame that already has this many verified
+    /// pairs: slow video overlaps everything with everything, and a frame's pose is pinned
+    /// long before it has dozens of partners.
+    pub max_partners: usize,
     pub align: AlignConfig,
 }
 
@@ -74,6 +78,7 @@ impl Default for MosaicConfig {
             min_overlap: 0.3,
             max_rounds: 6,
             max_skip: 3,
+            max_partners: 8,
             align: AlignConfig::default(),
         }
     }
@@ -327,11 +332,19 @@ pub fn estimate(
             .collect();
         let candidates = topology::predicted_pairs(&footprints, cfg.min_overlap, &known);
         let mut added = 0;
+        let mut degree = vec![0usize; n];
+        for p in &pairs {
+            degree[p.i] += 1;
+            degree[p.j] += 1;
+        }
         for (i, j, _) in candidates {
-            known.insert((i, j));
-            if component[i] != component[j] {
+            if component[i] != component[j]
+                || degree[i] >= cfg.max_partners
+                || degree[j] >= cfg.max_partners
+            {
                 continue;
             }
+            known.insert((i, j));
             let (Some(hi), Some(hj)) = (h_to[i], h_to[j]) else {
                 continue;
             };
@@ -355,6 +368,8 @@ pub fn estimate(
                     j,
                     matches: r.correspondences,
                 });
+                degree[i] += 1;
+                degree[j] += 1;
                 added += 1;
             }
         }
