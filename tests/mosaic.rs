@@ -201,6 +201,52 @@ fn real_sequence_is_one_component(set: &str, names: &[String]) {
         geo.components
     );
     assert_eq!(placed, frames.len());
+
+    // Verified pairs against the peer (SIFT, similarity), where the peer is confident by
+    // OpenCV's own stitcher rule; at most PEER_PAIRS pairs, evenly spread, to keep the run short.
+    const PEER_PAIRS: usize = 8;
+    // The bound for a verified pair: 1.5 px mean corner distance.
+    const AGREE_PX: f64 = 1.5;
+    let step = geo.pairs.len().div_ceil(PEER_PAIRS).max(1);
+    let mut compared = 0;
+    for v in geo.pairs.iter().step_by(step) {
+        let (pa, pb) = (dir.join(&names[v.i]), dir.join(&names[v.j]));
+        let Some((Some(peer_h), inl, matches)) =
+            crate::registration::peer_register(&pa, &pb, "similarity")
+        else {
+            continue;
+        };
+        let confident = inl as f64
+            > crate::registration::PEER_CONFIDENCE_BASE
+                + crate::registration::PEER_CONFIDENCE_SLOPE * matches as f64;
+        if !confident {
+            continue;
+        }
+        let d = mean_corner_error(&v.h_i_to_j, &peer_h, geo.width as f64, geo.height as f64);
+        eprintln!(
+            "{set} pair {}→{}: {d:.2} px from SIFT ({inl} inliers)",
+            v.i, v.j
+        );
+        if d > AGREE_PX {
+            // Beyond the bound: a peer resting on a few dozen features can be the one that is
+            // off. Then the images decide, as in the registration tests: ours must align the
+            // overlap at least as well (ZNCC of the high-passed overlap).
+            let (a, b) = (&frames[v.i], &frames[v.j]);
+            let (ours, theirs) = (
+                crate::registration::overlap_zncc(a, b, &v.h_i_to_j),
+                crate::registration::overlap_zncc(a, b, &peer_h),
+            );
+            eprintln!("    disagreement: overlap ZNCC ours {ours:.3}, SIFT {theirs:.3}");
+            assert!(
+                ours >= theirs,
+                "{set} pair {}→{}: {d:.2} px from SIFT and aligns worse ({ours:.3} < {theirs:.3})",
+                v.i,
+                v.j
+            );
+        }
+        compared += 1;
+    }
+    eprintln!("{set}: {compared} verified pairs compared with a confident peer");
 }
 
 #[test]

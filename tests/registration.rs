@@ -100,7 +100,11 @@ fn boat_without_prior_within_0_3_px_of_truth() {
 
 /// Runs `peer.py register` on a pair and returns its homography and inlier count, `None`
 /// when the peer found no model.
-fn peer_register(a: &Path, b: &Path, model: &str) -> Option<(Option<Homography>, usize, usize)> {
+pub(crate) fn peer_register(
+    a: &Path,
+    b: &Path,
+    model: &str,
+) -> Option<(Option<Homography>, usize, usize)> {
     let (py, script) = peer()?;
     let out = Command::new(py)
         .arg(script)
@@ -204,7 +208,7 @@ fn high_pass(img: &GreyImage, r: usize) -> Vec<f64> {
 }
 
 /// ZNCC over the overlap between B and A warped by `h` (bilinear), both high-passed.
-fn overlap_zncc(a: &GreyImage, b: &GreyImage, h: &Homography) -> f64 {
+pub(crate) fn overlap_zncc(a: &GreyImage, b: &GreyImage, h: &Homography) -> f64 {
     const HIGH_PASS_RADIUS: usize = 4;
     let (ha, hb) = (
         high_pass(a, HIGH_PASS_RADIUS),
@@ -243,8 +247,8 @@ fn overlap_zncc(a: &GreyImage, b: &GreyImage, h: &Homography) -> f64 {
 }
 
 /// Brown & Lowe's pair-confidence rule, as OpenCV's stitcher applies it.
-const PEER_CONFIDENCE_BASE: f64 = 8.0;
-const PEER_CONFIDENCE_SLOPE: f64 = 0.3;
+pub(crate) const PEER_CONFIDENCE_BASE: f64 = 8.0;
+pub(crate) const PEER_CONFIDENCE_SLOPE: f64 = 0.3;
 
 /// The peer's uncertainty over the matched region: σ·k·sqrt(dof/n) with σ = 1 px for SIFT
 /// keypoints and k = 3 (a box larger than its features' spread); never below 1 px.

@@ -119,6 +119,8 @@ pub struct FrameGeometry {
 pub struct VerifiedPair {
     pub i: usize,
     pub j: usize,
+    /// The pairwise registration: frame i's pixels → frame j's.
+    pub h_i_to_j: Homography,
     pub inliers: usize,
     pub rms_px: f64,
     pub consecutive: bool,
@@ -225,6 +227,7 @@ pub fn estimate(
                 verified.push(VerifiedPair {
                     i: p,
                     j: i,
+                    h_i_to_j: r.h,
                     inliers: r.inliers,
                     rms_px: r.rms_px,
                     consecutive: true,
@@ -294,6 +297,7 @@ pub fn estimate(
                 verified.push(VerifiedPair {
                     i: k,
                     j: first_c,
+                    h_i_to_j: r.h,
                     inliers: r.inliers,
                     rms_px: r.rms_px,
                     consecutive: false,
@@ -359,6 +363,7 @@ pub fn estimate(
                 verified.push(VerifiedPair {
                     i,
                     j,
+                    h_i_to_j: r.h,
                     inliers: r.inliers,
                     rms_px: r.rms_px,
                     consecutive: false,
