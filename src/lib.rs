@@ -8,9 +8,12 @@
 //! - [`raster`]: image types and file I/O.
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
+//! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
+//! - [`report`]: pictures (the planner's Fig. 3-like figure).
 
 pub mod geometry;
 pub mod gpu;
 pub mod matching;
 pub mod plan;
 pub mod raster;
+pub mod report;

@@ -1,18 +1,29 @@
 //! `mosaicnav`: the command-line front end. Argument parsing and printing only; every piece
 //! of work is a library call a test can reach.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand};
+use clap::{ArgGroup, Parser, Subcommand};
 use serde_json::json;
 
 use mosaicnav::geometry::{Homography, MotionModel};
 use mosaicnav::gpu::GpuContext;
+use mosaicnav::gpu::distance::DistanceKernel;
 use mosaicnav::matching::{Registrar, RegistrationConfig};
-use mosaicnav::raster;
+use mosaicnav::plan::cost::{CostConfig, build_cost_map};
+use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
+use mosaicnav::plan::planner::{Plan, plan_on_cost, plan_on_map};
+use mosaicnav::plan::waypoints::WaypointConfig;
+use mosaicnav::plan::{Grid, npy};
+use mosaicnav::raster::{self, RgbImage};
+use mosaicnav::report::{PlanFigure, plan_figure, save_png};
+
+/// Files of a map folder that `plan --map` reads (the rest of the format comes with issue 4).
+const MAP_MASK: &str = "mask.png";
+const MAP_MOSAIC: &str = "mosaic.png";
 
 #[derive(Parser)]
 #[command(
@@ -47,6 +58,56 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Exact Euclidean distance transform of a mask: for every non-zero pixel the distance in
+    /// pixels to the nearest zero pixel (0 on zero pixels), as float32 .npy (rows × columns).
+    Distance {
+        mask: PathBuf,
+        /// Output .npy file.
+        #[arg(long)]
+        out: PathBuf,
+        /// Use the CPU twin instead of the GPU kernel.
+        #[arg(long)]
+        cpu: bool,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Minimum-cost path that keeps away from the mosaic borders (Dijkstra, 8-connected,
+    /// scikit-image MCP_Geometric costs), and a few waypoints along it.
+    #[command(group(ArgGroup::new("input").required(true).args(["cost", "mask", "map"])))]
+    Plan {
+        /// Cost grid (.npy, 2-D float; +inf = forbidden): --from/--to are its cells.
+        #[arg(long)]
+        cost: Option<PathBuf>,
+        /// Valid-region mask (non-zero = mosaic data): --from/--to are its pixels.
+        #[arg(long)]
+        mask: Option<PathBuf>,
+        /// Map folder: reads mask.png (and mosaic.png for --plot); map.json and a cached cost
+        /// map come with the map format.
+        #[arg(long)]
+        map: Option<PathBuf>,
+        /// Mask of regions to avoid (non-zero = avoid), same size as the valid mask.
+        #[arg(long, conflicts_with = "cost")]
+        avoid: Option<PathBuf>,
+        /// Start, "X,Y".
+        #[arg(long, allow_hyphen_values = true)]
+        from: String,
+        /// Goal, "X,Y".
+        #[arg(long, allow_hyphen_values = true)]
+        to: String,
+        /// Mosaic pixels per planning cell (integer ≥ 1) [default: 4].
+        #[arg(long, conflicts_with = "cost")]
+        scale: Option<usize>,
+        /// Write the reduced cost grid (float64 .npy, +inf = forbidden) for later --cost runs.
+        #[arg(long, conflicts_with = "cost")]
+        save_cost: Option<PathBuf>,
+        /// Write a picture of the path over the mosaic (or mask) beside the cost image.
+        #[arg(long)]
+        plot: Option<PathBuf>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -73,7 +134,214 @@ fn run(cli: Cli) -> Result<()> {
             prior,
             json,
         } => register(a, b, &model, prior.as_deref(), json),
+        Command::Distance {
+            mask,
+            out,
+            cpu,
+            json,
+        } => distance(&mask, &out, cpu, json),
+        Command::Plan {
+            cost,
+            mask,
+            map,
+            avoid,
+            from,
+            to,
+            scale,
+            save_cost,
+            plot,
+            json,
+        } => {
+            let source = match (cost, mask, map) {
+                (Some(c), _, _) => Source::Cost(c),
+                (_, Some(m), _) => Source::Mask(m),
+                (_, _, Some(d)) => Source::Map(d),
+                // clap's required group guarantees one of the three.
+                (None, None, None) => bail!("one of --cost, --mask or --map is required"),
+            };
+            let request = PlanRequest {
+                source,
+                avoid,
+                from: parse_point("--from", &from)?,
+                to: parse_point("--to", &to)?,
+                scale,
+                save_cost,
+                plot,
+            };
+            plan(&request, json)
+        }
     }
+}
+
+fn distance(mask_path: &Path, out: &Path, cpu: bool, json: bool) -> Result<()> {
+    let t0 = Instant::now();
+    let img = raster::load_grey(mask_path)?;
+    let mask = img.to_mask();
+    let (dt, device) = if cpu {
+        let dt = distance_transform(&mask, img.width, img.height)
+            .with_context(|| format!("distance transform of {}", mask_path.display()))?;
+        (dt, "cpu".to_string())
+    } else {
+        let ctx =
+            GpuContext::new().context("the GPU distance transform (--cpu runs the CPU twin)")?;
+        let kernel = DistanceKernel::new(&ctx)?;
+        let dt = distance_transform_gpu(&ctx, &kernel, &mask, img.width, img.height)
+            .with_context(|| format!("distance transform of {}", mask_path.display()))?;
+        (dt, ctx.describe())
+    };
+    npy::write_npy_f32(out, &dt)?;
+    let max = dt.data.iter().fold(0.0f32, |a, &b| a.max(b));
+    let seconds = t0.elapsed().as_secs_f64();
+    if json {
+        let o = json!({"out": out, "width": dt.width, "height": dt.height,
+                       "max_distance_px": max, "device": device, "seconds": seconds});
+        println!("{o}");
+    } else {
+        println!(
+            "wrote {} ({}×{} float32), max distance {max:.3} px, on {device}, {seconds:.3} s",
+            out.display(),
+            dt.width,
+            dt.height
+        );
+    }
+    Ok(())
+}
+
+/// Where `plan` gets its grid.
+enum Source {
+    Cost(PathBuf),
+    Mask(PathBuf),
+    Map(PathBuf),
+}
+
+struct PlanRequest {
+    source: Source,
+    avoid: Option<PathBuf>,
+    from: (f64, f64),
+    to: (f64, f64),
+    scale: Option<usize>,
+    save_cost: Option<PathBuf>,
+    plot: Option<PathBuf>,
+}
+
+/// Parses "X,Y" into two finite numbers.
+fn parse_point(flag: &str, text: &str) -> Result<(f64, f64)> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y] = parts[..] else {
+        bail!("{flag} needs \"X,Y\", got '{text}'");
+    };
+    let num = |s: &str| -> Result<f64> {
+        let v: f64 = s
+            .parse()
+            .with_context(|| format!("{flag}: '{s}' is not a number"))?;
+        if !v.is_finite() {
+            bail!("{flag}: '{s}' is not a finite number");
+        }
+        Ok(v)
+    };
+    Ok((num(x)?, num(y)?))
+}
+
+fn load_mask(path: &Path, what: &str) -> Result<(Vec<u8>, usize, usize)> {
+    let img = raster::load_grey(path).with_context(|| format!("reading the {what}"))?;
+    Ok((img.to_mask(), img.width, img.height))
+}
+
+/// Plans over a valid mask file; the picture for `--plot` is the mosaic when there is one.
+fn plan_mask(
+    mask_path: &Path,
+    mosaic_path: Option<PathBuf>,
+    req: &PlanRequest,
+    waypoint_cfg: &WaypointConfig,
+) -> Result<(Plan, Grid<f64>, usize, Option<RgbImage>)> {
+    let (mask, w, h) = load_mask(mask_path, "valid mask")?;
+    let avoid = match &req.avoid {
+        Some(p) => {
+            let (a, aw, ah) = load_mask(p, "avoid mask")?;
+            if (aw, ah) != (w, h) {
+                bail!(
+                    "the avoid mask {} is {aw}×{ah} but the valid mask {} is {w}×{h}",
+                    p.display(),
+                    mask_path.display()
+                );
+            }
+            Some(a)
+        }
+        None => None,
+    };
+    let config = CostConfig {
+        scale: req.scale.unwrap_or(CostConfig::default().scale),
+        ..CostConfig::default()
+    };
+    let map = build_cost_map(&mask, w, h, avoid.as_deref(), &config)
+        .with_context(|| format!("cost map of {}", mask_path.display()))?;
+    let p = plan_on_map(&map, req.from, req.to, waypoint_cfg)?;
+    let background = if req.plot.is_some() {
+        let pic = mosaic_path
+            .filter(|m| m.is_file())
+            .unwrap_or_else(|| mask_path.to_path_buf());
+        Some(raster::load_rgb(&pic)?)
+    } else {
+        None
+    };
+    Ok((p, map.cost, map.scale, background))
+}
+
+fn plan(req: &PlanRequest, json: bool) -> Result<()> {
+    let waypoint_cfg = WaypointConfig::default();
+    // (plan, cost grid, scale, picture for --plot)
+    let (result, cost, scale, background): (Plan, Grid<f64>, usize, Option<RgbImage>) =
+        match &req.source {
+            Source::Cost(path) => {
+                let cost = npy::read_npy(path)
+                    .with_context(|| format!("reading the cost grid {}", path.display()))?
+                    .into_f64();
+                let p = plan_on_cost(&cost, req.from, req.to, &waypoint_cfg)?;
+                (p, cost, 1, None)
+            }
+            Source::Mask(path) => plan_mask(path, None, req, &waypoint_cfg)?,
+            Source::Map(dir) => plan_mask(
+                &dir.join(MAP_MASK),
+                Some(dir.join(MAP_MOSAIC)),
+                req,
+                &waypoint_cfg,
+            )?,
+        };
+    if let Some(path) = &req.save_cost {
+        npy::write_npy_f64(path, &cost)?;
+    }
+    if let Some(path) = &req.plot {
+        let img = plan_figure(&PlanFigure {
+            background: background.as_ref(),
+            cost: &cost,
+            scale,
+            path: &result.path,
+            waypoints: &result.waypoints,
+        })?;
+        save_png(&img, path)?;
+    }
+    if json {
+        let o = json!({
+            "path_cost": result.path_cost,
+            "path": result.path,
+            "waypoints": result.waypoints,
+            "grid": {"width": cost.width, "height": cost.height, "scale": scale},
+        });
+        println!("{o}");
+    } else {
+        println!(
+            "path cost {:.4} over {} cells of a {}×{} grid (scale {scale}); {} waypoints:",
+            result.path_cost,
+            result.cells.len(),
+            cost.width,
+            cost.height,
+            result.waypoints.len()
+        );
+        for w in &result.waypoints {
+            println!("  {:.1}, {:.1}", w[0], w[1]);
+        }
+    }
+    Ok(())
 }
 
 fn info(json: bool) -> Result<()> {

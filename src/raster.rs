@@ -73,6 +73,12 @@ impl GreyImage {
         self.data[y * self.width + x]
     }
 
+    /// A binary mask of this image: 1 where the value is non-zero, 0 elsewhere (how mask files
+    /// are read: any non-black pixel is set).
+    pub fn to_mask(&self) -> Vec<u8> {
+        self.data.iter().map(|&v| u8::from(v > 0.0)).collect()
+    }
+
     /// Writes an 8-bit grey PNG (values clamped to [0, 1]).
     pub fn save_png(&self, path: &Path) -> Result<(), RasterError> {
         let bytes: Vec<u8> = self

@@ -8,5 +8,6 @@
 
 mod common;
 mod kernels;
+mod plan;
 mod registration;
 mod shaders;

@@ -14,6 +14,7 @@
 mod context;
 pub mod corners;
 pub mod correlation;
+pub mod distance;
 mod kernel;
 pub mod pyramid;
 

@@ -235,7 +235,8 @@ pub fn reduce_mask(
 /// Builds the cost map from the full-resolution valid mask (non-zero = valid) and an optional
 /// full-resolution avoid mask of the same size (non-zero = avoid). See the module docs.
 ///
-/// Errors: mask/size mismatch, empty mask, invalid [`CostConfig`].
+/// Errors: mask/size mismatch, empty mask, no valid cell after the reduction, invalid
+/// [`CostConfig`].
 pub fn build_cost_map(
     valid_mask: &[u8],
     width: usize,
@@ -249,6 +250,13 @@ pub fn build_cost_map(
         return Err(PlanError::EmptyGrid { width, height });
     }
     let valid = reduce_mask(valid_mask, width, height, config.scale, true)?;
+    if !valid.data.contains(&1) {
+        return Err(PlanError::NoValidRegion {
+            width,
+            height,
+            scale: config.scale,
+        });
+    }
     let avoid = match avoid_mask {
         Some(a) => {
             if a.len() != valid_mask.len() {

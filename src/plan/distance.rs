@@ -32,6 +32,8 @@
 //! cancellation (`1e20 + q² − 1e20`) can occur; a line with no finite sample stays infinite.
 
 use super::{Grid, PlanError, check_len};
+use crate::gpu::GpuContext;
+use crate::gpu::distance::DistanceKernel;
 
 /// Value that marks "no background seen yet" in the 1-D passes. Any sample at or above
 /// [`INFINITE_THRESHOLD`] is treated as `+∞`. Same value as the GPU kernel's sentinel.
@@ -57,13 +59,29 @@ pub fn distance_transform(
     Grid::new(width, height, data)
 }
 
-/// Squared Euclidean distance transform in `f64` (exact integers); see
-/// [`distance_transform`] for semantics and errors.
-pub fn squared_distance_transform(
+/// [`distance_transform`] on the device ([`DistanceKernel`]), with the same checks and errors
+/// done on the host first; results agree with the CPU twin to f32 rounding (see the kernel).
+pub fn distance_transform_gpu(
+    ctx: &GpuContext,
+    kernel: &DistanceKernel,
     mask: &[u8],
     width: usize,
     height: usize,
-) -> Result<Grid<f64>, PlanError> {
+) -> Result<Grid<f32>, PlanError> {
+    check_mask(mask, width, height)?;
+    let too_large = || PlanError::TooLarge {
+        width,
+        height,
+        limit: "u32 (GPU image side)",
+    };
+    let w = u32::try_from(width).map_err(|_| too_large())?;
+    let h = u32::try_from(height).map_err(|_| too_large())?;
+    let data = kernel.transform(ctx, mask, w, h)?;
+    Grid::new(width, height, data)
+}
+
+/// The checks every transform makes: size, non-empty, at least one zero pixel.
+fn check_mask(mask: &[u8], width: usize, height: usize) -> Result<(), PlanError> {
     check_len(width, height, mask.len())?;
     if mask.is_empty() {
         return Err(PlanError::EmptyGrid { width, height });
@@ -71,6 +89,17 @@ pub fn squared_distance_transform(
     if !mask.contains(&0) {
         return Err(PlanError::NoBackground { width, height });
     }
+    Ok(())
+}
+
+/// Squared Euclidean distance transform in `f64` (exact integers); see
+/// [`distance_transform`] for semantics and errors.
+pub fn squared_distance_transform(
+    mask: &[u8],
+    width: usize,
+    height: usize,
+) -> Result<Grid<f64>, PlanError> {
+    check_mask(mask, width, height)?;
 
     let mut f: Vec<f64> = mask
         .iter()

@@ -12,7 +12,13 @@
 //!    `(cost[a] + cost[b]) / 2 · |a − b|` (scikit-image `MCP_Geometric` semantics).
 //! 3. [`waypoints::simplify_path`]: reduce the dense cell path to a few straight segments
 //!    that stay on cheap, non-forbidden cells.
-//! 4. [`npy`]: `.npy` input/output for exchanging grids with NumPy-based tools.
+//! 4. [`planner`]: the whole request (endpoints in mosaic pixels or cost-grid cells → path
+//!    and waypoints in the same coordinates), as `mosaicnav plan` makes it.
+//! 5. [`npy`]: `.npy` input/output for exchanging grids with NumPy-based tools.
+//!
+//! The distance transform also runs on the device ([`distance::distance_transform_gpu`],
+//! `mosaicnav distance`); the cost map uses the CPU twin because the reduced grid is small
+//! (a 2000² mosaic at scale 4 is 500² cells, a few ms) and opening a device costs more.
 //!
 //! Conventions: grids are row-major (`data[y * width + x]`), `x` to the right (column), `y`
 //! down (row), integer coordinates at cell centres.
@@ -21,6 +27,7 @@ pub mod cost;
 pub mod dijkstra;
 pub mod distance;
 pub mod npy;
+pub mod planner;
 pub mod waypoints;
 
 use thiserror::Error;
@@ -122,6 +129,14 @@ pub enum PlanError {
         "mask {width}x{height} has no zero (background) pixel, so no pixel has a finite distance to the background"
     )]
     NoBackground { width: usize, height: usize },
+    #[error(
+        "mask {width}x{height} has no valid cell at scale {scale} (a cell is valid only if all its pixels are non-zero)"
+    )]
+    NoValidRegion {
+        width: usize,
+        height: usize,
+        scale: usize,
+    },
     #[error("invalid configuration: {name} = {value} ({reason})")]
     InvalidConfig {
         name: &'static str,
@@ -161,6 +176,8 @@ pub enum PlanError {
     NotAdjacent { index: usize, from: Cell, to: Cell },
     #[error("invalid .npy: {0}")]
     Npy(String),
+    #[error("GPU distance transform failed")]
+    Gpu(#[from] crate::gpu::GpuError),
     #[error("i/o error on {path}: {source}")]
     Io {
         path: String,
@@ -247,230 +264,5 @@ mod tests {
         assert_eq!(g.get(Cell::new(2, 1)), Some(&5));
         assert_eq!(g.get(Cell::new(0, 1)), Some(&3));
         assert_eq!(g.get(Cell::new(3, 0)), None);
-    }
-
-    /// The WGSL distance-transform kernel must parse and validate with naga 30 (the version
-    /// wgpu 30 uses), so a shader error shows up in `cargo test` rather than at pipeline
-    /// creation on a machine with a GPU.
-    #[test]
-    fn distance_transform_shader_validates() {
-        let src = include_str!("../../shaders/distance_transform.wgsl");
-        let module = match naga::front::wgsl::parse_str(src) {
-            Ok(m) => m,
-            Err(e) => panic!("WGSL parse error:\n{}", e.emit_to_string(src)),
-        };
-        let info = naga::valid::Validator::new(
-            naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::default(),
-        )
-        .validate(&module);
-        if let Err(e) = info {
-            panic!("WGSL validation error:\n{}", e.emit_to_string(src));
-        }
-        let names: Vec<&str> = module
-            .entry_points
-            .iter()
-            .map(|e| e.name.as_str())
-            .collect();
-        assert_eq!(names, ["main"], "entry points the integrator binds to");
-        for ep in &module.entry_points {
-            let [x, y, z] = ep.workgroup_size;
-            assert!(x * y * z <= 256, "workgroup size {x}x{y}x{z} over 256");
-        }
-    }
-}
-
-/// Comparison against the real peers (SciPy/OpenCV EDT, scikit-image `MCP_Geometric`) via
-/// `/work/shared/peers/peer.py`. Runs only when `PEER_PYTHON` names a Python with those
-/// libraries; when it is set, any failure to run the peer fails the test loudly.
-/// `PEER_SCRIPT` overrides the script path. Use `--nocapture` to see the numbers.
-#[cfg(test)]
-mod peer_tests {
-    use super::test_util::Rng;
-    use super::*;
-    use std::path::PathBuf;
-    use std::process::Command;
-
-    const DEFAULT_PEER_SCRIPT: &str = "/work/shared/peers/peer.py";
-
-    fn peer() -> Option<(String, String)> {
-        let py = std::env::var("PEER_PYTHON").ok()?;
-        let script =
-            std::env::var("PEER_SCRIPT").unwrap_or_else(|_| DEFAULT_PEER_SCRIPT.to_string());
-        Some((py, script))
-    }
-
-    /// Timing repeats for both sides (`PEER_REPEAT`, default 1; the peer adds a warm-up).
-    fn repeats() -> usize {
-        std::env::var("PEER_REPEAT")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(1)
-            .max(1)
-    }
-
-    fn run_peer(py: &str, script: &str, args: &[&str]) -> String {
-        let out = Command::new(py)
-            .arg(script)
-            .args(["--repeat", &repeats().to_string()])
-            .args(args)
-            .output()
-            .unwrap_or_else(|e| panic!("PEER_PYTHON={py} set but cannot run {script}: {e}"));
-        assert!(
-            out.status.success(),
-            "peer {args:?} failed ({}):\n{}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8_lossy(&out.stdout).into_owned()
-    }
-
-    /// The number after `"key": ` in the peer's one-line JSON.
-    fn json_number(json: &str, key: &str) -> f64 {
-        let pat = format!("\"{key}\": ");
-        let start = json
-            .find(&pat)
-            .unwrap_or_else(|| panic!("no {key} in peer output {json}"))
-            + pat.len();
-        let rest = &json[start..];
-        let end = rest
-            .find(|c: char| !(c.is_ascii_digit() || "+-.eE".contains(c)))
-            .unwrap_or(rest.len());
-        rest[..end]
-            .parse()
-            .unwrap_or_else(|e| panic!("{key} in {json}: {e}"))
-    }
-
-    fn tmp_dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("plan_peer_{name}_{}", std::process::id()));
-        std::fs::create_dir_all(&d).unwrap();
-        d
-    }
-
-    #[test]
-    fn edt_matches_opencv_and_scipy() {
-        let Some((py, script)) = peer() else {
-            eprintln!("PEER_PYTHON not set: skipping peer EDT comparison");
-            return;
-        };
-        let dir = tmp_dir("edt");
-        let mut rng = Rng::new(99);
-        for &(w, h, p) in &[
-            (257usize, 193usize, 0.002f64),
-            (640, 480, 0.0005),
-            (64, 1, 0.05),
-        ] {
-            // Blobby mask: random background seeds, so distances reach tens of pixels.
-            let mut mask: Vec<u8> = (0..w * h)
-                .map(|_| if rng.unit() < p { 0 } else { 255 })
-                .collect();
-            mask[rng.below(w * h)] = 0;
-            // Binary PGM (P5): OpenCV's imread reads it like a PNG, without a PNG encoder here.
-            let pgm = dir.join("mask.pgm");
-            let mut bytes = format!("P5\n{w} {h}\n255\n").into_bytes();
-            bytes.extend_from_slice(&mask);
-            std::fs::write(&pgm, bytes).unwrap();
-            let out = dir.join("dt.npy");
-            let t = std::time::Instant::now();
-            let ours = distance::distance_transform(&mask, w, h).unwrap();
-            let our_ms = t.elapsed().as_secs_f64() * 1e3;
-            let json = run_peer(
-                &py,
-                &script,
-                &[
-                    "edt",
-                    "--mask",
-                    pgm.to_str().unwrap(),
-                    "--out",
-                    out.to_str().unwrap(),
-                ],
-            );
-            let theirs = npy::read_npy(&out).unwrap().into_f32();
-            assert_eq!((theirs.width, theirs.height), (w, h));
-            let max_diff = ours
-                .data
-                .iter()
-                .zip(&theirs.data)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
-            let max_d = ours.data.iter().fold(0.0f32, |a, &b| a.max(b));
-            eprintln!(
-                "EDT {w}x{h}: max |ours - opencv| = {max_diff:e} px (max distance {max_d:.1} px); \
-                 opencv-vs-scipy {:e}; ours {our_ms:.2} ms, opencv {:.2} ms, scipy {:.2} ms",
-                json_number(&json, "max_abs_diff_opencv_vs_scipy"),
-                json_number(&json, "median_ms"),
-                json_number(&json, "scipy_median_ms"),
-            );
-            // OpenCV returns f32 sqrt of the exact squared distance, like ours: allow f32
-            // rounding (1e-4 px), enough to expose any envelope error.
-            assert!(max_diff <= 1e-4, "EDT differs from OpenCV by {max_diff} px");
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn mcp_matches_scikit_image() {
-        let Some((py, script)) = peer() else {
-            eprintln!("PEER_PYTHON not set: skipping peer MCP comparison");
-            return;
-        };
-        let dir = tmp_dir("mcp");
-        let mut rng = Rng::new(123);
-        let sizes: Vec<usize> = std::env::var("PEER_MCP_SIZES")
-            .ok()
-            .map(|s| s.split(',').filter_map(|v| v.trim().parse().ok()).collect())
-            .unwrap_or_else(|| vec![64, 200]);
-        for &n in &sizes {
-            // Positive random costs with ~10 % forbidden cells; corners kept open.
-            let mut data: Vec<f64> = (0..n * n)
-                .map(|_| {
-                    if rng.unit() < 0.1 {
-                        f64::INFINITY
-                    } else {
-                        0.5 + 4.0 * rng.unit()
-                    }
-                })
-                .collect();
-            data[0] = 1.0;
-            data[n * n - 1] = 1.0;
-            let grid = Grid::new(n, n, data).unwrap();
-            let path = dir.join("cost.npy");
-            npy::write_npy_f64(&path, &grid).unwrap();
-            let (start, goal) = (Cell::new(0, 0), Cell::new(n - 1, n - 1));
-            let mut our_ms = f64::INFINITY;
-            let mut ours = dijkstra::shortest_path(&grid, start, goal).unwrap();
-            for _ in 0..repeats() {
-                let t = std::time::Instant::now();
-                ours = dijkstra::shortest_path(&grid, start, goal).unwrap();
-                our_ms = our_ms.min(t.elapsed().as_secs_f64() * 1e3);
-            }
-            let json = run_peer(
-                &py,
-                &script,
-                &[
-                    "mcp",
-                    "--cost",
-                    path.to_str().unwrap(),
-                    "--from",
-                    "0,0",
-                    "--to",
-                    &format!("{},{}", n - 1, n - 1),
-                ],
-            );
-            let theirs = json_number(&json, "path_cost");
-            let rel = (ours.cost - theirs).abs() / theirs;
-            eprintln!(
-                "MCP {n}x{n}: ours {} skimage {theirs} rel diff {rel:e}; ours {our_ms:.1} ms (best), \
-                 skimage {:.1} ms (median)",
-                ours.cost,
-                json_number(&json, "median_ms")
-            );
-            // Same f64 sums in a different order: 1e-6 relative is the contract.
-            assert!(
-                rel <= 1e-6,
-                "path cost differs from scikit-image by {rel:e} relative"
-            );
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -99,11 +99,17 @@ pub fn encode_npy_f64(grid: &Grid<f64>) -> Result<Vec<u8>, PlanError> {
     Ok(encode("<f8", grid.width, grid.height, &body))
 }
 
+/// Writes to `<path>.tmp` and renames, so a crash never leaves a half-written grid.
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), PlanError> {
-    std::fs::write(path, bytes).map_err(|source| PlanError::Io {
-        path: path.display().to_string(),
-        source,
-    })
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    let io = |p: &Path| {
+        let p = p.display().to_string();
+        move |source| PlanError::Io { path: p, source }
+    };
+    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
 }
 
 /// Writes `grid` as a 2-D little-endian float32 `.npy` file.

@@ -1,0 +1,308 @@
+//! Pictures a person would rather look at than read.
+//!
+//! [`plan_figure`]: the planner's result as in the paper's Fig. 3: on the left the mosaic (or
+//! the valid mask, or the cost grid's valid cells when there is neither) with the path and the
+//! waypoints drawn over it, on the right the cost image in false colour with the same
+//! overlay. Drawing is done here with plain pixel loops on the `image` crate's buffers (a
+//! plotting crate would cost more to compile than these few lines).
+
+use std::path::Path;
+
+use crate::plan::Grid;
+use crate::raster::RgbImage;
+
+/// Panels are scaled so their longer side is at most this many display pixels…
+const MAX_PANEL_SIDE: f64 = 1024.0;
+/// …and small grids are enlarged (by an integer factor) to at least this.
+const MIN_PANEL_SIDE: f64 = 512.0;
+/// White gap between the two panels, display pixels.
+const PANEL_GAP: u32 = 8;
+/// Half-width of the drawn path line, display pixels.
+const PATH_HALF_WIDTH: f64 = 1.0;
+/// Half-side of a waypoint marker; start and goal get the larger one.
+const WAYPOINT_HALF: i64 = 3;
+const ENDPOINT_HALF: i64 = 5;
+/// Sampling step along a segment, display pixels (half a pixel leaves no gaps).
+const LINE_STEP: f64 = 0.5;
+
+const PATH_COLOUR: [u8; 3] = [255, 40, 40];
+const WAYPOINT_COLOUR: [u8; 3] = [0, 230, 255];
+const START_COLOUR: [u8; 3] = [40, 220, 40];
+const GOAL_COLOUR: [u8; 3] = [255, 150, 0];
+const FORBIDDEN_COLOUR: [u8; 3] = [0, 0, 0];
+const VALID_COLOUR: [u8; 3] = [235, 235, 235];
+const BACKGROUND_COLOUR: [u8; 3] = [255, 255, 255];
+
+/// Viridis at five stops, low cost (dark blue) to high cost (yellow).
+const COLOUR_MAP: [[f64; 3]; 5] = [
+    [68.0, 1.0, 84.0],
+    [59.0, 82.0, 139.0],
+    [33.0, 145.0, 140.0],
+    [94.0, 201.0, 98.0],
+    [253.0, 231.0, 37.0],
+];
+
+/// Errors of the report layer.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    #[error("the figure has nothing to draw: {0}")]
+    Empty(String),
+    #[error("background image is {bw}×{bh} but the planning grid covers {gw}×{gh} pixels")]
+    SizeMismatch {
+        bw: usize,
+        bh: usize,
+        gw: usize,
+        gh: usize,
+    },
+    #[error("cannot write {path}: {message}")]
+    Write { path: String, message: String },
+}
+
+/// What [`plan_figure`] draws. Coordinates of `path` and `waypoints` are the input's: mosaic
+/// pixels, of which one cost cell covers `scale × scale` (`scale = 1` when planning directly
+/// on a cost grid).
+pub struct PlanFigure<'a> {
+    /// The mosaic or the valid mask, in input pixels; `None` draws the cost grid's valid cells.
+    pub background: Option<&'a RgbImage>,
+    pub cost: &'a Grid<f64>,
+    pub scale: usize,
+    pub path: &'a [[f64; 2]],
+    pub waypoints: &'a [[f64; 2]],
+}
+
+/// Renders the two-panel figure (see the module docs).
+pub fn plan_figure(fig: &PlanFigure) -> Result<image::RgbImage, ReportError> {
+    let (cw, ch) = (fig.cost.width, fig.cost.height);
+    if cw == 0 || ch == 0 || fig.scale == 0 {
+        return Err(ReportError::Empty(format!(
+            "cost grid {cw}×{ch} at scale {}",
+            fig.scale
+        )));
+    }
+    // The input extent: the background's size, which must cover the grid to within one cell
+    // (the grid is ceil(size / scale) cells).
+    let (iw, ih) = match fig.background {
+        Some(bg) => {
+            let fits = |img: usize, cells: usize| img.div_ceil(fig.scale) == cells;
+            if !(fits(bg.width, cw) && fits(bg.height, ch)) {
+                return Err(ReportError::SizeMismatch {
+                    bw: bg.width,
+                    bh: bg.height,
+                    gw: cw * fig.scale,
+                    gh: ch * fig.scale,
+                });
+            }
+            (bg.width, bg.height)
+        }
+        None => (cw * fig.scale, ch * fig.scale),
+    };
+    let side = iw.max(ih) as f64;
+    let zoom = if side > MAX_PANEL_SIDE {
+        MAX_PANEL_SIDE / side
+    } else {
+        (MIN_PANEL_SIDE / side).floor().max(1.0)
+    };
+    let pw = ((iw as f64 * zoom).round() as u32).max(1);
+    let ph = ((ih as f64 * zoom).round() as u32).max(1);
+    let mut out =
+        image::RgbImage::from_pixel(2 * pw + PANEL_GAP, ph, image::Rgb(BACKGROUND_COLOUR));
+
+    let (lo, hi) = finite_log_range(fig.cost);
+    let cost_cell = |x: usize, y: usize| {
+        let cx = (x / fig.scale).min(cw - 1);
+        let cy = (y / fig.scale).min(ch - 1);
+        fig.cost.data[cy * cw + cx]
+    };
+    for py in 0..ph {
+        for px in 0..pw {
+            // Nearest input pixel of this display pixel's centre.
+            let ix = (((f64::from(px) + 0.5) / zoom) as usize).min(iw - 1);
+            let iy = (((f64::from(py) + 0.5) / zoom) as usize).min(ih - 1);
+            let c = cost_cell(ix, iy);
+            let left = match fig.background {
+                Some(bg) => {
+                    let n = bg.width * bg.height;
+                    let i = iy * bg.width + ix;
+                    [bg.data[i], bg.data[n + i], bg.data[2 * n + i]]
+                        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                }
+                None if c.is_finite() => VALID_COLOUR,
+                None => FORBIDDEN_COLOUR,
+            };
+            out.put_pixel(px, py, image::Rgb(left));
+            out.put_pixel(pw + PANEL_GAP + px, py, image::Rgb(false_colour(c, lo, hi)));
+        }
+    }
+
+    // Input coordinate → display coordinate: pixel centres at integers in both.
+    let to_display = |p: [f64; 2]| [(p[0] + 0.5) * zoom - 0.5, (p[1] + 0.5) * zoom - 0.5];
+    for offset in [0.0, f64::from(pw + PANEL_GAP)] {
+        let shift = |p: [f64; 2]| {
+            let d = to_display(p);
+            [d[0] + offset, d[1]]
+        };
+        let (x0, x1) = (offset, offset + f64::from(pw));
+        let mut canvas = Canvas {
+            img: &mut out,
+            x_range: (x0, x1),
+        };
+        for pair in fig.path.windows(2) {
+            canvas.line(shift(pair[0]), shift(pair[1]), PATH_HALF_WIDTH, PATH_COLOUR);
+        }
+        for pair in fig.waypoints.windows(2) {
+            canvas.line(shift(pair[0]), shift(pair[1]), 0.0, WAYPOINT_COLOUR);
+        }
+        for &w in fig.waypoints {
+            canvas.square(shift(w), WAYPOINT_HALF, WAYPOINT_COLOUR);
+        }
+        if let (Some(&s), Some(&g)) = (fig.path.first(), fig.path.last()) {
+            canvas.square(shift(s), ENDPOINT_HALF, START_COLOUR);
+            canvas.square(shift(g), ENDPOINT_HALF, GOAL_COLOUR);
+        }
+    }
+    Ok(out)
+}
+
+/// Writes `img` as PNG through a temporary name, so a crash leaves no half picture.
+pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), ReportError> {
+    let err = |p: &Path, e: &dyn std::fmt::Display| ReportError::Write {
+        path: p.display().to_string(),
+        message: e.to_string(),
+    };
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    img.save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| err(&tmp, &e))?;
+    std::fs::rename(&tmp, path).map_err(|e| err(path, &e))
+}
+
+/// `ln` of the smallest and largest finite cost (`(0, 0)` when none is finite).
+fn finite_log_range(cost: &Grid<f64>) -> (f64, f64) {
+    let (lo, hi) = cost
+        .data
+        .iter()
+        .filter(|c| c.is_finite() && **c > 0.0)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &c| {
+            (lo.min(c), hi.max(c))
+        });
+    if lo.is_finite() {
+        (lo.ln(), hi.ln())
+    } else {
+        (0.0, 0.0)
+    }
+}
+
+/// Viridis colour of `cost` on a log scale between `ln_lo` and `ln_hi`; forbidden is black.
+fn false_colour(cost: f64, ln_lo: f64, ln_hi: f64) -> [u8; 3] {
+    if !(cost.is_finite() && cost > 0.0) {
+        return FORBIDDEN_COLOUR;
+    }
+    let t = if ln_hi > ln_lo {
+        ((cost.ln() - ln_lo) / (ln_hi - ln_lo)).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let pos = t * (COLOUR_MAP.len() - 1) as f64;
+    let k = (pos.floor() as usize).min(COLOUR_MAP.len() - 2);
+    let f = pos - k as f64;
+    let (a, b) = (COLOUR_MAP[k], COLOUR_MAP[k + 1]);
+    [0, 1, 2].map(|c| (a[c] + f * (b[c] - a[c])).round() as u8)
+}
+
+/// Drawing restricted to one panel's columns.
+struct Canvas<'a> {
+    img: &'a mut image::RgbImage,
+    x_range: (f64, f64),
+}
+
+impl Canvas<'_> {
+    fn dot(&mut self, x: i64, y: i64, colour: [u8; 3]) {
+        let (x0, x1) = self.x_range;
+        let xf = x as f64;
+        if xf >= x0 && xf < x1 && y >= 0 && (y as u64) < u64::from(self.img.height()) {
+            self.img.put_pixel(x as u32, y as u32, image::Rgb(colour));
+        }
+    }
+
+    fn square(&mut self, c: [f64; 2], half: i64, colour: [u8; 3]) {
+        let (cx, cy) = (c[0].round() as i64, c[1].round() as i64);
+        for y in cy - half..=cy + half {
+            for x in cx - half..=cx + half {
+                // A dark outline keeps markers visible on any background.
+                let edge = (x - cx).abs() == half || (y - cy).abs() == half;
+                self.dot(x, y, if edge { FORBIDDEN_COLOUR } else { colour });
+            }
+        }
+    }
+
+    fn line(&mut self, a: [f64; 2], b: [f64; 2], half_width: f64, colour: [u8; 3]) {
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        let steps = (len / LINE_STEP).ceil().max(1.0) as usize;
+        let r = half_width.round() as i64;
+        for s in 0..=steps {
+            let t = s as f64 / steps as f64;
+            let x = (a[0] + t * (b[0] - a[0])).round() as i64;
+            let y = (a[1] + t * (b[1] - a[1])).round() as i64;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    self.dot(x + dx, y + dy, colour);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn figure_has_two_panels_and_draws_the_path() {
+        let cost = Grid::new(4, 2, vec![1.0, 2.0, 4.0, f64::INFINITY, 1.0, 1.0, 1.0, 8.0]).unwrap();
+        let path = [[0.0, 0.0], [1.0, 1.0], [2.0, 1.0]];
+        let img = plan_figure(&PlanFigure {
+            background: None,
+            cost: &cost,
+            scale: 1,
+            path: &path,
+            waypoints: &[[0.0, 0.0], [2.0, 1.0]],
+        })
+        .unwrap();
+        // 4 cells enlarged ×128 to 512 display pixels per panel, plus the gap.
+        assert_eq!(img.dimensions(), (2 * 512 + PANEL_GAP, 256));
+        // Forbidden cell (3, 0) is black in both panels.
+        assert_eq!(img.get_pixel(3 * 128 + 64, 64).0, FORBIDDEN_COLOUR);
+        assert_eq!(
+            img.get_pixel(512 + PANEL_GAP + 3 * 128 + 64, 64).0,
+            FORBIDDEN_COLOUR
+        );
+        // The path's straight stretch from (1, 1) to (2, 1) is drawn at display y = 1.5·128 − 0.5.
+        let y = (1.5f64 * 128.0 - 0.5).round() as u32;
+        assert_eq!(img.get_pixel(220, y).0, PATH_COLOUR);
+        // High cost maps to the top of the colour map, low cost to the bottom.
+        assert_eq!(false_colour(8.0, 0.0, 8f64.ln()), [253, 231, 37]);
+        assert_eq!(false_colour(1.0, 0.0, 8f64.ln()), [68, 1, 84]);
+    }
+
+    #[test]
+    fn background_must_match_the_grid() {
+        let cost = Grid::filled(3, 3, 1.0).unwrap();
+        let bg = RgbImage {
+            width: 20,
+            height: 12,
+            data: vec![0.5; 3 * 20 * 12],
+        };
+        let fig = PlanFigure {
+            background: Some(&bg),
+            cost: &cost,
+            scale: 4,
+            path: &[],
+            waypoints: &[],
+        };
+        assert!(matches!(
+            plan_figure(&fig),
+            Err(ReportError::SizeMismatch { .. })
+        ));
+    }
+}
