@@ -291,9 +291,14 @@ const MAX_BUCKETS: usize = 1 << 16;
 /// starts from a final distance, so the distances are bit-for-bit those of a heap-based
 /// Dijkstra. The queue is cyclic over `B = ⌈max_move / Δ⌉ + 2` buckets, since live entries span
 /// at most `max_move = √2 · max_cost` above the current distance.
+///
+/// The bucket count is rounded up to a power of two so the cyclic index is a mask, not an
+/// integer division (one per push and per pop: ~10 % of the search time on 500² grids).
 pub(crate) struct BucketQueue {
     inv_delta: f64,
     buckets: Vec<Vec<(u64, u32)>>,
+    /// `buckets.len() − 1`; the length is a power of two.
+    mask: usize,
     /// Absolute index of the bucket being drained.
     current: usize,
     len: usize,
@@ -307,9 +312,12 @@ impl BucketQueue {
         if !(delta > 0.0 && span.is_finite() && span <= MAX_BUCKETS as f64) {
             return None;
         }
+        // MAX_BUCKETS is a power of two, so rounding up stays within it.
+        let count = (span as usize).next_power_of_two();
         Some(Self {
             inv_delta: 1.0 / delta,
-            buckets: (0..span as usize).map(|_| Vec::new()).collect(),
+            buckets: (0..count).map(|_| Vec::new()).collect(),
+            mask: count - 1,
             current: 0,
             len: 0,
         })
@@ -320,8 +328,7 @@ impl Queue for BucketQueue {
     #[inline(always)]
     fn push(&mut self, key: u64, value: u32) {
         let abs = (f64::from_bits(key) * self.inv_delta) as usize;
-        let n = self.buckets.len();
-        self.buckets[abs % n].push((key, value));
+        self.buckets[abs & self.mask].push((key, value));
         self.len += 1;
     }
     #[inline(always)]
@@ -329,9 +336,8 @@ impl Queue for BucketQueue {
         if self.len == 0 {
             return None;
         }
-        let n = self.buckets.len();
         loop {
-            if let Some(e) = self.buckets[self.current % n].pop() {
+            if let Some(e) = self.buckets[self.current & self.mask].pop() {
                 self.len -= 1;
                 return Some(e);
             }
@@ -607,7 +613,7 @@ mod tests {
             Err(PlanError::ForbiddenEndpoint { what: "start", .. })
         ));
         // Wall of forbidden cells down the middle column.
-        let d = vec![1.0, f64::INFINITY, 1.0].repeat(3);
+        let d = [1.0, f64::INFINITY, 1.0].repeat(3);
         let g = Grid::new(3, 3, d).unwrap();
         assert!(matches!(
             shortest_path(&g, c00, Cell::new(2, 2)),

@@ -217,15 +217,13 @@ mod tests {
         let got = distance_transform(mask, w, h).unwrap();
         assert_eq!((got.width, got.height), (w, h));
         let want = brute_force(mask, w, h);
-        for i in 0..w * h {
-            let err = (got.data[i] as f64 - want[i]).abs();
+        for (i, (&g, &want)) in got.data.iter().zip(&want).enumerate() {
+            let err = (f64::from(g) - want).abs();
             assert!(
                 err <= EDT_TOL_PX,
-                "{w}x{h} pixel ({}, {}): got {} want {} (err {err} px)",
+                "{w}x{h} pixel ({}, {}): got {g} want {want} (err {err} px)",
                 i % w,
                 i / w,
-                got.data[i],
-                want[i]
             );
         }
     }

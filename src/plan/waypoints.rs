@@ -214,7 +214,8 @@ mod tests {
                 // Skip samples within 1e-6 cells of a boundary: those are corner/edge grazes.
                 let fx = (px + 0.5).fract();
                 let fy = (py + 0.5).fract();
-                if fx < 1e-6 || fx > 1.0 - 1e-6 || fy < 1e-6 || fy > 1.0 - 1e-6 {
+                let inner = 1e-6..=1.0 - 1e-6;
+                if !inner.contains(&fx) || !inner.contains(&fy) {
                     continue;
                 }
                 let c = ((px + 0.5).floor() as usize, (py + 0.5).floor() as usize);
