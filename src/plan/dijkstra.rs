@@ -642,44 +642,4 @@ mod tests {
         assert!(matches!(err, Err(PlanError::NotAdjacent { index: 1, .. })));
         assert!(matches!(path_cost(&g, &[]), Err(PlanError::EmptyPath)));
     }
-
-    /// Larger run so `cargo test --release -- --ignored --nocapture` gives a timing.
-    #[test]
-    #[ignore]
-    fn timing_2000() {
-        let mut rng = Rng::new(3);
-        for n in [500usize, 2000] {
-            let grid = random_grid(&mut rng, n, n, 0.1);
-            let mut grid = grid;
-            grid.data[0] = 1.0;
-            grid.data[n * n - 1] = 1.0;
-            let (s, g) = (Cell::new(0, 0), Cell::new(n - 1, n - 1));
-            // On-CPU time of this thread (ns, /proc schedstat): robust on a shared machine.
-            let cpu_ns = || -> f64 {
-                std::fs::read_to_string("/proc/thread-self/schedstat")
-                    .ok()
-                    .and_then(|t| t.split_whitespace().next()?.parse().ok())
-                    .unwrap_or(f64::NAN)
-            };
-            let time = |f: &dyn Fn() -> f64| {
-                (0..5)
-                    .map(|_| {
-                        let t = cpu_ns();
-                        let c = f();
-                        assert!(c > 0.0);
-                        (cpu_ns() - t) * 1e-6
-                    })
-                    .fold(f64::INFINITY, f64::min)
-            };
-            let heap_ms = time(&|| {
-                shortest_path_with(&grid, s, g, StdBinaryHeap::new())
-                    .unwrap()
-                    .cost
-            });
-            let bucket_ms = time(&|| shortest_path(&grid, s, g).unwrap().cost);
-            eprintln!(
-                "{n}x{n} on-CPU: binary heap {heap_ms:.1} ms, bucket queue {bucket_ms:.1} ms"
-            );
-        }
-    }
 }
