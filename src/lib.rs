@@ -9,7 +9,8 @@
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment (paper section II).
-//! - [`plan`]: cost map from the valid region, Dijkstra, waypoints (paper section III-B).
+//! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
+//! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
 
 pub mod demo;
@@ -19,3 +20,4 @@ pub mod matching;
 pub mod mosaic;
 pub mod plan;
 pub mod raster;
+pub mod report;

@@ -10,6 +10,7 @@
 mod common;
 mod kernels;
 mod mosaic;
+mod plan;
 mod raster;
 mod registration;
 mod shaders;
