@@ -260,3 +260,110 @@ fn skerki_aligns_into_one_component() {
     let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();
     real_sequence_is_one_component("skerki6", &names);
 }
+
+/// A lawnmower survey: `legs` legs of `per_leg` views of `w × h`, heading alternating along
+/// x, with the forward and side overlaps given, ±3° heading and ±4 % altitude jitter; between
+/// legs the vehicle turns in two more views (60° and 120° into the turn, a third of the way
+/// across), as a camera running through the turn records.
+fn lawnmower(
+    legs: usize,
+    per_leg: usize,
+    w: usize,
+    h: usize,
+    forward: f64,
+    side: f64,
+    seed: u64,
+) -> (Vec<GreyImage>, Vec<Homography>) {
+    let mut rng = Rng::new(seed);
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let (step, spacing) = ((1.0 - forward) * w as f64, (1.0 - side) * h as f64);
+    let mut frames = Vec::new();
+    let mut truth = Vec::new();
+    for leg in 0..legs {
+        for k in 0..per_leg {
+            let along = if leg % 2 == 0 { k } else { per_leg - 1 - k } as f64 * step;
+            let base = if leg % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
+            let heading = base + (2.0 * rng.unit() - 1.0) * 3f64.to_radians();
+            let zoom = 1.0 + 0.04 * (2.0 * rng.unit() - 1.0);
+            let hm = similarity(1.0, 0.0, 300.0 + along, 300.0 + leg as f64 * spacing)
+                * similarity(zoom, heading, 0.0, 0.0)
+                * similarity(1.0, 0.0, -cx, -cy);
+            frames.push(noisy(render_view(seed, &hm, w, h, 2), &mut rng));
+            truth.push(hm);
+        }
+        if leg + 1 < legs {
+            let along = if leg % 2 == 0 {
+                (per_leg - 1) as f64 * step
+            } else {
+                0.0
+            };
+            let base = if leg % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
+            for t in 1..=2 {
+                // Turning towards +y: heading rotates by +60° per view.
+                let heading = base
+                    + f64::from(t)
+                        * std::f64::consts::FRAC_PI_3
+                        * if leg % 2 == 0 { 1.0 } else { -1.0 };
+                let hm = similarity(
+                    1.0,
+                    0.0,
+                    300.0 + along,
+                    300.0 + (leg as f64 + f64::from(t) / 3.0) * spacing,
+                ) * similarity(1.0, heading, 0.0, 0.0)
+                    * similarity(1.0, 0.0, -cx, -cy);
+                frames.push(noisy(render_view(seed, &hm, w, h, 2), &mut rng));
+                truth.push(hm);
+            }
+        }
+    }
+    (frames, truth)
+}
+
+#[test]
+#[ignore = "known gap (issue 3, open): 0.73 px RMS after alignment against the 0.5 px bound; the error grows along each leg"]
+fn lawnmower_of_118_frames_within_half_a_pixel() {
+    let Some(ctx) = gpu() else { return };
+    let (w, h) = (W, H);
+    let (frames, truth) = lawnmower(10, 10, w, h, 0.6, 0.3, 21);
+    let truth = relative_truth(&truth);
+    let registrar = Registrar::new(ctx).unwrap();
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
+    for (k, f) in geo.frames.iter().enumerate() {
+        assert_eq!(f.status, FrameStatus::Registered, "frame {k}");
+    }
+    assert_eq!(geo.components, 1);
+    let err = |est: &[Option<Homography>]| {
+        let e: Vec<f64> = est
+            .iter()
+            .zip(&truth)
+            .map(|(e, t)| mean_corner_error(&e.expect("every frame placed"), t, w as f64, h as f64))
+            .collect();
+        (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
+    };
+    let seq = err(&geo.sequential);
+    let aligned: Vec<Option<Homography>> = geo.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
+    let glob = err(&aligned);
+    eprintln!(
+        "lawnmower of {} frames of {w}×{h}: {} pairs ({} across legs or non-consecutive); RMS corner error sequential {seq:.3} px, global {glob:.3} px",
+        frames.len(),
+        geo.pairs.len(),
+        geo.pairs.iter().filter(|p| !p.consecutive).count()
+    );
+    // The issue's bound after global alignment.
+    assert!(
+        glob <= 0.5,
+        "lawnmower: RMS corner error {glob:.3} px > 0.5 px"
+    );
+    assert!(
+        glob < seq,
+        "global alignment did not improve on the chain ({seq:.3} → {glob:.3} px)"
+    );
+}

@@ -1,11 +1,14 @@
 //! Global alignment: the set of frame-to-mosaic homographies that minimises the (robustly
 //! weighted) distances over all point matches of all verified pairs.
 //!
-//! For a match (x in frame i, y in frame j) the residual, measured in the mosaic and scaled
-//! back to frame pixels, is
-//!   r = (π(H_i x) − π(H_j y)) / s_ij,    s_ij = sqrt(s_i s_j),  s_k = sqrt|det H_k[2×2]|,
-//! where π divides by the third coordinate. The scale s_ij is held fixed within an outer
-//! iteration: without it the cost would reward shrinking every frame but the reference.
+//! For a match (x in frame i, y in frame j) the residual is the transfer error in frame j,
+//!   r = π(H_j⁻¹ H_i x̃) − y,
+//! where π divides by the third coordinate. Measured in a frame, not in the mosaic: a
+//! mosaic-space residual rewards shrinking every frame but the reference (seen on a 118-frame
+//! lawnmower: all frames 0.8 % small, 5 px off at the far legs), while H_j⁻¹ H_i is unchanged
+//! when every frame moves together, so only the data decide.
+//! Jacobians: with u = H_i x̃, z = H_j⁻¹ u, ∂r/∂p_i = Dπ(z) H_j⁻¹ ∂(H_i x̃)/∂p_i and
+//! ∂r/∂p_j = −Dπ(z) H_j⁻¹ ∂(H_j z)/∂p_j, since d(H_j⁻¹) = −H_j⁻¹ dH_j H_j⁻¹.
 //! Each frame's H is parameterised by its motion model (translation 2, similarity 4, affine
 //! 6, projective 8 parameters, `h33 = 1`); the reference frame is fixed (the gauge).
 //!
@@ -18,10 +21,10 @@
 
 use std::collections::HashMap;
 
-use nalgebra::{DMatrix, DVector, Point2};
+use nalgebra::{DMatrix, DVector, Point2, Vector3};
 
 use super::MosaicError;
-use crate::geometry::{Correspondence, Homography, MotionModel, normalize, scale_of};
+use crate::geometry::{Correspondence, Homography, MotionModel, normalize};
 
 /// A verified pair and its inlier matches: `src` in frame `i`, `dst` in frame `j`.
 #[derive(Clone, Debug)]
@@ -54,9 +57,9 @@ impl Default for AlignConfig {
         Self {
             model: MotionModel::Similarity,
             huber_px: 2.0,
-            max_iterations: 30,
+            max_iterations: 60,
             tolerance: 1e-7,
-            cg_iterations: 400,
+            cg_iterations: 3000,
             cg_tolerance: 1e-10,
             max_matches_per_pair: 64,
         }
@@ -121,55 +124,70 @@ fn h_of(model: MotionModel, p: &[f64]) -> Homography {
     }
 }
 
-/// π(H(p) x) and its 2 × k Jacobian with respect to p.
-fn project_with_jacobian(
-    model: MotionModel,
-    h: &Homography,
-    x: &Point2<f64>,
-) -> (Point2<f64>, [[f64; 8]; 2]) {
-    let (u, v) = (x.x, x.y);
-    let z = h[(2, 0)] * u + h[(2, 1)] * v + h[(2, 2)];
-    let px = (h[(0, 0)] * u + h[(0, 1)] * v + h[(0, 2)]) / z;
-    let py = (h[(1, 0)] * u + h[(1, 1)] * v + h[(1, 2)]) / z;
-    let mut j = [[0.0; 8]; 2];
+/// ∂(H(p) q)/∂p for a homogeneous point q: 3 × k (k ≤ 8, unused columns zero).
+fn dh_times(model: MotionModel, q: &Vector3<f64>) -> [[f64; 8]; 3] {
+    let (a, b, c) = (q.x, q.y, q.z);
+    let mut d = [[0.0; 8]; 3];
     match model {
         MotionModel::Translation => {
-            j[0][0] = 1.0;
-            j[1][1] = 1.0;
+            d[0][0] = c;
+            d[1][1] = c;
         }
         MotionModel::Similarity => {
             // h11 = h22 = a, h21 = −h12 = b.
-            j[0] = [u, -v, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-            j[1] = [v, u, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+            d[0] = [a, -b, c, 0.0, 0.0, 0.0, 0.0, 0.0];
+            d[1] = [b, a, 0.0, c, 0.0, 0.0, 0.0, 0.0];
         }
         MotionModel::Affine => {
-            j[0] = [u, v, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-            j[1] = [0.0, 0.0, 0.0, u, v, 1.0, 0.0, 0.0];
+            d[0] = [a, b, c, 0.0, 0.0, 0.0, 0.0, 0.0];
+            d[1] = [0.0, 0.0, 0.0, a, b, c, 0.0, 0.0];
         }
         MotionModel::Projective => {
-            j[0] = [
-                u / z,
-                v / z,
-                1.0 / z,
-                0.0,
-                0.0,
-                0.0,
-                -px * u / z,
-                -px * v / z,
-            ];
-            j[1] = [
-                0.0,
-                0.0,
-                0.0,
-                u / z,
-                v / z,
-                1.0 / z,
-                -py * u / z,
-                -py * v / z,
-            ];
+            d[0] = [a, b, c, 0.0, 0.0, 0.0, 0.0, 0.0];
+            d[1] = [0.0, 0.0, 0.0, a, b, c, 0.0, 0.0];
+            d[2] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, a, b];
         }
     }
-    (Point2::new(px, py), j)
+    d
+}
+
+/// The transfer residual π(H_j⁻¹ H_i x̃) − y and its Jacobians (2 × k) for p_i and p_j.
+/// `None` where the point maps to infinity.
+fn transfer_residual(
+    model: MotionModel,
+    hi: &Homography,
+    hj_inv: &Homography,
+    x: &Point2<f64>,
+    y: &Point2<f64>,
+) -> Option<([f64; 2], [[f64; 8]; 2], [[f64; 8]; 2])> {
+    let xt = Vector3::new(x.x, x.y, 1.0);
+    let u = hi * xt;
+    let z = hj_inv * u;
+    if z.z.abs() < 1e-12 || !z.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let r = [z.x / z.z - y.x, z.y / z.z - y.y];
+    // Dπ(z) H_j⁻¹: 2 × 3.
+    let dpi = [
+        [1.0 / z.z, 0.0, -z.x / (z.z * z.z)],
+        [0.0, 1.0 / z.z, -z.y / (z.z * z.z)],
+    ];
+    let mut m = [[0.0; 3]; 2];
+    for row in 0..2 {
+        for col in 0..3 {
+            m[row][col] = (0..3).map(|t| dpi[row][t] * hj_inv[(t, col)]).sum();
+        }
+    }
+    let (di, dj) = (dh_times(model, &xt), dh_times(model, &z));
+    let mut ji = [[0.0; 8]; 2];
+    let mut jj = [[0.0; 8]; 2];
+    for row in 0..2 {
+        for c in 0..8 {
+            ji[row][c] = (0..3).map(|t| m[row][t] * di[t][c]).sum();
+            jj[row][c] = -(0..3).map(|t| m[row][t] * dj[t][c]).sum::<f64>();
+        }
+    }
+    Some((r, ji, jj))
 }
 
 /// The block-sparse normal equations: diagonal blocks per free frame, one block per pair.
@@ -299,19 +317,23 @@ pub fn align(
         })
         .collect();
 
-    let eval = |params: &[Vec<f64>], scales: &[f64], huber: f64| -> (f64, f64, Vec<f64>) {
+    // A point that maps to infinity costs this much (a large, finite penalty keeps LM's
+    // comparison meaningful).
+    const INFINITE_RESIDUAL_PX: f64 = 1e6;
+    let eval = |params: &[Vec<f64>], huber: f64| -> (f64, f64, Vec<f64>) {
         let mut cost = 0.0;
         let mut sq = 0.0;
         let mut count = 0usize;
         let mut per_pair = Vec::with_capacity(pairs.len());
         for (p, ms) in pairs.iter().zip(&subsampled) {
-            let (hi, hj) = (h_of(model, &params[p.i]), h_of(model, &params[p.j]));
-            let s = (scales[p.i] * scales[p.j]).sqrt();
+            let hi = h_of(model, &params[p.i]);
+            let Some(hj_inv) = h_of(model, &params[p.j]).try_inverse() else {
+                return (f64::INFINITY, f64::INFINITY, Vec::new());
+            };
             let mut pair_sq = 0.0;
             for m in ms {
-                let (a, _) = project_with_jacobian(model, &hi, &m.src);
-                let (b, _) = project_with_jacobian(model, &hj, &m.dst);
-                let e = (a - b).norm() / s;
+                let e = transfer_residual(model, &hi, &hj_inv, &m.src, &m.dst)
+                    .map_or(INFINITE_RESIDUAL_PX, |(r, _, _)| r[0].hypot(r[1]));
                 pair_sq += e * e;
                 cost += if e <= huber {
                     e * e
@@ -326,20 +348,7 @@ pub fn align(
         (cost, (sq / count.max(1) as f64).sqrt(), per_pair)
     };
 
-    let scales_of = |params: &[Vec<f64>]| -> Vec<f64> {
-        params
-            .iter()
-            .map(|p| {
-                if p.is_empty() {
-                    1.0
-                } else {
-                    scale_of(&h_of(model, p)).max(1e-9)
-                }
-            })
-            .collect()
-    };
-    let mut scales = scales_of(&params);
-    let (mut cost, initial_rms, _) = eval(&params, &scales, cfg.huber_px);
+    let (mut cost, initial_rms, _) = eval(&params, cfg.huber_px);
     if !cost.is_finite() {
         return Err(MosaicError::Inconsistent {
             reason: "the initial estimate maps matches to infinity".into(),
@@ -358,13 +367,16 @@ pub fn align(
         };
         let mut off_blocks: HashMap<(usize, usize), DMatrix<f64>> = HashMap::new();
         for (p, ms) in pairs.iter().zip(&subsampled) {
-            let (hi, hj) = (h_of(model, &params[p.i]), h_of(model, &params[p.j]));
-            let s = (scales[p.i] * scales[p.j]).sqrt();
+            let hi = h_of(model, &params[p.i]);
+            let Some(hj_inv) = h_of(model, &params[p.j]).try_inverse() else {
+                continue;
+            };
             let (fi, fj) = (free_index.get(&p.i).copied(), free_index.get(&p.j).copied());
             for m in ms {
-                let (a, ja) = project_with_jacobian(model, &hi, &m.src);
-                let (b, jb) = project_with_jacobian(model, &hj, &m.dst);
-                let r = [(a.x - b.x) / s, (a.y - b.y) / s];
+                let Some((r, ja, jb)) = transfer_residual(model, &hi, &hj_inv, &m.src, &m.dst)
+                else {
+                    continue;
+                };
                 let e = (r[0] * r[0] + r[1] * r[1]).sqrt();
                 let w = if e <= cfg.huber_px {
                     1.0
@@ -372,8 +384,8 @@ pub fn align(
                     cfg.huber_px / e
                 };
                 for row in 0..2 {
-                    let ga: Vec<f64> = (0..k).map(|c| ja[row][c] / s).collect();
-                    let gb: Vec<f64> = (0..k).map(|c| -jb[row][c] / s).collect();
+                    let ga: Vec<f64> = (0..k).map(|c| ja[row][c]).collect();
+                    let gb: Vec<f64> = (0..k).map(|c| jb[row][c]).collect();
                     if let Some(a_idx) = fi {
                         for c1 in 0..k {
                             normal.rhs[a_idx][c1] -= w * ga[c1] * r[row];
@@ -423,7 +435,7 @@ pub fn align(
                     trial[*f][c] += step[fi][c];
                 }
             }
-            let (trial_cost, _, _) = eval(&trial, &scales, cfg.huber_px);
+            let (trial_cost, _, _) = eval(&trial, cfg.huber_px);
             if trial_cost.is_finite() && trial_cost < cost {
                 let gain = (cost - trial_cost) / cost.max(1e-300);
                 params = trial;
@@ -436,9 +448,6 @@ pub fn align(
             }
             lambda *= 10.0;
         }
-        // Refresh the scale normalisation and the cost it defines.
-        scales = scales_of(&params);
-        cost = eval(&params, &scales, cfg.huber_px).0;
         if !improved {
             break;
         }
@@ -448,7 +457,7 @@ pub fn align(
             *h = Some(h_of(model, &params[f]));
         }
     }
-    let (_, final_rms, pair_rms) = eval(&params, &scales, cfg.huber_px);
+    let (_, final_rms, pair_rms) = eval(&params, cfg.huber_px);
     Ok(AlignReport {
         iterations,
         initial_rms_px: initial_rms,
