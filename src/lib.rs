@@ -8,9 +8,12 @@
 //! - [`raster`]: image types and file I/O.
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
+//! - [`sim`]: the simulator (procedural seafloor, underwater camera, ROV dynamics, surveys
+//!   with ground truth). It uses the stages above; none of them uses it.
 
 pub mod geometry;
 pub mod gpu;
 pub mod matching;
 pub mod plan;
 pub mod raster;
+pub mod sim;

@@ -18,7 +18,7 @@ mod kernel;
 pub mod pyramid;
 
 pub use context::{AdapterReport, GpuContext, GpuError, LimitsReport};
-pub use kernel::{Binding, ComputeKernel};
+pub use kernel::{Binding, ComputeKernel, encoder};
 
 /// An `f32` grey image resident on the device: `width × height` values, row-major.
 pub struct GpuImage {
