@@ -3,6 +3,8 @@
 //! - `kernels`: every GPU kernel against its CPU twin.
 //! - `registration`: accuracy on real data with true homographies, agreement with the peer
 //!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
+//! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
+//!   truth against SIFT, bad survey input through the CLI.
 //!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
@@ -10,3 +12,4 @@ mod common;
 mod kernels;
 mod registration;
 mod shaders;
+mod sim;
