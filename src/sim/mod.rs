@@ -27,6 +27,11 @@ pub mod world;
 
 use std::path::PathBuf;
 
+use nalgebra::Vector3;
+
+use crate::geometry::Homography;
+use crate::gpu::GpuContext;
+
 pub use camera::{CameraPose, Intrinsics, Mount};
 pub use render::{Effects, Frame, FrameRequest, GpuFrame, Renderer, render_reference};
 pub use survey::{
@@ -34,6 +39,89 @@ pub use survey::{
 };
 pub use vehicle::{ThrusterCommand, Vehicle, VehicleParams, VehicleState};
 pub use world::{GpuWorld, WorldImage, WorldKernels, WorldSpec};
+
+/// A world on the device, a camera on the vehicle, and the optics: what a survey or mission
+/// runner renders frames from, one vehicle state at a time.
+pub struct Scene {
+    pub world: GpuWorld,
+    pub renderer: Renderer,
+    pub intrinsics: Intrinsics,
+    pub mount: Mount,
+    pub effects: Effects,
+    /// Seed of the sensor noise; frame `index` uses [`survey::noise_seed`]`(seed, index)`.
+    pub noise_seed: u64,
+}
+
+impl Scene {
+    /// The camera pose for a vehicle state.
+    pub fn camera_pose(&self, state: &VehicleState) -> CameraPose {
+        self.mount.camera_pose(
+            Vector3::from_column_slice(&state.position),
+            state.body_to_world(),
+        )
+    }
+
+    /// The truth for a vehicle state: frame pixels (undistorted) → world pixels.
+    pub fn h_frame_to_world(&self, state: &VehicleState) -> Result<Homography, SimError> {
+        self.camera_pose(state)
+            .h_frame_to_world(&self.intrinsics, self.world.metres_per_pixel)
+    }
+
+    /// The lamp's position and axis in the world: on the vehicle at `effects.lamp_offset`,
+    /// pointing along the camera's optical axis.
+    pub fn lamp(&self, state: &VehicleState) -> (Vector3<f64>, Vector3<f64>) {
+        let r = state.body_to_world();
+        let pos = Vector3::from_column_slice(&state.position)
+            + r * Vector3::from_column_slice(&self.effects.lamp_offset);
+        (pos, self.camera_pose(state).rotation * Vector3::z())
+    }
+
+    fn request(
+        &self,
+        state: &VehicleState,
+        t: f64,
+        index: usize,
+        shutter: Option<(CameraPose, CameraPose)>,
+    ) -> FrameRequest<'_> {
+        FrameRequest {
+            intrinsics: &self.intrinsics,
+            pose: self.camera_pose(state),
+            shutter,
+            lamp: Some(self.lamp(state)),
+            t,
+            noise_seed: survey::noise_seed(self.noise_seed, index),
+            effects: &self.effects,
+        }
+    }
+
+    /// Renders frame `index` at time `t` (s) for `state`, kept on the device (the grey image
+    /// is what the matching stages take). `shutter`: camera poses at shutter open and close,
+    /// for motion blur.
+    pub fn render_device(
+        &self,
+        ctx: &GpuContext,
+        state: &VehicleState,
+        t: f64,
+        index: usize,
+        shutter: Option<(CameraPose, CameraPose)>,
+    ) -> Result<GpuFrame, SimError> {
+        let req = self.request(state, t, index, shutter);
+        self.renderer.render_device(ctx, &self.world, &req)
+    }
+
+    /// As [`Scene::render_device`], read back to the host.
+    pub fn render(
+        &self,
+        ctx: &GpuContext,
+        state: &VehicleState,
+        t: f64,
+        index: usize,
+        shutter: Option<(CameraPose, CameraPose)>,
+    ) -> Result<Frame, SimError> {
+        let req = self.request(state, t, index, shutter);
+        self.renderer.render(ctx, &self.world, &req)
+    }
+}
 
 /// Errors of the simulator.
 #[derive(Debug, thiserror::Error)]

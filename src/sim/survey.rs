@@ -12,11 +12,11 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use serde_json::json;
 
-use super::SimError;
 use super::camera::{CameraPose, Intrinsics, Mount};
-use super::render::{Effects, FrameRequest, Renderer, save_rgba_png};
+use super::render::{Effects, Renderer, save_rgba_png};
 use super::vehicle::{Vehicle, VehicleParams, VehicleState, wrap_angle};
 use super::world::{GpuWorld, WorldKernels, WorldSpec, pack_rgb};
+use super::{Scene, SimError};
 use crate::geometry::Homography;
 use crate::gpu::GpuContext;
 use crate::raster;
@@ -632,21 +632,22 @@ pub fn run_survey(
         std::fs::remove_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
     }
     std::fs::create_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
+    let (world_w, world_h) = (world.width(), world.height());
     let result = (|| -> Result<f64, SimError> {
         let t_render = Instant::now();
-        let renderer = Renderer::new(ctx)?;
+        // The closure owns the world from here (it is dropped with the scene).
+        let world = world;
+        let scene = Scene {
+            world,
+            renderer: Renderer::new(ctx)?,
+            intrinsics: opts.intrinsics,
+            mount: opts.mount,
+            effects: opts.effects,
+            noise_seed: opts.noise_seed,
+        };
         let mut entries = Vec::with_capacity(frames.len());
         for f in &frames {
-            let req = FrameRequest {
-                intrinsics: &opts.intrinsics,
-                pose: f.camera,
-                shutter: f.shutter,
-                lamp: Some(lamp_pose(&opts.effects, f)),
-                t: f.t,
-                noise_seed: noise_seed(opts.noise_seed, f.index),
-                effects: &opts.effects,
-            };
-            let frame = renderer.render(ctx, &world, &req)?;
+            let frame = scene.render(ctx, &f.vehicle, f.t, f.index, f.shutter)?;
             let file = format!("frame_{:05}.png", f.index);
             frame.save_png(&tmp.join(&file))?;
             let r = f.camera.rotation.matrix();
@@ -669,8 +670,8 @@ pub fn run_survey(
         let seconds_render = t_render.elapsed().as_secs_f64();
         let world_file = match &opts.world {
             WorldSource::Procedural(_) => {
-                let base = world.download_base(ctx)?;
-                save_rgba_png(&tmp.join("world.png"), world.width(), world.height(), &base)?;
+                let base = scene.world.download_base(ctx)?;
+                save_rgba_png(&tmp.join("world.png"), world_w, world_h, &base)?;
                 json!("world.png")
             }
             WorldSource::Image { path, .. } => json!(path.display().to_string()),
@@ -686,8 +687,8 @@ pub fn run_survey(
                 "kind": world_kind,
                 "seed": seed,
                 "path": world_file,
-                "width": world.width(),
-                "height": world.height(),
+                "width": world_w,
+                "height": world_h,
             },
             "conventions": {
                 "pixels": "x right, y down, (0, 0) at the centre of the top-left pixel",
@@ -736,7 +737,7 @@ pub fn run_survey(
     Ok(SurveySummary {
         out: out.clone(),
         frames: frames.len(),
-        world_size_px: [world.width(), world.height()],
+        world_size_px: [world_w, world_h],
         world_metres_per_pixel: mpp,
         path_length_m: plan.path.length(),
         lanes: plan.lanes,
@@ -745,15 +746,6 @@ pub fn run_survey(
         seconds_render,
         seconds_total: t0.elapsed().as_secs_f64(),
     })
-}
-
-/// The lamp's position and axis in the world for a frame: on the vehicle at
-/// `effects.lamp_offset`, pointing along the camera's optical axis.
-pub fn lamp_pose(effects: &Effects, f: &SurveyFrame) -> (Vector3<f64>, Vector3<f64>) {
-    let r = f.vehicle.body_to_world();
-    let pos = Vector3::from_column_slice(&f.vehicle.position)
-        + r * Vector3::from_column_slice(&effects.lamp_offset);
-    (pos, f.camera.rotation * Vector3::z())
 }
 
 /// The noise seed of frame `index` of a survey seeded `seed`.
