@@ -19,6 +19,10 @@
 //! The simulator uses the library's stages (gpu, raster, geometry); nothing in the library's
 //! core uses the simulator.
 
+// `!(x > tol)` is used on purpose: unlike `x <= tol` it is also true for NaN, so user input
+// that is not a number is rejected by the same test (as in `geometry`).
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod camera;
 pub mod render;
 pub mod survey;

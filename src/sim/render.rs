@@ -597,9 +597,9 @@ pub fn render_reference_params(world: &WorldImage, p: &RenderParams) -> Frame {
             }
             if p.flags[1] != 0 {
                 let h = pcg(idx ^ pcg(p.flags[2]));
-                for k in 0..3 {
-                    let s = (p.dist[2] * p.dist[2] * v[k].max(0.0) + p.dist[3] * p.dist[3]).sqrt();
-                    v[k] += s * gauss(pcg(h.wrapping_add(k as u32 + 1)));
+                for (k, vk) in v.iter_mut().enumerate() {
+                    let s = (p.dist[2] * p.dist[2] * vk.max(0.0) + p.dist[3] * p.dist[3]).sqrt();
+                    *vk += s * gauss(pcg(h.wrapping_add(k as u32 + 1)));
                 }
             }
             let packed = pack4([v[0], v[1], v[2], 1.0]);

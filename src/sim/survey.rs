@@ -434,7 +434,7 @@ pub fn fly(
                     frames.push(make(frames.len(), v.time(), st, v.velocity())?);
                     next_frame += plan.frame_interval_s;
                 }
-                if step % steps_per_control == 0 {
+                if step.is_multiple_of(steps_per_control) {
                     // Progress: the nearest path point in a window ahead of the last one.
                     let mut best = (f64::INFINITY, s_track);
                     let mut s = (s_track - 0.5).max(0.0);

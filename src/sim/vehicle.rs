@@ -538,8 +538,10 @@ mod tests {
 
     #[test]
     fn a_current_carries_the_vehicle_and_thrusters_lag_and_saturate() {
-        let mut p = VehicleParams::default();
-        p.current = [0.2, -0.1, 0.0];
+        let p = VehicleParams {
+            current: [0.2, -0.1, 0.0],
+            ..VehicleParams::default()
+        };
         let mut v = Vehicle::new(p, VehicleState::at_rest([0.0; 3], 0.0)).unwrap();
         v.advance(10.0);
         let s = v.state();
@@ -562,12 +564,14 @@ mod tests {
 
     #[test]
     fn waves_rock_the_vehicle_and_it_rights_itself() {
-        let mut p = VehicleParams::default();
-        p.waves = Some(Waves {
-            roll_moment_nm: 2.0,
-            pitch_moment_nm: 2.0,
-            period_s: 5.0,
-        });
+        let p = VehicleParams {
+            waves: Some(Waves {
+                roll_moment_nm: 2.0,
+                pitch_moment_nm: 2.0,
+                period_s: 5.0,
+            }),
+            ..VehicleParams::default()
+        };
         let mut v = Vehicle::new(p, VehicleState::at_rest([0.0; 3], 0.0)).unwrap();
         let mut max_roll = 0.0f64;
         for _ in 0..3000 {

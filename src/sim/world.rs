@@ -255,7 +255,8 @@ pub fn downsample_reference(src: &[u32], s: LevelInfo, d: LevelInfo) -> Vec<u32>
 // CPU twin of shaders/world.wgsl (reference, slow): the same functions, the same f32
 // arithmetic in the same order, so the two agree to rounding.
 
-const TAU: f32 = 6.283_185_3;
+// The shader's TAU literal (6.2831853) rounds to this same f32.
+use std::f32::consts::TAU;
 
 fn pcg(v: u32) -> u32 {
     let state = v.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
