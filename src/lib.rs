@@ -12,6 +12,8 @@
 //! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
 //! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
+//! - [`sim`]: the simulator (procedural seafloor, underwater camera, ROV dynamics, surveys
+//!   with ground truth). It uses the stages above; none of them uses it.
 
 pub mod demo;
 pub mod geometry;
@@ -21,3 +23,4 @@ pub mod mosaic;
 pub mod plan;
 pub mod raster;
 pub mod report;
+pub mod sim;

@@ -4,6 +4,8 @@
 //! - `raster`: image formats and depths, the adapter report and the no-adapter message.
 //! - `registration`: accuracy on real data with true homographies, agreement with the peer
 //!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
+//! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
+//!   truth against SIFT, bad survey input through the CLI.
 //!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
@@ -14,3 +16,4 @@ mod plan;
 mod raster;
 mod registration;
 mod shaders;
+mod sim;

@@ -439,6 +439,7 @@ pub fn align(
             if trial_cost.is_finite() && trial_cost < cost {
                 let gain = (cost - trial_cost) / cost.max(1e-300);
                 params = trial;
+                cost = trial_cost;
                 lambda = (lambda / 10.0).max(1e-12);
                 improved = true;
                 if gain < cfg.tolerance {

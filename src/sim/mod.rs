@@ -1,0 +1,175 @@
+//! The simulator: a seafloor, an underwater camera and a Phantom-500-class ROV, so every stage
+//! can be run and measured against exact ground truth without a vehicle (the paper's sea
+//! trial, section V, reproduced in simulation).
+//!
+//! - [`world`]: procedural seafloor generated on the GPU from a seed (sand at several scales,
+//!   ripples, pebbles, rocks, shells, algae patches, a colour cast), or a photograph; packed
+//!   RGBA8 with a mip pyramid.
+//! - [`camera`]: pinhole intrinsics with radial distortion, camera pose, the pan/tilt mount
+//!   on the vehicle, and the floor-induced homography `h_frame_to_world`.
+//! - [`render`]: GPU rendering of frames through that homography with area (mip) filtering,
+//!   algae sway, motion blur, lamp fall-off, vignetting, attenuation and haze, sensor noise;
+//!   and its CPU twin.
+//! - [`vehicle`]: rigid-body dynamics (added mass, drag, restoring, thruster lag and
+//!   saturation, current, waves), RK4.
+//! - [`survey`]: lawnmower and loop surveys flown kinematically or by the vehicle, and the
+//!   `mosaicnav survey` writer (frames, truth.json, world.png).
+//!
+//! Frame conventions are written where each frame is defined (`world`, `camera`, `vehicle`).
+//! The simulator uses the library's stages (gpu, raster, geometry); nothing in the library's
+//! core uses the simulator.
+
+// `!(x > tol)` is used on purpose: unlike `x <= tol` it is also true for NaN, so user input
+// that is not a number is rejected by the same test (as in `geometry`).
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod camera;
+pub mod render;
+pub mod survey;
+pub mod vehicle;
+pub mod world;
+
+use std::path::PathBuf;
+
+use nalgebra::Vector3;
+
+use crate::geometry::Homography;
+use crate::gpu::GpuContext;
+
+pub use camera::{CameraPose, Intrinsics, Mount};
+pub use render::{Effects, Frame, FrameRequest, GpuFrame, Renderer, render_reference};
+pub use survey::{
+    Flight, Pattern, SurveyOptions, SurveySpec, SurveySummary, WorldSource, fly, plan, run_survey,
+};
+pub use vehicle::{ThrusterCommand, Vehicle, VehicleParams, VehicleState};
+pub use world::{GpuWorld, WorldImage, WorldKernels, WorldSpec};
+
+/// A world on the device, a camera on the vehicle, and the optics: what a survey or mission
+/// runner renders frames from, one vehicle state at a time.
+pub struct Scene {
+    pub world: GpuWorld,
+    pub renderer: Renderer,
+    pub intrinsics: Intrinsics,
+    pub mount: Mount,
+    pub effects: Effects,
+    /// Seed of the sensor noise; frame `index` uses [`survey::noise_seed`]`(seed, index)`.
+    pub noise_seed: u64,
+}
+
+impl Scene {
+    /// The camera pose for a vehicle state.
+    pub fn camera_pose(&self, state: &VehicleState) -> CameraPose {
+        self.mount.camera_pose(
+            Vector3::from_column_slice(&state.position),
+            state.body_to_world(),
+        )
+    }
+
+    /// The truth for a vehicle state: frame pixels (undistorted) → world pixels.
+    pub fn h_frame_to_world(&self, state: &VehicleState) -> Result<Homography, SimError> {
+        self.camera_pose(state)
+            .h_frame_to_world(&self.intrinsics, self.world.metres_per_pixel)
+    }
+
+    /// The lamp's position and axis in the world: on the vehicle at `effects.lamp_offset`,
+    /// pointing along the camera's optical axis.
+    pub fn lamp(&self, state: &VehicleState) -> (Vector3<f64>, Vector3<f64>) {
+        let r = state.body_to_world();
+        let pos = Vector3::from_column_slice(&state.position)
+            + r * Vector3::from_column_slice(&self.effects.lamp_offset);
+        (pos, self.camera_pose(state).rotation * Vector3::z())
+    }
+
+    fn request(
+        &self,
+        state: &VehicleState,
+        t: f64,
+        index: usize,
+        shutter: Option<(CameraPose, CameraPose)>,
+    ) -> FrameRequest<'_> {
+        FrameRequest {
+            intrinsics: &self.intrinsics,
+            pose: self.camera_pose(state),
+            shutter,
+            lamp: Some(self.lamp(state)),
+            t,
+            noise_seed: survey::noise_seed(self.noise_seed, index),
+            effects: &self.effects,
+        }
+    }
+
+    /// Renders frame `index` at time `t` (s) for `state`, kept on the device (the grey image
+    /// is what the matching stages take). `shutter`: camera poses at shutter open and close,
+    /// for motion blur.
+    pub fn render_device(
+        &self,
+        ctx: &GpuContext,
+        state: &VehicleState,
+        t: f64,
+        index: usize,
+        shutter: Option<(CameraPose, CameraPose)>,
+    ) -> Result<GpuFrame, SimError> {
+        let req = self.request(state, t, index, shutter);
+        self.renderer.render_device(ctx, &self.world, &req)
+    }
+
+    /// As [`Scene::render_device`], read back to the host.
+    pub fn render(
+        &self,
+        ctx: &GpuContext,
+        state: &VehicleState,
+        t: f64,
+        index: usize,
+        shutter: Option<(CameraPose, CameraPose)>,
+    ) -> Result<Frame, SimError> {
+        let req = self.request(state, t, index, shutter);
+        self.renderer.render(ctx, &self.world, &req)
+    }
+}
+
+/// Errors of the simulator.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("bad {what} size {width}×{height}: {why}")]
+    BadSize {
+        what: String,
+        width: usize,
+        height: usize,
+        why: String,
+    },
+    #[error("bad {name} = {value}: {why}")]
+    BadParameter {
+        name: String,
+        value: f64,
+        why: String,
+    },
+    #[error("unknown {what} '{got}' (valid: {valid})")]
+    BadChoice {
+        what: String,
+        got: String,
+        valid: String,
+    },
+    #[error("altitude must be finite and above the floor (> 0 m), got {altitude} m")]
+    BadAltitude { altitude: f64 },
+    #[error(
+        "the camera (altitude {altitude} m) sees the horizon: part of the frame misses the floor"
+    )]
+    HorizonInView { altitude: f64 },
+    #[error(
+        "the world ({:.2} m × {:.2} m) is too small for this survey at {altitude} m altitude: \
+         it needs at least {needed_m:.2} m across", world_m[0], world_m[1]
+    )]
+    WorldTooSmall {
+        world_m: [f64; 2],
+        needed_m: f64,
+        altitude: f64,
+    },
+    #[error("output directory {path} cannot be used: {why}")]
+    OutputExists { path: PathBuf, why: String },
+    #[error("I/O error on {path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error(transparent)]
+    Raster(#[from] crate::raster::RasterError),
+    #[error(transparent)]
+    Gpu(#[from] crate::gpu::GpuError),
+}
