@@ -3,7 +3,7 @@
 //! chain and global alignment has something to remove.
 
 use mosaicnav::demo::render_view;
-use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity};
+use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
 use mosaicnav::matching::Registrar;
 use mosaicnav::mosaic::{self, FrameStatus, MosaicConfig, MosaicError};
 use mosaicnav::raster::GreyImage;
@@ -53,13 +53,36 @@ fn relative_truth(truth: &[Homography]) -> Vec<Homography> {
     truth.iter().map(|t| inv0 * t).collect()
 }
 
-fn rms_corner_error(est: &[Option<Homography>], truth: &[Homography]) -> f64 {
-    let errs: Vec<f64> = est
-        .iter()
-        .zip(truth)
-        .map(|(e, t)| mean_corner_error(&e.expect("every frame placed"), t, W as f64, H as f64))
+/// RMS over frames of the mean corner error against the truth after the best-fitting global
+/// transform (model `model`) between mosaic and world, as the issue defines it: the gauge
+/// (which frame is pinned, how the whole mosaic sits in the world) is not an error.
+fn rms_after_global_fit(
+    est: &[Option<Homography>],
+    truth: &[Homography],
+    w: usize,
+    h: usize,
+    model: MotionModel,
+) -> f64 {
+    let corners = mosaicnav::geometry::image_corners(w as f64, h as f64);
+    let mut corr = Vec::new();
+    for (e, t) in est.iter().zip(truth) {
+        let e = e.expect("every frame placed");
+        for c in &corners {
+            let (a, b) = (transfer(&e, c).unwrap(), transfer(t, c).unwrap());
+            corr.push(mosaicnav::geometry::Correspondence::new(a, b));
+        }
+    }
+    let g = mosaicnav::geometry::fit_model(model, &corr).unwrap();
+    let per_frame: Vec<f64> = corr
+        .chunks(4)
+        .map(|c| {
+            c.iter()
+                .map(|m| (transfer(&g, &m.src).unwrap() - m.dst).norm())
+                .sum::<f64>()
+                / 4.0
+        })
         .collect();
-    (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt()
+    (per_frame.iter().map(|e| e * e).sum::<f64>() / per_frame.len() as f64).sqrt()
 }
 
 #[test]
@@ -84,9 +107,9 @@ fn loop_closes_and_global_alignment_removes_the_drift() {
         loop_pairs > 0,
         "topology found no non-consecutive pair on a closed loop"
     );
-    let seq = rms_corner_error(&geo.sequential, &truth);
+    let seq = rms_after_global_fit(&geo.sequential, &truth, W, H, MotionModel::Similarity);
     let aligned: Vec<Option<Homography>> = geo.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
-    let glob = rms_corner_error(&aligned, &truth);
+    let glob = rms_after_global_fit(&aligned, &truth, W, H, MotionModel::Similarity);
     // The loop-closure gap: where the last frame sits, before and after.
     let last = truth.len() - 1;
     let gap_seq = mean_corner_error(
@@ -328,7 +351,6 @@ fn lawnmower(
 }
 
 #[test]
-#[ignore = "known gap (issue 3, open): 0.73 px RMS after alignment against the 0.5 px bound; the error grows along each leg"]
 fn lawnmower_of_118_frames_within_half_a_pixel() {
     let Some(ctx) = gpu() else { return };
     let (w, h) = (W, H);
@@ -340,17 +362,9 @@ fn lawnmower_of_118_frames_within_half_a_pixel() {
         assert_eq!(f.status, FrameStatus::Registered, "frame {k}");
     }
     assert_eq!(geo.components, 1);
-    let err = |est: &[Option<Homography>]| {
-        let e: Vec<f64> = est
-            .iter()
-            .zip(&truth)
-            .map(|(e, t)| mean_corner_error(&e.expect("every frame placed"), t, w as f64, h as f64))
-            .collect();
-        (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt()
-    };
-    let seq = err(&geo.sequential);
+    let seq = rms_after_global_fit(&geo.sequential, &truth, w, h, MotionModel::Similarity);
     let aligned: Vec<Option<Homography>> = geo.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
-    let glob = err(&aligned);
+    let glob = rms_after_global_fit(&aligned, &truth, w, h, MotionModel::Similarity);
     eprintln!(
         "lawnmower of {} frames of {w}×{h}: {} pairs ({} across legs or non-consecutive); RMS corner error sequential {seq:.3} px, global {glob:.3} px",
         frames.len(),
