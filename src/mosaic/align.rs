@@ -57,9 +57,9 @@ impl Default for AlignConfig {
         Self {
             model: MotionModel::Similarity,
             huber_px: 2.0,
-            max_iterations: 60,
+            max_iterations: 30,
             tolerance: 1e-7,
-            cg_iterations: 3000,
+            cg_iterations: 300,
             cg_tolerance: 1e-10,
             max_matches_per_pair: 64,
         }

@@ -1,0 +1,126 @@
+//! Global alignment solve time against the number of frames (issue 3): synthetic lawnmower
+//! geometry (no images), similarity model, consecutive pairs plus one cross-leg pair per
+//! frame, 64 matches per pair with 0.3 px noise, starting from the noisy sequential cascade.
+//!
+//! `cargo bench --bench mosaic`. Prints frames, pairs, solve time, LM iterations, the final
+//! RMS residual and the size of the block-sparse normal equations (which grow with pairs).
+
+use std::time::Instant;
+
+use mosaicnav::geometry::{Correspondence, Homography, MotionModel, similarity, transfer};
+use mosaicnav::mosaic::{AlignConfig, PairMatches, align::align};
+use nalgebra::Point2;
+
+struct Rng(u64);
+impl Rng {
+    fn unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn gauss(&mut self) -> f64 {
+        let (u1, u2) = (self.unit().max(1e-12), self.unit());
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+}
+
+const FRAME_W: f64 = 320.0;
+const FRAME_H: f64 = 240.0;
+const PER_LEG: usize = 20;
+const MATCHES: usize = 64;
+const NOISE_PX: f64 = 0.3;
+
+fn problem(n: usize, rng: &mut Rng) -> (Vec<Homography>, Vec<PairMatches>) {
+    let (step, spacing) = (0.4 * FRAME_W, 0.7 * FRAME_H);
+    let truth: Vec<Homography> = (0..n)
+        .map(|k| {
+            let (leg, i) = (k / PER_LEG, k % PER_LEG);
+            let along = if leg % 2 == 0 { i } else { PER_LEG - 1 - i } as f64 * step;
+            let heading = if leg % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            } + 0.05 * (rng.unit() - 0.5);
+            // Rotation and zoom about the frame centre, placed along the leg.
+            let (cx, cy) = (FRAME_W / 2.0, FRAME_H / 2.0);
+            similarity(1.0, 0.0, along + cx, leg as f64 * spacing + cy)
+                * similarity(1.0 + 0.04 * (rng.unit() - 0.5), heading, 0.0, 0.0)
+                * similarity(1.0, 0.0, -cx, -cy)
+        })
+        .collect();
+    let mut pairs = Vec::new();
+    let mut add = |i: usize, j: usize, rng: &mut Rng| {
+        let rel = truth[j].try_inverse().unwrap() * truth[i];
+        let mut matches = Vec::with_capacity(MATCHES);
+        // Bounded: the pairs are built to overlap by 30 % or more, so this never runs dry.
+        for _ in 0..MATCHES * 1000 {
+            if matches.len() == MATCHES {
+                break;
+            }
+            let p = Point2::new(rng.unit() * FRAME_W, rng.unit() * FRAME_H);
+            let q = transfer(&rel, &p).unwrap();
+            if q.x < 0.0 || q.y < 0.0 || q.x > FRAME_W || q.y > FRAME_H {
+                continue;
+            }
+            matches.push(Correspondence::new(
+                p,
+                Point2::new(q.x + NOISE_PX * rng.gauss(), q.y + NOISE_PX * rng.gauss()),
+            ));
+        }
+        assert_eq!(matches.len(), MATCHES, "pair ({i}, {j}) does not overlap");
+        pairs.push(PairMatches { i, j, matches });
+    };
+    for k in 1..n {
+        add(k - 1, k, rng);
+    }
+    for k in PER_LEG..n {
+        // The frame beside k on the previous leg (legs alternate direction).
+        let (leg, i) = (k / PER_LEG, k % PER_LEG);
+        let partner = (leg - 1) * PER_LEG + (PER_LEG - 1 - i);
+        add(partner, k, rng);
+    }
+    (truth, pairs)
+}
+
+fn main() {
+    let mut rng = Rng(2002);
+    println!(
+        "date: {}",
+        String::from_utf8_lossy(
+            &std::process::Command::new("date")
+                .arg("-u")
+                .output()
+                .unwrap()
+                .stdout
+        )
+        .trim()
+    );
+    for n in [100usize, 500, 2000] {
+        let (truth, pairs) = problem(n, &mut rng);
+        // Start: the sequential cascade of the noisy consecutive pairs, pinned at frame 0.
+        let mut start: Vec<Option<Homography>> = vec![Some(truth[0]); n];
+        for k in 1..n {
+            let fit =
+                mosaicnav::geometry::fit_model(MotionModel::Similarity, &pairs[k - 1].matches)
+                    .unwrap();
+            start[k] = Some(start[k - 1].unwrap() * fit.try_inverse().unwrap());
+        }
+        let mut h = start.clone();
+        let t = Instant::now();
+        let report = align(&mut h, 0, &pairs, &AlignConfig::default()).unwrap();
+        let secs = t.elapsed().as_secs_f64();
+        let k = MotionModel::Similarity.dof();
+        let blocks = (n - 1) + pairs.len();
+        println!(
+            "{n} frames, {} pairs: {:.3} s, {} LM iterations, residual rms {:.3} → {:.3} px; normal equations {blocks} blocks of {k}×{k} ({:.1} KiB)",
+            pairs.len(),
+            secs,
+            report.iterations,
+            report.initial_rms_px,
+            report.final_rms_px,
+            (blocks * k * k * 8) as f64 / 1024.0
+        );
+    }
+}
