@@ -37,7 +37,7 @@ pub type Homography = nalgebra::Matrix3<f64>;
 pub use error::GeometryError;
 pub use fit::fit_model;
 pub use model::{Correspondence, MotionModel, VALID_MODEL_NAMES};
-pub use refine::refine_lm;
+pub use refine::{h_to_params, params_to_h, refine_lm};
 pub use robust::{
     POLISH_ROUNDS, Reliability, RobustConfig, RobustFit, RobustMethod, fit_robust, required_inliers,
 };

@@ -90,7 +90,7 @@ fn param_map(model: MotionModel) -> &'static [&'static [(usize, f64)]] {
 
 /// Row-major `h` from parameters; unparameterized entries take the values of
 /// the model class (identity linear part for translation, `[0 0 1]` last row).
-fn params_to_h(model: MotionModel, p: &[f64]) -> [f64; 9] {
+pub fn params_to_h(model: MotionModel, p: &[f64]) -> [f64; 9] {
     let mut h = match model {
         MotionModel::Translation => [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
         _ => [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
@@ -105,7 +105,7 @@ fn params_to_h(model: MotionModel, p: &[f64]) -> [f64; 9] {
 
 /// Parameters read from a normalized (`h33 = 1`) matrix; for the similarity
 /// the least-squares projection `a = (h11 + h22)/2`, `b = (h21 − h12)/2`.
-fn h_to_params(model: MotionModel, h: &Matrix3<f64>) -> Vec<f64> {
+pub fn h_to_params(model: MotionModel, h: &Matrix3<f64>) -> Vec<f64> {
     match model {
         MotionModel::Translation => vec![h[(0, 2)], h[(1, 2)]],
         MotionModel::Similarity => vec![

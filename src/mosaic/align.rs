@@ -24,7 +24,9 @@ use std::collections::HashMap;
 use nalgebra::{DMatrix, DVector, Point2, Vector3};
 
 use super::MosaicError;
-use crate::geometry::{Correspondence, Homography, MotionModel, normalize};
+use crate::geometry::{
+    Correspondence, Homography, MotionModel, h_to_params, normalize, params_to_h,
+};
 
 /// A verified pair and its inlier matches: `src` in frame `i`, `dst` in frame `j`.
 #[derive(Clone, Debug)]
@@ -80,48 +82,14 @@ fn param_count(model: MotionModel) -> usize {
     model.dof()
 }
 
-/// The model's parameters of `h` (normalised so h33 = 1).
+/// The model's parameters of `h` (normalised so h33 = 1): the same parameterisation as the
+/// pairwise refinement (`geometry::h_to_params`).
 fn params_of(model: MotionModel, h: &Homography) -> Vec<f64> {
-    match model {
-        MotionModel::Translation => vec![h[(0, 2)], h[(1, 2)]],
-        MotionModel::Similarity => vec![
-            0.5 * (h[(0, 0)] + h[(1, 1)]),
-            0.5 * (h[(1, 0)] - h[(0, 1)]),
-            h[(0, 2)],
-            h[(1, 2)],
-        ],
-        MotionModel::Affine => vec![
-            h[(0, 0)],
-            h[(0, 1)],
-            h[(0, 2)],
-            h[(1, 0)],
-            h[(1, 1)],
-            h[(1, 2)],
-        ],
-        MotionModel::Projective => vec![
-            h[(0, 0)],
-            h[(0, 1)],
-            h[(0, 2)],
-            h[(1, 0)],
-            h[(1, 1)],
-            h[(1, 2)],
-            h[(2, 0)],
-            h[(2, 1)],
-        ],
-    }
+    h_to_params(model, h)
 }
 
 fn h_of(model: MotionModel, p: &[f64]) -> Homography {
-    match model {
-        MotionModel::Translation => Homography::new(1.0, 0.0, p[0], 0.0, 1.0, p[1], 0.0, 0.0, 1.0),
-        MotionModel::Similarity => {
-            Homography::new(p[0], -p[1], p[2], p[1], p[0], p[3], 0.0, 0.0, 1.0)
-        }
-        MotionModel::Affine => Homography::new(p[0], p[1], p[2], p[3], p[4], p[5], 0.0, 0.0, 1.0),
-        MotionModel::Projective => {
-            Homography::new(p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], 1.0)
-        }
-    }
+    Homography::from_row_slice(&params_to_h(model, p))
 }
 
 /// ∂(H(p) q)/∂p for a homogeneous point q: 3 × k (k ≤ 8, unused columns zero).
