@@ -9,7 +9,6 @@
 //! `MOSAICNAV_PEER_PYTHON`). Prints medians and ratios; on lavapipe the GPU figures measure
 //! the CPU.
 
-use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
 
@@ -19,27 +18,13 @@ use mosaicnav::plan::dijkstra::shortest_path;
 use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
 use mosaicnav::plan::{Cell, Grid, npy};
 
+#[path = "common/mod.rs"]
+mod common;
+use common::{median, peer_python, root};
+
 const REPEAT: usize = 7;
 /// Share of forbidden cells in the Dijkstra grids, like a mosaic with holes.
 const FORBIDDEN_SHARE: f64 = 0.1;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn peer_python() -> PathBuf {
-    std::env::var_os("MOSAICNAV_PEER_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(std::env::var_os("HOME").expect("HOME"))
-                .join(".cache/mosaicnav-peers/bin/python")
-        })
-}
 
 fn peer(args: &[&str]) -> serde_json::Value {
     let out = Command::new(peer_python())

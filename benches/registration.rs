@@ -18,25 +18,11 @@ use mosaicnav::gpu::correlation::{CorrelationKernel, CorrelationShape, PointGeom
 use mosaicnav::gpu::{GpuContext, GpuImage};
 use mosaicnav::raster;
 
+#[path = "common/mod.rs"]
+mod common;
+use common::{median, peer_python, root};
+
 const REPEAT: usize = 7;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn peer_python() -> PathBuf {
-    std::env::var_os("MOSAICNAV_PEER_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(std::env::var_os("HOME").expect("HOME"))
-                .join(".cache/mosaicnav-peers/bin/python")
-        })
-}
 
 fn peer(args: &[&str]) -> serde_json::Value {
     let out = Command::new(peer_python())

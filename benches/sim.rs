@@ -27,10 +27,9 @@ use mosaicnav::sim::{
 const WORLD_REPEAT: usize = 3;
 const FRAMES: usize = 30;
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+#[path = "common/mod.rs"]
+mod common;
+use common::median;
 
 fn peer_python() -> Option<PathBuf> {
     let p = std::env::var_os("MOSAICNAV_PEER_PYTHON")

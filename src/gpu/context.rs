@@ -316,12 +316,23 @@ impl GpuContext {
 
     /// Copies several storage buffers back in one submission and one wait.
     pub fn read_buffers<T: Pod>(&self, buffers: &[&wgpu::Buffer]) -> Result<Vec<Vec<T>>, GpuError> {
-        let what = "readback";
-        let mut encoder = self
+        let encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("readback"),
             });
+        self.submit_and_read("readback", encoder, buffers)
+    }
+
+    /// Appends copies of `buffers` to the work recorded in `encoder`, submits it all at once
+    /// and reads the copies back: one submission and one wait for a kernel and its result,
+    /// which matters on the per-frame paths.
+    pub fn submit_and_read<T: Pod>(
+        &self,
+        what: &str,
+        mut encoder: wgpu::CommandEncoder,
+        buffers: &[&wgpu::Buffer],
+    ) -> Result<Vec<Vec<T>>, GpuError> {
         let mut staging = Vec::with_capacity(buffers.len());
         for b in buffers {
             let s = self.scoped(what, || {

@@ -98,8 +98,7 @@ impl CornerKernel {
         let bg = self.cell_max.bind(ctx, &[&ubuf, &response, &cells])?;
         self.cell_max
             .record(&mut enc, &bg, (groups_for(cx * cy, CELL_GROUP), 1, 1));
-        ctx.submit_and_wait("corners", enc)?;
-        let raw: Vec<f32> = ctx.read_buffer(&cells)?;
+        let raw: Vec<f32> = ctx.submit_and_read("corners", enc, &[&cells])?.remove(0);
         let out = raw
             .chunks_exact(4)
             .take((cx * cy) as usize)

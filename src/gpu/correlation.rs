@@ -291,9 +291,9 @@ impl CorrelationKernel {
         self.zncc.record(&mut enc, &bg, (bands, n, 1));
         let bg = self.peaks.bind(ctx, &[&pparams, &scores, &peaks_buf])?;
         self.peaks.record(&mut enc, &bg, (n, 1, 1));
-        ctx.submit_and_wait("correlation", enc)?;
-
-        let raw: Vec<f32> = ctx.read_buffer(&peaks_buf)?;
+        let raw: Vec<f32> = ctx
+            .submit_and_read("correlation", enc, &[&peaks_buf])?
+            .remove(0);
         let peaks = raw
             .chunks_exact(8)
             .take(n as usize)

@@ -128,8 +128,9 @@ impl DistanceKernel {
             .record(&mut enc, &bind_a, (groups_for(width, WORKGROUP), 1, 1));
         self.kernel
             .record(&mut enc, &bind_b, (groups_for(height, WORKGROUP), 1, 1));
-        ctx.submit_and_wait("distance transform", enc)?;
-        let mut dist: Vec<f32> = ctx.read_buffer(&out)?;
+        let mut dist: Vec<f32> = ctx
+            .submit_and_read("distance transform", enc, &[&out])?
+            .remove(0);
         // Buffers are rounded up to 16 bytes.
         dist.truncate(n);
         Ok(dist)

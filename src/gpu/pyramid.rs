@@ -59,7 +59,6 @@ impl PyramidKernel {
     ) -> Result<GpuPyramid, GpuError> {
         let mut levels = vec![base];
         let mut enc = encoder(ctx, "pyramid");
-        let mut keep = Vec::new();
         while levels.len() < max_levels {
             let src = &levels[levels.len() - 1];
             let (w, h) = (src.width / 2, src.height / 2);
@@ -77,7 +76,6 @@ impl PyramidKernel {
             let bg = self.kernel.bind(ctx, &[&ubuf, &src.buffer, &dst])?;
             self.kernel
                 .record(&mut enc, &bg, (groups_for(w, TILE), groups_for(h, TILE), 1));
-            keep.push(ubuf);
             levels.push(GpuImage {
                 buffer: dst,
                 width: w,

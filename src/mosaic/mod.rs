@@ -19,7 +19,7 @@
 pub mod align;
 pub mod topology;
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
 use crate::geometry::{Homography, MotionModel, normalize};
 use crate::gpu::GpuContext;
@@ -141,6 +141,50 @@ pub struct MosaicGeometry {
     pub align: Option<AlignReport>,
 }
 
+/// Frames uploaded with their pyramids, reused across the pairs that need them. Bounded:
+/// when full it starts over, so device memory stays at `PREPARED_CACHE_FRAMES` frames.
+#[derive(Default)]
+struct PreparedCache {
+    frames: HashMap<usize, PreparedImage>,
+}
+
+/// Frames kept on the device by [`PreparedCache`].
+const PREPARED_CACHE_FRAMES: usize = 32;
+
+impl PreparedCache {
+    fn ensure(
+        &mut self,
+        ctx: &GpuContext,
+        registrar: &Registrar,
+        frames: &[GreyImage],
+        wanted: &[usize],
+        cfg: &RegistrationConfig,
+    ) -> Result<(), MosaicError> {
+        let missing = wanted
+            .iter()
+            .filter(|k| !self.frames.contains_key(k))
+            .count();
+        if self.frames.len() + missing > PREPARED_CACHE_FRAMES {
+            self.frames.retain(|k, _| wanted.contains(k));
+        }
+        for &k in wanted {
+            if !self.frames.contains_key(&k) {
+                self.frames
+                    .insert(k, registrar.prepare(ctx, &frames[k], cfg)?);
+            }
+        }
+        Ok(())
+    }
+
+    fn get(&self, k: usize) -> Result<&PreparedImage, MosaicError> {
+        self.frames
+            .get(&k)
+            .ok_or_else(|| MosaicError::Inconsistent {
+                reason: format!("frame {k} was not prepared"),
+            })
+    }
+}
+
 fn invert(h: &Homography) -> Option<Homography> {
     h.try_inverse().and_then(|m| normalize(&m))
 }
@@ -256,6 +300,8 @@ pub fn estimate(
         }
     }
     let sequential = h_to.clone();
+    // Non-consecutive pairs revisit the same frames many times: keep their pyramids.
+    let mut prepared = PreparedCache::default();
 
     // Components after the first: try to join each to the previous one by registering its
     // first frame against the previous component's last frames with no prior.
@@ -273,11 +319,9 @@ pub fn estimate(
             .take(cfg.max_skip + 1)
             .collect();
         for k in candidates {
-            let (a, b) = (
-                registrar.prepare(ctx, &frames[k], &reg_cfg)?,
-                registrar.prepare(ctx, &frames[first_c], &reg_cfg)?,
-            );
-            if let Ok(r) = registrar.register_prepared(ctx, &a, &b, None, &reg_cfg) {
+            prepared.ensure(ctx, registrar, frames, &[k, first_c], &reg_cfg)?;
+            let (a, b) = (prepared.get(k)?, prepared.get(first_c)?);
+            if let Ok(r) = registrar.register_prepared(ctx, a, b, None, &reg_cfg) {
                 let (Some(h_k), Some(h_first)) = (h_to[k], h_to[first_c]) else {
                     continue;
                 };
@@ -355,11 +399,9 @@ pub fn estimate(
             let Some(prior) = invert(&hj).map(|hji| hji * hi) else {
                 continue;
             };
-            let (a, b) = (
-                registrar.prepare(ctx, &frames[i], &reg_cfg)?,
-                registrar.prepare(ctx, &frames[j], &reg_cfg)?,
-            );
-            if let Ok(r) = registrar.register_prepared(ctx, &a, &b, Some(&prior), &reg_cfg) {
+            prepared.ensure(ctx, registrar, frames, &[i, j], &reg_cfg)?;
+            let (a, b) = (prepared.get(i)?, prepared.get(j)?);
+            if let Ok(r) = registrar.register_prepared(ctx, a, b, Some(&prior), &reg_cfg) {
                 verified.push(VerifiedPair {
                     i,
                     j,
