@@ -109,6 +109,39 @@ pub struct RgbImage {
 }
 
 impl RgbImage {
+    /// Writes an 8-bit RGB PNG (values clamped to [0, 1]).
+    pub fn save_png(&self, path: &Path) -> Result<(), RasterError> {
+        let n = self.width * self.height;
+        if self.data.len() != 3 * n {
+            return Err(RasterError::BadSize {
+                width: self.width,
+                height: self.height,
+                channels: 3,
+                got: self.data.len(),
+            });
+        }
+        let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+        let mut bytes = Vec::with_capacity(3 * n);
+        for i in 0..n {
+            bytes.extend([
+                q(self.data[i]),
+                q(self.data[n + i]),
+                q(self.data[2 * n + i]),
+            ]);
+        }
+        let img = image::RgbImage::from_raw(self.width as u32, self.height as u32, bytes)
+            .ok_or_else(|| RasterError::BadSize {
+                width: self.width,
+                height: self.height,
+                channels: 3,
+                got: self.data.len(),
+            })?;
+        img.save(path).map_err(|e| RasterError::Write {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    }
+
     /// Luma (Rec. 601).
     pub fn to_grey(&self) -> GreyImage {
         let n = self.width * self.height;

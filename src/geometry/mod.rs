@@ -20,6 +20,7 @@
 // true for NaN, so non-finite values are rejected by the same test.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod camera;
 mod error;
 mod fit;
 mod model;

@@ -17,10 +17,12 @@
 //! The mosaic frame is the reference frame's pixel grid (frame 0 of the first component).
 
 pub mod align;
+pub mod map;
 pub mod topology;
 
 use std::collections::{HashMap, HashSet};
 
+use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::geometry::{Homography, MotionModel, normalize};
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
@@ -139,6 +141,23 @@ pub struct MosaicGeometry {
     pub sequential: Vec<Option<Homography>>,
     pub components: usize,
     pub align: Option<AlignReport>,
+    /// The final stage (camera poses over the floor plane), when it ran: then the mosaic
+    /// frame is the floor's, fronto-parallel and metric (see [`MetricGeometry`]).
+    pub metric: Option<MetricGeometry>,
+}
+
+/// The final stage's result: a calibrated camera's 6-DOF pose per frame over one floor plane
+/// (world frame of [`crate::geometry::camera`]: floor Z = 0, Z down, metres).
+#[derive(Clone, Debug)]
+pub struct MetricGeometry {
+    pub camera: Intrinsics,
+    /// Mosaic pixels → floor metres (X, Y, 1): a similarity (the mosaic is fronto-parallel).
+    pub h_mosaic_to_floor: Homography,
+    pub metres_per_pixel: f64,
+    /// Per frame, the camera's pose (None where the frame has no homography).
+    pub poses: Vec<Option<CameraPose>>,
+    /// The camera's altitude over the floor at the reference frame, metres.
+    pub reference_altitude_m: f64,
 }
 
 /// Frames uploaded with their pyramids, reused across the pairs that need them. Bounded:
@@ -483,5 +502,6 @@ pub fn estimate(
         sequential,
         components: distinct.len(),
         align: report,
+        metric: None,
     })
 }

@@ -1,5 +1,5 @@
-//! The camera: pinhole intrinsics with optional radial distortion, a 6-DOF pose over the
-//! floor, the pan/tilt mount on the vehicle, and the homography the floor plane induces.
+//! The camera on the vehicle: the pan/tilt mount, and the camera model of
+//! [`crate::geometry::camera`] (intrinsics, pose, floor-induced homography) re-exported.
 //!
 //! Frames (see `world` for the world frame: X, Y along the world image, Z down):
 //! - camera: x right, y down (as the image), z along the optical axis;
@@ -16,227 +16,16 @@
 //! world pixels by `h_frame_to_world = S⁻¹ (K [r1 r2 t])⁻¹`, `S = diag(mpp, mpp, 1)`. With
 //! distortion, the homography applies to undistorted pixel coordinates.
 
-use nalgebra::{Matrix3, Rotation3, Vector2, Vector3};
+use nalgebra::{Rotation3, Vector3};
 use serde::Serialize;
 
-use super::SimError;
-use crate::geometry::Homography;
-
-/// Most iterations of the fixed-point undistortion; converges to < 1e-6 px within a few for
-/// the mild distortion (|k1| r² < 0.3) of an underwater housing behind a flat port.
-pub const UNDISTORT_ITERATIONS: usize = 8;
-
-/// Pinhole intrinsics in pixels (OpenCV convention: pixel centres at integers) plus radial
-/// distortion `x_d = x_u (1 + k1 r² + k2 r⁴)` on normalized coordinates.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Intrinsics {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub k1: f64,
-    pub k2: f64,
-}
-
-/// Default horizontal field of view, degrees: about that of the paper's camera in its
-/// housing (and of a typical inspection-ROV camera).
-pub const DEFAULT_HFOV_DEG: f64 = 56.0;
-
-impl Intrinsics {
-    /// A distortion-free camera of `width × height` with the default field of view, square
-    /// pixels and the principal point at the image centre.
-    pub fn with_size(width: u32, height: u32) -> Result<Self, SimError> {
-        Self::with_fov(width, height, DEFAULT_HFOV_DEG)
-    }
-
-    pub fn with_fov(width: u32, height: u32, hfov_deg: f64) -> Result<Self, SimError> {
-        check_frame_size(width, height)?;
-        if !(hfov_deg.is_finite() && hfov_deg > 1.0 && hfov_deg < 170.0) {
-            return Err(SimError::BadParameter {
-                name: "horizontal field of view (degrees)".into(),
-                value: hfov_deg,
-                why: "must be between 1 and 170".into(),
-            });
-        }
-        let f = f64::from(width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
-        Ok(Self {
-            width,
-            height,
-            fx: f,
-            fy: f,
-            cx: (f64::from(width) - 1.0) / 2.0,
-            cy: (f64::from(height) - 1.0) / 2.0,
-            k1: 0.0,
-            k2: 0.0,
-        })
-    }
-
-    pub fn validate(&self) -> Result<(), SimError> {
-        check_frame_size(self.width, self.height)?;
-        for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(SimError::BadParameter {
-                    name: name.into(),
-                    value: v,
-                    why: "focal length must be finite and > 0".into(),
-                });
-            }
-        }
-        for (name, v) in [
-            ("cx", self.cx),
-            ("cy", self.cy),
-            ("k1", self.k1),
-            ("k2", self.k2),
-        ] {
-            if !v.is_finite() {
-                return Err(SimError::BadParameter {
-                    name: name.into(),
-                    value: v,
-                    why: "must be finite".into(),
-                });
-            }
-        }
-        Ok(())
-    }
-
-    pub fn k(&self) -> Matrix3<f64> {
-        Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
-    }
-
-    pub fn has_distortion(&self) -> bool {
-        self.k1 != 0.0 || self.k2 != 0.0
-    }
-
-    /// Distorted (observed) pixel → undistorted pixel, by fixed-point iteration.
-    pub fn undistort(&self, p: Vector2<f64>) -> Vector2<f64> {
-        if !self.has_distortion() {
-            return p;
-        }
-        let d = Vector2::new((p.x - self.cx) / self.fx, (p.y - self.cy) / self.fy);
-        let mut u = d;
-        for _ in 0..UNDISTORT_ITERATIONS {
-            let r2 = u.norm_squared();
-            u = d / (1.0 + self.k1 * r2 + self.k2 * r2 * r2);
-        }
-        Vector2::new(u.x * self.fx + self.cx, u.y * self.fy + self.cy)
-    }
-
-    /// Undistorted pixel → distorted (observed) pixel.
-    pub fn distort(&self, p: Vector2<f64>) -> Vector2<f64> {
-        let u = Vector2::new((p.x - self.cx) / self.fx, (p.y - self.cy) / self.fy);
-        let r2 = u.norm_squared();
-        let d = u * (1.0 + self.k1 * r2 + self.k2 * r2 * r2);
-        Vector2::new(d.x * self.fx + self.cx, d.y * self.fy + self.cy)
-    }
-
-    /// Size of the floor seen straight down from `altitude` metres: (across x, along y), m.
-    pub fn footprint_m(&self, altitude: f64) -> (f64, f64) {
-        (
-            altitude * f64::from(self.width) / self.fx,
-            altitude * f64::from(self.height) / self.fy,
-        )
-    }
-}
-
-pub(crate) fn check_frame_size(width: u32, height: u32) -> Result<(), SimError> {
-    const MIN: u32 = 16;
-    const MAX: u32 = 8192;
-    if width < MIN || height < MIN || width > MAX || height > MAX {
-        return Err(SimError::BadSize {
-            what: "frame".into(),
-            width: width as usize,
-            height: height as usize,
-            why: format!("each side must be between {MIN} and {MAX} pixels"),
-        });
-    }
-    Ok(())
-}
-
-/// A camera pose in the world frame: centre (metres) and orientation camera → world.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CameraPose {
-    pub position: Vector3<f64>,
-    pub rotation: Rotation3<f64>,
-}
-
-impl CameraPose {
-    /// Looking straight down from `altitude` m above (x, y), the image's top towards
-    /// `heading` (radians from world +X towards +Y), as the unpanned, untilted mount does.
-    pub fn looking_down(x: f64, y: f64, altitude: f64, heading: f64) -> Self {
-        let body = Rotation3::from_euler_angles(0.0, 0.0, heading);
-        Self {
-            position: Vector3::new(x, y, -altitude),
-            rotation: body * cam_to_body_base(),
-        }
-    }
-
-    pub fn altitude(&self) -> f64 {
-        -self.position.z
-    }
-
-    /// The homography from frame pixels (undistorted) to world pixels.
-    pub fn h_frame_to_world(
-        &self,
-        intr: &Intrinsics,
-        metres_per_pixel: f64,
-    ) -> Result<Homography, SimError> {
-        let alt = self.altitude();
-        if !(alt.is_finite() && alt > 0.0) {
-            return Err(SimError::BadAltitude { altitude: alt });
-        }
-        let r_wc = self.rotation.inverse();
-        let m = r_wc.matrix();
-        let t = -(m * self.position);
-        let mut p = Matrix3::zeros();
-        p.set_column(0, &m.column(0));
-        p.set_column(1, &m.column(1));
-        p.set_column(2, &t);
-        let h_world_m_to_frame = intr.k() * p;
-        let inv = h_world_m_to_frame
-            .try_inverse()
-            .ok_or(SimError::HorizonInView { altitude: alt })?;
-        let s_inv = Matrix3::new(
-            1.0 / metres_per_pixel,
-            0.0,
-            0.0,
-            0.0,
-            1.0 / metres_per_pixel,
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        );
-        let h = s_inv * inv;
-        // Every frame corner's ray must meet the floor in front of the camera.
-        let k_inv = intr
-            .k()
-            .try_inverse()
-            .ok_or(SimError::HorizonInView { altitude: alt })?;
-        for (x, y) in [
-            (0.0, 0.0),
-            (f64::from(intr.width) - 1.0, 0.0),
-            (0.0, f64::from(intr.height) - 1.0),
-            (f64::from(intr.width) - 1.0, f64::from(intr.height) - 1.0),
-        ] {
-            let ray = self.rotation * (k_inv * Vector3::new(x, y, 1.0));
-            if !(ray.z > 1e-6) {
-                return Err(SimError::HorizonInView { altitude: alt });
-            }
-        }
-        let s = h[(2, 2)];
-        Ok(if s.abs() > 0.0 { h / s } else { h })
-    }
-}
+pub use crate::geometry::camera::{
+    CameraPose, DEFAULT_HFOV_DEG, Intrinsics, UNDISTORT_ITERATIONS, check_frame_size,
+};
 
 /// Rotation camera → vehicle body at pan = tilt = 0 (columns: camera axes in body axes).
 pub fn cam_to_body_base() -> Rotation3<f64> {
-    Rotation3::from_matrix_unchecked(Matrix3::new(
-        0.0, -1.0, 0.0, //
-        1.0, 0.0, 0.0, //
-        0.0, 0.0, 1.0,
-    ))
+    crate::geometry::camera::down_looking_base()
 }
 
 /// Where and how the camera sits on the vehicle.
@@ -289,7 +78,7 @@ pub fn body_to_world(roll: f64, pitch: f64, yaw: f64) -> Rotation3<f64> {
 mod tests {
     use super::*;
     use crate::geometry::transfer;
-    use nalgebra::Point2;
+    use nalgebra::{Point2, Vector2};
 
     #[test]
     fn straight_down_homography_is_a_rotated_scaling_about_the_nadir() {
@@ -331,7 +120,7 @@ mod tests {
         let pose = mount.camera_pose(Vector3::new(0.0, 0.0, -2.0), body_to_world(0.0, 0.0, 0.0));
         assert!(matches!(
             pose.h_frame_to_world(&intr, 0.005),
-            Err(SimError::HorizonInView { .. })
+            Err(crate::geometry::camera::CameraError::HorizonInView { .. })
         ));
     }
 }

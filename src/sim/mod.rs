@@ -69,6 +69,7 @@ impl Scene {
     pub fn h_frame_to_world(&self, state: &VehicleState) -> Result<Homography, SimError> {
         self.camera_pose(state)
             .h_frame_to_world(&self.intrinsics, self.world.metres_per_pixel)
+            .map_err(SimError::from)
     }
 
     /// The lamp's position and axis in the world: on the vehicle at `effects.lamp_offset`,
@@ -152,10 +153,6 @@ pub enum SimError {
     #[error("altitude must be finite and above the floor (> 0 m), got {altitude} m")]
     BadAltitude { altitude: f64 },
     #[error(
-        "the camera (altitude {altitude} m) sees the horizon: part of the frame misses the floor"
-    )]
-    HorizonInView { altitude: f64 },
-    #[error(
         "the world ({:.2} m × {:.2} m) is too small for this survey at {altitude} m altitude: \
          it needs at least {needed_m:.2} m across", world_m[0], world_m[1]
     )]
@@ -168,6 +165,8 @@ pub enum SimError {
     OutputExists { path: PathBuf, why: String },
     #[error("I/O error on {path}: {message}")]
     Io { path: PathBuf, message: String },
+    #[error(transparent)]
+    Camera(#[from] crate::geometry::camera::CameraError),
     #[error(transparent)]
     Raster(#[from] crate::raster::RasterError),
     #[error(transparent)]

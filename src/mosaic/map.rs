@@ -1,0 +1,367 @@
+//! The map: what `mosaicnav build` writes and navigation loads. A map directory holds
+//! `mosaic.png` (the rendered mosaic), `mask.png` (255 where any frame covered the mosaic)
+//! and `map.json` ([`MapFile`]): the mosaic's size, its metric scale, the camera and floor
+//! plane when calibrated, and every frame's homography to the mosaic.
+//!
+//! Conventions: matrices are row-major nested arrays; `h_frame_to_mosaic` maps frame pixels
+//! to mosaic pixels; `h_mosaic_to_floor` maps mosaic pixels to floor metres `(X, Y, 1)` in
+//! the world frame of [`crate::geometry::camera`] (floor `Z = 0`, Z down). Maps are written
+//! through [`crate::output::StagedDir`], so a crash leaves no half map.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::Homography;
+use crate::geometry::camera::{CameraPose, Intrinsics};
+use crate::output::{OutputError, StagedDir};
+use crate::raster::{GreyImage, RasterError, RgbImage};
+
+/// The map format this build writes and reads.
+pub const MAP_VERSION: u32 = 1;
+pub const MAP_JSON: &str = "map.json";
+pub const MOSAIC_PNG: &str = "mosaic.png";
+pub const MASK_PNG: &str = "mask.png";
+
+/// Errors of reading or writing a map.
+#[derive(Debug, thiserror::Error)]
+pub enum MapError {
+    #[error("{path} is not a map directory: {why}")]
+    NotAMap { path: PathBuf, why: String },
+    #[error("{path} is a map of version {found}; this mosaicnav reads version {MAP_VERSION}")]
+    Version { path: PathBuf, found: u32 },
+    #[error("map {path} is inconsistent: {why}")]
+    Inconsistent { path: PathBuf, why: String },
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    #[error(transparent)]
+    Raster(#[from] RasterError),
+}
+
+/// A row-major 3×3 matrix as JSON holds it.
+pub type Rows = [[f64; 3]; 3];
+
+pub fn to_rows(h: &Homography) -> Rows {
+    let mut r = [[0.0; 3]; 3];
+    for (i, row) in r.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = h[(i, j)];
+        }
+    }
+    r
+}
+
+pub fn from_rows(r: &Rows) -> Homography {
+    Homography::from_fn(|i, j| r[i][j])
+}
+
+/// A camera pose as JSON holds it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseRecord {
+    /// Camera centre in the world frame, metres (Z < 0 above the floor).
+    pub position_m: [f64; 3],
+    /// Rotation camera axes → world axes, row-major.
+    pub camera_to_world: Rows,
+}
+
+impl From<&CameraPose> for PoseRecord {
+    fn from(p: &CameraPose) -> Self {
+        Self {
+            position_m: [p.position.x, p.position.y, p.position.z],
+            camera_to_world: to_rows(p.rotation.matrix()),
+        }
+    }
+}
+
+impl PoseRecord {
+    pub fn to_pose(&self) -> CameraPose {
+        let r = from_rows(&self.camera_to_world);
+        CameraPose {
+            position: nalgebra::Vector3::from(self.position_m),
+            rotation: nalgebra::Rotation3::from_matrix(&r),
+        }
+    }
+}
+
+/// One frame of the map.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapFrame {
+    /// The frame's file as given to `build`.
+    pub path: String,
+    /// "registered", "duplicate" or "unregistered" (then `h_frame_to_mosaic` is null).
+    pub status: String,
+    /// Why a frame was left out, when it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    pub h_frame_to_mosaic: Option<Rows>,
+    #[serde(default)]
+    pub pose: Option<PoseRecord>,
+    #[serde(default)]
+    pub inliers: usize,
+    #[serde(default)]
+    pub residual_px: f64,
+}
+
+/// The scale navigation holds (auto-altitude, section IV of the paper): the reference frame
+/// and the scale `√|det A|` of its homography to the mosaic (A its upper-left 2×2).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ReferenceScale {
+    pub frame: usize,
+    pub scale: f64,
+    /// The camera's altitude over the floor at that frame, metres, when known.
+    pub altitude_m: Option<f64>,
+}
+
+/// `map.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapFile {
+    pub version: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Metres per mosaic pixel, when the scale is known (calibrated camera + altitude).
+    pub metres_per_pixel: Option<f64>,
+    /// Motion model of the geometry ("similarity", "affine", "homography", ...).
+    pub model: String,
+    /// Size of the frames the map was built from.
+    pub frame_width: u32,
+    pub frame_height: u32,
+    /// The camera, when calibrated (or the documented default was used for a metric map).
+    pub camera: Option<Intrinsics>,
+    /// Mosaic pixels → floor metres (X, Y, 1), when metric.
+    pub h_mosaic_to_floor: Option<Rows>,
+    pub reference: ReferenceScale,
+    pub frames: Vec<MapFrame>,
+    /// How the mosaic was blended, for the record.
+    #[serde(default)]
+    pub blend: String,
+}
+
+/// A loaded map.
+#[derive(Clone, Debug)]
+pub struct Map {
+    pub dir: PathBuf,
+    pub file: MapFile,
+    pub mosaic: RgbImage,
+    /// 1.0 where covered, 0.0 elsewhere.
+    pub mask: GreyImage,
+}
+
+impl Map {
+    /// Reads and checks a map directory.
+    pub fn load(dir: &Path) -> Result<Self, MapError> {
+        let not_a_map = |why: String| MapError::NotAMap {
+            path: dir.to_path_buf(),
+            why,
+        };
+        if !dir.is_dir() {
+            return Err(not_a_map("it is not a directory".into()));
+        }
+        let json_path = dir.join(MAP_JSON);
+        let text = std::fs::read_to_string(&json_path)
+            .map_err(|e| not_a_map(format!("cannot read {MAP_JSON}: {e}")))?;
+        let value: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| not_a_map(format!("{MAP_JSON} is not JSON: {e}")))?;
+        let version = value.get("version").and_then(|v| v.as_u64());
+        match version {
+            Some(v) if v == u64::from(MAP_VERSION) => {}
+            Some(v) => {
+                return Err(MapError::Version {
+                    path: dir.to_path_buf(),
+                    found: v as u32,
+                });
+            }
+            None => return Err(not_a_map(format!("{MAP_JSON} has no \"version\""))),
+        }
+        let file: MapFile =
+            serde_json::from_value(value).map_err(|e| not_a_map(format!("{MAP_JSON}: {e}")))?;
+        let mosaic = crate::raster::load_rgb(&dir.join(MOSAIC_PNG))?;
+        let mask = crate::raster::load_grey(&dir.join(MASK_PNG))?;
+        let map = Self {
+            dir: dir.to_path_buf(),
+            file,
+            mosaic,
+            mask,
+        };
+        map.check()?;
+        Ok(map)
+    }
+
+    fn check(&self) -> Result<(), MapError> {
+        let bad = |why: String| MapError::Inconsistent {
+            path: self.dir.clone(),
+            why,
+        };
+        let (w, h) = (self.file.width as usize, self.file.height as usize);
+        if (self.mosaic.width, self.mosaic.height) != (w, h) {
+            return Err(bad(format!(
+                "{MOSAIC_PNG} is {}×{} but {MAP_JSON} says {w}×{h}",
+                self.mosaic.width, self.mosaic.height
+            )));
+        }
+        if (self.mask.width, self.mask.height) != (w, h) {
+            return Err(bad(format!(
+                "{MASK_PNG} is {}×{} but {MAP_JSON} says {w}×{h}",
+                self.mask.width, self.mask.height
+            )));
+        }
+        if let Some(m) = self.file.metres_per_pixel
+            && !(m.is_finite() && m > 0.0)
+        {
+            return Err(bad(format!("metres_per_pixel {m} is not > 0")));
+        }
+        if let Some(c) = &self.file.camera {
+            c.validate().map_err(|e| bad(e.to_string()))?;
+        }
+        if !(self.file.reference.scale.is_finite() && self.file.reference.scale > 0.0) {
+            return Err(bad(format!(
+                "reference scale {} is not > 0",
+                self.file.reference.scale
+            )));
+        }
+        for (i, f) in self.file.frames.iter().enumerate() {
+            if let Some(r) = &f.h_frame_to_mosaic
+                && r.iter().flatten().any(|v| !v.is_finite())
+            {
+                return Err(bad(format!("frame {i}'s homography is not finite")));
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether mosaic pixel (x, y) (any real position) lies in the covered region.
+    pub fn covered(&self, x: f64, y: f64) -> bool {
+        let (xi, yi) = (x.round(), y.round());
+        if !(xi >= 0.0 && yi >= 0.0) {
+            return false;
+        }
+        let (xi, yi) = (xi as usize, yi as usize);
+        xi < self.mask.width && yi < self.mask.height && self.mask.get(xi, yi) > 0.5
+    }
+
+    pub fn h_mosaic_to_floor(&self) -> Option<Homography> {
+        self.file.h_mosaic_to_floor.as_ref().map(from_rows)
+    }
+}
+
+/// Writes a map directory atomically (see [`StagedDir`]): refuses an existing non-empty
+/// `dir` unless `force`.
+pub fn write_map(
+    dir: &Path,
+    force: bool,
+    file: &MapFile,
+    mosaic: &RgbImage,
+    mask: &GreyImage,
+) -> Result<PathBuf, MapError> {
+    let staged = StagedDir::begin(dir, force)?;
+    write_map_into(staged.path(), file, mosaic, mask)?;
+    Ok(staged.commit()?)
+}
+
+/// Writes the three files into an existing directory (a staging one).
+pub fn write_map_into(
+    dir: &Path,
+    file: &MapFile,
+    mosaic: &RgbImage,
+    mask: &GreyImage,
+) -> Result<(), MapError> {
+    let io = |e: String| {
+        MapError::Output(OutputError::Io {
+            path: dir.join(MAP_JSON),
+            message: e,
+        })
+    };
+    mosaic.save_png(&dir.join(MOSAIC_PNG))?;
+    mask.save_png(&dir.join(MASK_PNG))?;
+    let text = serde_json::to_string_pretty(file).map_err(|e| io(e.to_string()))?;
+    std::fs::write(dir.join(MAP_JSON), text).map_err(|e| io(e.to_string()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> (MapFile, RgbImage, GreyImage) {
+        let (w, h) = (40usize, 30usize);
+        let mosaic = RgbImage {
+            width: w,
+            height: h,
+            data: (0..3 * w * h).map(|i| (i % 255) as f32 / 255.0).collect(),
+        };
+        let mask = GreyImage::new(
+            w,
+            h,
+            (0..w * h)
+                .map(|i| if i % w < 20 { 1.0 } else { 0.0 })
+                .collect(),
+        )
+        .unwrap();
+        let file = MapFile {
+            version: MAP_VERSION,
+            width: w as u32,
+            height: h as u32,
+            metres_per_pixel: Some(0.01),
+            model: "similarity".into(),
+            frame_width: 32,
+            frame_height: 24,
+            camera: Some(Intrinsics::with_size(32, 24).unwrap()),
+            h_mosaic_to_floor: Some(to_rows(&Homography::new(
+                0.01, 0.0, -1.0, 0.0, 0.01, 2.0, 0.0, 0.0, 1.0,
+            ))),
+            reference: ReferenceScale {
+                frame: 0,
+                scale: 1.0,
+                altitude_m: Some(4.29),
+            },
+            frames: vec![MapFrame {
+                path: "a.png".into(),
+                status: "registered".into(),
+                reason: None,
+                h_frame_to_mosaic: Some(to_rows(&Homography::identity())),
+                pose: None,
+                inliers: 10,
+                residual_px: 0.1,
+            }],
+            blend: "feather".into(),
+        };
+        (file, mosaic, mask)
+    }
+
+    #[test]
+    fn a_map_reads_back_as_written_and_bad_maps_are_named() {
+        let root = std::env::temp_dir().join(format!("mosaicnav-map-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        let (file, mosaic, mask) = sample();
+        let dir = root.join("map");
+        write_map(&dir, false, &file, &mosaic, &mask).unwrap();
+        let map = Map::load(&dir).unwrap();
+        assert_eq!(map.file, file);
+        // PNG holds 8 bits: within half a grey level.
+        let worst = map
+            .mosaic
+            .data
+            .iter()
+            .zip(&mosaic.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst <= 0.5 / 255.0 + 1e-6, "{worst}");
+        assert!(map.covered(5.0, 5.0) && !map.covered(30.0, 5.0) && !map.covered(-1.0, 0.0));
+        // An existing map is not overwritten without force.
+        assert!(write_map(&dir, false, &file, &mosaic, &mask).is_err());
+        // Another version is refused by name.
+        let text = std::fs::read_to_string(dir.join(MAP_JSON))
+            .unwrap()
+            .replace("\"version\": 1", "\"version\": 7");
+        std::fs::write(dir.join(MAP_JSON), text).unwrap();
+        assert!(matches!(
+            Map::load(&dir),
+            Err(MapError::Version { found: 7, .. })
+        ));
+        assert!(matches!(
+            Map::load(&root.join("nothing")),
+            Err(MapError::NotAMap { .. })
+        ));
+        let _ = std::fs::remove_dir_all(&root);
+    }
+}

@@ -1,0 +1,70 @@
+//! Progress of long stages: the library reports through [`Progress`]; the binary passes
+//! [`Terminal`] (an indicatif bar on stderr, hidden when stderr is not a terminal), tests and
+//! library users [`Quiet`] or their own.
+
+/// Receives the progress of a long stage: `start` names it and its number of steps, `step`
+/// moves it, `finish` ends it. Calls from one thread at a time.
+pub trait Progress {
+    fn start(&self, stage: &str, total: u64);
+    fn step(&self, done: u64);
+    fn finish(&self);
+}
+
+/// Reports nothing.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Quiet;
+
+impl Progress for Quiet {
+    fn start(&self, _stage: &str, _total: u64) {}
+    fn step(&self, _done: u64) {}
+    fn finish(&self) {}
+}
+
+/// A progress bar on stderr; draws nothing when stderr is not a terminal (CI, pipes).
+#[derive(Debug, Default)]
+pub struct Terminal {
+    bar: std::sync::Mutex<Option<indicatif::ProgressBar>>,
+}
+
+impl Terminal {
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl Progress for Terminal {
+    fn start(&self, stage: &str, total: u64) {
+        let bar = indicatif::ProgressBar::with_draw_target(
+            Some(total),
+            indicatif::ProgressDrawTarget::stderr(),
+        );
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{msg:>22} [{bar:30}] {pos}/{len} {elapsed_precise} (eta {eta})",
+        ) {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        bar.set_message(stage.to_string());
+        if let Ok(mut b) = self.bar.lock() {
+            if let Some(old) = b.take() {
+                old.finish_and_clear();
+            }
+            *b = Some(bar);
+        }
+    }
+
+    fn step(&self, done: u64) {
+        if let Ok(b) = self.bar.lock()
+            && let Some(bar) = b.as_ref()
+        {
+            bar.set_position(done);
+        }
+    }
+
+    fn finish(&self) {
+        if let Ok(mut b) = self.bar.lock()
+            && let Some(bar) = b.take()
+        {
+            bar.finish_and_clear();
+        }
+    }
+}
