@@ -70,6 +70,13 @@ pub struct MosaicConfig {
     /// long before it has dozens of partners.
     pub max_partners: usize,
     pub align: AlignConfig,
+    /// The final stage: with a camera (a calibration, or the documented default
+    /// [`Intrinsics::with_size`]) the frames get 6-DOF poses over one floor plane and the
+    /// mosaic becomes the fronto-parallel floor; `None` keeps the reference frame's grid.
+    pub camera: Option<Intrinsics>,
+    /// The camera's altitude over the floor at the reference frame, metres: the metric
+    /// scale (the paper's 4.29 m). Without it the final stage fixes altitude 1 (scale free).
+    pub altitude_m: Option<f64>,
 }
 
 impl Default for MosaicConfig {
@@ -82,6 +89,8 @@ impl Default for MosaicConfig {
             max_skip: 3,
             max_partners: 8,
             align: AlignConfig::default(),
+            camera: None,
+            altitude_m: None,
         }
     }
 }
