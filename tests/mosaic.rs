@@ -3,6 +3,7 @@
 //! chain and global alignment has something to remove.
 
 use mosaicnav::demo::render_view;
+use mosaicnav::geometry::camera::{CameraPose, Intrinsics};
 use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
 use mosaicnav::matching::Registrar;
 use mosaicnav::mosaic::{self, FrameStatus, MosaicConfig, MosaicError};
@@ -147,6 +148,9 @@ fn duplicates_and_bad_frames_are_reported_not_chained() {
     // A duplicate (as real video has) and a black frame in the middle.
     frames[4] = frames[3].clone();
     frames[6] = GreyImage::filled(W, H, 0.0);
+    // A frame from another survey (another seafloor) in the middle.
+    let (other, _) = loop_survey(1, 160.0, 1234);
+    frames[8] = other[0].clone();
     let registrar = Registrar::new(ctx).unwrap();
     let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
     assert_eq!(geo.frames[4].status, FrameStatus::Duplicate { of: 3 });
@@ -158,6 +162,15 @@ fn duplicates_and_bad_frames_are_reported_not_chained() {
     assert!(geo.frames[6].h_frame_to_mosaic.is_none());
     // The chain bridges the black frame: 7 is registered to 5 and stays in one component.
     assert_eq!(geo.frames[7].status, FrameStatus::Registered);
+    // The stranger is reported, not chained, and its neighbours still join up.
+    assert!(
+        matches!(geo.frames[8].status, FrameStatus::Unregistered { .. }),
+        "{:?}",
+        geo.frames[8].status
+    );
+    assert!(geo.frames[8].h_frame_to_mosaic.is_none());
+    assert_eq!(geo.frames[9].status, FrameStatus::Registered);
+    assert!(geo.frames[9].h_frame_to_mosaic.is_some());
     assert_eq!(geo.components, 1);
 }
 
@@ -380,4 +393,208 @@ fn lawnmower_of_118_frames_within_half_a_pixel() {
         glob < seq,
         "global alignment did not improve on the chain ({seq:.3} → {glob:.3} px)"
     );
+}
+
+/// A small lawnmower flown by a calibrated camera that rolls and pitches (±2°, as a passively
+/// stable ROV does) and changes
+/// altitude (±5 %): the views are perspective, not similarities, so only the pose + plane
+/// stage can make the mosaic fronto-parallel and metric. Returns frames, their true
+/// frame → world-pixel homographies, true poses, the camera and the world's metres/pixel.
+fn tilted_lawnmower(
+    seed: u64,
+) -> (
+    Vec<GreyImage>,
+    Vec<Homography>,
+    Vec<CameraPose>,
+    Intrinsics,
+    f64,
+) {
+    let mut rng = Rng::new(seed);
+    let intr = Intrinsics::with_size(W as u32, H as u32).unwrap();
+    let altitude = 2.0;
+    // World texture at about the frames' ground sample distance (2 m / 226 px ≈ 8.9 mm).
+    let mpp = 0.009;
+    let (foot_x, foot_y) = intr.footprint_m(altitude);
+    // Legs run along world X (heading 0, then π), the image's top forward.
+    let (legs, per_leg) = (3, 8);
+    let step = 0.4 * foot_y; // 60 % forward overlap (the image's height is along the track)
+    let spacing = 0.7 * foot_x; // 30 % side overlap
+    let mut frames = Vec::new();
+    let mut truth = Vec::new();
+    let mut poses = Vec::new();
+    for leg in 0..legs {
+        for k in 0..per_leg {
+            let along = if leg % 2 == 0 { k } else { per_leg - 1 - k } as f64 * step;
+            let base = if leg % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
+            let jitter = |rng: &mut Rng, a: f64| (2.0 * rng.unit() - 1.0) * a;
+            let heading = base + jitter(&mut rng, 3f64.to_radians());
+            let alt = altitude * (1.0 + jitter(&mut rng, 0.05));
+            let mut pose =
+                CameraPose::looking_down(2.0 + along, 2.0 + leg as f64 * spacing, alt, heading);
+            let (roll, pitch) = (
+                jitter(&mut rng, 2f64.to_radians()),
+                jitter(&mut rng, 2f64.to_radians()),
+            );
+            pose.rotation *= nalgebra::Rotation3::from_euler_angles(roll, pitch, 0.0);
+            let h = pose.h_frame_to_world(&intr, mpp).unwrap();
+            frames.push(noisy(render_view(seed, &h, W, H, 2), &mut rng));
+            truth.push(h);
+            poses.push(pose);
+        }
+        // Two views in the turn to the next leg (60° and 120° into it), as a camera running
+        // through the turn records.
+        if leg + 1 < legs {
+            let along = if leg % 2 == 0 {
+                (per_leg - 1) as f64 * step
+            } else {
+                0.0
+            };
+            let base = if leg % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
+            let turn = if leg % 2 == 0 { 1.0 } else { -1.0 };
+            for t in 1..=2 {
+                let heading = base + f64::from(t) * std::f64::consts::FRAC_PI_3 * turn;
+                let y = 2.0 + (leg as f64 + f64::from(t) / 3.0) * spacing;
+                let pose = CameraPose::looking_down(2.0 + along, y, altitude, heading);
+                let h = pose.h_frame_to_world(&intr, mpp).unwrap();
+                frames.push(noisy(render_view(seed, &h, W, H, 2), &mut rng));
+                truth.push(h);
+                poses.push(pose);
+            }
+        }
+    }
+    (frames, truth, poses, intr, mpp)
+}
+
+#[test]
+fn tilted_survey_gets_metric_poses_and_a_fronto_parallel_mosaic() {
+    let Some(ctx) = gpu() else { return };
+    let (frames, truth, poses, intr, _mpp) = tilted_lawnmower(31);
+    if std::env::var("DEBUG_SAVE").is_ok() {
+        for (k, f) in frames.iter().enumerate() {
+            f.save_png(std::path::Path::new(&format!("/tmp/tilt_{k:02}.png")))
+                .unwrap();
+        }
+    }
+    let registrar = Registrar::new(ctx).unwrap();
+    // Without the final stage: the mosaic is the reference frame's (tilted) pixel grid.
+    // Tilted views are perspective: pairs are registered as homographies in both runs.
+    let projective = MosaicConfig {
+        model: MotionModel::Projective,
+        ..MosaicConfig::default()
+    };
+    let plain = mosaic::estimate(ctx, &registrar, &frames, &projective).unwrap();
+    for (k, f) in plain.frames.iter().enumerate() {
+        assert!(
+            f.h_frame_to_mosaic.is_some(),
+            "frame {k}: {:?}, component {:?}",
+            f.status,
+            f.component
+        );
+    }
+    let plain_h: Vec<Option<Homography>> =
+        plain.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
+    let plain_err = rms_after_global_fit(&plain_h, &truth, W, H, MotionModel::Similarity);
+    let cfg = MosaicConfig {
+        camera: Some(intr),
+        altitude_m: Some(poses[0].altitude()),
+        ..projective.clone()
+    };
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &cfg).unwrap();
+    let metric = geo.metric.as_ref().expect("the final stage ran");
+    let est_h: Vec<Option<Homography>> = geo.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
+    // Fronto-parallel and metric: a similarity (not a homography) takes the mosaic onto the
+    // world image.
+    let err = rms_after_global_fit(&est_h, &truth, W, H, MotionModel::Similarity);
+    // Positions: after the rigid motion of the floor that the gauge leaves (the reference
+    // sits at the world origin, its image axes along X, Y), compare with the truth.
+    let mut corr = Vec::new();
+    for (e, t) in metric.poses.iter().zip(&poses) {
+        let e = e.expect("every frame has a pose");
+        corr.push(mosaicnav::geometry::Correspondence::new(
+            nalgebra::Point2::new(e.position.x, e.position.y),
+            nalgebra::Point2::new(t.position.x, t.position.y),
+        ));
+    }
+    let g = mosaicnav::geometry::fit_model(MotionModel::Similarity, &corr).unwrap();
+    let scale = mosaicnav::geometry::scale_of(&g);
+    let mut worst_xy: f64 = 0.0;
+    let mut worst_alt: f64 = 0.0;
+    for (c, (e, t)) in corr.iter().zip(metric.poses.iter().zip(&poses)) {
+        worst_xy = worst_xy.max((transfer(&g, &c.src).unwrap() - c.dst).norm());
+        worst_alt = worst_alt.max((e.unwrap().altitude() - t.altitude()).abs() / t.altitude());
+    }
+    eprintln!(
+        "tilted lawnmower of {}: reference-grid mosaic {plain_err:.3} px, pose + plane {err:.3} px \
+         after a similarity; positions: scale {scale:.4}, worst {:.1} mm, altitude worst {:.2} %; \
+         {} m/px; solve {:?}",
+        frames.len(),
+        worst_xy * 1e3,
+        worst_alt * 100.0,
+        metric.metres_per_pixel,
+        geo.align
+            .as_ref()
+            .map(|a| (a.iterations, a.initial_rms_px, a.final_rms_px)),
+    );
+    // The issue's bound for aligned mosaics, now also fronto-parallel.
+    assert!(
+        err <= 0.5,
+        "pose + plane mosaic {err:.3} px > 0.5 px from the world"
+    );
+    assert!(
+        err < plain_err,
+        "the final stage did not beat the tilted grid ({plain_err:.3} → {err:.3} px)"
+    );
+    // Metric scale from the reference altitude: within 1 % (the reference's own tilt of up to
+    // 4° is estimated, not known; 1 % of a 2 m altitude is 2 cm).
+    assert!(
+        (scale - 1.0).abs() < 0.01,
+        "metric scale off by {:.2} %",
+        (scale - 1.0) * 100.0
+    );
+    // 2 cm across a 5 m survey (about 2 mosaic pixels), and altitudes within 1 %.
+    assert!(
+        worst_xy < 0.02,
+        "camera positions off by up to {:.1} mm",
+        worst_xy * 1e3
+    );
+    assert!(
+        worst_alt < 0.01,
+        "altitudes off by up to {:.2} %",
+        worst_alt * 100.0
+    );
+    // The mosaic's scale is the reference's ground sample distance.
+    assert!((metric.metres_per_pixel - poses[0].altitude() / intr.fx).abs() < 1e-12);
+}
+
+#[test]
+fn calibrated_stage_refuses_bad_configuration() {
+    let Some(ctx) = gpu() else { return };
+    let (frames, _) = loop_survey(3, 160.0, 3);
+    let registrar = Registrar::new(ctx).unwrap();
+    let intr = Intrinsics::with_size(W as u32, H as u32).unwrap();
+    let no_alt = MosaicConfig {
+        camera: Some(intr),
+        ..MosaicConfig::default()
+    };
+    let e = mosaic::estimate(ctx, &registrar, &frames, &no_alt)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("--altitude"), "{e}");
+    let wrong_size = MosaicConfig {
+        camera: Some(Intrinsics::with_size(640, 480).unwrap()),
+        altitude_m: Some(2.0),
+        ..MosaicConfig::default()
+    };
+    let e = mosaic::estimate(ctx, &registrar, &frames, &wrong_size)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("640×480"), "{e}");
 }

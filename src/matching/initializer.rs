@@ -348,6 +348,18 @@ pub fn fourier_mellin(
         });
     }
 
+    // Video and surveys mostly translate: the pure translation (θ = 0, s = 1) is always
+    // examined too, because the log-polar spectra of a smooth texture with little overlap
+    // can miss it among stronger false peaks (seen on a 240×180 tilted lawnmower pair with
+    // 57 % overlap: every rotation/scale peak was false).
+    let mut hypotheses = hypotheses;
+    if !hypotheses
+        .iter()
+        .any(|&(t, s)| wrap_angle(t).abs() < 1e-3 && (s - 1.0).abs() < 1e-3)
+    {
+        hypotheses.push((0.0, 1.0));
+    }
+
     // --- Step 4: translation for θ and θ + π of every hypothesis.
     let pre_a = tukey_windowed(&img_a, mean_a);
     let pre_b = tukey_windowed(&img_b, mean_b);

@@ -257,7 +257,7 @@ impl Registrar {
                 points,
             )
         };
-        let (mut h, start) = match prior {
+        let (h, start) = match prior {
             Some(h) => {
                 let h = normalize(h)
                     .filter(|h| h.iter().all(|v| v.is_finite()))
@@ -282,21 +282,46 @@ impl Registrar {
                     h: Homography::identity(),
                     kind: StartKind::Identity,
                 }];
-                match choose(
+                if let Ok((h, start)) = choose(
                     &identity,
                     Some(IDENTITY_ACCEPT_SHARE),
                     &mut reports,
                     &mut points,
                 ) {
-                    Ok(found) => found,
-                    Err(_) => {
-                        let hyps = self.initial_hypotheses(ctx, a, b, cfg)?;
-                        choose(&hyps, None, &mut reports, &mut points)?
+                    // A periodic or smooth texture can pass the identity at the coarsest
+                    // level by a false fit that the finer levels then reject: fall back to
+                    // the global initializer rather than give up (seen on a tilted
+                    // lawnmower with 57 % overlap: identity "accepted" at level 1, 8 matches
+                    // at level 0).
+                    if let Ok(r) =
+                        self.descend(ctx, a, b, coarsest, h, start, cfg, reports, &mut points)
+                    {
+                        return Ok(r);
                     }
                 }
+                let mut reports = Vec::new();
+                let hyps = self.initial_hypotheses(ctx, a, b, cfg)?;
+                let (h, start) = choose(&hyps, None, &mut reports, &mut points)?;
+                return self.descend(ctx, a, b, coarsest, h, start, cfg, reports, &mut points);
             }
         };
+        self.descend(ctx, a, b, coarsest, h, start, cfg, reports, &mut points)
+    }
 
+    /// From a starting estimate at the coarsest level down to full resolution.
+    #[allow(clippy::too_many_arguments)]
+    fn descend(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        coarsest: usize,
+        mut h: Homography,
+        start: StartKind,
+        cfg: &RegistrationConfig,
+        mut reports: Vec<LevelReport>,
+        points: &mut PointCache,
+    ) -> Result<Registration, MatchError> {
         for level in (0..coarsest).rev() {
             let passes = if level == 0 {
                 cfg.fine_passes.max(1)
@@ -315,7 +340,7 @@ impl Registrar {
                     cfg.fine_radius,
                     cfg,
                     last,
-                    &mut points,
+                    points,
                 )?;
                 let lf =
                     lf.into_iter()
@@ -353,7 +378,7 @@ impl Registrar {
                 cfg.fine_radius,
                 cfg,
                 true,
-                &mut points,
+                points,
             )?
             .into_iter()
             .next()

@@ -159,12 +159,12 @@ fn transfer_residual(
 }
 
 /// The block-sparse normal equations: diagonal blocks per free frame, one block per pair.
-struct Normal {
-    k: usize,
-    diag: Vec<DMatrix<f64>>,
+pub(super) struct Normal {
+    pub(super) k: usize,
+    pub(super) diag: Vec<DMatrix<f64>>,
     /// (a, b, block) with a < b free-frame indices: block = J_aᵀ W J_b.
-    off: Vec<(usize, usize, DMatrix<f64>)>,
-    rhs: Vec<DVector<f64>>,
+    pub(super) off: Vec<(usize, usize, DMatrix<f64>)>,
+    pub(super) rhs: Vec<DVector<f64>>,
 }
 
 impl Normal {
@@ -187,7 +187,7 @@ fn dot(a: &[DVector<f64>], b: &[DVector<f64>]) -> f64 {
 }
 
 /// Preconditioned conjugate gradients on (A + λ diag A) x = rhs.
-fn solve_cg(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVector<f64>> {
+pub(super) fn solve_cg(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVector<f64>> {
     let k = n.k;
     let precond: Vec<DMatrix<f64>> = n
         .diag
@@ -236,7 +236,7 @@ fn solve_cg(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVector<f64>> {
 }
 
 /// Evenly spaced subset of at most `max` matches.
-fn subsample(m: &[Correspondence], max: usize) -> Vec<Correspondence> {
+pub(super) fn subsample(m: &[Correspondence], max: usize) -> Vec<Correspondence> {
     if m.len() <= max {
         return m.to_vec();
     }

@@ -18,6 +18,7 @@
 
 pub mod align;
 pub mod map;
+pub mod pose;
 pub mod topology;
 
 use std::collections::{HashMap, HashSet};
@@ -27,6 +28,7 @@ use crate::geometry::{Homography, MotionModel, normalize};
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
 use crate::matching::{MatchError, Registrar, RegistrationConfig};
+use crate::progress::{Progress, Quiet};
 use crate::raster::GreyImage;
 
 pub use align::{AlignConfig, AlignReport, PairMatches};
@@ -46,6 +48,10 @@ pub enum MosaicError {
         width0: usize,
         height0: usize,
     },
+    #[error("bad configuration: {reason}")]
+    Config { reason: String },
+    #[error(transparent)]
+    Camera(#[from] crate::geometry::camera::CameraError),
     #[error("inconsistent geometry: {reason}")]
     Inconsistent { reason: String },
     #[error(transparent)]
@@ -123,6 +129,8 @@ pub struct FrameGeometry {
     pub inliers: usize,
     /// RMS alignment residual over its pairs, frame pixels.
     pub residual_px: f64,
+    /// The camera's pose over the floor, when the final stage ran.
+    pub pose: Option<CameraPose>,
 }
 
 /// A verified pair.
@@ -224,6 +232,17 @@ pub fn estimate(
     frames: &[GreyImage],
     cfg: &MosaicConfig,
 ) -> Result<MosaicGeometry, MosaicError> {
+    estimate_with_progress(ctx, registrar, frames, cfg, &Quiet)
+}
+
+/// [`estimate`], reporting each stage's progress.
+pub fn estimate_with_progress(
+    ctx: &GpuContext,
+    registrar: &Registrar,
+    frames: &[GreyImage],
+    cfg: &MosaicConfig,
+    progress: &dyn Progress,
+) -> Result<MosaicGeometry, MosaicError> {
     let first = frames.first().ok_or(MosaicError::Empty)?;
     for (index, f) in frames.iter().enumerate() {
         if (f.width, f.height) != (first.width, first.height) {
@@ -237,6 +256,26 @@ pub fn estimate(
         }
     }
     let (w, h) = (first.width as f64, first.height as f64);
+    let metric_setup = match (&cfg.camera, cfg.altitude_m) {
+        (None, _) => None,
+        (Some(_), None) => {
+            return Err(MosaicError::Config {
+                reason: "the pose + plane stage needs the camera's altitude over the floor at \
+                         the reference frame (--altitude METRES) for its metric scale"
+                    .into(),
+            });
+        }
+        (Some(intr), Some(alt)) => {
+            intr.validate()?;
+            intr.check_frames(first.width, first.height)?;
+            if !(alt.is_finite() && alt > 0.0) {
+                return Err(MosaicError::Config {
+                    reason: format!("the altitude must be finite and > 0 m, got {alt}"),
+                });
+            }
+            Some((*intr, alt))
+        }
+    };
     let reg_cfg = RegistrationConfig {
         model: cfg.model,
         ..cfg.registration.clone()
@@ -253,7 +292,9 @@ pub fn estimate(
     let mut last: Option<(usize, PreparedImage)> = None;
     let mut last_motion: Option<Homography> = None;
     let mut failures = 0usize;
+    progress.start("sequential", n as u64);
     for i in 0..n {
+        progress.step(i as u64);
         if let Some((p, _)) = &last
             && frames[i].data == frames[*p].data
         {
@@ -327,6 +368,7 @@ pub fn estimate(
             }
         }
     }
+    progress.finish();
     let sequential = h_to.clone();
     // Non-consecutive pairs revisit the same frames many times: keep their pyramids.
     let mut prepared = PreparedCache::default();
@@ -407,13 +449,18 @@ pub fn estimate(
             })
             .collect();
         let candidates = topology::predicted_pairs(&footprints, cfg.min_overlap, &known);
+        progress.start(
+            &format!("topology round {}", _round + 1),
+            candidates.len() as u64,
+        );
         let mut added = 0;
         let mut degree = vec![0usize; n];
         for p in &pairs {
             degree[p.i] += 1;
             degree[p.j] += 1;
         }
-        for (i, j, _) in candidates {
+        for (done, (i, j, _)) in candidates.into_iter().enumerate() {
+            progress.step(done as u64);
             if component[i] != component[j]
                 || degree[i] >= cfg.max_partners
                 || degree[j] >= cfg.max_partners
@@ -454,12 +501,83 @@ pub fn estimate(
             .filter(|p| component[p.i] == component[reference])
             .cloned()
             .collect();
+        progress.finish();
         if !in_ref.is_empty() {
             report = Some(align::align(&mut h_to, reference, &in_ref, &align_cfg)?);
         }
         if added == 0 {
             break;
         }
+    }
+
+    // 4. The final stage: poses over the floor plane; the mosaic becomes the floor.
+    let mut metric = None;
+    if let Some((intr, altitude)) = metric_setup {
+        let in_ref: Vec<PairMatches> = pairs
+            .iter()
+            .filter(|p| component[p.i] == component[reference])
+            .cloned()
+            .collect();
+        let ref_h: Vec<Option<Homography>> = (0..n)
+            .map(|k| {
+                if component[k] == component[reference] {
+                    h_to[k]
+                } else {
+                    None
+                }
+            })
+            .collect();
+        let mut poses = pose::initial_poses(&intr, &ref_h, altitude);
+        if let Some(k) = (0..n).find(|&k| ref_h[k].is_some() && poses[k].is_none()) {
+            return Err(MosaicError::Inconsistent {
+                reason: format!(
+                    "frame {k}'s homography is not that of a camera over a plane with this \
+                     calibration (check --calib and the motion model)"
+                ),
+            });
+        }
+        progress.start("poses", 1);
+        let undistorted = pose::undistort_pairs(&intr, &in_ref);
+        let pose_report = if undistorted.is_empty() {
+            None
+        } else {
+            Some(pose::refine_poses(
+                &intr,
+                &mut poses,
+                reference,
+                &undistorted,
+                &align_cfg,
+            )?)
+        };
+        progress.finish();
+        // The reference frame's ground sample distance at its nadir: the mosaic keeps the
+        // reference's resolution.
+        let metres_per_pixel = altitude / intr.fx.max(intr.fy);
+        for k in 0..n {
+            if let Some(p) = &poses[k] {
+                h_to[k] = pose::h_frame_to_floor_mosaic(&intr, p, metres_per_pixel);
+            }
+        }
+        if let Some(r) = pose_report {
+            report = Some(r);
+        }
+        metric = Some(MetricGeometry {
+            camera: intr,
+            h_mosaic_to_floor: Homography::new(
+                metres_per_pixel,
+                0.0,
+                0.0,
+                0.0,
+                metres_per_pixel,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+            ),
+            metres_per_pixel,
+            poses,
+            reference_altitude_m: altitude,
+        });
     }
 
     // Per-frame summaries.
@@ -475,6 +593,7 @@ pub fn estimate(
             partners: Vec::new(),
             inliers: 0,
             residual_px: 0.0,
+            pose: metric.as_ref().and_then(|m| m.poses[k]),
         })
         .collect();
     let pair_rms = report.as_ref().map(|r| r.pair_rms_px.clone());
@@ -511,6 +630,6 @@ pub fn estimate(
         sequential,
         components: distinct.len(),
         align: report,
-        metric: None,
+        metric,
     })
 }
