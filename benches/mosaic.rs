@@ -4,11 +4,14 @@
 //!
 //! `cargo bench --bench mosaic`. Prints frames, pairs, solve time, LM iterations, the final
 //! RMS residual and the size of the block-sparse normal equations (which grow with pairs).
+//! Then the final stage on the same matches: 6-DOF poses over the floor (a 320×240 camera
+//! with the default 56° field of view at 2 m), started from the aligned homographies.
 
 use std::time::Instant;
 
+use mosaicnav::geometry::camera::Intrinsics;
 use mosaicnav::geometry::{Correspondence, Homography, MotionModel, similarity, transfer};
-use mosaicnav::mosaic::{AlignConfig, PairMatches, align::align};
+use mosaicnav::mosaic::{AlignConfig, PairMatches, align::align, pose};
 use nalgebra::Point2;
 
 struct Rng(u64);
@@ -107,10 +110,25 @@ fn main() {
                     .unwrap();
             start[k] = Some(start[k - 1].unwrap() * fit.try_inverse().unwrap());
         }
+        // The same solve with conjugate gradients only, for the ratio.
+        let mut h_cg = start.clone();
+        let t = Instant::now();
+        let cg_cfg = AlignConfig {
+            direct_solve: false,
+            ..AlignConfig::default()
+        };
+        let cg = align(&mut h_cg, 0, &pairs, &cg_cfg).unwrap();
+        let secs_cg = t.elapsed().as_secs_f64();
         let mut h = start.clone();
         let t = Instant::now();
         let report = align(&mut h, 0, &pairs, &AlignConfig::default()).unwrap();
         let secs = t.elapsed().as_secs_f64();
+        println!(
+            "  (PCG only: {secs_cg:.3} s, {} LM iterations, final rms {:.3} px; envelope Cholesky {:.1}× faster)",
+            cg.iterations,
+            cg.final_rms_px,
+            secs_cg / secs
+        );
         let k = MotionModel::Similarity.dof();
         let blocks = (n - 1) + pairs.len();
         println!(
@@ -121,6 +139,22 @@ fn main() {
             report.initial_rms_px,
             report.final_rms_px,
             (blocks * k * k * 8) as f64 / 1024.0
+        );
+        let intr = Intrinsics::with_size(FRAME_W as u32, FRAME_H as u32).unwrap();
+        // Relative to frame 0, the gauge frame.
+        let inv0 = h[0].unwrap().try_inverse().unwrap();
+        let rel: Vec<Option<Homography>> = h.iter().map(|x| x.map(|x| inv0 * x)).collect();
+        let t = Instant::now();
+        let mut poses = pose::initial_poses(&intr, &rel, 2.0);
+        let report =
+            pose::refine_poses(&intr, &mut poses, 0, &pairs, &AlignConfig::default()).unwrap();
+        let secs = t.elapsed().as_secs_f64();
+        println!(
+            "  poses + plane: {secs:.3} s, {} LM iterations, residual rms {:.3} → {:.3} px; normal equations {blocks} blocks of 6×6 ({:.1} KiB)",
+            report.iterations,
+            report.initial_rms_px,
+            report.final_rms_px,
+            (blocks * 36 * 8) as f64 / 1024.0
         );
     }
 }

@@ -52,6 +52,9 @@ pub struct AlignConfig {
     /// geometry is pinned by a few dozen well-spread points, and the solve stays linear in
     /// pairs.
     pub max_matches_per_pair: usize,
+    /// Solve each LM step by the exact envelope factorisation ([`super::sparse`]) when its
+    /// envelope fits [`MAX_ENVELOPE_ENTRIES`]; `false` always uses PCG.
+    pub direct_solve: bool,
 }
 
 impl Default for AlignConfig {
@@ -64,6 +67,7 @@ impl Default for AlignConfig {
             cg_iterations: 300,
             cg_tolerance: 1e-10,
             max_matches_per_pair: 64,
+            direct_solve: true,
         }
     }
 }
@@ -184,6 +188,20 @@ impl Normal {
 
 fn dot(a: &[DVector<f64>], b: &[DVector<f64>]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x.dot(y)).sum()
+}
+
+/// Most entries of the envelope factorisation ([`super::sparse`]) before the solve falls back
+/// to conjugate gradients: 64 Mi doubles = 512 MiB.
+pub const MAX_ENVELOPE_ENTRIES: usize = 64 << 20;
+
+/// The LM step: the exact envelope factorisation when it fits, otherwise PCG.
+pub(super) fn solve_step(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVector<f64>> {
+    let direct = if cfg.direct_solve {
+        super::sparse::solve_direct(n, lambda, MAX_ENVELOPE_ENTRIES)
+    } else {
+        None
+    };
+    direct.unwrap_or_else(|| solve_cg(n, lambda, cfg))
 }
 
 /// Preconditioned conjugate gradients on (A + λ diag A) x = rhs.
@@ -396,7 +414,7 @@ pub fn align(
 
         let mut improved = false;
         for _ in 0..8 {
-            let step = solve_cg(&normal, lambda, cfg);
+            let step = solve_step(&normal, lambda, cfg);
             let mut trial = params.clone();
             for (fi, f) in free_frames.iter().enumerate() {
                 for c in 0..k {

@@ -19,6 +19,7 @@
 pub mod align;
 pub mod map;
 pub mod pose;
+mod sparse;
 pub mod topology;
 
 use std::collections::{HashMap, HashSet};

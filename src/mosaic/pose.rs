@@ -34,7 +34,7 @@ use std::collections::HashMap;
 use nalgebra::{DMatrix, DVector, Point2, Rotation3, Vector3};
 
 use super::MosaicError;
-use super::align::{AlignConfig, AlignReport, Normal, PairMatches, solve_cg, subsample};
+use super::align::{AlignConfig, AlignReport, Normal, PairMatches, solve_step, subsample};
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::geometry::{Correspondence, Homography};
 
@@ -307,7 +307,7 @@ pub fn refine_poses(
 
         let mut improved = false;
         for _ in 0..8 {
-            let step = solve_cg(&normal, lambda, cfg);
+            let step = solve_step(&normal, lambda, cfg);
             let mut trial = poses.to_vec();
             for (fi, &f) in frames.iter().enumerate() {
                 if let Some(p) = &poses[f] {
