@@ -6,9 +6,12 @@
 //! Stages, in the direction data flows (later modules use earlier ones, never the reverse):
 //! - [`gpu`]: the one device, buffers, and one struct per compute kernel (`shaders/*.wgsl`).
 //! - [`raster`]: image types and file I/O.
-//! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
+//! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement, the
+//!   calibrated camera and floor-induced homographies (CPU, f64).
+//! - [`output`], [`progress`]: atomic output directories; progress reporting of long stages.
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
-//! - [`mosaic`]: sequential motion, topology inference, global alignment (paper section II).
+//! - [`mosaic`]: sequential motion, topology inference, global alignment, camera poses over
+//!   the floor plane (paper section II), and the map format.
 //! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
 //! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).

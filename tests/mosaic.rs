@@ -598,3 +598,64 @@ fn calibrated_stage_refuses_bad_configuration() {
         .to_string();
     assert!(e.contains("640×480"), "{e}");
 }
+
+#[test]
+fn frames_stream_from_files_and_bad_files_are_reported() {
+    let Some(ctx) = gpu() else { return };
+    let (frames, truth) = loop_survey(24, 160.0, 11);
+    let dir = std::env::temp_dir().join(format!("mosaicnav-stream-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut paths = Vec::new();
+    for (k, f) in frames.iter().take(10).enumerate() {
+        let p = dir.join(format!("f{k:02}.png"));
+        f.save_png(&p).unwrap();
+        paths.push(p);
+    }
+    // A truncated file in the middle: reported with its path, the chain bridges it.
+    let bytes = std::fs::read(&paths[5]).unwrap();
+    std::fs::write(&paths[5], &bytes[..bytes.len() / 3]).unwrap();
+    let registrar = Registrar::new(ctx).unwrap();
+    let files = mosaic::FrameFiles {
+        paths: paths.clone(),
+    };
+    let geo = mosaic::estimate_with_progress(
+        ctx,
+        &registrar,
+        &files,
+        &MosaicConfig::default(),
+        &mosaicnav::progress::Quiet,
+    )
+    .unwrap();
+    match &geo.frames[5].status {
+        FrameStatus::Unregistered { reason } => assert!(reason.contains("f05.png"), "{reason}"),
+        other => panic!("truncated frame: {other:?}"),
+    }
+    let truth = relative_truth(&truth[..10]);
+    for k in (0..10).filter(|&k| k != 5) {
+        let e = mean_corner_error(
+            &geo.frames[k].h_frame_to_mosaic.unwrap(),
+            &truth[k],
+            W as f64,
+            H as f64,
+        );
+        // Same bound as the in-memory runs (8-bit files quantise the noise; the loop is
+        // short, so the whole chain stays within a pixel of the truth).
+        assert!(e < 1.0, "frame {k}: {e:.3} px from the truth");
+    }
+    // A frame of another size: refused before any work, naming the frame.
+    GreyImage::filled(W + 8, H, 0.5)
+        .save_png(&paths[7])
+        .unwrap();
+    match mosaic::estimate_with_progress(
+        ctx,
+        &registrar,
+        &files,
+        &MosaicConfig::default(),
+        &mosaicnav::progress::Quiet,
+    ) {
+        Err(MosaicError::SizeMismatch { index: 7, .. }) => {}
+        other => panic!("expected a size mismatch at frame 7, got {other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -14,7 +14,17 @@
 //!    of every verified pair, gauge fixed on the reference frame. Steps 2 and 3 alternate until
 //!    no new pair is found.
 //!
-//! The mosaic frame is the reference frame's pixel grid (frame 0 of the first component).
+//! 4. The final stage ([`pose`]), when a camera is given ([`MosaicConfig::camera`]): a 6-DOF
+//!    pose per frame over one floor plane, refined by the same block-sparse solver; the
+//!    mosaic becomes the fronto-parallel floor at metres per pixel fixed by the reference
+//!    frame's altitude ([`MetricGeometry`]).
+//!
+//! Each LM step of 3 and 4 is solved exactly ([`sparse`]: envelope Cholesky after RCM) or by
+//! PCG where the envelope would be too large. Frames come from a [`FrameSource`]: in memory
+//! or read from files on demand, so thousands of frames are never all in memory.
+//!
+//! The mosaic frame is the reference frame's pixel grid (frame 0 of the first component), or
+//! with the final stage the floor's (world X, Y in metres / metres per pixel).
 
 pub mod align;
 pub mod map;
@@ -22,7 +32,9 @@ pub mod pose;
 mod sparse;
 pub mod topology;
 
+use std::borrow::Cow;
 use std::collections::{HashMap, HashSet};
+use std::path::PathBuf;
 
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::geometry::{Homography, MotionModel, normalize};
@@ -57,6 +69,8 @@ pub enum MosaicError {
     Inconsistent { reason: String },
     #[error(transparent)]
     Match(#[from] MatchError),
+    #[error(transparent)]
+    Raster(#[from] crate::raster::RasterError),
 }
 
 /// Tuning of the geometry stage.
@@ -178,6 +192,59 @@ pub struct MetricGeometry {
     pub reference_altitude_m: f64,
 }
 
+/// Where the geometry stage gets its frames: in memory, or loaded from files on demand so a
+/// survey of thousands of frames is never held in memory at once (the sequential stage loads
+/// each frame once; non-consecutive pairs reload theirs through a bounded device cache).
+pub trait FrameSource {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Width and height of frame `index`, without decoding it where the format allows.
+    fn size(&self, index: usize) -> Result<(usize, usize), MosaicError>;
+    fn load(&self, index: usize) -> Result<Cow<'_, GreyImage>, MosaicError>;
+}
+
+impl FrameSource for [GreyImage] {
+    fn len(&self) -> usize {
+        <[GreyImage]>::len(self)
+    }
+    fn size(&self, index: usize) -> Result<(usize, usize), MosaicError> {
+        let f = &self[index];
+        Ok((f.width, f.height))
+    }
+    fn load(&self, index: usize) -> Result<Cow<'_, GreyImage>, MosaicError> {
+        Ok(Cow::Borrowed(&self[index]))
+    }
+}
+
+/// Frames read from image files on demand (as grey, any format `raster` reads).
+#[derive(Clone, Debug)]
+pub struct FrameFiles {
+    pub paths: Vec<PathBuf>,
+}
+
+impl FrameSource for FrameFiles {
+    fn len(&self) -> usize {
+        self.paths.len()
+    }
+    fn size(&self, index: usize) -> Result<(usize, usize), MosaicError> {
+        let path = &self.paths[index];
+        match image::image_dimensions(path) {
+            Ok((w, h)) => Ok((w as usize, h as usize)),
+            // Formats whose header the image crate cannot size without decoding (and
+            // unreadable files, which then report their own error): decode.
+            Err(_) => {
+                let f = crate::raster::load_grey(path)?;
+                Ok((f.width, f.height))
+            }
+        }
+    }
+    fn load(&self, index: usize) -> Result<Cow<'_, GreyImage>, MosaicError> {
+        Ok(Cow::Owned(crate::raster::load_grey(&self.paths[index])?))
+    }
+}
+
 /// Frames uploaded with their pyramids, reused across the pairs that need them. Bounded:
 /// when full it starts over, so device memory stays at `PREPARED_CACHE_FRAMES` frames.
 #[derive(Default)]
@@ -189,11 +256,11 @@ struct PreparedCache {
 const PREPARED_CACHE_FRAMES: usize = 32;
 
 impl PreparedCache {
-    fn ensure(
+    fn ensure<F: FrameSource + ?Sized>(
         &mut self,
         ctx: &GpuContext,
         registrar: &Registrar,
-        frames: &[GreyImage],
+        frames: &F,
         wanted: &[usize],
         cfg: &RegistrationConfig,
     ) -> Result<(), MosaicError> {
@@ -207,7 +274,7 @@ impl PreparedCache {
         for &k in wanted {
             if !self.frames.contains_key(&k) {
                 self.frames
-                    .insert(k, registrar.prepare(ctx, &frames[k], cfg)?);
+                    .insert(k, registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?);
             }
         }
         Ok(())
@@ -236,27 +303,31 @@ pub fn estimate(
     estimate_with_progress(ctx, registrar, frames, cfg, &Quiet)
 }
 
-/// [`estimate`], reporting each stage's progress.
-pub fn estimate_with_progress(
+/// [`estimate`] from any [`FrameSource`], reporting each stage's progress.
+pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     ctx: &GpuContext,
     registrar: &Registrar,
-    frames: &[GreyImage],
+    frames: &F,
     cfg: &MosaicConfig,
     progress: &dyn Progress,
 ) -> Result<MosaicGeometry, MosaicError> {
-    let first = frames.first().ok_or(MosaicError::Empty)?;
-    for (index, f) in frames.iter().enumerate() {
-        if (f.width, f.height) != (first.width, first.height) {
+    if frames.is_empty() {
+        return Err(MosaicError::Empty);
+    }
+    let (width0, height0) = frames.size(0)?;
+    for index in 1..frames.len() {
+        let (width, height) = frames.size(index)?;
+        if (width, height) != (width0, height0) {
             return Err(MosaicError::SizeMismatch {
                 index,
-                width: f.width,
-                height: f.height,
-                width0: first.width,
-                height0: first.height,
+                width,
+                height,
+                width0,
+                height0,
             });
         }
     }
-    let (w, h) = (first.width as f64, first.height as f64);
+    let (w, h) = (width0 as f64, height0 as f64);
     let metric_setup = match (&cfg.camera, cfg.altitude_m) {
         (None, _) => None,
         (Some(_), None) => {
@@ -268,7 +339,7 @@ pub fn estimate_with_progress(
         }
         (Some(intr), Some(alt)) => {
             intr.validate()?;
-            intr.check_frames(first.width, first.height)?;
+            intr.check_frames(width0, height0)?;
             if !(alt.is_finite() && alt > 0.0) {
                 return Err(MosaicError::Config {
                     reason: format!("the altitude must be finite and > 0 m, got {alt}"),
@@ -291,20 +362,32 @@ pub fn estimate_with_progress(
     // 1. Sequential stage.
     let mut components = 0usize;
     let mut last: Option<(usize, PreparedImage)> = None;
+    // The last registered frame's pixels, for duplicate detection without keeping them all.
+    let mut last_pixels: Option<Vec<f32>> = None;
     let mut last_motion: Option<Homography> = None;
     let mut failures = 0usize;
     progress.start("sequential", n as u64);
     for i in 0..n {
         progress.step(i as u64);
-        if let Some((p, _)) = &last
-            && frames[i].data == frames[*p].data
+        let image = match frames.load(i) {
+            Ok(img) => img,
+            Err(e) => {
+                // An unreadable frame in a long survey is reported, not fatal.
+                status[i] = FrameStatus::Unregistered {
+                    reason: e.to_string(),
+                };
+                continue;
+            }
+        };
+        if let (Some((p, _)), Some(prev)) = (&last, &last_pixels)
+            && image.data == *prev
         {
             status[i] = FrameStatus::Duplicate { of: *p };
             h_to[i] = h_to[*p];
             component[i] = component[*p];
             continue;
         }
-        let cur = match registrar.prepare(ctx, &frames[i], &reg_cfg) {
+        let cur = match registrar.prepare(ctx, &image, &reg_cfg) {
             Ok(c) => c,
             Err(e) => {
                 status[i] = FrameStatus::Unregistered {
@@ -318,6 +401,7 @@ pub fn estimate_with_progress(
             component[i] = Some(components);
             components += 1;
             last = Some((i, cur));
+            last_pixels = Some(image.into_owned().data);
             continue;
         };
         let p = *p;
@@ -354,6 +438,7 @@ pub fn estimate_with_progress(
                 last_motion = Some(r.h);
                 failures = 0;
                 last = Some((i, cur));
+                last_pixels = Some(image.into_owned().data);
             }
             Err(e) => {
                 status[i] = FrameStatus::Unregistered {
@@ -622,8 +707,8 @@ pub fn estimate_with_progress(
     }
     let distinct: HashSet<usize> = component.iter().flatten().copied().collect();
     Ok(MosaicGeometry {
-        width: first.width,
-        height: first.height,
+        width: width0,
+        height: height0,
         model: cfg.model,
         reference,
         frames: frames_out,
