@@ -95,7 +95,7 @@ pub struct LevelReport {
     pub rms_px: f64,
 }
 
-/// A registered pair: `h` maps A's pixels to B's (x_B ~ h x_A), h[2][2] = 1.
+/// A registered pair: `h` maps A's pixels to B's (x_B ~ h x_A), `h[2][2] = 1`.
 #[derive(Clone, Debug)]
 pub struct Registration {
     pub h: Homography,

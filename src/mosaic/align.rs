@@ -52,7 +52,7 @@ pub struct AlignConfig {
     /// geometry is pinned by a few dozen well-spread points, and the solve stays linear in
     /// pairs.
     pub max_matches_per_pair: usize,
-    /// Solve each LM step by the exact envelope factorisation ([`super::sparse`]) when its
+    /// Solve each LM step by the exact envelope factorisation (`mosaic::sparse`) when its
     /// envelope fits [`MAX_ENVELOPE_ENTRIES`]; `false` always uses PCG.
     pub direct_solve: bool,
 }
@@ -190,7 +190,7 @@ fn dot(a: &[DVector<f64>], b: &[DVector<f64>]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x.dot(y)).sum()
 }
 
-/// Most entries of the envelope factorisation ([`super::sparse`]) before the solve falls back
+/// Most entries of the envelope factorisation (`mosaic::sparse`) before the solve falls back
 /// to conjugate gradients: 64 Mi doubles = 512 MiB.
 pub const MAX_ENVELOPE_ENTRIES: usize = 64 << 20;
 

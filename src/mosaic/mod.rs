@@ -19,8 +19,8 @@
 //!    mosaic becomes the fronto-parallel floor at metres per pixel fixed by the reference
 //!    frame's altitude ([`MetricGeometry`]).
 //!
-//! Each LM step of 3 and 4 is solved exactly ([`sparse`]: envelope Cholesky after RCM) or by
-//! PCG where the envelope would be too large. Frames come from a [`FrameSource`]: in memory
+//! Each LM step of 3 and 4 is solved exactly (envelope Cholesky after RCM) or by
+//! PCG where the envelope would be too large (`sparse`). Frames come from a [`FrameSource`]: in memory
 //! or read from files on demand, so thousands of frames are never all in memory.
 //!
 //! The mosaic frame is the reference frame's pixel grid (frame 0 of the first component), or
