@@ -4,6 +4,8 @@
 //! - `raster`: image formats and depths, the adapter report and the no-adapter message.
 //! - `registration`: accuracy on real data with true homographies, agreement with the peer
 //!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
+//! - `render`: warp and blend kernels against their twins, tiling, simulated surveys
+//!   mosaicked back into their world, real sequences, and `build`'s bad input.
 //! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
 //!   truth against SIFT, bad survey input through the CLI.
 //!
@@ -15,5 +17,6 @@ mod mosaic;
 mod plan;
 mod raster;
 mod registration;
+mod render;
 mod shaders;
 mod sim;

@@ -17,6 +17,7 @@ pub mod correlation;
 pub mod distance;
 mod kernel;
 pub mod pyramid;
+pub mod warp;
 
 pub use context::{AdapterReport, GpuContext, GpuError, LimitsReport};
 pub use kernel::{Binding, ComputeKernel, encoder};

@@ -15,9 +15,15 @@
 //!    no new pair is found.
 //!
 //! The mosaic frame is the reference frame's pixel grid (frame 0 of the first component).
+//!
+//! After the geometry: [`render`] warps and blends the frames on the GPU into a tiled canvas
+//! (illumination corrected, with the valid-region mask), and [`build`] runs the whole
+//! pipeline from files to a map directory ([`map`]).
 
 pub mod align;
+pub mod build;
 pub mod map;
+pub mod render;
 pub mod topology;
 
 use std::collections::{HashMap, HashSet};

@@ -1,0 +1,51 @@
+// Colour Gaussian pyramid, one level down, on RGBA texels (the warp's frame pyramid).
+//
+// The same filter as pyramid.wgsl, per channel: output texel (x, y) is the separable
+// [1 3 3 1]/8 filter over source texels 2x-1 .. 2x+2 (and in y), edges replicated, so its
+// centre lies at source coordinate 2x + 0.5. All levels live in one buffer, each at its
+// texel offset; the source level is read and the next one written in one dispatch.
+//
+// Bindings (group 0): 0 uniform Params, 1 pyramid (vec4 texels, read_write).
+
+struct Params {
+    src_offset: u32,
+    src_w: u32,
+    src_h: u32,
+    dst_offset: u32,
+    dst_w: u32,
+    dst_h: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read_write> pyr: array<vec4<f32>>;
+
+fn src_at(x: i32, y: i32) -> vec4<f32> {
+    let cx = u32(clamp(x, 0, i32(p.src_w) - 1));
+    let cy = u32(clamp(y, 0, i32(p.src_h) - 1));
+    return pyr[p.src_offset + cy * p.src_w + cx];
+}
+
+// Binomial taps 1, 3, 3, 1 (normalised by 8 per axis).
+fn tap(i: i32) -> f32 {
+    return select(3.0, 1.0, i == 0 || i == 3);
+}
+
+@compute @workgroup_size(16, 16, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= p.dst_w || gid.y >= p.dst_h) {
+        return;
+    }
+    let x0 = i32(gid.x) * 2 - 1;
+    let y0 = i32(gid.y) * 2 - 1;
+    var acc = vec4<f32>(0.0);
+    for (var j = 0; j < 4; j++) {
+        var row = vec4<f32>(0.0);
+        for (var i = 0; i < 4; i++) {
+            row += tap(i) * src_at(x0 + i, y0 + j);
+        }
+        acc += tap(j) * row;
+    }
+    pyr[p.dst_offset + gid.y * p.dst_w + gid.x] = acc / 64.0;
+}

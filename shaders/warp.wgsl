@@ -1,0 +1,176 @@
+// Warp one frame into one canvas tile and accumulate it by the blend rule.
+//
+// Every invocation owns one tile pixel (x, y) of the region [x0, x1) × [y0, y1), so no two
+// invocations write the same accumulator and no atomics are needed; frames are dispatched
+// one after another, which makes "last in" the last frame drawn.
+//
+// Sampling. `h` maps tile pixels to frame pixels (x_f ~ H x_t, pixel centres at integers).
+// The frame arrives as its Gaussian pyramid (level l: x_full = (x_l + 0.5)·2^l − 0.5), RGBA
+// texels (A unused) so one tap is one vec4 load (lavapipe is bound by loads), level l at
+// texel offset levels[l].x. Where the frame is minified the level of detail
+// is lod = log2(ρ), ρ the longer of the two columns of the Jacobian of H (how many frame
+// pixels one tile pixel spans): trilinear sampling between the two nearest levels is the area
+// filter. Bilinear inside a level, edges clamped.
+//
+// Weights. The feather weight is the product of the normalised distances to the frame's
+// edges, wf = min(u+½, w−½−u)/(w/2) · min(v+½, h−½−v)/(h/2) ∈ (0, 1], floored at WF_MIN so
+// edge pixels still count.
+//
+// Accumulator planes of vec4 (each tile_w × tile_h, plane p at p·tile_w·tile_h): for band k
+// (k < bands) (Σw·R, Σw·G, Σw·B, Σw); then one coverage plane (.x = frames seen).
+// Modes:
+//   0 last-in:   band 0 = (R, G, B, 1), overwritten.
+//   1 average:   band 0 += (R, G, B, 1).
+//   2 feather:   band 0 += wf·(R, G, B, 1).
+//   3 robust:    band 0 += wf·ρ(r)·(R, G, B, 1), ρ(r) = 1/(1 + (r/s)²) (Cauchy), r the largest
+//                channel difference to `reference` (the previous pass's result), s = scale;
+//                without a reference (first pass) it is feather.
+//   4 multiband: band k of the frame's Laplacian stack, B_k = S(k) − S(k+1) (S(l) the sample
+//                at level max(l, lod)), the last band S(bands−1), accumulated with weight
+//                wf^p_k: the coarsest band feathers smoothly (p = 1), finer bands ever more
+//                sharply (p doubles per band, at most 16), so fine detail switches frames over a few
+//                pixels and low frequencies over the whole overlap (Burt & Adelson's rule).
+//
+// Bindings (group 0): 0 uniform Params (with the level table: texel offset, width, height),
+// 1 frame pyramid (vec4 texels), 2 reference (vec4 per tile pixel; robust passes),
+// 3 accumulator.
+
+struct Params {
+    // Tile pixels → frame pixels, rows of H (w component unused).
+    h0: vec4<f32>,
+    h1: vec4<f32>,
+    h2: vec4<f32>,
+    // Region of the tile to process: x0, y0, x1, y1 (tile pixels, end exclusive).
+    region: vec4<u32>,
+    tile_w: u32,
+    tile_h: u32,
+    frame_w: u32,
+    frame_h: u32,
+    levels: u32,
+    bands: u32,
+    mode: u32,
+    has_reference: u32,
+    robust_scale: f32,
+    _pad0: f32,
+    _pad1: f32,
+    _pad2: f32,
+    // Level l: texel offset, width, height, 0.
+    level_table: array<vec4<u32>, 8>,
+}
+
+const WF_MIN: f32 = 0.02;
+const MODE_LAST: u32 = 0u;
+const MODE_AVERAGE: u32 = 1u;
+const MODE_FEATHER: u32 = 2u;
+const MODE_ROBUST: u32 = 3u;
+const MODE_MULTIBAND: u32 = 4u;
+// Sharpest band weight wf^16: WF_MIN^16 ≈ 6.6e-28 stays a normal f32.
+const MAX_POWER: f32 = 16.0;
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> pyr: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read> reference: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read_write> acc: array<vec4<f32>>;
+
+fn to_frame(x: f32, y: f32) -> vec3<f32> {
+    let q = vec3<f32>(x, y, 1.0);
+    return vec3<f32>(dot(p.h0.xyz, q), dot(p.h1.xyz, q), dot(p.h2.xyz, q));
+}
+
+// Bilinear sample of level l at full-resolution frame coordinates (u, v).
+fn sample_level(l: u32, u: f32, v: f32) -> vec4<f32> {
+    let e = p.level_table[l];
+    let w = e.y;
+    let h = e.z;
+    let s = 1.0 / f32(1u << l);
+    let xc = clamp((u + 0.5) * s - 0.5, 0.0, f32(w - 1u));
+    let yc = clamp((v + 0.5) * s - 0.5, 0.0, f32(h - 1u));
+    let x0 = u32(max(min(i32(floor(xc)), i32(w) - 2), 0));
+    let y0 = u32(max(min(i32(floor(yc)), i32(h) - 2), 0));
+    let x1 = min(x0 + 1u, w - 1u);
+    let y1 = min(y0 + 1u, h - 1u);
+    let fx = clamp(xc - f32(x0), 0.0, 1.0);
+    let fy = clamp(yc - f32(y0), 0.0, 1.0);
+    let r0 = e.x + y0 * w;
+    let r1 = e.x + y1 * w;
+    let a = mix(pyr[r0 + x0], pyr[r0 + x1], fx);
+    let b = mix(pyr[r1 + x0], pyr[r1 + x1], fx);
+    return mix(a, b, fy);
+}
+
+// RGB at level of detail `lod` (fractional): trilinear between the two nearest levels.
+fn sample_rgb(lod: f32, u: f32, v: f32) -> vec3<f32> {
+    let l = clamp(lod, 0.0, f32(p.levels - 1u));
+    let la = u32(floor(l));
+    let lb = min(la + 1u, p.levels - 1u);
+    let t = l - f32(la);
+    let a = sample_level(la, u, v).xyz;
+    if (t <= 0.0 || la == lb) {
+        return a;
+    }
+    return mix(a, sample_level(lb, u, v).xyz, t);
+}
+
+@compute @workgroup_size(16, 16, 1)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let x = p.region.x + gid.x;
+    let y = p.region.y + gid.y;
+    if (x >= p.region.z || y >= p.region.w) {
+        return;
+    }
+    let q = to_frame(f32(x), f32(y));
+    if (q.z <= 0.0) {
+        return;
+    }
+    let u = q.x / q.z;
+    let v = q.y / q.z;
+    let fw = f32(p.frame_w);
+    let fh = f32(p.frame_h);
+    if (u < -0.5 || v < -0.5 || u > fw - 0.5 || v > fh - 0.5) {
+        return;
+    }
+    // Jacobian columns by the exact projective derivative at this pixel.
+    let dx = (vec2<f32>(p.h0.x, p.h1.x) - vec2<f32>(u, v) * p.h2.x) / q.z;
+    let dy = (vec2<f32>(p.h0.y, p.h1.y) - vec2<f32>(u, v) * p.h2.y) / q.z;
+    let rho = max(length(dx), length(dy));
+    let lod = max(log2(max(rho, 1e-6)), 0.0);
+    let ex = min(u + 0.5, fw - 0.5 - u) / (0.5 * fw);
+    let ey = min(v + 0.5, fh - 0.5 - v) / (0.5 * fh);
+    let wf = max(clamp(ex, 0.0, 1.0) * clamp(ey, 0.0, 1.0), WF_MIN);
+
+    let n = p.tile_w * p.tile_h;
+    let i = y * p.tile_w + x;
+    acc[p.bands * n + i].x += 1.0;
+
+    if (p.mode == MODE_MULTIBAND) {
+        var prev = sample_rgb(lod, u, v);
+        var power = min(f32(1u << (p.bands - 1u)), MAX_POWER);
+        for (var k = 0u; k < p.bands; k++) {
+            var band: vec3<f32>;
+            if (k + 1u < p.bands) {
+                let next = sample_rgb(max(lod, f32(k + 1u)), u, v);
+                band = prev - next;
+                prev = next;
+            } else {
+                band = prev;
+            }
+            let w = pow(wf, power);
+            acc[k * n + i] += vec4<f32>(w * band, w);
+            power = max(power * 0.5, 1.0);
+        }
+        return;
+    }
+    let c = sample_rgb(lod, u, v);
+    if (p.mode == MODE_LAST) {
+        acc[i] = vec4<f32>(c, 1.0);
+    } else if (p.mode == MODE_AVERAGE) {
+        acc[i] += vec4<f32>(c, 1.0);
+    } else if (p.mode == MODE_ROBUST && p.has_reference == 1u) {
+        let d = abs(c - reference[i].xyz);
+        let e = max(d.x, max(d.y, d.z)) / p.robust_scale;
+        let w = wf / (1.0 + e * e);
+        acc[i] += vec4<f32>(w * c, w);
+    } else {
+        acc[i] += vec4<f32>(wf * c, wf);
+    }
+}

@@ -1,0 +1,530 @@
+//! Warping frames into canvas tiles and blending them (`shaders/warp.wgsl`,
+//! `shaders/blend.wgsl`), with their CPU twins.
+//!
+//! A frame goes to the device as a colour Gaussian pyramid of RGBA texels ([`FramePyramid`],
+//! `shaders/pyramid_rgba.wgsl`: the grey pyramid's filter per channel), so the warp can
+//! area-filter where
+//! the frame is minified (trilinear between levels) and the multi-band rule can take a
+//! Laplacian stack from the same levels. [`WarpKernel`] samples the frame for every pixel of
+//! a tile region and adds it to the tile's accumulator planes by the blend rule;
+//! [`BlendKernel`] turns the accumulators into colour and the valid-region mask. The shader
+//! headers define the arithmetic; the twins ([`warp_reference`], [`resolve_reference`]) do
+//! the same in plain loops.
+//!
+//! This layer knows tiles, frames and homographies as numbers only; choosing tiles and
+//! streaming frames is `mosaic::render`'s job.
+
+use bytemuck::{Pod, Zeroable};
+
+use super::pyramid::downsample_reference;
+use super::{Binding, ComputeKernel, GpuContext, GpuError, groups_for};
+
+const WARP_SHADER: &str = include_str!("../../shaders/warp.wgsl");
+const PYRAMID_SHADER: &str = include_str!("../../shaders/pyramid_rgba.wgsl");
+const BLEND_SHADER: &str = include_str!("../../shaders/blend.wgsl");
+/// Both shaders use 16 × 16 workgroups.
+const TILE: u32 = 16;
+/// Pyramid levels stop when the smaller side would drop below this (pixels).
+pub const MIN_LEVEL_SIDE: u32 = 4;
+/// The feather weight's floor (as `WF_MIN` in warp.wgsl).
+const WF_MIN: f32 = 0.02;
+/// The sharpest multi-band weight exponent (as `MAX_POWER` in warp.wgsl).
+const MAX_POWER: f32 = 16.0;
+/// At most this many bands: the level table and the exponents assume it.
+pub const MAX_BANDS: u32 = 8;
+
+/// The accumulation rule, as warp.wgsl numbers it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BlendRule {
+    LastIn = 0,
+    Average = 1,
+    Feather = 2,
+    Robust = 3,
+    MultiBand = 4,
+}
+
+/// Accumulator values (f32) per tile pixel for `bands` bands: one vec4 per band, plus one
+/// for coverage.
+pub fn accumulator_planes(bands: u32) -> u32 {
+    4 * (bands + 1)
+}
+
+/// One warp call: which tile region, through which homography, by which rule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WarpParams {
+    /// Tile pixels → frame pixels.
+    pub h_tile_to_frame: [[f32; 3]; 3],
+    /// Region of the tile to process: x0, y0, x1, y1 (end exclusive).
+    pub region: [u32; 4],
+    pub tile_w: u32,
+    pub tile_h: u32,
+    pub rule: BlendRule,
+    /// Bands of the multi-band rule (1 for the others); at most the frame's levels.
+    pub bands: u32,
+    /// Robust rule: the Cauchy scale (colour units, 0..1) and whether a reference exists.
+    pub robust_scale: f32,
+    pub has_reference: bool,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct WarpUniform {
+    h0: [f32; 4],
+    h1: [f32; 4],
+    h2: [f32; 4],
+    region: [u32; 4],
+    tile_w: u32,
+    tile_h: u32,
+    frame_w: u32,
+    frame_h: u32,
+    levels: u32,
+    bands: u32,
+    mode: u32,
+    has_reference: u32,
+    robust_scale: f32,
+    _pad: [f32; 3],
+    level_table: [[u32; 4]; MAX_BANDS as usize],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct DownUniform {
+    src_offset: u32,
+    src_w: u32,
+    src_h: u32,
+    dst_offset: u32,
+    dst_w: u32,
+    dst_h: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct BlendUniform {
+    tile_w: u32,
+    tile_h: u32,
+    bands: u32,
+    _pad: u32,
+}
+
+/// Level table entry: texel offset of the level, width, height, 0.
+pub type LevelEntry = [u32; 4];
+
+/// Pyramid level sizes for a `w × h` frame: halving while the smaller side stays ≥
+/// [`MIN_LEVEL_SIDE`], at most `max_levels` levels (base included).
+pub fn level_sizes(w: u32, h: u32, max_levels: usize) -> Vec<(u32, u32)> {
+    let mut out = vec![(w, h)];
+    while out.len() < max_levels {
+        let (pw, ph) = out[out.len() - 1];
+        let (nw, nh) = (pw / 2, ph / 2);
+        if nw.min(nh) < MIN_LEVEL_SIDE {
+            break;
+        }
+        out.push((nw, nh));
+    }
+    out
+}
+
+fn level_table(sizes: &[(u32, u32)]) -> Vec<LevelEntry> {
+    let mut off = 0u32;
+    sizes
+        .iter()
+        .map(|&(w, h)| {
+            let e = [off, w, h, 0];
+            off += w * h;
+            e
+        })
+        .collect()
+}
+
+/// A frame's colour pyramid on the device: one buffer of RGBA texels, level l at texel
+/// `table[l][0]`.
+pub struct FramePyramid {
+    pub buffer: wgpu::Buffer,
+    pub table: Vec<LevelEntry>,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl FramePyramid {
+    pub fn levels(&self) -> u32 {
+        self.table.len() as u32
+    }
+}
+
+/// The same pyramid on the host (the twin's input): RGBA texels and table.
+pub struct HostPyramid {
+    pub data: Vec<[f32; 4]>,
+    pub table: Vec<LevelEntry>,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// CPU twin of [`WarpKernel::upload_frame`]: the same levels by [`downsample_reference`].
+pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyramid {
+    let sizes = level_sizes(w, h, max_levels);
+    let table = level_table(&sizes);
+    let n = (w * h) as usize;
+    let mut planes: Vec<Vec<f32>> = (0..3).map(|c| rgb[c * n..(c + 1) * n].to_vec()).collect();
+    let mut data = Vec::new();
+    for (l, &(lw, lh)) in sizes.iter().enumerate() {
+        if l > 0 {
+            let (pw, ph) = sizes[l - 1];
+            for p in &mut planes {
+                *p = downsample_reference(p, pw as usize, ph as usize).0;
+            }
+        }
+        for i in 0..(lw * lh) as usize {
+            data.push([planes[0][i], planes[1][i], planes[2][i], 0.0]);
+        }
+    }
+    HostPyramid {
+        data,
+        table,
+        width: w,
+        height: h,
+    }
+}
+
+/// The warp-and-accumulate kernel and the colour pyramid that feeds it: both pipelines
+/// built once.
+pub struct WarpKernel {
+    kernel: ComputeKernel,
+    pyramid: ComputeKernel,
+}
+
+impl WarpKernel {
+    pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
+        Ok(Self {
+            kernel: ComputeKernel::new(
+                ctx,
+                "warp",
+                WARP_SHADER,
+                "main",
+                &[
+                    Binding::Uniform,
+                    Binding::StorageRead,
+                    Binding::StorageRead,
+                    Binding::StorageReadWrite,
+                ],
+            )?,
+            pyramid: ComputeKernel::new(
+                ctx,
+                "pyramid rgba",
+                PYRAMID_SHADER,
+                "main",
+                &[Binding::Uniform, Binding::StorageReadWrite],
+            )?,
+        })
+    }
+
+    /// Uploads a planar RGB frame and records its pyramid (at most `max_levels` levels) into
+    /// `enc`, so the pyramid and the warps that read it go in one submission.
+    pub fn upload_frame(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        rgb: &[f32],
+        w: u32,
+        h: u32,
+        max_levels: usize,
+    ) -> Result<FramePyramid, GpuError> {
+        let n = w as usize * h as usize;
+        if rgb.len() != 3 * n || n == 0 {
+            return Err(GpuError::BadSize {
+                what: "warp frame (planar RGB)".into(),
+                expected: 3 * n,
+                got: rgb.len(),
+            });
+        }
+        let sizes = level_sizes(w, h, max_levels.min(MAX_BANDS as usize));
+        let table = level_table(&sizes);
+        let total: usize = sizes.iter().map(|&(a, b)| (a * b) as usize).sum();
+        let mut texels = vec![[0.0f32; 4]; total];
+        for (i, t) in texels.iter_mut().take(n).enumerate() {
+            *t = [rgb[i], rgb[n + i], rgb[2 * n + i], 0.0];
+        }
+        let buffer = ctx.storage_buffer_init("warp frame pyramid", &texels)?;
+        drop(texels);
+        for l in 1..table.len() {
+            let (s, d) = (table[l - 1], table[l]);
+            let u = DownUniform {
+                src_offset: s[0],
+                src_w: s[1],
+                src_h: s[2],
+                dst_offset: d[0],
+                dst_w: d[1],
+                dst_h: d[2],
+                _pad: [0; 2],
+            };
+            let ubuf = ctx.uniform_buffer("pyramid rgba params", &u)?;
+            let bg = self.pyramid.bind(ctx, &[&ubuf, &buffer])?;
+            self.pyramid.record(
+                enc,
+                &bg,
+                (groups_for(d[1], TILE), groups_for(d[2], TILE), 1),
+            );
+        }
+        Ok(FramePyramid {
+            buffer,
+            table,
+            width: w,
+            height: h,
+        })
+    }
+
+    /// Records one warp of `frame` into the tile accumulator `acc` (values as
+    /// [`accumulator_planes`]); `reference` holds the previous pass's colour (a vec4 per
+    /// tile pixel) for the robust rule (any small buffer otherwise).
+    pub fn record(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        frame: &FramePyramid,
+        params: &WarpParams,
+        reference: &wgpu::Buffer,
+        acc: &wgpu::Buffer,
+    ) -> Result<(), GpuError> {
+        let [x0, y0, x1, y1] = params.region;
+        if x1 <= x0 || y1 <= y0 {
+            return Ok(());
+        }
+        let bands = params.bands;
+        if bands == 0 || bands > MAX_BANDS.min(frame.levels()) {
+            return Err(GpuError::BadSize {
+                what: "warp bands (1 ..= min(8, frame pyramid levels))".into(),
+                expected: MAX_BANDS.min(frame.levels()) as usize,
+                got: bands as usize,
+            });
+        }
+        let m = &params.h_tile_to_frame;
+        let mut level_table = [[0u32; 4]; MAX_BANDS as usize];
+        for (d, e) in level_table.iter_mut().zip(&frame.table) {
+            *d = *e;
+        }
+        let u = WarpUniform {
+            h0: [m[0][0], m[0][1], m[0][2], 0.0],
+            h1: [m[1][0], m[1][1], m[1][2], 0.0],
+            h2: [m[2][0], m[2][1], m[2][2], 0.0],
+            region: params.region,
+            tile_w: params.tile_w,
+            tile_h: params.tile_h,
+            frame_w: frame.width,
+            frame_h: frame.height,
+            levels: frame.levels(),
+            bands,
+            mode: params.rule as u32,
+            has_reference: u32::from(params.has_reference),
+            robust_scale: params.robust_scale.max(1e-6),
+            _pad: [0.0; 3],
+            level_table,
+        };
+        let ubuf = ctx.uniform_buffer("warp params", &u)?;
+        let bg = self
+            .kernel
+            .bind(ctx, &[&ubuf, &frame.buffer, reference, acc])?;
+        self.kernel.record(
+            enc,
+            &bg,
+            (groups_for(x1 - x0, TILE), groups_for(y1 - y0, TILE), 1),
+        );
+        Ok(())
+    }
+}
+
+/// The resolve kernel: accumulators → colour + mask.
+pub struct BlendKernel {
+    kernel: ComputeKernel,
+}
+
+impl BlendKernel {
+    pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
+        Ok(Self {
+            kernel: ComputeKernel::new(
+                ctx,
+                "blend",
+                BLEND_SHADER,
+                "main",
+                &[
+                    Binding::Uniform,
+                    Binding::StorageRead,
+                    Binding::StorageReadWrite,
+                ],
+            )?,
+        })
+    }
+
+    /// Records the resolve of `acc` (a `tile_w × tile_h` tile of `bands` bands) into `out`
+    /// (a vec4 per pixel: R, G, B, mask).
+    pub fn record(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        acc: &wgpu::Buffer,
+        out: &wgpu::Buffer,
+        tile_w: u32,
+        tile_h: u32,
+        bands: u32,
+    ) -> Result<(), GpuError> {
+        let u = BlendUniform {
+            tile_w,
+            tile_h,
+            bands,
+            _pad: 0,
+        };
+        let ubuf = ctx.uniform_buffer("blend params", &u)?;
+        let bg = self.kernel.bind(ctx, &[&ubuf, acc, out])?;
+        self.kernel.record(
+            enc,
+            &bg,
+            (groups_for(tile_w, TILE), groups_for(tile_h, TILE), 1),
+        );
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// CPU twins (reference, slow): the shaders' arithmetic in plain loops.
+
+fn sample_level_ref(p: &HostPyramid, l: usize, u: f32, v: f32) -> [f32; 4] {
+    let e = p.table[l];
+    let (w, h) = (e[1] as usize, e[2] as usize);
+    let s = 1.0 / (1u32 << l) as f32;
+    let xc = ((u + 0.5) * s - 0.5).clamp(0.0, (w - 1) as f32);
+    let yc = ((v + 0.5) * s - 0.5).clamp(0.0, (h - 1) as f32);
+    let x0 = (xc.floor() as i64).min(w as i64 - 2).max(0) as usize;
+    let y0 = (yc.floor() as i64).min(h as i64 - 2).max(0) as usize;
+    let x1 = (x0 + 1).min(w - 1);
+    let y1 = (y0 + 1).min(h - 1);
+    let fx = (xc - x0 as f32).clamp(0.0, 1.0);
+    let fy = (yc - y0 as f32).clamp(0.0, 1.0);
+    let t = |x: usize, y: usize| p.data[e[0] as usize + y * w + x];
+    std::array::from_fn(|c| {
+        let a = t(x0, y0)[c] + (t(x1, y0)[c] - t(x0, y0)[c]) * fx;
+        let b = t(x0, y1)[c] + (t(x1, y1)[c] - t(x0, y1)[c]) * fx;
+        a + (b - a) * fy
+    })
+}
+
+fn sample_rgb_ref(p: &HostPyramid, lod: f32, u: f32, v: f32) -> [f32; 3] {
+    let levels = p.table.len();
+    let l = lod.clamp(0.0, (levels - 1) as f32);
+    let la = l.floor() as usize;
+    let lb = (la + 1).min(levels - 1);
+    let t = l - la as f32;
+    let a = sample_level_ref(p, la, u, v);
+    if t <= 0.0 || la == lb {
+        return [a[0], a[1], a[2]];
+    }
+    let b = sample_level_ref(p, lb, u, v);
+    std::array::from_fn(|c| a[c] + (b[c] - a[c]) * t)
+}
+
+/// CPU twin of [`WarpKernel::record`]: adds `frame` to `acc` (vec4 planes flattened) by
+/// `params`' rule; `reference` is a vec4 per tile pixel, flattened.
+pub fn warp_reference(
+    frame: &HostPyramid,
+    params: &WarpParams,
+    reference: &[f32],
+    acc: &mut [f32],
+) {
+    let bands = params.bands as usize;
+    let (tw, th) = (params.tile_w as usize, params.tile_h as usize);
+    let n = tw * th;
+    let m = &params.h_tile_to_frame;
+    let (fw, fh) = (frame.width as f32, frame.height as f32);
+    let [x0, y0, x1, y1] = params.region;
+    for y in y0..y1.min(params.tile_h) {
+        for x in x0..x1.min(params.tile_w) {
+            let (xf, yf) = (x as f32, y as f32);
+            let q: [f32; 3] = std::array::from_fn(|r| m[r][0] * xf + m[r][1] * yf + m[r][2]);
+            if q[2] <= 0.0 {
+                continue;
+            }
+            let (u, v) = (q[0] / q[2], q[1] / q[2]);
+            if u < -0.5 || v < -0.5 || u > fw - 0.5 || v > fh - 0.5 {
+                continue;
+            }
+            let dx = (
+                (m[0][0] - u * m[2][0]) / q[2],
+                (m[1][0] - v * m[2][0]) / q[2],
+            );
+            let dy = (
+                (m[0][1] - u * m[2][1]) / q[2],
+                (m[1][1] - v * m[2][1]) / q[2],
+            );
+            let rho = (dx.0 * dx.0 + dx.1 * dx.1)
+                .sqrt()
+                .max((dy.0 * dy.0 + dy.1 * dy.1).sqrt());
+            let lod = rho.max(1e-6).log2().max(0.0);
+            let ex = (u + 0.5).min(fw - 0.5 - u) / (0.5 * fw);
+            let ey = (v + 0.5).min(fh - 0.5 - v) / (0.5 * fh);
+            let wf = (ex.clamp(0.0, 1.0) * ey.clamp(0.0, 1.0)).max(WF_MIN);
+            let i = y as usize * tw + x as usize;
+            acc[4 * (bands * n + i)] += 1.0;
+            let add = |acc: &mut [f32], plane: usize, c: [f32; 3], w: f32| {
+                let o = 4 * (plane * n + i);
+                for ch in 0..3 {
+                    acc[o + ch] += w * c[ch];
+                }
+                acc[o + 3] += w;
+            };
+            match params.rule {
+                BlendRule::MultiBand => {
+                    let mut prev = sample_rgb_ref(frame, lod, u, v);
+                    let mut power = ((1u32 << (bands - 1)) as f32).min(MAX_POWER);
+                    for k in 0..bands {
+                        let band = if k + 1 < bands {
+                            let next = sample_rgb_ref(frame, lod.max((k + 1) as f32), u, v);
+                            let b = std::array::from_fn(|c| prev[c] - next[c]);
+                            prev = next;
+                            b
+                        } else {
+                            prev
+                        };
+                        add(acc, k, band, wf.powf(power));
+                        power = (power * 0.5).max(1.0);
+                    }
+                }
+                BlendRule::LastIn => {
+                    let c = sample_rgb_ref(frame, lod, u, v);
+                    acc[4 * i..4 * i + 4].copy_from_slice(&[c[0], c[1], c[2], 1.0]);
+                }
+                BlendRule::Average => add(acc, 0, sample_rgb_ref(frame, lod, u, v), 1.0),
+                BlendRule::Robust if params.has_reference => {
+                    let c = sample_rgb_ref(frame, lod, u, v);
+                    let d = (0..3)
+                        .map(|ch| (c[ch] - reference[4 * i + ch]).abs())
+                        .fold(0.0f32, f32::max);
+                    let e = d / params.robust_scale.max(1e-6);
+                    add(acc, 0, c, wf / (1.0 + e * e));
+                }
+                BlendRule::Feather | BlendRule::Robust => {
+                    add(acc, 0, sample_rgb_ref(frame, lod, u, v), wf)
+                }
+            }
+        }
+    }
+}
+
+/// CPU twin of [`BlendKernel::record`]: a vec4 (R, G, B, mask) per pixel, flattened.
+pub fn resolve_reference(acc: &[f32], tile_w: u32, tile_h: u32, bands: u32) -> Vec<f32> {
+    let n = (tile_w * tile_h) as usize;
+    let bands = bands as usize;
+    let mut out = vec![0.0f32; 4 * n];
+    for i in 0..n {
+        if acc[4 * (bands * n + i)] <= 0.0 {
+            continue;
+        }
+        for k in 0..bands {
+            let a = &acc[4 * (k * n + i)..4 * (k * n + i) + 4];
+            if a[3] > 0.0 {
+                for ch in 0..3 {
+                    out[4 * i + ch] += a[ch] / a[3];
+                }
+            }
+        }
+        out[4 * i + 3] = 1.0;
+    }
+    out
+}

@@ -1,0 +1,505 @@
+//! `mosaicnav build`: frames on disk → a map directory (`mosaic.png`, `mask.png`,
+//! `map.json`), the whole pipeline in one call a test can reach.
+//!
+//! Stages, each timed (seconds and the process's peak resident memory after it):
+//! 1. frames: the files given, or the image files of a folder sorted by name;
+//! 2. load: every frame as grey for the geometry (the geometry stage needs them all);
+//! 3. geometry: [`crate::mosaic::estimate`] (sequential chain, topology, global alignment,
+//!    and the metric final stage when a camera is given);
+//! 4. illumination: the fall-off and gains from the overlaps ([`render::illumination`]);
+//! 5. render: frames streamed from disk again in colour, warped, blended ([`render`]);
+//! 6. write: the map, through a staging directory made *before* any work, so an unwritable
+//!    folder or an existing map fails at once and a failure at any stage leaves nothing.
+//!
+//! The map's mosaic frame is the canvas: `h_frame_to_mosaic = T · H` with `H` the geometry's
+//! frame → mosaic homography and `T` the canvas translation; `h_mosaic_to_floor` (metric
+//! geometry) is composed with `T⁻¹` to match.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::map::{
+    MAP_VERSION, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, to_rows, write_map_into,
+};
+use super::render::{
+    self, Canvas, IlluminationConfig, RenderConfig, RenderError, RenderFrame, Rendered, Renderer,
+};
+use super::{FrameStatus, MosaicConfig, MosaicError, MosaicGeometry};
+use crate::geometry::camera::{CameraError, Intrinsics};
+use crate::geometry::{Homography, normalize};
+use crate::gpu::GpuContext;
+use crate::matching::{MatchError, Registrar};
+use crate::output::{OutputError, StagedDir};
+use crate::progress::Progress;
+use crate::raster::{self, GreyImage, RasterError};
+
+/// File extensions taken from a folder of frames.
+pub const FRAME_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "tif", "tiff", "pgm", "ppm", "pnm"];
+
+/// Errors of the build pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum BuildError {
+    #[error("no frames: {why}")]
+    NoFrames { why: String },
+    #[error("cannot read {path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error(
+        "frame {index} ({path}) is {width}×{height} but the first frame is {width0}×{height0}: all frames must be the same size"
+    )]
+    SizeMismatch {
+        index: usize,
+        path: PathBuf,
+        width: usize,
+        height: usize,
+        width0: usize,
+        height0: usize,
+    },
+    #[error("bad altitude {0} m: it must be finite and > 0")]
+    BadAltitude(f64),
+    #[error(transparent)]
+    Output(#[from] OutputError),
+    #[error(transparent)]
+    Raster(#[from] RasterError),
+    #[error(transparent)]
+    Camera(#[from] CameraError),
+    #[error(transparent)]
+    Mosaic(#[from] MosaicError),
+    #[error(transparent)]
+    Match(#[from] MatchError),
+    #[error(transparent)]
+    Render(#[from] RenderError),
+    #[error(transparent)]
+    Map(#[from] MapError),
+}
+
+/// What `build` is asked to do.
+#[derive(Clone, Debug)]
+pub struct BuildOptions {
+    /// Frame files, or folders of them (their image files sorted by name), in order.
+    pub inputs: Vec<PathBuf>,
+    pub out: PathBuf,
+    /// Replace an existing non-empty `out`.
+    pub force: bool,
+    /// The geometry stage's settings (`camera` / `altitude_m` are filled from `calib` and
+    /// `altitude_m` below).
+    pub mosaic: MosaicConfig,
+    /// A calibration file for the metric final stage.
+    pub calib: Option<PathBuf>,
+    /// Camera altitude at the reference frame, metres (alone: the default camera).
+    pub altitude_m: Option<f64>,
+    pub render: RenderConfig,
+    /// `None` turns the illumination correction off.
+    pub illumination: Option<IlluminationConfig>,
+}
+
+/// One stage's time and the process's peak memory after it.
+#[derive(Clone, Debug, Serialize)]
+pub struct StageReport {
+    pub stage: String,
+    pub seconds: f64,
+    /// VmHWM (peak resident set) so far, MiB; null where /proc is not available.
+    pub peak_memory_mib: Option<f64>,
+}
+
+/// A frame that is not in the mosaic, and why.
+#[derive(Clone, Debug, Serialize)]
+pub struct DroppedFrame {
+    pub index: usize,
+    pub path: String,
+    pub reason: String,
+}
+
+/// The illumination estimate, in numbers.
+#[derive(Clone, Debug, Serialize)]
+pub struct IlluminationReport {
+    pub samples: usize,
+    pub pairs: usize,
+    /// Range of the fall-off (mean 1) and of the gains.
+    pub falloff_min: f32,
+    pub falloff_max: f32,
+    pub gain_min: f32,
+    pub gain_max: f32,
+}
+
+/// What `build --json` prints.
+#[derive(Clone, Debug, Serialize)]
+pub struct BuildSummary {
+    pub out: PathBuf,
+    pub frames: usize,
+    /// Frames drawn into the mosaic.
+    pub frames_used: usize,
+    /// Byte-identical to an earlier frame: placed in the map, not drawn twice.
+    pub duplicates: usize,
+    pub dropped: Vec<DroppedFrame>,
+    pub components: usize,
+    pub width: u32,
+    pub height: u32,
+    pub metres_per_pixel: Option<f64>,
+    pub model: String,
+    pub blend: String,
+    pub bands: u32,
+    pub tile_size: u32,
+    pub tiles_used: usize,
+    pub passes: usize,
+    /// Fraction of the canvas covered by some frame.
+    pub coverage: f64,
+    pub illumination: Option<IlluminationReport>,
+    pub stages: Vec<StageReport>,
+    pub seconds_total: f64,
+    pub peak_memory_mib: Option<f64>,
+    /// Device memory held by the canvas tiles, MiB.
+    pub device_memory_mib: f64,
+}
+
+/// The process's peak resident memory (VmHWM), bytes; `None` without /proc.
+pub fn peak_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+fn mib(b: u64) -> f64 {
+    b as f64 / (1024.0 * 1024.0)
+}
+
+fn is_frame_file(p: &Path) -> bool {
+    p.is_file()
+        && p.extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| FRAME_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+/// The frame files of `inputs`: files as given, folders expanded to their image files
+/// sorted by name.
+pub fn list_frames(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, BuildError> {
+    if inputs.is_empty() {
+        return Err(BuildError::NoFrames {
+            why: "give frame files or a folder of them".into(),
+        });
+    }
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            let mut files: Vec<PathBuf> = std::fs::read_dir(p)
+                .map_err(|e| BuildError::Io {
+                    path: p.clone(),
+                    message: e.to_string(),
+                })?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| is_frame_file(f))
+                .collect();
+            if files.is_empty() {
+                return Err(BuildError::NoFrames {
+                    why: format!(
+                        "folder {} holds no image files ({})",
+                        p.display(),
+                        FRAME_EXTENSIONS.join(", ")
+                    ),
+                });
+            }
+            files.sort();
+            out.extend(files);
+        } else if p.exists() {
+            out.push(p.clone());
+        } else {
+            return Err(BuildError::Io {
+                path: p.clone(),
+                message: "no such file or folder".into(),
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Stage clock: records each stage's time and the peak memory after it, and tells the
+/// progress reporter which stage runs.
+struct Stages<'a> {
+    t: Instant,
+    t0: Instant,
+    list: Vec<StageReport>,
+    progress: &'a dyn Progress,
+}
+
+impl Stages<'_> {
+    fn done(&mut self, stage: &str) {
+        self.list.push(StageReport {
+            stage: stage.to_string(),
+            seconds: self.t.elapsed().as_secs_f64(),
+            peak_memory_mib: peak_memory_bytes().map(mib),
+        });
+        self.t = Instant::now();
+    }
+
+    /// A stage without steps of its own: shown as a one-step bar.
+    fn announce(&self, stage: &str) {
+        self.progress.start(stage, 1);
+    }
+}
+
+/// The canvas and the map file for a geometry (exposed so the metric composition can be
+/// tested on a hand-made geometry).
+pub fn map_for(
+    geometry: &MosaicGeometry,
+    paths: &[String],
+    canvas: &Canvas,
+    blend: &str,
+    altitude_m: Option<f64>,
+) -> MapFile {
+    let t = canvas.h_mosaic_to_canvas;
+    let t_inv = Homography::new(1.0, 0.0, -t[(0, 2)], 0.0, 1.0, -t[(1, 2)], 0.0, 0.0, 1.0);
+    let on_canvas = |h: &Homography| normalize(&(t * h)).unwrap_or(t * h);
+    let frames: Vec<MapFrame> = geometry
+        .frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| {
+            let (status, reason) = match &f.status {
+                FrameStatus::Registered if f.h_frame_to_mosaic.is_some() => {
+                    ("registered".to_string(), None)
+                }
+                FrameStatus::Registered => (
+                    "unregistered".to_string(),
+                    Some(not_joined_reason(f.component)),
+                ),
+                FrameStatus::Duplicate { of } => (
+                    "duplicate".to_string(),
+                    Some(format!("identical to frame {of}")),
+                ),
+                FrameStatus::Unregistered { reason } => {
+                    ("unregistered".to_string(), Some(reason.clone()))
+                }
+            };
+            MapFrame {
+                path: paths.get(k).cloned().unwrap_or_default(),
+                status,
+                reason,
+                h_frame_to_mosaic: f.h_frame_to_mosaic.as_ref().map(|h| to_rows(&on_canvas(h))),
+                pose: geometry
+                    .metric
+                    .as_ref()
+                    .and_then(|m| m.poses.get(k).copied().flatten())
+                    .map(|p| PoseRecord::from(&p)),
+                inliers: f.inliers,
+                residual_px: f.residual_px,
+            }
+        })
+        .collect();
+    let reference = geometry.reference;
+    let scale = geometry.frames[reference]
+        .h_frame_to_mosaic
+        .map(|h| {
+            let h = on_canvas(&h);
+            let det = h[(0, 0)] * h[(1, 1)] - h[(0, 1)] * h[(1, 0)];
+            det.abs().sqrt()
+        })
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .unwrap_or(1.0);
+    let metric = geometry.metric.as_ref();
+    MapFile {
+        version: MAP_VERSION,
+        width: canvas.width,
+        height: canvas.height,
+        metres_per_pixel: metric.map(|m| m.metres_per_pixel),
+        model: geometry.model.name().to_string(),
+        frame_width: geometry.width as u32,
+        frame_height: geometry.height as u32,
+        camera: metric.map(|m| m.camera),
+        h_mosaic_to_floor: metric.map(|m| {
+            let h = m.h_mosaic_to_floor * t_inv;
+            to_rows(&normalize(&h).unwrap_or(h))
+        }),
+        reference: ReferenceScale {
+            frame: reference,
+            scale,
+            altitude_m: metric.map(|m| m.reference_altitude_m).or(altitude_m),
+        },
+        frames,
+        blend: blend.to_string(),
+    }
+}
+
+fn not_joined_reason(component: Option<usize>) -> String {
+    match component {
+        Some(c) => format!(
+            "registered within component {c}, which could not be joined to the reference frame's"
+        ),
+        None => "not registered".into(),
+    }
+}
+
+/// Runs the whole pipeline and writes the map.
+pub fn build(
+    ctx: &GpuContext,
+    opts: &BuildOptions,
+    progress: &dyn Progress,
+) -> Result<BuildSummary, BuildError> {
+    let t0 = Instant::now();
+    let mut st = Stages {
+        t: t0,
+        t0,
+        list: Vec::new(),
+        progress,
+    };
+    if let Some(a) = opts.altitude_m
+        && !(a.is_finite() && a > 0.0)
+    {
+        return Err(BuildError::BadAltitude(a));
+    }
+    let calib = opts.calib.as_deref().map(Intrinsics::load).transpose()?;
+    // The output is checked (and its staging directory made) before any work.
+    let staged = StagedDir::begin(&opts.out, opts.force)?;
+    let paths = list_frames(&opts.inputs)?;
+    st.done("frames");
+
+    progress.start("load frames", paths.len() as u64);
+    let mut grey: Vec<GreyImage> = Vec::with_capacity(paths.len());
+    for (k, p) in paths.iter().enumerate() {
+        let g = raster::load_grey(p)?;
+        if let Some(f) = grey.first()
+            && (g.width, g.height) != (f.width, f.height)
+        {
+            return Err(BuildError::SizeMismatch {
+                index: k,
+                path: p.clone(),
+                width: g.width,
+                height: g.height,
+                width0: f.width,
+                height0: f.height,
+            });
+        }
+        grey.push(g);
+        progress.step(k as u64 + 1);
+    }
+    progress.finish();
+    let (fw, fh) = (grey[0].width, grey[0].height);
+    st.done("load");
+
+    st.announce("geometry");
+    let mut mcfg = opts.mosaic.clone();
+    mcfg.altitude_m = opts.altitude_m;
+    mcfg.camera = match calib {
+        Some(c) => {
+            c.check_frames(fw, fh)?;
+            Some(c)
+        }
+        None if opts.altitude_m.is_some() => Some(Intrinsics::with_size(fw as u32, fh as u32)?),
+        None => None,
+    };
+    let registrar = Registrar::new(ctx)?;
+    let geometry = super::estimate(ctx, &registrar, &grey, &mcfg)?;
+    drop(registrar);
+    progress.finish();
+    st.done("geometry");
+
+    let hs: Vec<Option<Homography>> = geometry
+        .frames
+        .iter()
+        .map(|f| f.h_frame_to_mosaic)
+        .collect();
+    let canvas = render::canvas_for(&hs, fw, fh, opts.render.max_canvas_pixels)?;
+    let illumination = match &opts.illumination {
+        Some(icfg) => {
+            st.announce("illumination");
+            let pairs: Vec<(usize, usize)> = geometry.pairs.iter().map(|p| (p.i, p.j)).collect();
+            let ill = render::illumination::estimate(&grey, &hs, &pairs, icfg)?;
+            progress.finish();
+            Some(ill)
+        }
+        None => None,
+    };
+    // The grey frames are not needed any more: rendering streams colour frames from disk.
+    drop(grey);
+    st.done("illumination");
+
+    let draw: Vec<RenderFrame> = geometry
+        .frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.status == FrameStatus::Registered)
+        .filter_map(|(k, f)| {
+            f.h_frame_to_mosaic.map(|h| RenderFrame {
+                index: k,
+                h_frame_to_canvas: canvas.h_mosaic_to_canvas * h,
+            })
+        })
+        .collect();
+    let renderer = Renderer::new(ctx)?;
+    let mut load =
+        |k: usize| -> Result<raster::RgbImage, RenderError> { Ok(raster::load_rgb(&paths[k])?) };
+    let rendered: Rendered = renderer.render(
+        ctx,
+        &canvas,
+        &draw,
+        fw,
+        fh,
+        &mut load,
+        illumination.as_ref(),
+        &opts.render,
+        progress,
+    )?;
+    st.done("render");
+
+    st.announce("write map");
+    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+    let file = map_for(
+        &geometry,
+        &names,
+        &canvas,
+        opts.render.blend.name(),
+        opts.altitude_m,
+    );
+    write_map_into(staged.path(), &file, &rendered.mosaic, &rendered.mask)?;
+    let out = staged.commit()?;
+    progress.finish();
+    st.done("write");
+
+    let dropped: Vec<DroppedFrame> = file
+        .frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.status == "unregistered")
+        .map(|(k, f)| DroppedFrame {
+            index: k,
+            path: f.path.clone(),
+            reason: f.reason.clone().unwrap_or_default(),
+        })
+        .collect();
+    let covered = rendered.mask.data.iter().filter(|&&v| v > 0.5).count();
+    Ok(BuildSummary {
+        out,
+        frames: paths.len(),
+        frames_used: draw.len(),
+        duplicates: file
+            .frames
+            .iter()
+            .filter(|f| f.status == "duplicate")
+            .count(),
+        dropped,
+        components: geometry.components,
+        width: canvas.width,
+        height: canvas.height,
+        metres_per_pixel: file.metres_per_pixel,
+        model: file.model.clone(),
+        blend: file.blend.clone(),
+        bands: rendered.bands,
+        tile_size: rendered.tile_size,
+        tiles_used: rendered.tiles_used,
+        passes: rendered.passes,
+        coverage: covered as f64 / rendered.mask.data.len().max(1) as f64,
+        illumination: illumination.as_ref().map(|i| IlluminationReport {
+            samples: i.samples,
+            pairs: i.pairs,
+            falloff_min: i.falloff_range.0,
+            falloff_max: i.falloff_range.1,
+            gain_min: i.gains.iter().copied().fold(f32::MAX, f32::min),
+            gain_max: i.gains.iter().copied().fold(f32::MIN, f32::max),
+        }),
+        stages: st.list,
+        seconds_total: st.t0.elapsed().as_secs_f64(),
+        peak_memory_mib: peak_memory_bytes().map(mib),
+        device_memory_mib: mib(rendered.device_bytes),
+    })
+}

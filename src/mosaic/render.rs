@@ -1,0 +1,616 @@
+//! Rendering the mosaic (paper section II's last step): every placed frame warped into one
+//! fronto-parallel canvas on the GPU, lighting corrected, blended, with the valid-region mask.
+//!
+//! - [`canvas_for`]: the canvas is the bounding box of all frame footprints in the geometry's
+//!   mosaic frame; `h_mosaic_to_canvas` is the translation that puts its corner at (0, 0).
+//! - Tiles: the canvas is cut into square tiles small enough that one tile's accumulators fit
+//!   a storage binding of `Limits::default()` (128 MiB), so neither a texture nor a binding
+//!   limit caps the mosaic. A tile's accumulators are allocated when a frame first touches it
+//!   and live until the end: device memory is bounded by the covered canvas, not by the
+//!   number of frames.
+//! - Streaming: frames are loaded one at a time through the caller's loader, corrected
+//!   ([`illumination`]), uploaded with their pyramid, warped into the tiles their footprint
+//!   touches (one submission per frame), and dropped.
+//! - Blend modes ([`BlendMode`]): last-in, average, robust (iteratively reweighted mean:
+//!   the first pass is the feather blend, each further pass re-streams the frames and weighs
+//!   every contribution by a Cauchy function of its difference to the previous pass's
+//!   result, so moving fish or algae seen by a minority of frames drop out; memory stays
+//!   one reference image per tile), feather (distance-to-edge weights) and multi-band
+//!   (Laplacian stack taken from each frame's pyramid, per-band feather weights sharpened
+//!   toward the finer bands). The kernels are `gpu::warp`.
+//!
+//! Multi-band here is a streaming variant of Burt & Adelson's: the bands are taken in each
+//! frame's own coordinates (differences of its Gaussian pyramid levels sampled at the canvas
+//! pixel), not from a pyramid of the canvas, so no frame has to be kept or re-visited and
+//! tiles need no apron; the per-band weights are wf^p with p = 16, 8, 4, 2, 1 from the finest
+//! band to the coarsest instead of blurred winner-take-all masks. Where one frame covers a
+//! pixel the bands sum back to that frame exactly.
+
+pub mod illumination;
+
+use std::str::FromStr;
+
+use crate::geometry::{Homography, normalize, transfer};
+use crate::gpu::warp::{
+    BlendKernel, BlendRule, FramePyramid, MAX_BANDS, WarpKernel, WarpParams, accumulator_planes,
+    level_sizes,
+};
+use crate::gpu::{GpuContext, GpuError, encoder as kernel_encoder};
+use crate::progress::Progress;
+use crate::raster::{GreyImage, RasterError, RgbImage};
+
+pub use illumination::{Illumination, IlluminationConfig};
+
+/// Errors of rendering.
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("no frame has a place in the mosaic")]
+    NoFrames,
+    #[error(
+        "the mosaic canvas would be {width}×{height} pixels, more than the limit of {limit} \
+         pixels: a frame's homography is probably wrong (or raise the limit)"
+    )]
+    CanvasTooLarge { width: f64, height: f64, limit: u64 },
+    #[error("frame {index}'s homography does not map the frame in front of the camera: {why}")]
+    BadHomography { index: usize, why: String },
+    #[error(
+        "frame {index} is {width}×{height} but the frames of this mosaic are {expected_w}×{expected_h}"
+    )]
+    SizeMismatch {
+        index: usize,
+        width: usize,
+        height: usize,
+        expected_w: usize,
+        expected_h: usize,
+    },
+    #[error("unknown blend mode {given:?}; valid: last-in, average, robust, feather, multiband")]
+    UnknownBlend { given: String },
+    #[error("bad render setting {name} = {value}: {why}")]
+    BadConfig {
+        name: &'static str,
+        value: f64,
+        why: &'static str,
+    },
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    #[error(transparent)]
+    Raster(#[from] RasterError),
+}
+
+/// How overlapping frames combine.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum BlendMode {
+    /// The last frame drawn wins (what a live vehicle sees).
+    LastIn,
+    /// Plain mean of every frame covering a pixel.
+    Average,
+    /// Iteratively reweighted mean rejecting outliers (moving algae, fish).
+    Robust,
+    /// Weights falling to the frame edges.
+    Feather,
+    /// Laplacian bands blended with ever sharper feather weights: seamless, detail kept.
+    #[default]
+    MultiBand,
+}
+
+impl BlendMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            BlendMode::LastIn => "last-in",
+            BlendMode::Average => "average",
+            BlendMode::Robust => "robust",
+            BlendMode::Feather => "feather",
+            BlendMode::MultiBand => "multiband",
+        }
+    }
+
+    fn rule(self) -> BlendRule {
+        match self {
+            BlendMode::LastIn => BlendRule::LastIn,
+            BlendMode::Average => BlendRule::Average,
+            BlendMode::Robust => BlendRule::Robust,
+            BlendMode::Feather => BlendRule::Feather,
+            BlendMode::MultiBand => BlendRule::MultiBand,
+        }
+    }
+}
+
+impl FromStr for BlendMode {
+    type Err = RenderError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "last-in" | "lastin" | "last" => Ok(BlendMode::LastIn),
+            "average" | "mean" => Ok(BlendMode::Average),
+            "robust" | "median" => Ok(BlendMode::Robust),
+            "feather" => Ok(BlendMode::Feather),
+            "multiband" | "multi-band" => Ok(BlendMode::MultiBand),
+            _ => Err(RenderError::UnknownBlend {
+                given: s.to_string(),
+            }),
+        }
+    }
+}
+
+/// Tuning of the renderer.
+#[derive(Clone, Debug)]
+pub struct RenderConfig {
+    pub blend: BlendMode,
+    /// Bands of the multi-band blend (at most 8 and the frame's pyramid levels). Five bands
+    /// reach 16-pixel structures: low frequencies blend over the whole overlap.
+    pub bands: u32,
+    /// Largest tile side, pixels (reduced until one tile's accumulators fit a binding).
+    pub tile_size: u32,
+    /// Robust blend: Cauchy scale, colour units (0.06 ≈ 15 grey levels: sensor noise and
+    /// residual lighting pass, a fish does not) and reweighting passes after the first.
+    pub robust_scale: f32,
+    pub robust_passes: usize,
+    /// A canvas bigger than this is refused (a wrong homography, not a real survey).
+    pub max_canvas_pixels: u64,
+    /// Pyramid levels per frame at most (area filtering down to 1/2^(levels−1)).
+    pub max_levels: usize,
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        Self {
+            blend: BlendMode::default(),
+            bands: 5,
+            tile_size: 2048,
+            robust_scale: 0.06,
+            robust_passes: 2,
+            max_canvas_pixels: 400_000_000,
+            max_levels: 8,
+        }
+    }
+}
+
+impl RenderConfig {
+    fn validate(&self) -> Result<(), RenderError> {
+        let bad = |name, value: f64, why| Err(RenderError::BadConfig { name, value, why });
+        if self.bands == 0 || self.bands > MAX_BANDS {
+            return bad("bands", f64::from(self.bands), "must be 1 ..= 8");
+        }
+        if self.tile_size < 16 {
+            return bad("tile_size", f64::from(self.tile_size), "must be ≥ 16");
+        }
+        if !(self.robust_scale.is_finite() && self.robust_scale > 0.0) {
+            return bad("robust_scale", f64::from(self.robust_scale), "must be > 0");
+        }
+        if self.max_levels == 0 {
+            return bad("max_levels", 0.0, "must be ≥ 1");
+        }
+        Ok(())
+    }
+}
+
+/// The canvas: its size and where the geometry's mosaic frame sits in it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Canvas {
+    pub width: u32,
+    pub height: u32,
+    /// Geometry's mosaic pixels → canvas pixels (a translation).
+    pub h_mosaic_to_canvas: Homography,
+}
+
+/// The corners of a frame's pixel area (pixel centres at integers).
+fn frame_corners(w: usize, h: usize) -> [nalgebra::Point2<f64>; 4] {
+    let (x1, y1) = (w as f64 - 0.5, h as f64 - 0.5);
+    [
+        nalgebra::Point2::new(-0.5, -0.5),
+        nalgebra::Point2::new(x1, -0.5),
+        nalgebra::Point2::new(x1, y1),
+        nalgebra::Point2::new(-0.5, y1),
+    ]
+}
+
+/// The footprint's bounding box (x0, y0, x1, y1) of a frame under `h`, checking that every
+/// corner maps in front of the camera (h₃·x > 0).
+fn footprint_box(
+    index: usize,
+    h: &Homography,
+    w: usize,
+    hgt: usize,
+) -> Result<[f64; 4], RenderError> {
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for c in frame_corners(w, hgt) {
+        let z = h[(2, 0)] * c.x + h[(2, 1)] * c.y + h[(2, 2)];
+        let p = transfer(h, &c);
+        match p {
+            Some(p) if z > 0.0 && p.x.is_finite() && p.y.is_finite() => {
+                b = [b[0].min(p.x), b[1].min(p.y), b[2].max(p.x), b[3].max(p.y)];
+            }
+            _ => {
+                return Err(RenderError::BadHomography {
+                    index,
+                    why: format!("corner ({}, {}) maps to the horizon or behind it", c.x, c.y),
+                });
+            }
+        }
+    }
+    Ok(b)
+}
+
+/// The canvas covering every frame with a homography (`hs[k]`: frame k → mosaic).
+pub fn canvas_for(
+    hs: &[Option<Homography>],
+    frame_w: usize,
+    frame_h: usize,
+    max_pixels: u64,
+) -> Result<Canvas, RenderError> {
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    let mut any = false;
+    for (k, h) in hs.iter().enumerate() {
+        if let Some(h) = h {
+            let f = footprint_box(k, h, frame_w, frame_h)?;
+            b = [
+                b[0].min(f[0]),
+                b[1].min(f[1]),
+                b[2].max(f[2]),
+                b[3].max(f[3]),
+            ];
+            any = true;
+        }
+    }
+    if !any {
+        return Err(RenderError::NoFrames);
+    }
+    // Canvas pixel i covers [i − ½, i + ½]: the first pixel whose centre is at or right of the
+    // footprint's left edge, through the last one left of its right edge.
+    let (x0, y0) = ((b[0] + 0.5).floor(), (b[1] + 0.5).floor());
+    let (x1, y1) = ((b[2] - 0.5).ceil(), (b[3] - 0.5).ceil());
+    let (w, h) = (x1 - x0 + 1.0, y1 - y0 + 1.0);
+    if !(w * h <= max_pixels as f64) || w > f64::from(u32::MAX) || h > f64::from(u32::MAX) {
+        return Err(RenderError::CanvasTooLarge {
+            width: w,
+            height: h,
+            limit: max_pixels,
+        });
+    }
+    Ok(Canvas {
+        width: w as u32,
+        height: h as u32,
+        h_mosaic_to_canvas: Homography::new(1.0, 0.0, -x0, 0.0, 1.0, -y0, 0.0, 0.0, 1.0),
+    })
+}
+
+/// One frame to draw: its index (what the loader is asked for) and its place on the canvas.
+#[derive(Clone, Debug)]
+pub struct RenderFrame {
+    pub index: usize,
+    pub h_frame_to_canvas: Homography,
+}
+
+/// The rendered mosaic.
+#[derive(Clone, Debug)]
+pub struct Rendered {
+    pub mosaic: RgbImage,
+    /// 1 where some frame covered the pixel.
+    pub mask: GreyImage,
+    pub tile_size: u32,
+    /// Tiles some frame touched (the others hold nothing and were never allocated).
+    pub tiles_used: usize,
+    pub tiles_total: usize,
+    /// Passes over the frames (robust: 1 + reweighting passes).
+    pub passes: usize,
+    pub bands: u32,
+    /// Device memory held by the tiles' buffers at the peak, bytes.
+    pub device_bytes: u64,
+}
+
+struct Tile {
+    x0: u32,
+    y0: u32,
+    w: u32,
+    h: u32,
+    acc: Option<wgpu::Buffer>,
+    reference: Option<wgpu::Buffer>,
+}
+
+/// The largest tile side ≤ `wanted` (a power of two, ≥ 16) whose accumulators fit a binding.
+fn tile_side(ctx: &GpuContext, wanted: u32, planes: u32) -> u32 {
+    let limit = ctx
+        .limits
+        .max_storage_buffer_binding_size
+        .min(ctx.limits.max_buffer_size);
+    let mut t = wanted.next_power_of_two().min(1 << 15);
+    if t > wanted {
+        t /= 2;
+    }
+    while t > 16 && u64::from(t) * u64::from(t) * u64::from(planes) * 4 > limit {
+        t /= 2;
+    }
+    t.max(16)
+}
+
+/// The rendering kernels, built once.
+pub struct Renderer {
+    warp: WarpKernel,
+    blend: BlendKernel,
+}
+
+impl Renderer {
+    pub fn new(ctx: &GpuContext) -> Result<Self, RenderError> {
+        Ok(Self {
+            warp: WarpKernel::new(ctx)?,
+            blend: BlendKernel::new(ctx)?,
+        })
+    }
+
+    /// Renders `frames` (in drawing order) onto `canvas`. `load(index)` returns frame
+    /// `index` as planar RGB (called once per frame and pass: frames stream); `correction`,
+    /// when given, divides each frame by the fall-off and its gain first.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render(
+        &self,
+        ctx: &GpuContext,
+        canvas: &Canvas,
+        frames: &[RenderFrame],
+        frame_w: usize,
+        frame_h: usize,
+        load: &mut dyn FnMut(usize) -> Result<RgbImage, RenderError>,
+        correction: Option<&Illumination>,
+        cfg: &RenderConfig,
+        progress: &dyn Progress,
+    ) -> Result<Rendered, RenderError> {
+        cfg.validate()?;
+        if frames.is_empty() {
+            return Err(RenderError::NoFrames);
+        }
+        // The warp's level table holds at most MAX_BANDS levels.
+        let max_levels = cfg
+            .max_levels
+            .max(if cfg.blend == BlendMode::MultiBand {
+                cfg.bands as usize
+            } else {
+                1
+            })
+            .min(MAX_BANDS as usize);
+        let levels = level_sizes(frame_w as u32, frame_h as u32, max_levels);
+        let bands = if cfg.blend == BlendMode::MultiBand {
+            cfg.bands.min(levels.len() as u32)
+        } else {
+            1
+        };
+        let planes = accumulator_planes(bands);
+        let side = tile_side(ctx, cfg.tile_size, planes);
+        let (nx, ny) = (canvas.width.div_ceil(side), canvas.height.div_ceil(side));
+        let mut tiles: Vec<Tile> = (0..ny)
+            .flat_map(|ty| (0..nx).map(move |tx| (tx, ty)))
+            .map(|(tx, ty)| {
+                let (x0, y0) = (tx * side, ty * side);
+                Tile {
+                    x0,
+                    y0,
+                    w: side.min(canvas.width - x0),
+                    h: side.min(canvas.height - y0),
+                    acc: None,
+                    reference: None,
+                }
+            })
+            .collect();
+        // Where each frame lands: its canvas box, clipped, and its inverse for the kernel.
+        let mut placed = Vec::with_capacity(frames.len());
+        for f in frames {
+            let b = footprint_box(f.index, &f.h_frame_to_canvas, frame_w, frame_h)?;
+            let inv = f
+                .h_frame_to_canvas
+                .try_inverse()
+                .and_then(|m| normalize(&m))
+                .ok_or_else(|| RenderError::BadHomography {
+                    index: f.index,
+                    why: "it is singular".into(),
+                })?;
+            let clip = |v: f64, hi: u32| v.clamp(0.0, f64::from(hi));
+            let bx = [
+                clip((b[0] + 0.5).floor(), canvas.width) as u32,
+                clip((b[1] + 0.5).floor(), canvas.height) as u32,
+                clip((b[2] - 0.5).ceil() + 1.0, canvas.width) as u32,
+                clip((b[3] - 0.5).ceil() + 1.0, canvas.height) as u32,
+            ];
+            placed.push((f.index, inv, bx));
+        }
+        let passes = if cfg.blend == BlendMode::Robust {
+            1 + cfg.robust_passes
+        } else {
+            1
+        };
+        // Stands in for the reference buffer where the rule reads none.
+        let no_reference = ctx.storage_buffer("render no reference", 16)?;
+        let mut device_bytes = 0u64;
+        for pass in 0..passes {
+            progress.start(
+                &if passes > 1 {
+                    format!("render pass {}/{passes}", pass + 1)
+                } else {
+                    "render".to_string()
+                },
+                placed.len() as u64,
+            );
+            for (done, (index, inv, bx)) in placed.iter().enumerate() {
+                let mut rgb = load(*index)?;
+                if (rgb.width, rgb.height) != (frame_w, frame_h) {
+                    return Err(RenderError::SizeMismatch {
+                        index: *index,
+                        width: rgb.width,
+                        height: rgb.height,
+                        expected_w: frame_w,
+                        expected_h: frame_h,
+                    });
+                }
+                if let Some(c) = correction {
+                    c.apply(*index, &mut rgb);
+                }
+                let mut enc = kernel_encoder(ctx, "render frame");
+                let pyramid = self.warp.upload_frame(
+                    ctx,
+                    &mut enc,
+                    &rgb.data,
+                    frame_w as u32,
+                    frame_h as u32,
+                    levels.len(),
+                )?;
+                drop(rgb);
+                for t in tiles.iter_mut() {
+                    let region = [
+                        bx[0].max(t.x0),
+                        bx[1].max(t.y0),
+                        bx[2].min(t.x0 + t.w),
+                        bx[3].min(t.y0 + t.h),
+                    ];
+                    if region[2] <= region[0] || region[3] <= region[1] {
+                        continue;
+                    }
+                    if t.acc.is_none() {
+                        let bytes = u64::from(planes) * u64::from(t.w * t.h) * 4;
+                        let b = ctx.storage_buffer("render tile accumulator", bytes)?;
+                        enc.clear_buffer(&b, 0, None);
+                        device_bytes += b.size();
+                        t.acc = Some(b);
+                    }
+                    let Some(acc) = t.acc.as_ref() else { continue };
+                    self.record_tile(
+                        ctx,
+                        &mut enc,
+                        &pyramid,
+                        inv,
+                        t,
+                        region,
+                        bands,
+                        cfg,
+                        pass,
+                        acc,
+                        &no_reference,
+                    )?;
+                }
+                ctx.submit_and_wait("render frame", enc)?;
+                drop(pyramid);
+                progress.step(done as u64 + 1);
+            }
+            progress.finish();
+            if pass + 1 < passes {
+                // The blend so far becomes the reference of the next pass.
+                let mut enc = kernel_encoder(ctx, "render reference");
+                for t in tiles.iter_mut() {
+                    let Some(acc) = t.acc.as_ref() else { continue };
+                    let n = u64::from(t.w * t.h) * 16;
+                    let out = ctx.storage_buffer("render tile resolve", n)?;
+                    self.blend
+                        .record(ctx, &mut enc, acc, &out, t.w, t.h, bands)?;
+                    let r = match t.reference.take() {
+                        Some(r) => r,
+                        None => {
+                            let r = ctx.storage_buffer("render tile reference", n)?;
+                            device_bytes += r.size();
+                            r
+                        }
+                    };
+                    enc.copy_buffer_to_buffer(&out, 0, &r, 0, n);
+                    enc.clear_buffer(acc, 0, None);
+                    t.reference = Some(r);
+                }
+                ctx.submit_and_wait("render reference", enc)?;
+            }
+        }
+        // Resolve and read back tile by tile into the host canvas.
+        let (cw, ch) = (canvas.width as usize, canvas.height as usize);
+        let mut mosaic = RgbImage {
+            width: cw,
+            height: ch,
+            data: vec![0.0; 3 * cw * ch],
+        };
+        let mut mask = GreyImage::filled(cw, ch, 0.0);
+        let mut tiles_used = 0;
+        for t in &tiles {
+            let Some(acc) = t.acc.as_ref() else { continue };
+            tiles_used += 1;
+            let n = (t.w * t.h) as usize;
+            let out = ctx.storage_buffer("render tile output", 4 * n as u64 * 4)?;
+            let mut enc = kernel_encoder(ctx, "render resolve");
+            self.blend
+                .record(ctx, &mut enc, acc, &out, t.w, t.h, bands)?;
+            let v: Vec<f32> = ctx
+                .submit_and_read("render resolve", enc, &[&out])?
+                .remove(0);
+            for y in 0..t.h as usize {
+                let row = (t.y0 as usize + y) * cw + t.x0 as usize;
+                for x in 0..t.w as usize {
+                    let i = y * t.w as usize + x;
+                    for c in 0..3 {
+                        mosaic.data[c * cw * ch + row + x] = v[4 * i + c];
+                    }
+                    mask.data[row + x] = v[4 * i + 3];
+                }
+            }
+        }
+        Ok(Rendered {
+            mosaic,
+            mask,
+            tile_size: side,
+            tiles_used,
+            tiles_total: tiles.len(),
+            passes,
+            bands,
+            device_bytes,
+        })
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_tile(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        pyramid: &FramePyramid,
+        h_canvas_to_frame: &Homography,
+        t: &Tile,
+        region: [u32; 4],
+        bands: u32,
+        cfg: &RenderConfig,
+        pass: usize,
+        acc: &wgpu::Buffer,
+        no_reference: &wgpu::Buffer,
+    ) -> Result<(), RenderError> {
+        // Tile pixels → canvas pixels is a translation by the tile's corner.
+        let shift = Homography::new(
+            1.0,
+            0.0,
+            f64::from(t.x0),
+            0.0,
+            1.0,
+            f64::from(t.y0),
+            0.0,
+            0.0,
+            1.0,
+        );
+        let m = h_canvas_to_frame * shift;
+        let m = normalize(&m).unwrap_or(m);
+        let params = WarpParams {
+            h_tile_to_frame: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)] as f32)),
+            region: [
+                region[0] - t.x0,
+                region[1] - t.y0,
+                region[2] - t.x0,
+                region[3] - t.y0,
+            ],
+            tile_w: t.w,
+            tile_h: t.h,
+            rule: cfg.blend.rule(),
+            bands,
+            robust_scale: cfg.robust_scale,
+            has_reference: pass > 0 && t.reference.is_some(),
+        };
+        let reference = t.reference.as_ref().unwrap_or(no_reference);
+        self.warp
+            .record(ctx, enc, pyramid, &params, reference, acc)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,679 @@
+//! Mosaic rendering and `build` (issue 4): the warp and blend kernels against their CPU twins,
+//! tiling that leaves no trace, a simulated survey mosaicked back into its known world (with
+//! and without lighting to correct), the real sequences, and bad input through the CLI.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use mosaicnav::geometry::{
+    Correspondence, Homography, MotionModel, fit_model, image_corners, similarity, transfer,
+};
+use mosaicnav::gpu::encoder;
+use mosaicnav::gpu::warp::{
+    BlendKernel, BlendRule, WarpKernel, WarpParams, accumulator_planes, host_pyramid,
+    resolve_reference, warp_reference,
+};
+use mosaicnav::mosaic::MosaicConfig;
+use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build};
+use mosaicnav::mosaic::map::{Map, from_rows};
+use mosaicnav::mosaic::render::{
+    BlendMode, Canvas, IlluminationConfig, RenderConfig, RenderFrame, Renderer,
+};
+use mosaicnav::progress::Quiet;
+use mosaicnav::raster::{RgbImage, load_rgb};
+use mosaicnav::sim::{
+    Effects, Flight, Intrinsics, Mount, Pattern, SurveyOptions, SurveySpec, VehicleParams,
+    WorldSource, WorldSpec, run_survey,
+};
+
+use crate::common::{data, gpu, texture};
+
+fn scratch(name: &str) -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target/test-scratch")
+        .join(format!("render-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
+    p
+}
+
+fn rgb_texture(w: usize, h: usize, seed: u64) -> Vec<f32> {
+    (0..3).flat_map(|c| texture(w, h, seed * 3 + c)).collect()
+}
+
+fn to_f32(h: &Homography) -> [[f32; 3]; 3] {
+    std::array::from_fn(|r| std::array::from_fn(|c| h[(r, c)] as f32))
+}
+
+#[test]
+fn warp_and_blend_kernels_match_their_cpu_twins() {
+    let Some(ctx) = gpu() else { return };
+    let (fw, fh) = (48u32, 36u32);
+    let (tw, th) = (64u32, 56u32);
+    let frames = [rgb_texture(48, 36, 1), rgb_texture(48, 36, 2)];
+    // Tile → frame: one frame rotated and slightly magnified, one minified 2.6× (the area
+    // filter's trilinear path) and projective.
+    let hs = [
+        similarity(0.8, 0.3, 10.0, -6.0),
+        Homography::new(2.6, 0.1, -40.0, -0.2, 2.4, -30.0, 0.002, 0.001, 1.0),
+    ];
+    let warp = WarpKernel::new(ctx).expect("warp kernel");
+    let blend = BlendKernel::new(ctx).expect("blend kernel");
+    let n = (tw * th) as usize;
+    for rule in [
+        BlendRule::LastIn,
+        BlendRule::Average,
+        BlendRule::Feather,
+        BlendRule::Robust,
+        BlendRule::MultiBand,
+    ] {
+        let bands = if rule == BlendRule::MultiBand { 4 } else { 1 };
+        let planes = accumulator_planes(bands) as usize;
+        // The robust rule reads a reference: the twin's feather blend of the same frames.
+        let reference: Vec<f32> = (0..4 * n)
+            .map(|i| ((i * 7919) % 255) as f32 / 255.0)
+            .collect();
+        let params = |h: &Homography| WarpParams {
+            h_tile_to_frame: to_f32(h),
+            region: [2, 1, tw - 3, th],
+            tile_w: tw,
+            tile_h: th,
+            rule,
+            bands,
+            robust_scale: 0.1,
+            has_reference: rule == BlendRule::Robust,
+        };
+        let mut acc_cpu = vec![0.0f32; planes * n];
+        for (f, h) in frames.iter().zip(&hs) {
+            let pyr = host_pyramid(f, fw, fh, 8);
+            warp_reference(&pyr, &params(h), &reference, &mut acc_cpu);
+        }
+        let cpu = resolve_reference(&acc_cpu, tw, th, bands);
+
+        let acc = ctx
+            .storage_buffer_init("test acc", &vec![0.0f32; planes * n])
+            .expect("acc");
+        let ref_buf = ctx
+            .storage_buffer_init("test ref", &reference)
+            .expect("ref");
+        let out = ctx.storage_buffer("test out", 16 * n as u64).expect("out");
+        let mut enc = encoder(ctx, "test warp");
+        let mut keep = Vec::new();
+        for (f, h) in frames.iter().zip(&hs) {
+            let pyr = warp
+                .upload_frame(ctx, &mut enc, f, fw, fh, 8)
+                .expect("upload");
+            warp.record(ctx, &mut enc, &pyr, &params(h), &ref_buf, &acc)
+                .expect("warp");
+            keep.push(pyr);
+        }
+        blend
+            .record(ctx, &mut enc, &acc, &out, tw, th, bands)
+            .expect("blend");
+        let gpu_out: Vec<f32> = ctx
+            .submit_and_read("test warp", enc, &[&out])
+            .expect("readback")
+            .remove(0);
+        let mut worst = (0.0f32, 0usize);
+        let mut covered = 0;
+        for i in 0..4 * n {
+            let d = (gpu_out[i] - cpu[i]).abs();
+            if d > worst.0 {
+                worst = (d, i);
+            }
+            if i % 4 == 3 && cpu[i] > 0.5 {
+                covered += 1;
+            }
+        }
+        let (x, y) = ((worst.1 / 4) % tw as usize, worst.1 / 4 / tw as usize);
+        eprintln!(
+            "{rule:?}: {covered} covered pixels, worst GPU−CPU difference {:.4} grey levels at ({x}, {y})",
+            worst.0 * 255.0
+        );
+        assert!(covered > n / 3, "{rule:?}: only {covered} pixels covered");
+        // The issue's bound: GPU and twin within 1 grey level (f32 evaluation order and the
+        // GPU's fused multiply-adds differ by far less).
+        assert!(
+            worst.0 * 255.0 <= 1.0,
+            "{rule:?}: GPU and CPU twin differ by {:.3} grey levels at ({x}, {y})",
+            worst.0 * 255.0
+        );
+    }
+}
+
+/// Frames of `w × h` cut from one texture by known similarities (steps of 0.4 frame
+/// widths, a slight turn), as an in-memory sequence.
+fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<RgbImage>, Vec<Homography>) {
+    let (ww, wh) = (w * 25 / 8, h * 10 / 3);
+    let world = rgb_texture(ww, wh, 5);
+    let step = 0.4 * w as f64;
+    let mut frames = Vec::new();
+    let mut hs = Vec::new();
+    for i in 0..k {
+        // Frame → world (= canvas here).
+        let (fx, fy) = (w as f64 / 64.0, h as f64 / 48.0);
+        let hf = similarity(
+            1.0,
+            0.05 * i as f64,
+            20.0 * fx + step * i as f64,
+            30.0 * fy + 0.36 * step * i as f64,
+        );
+        let mut data = vec![0.0f32; 3 * w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let p = transfer(&hf, &nalgebra::Point2::new(x as f64, y as f64)).expect("p");
+                let (xi, yi) = (p.x.round() as usize, p.y.round() as usize);
+                for c in 0..3 {
+                    data[c * w * h + y * w + x] = world[c * ww * wh + yi * ww + xi];
+                }
+            }
+        }
+        frames.push(RgbImage {
+            width: w,
+            height: h,
+            data,
+        });
+        hs.push(hf);
+    }
+    (frames, hs)
+}
+
+#[test]
+fn a_tiled_canvas_renders_exactly_as_one_tile() {
+    let Some(ctx) = gpu() else { return };
+    let (w, h) = (64, 48);
+    let (frames, hs) = synthetic_sequence(5, w, h);
+    let canvas = Canvas {
+        width: 200,
+        height: 130,
+        h_mosaic_to_canvas: Homography::identity(),
+    };
+    let draw: Vec<RenderFrame> = hs
+        .iter()
+        .enumerate()
+        .map(|(index, h)| RenderFrame {
+            index,
+            h_frame_to_canvas: *h,
+        })
+        .collect();
+    let renderer = Renderer::new(ctx).expect("renderer");
+    for blend in [BlendMode::MultiBand, BlendMode::Robust] {
+        let mut results = Vec::new();
+        for tile_size in [2048, 32] {
+            let cfg = RenderConfig {
+                blend,
+                tile_size,
+                ..RenderConfig::default()
+            };
+            let mut load = |k: usize| Ok(frames[k].clone());
+            let r = renderer
+                .render(ctx, &canvas, &draw, w, h, &mut load, None, &cfg, &Quiet)
+                .expect("render");
+            results.push(r);
+        }
+        let (one, tiled) = (&results[0], &results[1]);
+        assert_eq!(one.tiles_total, 1);
+        assert!(tiled.tiles_total > 20 && tiled.tiles_used < tiled.tiles_total);
+        let worst = one
+            .mosaic
+            .data
+            .iter()
+            .zip(&tiled.mosaic.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        // Same arithmetic per pixel; only the f32 rounding of the tile-shifted homography
+        // differs (≪ 1e-3 grey levels).
+        assert!(worst < 1e-4, "{blend:?}: tiled differs by {worst}");
+        assert_eq!(one.mask, tiled.mask, "{blend:?}: masks differ");
+        let covered = one.mask.data.iter().filter(|&&v| v > 0.5).count();
+        assert!(covered > 5 * w * h / 2, "{covered} covered pixels");
+    }
+}
+
+/// A simulated survey into `dir`: a small lawnmower of `frames` 320×240 frames.
+fn survey(ctx: &mosaicnav::gpu::GpuContext, dir: &Path, effects: Effects, frames: usize) {
+    let opts = SurveyOptions {
+        world: WorldSource::Procedural(WorldSpec {
+            seed: 11,
+            width: 1024,
+            height: 1024,
+            metres_per_pixel: 0.005,
+        }),
+        spec: SurveySpec {
+            pattern: Pattern::Lawnmower,
+            flight: Flight::Kinematic,
+            altitude: 1.5,
+            forward_overlap: 0.7,
+            side_overlap: 0.3,
+            max_frames: Some(frames),
+            ..SurveySpec::default()
+        },
+        intrinsics: Intrinsics::with_size(320, 240).expect("intrinsics"),
+        mount: Mount::default(),
+        effects,
+        vehicle: VehicleParams::default(),
+        noise_seed: 1,
+        out: dir.to_path_buf(),
+        force: true,
+    };
+    run_survey(ctx, &opts, |_, _| {}).expect("survey");
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).expect("json")).expect("parses")
+}
+
+fn json_matrix(v: &serde_json::Value) -> Homography {
+    let rows: [[f64; 3]; 3] = serde_json::from_value(v.clone()).expect("3×3");
+    from_rows(&rows)
+}
+
+/// Builds the survey in `dir` into `dir/map` and compares it with the world: returns the
+/// mean absolute error (grey levels, all channels) over covered pixels at least `margin`
+/// frame pixels from every frame edge, after the best-fitting similarity mosaic → world
+/// and (when `fit_gain`) the best per-channel gain.
+fn build_and_compare(
+    ctx: &mosaicnav::gpu::GpuContext,
+    dir: &Path,
+    blend: BlendMode,
+    illumination: bool,
+    fit_gain: bool,
+) -> (f64, usize, BuildSummary) {
+    let truth = read_json(&dir.join("truth.json"));
+    let frames = truth["frames"].as_array().expect("frames");
+    let inputs: Vec<PathBuf> = frames
+        .iter()
+        .map(|f| dir.join(f["path"].as_str().expect("path")))
+        .collect();
+    let out = dir.join(format!("map-{}-{illumination}", blend.name()));
+    let opts = BuildOptions {
+        inputs,
+        out: out.clone(),
+        force: true,
+        mosaic: MosaicConfig::default(),
+        calib: None,
+        altitude_m: None,
+        render: RenderConfig {
+            blend,
+            ..RenderConfig::default()
+        },
+        illumination: illumination.then(IlluminationConfig::default),
+    };
+    let summary = build(ctx, &opts, &Quiet).expect("build");
+    let map = Map::load(&out).expect("map loads");
+    let world = load_rgb(&dir.join("world.png")).expect("world");
+    // The global transform: mosaic → world, least squares over all frames' corners.
+    let (fw, fh) = (map.file.frame_width as f64, map.file.frame_height as f64);
+    let mut corr = Vec::new();
+    let mut to_frame = Vec::new();
+    for (mf, tf) in map.file.frames.iter().zip(frames) {
+        let Some(h) = mf.h_frame_to_mosaic.as_ref().map(from_rows) else {
+            continue;
+        };
+        let t = json_matrix(&tf["h_frame_to_world"]);
+        for c in image_corners(fw, fh) {
+            corr.push(Correspondence::new(
+                transfer(&h, &c).expect("mosaic"),
+                transfer(&t, &c).expect("world"),
+            ));
+        }
+        to_frame.push(h.try_inverse().expect("invertible"));
+    }
+    let g = fit_model(MotionModel::Similarity, &corr).expect("global fit");
+    let margin = 6.0;
+    let (mw, mh) = (map.mosaic.width, map.mosaic.height);
+    let (ww, wh) = (world.width, world.height);
+    let bilinear = |c: usize, x: f64, y: f64| -> Option<f64> {
+        if !(x >= 0.0 && y >= 0.0 && x <= (ww - 1) as f64 && y <= (wh - 1) as f64) {
+            return None;
+        }
+        let (x0, y0) = ((x as usize).min(ww - 2), (y as usize).min(wh - 2));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let t = |xx: usize, yy: usize| f64::from(world.data[c * ww * wh + yy * ww + xx]);
+        let a = t(x0, y0) * (1.0 - fx) + t(x0 + 1, y0) * fx;
+        let b = t(x0, y0 + 1) * (1.0 - fx) + t(x0 + 1, y0 + 1) * fx;
+        Some(a * (1.0 - fy) + b * fy)
+    };
+    let mut pairs: Vec<([f64; 3], [f64; 3])> = Vec::new();
+    for y in 0..mh {
+        for x in 0..mw {
+            if map.mask.data[y * mw + x] < 0.5 {
+                continue;
+            }
+            let p = nalgebra::Point2::new(x as f64, y as f64);
+            // Away from seams: no frame edge within `margin` frame pixels.
+            let near_edge = to_frame.iter().any(|hi| {
+                let q = transfer(hi, &p).expect("frame");
+                let d = (q.x + 0.5)
+                    .min(fw - 0.5 - q.x)
+                    .min(q.y + 0.5)
+                    .min(fh - 0.5 - q.y);
+                d.abs() < margin
+            });
+            if near_edge {
+                continue;
+            }
+            let wp = transfer(&g, &p).expect("world");
+            let Some(ref_rgb) = (0..3)
+                .map(|c| bilinear(c, wp.x, wp.y))
+                .collect::<Option<Vec<f64>>>()
+            else {
+                continue;
+            };
+            let m: [f64; 3] =
+                std::array::from_fn(|c| f64::from(map.mosaic.data[c * mw * mh + y * mw + x]));
+            pairs.push((m, [ref_rgb[0], ref_rgb[1], ref_rgb[2]]));
+        }
+    }
+    let gains: [f64; 3] = std::array::from_fn(|c| {
+        if !fit_gain {
+            return 1.0;
+        }
+        let (num, den) = pairs.iter().fold((0.0, 0.0), |(a, b), (m, r)| {
+            (a + m[c] * r[c], b + r[c] * r[c])
+        });
+        num / den
+    });
+    let mae = pairs
+        .iter()
+        .map(|(m, r)| (0..3).map(|c| (m[c] - gains[c] * r[c]).abs()).sum::<f64>() / 3.0)
+        .sum::<f64>()
+        / pairs.len().max(1) as f64
+        * 255.0;
+    (mae, pairs.len(), summary)
+}
+
+#[test]
+fn a_simulated_survey_is_mosaicked_back_into_its_world() {
+    let Some(ctx) = gpu() else { return };
+    let dir = scratch("survey-flat");
+    survey(ctx, &dir, Effects::none(), 14);
+    for blend in [BlendMode::MultiBand, BlendMode::Feather] {
+        let (mae, n, s) = build_and_compare(ctx, &dir, blend, true, false);
+        eprintln!(
+            "{}: {}×{} mosaic, {} frames, {n} pixels compared, MAE {mae:.2} grey levels; stages {:?}",
+            blend.name(),
+            s.width,
+            s.height,
+            s.frames_used,
+            s.stages
+                .iter()
+                .map(|st| (st.stage.as_str(), (st.seconds * 1000.0).round() / 1000.0))
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(s.frames_used, 14, "{:?}", s.dropped);
+        assert!(n > 50_000, "only {n} pixels away from seams");
+        // The issue's bound: ≤ 3 grey levels mean absolute error away from seams. What is
+        // left is resampling (the survey's and ours) and sub-pixel geometry error.
+        assert!(mae <= 3.0, "{}: MAE {mae:.2} grey levels > 3", blend.name());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_lamp_and_vignetting_fall_off_is_corrected() {
+    let Some(ctx) = gpu() else { return };
+    let dir = scratch("survey-lit");
+    // Lamp cone and vignetting, clear water (no attenuation, no haze: the fall-off is then
+    // purely multiplicative, the model the correction assumes), no noise.
+    let lit = Effects {
+        attenuation: [0.0; 3],
+        haze: [0.0; 3],
+        vignetting: 0.3,
+        ..Effects::none()
+    };
+    let lit = Effects {
+        optics: true,
+        ..lit
+    };
+    survey(ctx, &dir, lit, 14);
+    let (raw, _, _) = build_and_compare(ctx, &dir, BlendMode::MultiBand, false, true);
+    let (corrected, _, s) = build_and_compare(ctx, &dir, BlendMode::MultiBand, true, true);
+    let ill = s.illumination.expect("illumination report");
+    eprintln!(
+        "lit survey: MAE against the world (after a gain per channel) {raw:.2} grey levels \
+         uncorrected, {corrected:.2} corrected; fall-off {:.3}..{:.3}, gains {:.3}..{:.3}, {} samples",
+        ill.falloff_min, ill.falloff_max, ill.gain_min, ill.gain_max, ill.samples
+    );
+    // A lamp cone plus 30 % vignetting darkens the corners to well under 60 % of the
+    // centre: the estimate must see a strong fall-off...
+    assert!(
+        ill.falloff_max / ill.falloff_min > 1.6,
+        "fall-off range {:.3}..{:.3} too flat",
+        ill.falloff_min,
+        ill.falloff_max
+    );
+    // ...and removing it must at least halve the error against the reflectance, to within
+    // 4 grey levels (the lamp's incidence term varies slightly with the floor point, which a
+    // fixed fall-off cannot take out exactly).
+    assert!(
+        corrected * 2.0 <= raw,
+        "correction {raw:.2} → {corrected:.2}: not halved"
+    );
+    assert!(corrected <= 4.0, "corrected MAE {corrected:.2} > 4");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn real_set_builds(set: &str) {
+    let (Some(ctx), Some(dir)) = (gpu(), data(set)) else {
+        return;
+    };
+    let out = scratch(&format!("real-{set}"));
+    let opts = BuildOptions {
+        inputs: vec![dir],
+        out: out.clone(),
+        force: false,
+        mosaic: MosaicConfig::default(),
+        calib: None,
+        altitude_m: None,
+        render: RenderConfig::default(),
+        illumination: Some(IlluminationConfig::default()),
+    };
+    let s = build(ctx, &opts, &Quiet).expect("build");
+    eprintln!(
+        "{set}: {}×{} px, {} of {} frames drawn ({} duplicates), coverage {:.1} %, illumination {:?}, stages {:?}",
+        s.width,
+        s.height,
+        s.frames_used,
+        s.frames,
+        s.duplicates,
+        100.0 * s.coverage,
+        s.illumination,
+        s.stages
+            .iter()
+            .map(|st| (st.stage.as_str(), (st.seconds * 1000.0).round() / 1000.0))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(
+        s.components, 1,
+        "{set} splits into {} components",
+        s.components
+    );
+    assert!(s.dropped.is_empty(), "{set}: dropped {:?}", s.dropped);
+    assert_eq!(s.frames_used + s.duplicates, s.frames);
+    let map = Map::load(&out).expect("map loads");
+    // The mask is exactly the union of the footprints: every frame's centre is covered, and
+    // the covered fraction is the summary's.
+    let (fw, fh) = (map.file.frame_width as f64, map.file.frame_height as f64);
+    for (k, f) in map.file.frames.iter().enumerate() {
+        let h = from_rows(f.h_frame_to_mosaic.as_ref().expect("placed"));
+        let c = transfer(
+            &h,
+            &nalgebra::Point2::new((fw - 1.0) / 2.0, (fh - 1.0) / 2.0),
+        )
+        .expect("centre");
+        assert!(
+            map.covered(c.x, c.y),
+            "{set}: frame {k}'s centre is not covered"
+        );
+    }
+    // A sequence along a path leaves the bounding box partly empty, but most of it is data.
+    assert!(
+        s.coverage > 0.5 && s.coverage < 1.0,
+        "{set}: coverage {:.3}",
+        s.coverage
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn sparus_builds_into_one_map() {
+    real_set_builds("sparus");
+}
+
+#[test]
+fn skerki6_builds_into_one_map() {
+    real_set_builds("skerki6");
+}
+
+fn mosaicnav(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(args)
+        .env("XDG_RUNTIME_DIR", "/tmp")
+        .output()
+        .expect("the binary runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr,
+    )
+}
+
+#[test]
+fn build_cli_refuses_bad_input_and_loses_nothing() {
+    let Some(ctx) = gpu() else { return };
+    let dir = scratch("cli");
+    std::fs::create_dir_all(&dir).expect("dir");
+    // Four frames of a small sequence, and a black one (unregistrable) in the middle.
+    let (fw, fh) = (160, 120);
+    let (frames, _) = synthetic_sequence(4, fw, fh);
+    let mut paths = Vec::new();
+    for (k, f) in frames.iter().enumerate() {
+        let p = dir.join(format!("f{k}.png"));
+        f.save_png(&p).expect("save");
+        paths.push(p);
+    }
+    let black = dir.join("f1b.png");
+    RgbImage {
+        width: fw,
+        height: fh,
+        data: vec![0.0; 3 * fw * fh],
+    }
+    .save_png(&black)
+    .expect("save");
+    let _ = ctx;
+    let s = |p: &Path| p.to_str().expect("utf-8").to_string();
+    let mut seq: Vec<String> = paths.iter().map(|p| s(p)).collect();
+    seq.insert(2, s(&black));
+    let out = dir.join("map");
+    let mut args: Vec<&str> = vec!["build"];
+    args.extend(seq.iter().map(String::as_str));
+    let o = s(&out);
+    args.extend(["--out", &o, "--json"]);
+    let (ok, stdout, stderr) = mosaicnav(&args);
+    assert!(ok, "build failed: {stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("JSON summary");
+    // The black frame is reported by index and name, with the reason; the rest is drawn.
+    assert!(
+        stderr.contains("dropped frame 2") && stderr.contains("f1b.png"),
+        "{stderr}"
+    );
+    assert_eq!(v["dropped"][0]["index"], 2, "{v}");
+    assert_eq!(v["frames_used"], 4, "{v}");
+    assert!(v["stages"].as_array().is_some_and(|a| a.len() >= 5), "{v}");
+    let map_json = std::fs::read_to_string(out.join("map.json")).expect("map.json");
+
+    // An existing map is refused without --force, and kept as it was.
+    let (ok, _, stderr) = mosaicnav(&args);
+    assert!(!ok && stderr.contains("--force"), "{stderr}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("map.json")).expect("kept"),
+        map_json
+    );
+
+    // An output folder that cannot be created (its parent is a file): refused before work.
+    let file = dir.join("a-file");
+    std::fs::write(&file, "x").expect("write");
+    let bad_out = s(&file.join("map"));
+    let (ok, _, stderr) = mosaicnav(&["build", &seq[0], &seq[1], "--out", &bad_out]);
+    assert!(!ok && stderr.contains("cannot be used"), "{stderr}");
+
+    // A read-only parent folder (not for root, who writes anyway).
+    let ro = dir.join("read-only");
+    std::fs::create_dir_all(&ro).expect("dir");
+    // /proc/self belongs to the process's effective user.
+    let is_root = std::fs::metadata("/proc/self").is_ok_and(|m| {
+        use std::os::unix::fs::MetadataExt;
+        m.uid() == 0
+    });
+    if !is_root {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o555)).expect("chmod");
+        let ro_out = s(&ro.join("map"));
+        let (ok, _, stderr) = mosaicnav(&["build", &seq[0], &seq[1], "--out", &ro_out]);
+        assert!(!ok && stderr.contains("cannot write"), "{stderr}");
+        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    }
+
+    // Other bad input, each named clearly, none leaving a map or a staging folder behind.
+    let text = dir.join("text.png");
+    std::fs::write(&text, "not an image").expect("write");
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).expect("dir");
+    let small = dir.join("small.png");
+    RgbImage {
+        width: 32,
+        height: 48,
+        data: vec![0.5; 3 * 32 * 48],
+    }
+    .save_png(&small)
+    .expect("save");
+    let new_out = s(&dir.join("new-map"));
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec![s(&dir.join("missing.png"))], "no such file"),
+        (vec![s(&text)], "cannot decode"),
+        (vec![s(&empty)], "no image files"),
+        (vec![seq[0].clone(), s(&small)], "same size"),
+        (
+            vec![
+                seq[0].clone(),
+                seq[1].clone(),
+                "--blend".into(),
+                "median-ish".into(),
+            ],
+            "blend",
+        ),
+        (
+            vec![seq[0].clone(), "--model".into(), "translation".into()],
+            "translation",
+        ),
+        (
+            vec![seq[0].clone(), "--altitude".into(), "-2".into()],
+            "altitude",
+        ),
+        (
+            vec![seq[0].clone(), "--calib".into(), s(&text)],
+            "calibration",
+        ),
+    ];
+    for (extra, expect) in cases {
+        let mut a: Vec<&str> = vec!["build", "--out", &new_out];
+        a.extend(extra.iter().map(String::as_str));
+        let (ok, _, stderr) = mosaicnav(&a);
+        assert!(!ok, "{extra:?} was accepted");
+        assert!(
+            stderr.to_lowercase().contains(expect),
+            "{extra:?}: expected {expect:?} in: {stderr}"
+        );
+        assert!(!dir.join("new-map").exists(), "{extra:?} left a map");
+    }
+    let leftovers: Vec<_> = std::fs::read_dir(&dir)
+        .expect("dir")
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "staging left behind: {leftovers:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
