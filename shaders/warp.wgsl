@@ -12,9 +12,10 @@
 // pixels one tile pixel spans): trilinear sampling between the two nearest levels is the area
 // filter. Bilinear inside a level, edges clamped.
 //
-// Weights. The feather weight is the product of the normalised distances to the frame's
-// edges, wf = min(u+½, w−½−u)/(w/2) · min(v+½, h−½−v)/(h/2) ∈ (0, 1], floored at WF_MIN so
-// edge pixels still count.
+// Weights. Frame pixels within `border` of an edge are left out (decoded video often has a
+// black or white first/last line). The feather weight is the product of the normalised
+// distances to the (cropped) edges, wf = min(u+½−b, w−½−b−u)/(w/2−b) · (the same in v) ∈
+// (0, 1], floored at WF_MIN so edge pixels still count.
 //
 // Accumulator planes of vec4 (each tile_w × tile_h, plane p at p·tile_w·tile_h): for band k
 // (k < bands) (Σw·R, Σw·G, Σw·B, Σw); then one coverage plane (.x = frames seen).
@@ -51,7 +52,8 @@ struct Params {
     mode: u32,
     has_reference: u32,
     robust_scale: f32,
-    _pad0: f32,
+    // Frame pixels this close to an edge are not used (video borders are often black).
+    border: f32,
     _pad1: f32,
     _pad2: f32,
     // Level l: texel offset, width, height, 0.
@@ -126,7 +128,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let v = q.y / q.z;
     let fw = f32(p.frame_w);
     let fh = f32(p.frame_h);
-    if (u < -0.5 || v < -0.5 || u > fw - 0.5 || v > fh - 0.5) {
+    let b = p.border;
+    if (u < b - 0.5 || v < b - 0.5 || u > fw - 0.5 - b || v > fh - 0.5 - b) {
         return;
     }
     // Jacobian columns by the exact projective derivative at this pixel.
@@ -134,8 +137,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let dy = (vec2<f32>(p.h0.y, p.h1.y) - vec2<f32>(u, v) * p.h2.y) / q.z;
     let rho = max(length(dx), length(dy));
     let lod = max(log2(max(rho, 1e-6)), 0.0);
-    let ex = min(u + 0.5, fw - 0.5 - u) / (0.5 * fw);
-    let ey = min(v + 0.5, fh - 0.5 - v) / (0.5 * fh);
+    let ex = min(u + 0.5 - b, fw - 0.5 - b - u) / (0.5 * fw - b);
+    let ey = min(v + 0.5 - b, fh - 0.5 - b - v) / (0.5 * fh - b);
     let wf = max(clamp(ex, 0.0, 1.0) * clamp(ey, 0.0, 1.0), WF_MIN);
 
     let n = p.tile_w * p.tile_h;

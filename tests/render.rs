@@ -82,6 +82,7 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
             bands,
             robust_scale: 0.1,
             has_reference: rule == BlendRule::Robust,
+            border: 1.5,
         };
         let mut acc_cpu = vec![0.0f32; planes * n];
         for (f, h) in frames.iter().zip(&hs) {
@@ -127,7 +128,7 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
         }
         let (x, y) = ((worst.1 / 4) % tw as usize, worst.1 / 4 / tw as usize);
         eprintln!(
-            "{rule:?}: {covered} covered pixels, worst GPU−CPU difference {:.4} grey levels at ({x}, {y})",
+            "{rule:?}: {covered} covered pixels, worst GPU−CPU difference {:.2e} grey levels at ({x}, {y})",
             worst.0 * 255.0
         );
         assert!(covered > n / 3, "{rule:?}: only {covered} pixels covered");
@@ -443,14 +444,15 @@ fn the_lamp_and_vignetting_fall_off_is_corrected() {
         ill.falloff_min,
         ill.falloff_max
     );
-    // ...and removing it must at least halve the error against the reflectance, to within
-    // 4 grey levels (the lamp's incidence term varies slightly with the floor point, which a
-    // fixed fall-off cannot take out exactly).
+    // ...and removing it must bring the mosaic back to the reflectance as closely as an unlit
+    // survey comes (≤ 3 grey levels, the bound; the fall-off here is exactly
+    // multiplicative and fixed in the frame, so nothing but resampling should remain), at
+    // least 5× closer than without the correction.
     assert!(
-        corrected * 2.0 <= raw,
-        "correction {raw:.2} → {corrected:.2}: not halved"
+        corrected * 5.0 <= raw,
+        "correction {raw:.2} → {corrected:.2}: not 5× better"
     );
-    assert!(corrected <= 4.0, "corrected MAE {corrected:.2} > 4");
+    assert!(corrected <= 3.0, "corrected MAE {corrected:.2} > 3");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -64,6 +64,8 @@ pub struct WarpParams {
     /// Robust rule: the Cauchy scale (colour units, 0..1) and whether a reference exists.
     pub robust_scale: f32,
     pub has_reference: bool,
+    /// Frame pixels within this many pixels of an edge are not drawn.
+    pub border: f32,
 }
 
 #[repr(C)]
@@ -82,7 +84,8 @@ struct WarpUniform {
     mode: u32,
     has_reference: u32,
     robust_scale: f32,
-    _pad: [f32; 3],
+    border: f32,
+    _pad: [f32; 2],
     level_table: [[u32; 4]; MAX_BANDS as usize],
 }
 
@@ -316,7 +319,10 @@ impl WarpKernel {
             mode: params.rule as u32,
             has_reference: u32::from(params.has_reference),
             robust_scale: params.robust_scale.max(1e-6),
-            _pad: [0.0; 3],
+            border: params
+                .border
+                .clamp(0.0, 0.25 * frame.width.min(frame.height) as f32),
+            _pad: [0.0; 2],
             level_table,
         };
         let ubuf = ctx.uniform_buffer("warp params", &u)?;
@@ -434,6 +440,9 @@ pub fn warp_reference(
     let m = &params.h_tile_to_frame;
     let (fw, fh) = (frame.width as f32, frame.height as f32);
     let [x0, y0, x1, y1] = params.region;
+    let b = params
+        .border
+        .clamp(0.0, 0.25 * frame.width.min(frame.height) as f32);
     for y in y0..y1.min(params.tile_h) {
         for x in x0..x1.min(params.tile_w) {
             let (xf, yf) = (x as f32, y as f32);
@@ -442,7 +451,7 @@ pub fn warp_reference(
                 continue;
             }
             let (u, v) = (q[0] / q[2], q[1] / q[2]);
-            if u < -0.5 || v < -0.5 || u > fw - 0.5 || v > fh - 0.5 {
+            if u < b - 0.5 || v < b - 0.5 || u > fw - 0.5 - b || v > fh - 0.5 - b {
                 continue;
             }
             let dx = (
@@ -457,8 +466,8 @@ pub fn warp_reference(
                 .sqrt()
                 .max((dy.0 * dy.0 + dy.1 * dy.1).sqrt());
             let lod = rho.max(1e-6).log2().max(0.0);
-            let ex = (u + 0.5).min(fw - 0.5 - u) / (0.5 * fw);
-            let ey = (v + 0.5).min(fh - 0.5 - v) / (0.5 * fh);
+            let ex = (u + 0.5 - b).min(fw - 0.5 - b - u) / (0.5 * fw - b);
+            let ey = (v + 0.5 - b).min(fh - 0.5 - b - v) / (0.5 * fh - b);
             let wf = (ex.clamp(0.0, 1.0) * ey.clamp(0.0, 1.0)).max(WF_MIN);
             let i = y as usize * tw + x as usize;
             acc[4 * (bands * n + i)] += 1.0;

@@ -503,3 +503,82 @@ pub fn build(
         device_memory_mib: mib(rendered.device_bytes),
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::camera::Intrinsics;
+    use crate::geometry::{MotionModel, similarity, transfer};
+    use crate::mosaic::map::from_rows;
+    use crate::mosaic::{FrameGeometry, MetricGeometry};
+
+    fn frame(h: Homography) -> FrameGeometry {
+        FrameGeometry {
+            status: FrameStatus::Registered,
+            h_frame_to_mosaic: Some(h),
+            component: Some(0),
+            partners: vec![],
+            inliers: 10,
+            residual_px: 0.1,
+        }
+    }
+
+    #[test]
+    fn the_map_keeps_every_floor_point_where_the_metric_geometry_put_it() {
+        // Mosaic = floor grid at 2 cm per pixel; frame 0 (the reference) at half the floor
+        // grid's resolution, frame 1 further on and turned.
+        let h0 = similarity(2.0, 0.0, 0.0, 0.0);
+        let h1 = similarity(2.0, 0.3, 150.0, -80.0);
+        let to_floor = similarity(0.02, 0.1, 1.5, -2.0);
+        let geometry = MosaicGeometry {
+            width: 100,
+            height: 80,
+            model: MotionModel::Similarity,
+            reference: 0,
+            frames: vec![frame(h0), frame(h1)],
+            pairs: vec![],
+            sequential: vec![Some(h0), Some(h1)],
+            components: 1,
+            align: None,
+            metric: Some(MetricGeometry {
+                camera: Intrinsics::with_size(100, 80).unwrap(),
+                h_mosaic_to_floor: to_floor,
+                metres_per_pixel: 0.02,
+                poses: vec![None, None],
+                reference_altitude_m: 4.29,
+            }),
+        };
+        let hs = [Some(h0), Some(h1)];
+        let canvas = render::canvas_for(&hs, 100, 80, 1 << 30).unwrap();
+        // The canvas starts left of and above the mosaic origin (frame 1 reaches y < 0).
+        assert!(canvas.h_mosaic_to_canvas[(1, 2)] > 0.0);
+        let names = vec!["a.png".to_string(), "b.png".to_string()];
+        let file = map_for(&geometry, &names, &canvas, "feather", None);
+        let map_floor = from_rows(file.h_mosaic_to_floor.as_ref().unwrap());
+        for (k, h) in [h0, h1].iter().enumerate() {
+            let hm = from_rows(file.frames[k].h_frame_to_mosaic.as_ref().unwrap());
+            for p in [(0.0, 0.0), (99.0, 79.0), (30.5, 60.25)] {
+                let p = nalgebra::Point2::new(p.0, p.1);
+                let before = transfer(&(to_floor * h), &p).unwrap();
+                let after = transfer(&(map_floor * hm), &p).unwrap();
+                // Composition only: equal to rounding (1e-9 m).
+                assert!(
+                    (before - after).norm() < 1e-9,
+                    "frame {k} {p}: {before} vs {after}"
+                );
+            }
+            // Every frame lies inside the canvas.
+            for c in [(-0.5, -0.5), (99.5, 79.5)] {
+                let q = transfer(&hm, &nalgebra::Point2::new(c.0, c.1)).unwrap();
+                assert!(q.x >= -0.5 - 1e-9 && q.y >= -0.5 - 1e-9, "{q}");
+                assert!(q.x <= f64::from(file.width) - 0.5 + 1e-9, "{q}");
+                assert!(q.y <= f64::from(file.height) - 0.5 + 1e-9, "{q}");
+            }
+        }
+        assert_eq!(file.metres_per_pixel, Some(0.02));
+        assert_eq!(file.reference.altitude_m, Some(4.29));
+        // √|det A| of the reference's homography: 2 mosaic pixels per frame pixel.
+        assert!((file.reference.scale - 2.0).abs() < 1e-12);
+        assert!(file.camera.is_some());
+    }
+}

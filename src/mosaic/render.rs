@@ -148,6 +148,9 @@ pub struct RenderConfig {
     pub max_canvas_pixels: u64,
     /// Pyramid levels per frame at most (area filtering down to 1/2^(levels−1)).
     pub max_levels: usize,
+    /// Frame pixels within this many pixels of an edge are not drawn: decoded video and
+    /// scanned frames often carry a black or white first/last line (sparus, skerki6 do).
+    pub border_px: f32,
 }
 
 impl Default for RenderConfig {
@@ -160,6 +163,7 @@ impl Default for RenderConfig {
             robust_passes: 2,
             max_canvas_pixels: 400_000_000,
             max_levels: 8,
+            border_px: 2.0,
         }
     }
 }
@@ -175,6 +179,9 @@ impl RenderConfig {
         }
         if !(self.robust_scale.is_finite() && self.robust_scale > 0.0) {
             return bad("robust_scale", f64::from(self.robust_scale), "must be > 0");
+        }
+        if !(self.border_px.is_finite() && self.border_px >= 0.0) {
+            return bad("border_px", f64::from(self.border_px), "must be ≥ 0");
         }
         if self.max_levels == 0 {
             return bad("max_levels", 0.0, "must be ≥ 1");
@@ -607,6 +614,7 @@ impl Renderer {
             bands,
             robust_scale: cfg.robust_scale,
             has_reference: pass > 0 && t.reference.is_some(),
+            border: cfg.border_px,
         };
         let reference = t.reference.as_ref().unwrap_or(no_reference);
         self.warp

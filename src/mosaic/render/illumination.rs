@@ -11,10 +11,16 @@
 //! which does not depend on the scene at all. `l` is a 2-D polynomial of total degree
 //! [`IlluminationConfig::degree`] in normalised frame coordinates (no constant term: that is
 //! the gains' gauge), solved with the gains by iteratively reweighted least squares (Cauchy
-//! weights: misregistration, moving algae and specular sand are outliers). Motion along one
-//! direction only leaves the part of `l` across it unobserved; a weak prior ties `l` to the
-//! log of the frames' mean image (mostly fall-off on a long survey) so those directions are
-//! filled sensibly instead of arbitrarily, and a weak ridge keeps the system regular.
+//! weights: misregistration, moving algae and specular sand are outliers).
+//!
+//! Two things the overlaps cannot see. (1) A tilt of `l` along the direction of travel is
+//! indistinguishable from gains drifting steadily along the path (each pair's difference is
+//! the same constant either way); auto-exposure changes little between frames, so a ridge
+//! pulls the gains towards 1 and the tilt goes to the fall-off, where it belongs. (2) Motion
+//! along one direction only leaves the part of `l` across it unobserved; a tiny ridge on the
+//! coefficients leaves that part flat. An optional prior ties `l` to the log of the frames'
+//! mean image ([`IlluminationConfig::prior_weight`], off by default: on a simulated survey
+//! it let scene content tilt the estimate, through (1), by ±20 %).
 //! Samples are taken on frames box-reduced to about 64 pixels across (fall-off is smooth;
 //! small images keep the estimate cheap and insensitive to sub-pixel misregistration).
 //!
@@ -38,6 +44,8 @@ pub struct IlluminationConfig {
     pub sample_width: usize,
     /// Weight of the mean-image prior, relative to all the overlap samples together.
     pub prior_weight: f64,
+    /// Ridge pulling each frame's log gain to 0, relative to a frame's share of the samples.
+    pub gain_ridge: f64,
     /// Reweighting iterations.
     pub iterations: usize,
     /// Values below this (of full scale) are too dark for a log ratio.
@@ -51,7 +59,8 @@ impl Default for IlluminationConfig {
         Self {
             degree: 4,
             sample_width: 64,
-            prior_weight: 0.02,
+            prior_weight: 0.0,
+            gain_ridge: 0.01,
             iterations: 4,
             min_value: 0.01,
             max_ratio: 8.0,
@@ -163,11 +172,12 @@ impl Small {
         ((i as f64 + 0.5) * f - 0.5, (j as f64 + 0.5) * f - 0.5)
     }
 
-    /// Bilinear value at full-resolution (x, y), None outside the small grid's centres.
+    /// Bilinear value at full-resolution (x, y), None outside the small grid's inner centres
+    /// (the outer ring holds the frame's border lines).
     fn at(&self, x: f64, y: f64) -> Option<f32> {
         let f = self.f as f64;
         let (u, v) = ((x + 0.5) / f - 0.5, (y + 0.5) / f - 0.5);
-        if !(u >= 0.0 && v >= 0.0 && u <= (self.w - 1) as f64 && v <= (self.h - 1) as f64) {
+        if !(u >= 1.0 && v >= 1.0 && u <= (self.w - 2) as f64 && v <= (self.h - 2) as f64) {
             return None;
         }
         let (x0, y0) = (
@@ -246,8 +256,9 @@ pub fn estimate(
             .sqrt()
             .ceil()
             .max(1.0) as usize;
-        for y in (0..si.h).step_by(stride) {
-            for x in (0..si.w).step_by(stride) {
+        // The outer ring of small pixels holds the frame's border lines: left out.
+        for y in (1..si.h - 1).step_by(stride) {
+            for x in (1..si.w - 1).step_by(stride) {
                 let a = si.data[y * si.w + x];
                 let (fx, fy) = si.centre(x, y);
                 let Some(q) = transfer(&h_ij, &nalgebra::Point2::new(fx, fy)) else {
@@ -290,13 +301,14 @@ pub fn estimate(
     let log_mean = logs.iter().sum::<f64>() / logs.len() as f64;
     let dim = p + n;
     let prior_w = cfg.prior_weight * samples.len() as f64 / logs.len() as f64;
+    let use_prior = prior_w > 0.0;
     let mut weights = vec![1.0f64; samples.len()];
     let mut solution = DVector::<f64>::zeros(dim);
     for _iter in 0..cfg.iterations.max(1) {
         let mut ata = DMatrix::<f64>::zeros(dim, dim);
         let mut atb = DVector::<f64>::zeros(dim);
         let mut phi = vec![0.0; p];
-        for y in 0..sh {
+        for y in 0..if use_prior { sh } else { 0 } {
             for x in 0..sw {
                 let (fx, fy) = placed[0].centre(x, y);
                 basis.eval(fx, fy, &mut phi);
@@ -328,13 +340,14 @@ pub fn estimate(
             ata[(gi, gj)] -= wt;
             ata[(gj, gi)] -= wt;
         }
-        // Gauge: Σ g = 0 (a heavy row), and a weak ridge for frames without samples.
+        // Gauge: Σ g = 0 (a heavy row), and the gains' ridge (see the module notes).
         let gauge = samples.len() as f64;
+        let ridge = cfg.gain_ridge * gauge / n as f64 + 1e-9 * gauge;
         for a in 0..n {
             for b in 0..n {
                 ata[(p + a, p + b)] += gauge / (n * n) as f64;
             }
-            ata[(p + a, p + a)] += 1e-6 * gauge;
+            ata[(p + a, p + a)] += ridge;
         }
         for a in 0..p {
             ata[(a, a)] += 1e-9 * gauge;
