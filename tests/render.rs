@@ -145,9 +145,18 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
 /// Frames of `w × h` cut from one texture by known similarities (steps of 0.4 frame
 /// widths, a slight turn), as an in-memory sequence.
 fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<RgbImage>, Vec<Homography>) {
+    synthetic_sequence_step(k, w, h, 0.4)
+}
+
+fn synthetic_sequence_step(
+    k: usize,
+    w: usize,
+    h: usize,
+    step: f64,
+) -> (Vec<RgbImage>, Vec<Homography>) {
     let (ww, wh) = (w * 25 / 8, h * 10 / 3);
     let world = rgb_texture(ww, wh, 5);
-    let step = 0.4 * w as f64;
+    let step = step * w as f64;
     let mut frames = Vec::new();
     let mut hs = Vec::new();
     for i in 0..k {
@@ -229,6 +238,83 @@ fn a_tiled_canvas_renders_exactly_as_one_tile() {
         let covered = one.mask.data.iter().filter(|&&v| v > 0.5).count();
         assert!(covered > 5 * w * h / 2, "{covered} covered pixels");
     }
+}
+
+#[test]
+fn the_robust_blend_rejects_a_fish_that_one_frame_saw() {
+    let Some(ctx) = gpu() else { return };
+    // Five frames 0.08 frame widths apart: the middle is seen by all five.
+    let (w, h) = (64, 48);
+    let (clean, hs) = synthetic_sequence_step(5, w, h, 0.08);
+    let mut frames = clean.clone();
+    // A bright "fish" in the middle frame only, 10 × 10 px at its centre.
+    let (fx0, fy0) = (27, 19);
+    for c in 0..3 {
+        for y in fy0..fy0 + 10 {
+            for x in fx0..fx0 + 10 {
+                frames[2].data[c * w * h + y * w + x] = 1.0;
+            }
+        }
+    }
+    let canvas = Canvas {
+        width: 150,
+        height: 110,
+        h_mosaic_to_canvas: Homography::identity(),
+    };
+    let draw: Vec<RenderFrame> = hs
+        .iter()
+        .enumerate()
+        .map(|(index, h)| RenderFrame {
+            index,
+            h_frame_to_canvas: *h,
+        })
+        .collect();
+    let renderer = Renderer::new(ctx).expect("renderer");
+    let render = |blend: BlendMode, src: &[RgbImage]| {
+        let cfg = RenderConfig {
+            blend,
+            ..RenderConfig::default()
+        };
+        let mut load = |k: usize| Ok(src[k].clone());
+        renderer
+            .render(ctx, &canvas, &draw, w, h, &mut load, None, &cfg, &Quiet)
+            .expect("render")
+    };
+    let truth = render(BlendMode::Average, &clean);
+    // Mean absolute difference to the fish-free mosaic over the fish's footprint.
+    let fish_error = |r: &mosaicnav::mosaic::render::Rendered| {
+        let (cw, ch) = (canvas.width as usize, canvas.height as usize);
+        let mut sum = 0.0;
+        let mut n = 0;
+        for y in fy0..fy0 + 10 {
+            for x in fx0..fx0 + 10 {
+                let p = transfer(&hs[2], &nalgebra::Point2::new(x as f64, y as f64)).expect("p");
+                let i = p.y.round() as usize * cw + p.x.round() as usize;
+                for c in 0..3 {
+                    sum += f64::from(
+                        (r.mosaic.data[c * cw * ch + i] - truth.mosaic.data[c * cw * ch + i]).abs(),
+                    );
+                    n += 1;
+                }
+            }
+        }
+        255.0 * sum / f64::from(n)
+    };
+    let average = fish_error(&render(BlendMode::Average, &frames));
+    let robust = fish_error(&render(BlendMode::Robust, &frames));
+    eprintln!(
+        "fish seen by 1 of 5 frames: average leaves {average:.1} grey levels, robust {robust:.2}"
+    );
+    // The average keeps a fifth of the fish (tens of grey levels); the reweighted mean must
+    // take it out to within 3 grey levels of the fish-free mosaic.
+    assert!(
+        average > 15.0,
+        "the fish barely shows in the average ({average:.1})"
+    );
+    assert!(
+        robust <= 3.0,
+        "robust blend leaves {robust:.2} grey levels of the fish"
+    );
 }
 
 /// A simulated survey into `dir`: a small lawnmower of `frames` 320×240 frames.
