@@ -9,6 +9,8 @@
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement (CPU, f64).
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment (paper section II).
+//! - [`mosaic::render`], [`mosaic::build`]: GPU warp and blend into a tiled canvas,
+//!   illumination correction, and `build` (frames → map directory, [`mosaic::map`]).
 //! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
 //! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).

@@ -177,9 +177,14 @@ pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyram
                 *p = downsample_reference(p, pw as usize, ph as usize).0;
             }
         }
-        for i in 0..(lw * lh) as usize {
-            data.push([planes[0][i], planes[1][i], planes[2][i], 0.0]);
-        }
+        debug_assert_eq!(planes[0].len(), (lw * lh) as usize);
+        data.extend(
+            planes[0]
+                .iter()
+                .zip(&planes[1])
+                .zip(&planes[2])
+                .map(|((r, g), b)| [*r, *g, *b, 0.0]),
+        );
     }
     HostPyramid {
         data,
@@ -362,6 +367,7 @@ impl BlendKernel {
 
     /// Records the resolve of `acc` (a `tile_w × tile_h` tile of `bands` bands) into `out`
     /// (a vec4 per pixel: R, G, B, mask).
+    #[allow(clippy::too_many_arguments)]
     pub fn record(
         &self,
         ctx: &GpuContext,

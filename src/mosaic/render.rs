@@ -276,6 +276,8 @@ pub fn canvas_for(
     let (x0, y0) = ((b[0] + 0.5).floor(), (b[1] + 0.5).floor());
     let (x1, y1) = ((b[2] - 0.5).ceil(), (b[3] - 0.5).ceil());
     let (w, h) = (x1 - x0 + 1.0, y1 - y0 + 1.0);
+    // Written as a negated `<=` so that a NaN size is refused too.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     if !(w * h <= max_pixels as f64) || w > f64::from(u32::MAX) || h > f64::from(u32::MAX) {
         return Err(RenderError::CanvasTooLarge {
             width: w,
@@ -620,5 +622,50 @@ impl Renderer {
         self.warp
             .record(ctx, enc, pyramid, &params, reference, acc)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::similarity;
+
+    #[test]
+    fn the_canvas_is_the_footprints_bounding_box_and_bad_homographies_are_named() {
+        // Two 100 × 80 frames, the second 150 px right and 40 px up.
+        let hs = [
+            Some(Homography::identity()),
+            Some(similarity(1.0, 0.0, 150.0, -40.0)),
+            None,
+        ];
+        let c = canvas_for(&hs, 100, 80, 1 << 30).unwrap();
+        // x from −0.5 to 249.5 → pixels 0 ..= 249; y from −40.5 to 79.5 → 120 rows.
+        assert_eq!((c.width, c.height), (250, 120));
+        assert_eq!(c.h_mosaic_to_canvas[(0, 2)], 0.0);
+        assert_eq!(c.h_mosaic_to_canvas[(1, 2)], 40.0);
+        assert!(matches!(
+            canvas_for(&hs, 100, 80, 1000),
+            Err(RenderError::CanvasTooLarge { .. })
+        ));
+        assert!(matches!(
+            canvas_for(&[None, None], 100, 80, 1 << 30),
+            Err(RenderError::NoFrames)
+        ));
+        // A homography that sends a corner behind the camera (h₃·x < 0).
+        let behind = Homography::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, -0.02, 0.0, 1.0);
+        match canvas_for(
+            &[Some(Homography::identity()), Some(behind)],
+            100,
+            80,
+            1 << 30,
+        ) {
+            Err(RenderError::BadHomography { index: 1, .. }) => {}
+            other => panic!("expected frame 1's homography refused, got {other:?}"),
+        }
+        assert!("Median".parse::<BlendMode>().is_ok());
+        assert!(matches!(
+            "blurry".parse::<BlendMode>(),
+            Err(RenderError::UnknownBlend { .. })
+        ));
     }
 }
