@@ -12,6 +12,8 @@
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment, camera poses over
 //!   the floor plane (paper section II), and the map format.
+//! - [`mosaic::render`], [`mosaic::build`]: GPU warp and blend into a tiled canvas,
+//!   illumination correction, and `build` (frames → map directory, [`mosaic::map`]).
 //! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
 //! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).

@@ -25,10 +25,16 @@
 //!
 //! The mosaic frame is the reference frame's pixel grid (frame 0 of the first component), or
 //! with the final stage the floor's (world X, Y in metres / metres per pixel).
+//!
+//! After the geometry: [`render`] warps and blends the frames on the GPU into a tiled canvas
+//! (illumination corrected, with the valid-region mask), and [`build`] runs the whole
+//! pipeline from files to a map directory ([`map`]).
 
 pub mod align;
+pub mod build;
 pub mod map;
 pub mod pose;
+pub mod render;
 mod sparse;
 pub mod topology;
 
