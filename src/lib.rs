@@ -10,11 +10,14 @@
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment (paper section II).
 //! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
+//! - [`control`]: image and robot-to-camera Jacobians, the servo law and auto-altitude,
+//!   thruster allocation, waypoint sequencing and docking (paper section IV).
 //! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
 //! - [`sim`]: the simulator (procedural seafloor, underwater camera, ROV dynamics, surveys
 //!   with ground truth). It uses the stages above; none of them uses it.
 
+pub mod control;
 pub mod demo;
 pub mod geometry;
 pub mod gpu;

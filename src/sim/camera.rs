@@ -58,6 +58,14 @@ impl Mount {
             * cam_to_body_base()
     }
 
+    /// The mounting as the controller's robot-to-camera Jacobian takes it.
+    pub fn mounting(&self) -> crate::control::Mounting {
+        crate::control::Mounting {
+            offset_m: self.offset,
+            cam_to_body: self.cam_to_body(),
+        }
+    }
+
     /// The camera pose for a vehicle at `position` (world, m) with attitude `body_to_world`.
     pub fn camera_pose(&self, position: Vector3<f64>, body_to_world: Rotation3<f64>) -> CameraPose {
         let off = Vector3::new(self.offset[0], self.offset[1], self.offset[2]);

@@ -34,6 +34,8 @@ use serde::Serialize;
 
 use super::SimError;
 use super::camera::body_to_world;
+pub use crate::control::ThrusterCommand;
+use crate::control::{AxisModel, ThrusterLayout, VehicleModel};
 
 /// Standard gravity, m/s².
 pub const GRAVITY: f64 = 9.81;
@@ -196,24 +198,38 @@ impl VehicleParams {
         self.steady_speed(0, 2.0 * self.horizontal_max_forward)
     }
 
-    /// Thruster commands (each in [−1, 1]) for a wanted surge force (N), yaw moment (N·m)
-    /// and heave force (N, + down): the inverse of the thruster matrix, then saturation.
-    pub fn allocate(&self, surge: f64, yaw: f64, heave: f64) -> ThrusterCommand {
-        let port = surge / 2.0 + yaw / (2.0 * self.thruster_arm);
-        let starboard = surge / 2.0 - yaw / (2.0 * self.thruster_arm);
-        let norm = |t: f64| {
-            let max = if t >= 0.0 {
-                self.horizontal_max_forward
-            } else {
-                self.horizontal_max_reverse
-            };
-            (t / max).clamp(-1.0, 1.0)
-        };
-        ThrusterCommand {
-            port: norm(port),
-            starboard: norm(starboard),
-            vertical: (heave / self.vertical_max).clamp(-1.0, 1.0),
+    /// The thruster geometry and limits, as the controller sees them.
+    pub fn thrusters(&self) -> ThrusterLayout {
+        ThrusterLayout {
+            horizontal_max_forward: self.horizontal_max_forward,
+            horizontal_max_reverse: self.horizontal_max_reverse,
+            thruster_arm: self.thruster_arm,
+            vertical_max: self.vertical_max,
         }
+    }
+
+    /// The actuated axes (surge, yaw, heave) as the controller models them: total inertia
+    /// and drag of each (the model `B⁻¹` is computed from).
+    pub fn control_model(&self) -> VehicleModel {
+        let m = self.total_mass();
+        let axis = |i: usize| AxisModel {
+            inertia: m[i],
+            linear_drag: self.linear_drag[i],
+            quadratic_drag: self.quadratic_drag[i],
+        };
+        VehicleModel {
+            surge: axis(0),
+            yaw: axis(5),
+            heave: axis(2),
+            thrusters: self.thrusters(),
+        }
+    }
+
+    /// Thruster commands (each in [−1, 1]) for a wanted surge force (N), yaw moment (N·m)
+    /// and heave force (N, + down): `B⁻¹` then direction-keeping saturation, which lives
+    /// with the controller ([`ThrusterLayout::allocate`]).
+    pub fn allocate(&self, surge: f64, yaw: f64, heave: f64) -> ThrusterCommand {
+        self.thrusters().allocate(surge, yaw, heave).command
     }
 
     fn thrust_target(&self, cmd: &ThrusterCommand) -> [f64; 3] {
@@ -236,15 +252,6 @@ impl VehicleParams {
         };
         [h(cmd.port), h(cmd.starboard), v * self.vertical_max]
     }
-}
-
-/// Normalized thruster commands in [−1, 1] (values outside saturate; NaN counts as 0).
-/// Positive port/starboard push forward; positive vertical pushes down (+z).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
-pub struct ThrusterCommand {
-    pub port: f64,
-    pub starboard: f64,
-    pub vertical: f64,
 }
 
 /// The vehicle's pose and velocities.

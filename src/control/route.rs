@@ -1,0 +1,387 @@
+//! Waypoints to each goal: planned over the mosaic's cost map by [`crate::plan`] from the
+//! current position, then followed in order with a switching radius, and the goal itself
+//! approached until docked (within the docking radius for a settling time). A new goal
+//! (the next of the list, or one set by [`Sequencer::set_goals`]) is planned from wherever
+//! the vehicle is then, as the paper's operator clicks did.
+//!
+//! Positions are mosaic pixels; radii are metres (converted with the map's scale).
+
+use serde::Serialize;
+
+use super::ControlError;
+use crate::plan::PlanError;
+use crate::plan::cost::{CostConfig, CostMap, build_cost_map};
+use crate::plan::planner::plan_on_map;
+use crate::plan::waypoints::WaypointConfig;
+
+/// Radii and planning parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RouteConfig {
+    /// An intermediate waypoint counts as passed within this distance, m.
+    pub switch_radius_m: f64,
+    /// The goal counts as docked within this distance…, m
+    pub dock_radius_m: f64,
+    /// …held for this long, s.
+    pub settle_s: f64,
+    pub cost: CostConfig,
+    pub waypoints: WaypointConfig,
+}
+
+impl Default for RouteConfig {
+    /// 0.4 m switching (about one vehicle length: passes turning points without stopping);
+    /// docking within 0.05 m for 1 s (half the 0.1 m the issue asks of a reached goal, so
+    /// the estimate's own error has room).
+    fn default() -> Self {
+        Self {
+            switch_radius_m: 0.4,
+            dock_radius_m: 0.05,
+            settle_s: 1.0,
+            cost: CostConfig::default(),
+            waypoints: WaypointConfig::default(),
+        }
+    }
+}
+
+impl RouteConfig {
+    pub fn validate(&self) -> Result<(), ControlError> {
+        for (name, v) in [
+            ("switch radius (m)", self.switch_radius_m),
+            ("dock radius (m)", self.dock_radius_m),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ControlError::BadParameter {
+                    name: name.into(),
+                    value: v,
+                    why: "must be finite and > 0".into(),
+                });
+            }
+        }
+        if !(self.settle_s.is_finite() && self.settle_s >= 0.0) {
+            return Err(ControlError::BadParameter {
+                name: "settle time (s)".into(),
+                value: self.settle_s,
+                why: "must be finite and ≥ 0".into(),
+            });
+        }
+        self.cost.validate()?;
+        Ok(())
+    }
+}
+
+/// The planner over one mosaic's valid region.
+#[derive(Clone, Debug)]
+pub struct RoutePlanner {
+    pub cost: CostMap,
+    pub waypoints: WaypointConfig,
+}
+
+impl RoutePlanner {
+    /// Builds the cost map from the valid mask (non-zero = covered), `width × height`.
+    pub fn new(
+        mask: &[u8],
+        width: usize,
+        height: usize,
+        cfg: &RouteConfig,
+    ) -> Result<Self, ControlError> {
+        Ok(Self {
+            cost: build_cost_map(mask, width, height, None, &cfg.cost)?,
+            waypoints: cfg.waypoints,
+        })
+    }
+
+    /// Checks that `p` (mosaic pixels) lies on a plannable cell.
+    pub fn check(&self, what: &str, p: [f64; 2]) -> Result<(), ControlError> {
+        let outside = |why: String| ControlError::OutsideMap {
+            what: what.into(),
+            x: p[0],
+            y: p[1],
+            why,
+        };
+        let cell = self.cost.full_to_cell(p[0], p[1]).map_err(|_| {
+            outside(format!(
+                "it is off the {}×{} mosaic",
+                self.cost.full_width, self.cost.full_height
+            ))
+        })?;
+        let valid = self.cost.valid.get(cell).copied().unwrap_or(0);
+        if valid == 0 {
+            return Err(outside(format!(
+                "it is outside the mosaic's valid region (planning cell {cell} at {} px per cell is not fully covered)",
+                self.cost.scale
+            )));
+        }
+        Ok(())
+    }
+
+    /// Waypoints from `from` to `to` (mosaic pixels), not including the start; the last one
+    /// is `to` exactly (the planner works on cell centres; docking is at the clicked point).
+    pub fn plan(&self, from: [f64; 2], to: [f64; 2]) -> Result<Vec<[f64; 2]>, ControlError> {
+        let p = plan_on_map(
+            &self.cost,
+            (from[0], from[1]),
+            (to[0], to[1]),
+            &self.waypoints,
+        )
+        .map_err(|e| match e {
+            PlanError::Unreachable { .. } => ControlError::Unreachable {
+                from,
+                to,
+                why: e.to_string(),
+            },
+            other => ControlError::Plan(other),
+        })?;
+        let mut w: Vec<[f64; 2]> = p.waypoints.into_iter().skip(1).collect();
+        match w.last_mut() {
+            Some(last) => *last = to,
+            None => w.push(to),
+        }
+        Ok(w)
+    }
+}
+
+/// What happened at a sequencer update.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum RouteEvent {
+    None,
+    /// A leg to goal `goal` was planned from the current position.
+    Planned {
+        goal: usize,
+        waypoints: usize,
+    },
+    /// Waypoint `waypoint` of goal `goal`'s leg was passed.
+    Switched {
+        goal: usize,
+        waypoint: usize,
+    },
+    /// Goal `goal` was docked.
+    Docked {
+        goal: usize,
+    },
+}
+
+/// Where to go now.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Target {
+    pub point_px: [f64; 2],
+    pub goal: usize,
+    pub waypoint: usize,
+    /// The target is the goal itself (docking) rather than an intermediate waypoint.
+    pub docking: bool,
+}
+
+/// Follows the goals' legs in order (see the module docs).
+#[derive(Clone, Debug)]
+pub struct Sequencer {
+    goals: Vec<[f64; 2]>,
+    goal: usize,
+    leg: Vec<[f64; 2]>,
+    next: usize,
+    docked_since: Option<f64>,
+    docked: Vec<usize>,
+}
+
+impl Sequencer {
+    pub fn new(goals: Vec<[f64; 2]>) -> Self {
+        Self {
+            goals,
+            goal: 0,
+            leg: Vec::new(),
+            next: 0,
+            docked_since: None,
+            docked: Vec::new(),
+        }
+    }
+
+    /// Replaces the remaining goals; the first is planned from the current position at the
+    /// next update.
+    pub fn set_goals(&mut self, goals: Vec<[f64; 2]>) {
+        self.goals.truncate(self.goal.min(self.goals.len()));
+        let first = self.goals.len();
+        self.goals.extend(goals);
+        self.goal = first;
+        self.leg.clear();
+        self.next = 0;
+        self.docked_since = None;
+    }
+
+    pub fn goals(&self) -> &[[f64; 2]] {
+        &self.goals
+    }
+    /// Indices of the goals docked so far, in order.
+    pub fn docked(&self) -> &[usize] {
+        &self.docked
+    }
+    /// The current leg's waypoints (empty before its planning).
+    pub fn leg(&self) -> &[[f64; 2]] {
+        &self.leg
+    }
+    /// All goals docked: the vehicle holds the last one.
+    pub fn finished(&self) -> bool {
+        self.goal >= self.goals.len()
+    }
+
+    /// Advances with the current position `pos` (mosaic px) at time `t`; `mpp` converts the
+    /// radii. Returns where to go (None: no goal at all) and what happened.
+    pub fn update(
+        &mut self,
+        t: f64,
+        pos: [f64; 2],
+        mpp: f64,
+        cfg: &RouteConfig,
+        planner: &RoutePlanner,
+    ) -> Result<(Option<Target>, RouteEvent), ControlError> {
+        let dist = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) * mpp;
+        if self.finished() {
+            // Station keeping on the last goal.
+            return Ok((
+                self.goals.last().map(|&g| Target {
+                    point_px: g,
+                    goal: self.goals.len() - 1,
+                    waypoint: self.leg.len().saturating_sub(1),
+                    docking: true,
+                }),
+                RouteEvent::None,
+            ));
+        }
+        let mut event = RouteEvent::None;
+        if self.leg.is_empty() {
+            self.leg = planner.plan(pos, self.goals[self.goal])?;
+            self.next = 0;
+            event = RouteEvent::Planned {
+                goal: self.goal,
+                waypoints: self.leg.len(),
+            };
+        }
+        let last = self.leg.len() - 1;
+        // Pass every intermediate waypoint already within the switching radius.
+        while self.next < last && dist(pos, self.leg[self.next]) < cfg.switch_radius_m {
+            event = RouteEvent::Switched {
+                goal: self.goal,
+                waypoint: self.next,
+            };
+            self.next += 1;
+        }
+        if self.next == last {
+            if dist(pos, self.leg[last]) < cfg.dock_radius_m {
+                let since = *self.docked_since.get_or_insert(t);
+                if t - since >= cfg.settle_s {
+                    let g = self.goal;
+                    self.docked.push(g);
+                    self.goal += 1;
+                    self.docked_since = None;
+                    let target = Target {
+                        point_px: self.leg[last],
+                        goal: g,
+                        waypoint: last,
+                        docking: true,
+                    };
+                    if !self.finished() {
+                        self.leg.clear();
+                    }
+                    return Ok((Some(target), RouteEvent::Docked { goal: g }));
+                }
+            } else {
+                self.docked_since = None;
+            }
+        }
+        Ok((
+            Some(Target {
+                point_px: self.leg[self.next],
+                goal: self.goal,
+                waypoint: self.next,
+                docking: self.next == last,
+            }),
+            event,
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn planner() -> (RoutePlanner, RouteConfig) {
+        // 80×60 px valid except a wall at x = 36..44 for y < 40.
+        let (w, h) = (80, 60);
+        let mut mask = vec![255u8; w * h];
+        for y in 0..40 {
+            for x in 36..44 {
+                mask[y * w + x] = 0;
+            }
+        }
+        let cfg = RouteConfig {
+            cost: CostConfig {
+                scale: 2,
+                ..CostConfig::default()
+            },
+            // 4 px at the tests' 0.01 m/px; docking stays 0.05 m = 5 px.
+            switch_radius_m: 0.04,
+            ..RouteConfig::default()
+        };
+        (RoutePlanner::new(&mask, w, h, &cfg).unwrap(), cfg)
+    }
+
+    #[test]
+    fn sequencer_switches_docks_after_settling_and_plans_the_next_goal_from_where_it_is() {
+        let (p, cfg) = planner();
+        let mpp = 0.01;
+        let goals = vec![[70.0, 10.0], [10.0, 10.0]];
+        let mut s = Sequencer::new(goals.clone());
+        let (t0, e0) = s.update(0.0, [10.0, 10.0], mpp, &cfg, &p).unwrap();
+        assert!(matches!(e0, RouteEvent::Planned { goal: 0, .. }));
+        let leg = s.leg().to_vec();
+        assert!(leg.len() >= 2, "must go round the wall: {leg:?}");
+        assert_eq!(*leg.last().unwrap(), goals[0], "docks at the clicked point");
+        let t0 = t0.unwrap();
+        assert!(!t0.docking && t0.waypoint == 0);
+        // Standing on the first waypoint switches to the next.
+        let (t1, e1) = s.update(0.1, leg[0], mpp, &cfg, &p).unwrap();
+        assert!(
+            matches!(
+                e1,
+                RouteEvent::Switched {
+                    goal: 0,
+                    waypoint: 0
+                }
+            ),
+            "{e1:?}"
+        );
+        assert_eq!(t1.unwrap().waypoint, 1);
+        // Jump to each waypoint in turn until the goal is the target.
+        let mut t = 0.2;
+        for w in &leg[1..leg.len() - 1] {
+            s.update(t, *w, mpp, &cfg, &p).unwrap();
+            t += 0.1;
+        }
+        // At the goal (0.03 m off, within the 0.05 m radius): docked only after 1 s.
+        let near = [goals[0][0] + 3.0, goals[0][1]];
+        let (a, ea) = s.update(10.0, near, mpp, &cfg, &p).unwrap();
+        assert!(a.unwrap().docking && ea == RouteEvent::None);
+        let (_, eb) = s.update(10.5, near, mpp, &cfg, &p).unwrap();
+        assert_eq!(eb, RouteEvent::None);
+        // Stepping out resets the settling clock.
+        s.update(10.6, [goals[0][0] + 20.0, goals[0][1]], mpp, &cfg, &p)
+            .unwrap();
+        s.update(11.0, near, mpp, &cfg, &p).unwrap();
+        let (_, ec) = s.update(11.9, near, mpp, &cfg, &p).unwrap();
+        assert_eq!(ec, RouteEvent::None);
+        let (_, ed) = s.update(12.0, near, mpp, &cfg, &p).unwrap();
+        assert_eq!(ed, RouteEvent::Docked { goal: 0 });
+        // The next goal is planned from where the vehicle is now.
+        let (_, ee) = s.update(12.1, near, mpp, &cfg, &p).unwrap();
+        assert!(matches!(ee, RouteEvent::Planned { goal: 1, .. }));
+        assert_eq!(*s.leg().last().unwrap(), goals[1]);
+        assert_eq!(s.docked(), &[0]);
+    }
+
+    #[test]
+    fn goals_off_the_valid_region_are_named() {
+        let (p, _) = planner();
+        assert!(p.check("goal", [10.0, 10.0]).is_ok());
+        for bad in [[40.0, 10.0], [-5.0, 3.0], [500.0, 10.0], [f64::NAN, 1.0]] {
+            let e = p.check("goal", bad).unwrap_err();
+            assert!(matches!(e, ControlError::OutsideMap { .. }), "{bad:?}: {e}");
+        }
+    }
+}
