@@ -129,6 +129,93 @@ enum Command {
     },
     /// Simulate a survey over a seafloor: frames (PNG), truth.json, and world.png.
     Survey(SurveyArgs),
+    /// Fly the simulated vehicle over a map by visual servoing through goals (mosaic pixels):
+    /// trajectory.csv, summary.json, estimated.tum, truth.tum and the paper's Figs. 8-10.
+    Mission(MissionArgs),
+    /// Write a map made from the simulator's world itself (exact mosaic and scale, a disc
+    /// for the valid region): a map to fly missions over without building a mosaic.
+    TruthMap(TruthMapArgs),
+}
+
+#[derive(clap::Args)]
+#[command(group(clap::ArgGroup::new("source").required(true).args(["seed", "world"])))]
+struct MissionArgs {
+    /// Map directory (mosaic.png, mask.png, map.json); must be metric.
+    #[arg(long)]
+    map: PathBuf,
+    /// Seed of the procedural world the map was made from.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// The photograph the map was made from, instead.
+    #[arg(long)]
+    world: Option<PathBuf>,
+    /// Metres per world pixel.
+    #[arg(long, default_value_t = 0.005)]
+    world_mpp: f64,
+    /// Size of the procedural world, WxH pixels.
+    #[arg(long, default_value = "4096x4096")]
+    world_size: String,
+    /// Goals in mosaic pixels (x right, y down): "X,Y;X,Y;...".
+    #[arg(long, allow_hyphen_values = true)]
+    goals: String,
+    /// Start: the image centre's mosaic pixel "X,Y" (default: the map's reference frame).
+    #[arg(long, allow_hyphen_values = true)]
+    start: Option<String>,
+    /// Simulated time limit, seconds.
+    #[arg(long, default_value_t = 420.0)]
+    duration: f64,
+    /// Stop as soon as every goal is docked.
+    #[arg(long)]
+    stop_when_done: bool,
+    /// Camera rate, Hz.
+    #[arg(long, default_value_t = 10.0)]
+    camera_hz: f64,
+    /// Water current "X,Y" m/s in the world frame [default: 0.016,-0.012].
+    #[arg(long, allow_hyphen_values = true)]
+    current: Option<String>,
+    /// No wave-induced roll and pitch.
+    #[arg(long)]
+    no_waves: bool,
+    /// Render pure reflectance: no lamp, water, vignetting, noise or algae sway.
+    #[arg(long)]
+    no_effects: bool,
+    /// Output directory (must not exist or be empty, unless --force).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long)]
+    force: bool,
+    /// Print summary.json's content.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct TruthMapArgs {
+    /// Seed of the procedural world.
+    #[arg(long)]
+    seed: u64,
+    #[arg(long, default_value = "4096x4096")]
+    world_size: String,
+    #[arg(long, default_value_t = 0.005)]
+    world_mpp: f64,
+    /// World pixels per mosaic pixel.
+    #[arg(long, default_value_t = 4)]
+    downsample: usize,
+    /// Radius of the valid disc, m (centred on the world).
+    #[arg(long, default_value_t = 4.5)]
+    radius: f64,
+    /// Frame size of the camera that will fly, WxH.
+    #[arg(long, default_value = "320x240")]
+    size: String,
+    #[arg(long, default_value_t = 56.0)]
+    hfov: f64,
+    /// Reference camera altitude, m.
+    #[arg(long, default_value_t = 2.0)]
+    altitude: f64,
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(clap::Args)]
@@ -227,6 +314,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Info { json } => info(json),
         Command::Demo { out, seed, json } => demo(&out, seed, json),
         Command::Survey(args) => survey(args),
+        Command::Mission(args) => mission(args),
+        Command::TruthMap(args) => truth_map(args),
         Command::Register {
             a,
             b,
@@ -710,5 +799,156 @@ fn survey(a: SurveyArgs) -> Result<()> {
             summary.seconds_total
         );
     }
+    Ok(())
+}
+
+/// "X,Y;X,Y;..." → points.
+fn parse_points(flag: &str, text: &str) -> Result<Vec<[f64; 2]>> {
+    let pts = text
+        .split(';')
+        .filter(|p| !p.trim().is_empty())
+        .map(|p| parse_point(flag, p.trim()).map(|(x, y)| [x, y]))
+        .collect::<Result<Vec<_>>>()?;
+    if pts.is_empty() {
+        bail!("{flag} needs at least one point \"X,Y\" (mosaic pixels), got '{text}'");
+    }
+    Ok(pts)
+}
+
+fn parse_current(text: &str) -> Result<[f64; 3]> {
+    let (x, y) = parse_point("--current", text)?;
+    Ok([x, y, 0.0])
+}
+
+fn mission(a: MissionArgs) -> Result<()> {
+    use mosaicnav::mosaic::map::Map;
+    use mosaicnav::sim::mission::{self, MissionSpec, TruthPoseSource};
+    let goals = parse_points("--goals", &a.goals)?;
+    let start = a
+        .start
+        .as_deref()
+        .map(|s| parse_point("--start", s).map(|(x, y)| [x, y]))
+        .transpose()?;
+    let map = Map::load(&a.map).with_context(|| format!("loading the map {}", a.map.display()))?;
+    let mut spec = MissionSpec {
+        goals,
+        duration_s: a.duration,
+        stop_when_done: a.stop_when_done,
+        camera_hz: a.camera_hz,
+        start_px: start,
+        ..MissionSpec::default()
+    };
+    if let Some(c) = &a.current {
+        spec.vehicle.current = parse_current(c)?;
+    }
+    if a.no_waves {
+        spec.vehicle.waves = None;
+    }
+    if a.no_effects {
+        spec.effects = Effects::none();
+    }
+    // Every check that needs no device, before opening one: map, goals, reachability, output.
+    let prepared = mission::prepare(&map, &spec)?;
+    mosaicnav::sim::survey::check_output_dir(&a.out, a.force)?;
+    let source = match (&a.world, a.seed) {
+        (Some(path), _) => {
+            raster::load_rgb(path)
+                .with_context(|| format!("reading the world image {}", path.display()))?;
+            WorldSource::Image {
+                path: path.clone(),
+                metres_per_pixel: a.world_mpp,
+            }
+        }
+        (None, Some(seed)) => {
+            let (ww, wh) = parse_size(&a.world_size, "--world-size")?;
+            let w = WorldSpec {
+                seed,
+                width: ww,
+                height: wh,
+                metres_per_pixel: a.world_mpp,
+            };
+            w.validate()?;
+            WorldSource::Procedural(w)
+        }
+        (None, None) => bail!("give --seed N or --world IMAGE (the world the map was made from)"),
+    };
+    let ctx = GpuContext::new()?;
+    let kernels = mosaicnav::sim::WorldKernels::new(&ctx)?;
+    let world = mosaicnav::sim::survey::load_world(&ctx, &kernels, &source)?;
+    let scene = mosaicnav::sim::Scene {
+        world,
+        renderer: mosaicnav::sim::Renderer::new(&ctx)?,
+        intrinsics: prepared.camera,
+        mount: spec.mount,
+        effects: spec.effects,
+        noise_seed: spec.noise_seed,
+    };
+    let mut pose = TruthPoseSource::new(prepared.camera);
+    let progress = mosaicnav::progress::Terminal::new();
+    let result = mission::run(&ctx, &scene, &map, &spec, &mut pose, &progress)?;
+    let out = mission::write_outputs(&a.out, a.force, &map, &result)
+        .with_context(|| format!("writing the mission into {}", a.out.display()))?;
+    let s = &result.summary;
+    if a.json {
+        println!("{}", serde_json::to_string(s)?);
+    } else {
+        println!(
+            "{}/{} goals reached; {:.1} m in {:.1} s; estimate error median {:.3} m, p95 {:.3} m, max {:.3} m; \
+             lost {} times (longest {:.1} s); {} mosaic matches; {} frames outside the valid region; \
+             {:.2}× real time ({:.1} s wall); pose source: {}",
+            s.goals_reached,
+            s.goals_total,
+            s.distance_m,
+            s.duration_s,
+            s.position_error_m.median,
+            s.position_error_m.p95,
+            s.position_error_m.max,
+            s.lost_events,
+            s.longest_lost_s,
+            s.mosaic_matches,
+            s.frames_outside_valid,
+            s.realtime_factor,
+            s.wall_s,
+            s.source
+        );
+        println!(
+            "outputs in {}: {}",
+            out.display(),
+            mission::OUTPUT_FILES.join(", ")
+        );
+    }
+    Ok(())
+}
+
+fn truth_map(a: TruthMapArgs) -> Result<()> {
+    use mosaicnav::sim::mission::{TruthMapSpec, truth_map};
+    let (ww, wh) = parse_size(&a.world_size, "--world-size")?;
+    let (w, h) = parse_size(&a.size, "--size")?;
+    let spec = WorldSpec {
+        seed: a.seed,
+        width: ww,
+        height: wh,
+        metres_per_pixel: a.world_mpp,
+    };
+    spec.validate()?;
+    let camera = Intrinsics::with_fov(w, h, a.hfov)?;
+    let ctx = GpuContext::new()?;
+    let kernels = mosaicnav::sim::WorldKernels::new(&ctx)?;
+    let world = kernels.generate(&ctx, &spec)?;
+    let (ex, ey) = world.extent_m();
+    let dir = truth_map(
+        &ctx,
+        &world,
+        &TruthMapSpec {
+            downsample: a.downsample,
+            centre_m: [ex / 2.0, ey / 2.0],
+            radius_m: a.radius,
+            camera,
+            altitude_m: a.altitude,
+        },
+        &a.out,
+        a.force,
+    )?;
+    println!("truth map of world seed {} in {}", a.seed, dir.display());
     Ok(())
 }

@@ -21,7 +21,7 @@ pub struct ControllerConfig {
     pub servo: ServoConfig,
     pub route: RouteConfig,
     /// Time constant of the velocity tracking through the vehicle model, s (0.5 s with
-    /// λ = 0.5/s makes the outer loop critically damped: `τs² + s + λ`, ζ = 1/(2√(λτ)) = 1).
+    /// λ = 0.6/s damps the outer loop `τs² + s + λ` to ζ = 1/(2√(λτ)) ≈ 0.9).
     pub tracker_tau_s: f64,
 }
 

@@ -19,8 +19,13 @@
 //! invertible and `ė = −λe` holds exactly while the commanded velocities are within the
 //! vehicle's limits; beyond them the command is scaled down as a whole, which keeps
 //! `ė ∥ −e` (the error still shrinks along a straight line in the image, only slower).
-//! Singular configurations (the goal on the line through the yaw axis across the image) are
-//! handled by the SVD pseudo-inverse. `Z`, the depth of the docking point, comes from the
+//! The law's straight image path is feasible only for goals ahead of the line through the
+//! yaw axis across the image, where `det(L·J)` keeps the sign it has at the image centre,
+//! and it reaches goals far off the bow by wide arcs (the image turns with the vehicle). A
+//! goal more than [`ServoConfig::turn_first_bearing_rad`] off the bow (seen from the yaw
+//! axis, [`bearing_from_yaw_axis`]) is therefore first brought ahead by turning in place at
+//! the largest yaw rate, the manoeuvre of a non-holonomic vehicle; rank deficiency otherwise
+//! is handled by the SVD pseudo-inverse. `Z`, the depth of the docking point, comes from the
 //! homography's scale and the map's metric scale (`Z ≈ f·s·mpp` for a down-looking camera).
 //!
 //! Auto-altitude. The homography's scale `s = √|det H₂ₓ₂|` (7) grows with the altitude: one
@@ -41,6 +46,30 @@ use super::jacobian::{
 use crate::geometry::Homography;
 use crate::geometry::camera::Intrinsics;
 
+/// The goal's bearing off the bow (rad, positive to starboard), seen from the point of the
+/// floor under the yaw axis, from its normalized image coordinates and depth. `None` when
+/// the camera looks too far from down for the construction (the bow or the yaw axis would
+/// not project into the image plane).
+pub fn bearing_from_yaw_axis(m: &Mounting, x: f64, y: f64, depth: f64) -> Option<f64> {
+    let rt = m.cam_to_body.inverse();
+    let o = nalgebra::Vector3::from(m.offset_m);
+    // The floor under the yaw axis: body (0, 0, o_z + Z) for a level vehicle.
+    let axis = rt * (nalgebra::Vector3::new(0.0, 0.0, o.z + depth) - o);
+    let fwd = rt * nalgebra::Vector3::x();
+    if !(axis.z > 1e-9) {
+        return None;
+    }
+    let (ax, ay) = (axis.x / axis.z, axis.y / axis.z);
+    let f = nalgebra::Vector2::new(fwd.x, fwd.y);
+    if !(f.norm() > 1e-9) {
+        return None;
+    }
+    let f = f.normalize();
+    let v = nalgebra::Vector2::new(x - ax, y - ay);
+    // Image x is starboard for the usual mount: the cross product's sign says which side.
+    Some((f.x * v.y - f.y * v.x).atan2(f.dot(&v)))
+}
+
 /// Gains and limits of the servo laws.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct ServoConfig {
@@ -56,20 +85,24 @@ pub struct ServoConfig {
     pub max_heave: f64,
     /// Singular values of `L·J` below this fraction of the largest are dropped.
     pub rank_tolerance: f64,
+    /// A goal further off the bow than this (rad, seen from the yaw axis) is first turned to
+    /// in place.
+    pub turn_first_bearing_rad: f64,
 }
 
 impl Default for ServoConfig {
-    /// λ = 0.5/s (the error halves every 1.4 s); 0.6 m/s and 0.6 rad/s, about half the
+    /// λ = 0.6/s (the error halves every 1.2 s); 0.6 m/s and 0.6 rad/s, about half the
     /// default vehicle's top speeds (1.21 m/s, 1 rad/s), so the thrusters keep authority to
     /// hold the course against current and waves; λ_z = 0.5/s, 0.2 m/s heave.
     fn default() -> Self {
         Self {
-            lambda: 0.5,
+            lambda: 0.6,
             max_surge: 0.6,
             max_yaw_rate: 0.6,
             altitude_lambda: 0.5,
             max_heave: 0.2,
             rank_tolerance: 1e-3,
+            turn_first_bearing_rad: 60f64.to_radians(),
         }
     }
 }
@@ -83,6 +116,7 @@ impl ServoConfig {
             ("altitude lambda", self.altitude_lambda),
             ("max heave", self.max_heave),
             ("rank tolerance", self.rank_tolerance),
+            ("turn-first bearing", self.turn_first_bearing_rad),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ControlError::BadParameter {
@@ -177,7 +211,20 @@ pub fn horizontal(
     let j = geom.mounting.columns([SURGE, YAW]);
     let lj: Matrix2<f64> = image_jacobian(x, y, depth) * j;
     let e = Vector2::new(x, y);
-    let raw = -cfg.lambda * pseudo_inverse(&lj, cfg.rank_tolerance) * e;
+    // Eq. (6) moves the goal along a straight line in the image, and the image turns with
+    // the vehicle, so a goal far off the bow is reached by a wide arc, and one behind the
+    // line through the yaw axis not at all (det(L·J) changes sign there: the straight image
+    // path would cross the singular line). So a goal more than `turn_first_bearing` off the
+    // bow, seen from the yaw axis, is first brought ahead by turning in place at the largest
+    // yaw rate: the manoeuvre of the paper's non-holonomic vehicle "during posture
+    // stabilization".
+    let bearing = bearing_from_yaw_axis(&geom.mounting, x, y, depth);
+    let raw = match bearing {
+        Some(b) if b.abs() > cfg.turn_first_bearing_rad => {
+            Vector2::new(0.0, cfg.max_yaw_rate.copysign(b))
+        }
+        _ => -cfg.lambda * pseudo_inverse(&lj, cfg.rank_tolerance) * e,
+    };
     let over = (raw.x.abs() / cfg.max_surge).max(raw.y.abs() / cfg.max_yaw_rate);
     let scale = if over > 1.0 { 1.0 / over } else { 1.0 };
     Ok(HorizontalCommand {
@@ -266,8 +313,8 @@ mod tests {
             ahead.surge > 0.0 && ahead.yaw_rate.abs() < 1e-9,
             "{ahead:?}"
         );
-        // Within the limits, the surge for a goal d ahead is λ·d: 0.5 · 0.3 = 0.15 m/s.
-        assert!((ahead.surge - 0.15).abs() < 1e-9, "{ahead:?}");
+        // Within the limits, the surge for a goal d ahead is λ·d: 0.6 · 0.3 = 0.18 m/s.
+        assert!((ahead.surge - 0.18).abs() < 1e-9, "{ahead:?}");
         // Starboard = world +Y at heading 0.
         let side = horizontal(&g, &cfg, &h, [c[0], c[1] + 15.0]).unwrap();
         assert!(side.yaw_rate > 0.0, "{side:?}");
@@ -287,5 +334,44 @@ mod tests {
         assert!(e_high > 0.0 && w_high > 0.0 && w_low < 0.0);
         // 0.2 m too high with λ_z = 0.5/s: descend at 0.1 m/s.
         assert!((w_high - 0.1).abs() < 1e-9, "{w_high}");
+    }
+
+    /// Kinematic closed loop: the vehicle moves exactly as commanded (no dynamics); returns
+    /// the mosaic error's norm (px) every `dt`.
+    pub(crate) fn kinematic_run(
+        start: (f64, f64, f64),
+        goal_m: [f64; 2],
+        seconds: f64,
+    ) -> Vec<f64> {
+        let g = geometry();
+        let cfg = ServoConfig::default();
+        let (mut x, mut y, mut psi) = start;
+        let goal = [goal_m[0] / g.mosaic_mpp, goal_m[1] / g.mosaic_mpp];
+        let dt = 0.01;
+        let mut out = Vec::new();
+        for _ in 0..(seconds / dt) as usize {
+            let h = h_for(&g, x, y, psi, 2.0);
+            let c = horizontal(&g, &cfg, &h, goal).unwrap();
+            out.push(c.mosaic_error_px[0].hypot(c.mosaic_error_px[1]));
+            x += c.surge * psi.cos() * dt;
+            y += c.surge * psi.sin() * dt;
+            psi += c.yaw_rate * dt;
+        }
+        out
+    }
+
+    #[test]
+    fn kinematic_loop_converges_from_all_around() {
+        for k in 0..12 {
+            let a = k as f64 * std::f64::consts::TAU / 12.0;
+            let e = kinematic_run((0.0, 0.0, 0.3), [1.5 * a.cos(), 1.5 * a.sin()], 40.0);
+            let last = *e.last().unwrap();
+            assert!(
+                last < 1.0,
+                "goal at {:.0}°: error {last} px after 40 s ({:?})",
+                a.to_degrees(),
+                &e[..5]
+            );
+        }
     }
 }

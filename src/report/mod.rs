@@ -5,6 +5,11 @@
 //! waypoints drawn over it, on the right the cost image in false colour with the same
 //! overlay. Drawing is done here with plain pixel loops on the `image` crate's buffers (a
 //! plotting crate would cost more to compile than these few lines).
+//!
+//! [`draw`]: mosaic views with trajectories, arrows and markers, and line plots with labelled
+//! axes, for the mission's figures (paper Figs. 8–10).
+
+pub mod draw;
 
 use std::path::Path;
 

@@ -12,6 +12,8 @@
 //!   and its CPU twin.
 //! - [`vehicle`]: rigid-body dynamics (added mass, drag, restoring, thruster lag and
 //!   saturation, current, waves), RK4.
+//! - [`mission`]: the closed loop (renderer → pose source → controller → vehicle) over a map
+//!   of the same world, its outputs and figures (`mosaicnav mission`).
 //! - [`survey`]: lawnmower and loop surveys flown kinematically or by the vehicle, and the
 //!   `mosaicnav survey` writer (frames, truth.json, world.png).
 //!
@@ -24,6 +26,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod camera;
+pub mod mission;
 pub mod render;
 pub mod survey;
 pub mod vehicle;
