@@ -162,7 +162,7 @@ struct MissionArgs {
     #[arg(long, allow_hyphen_values = true)]
     start: Option<String>,
     /// Simulated time limit, seconds.
-    #[arg(long, default_value_t = 420.0)]
+    #[arg(long, default_value_t = 420.0, allow_hyphen_values = true)]
     duration: f64,
     /// Stop as soon as every goal is docked.
     #[arg(long)]

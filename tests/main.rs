@@ -7,9 +7,13 @@
 //! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
 //!   truth against SIFT, bad survey input through the CLI.
 //!
+//! - `control`: the servo law's promised decay, auto-altitude, a closed-loop mission with
+//!   perfect localization over a truth map, and bad mission input through the CLI.
+//!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
 mod common;
+mod control;
 mod kernels;
 mod mosaic;
 mod plan;
