@@ -155,7 +155,8 @@ struct MissionArgs {
     /// Size of the procedural world, WxH pixels.
     #[arg(long, default_value = "4096x4096")]
     world_size: String,
-    /// Goals in mosaic pixels (x right, y down): "X,Y;X,Y;...".
+    /// Goals in mosaic pixels (x right, y down): "X,Y;X,Y;...", or "auto" for clicked-like
+    /// goals (3 loops of 5 points around the valid region, 1 m from its border).
     #[arg(long, allow_hyphen_values = true)]
     goals: String,
     /// Start: the image centre's mosaic pixel "X,Y" (default: the map's reference frame).
@@ -823,13 +824,25 @@ fn parse_current(text: &str) -> Result<[f64; 3]> {
 fn mission(a: MissionArgs) -> Result<()> {
     use mosaicnav::mosaic::map::Map;
     use mosaicnav::sim::mission::{self, MissionSpec, TruthPoseSource};
-    let goals = parse_points("--goals", &a.goals)?;
+    let map = Map::load(&a.map).with_context(|| format!("loading the map {}", a.map.display()))?;
+    let goals = if a.goals.trim() == "auto" {
+        // Clicked-like goals: 3 loops of 5 points, 1 m from the border.
+        let route = mosaicnav::control::RouteConfig::default();
+        let planner = mosaicnav::control::RoutePlanner::new(
+            &map.mask.to_mask(),
+            map.mask.width,
+            map.mask.height,
+            &route,
+        )?;
+        mission::clicked_goals(&map, &planner, 3, 5, 1.0)?
+    } else {
+        parse_points("--goals", &a.goals)?
+    };
     let start = a
         .start
         .as_deref()
         .map(|s| parse_point("--start", s).map(|(x, y)| [x, y]))
         .transpose()?;
-    let map = Map::load(&a.map).with_context(|| format!("loading the map {}", a.map.display()))?;
     let mut spec = MissionSpec {
         goals,
         duration_s: a.duration,

@@ -372,6 +372,24 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
     for key in ["median", "p95", "max"] {
         assert!(summary["position_error_m"].get(key).is_some());
     }
+    // Clicked-like goals for demos: all plannable, 0.5 m from the border, distinct.
+    let planner = mosaicnav::control::RoutePlanner::new(
+        &map.mask.to_mask(),
+        map.mask.width,
+        map.mask.height,
+        &spec.controller.route,
+    )
+    .expect("planner");
+    let auto = mission::clicked_goals(&map, &planner, 2, 4, 0.5).expect("goals");
+    assert_eq!(auto.len(), 8, "{auto:?}");
+    for (i, g) in auto.iter().enumerate() {
+        assert!(planner.check("goal", *g).is_ok(), "{g:?}");
+        assert!(
+            auto[..i]
+                .iter()
+                .all(|h| (h[0] - g[0]).hypot(h[1] - g[1]) > 5.0)
+        );
+    }
     let fig = image::open(out.join("fig8_top_view.png"))
         .expect("png")
         .to_rgb8();

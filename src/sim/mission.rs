@@ -286,6 +286,70 @@ pub fn truth_map(
     )?)
 }
 
+/// Goals like an operator's clicks for a demo mission: `loops` rounds of `per_loop` points
+/// around the valid region's centroid, each loop at a different radius and phase, every
+/// point pulled in until its planning cell has at least `clearance_m` to the border. Mosaic
+/// pixels, in flying order.
+pub fn clicked_goals(
+    map: &Map,
+    planner: &RoutePlanner,
+    loops: usize,
+    per_loop: usize,
+    clearance_m: f64,
+) -> Result<Vec<[f64; 2]>, MissionError> {
+    let m = &map.mask;
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+    for y in 0..m.height {
+        for x in 0..m.width {
+            if m.data[y * m.width + x] > 0.5 {
+                sx += x as f64;
+                sy += y as f64;
+                n += 1.0;
+            }
+        }
+    }
+    if n == 0.0 || per_loop == 0 || loops == 0 {
+        return Err(MissionError::Bad(
+            "no valid region (or no goals asked) to place goals in".into(),
+        ));
+    }
+    let (cx, cy) = (sx / n, sy / n);
+    let mpp = map.file.metres_per_pixel.unwrap_or(1.0);
+    let clear_cells = clearance_m / mpp / planner.cost.scale as f64;
+    let ok = |p: [f64; 2]| {
+        planner.check("goal", p).is_ok()
+            && planner
+                .cost
+                .full_to_cell(p[0], p[1])
+                .ok()
+                .and_then(|c| planner.cost.clearance.get(c).copied())
+                .is_some_and(|d| f64::from(d) >= clear_cells)
+    };
+    let mut goals = Vec::new();
+    for l in 0..loops {
+        let phase = l as f64 * 0.6;
+        let reach = [1.0, 0.8, 0.9][l % 3];
+        for k in 0..per_loop {
+            let a = phase + std::f64::consts::TAU * k as f64 / per_loop as f64;
+            // Walk inwards along the ray until the clearance holds, then a loop's share of it.
+            let mut r = m.width.max(m.height) as f64;
+            while r > 0.0 && !ok([cx + r * a.cos(), cy + r * a.sin()]) {
+                r -= 2.0;
+            }
+            let p = [cx + r * reach * a.cos(), cy + r * reach * a.sin()];
+            if r > 0.0 && ok(p) {
+                goals.push([p[0].round(), p[1].round()]);
+            }
+        }
+    }
+    if goals.is_empty() {
+        return Err(MissionError::Bad(format!(
+            "no point of the valid region has {clearance_m} m clearance for a goal"
+        )));
+    }
+    Ok(goals)
+}
+
 // ---------------------------------------------------------------------------------------
 // The mission.
 
@@ -1006,8 +1070,38 @@ fn est_track(samples: &[Sample]) -> Vec<[f64; 2]> {
 /// Fig. 8: the whole run over the mosaic: estimated trajectory (full red), truth (green),
 /// goals (yellow crosses), start (circle).
 pub fn top_view(map: &Map, result: &MissionResult) -> Result<image::RgbImage, MissionError> {
+    // The valid region's bounding box (and the run's), with a margin of 5 % of its size.
+    let m = &map.mask;
+    let (mut x0, mut y0, mut x1, mut y1) = (
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    );
+    let mut grow = |x: f64, y: f64| {
+        if x.is_finite() && y.is_finite() {
+            x0 = x0.min(x);
+            y0 = y0.min(y);
+            x1 = x1.max(x);
+            y1 = y1.max(y);
+        }
+    };
+    for y in 0..m.height {
+        for x in 0..m.width {
+            if m.data[y * m.width + x] > 0.5 {
+                grow(x as f64, y as f64);
+            }
+        }
+    }
+    for s in &result.samples {
+        grow(s.true_centre_px[0], s.true_centre_px[1]);
+    }
+    let region = x0.is_finite().then(|| {
+        let pad = 0.05 * (x1 - x0).max(y1 - y0) + 2.0;
+        [x0 - pad, y0 - pad, x1 + pad, y1 + pad]
+    });
     let mut v =
-        crate::report::draw::MosaicView::new(&map.mosaic, Some(&map.mask), None, FIGURE_SIDE)?;
+        crate::report::draw::MosaicView::new(&map.mosaic, Some(&map.mask), region, FIGURE_SIDE)?;
     let truth: Vec<[f64; 2]> = result.samples.iter().map(|s| s.true_centre_px).collect();
     v.polyline(&truth, 1.0, TRUE_COLOUR);
     for run in est_track(&result.samples).split(|p| !p[0].is_finite()) {
