@@ -158,14 +158,14 @@ impl VelocityTracker {
             force[i] = a.steady_force(w) + a.inertia * (w - self.predicted[i]) / self.tau_s;
         }
         let alloc = self.model.thrusters.allocate(force[0], force[1], force[2]);
-        // Integrate the model over dt with the applied forces (a few Euler sub-steps keep it
-        // stable for the stiffest axis, yaw: m/d ≈ 0.3 s at speed).
+        // Integrate the model over dt with the applied forces: Euler sub-steps of 10 ms, well
+        // under the fastest axis's time constant (yaw, m/(d_l + 2 d_q r) ≈ 0.4 s at 1 rad/s).
         if dt.is_finite() && dt > 0.0 {
             let n = (dt / 0.01).ceil().clamp(1.0, 1000.0) as usize;
             let h = dt / n as f64;
             for _ in 0..n {
-                for i in 0..3 {
-                    self.predicted[i] += h * axes[i].accel(self.predicted[i], alloc.applied[i]);
+                for ((v, a), f) in self.predicted.iter_mut().zip(&axes).zip(&alloc.applied) {
+                    *v += h * a.accel(*v, *f);
                 }
             }
         }
