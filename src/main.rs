@@ -177,6 +177,10 @@ struct MissionArgs {
     /// No wave-induced roll and pitch.
     #[arg(long)]
     no_waves: bool,
+    /// Pose source: truth (perfect localization) or drift (the truth with the error pattern
+    /// of tracking drift corrected by mosaic matches every 5 s arriving 3 s late).
+    #[arg(long, default_value = "truth")]
+    pose: String,
     /// Render pure reflectance: no lamp, water, vignetting, noise or algae sway.
     #[arg(long)]
     no_effects: bool,
@@ -821,6 +825,12 @@ fn parse_current(text: &str) -> Result<[f64; 3]> {
     Ok([x, y, 0.0])
 }
 
+/// Which pose source `mission` flies with.
+enum PoseKind {
+    Truth,
+    Drift,
+}
+
 fn mission(a: MissionArgs) -> Result<()> {
     use mosaicnav::mosaic::map::Map;
     use mosaicnav::sim::mission::{self, MissionSpec, TruthPoseSource};
@@ -860,6 +870,11 @@ fn mission(a: MissionArgs) -> Result<()> {
     if a.no_effects {
         spec.effects = Effects::none();
     }
+    let pose_kind = match a.pose.as_str() {
+        "truth" => PoseKind::Truth,
+        "drift" => PoseKind::Drift,
+        other => bail!("unknown --pose '{other}' (valid: truth, drift)"),
+    };
     // Every check that needs no device, before opening one: map, goals, reachability, output.
     let prepared = mission::prepare(&map, &spec)?;
     mosaicnav::sim::survey::check_output_dir(&a.out, a.force)?;
@@ -896,9 +911,16 @@ fn mission(a: MissionArgs) -> Result<()> {
         effects: spec.effects,
         noise_seed: spec.noise_seed,
     };
-    let mut pose = TruthPoseSource::new(prepared.camera);
+    let mut pose: Box<dyn mission::PoseSource> = match pose_kind {
+        PoseKind::Truth => Box::new(TruthPoseSource::new(prepared.camera)),
+        PoseKind::Drift => Box::new(mission::DriftingPoseSource::new(
+            prepared.camera,
+            prepared.mosaic_mpp,
+            spec.noise_seed,
+        )),
+    };
     let progress = mosaicnav::progress::Terminal::new();
-    let result = mission::run(&ctx, &scene, &map, &spec, &mut pose, &progress)?;
+    let result = mission::run(&ctx, &scene, &map, &spec, pose.as_mut(), &progress)?;
     let out = mission::write_outputs(&a.out, a.force, &map, &result)
         .with_context(|| format!("writing the mission into {}", a.out.display()))?;
     let s = &result.summary;

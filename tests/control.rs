@@ -397,6 +397,73 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
     let _ = std::fs::remove_dir_all(&out);
 }
 
+#[test]
+fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
+    let Some(ctx) = gpu() else { return };
+    let Some(dir) = map_dir() else { return };
+    let map = Map::load(dir).expect("map");
+    let world = WorldKernels::new(ctx)
+        .expect("kernels")
+        .generate(ctx, &WORLD)
+        .expect("world");
+    let spec = MissionSpec {
+        goals: vec![[188.0, 128.0], [100.0, 185.0]],
+        duration_s: 90.0,
+        stop_when_done: true,
+        ..MissionSpec::default()
+    };
+    let camera = map.file.camera.expect("camera");
+    let scene = Scene {
+        world,
+        renderer: Renderer::new(ctx).expect("renderer"),
+        intrinsics: camera,
+        mount: spec.mount,
+        effects: Effects::none(),
+        noise_seed: 1,
+    };
+    let mut source = mission::DriftingPoseSource::new(camera, 0.02, 7);
+    let result = mission::run(ctx, &scene, &map, &spec, &mut source, &Quiet).expect("mission");
+    let s = &result.summary;
+    // A match every 5 s, each arriving 3 s after its frame.
+    let expect = ((s.duration_s - 3.0) / 5.0).floor() as usize + 1;
+    assert!(
+        s.mosaic_matches.abs_diff(expect) <= 1,
+        "{} matches in {} s",
+        s.mosaic_matches,
+        s.duration_s
+    );
+    assert!(
+        s.position_error_m.max > 0.005,
+        "the estimate should drift: {:?}",
+        s.position_error_m
+    );
+    for g in &s.goals {
+        assert!(g.docked, "{g:?}");
+        // Docked means the estimate was within 0.05 m of the goal; the truth is then within
+        // that plus the estimate's own error at the instant (triangle inequality), which the
+        // drift model keeps under about 7 cm.
+        let t = g.t_docked_s.expect("time");
+        let at = result
+            .samples
+            .iter()
+            .find(|x| (x.t - t).abs() < 1e-9)
+            .expect("sample");
+        let bound = 0.05 + at.error_m.expect("error") + 1e-6;
+        assert!(g.error_m.expect("error") <= bound, "{g:?} vs bound {bound}");
+    }
+    // Between matches the error grows; at a match it drops (not to zero: the match is late).
+    let drops = result
+        .samples
+        .windows(2)
+        .filter(|w| w[1].mosaic_match && w[1].error_m < w[0].error_m)
+        .count();
+    assert!(
+        drops * 2 >= s.mosaic_matches,
+        "{drops} of {} matches lowered the error",
+        s.mosaic_matches
+    );
+}
+
 fn mosaicnav(args: &[&str]) -> (bool, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
         .args(args)
@@ -464,6 +531,10 @@ fn mission_cli_rejects_bad_input_before_the_mission_starts() {
                 "150,128",
             ],
             "not metric",
+        ),
+        (
+            vec!["--map", m, "--goals", "150,128", "--pose", "psychic"],
+            "--pose",
         ),
         (
             vec!["--map", "/nonexistent/map", "--goals", "150,128"],

@@ -10,7 +10,8 @@
 //! leg can be planned, all before any frame is rendered.
 //!
 //! Pose sources: [`TruthPoseSource`] is perfect localization from the simulator's truth (for
-//! testing the control loop itself). The vision localizer (`nav::Localizer`) plugs in by
+//! testing the control loop itself); [`DriftingPoseSource`] adds the error pattern of the
+//! paper's two-rate localizer (tracking drift corrected by late mosaic matches) to it. The vision localizer (`nav::Localizer`) plugs in by
 //! implementing [`PoseSource`]: `start` forwards the prior, `push` the frame, and the
 //! estimate's fields map one to one onto [`PoseEstimate`]; it must ignore the
 //! [`FrameTruth`] argument, which exists for truth-based sources only.
@@ -168,6 +169,121 @@ impl PoseSource for TruthPoseSource {
             centre_px: self.intrinsics.and_then(|i| centre_on_mosaic(&i, &h)),
             source: EstimateSource::Truth,
             mosaic_match: false,
+        })
+    }
+}
+
+/// The error model of the paper's two-rate localizer on top of the truth, for exercising the
+/// loop with realistic estimate errors before (or beside) the vision localizer: image-to-image
+/// tracking drifts as a random walk plus a constant bias, and every `match_every_s` a mosaic
+/// match of the frame taken then arrives `latency_s` later, correcting the estimate to what it
+/// was at acquisition plus the drift since (so the error does not fall to zero at a match, as
+/// in the paper's Fig. 10). Not a localizer: it never looks at the frame.
+#[derive(Clone, Debug)]
+pub struct DriftingPoseSource {
+    intrinsics: Intrinsics,
+    /// Metres per mosaic pixel (the drift is specified in metres).
+    mosaic_mpp: f64,
+    pub match_every_s: f64,
+    pub latency_s: f64,
+    /// Random-walk strength, m/√s, and bias speed, m/s, of the tracking drift.
+    pub walk_m_per_sqrt_s: f64,
+    pub bias_m_per_s: f64,
+    rng: crate::geometry::rng::SplitMix64,
+    bias_dir: [f64; 2],
+    last_t: Option<f64>,
+    /// Accumulated drift D(t), mosaic px.
+    drift: [f64; 2],
+    /// D at the acquisition of the last applied match.
+    reference: [f64; 2],
+    /// Matches in flight: (acquired at, D then).
+    pending: Vec<(f64, [f64; 2])>,
+    next_match: f64,
+}
+
+impl DriftingPoseSource {
+    /// Defaults after the paper: a match every 5 s taking 3 s; drift 1 cm/√s and 0.5 cm/s
+    /// (up to about 7 cm between corrections; the paper's tracker drifted by a similar few
+    /// centimetres per second over sand, its Fig. 10).
+    pub fn new(intrinsics: Intrinsics, mosaic_mpp: f64, seed: u64) -> Self {
+        let mut rng = crate::geometry::rng::SplitMix64::new(seed);
+        let a = rng.uniform(0.0, std::f64::consts::TAU);
+        Self {
+            intrinsics,
+            mosaic_mpp,
+            match_every_s: 5.0,
+            latency_s: 3.0,
+            walk_m_per_sqrt_s: 0.01,
+            bias_m_per_s: 0.005,
+            rng,
+            bias_dir: [a.cos(), a.sin()],
+            last_t: None,
+            drift: [0.0; 2],
+            reference: [0.0; 2],
+            pending: Vec::new(),
+            next_match: 0.0,
+        }
+    }
+}
+
+impl PoseSource for DriftingPoseSource {
+    fn name(&self) -> String {
+        format!(
+            "drifting truth (tracking drift {} m/√s + {} m/s, a mosaic match every {} s arriving {} s later)",
+            self.walk_m_per_sqrt_s, self.bias_m_per_s, self.match_every_s, self.latency_s
+        )
+    }
+    fn start(&mut self, _prior: &PosePrior) {
+        self.last_t = None;
+        self.drift = [0.0; 2];
+        self.reference = [0.0; 2];
+        self.pending.clear();
+        self.next_match = 0.0;
+    }
+    fn push(
+        &mut self,
+        t: f64,
+        _frame: &GreyImage,
+        truth: &FrameTruth,
+    ) -> Result<PoseEstimate, MissionError> {
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        let px = 1.0 / self.mosaic_mpp;
+        for (k, d) in self.drift.iter_mut().enumerate() {
+            *d += (self.bias_m_per_s * self.bias_dir[k] * dt
+                + self.walk_m_per_sqrt_s * dt.sqrt() * self.rng.gaussian())
+                * px;
+        }
+        if t + 1e-9 >= self.next_match {
+            self.pending.push((t, self.drift));
+            self.next_match = t + self.match_every_s;
+        }
+        let mut matched = false;
+        while let Some(&(t_acq, d_acq)) = self.pending.first() {
+            if t + 1e-9 < t_acq + self.latency_s {
+                break;
+            }
+            self.reference = d_acq;
+            self.pending.remove(0);
+            matched = true;
+        }
+        let off = [
+            self.drift[0] - self.reference[0],
+            self.drift[1] - self.reference[1],
+        ];
+        let shift = Homography::new(1.0, 0.0, off[0], 0.0, 1.0, off[1], 0.0, 0.0, 1.0);
+        let h = shift * truth.h_frame_to_mosaic;
+        Ok(PoseEstimate {
+            t,
+            ok: true,
+            h_frame_to_mosaic: Some(h),
+            centre_px: centre_on_mosaic(&self.intrinsics, &h),
+            source: if matched {
+                EstimateSource::Mosaic
+            } else {
+                EstimateSource::Tracking
+            },
+            mosaic_match: matched,
         })
     }
 }
