@@ -901,16 +901,6 @@ fn mission(a: MissionArgs) -> Result<()> {
         (None, None) => bail!("give --seed N or --world IMAGE (the world the map was made from)"),
     };
     let ctx = GpuContext::new()?;
-    let kernels = mosaicnav::sim::WorldKernels::new(&ctx)?;
-    let world = mosaicnav::sim::survey::load_world(&ctx, &kernels, &source)?;
-    let scene = mosaicnav::sim::Scene {
-        world,
-        renderer: mosaicnav::sim::Renderer::new(&ctx)?,
-        intrinsics: prepared.camera,
-        mount: spec.mount,
-        effects: spec.effects,
-        noise_seed: spec.noise_seed,
-    };
     let mut pose: Box<dyn mission::PoseSource> = match pose_kind {
         PoseKind::Truth => Box::new(TruthPoseSource::new(prepared.camera)),
         PoseKind::Drift => Box::new(mission::DriftingPoseSource::new(
@@ -920,7 +910,7 @@ fn mission(a: MissionArgs) -> Result<()> {
         )),
     };
     let progress = mosaicnav::progress::Terminal::new();
-    let result = mission::run(&ctx, &scene, &map, &spec, pose.as_mut(), &progress)?;
+    let result = mission::fly(&ctx, &map, &source, &spec, pose.as_mut(), &progress)?;
     let out = mission::write_outputs(&a.out, a.force, &map, &result)
         .with_context(|| format!("writing the mission into {}", a.out.display()))?;
     let s = &result.summary;

@@ -154,3 +154,92 @@ impl Controller {
         Ok(step)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::jacobian::Mounting;
+    use crate::control::route::RoutePlanner;
+    use crate::control::thrusters::{AxisModel, ThrusterLayout};
+    use crate::geometry::camera::{CameraPose, Intrinsics, down_looking_base};
+
+    fn controller(goals: Vec<[f64; 2]>) -> Controller {
+        let intr = Intrinsics::with_size(160, 120).unwrap();
+        let geometry = ServoGeometry {
+            intrinsics: intr,
+            mounting: Mounting {
+                offset_m: [0.25, 0.0, 0.2],
+                cam_to_body: down_looking_base(),
+            },
+            mosaic_mpp: 0.02,
+        };
+        let axis = |m, l, q| AxisModel {
+            inertia: m,
+            linear_drag: l,
+            quadratic_drag: q,
+        };
+        let model = VehicleModel {
+            surge: axis(65.0, 10.0, 60.0),
+            yaw: axis(6.5, 6.0, 8.0),
+            heave: axis(105.0, 40.0, 180.0),
+            thrusters: ThrusterLayout {
+                horizontal_max_forward: 50.0,
+                horizontal_max_reverse: 35.0,
+                thruster_arm: 0.2,
+                vertical_max: 40.0,
+            },
+        };
+        let cfg = ControllerConfig::default();
+        let planner = RoutePlanner::new(&vec![255u8; 200 * 200], 200, 200, &cfg.route).unwrap();
+        let h = CameraPose::looking_down(2.0, 2.0, 2.0, 0.0)
+            .h_frame_to_world(&intr, 0.02)
+            .unwrap();
+        let s = crate::control::servo::homography_scale(&h);
+        Controller::new(geometry, cfg, model, s, planner, goals).unwrap()
+    }
+
+    fn h_at(x: f64, y: f64) -> Homography {
+        CameraPose::looking_down(x, y, 2.0, 0.0)
+            .h_frame_to_world(&Intrinsics::with_size(160, 120).unwrap(), 0.02)
+            .unwrap()
+    }
+
+    #[test]
+    fn a_goal_ahead_drives_forward_and_a_lost_estimate_brakes() {
+        // Camera over floor (2, 2) m = mosaic (100, 100); goal 1 m ahead (+X).
+        let mut c = controller(vec![[150.0, 100.0]]);
+        let step = c.update(0.0, Some(&h_at(2.0, 2.0)), 0.1).unwrap();
+        assert!(matches!(step.event, RouteEvent::Planned { goal: 0, .. }));
+        assert!(step.want[0] > 0.0 && step.command.port > 0.0 && step.command.starboard > 0.0);
+        // Level at the reference altitude: no heave wanted.
+        assert!(step.want[2].abs() < 1e-9, "{:?}", step.want);
+        // Lost: nothing wanted, and the model (moving forward now) is braked.
+        let lost = c.update(0.1, None, 0.1).unwrap();
+        assert_eq!(lost.want, [0.0; 3]);
+        assert!(
+            lost.command.port < 0.0 && lost.command.starboard < 0.0,
+            "{:?}",
+            lost.command
+        );
+        assert!(lost.target.is_none());
+    }
+
+    #[test]
+    fn goals_outside_the_valid_region_are_refused_at_construction() {
+        let c = controller(vec![[10.0, 10.0]]);
+        let r = Controller::new(
+            c.geometry,
+            c.config,
+            c.tracker.model,
+            c.reference_scale,
+            c.planner.clone(),
+            vec![[10.0, 10.0], [900.0, 3.0]],
+        );
+        let e = r.unwrap_err().to_string();
+        assert!(
+            e.contains("goal 2") && e.contains("off the 200×200 mosaic"),
+            "{e}"
+        );
+        let _ = intr;
+    }
+}

@@ -16,6 +16,33 @@
 //! estimate's fields map one to one onto [`PoseEstimate`]; it must ignore the
 //! [`FrameTruth`] argument, which exists for truth-based sources only.
 //!
+//! The adapter for the vision localizer, once `nav` lands (a few lines in this module):
+//!
+//! ```ignore
+//! impl PoseSource for crate::nav::Localizer {
+//!     fn name(&self) -> String { "vision (nav::Localizer)".into() }
+//!     fn start(&mut self, p: &PosePrior) {
+//!         crate::nav::Localizer::start(self, crate::nav::Prior {
+//!             centre_px: p.centre_px, radius_px: p.radius_px,
+//!             heading_rad: p.heading_rad, scale: p.scale,
+//!         });
+//!     }
+//!     fn push(&mut self, t: f64, frame: &GreyImage, _truth: &FrameTruth)
+//!         -> Result<PoseEstimate, MissionError> {
+//!         let e = crate::nav::Localizer::push(self, t, frame)
+//!             .map_err(|e| MissionError::Source { t, why: e.to_string() })?;
+//!         Ok(PoseEstimate {
+//!             t: e.t, ok: e.ok, h_frame_to_mosaic: e.h_frame_to_mosaic,
+//!             centre_px: e.centre_px, mosaic_match: e.mosaic_match,
+//!             source: match e.source {
+//!                 crate::nav::Source::Mosaic => EstimateSource::Mosaic,
+//!                 crate::nav::Source::Tracking => EstimateSource::Tracking,
+//!             },
+//!         })
+//!     }
+//! }
+//! ```
+//!
 //! [`write_outputs`] writes `trajectory.csv`, `summary.json`, `estimated.tum`, `truth.tum`
 //! and the figures (Fig. 8, 9, 10 of the paper) through [`crate::output::StagedDir`].
 
@@ -781,6 +808,30 @@ fn start_state(mount: &Mount, centre_m: [f64; 2], altitude: f64, psi: f64) -> Ve
         [centre_m[0] - o.x, centre_m[1] - o.y, -altitude - off.z],
         psi,
     )
+}
+
+/// Loads (or generates) the world the map was made from, and flies the mission over it
+/// ([`run`]): what `mosaicnav mission` and the demo call.
+pub fn fly(
+    ctx: &GpuContext,
+    map: &Map,
+    world: &super::survey::WorldSource,
+    spec: &MissionSpec,
+    source: &mut dyn PoseSource,
+    progress: &dyn Progress,
+) -> Result<MissionResult, MissionError> {
+    let prep = prepare(map, spec)?;
+    let kernels = super::world::WorldKernels::new(ctx)?;
+    let world = super::survey::load_world(ctx, &kernels, world)?;
+    let scene = Scene {
+        world,
+        renderer: super::render::Renderer::new(ctx)?,
+        intrinsics: prep.camera,
+        mount: spec.mount,
+        effects: spec.effects,
+        noise_seed: spec.noise_seed,
+    };
+    run(ctx, &scene, map, spec, source, progress)
 }
 
 /// Flies the mission over `scene` (whose world the map was made from) with `source`.
