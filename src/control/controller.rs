@@ -240,6 +240,5 @@ mod tests {
             e.contains("goal 2") && e.contains("off the 200×200 mosaic"),
             "{e}"
         );
-        let _ = intr;
     }
 }
