@@ -521,6 +521,7 @@ mod tests {
             partners: vec![],
             inliers: 10,
             residual_px: 0.1,
+            pose: None,
         }
     }
 
