@@ -10,6 +10,8 @@
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment (paper section II).
 //! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
+//! - [`nav`]: localization on the mosaic: tracker, map matcher with spiral search, fusion with
+//!   latency compensation, the two-rate localizer (paper section III-A).
 //! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
 //! - [`sim`]: the simulator (procedural seafloor, underwater camera, ROV dynamics, surveys
@@ -20,6 +22,7 @@ pub mod geometry;
 pub mod gpu;
 pub mod matching;
 pub mod mosaic;
+pub mod nav;
 pub mod output;
 pub mod plan;
 pub mod progress;

@@ -1,0 +1,83 @@
+//! Navigation: localizing the live camera on the mosaic (paper section III-A).
+//!
+//! Two visual processes run at very different rates and are fused:
+//! - [`tracker`]: image-to-image tracking, every frame against the previous one with the
+//!   4-parameter similarity (translation, rotation about the vertical, scale). Fast, but it
+//!   drifts. An unreliable step (inlier share close to the minimum) is discarded and the last
+//!   reliable motion reused, as the paper does.
+//! - [`map_matcher`]: image-to-mosaic matching. The mosaic region around the predicted
+//!   footprint is cut out and registered against the frame with the prediction as the prior
+//!   (templates sampled through it, robust fit); on failure a spiral of further tries around
+//!   the prediction, each a fixed distance interval further out. Slow, but its error is
+//!   bounded.
+//! - [`fusion`]: the tracker's homographies cascaded over the last successful mosaic match. A
+//!   match arrives late (it was computed for an older frame): the cascade is redone from that
+//!   frame to now, so the correction is exact, not stale. The error accumulated since the
+//!   previous match is measured at each match and sets how often matching runs.
+//! - [`localizer`]: the two-rate process. The map matcher runs on its own thread (or, for
+//!   repeatable simulations, with a simulated latency); the tracker never waits for it.
+//! - [`pose`]: pixel position and heading on the mosaic and, with a calibrated camera and a
+//!   metric map, the camera's 3-D position and heading in metres.
+//!
+//! Uses `matching` (registration), `geometry` (camera, transforms), `mosaic::map` (the map)
+//! and `gpu`; nothing earlier in the pipeline uses it.
+
+// `!(x > tol)` is used on purpose: unlike `x <= tol` it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod fusion;
+pub mod localizer;
+pub mod map_matcher;
+pub mod pose;
+pub mod tracker;
+
+pub use fusion::{AdaptiveConfig, Fusion};
+pub use localizer::{
+    Estimate, Localizer, LocalizerConfig, LocalizerStats, MatchScheduling, Prior, Source,
+};
+pub use map_matcher::{MapMatch, MapMatcher, MapMatcherConfig, SpiralConfig, spiral_offsets};
+pub use pose::{NavPose, pose_from_homography, predicted_homography};
+pub use tracker::{TrackStep, Tracker, TrackerConfig};
+
+use crate::gpu::GpuError;
+use crate::matching::MatchError;
+
+/// Errors of the navigation layer. A frame that cannot be localized is not an error: it is an
+/// [`Estimate`] with `ok: false`.
+#[derive(Debug, thiserror::Error)]
+pub enum NavError {
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    #[error(transparent)]
+    Match(#[from] MatchError),
+    #[error(
+        "frame is {width}×{height} but the map's camera took {expected_width}×{expected_height} frames"
+    )]
+    FrameSize {
+        width: usize,
+        height: usize,
+        expected_width: usize,
+        expected_height: usize,
+    },
+    #[error(
+        "the prior position ({x:.1}, {y:.1}) px (radius {radius:.1} px) lies outside the mosaic \
+         ({width}×{height} px, covered region only)"
+    )]
+    PriorOutside {
+        x: f64,
+        y: f64,
+        radius: f64,
+        width: usize,
+        height: usize,
+    },
+    #[error("bad prior: {0}")]
+    BadPrior(String),
+    #[error("bad localizer configuration: {0}")]
+    Config(String),
+    #[error("frame time {t} s is not after the previous frame's {previous} s")]
+    TimeOrder { t: f64, previous: f64 },
+    #[error("the map cannot be used for navigation: {0}")]
+    Map(String),
+    #[error("the map matcher thread stopped: {0}")]
+    MatcherThread(String),
+}

@@ -1,0 +1,224 @@
+//! Image-to-image tracking: each new frame registered to the previous one with the
+//! 4-parameter similarity (translation, rotation about the vertical, scale), the paper's
+//! trade-off between modelling the motion and not accumulating estimation noise.
+//!
+//! The previous frame stays on the device (its pyramid); the starting estimate is the last
+//! reliable motion (constant velocity), with the identity/global initializer as the fallback.
+//! A step whose inliers are close to the minimum the fit needs (fewer than `min_inliers`, or
+//! under `min_inlier_share` of the correlated points) is discarded and the last reliable
+//! motion reused, as the paper does; after `max_reused` such steps in a row the tracker says
+//! it is lost instead of inventing motion.
+//!
+//! Frames larger than `max_side` are tracked at a coarser pyramid level (2×2 box averages on
+//! the CPU, the registrar's level convention): the tracker only has to be good to a fraction
+//! of a pixel between two mosaic matches, and 4× fewer pixels is what makes it fast.
+
+use crate::geometry::{Homography, MotionModel, RobustConfig, level_change};
+use crate::gpu::GpuContext;
+use crate::matching::register::PreparedImage;
+use crate::matching::{MatchError, Registrar, RegistrationConfig};
+use crate::raster::GreyImage;
+
+use super::NavError;
+
+#[derive(Clone, Debug)]
+pub struct TrackerConfig {
+    pub registration: RegistrationConfig,
+    /// Track at the finest pyramid level whose larger side is at most this (pixels).
+    pub max_side: usize,
+    /// A step needs at least this many inliers…
+    pub min_inliers: usize,
+    /// …and this share of the correlated points as inliers, or it is discarded.
+    pub min_inlier_share: f64,
+    /// Consecutive discarded steps bridged with the last reliable motion before "lost".
+    pub max_reused: usize,
+}
+
+impl Default for TrackerConfig {
+    /// Similarity, 120 coarse / 200 fine points and one fine pass: consecutive video frames
+    /// overlap by most of their area and move a few pixels, so a few hundred well-spread
+    /// points over-determine 4 parameters many times. 24 inliers = 3× the 8 the similarity
+    /// fit needs to be called reliable: "close to the minimum" below that.
+    fn default() -> Self {
+        Self {
+            registration: RegistrationConfig {
+                model: MotionModel::Similarity,
+                points: 120,
+                fine_points: 200,
+                fine_passes: 1,
+                robust: RobustConfig {
+                    threshold_px: 1.0,
+                    max_iterations: 500,
+                    ..RobustConfig::default()
+                },
+                ..RegistrationConfig::default()
+            },
+            max_side: 400,
+            min_inliers: 24,
+            min_inlier_share: 0.3,
+            max_reused: 5,
+        }
+    }
+}
+
+/// What one tracking step gave.
+#[derive(Clone, Debug)]
+pub enum TrackStep {
+    /// The first frame (or the first after a reset): nothing to track against.
+    First,
+    /// A reliable measurement `h_cur→prev` (full-resolution pixels).
+    Measured {
+        h_cur_to_prev: Homography,
+        inliers: usize,
+        share: f64,
+    },
+    /// The measurement was unreliable or failed; the last reliable motion is reused.
+    Reused {
+        h_cur_to_prev: Homography,
+        reason: String,
+    },
+    /// No reliable motion to reuse (or reused too long): the tracker cannot say.
+    Lost { reason: String },
+}
+
+impl TrackStep {
+    pub fn motion(&self) -> Option<Homography> {
+        match self {
+            TrackStep::Measured { h_cur_to_prev, .. } | TrackStep::Reused { h_cur_to_prev, .. } => {
+                Some(*h_cur_to_prev)
+            }
+            TrackStep::First | TrackStep::Lost { .. } => None,
+        }
+    }
+}
+
+pub struct Tracker {
+    registrar: Registrar,
+    cfg: TrackerConfig,
+    prev: Option<PreparedImage>,
+    last_reliable: Option<Homography>,
+    reused_in_row: usize,
+}
+
+/// 2×2 box average (odd last row/column dropped): pyramid level `l + 1` of level `l`.
+pub fn halve(img: &GreyImage) -> GreyImage {
+    let (w, h) = (img.width / 2, img.height / 2);
+    let mut data = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let r0 = &img.data[2 * y * img.width..];
+        let r1 = &img.data[(2 * y + 1) * img.width..];
+        for x in 0..w {
+            data.push(0.25 * (r0[2 * x] + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]));
+        }
+    }
+    GreyImage {
+        width: w,
+        height: h,
+        data,
+    }
+}
+
+impl Tracker {
+    pub fn new(ctx: &GpuContext, cfg: TrackerConfig) -> Result<Self, NavError> {
+        if !(cfg.min_inlier_share >= 0.0 && cfg.min_inlier_share <= 1.0) {
+            return Err(NavError::Config(format!(
+                "tracker min_inlier_share {} is not in [0, 1]",
+                cfg.min_inlier_share
+            )));
+        }
+        Ok(Self {
+            registrar: Registrar::new(ctx)?,
+            cfg,
+            prev: None,
+            last_reliable: None,
+            reused_in_row: 0,
+        })
+    }
+
+    pub fn config(&self) -> &TrackerConfig {
+        &self.cfg
+    }
+
+    /// Forgets the previous frame and the motion (a new start, a kidnap).
+    pub fn reset(&mut self) {
+        self.prev = None;
+        self.last_reliable = None;
+        self.reused_in_row = 0;
+    }
+
+    /// The pyramid factor frames are tracked at (1, 2, 4, …).
+    pub fn factor_for(&self, width: usize, height: usize) -> usize {
+        let mut f = 1;
+        while width.max(height) / f > self.cfg.max_side && width.min(height) / (2 * f) >= 64 {
+            f *= 2;
+        }
+        f
+    }
+
+    /// Tracks `frame` against the previous one and keeps it as the next previous.
+    pub fn track(&mut self, ctx: &GpuContext, frame: &GreyImage) -> Result<TrackStep, NavError> {
+        let f = self.factor_for(frame.width, frame.height);
+        let mut work = frame.clone();
+        let mut g = 1;
+        while g < f {
+            work = halve(&work);
+            g *= 2;
+        }
+        let cur = self.registrar.prepare(ctx, &work, &self.cfg.registration)?;
+        let Some(prev) = self.prev.replace(cur) else {
+            return Ok(TrackStep::First);
+        };
+        let cur = self.prev.as_ref().expect("just set");
+        let ff = f as f64;
+        let prior = self.last_reliable.map(|h| level_change(&h, ff, ff));
+        let mut result = self.registrar.register_prepared(
+            ctx,
+            cur,
+            &prev,
+            prior.as_ref(),
+            &self.cfg.registration,
+        );
+        if prior.is_some() && matches!(result, Err(MatchError::NotRegistered { .. })) {
+            // The constant-velocity guess can be what failed (a sudden stop or turn).
+            result =
+                self.registrar
+                    .register_prepared(ctx, cur, &prev, None, &self.cfg.registration);
+        }
+        let why = match result {
+            Ok(reg) => {
+                let points = reg.levels.last().map_or(0, |l| l.points).max(1);
+                let share = reg.inliers as f64 / points as f64;
+                if reg.inliers >= self.cfg.min_inliers && share >= self.cfg.min_inlier_share {
+                    let h = level_change(&reg.h, 1.0 / ff, 1.0 / ff);
+                    self.last_reliable = Some(h);
+                    self.reused_in_row = 0;
+                    return Ok(TrackStep::Measured {
+                        h_cur_to_prev: h,
+                        inliers: reg.inliers,
+                        share,
+                    });
+                }
+                format!(
+                    "{} inliers ({:.0} % of {points} points): close to the minimum",
+                    reg.inliers,
+                    100.0 * share
+                )
+            }
+            Err(MatchError::NotRegistered { reason }) => reason,
+            Err(e) => return Err(e.into()),
+        };
+        match self.last_reliable {
+            Some(h) if self.reused_in_row < self.cfg.max_reused => {
+                self.reused_in_row += 1;
+                Ok(TrackStep::Reused {
+                    h_cur_to_prev: h,
+                    reason: why,
+                })
+            }
+            _ => {
+                self.last_reliable = None;
+                Ok(TrackStep::Lost { reason: why })
+            }
+        }
+    }
+}
