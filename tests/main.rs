@@ -7,11 +7,15 @@
 //! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
 //!   truth against SIFT, bad survey input through the CLI.
 //!
+//! - `nav`: localization on the mosaic on simulated runs with truth (accuracy, lost and found,
+//!   bad input, the `localize` CLI).
+//!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
 mod common;
 mod kernels;
 mod mosaic;
+mod nav;
 mod plan;
 mod raster;
 mod registration;

@@ -144,6 +144,8 @@ pub struct LocalizerStats {
     pub match_interval_s: f64,
     /// Accumulated tracking error measured at each match (mosaic px, mean corner distance).
     pub accumulated_error_px: Vec<f64>,
+    /// Why the last failed mosaic match failed.
+    pub last_failure: Option<String>,
 }
 
 #[derive(Clone, Debug)]
@@ -581,6 +583,7 @@ impl Localizer {
         self.stats.spiral_tries += r.tries;
         let Some(m) = r.found else {
             self.stats.matches_failed += 1;
+            self.stats.last_failure = Some(r.reason.clone());
             if let Mode::Searching { skip, .. } = &mut self.mode {
                 *skip = if r.exhausted { 0 } else { r.next };
             } else {

@@ -35,6 +35,9 @@ use crate::raster::GreyImage;
 use super::NavError;
 use super::pose::frame_centre;
 
+/// Smaller side (pixels) of the frame's footprint at the coarsest matching level.
+const MIN_COARSE_FOOTPRINT: f64 = 48.0;
+
 /// The spiral search.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SpiralConfig {
@@ -267,13 +270,22 @@ impl MapMatcher {
             Err(e) => return Err(e.into()),
         };
         let prior = translation(-cx0, -cy0) * prediction;
-        let reg = match self.registrar.register_prepared(
-            ctx,
-            frame,
-            &crop,
-            Some(&prior),
-            &self.cfg.registration,
-        ) {
+        // The coarsest level is chosen from the frame's footprint, not the cut-out's size
+        // (which grows with the margin and with the frame's rotation): the deepest level
+        // where the footprint's smaller side is still MIN_COARSE_FOOTPRINT pixels, so the
+        // frame keeps enough templates there whatever its heading.
+        let foot = ((x1 - x0).min(y1 - y0))
+            .min(scale_of(prediction) * frame.width.min(frame.height) as f64);
+        let mut level = 0u32;
+        while foot / f64::from(1u32 << (level + 1)) >= MIN_COARSE_FOOTPRINT && level < 6 {
+            level += 1;
+        }
+        let mut rcfg = self.cfg.registration.clone();
+        rcfg.coarsest_side = ((cw.min(ch) >> level) as u32).max(8);
+        let reg = match self
+            .registrar
+            .register_prepared(ctx, frame, &crop, Some(&prior), &rcfg)
+        {
             Ok(r) => r,
             Err(MatchError::NotRegistered { reason }) | Err(MatchError::BadPrior { reason }) => {
                 return Ok(Err(reason));

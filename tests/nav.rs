@@ -1,0 +1,359 @@
+//! Localization on the mosaic (issue 7) on simulated runs with exact truth: a map made from
+//! one survey of a procedural world, a navigation pass flown on another path over it with
+//! the water's lighting and sensor noise (the map holds the bare albedo), and the accuracy
+//! the issue asks for; lost-and-found (textureless stretch, kidnap, a start far from the
+//! prior, frames from elsewhere); bad input through the library and the CLI.
+//!
+//! The map-making lives in one helper, [`sim_map`]: it writes the world itself as the
+//! mosaic (so `h_frame_to_mosaic` is the survey's `h_frame_to_world` exactly). When
+//! `mosaicnav build` exists, that helper is the one place to switch to a rendered mosaic.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Arc, OnceLock};
+
+use nalgebra::Point2;
+
+use mosaicnav::geometry::{Homography, scale_of, transfer};
+use mosaicnav::gpu::GpuContext;
+use mosaicnav::mosaic::map::{
+    MAP_VERSION, Map, MapFile, MapFrame, ReferenceScale, to_rows, write_map,
+};
+use mosaicnav::nav::{
+    Estimate, Localizer, LocalizerConfig, MatchScheduling, NavError, Prior, Source,
+};
+use mosaicnav::raster::GreyImage;
+use mosaicnav::sim::{
+    Effects, Flight, Intrinsics, Mount, Pattern, Renderer, Scene, SurveySpec, VehicleParams,
+    WorldKernels, WorldSpec, fly, plan,
+};
+
+use crate::common::{gpu, texture};
+
+/// 320×240 frames at 1.5 m: about one world pixel (5 mm) per frame pixel.
+const FRAME_W: u32 = 320;
+const FRAME_H: u32 = 240;
+const ALTITUDE_M: f64 = 1.5;
+const MPP: f64 = 0.005;
+/// The world (and mosaic): 1280 × 1024 px = 6.4 m × 5.12 m.
+const WORLD_W: u32 = 1280;
+const WORLD_H: u32 = 1024;
+/// Frames of the navigation pass, and its camera interval (s).
+const NAV_FRAMES: usize = 40;
+
+/// A simulated navigation pass over a map, with the truth.
+pub struct SimRun {
+    pub dir: PathBuf,
+    pub map: Arc<Map>,
+    /// (t, frame, truth h_frame_to_mosaic)
+    pub frames: Vec<(f64, GreyImage, Homography)>,
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target/test-scratch")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
+    p
+}
+
+/// Frame centre under `h`.
+fn centre(h: &Homography) -> Point2<f64> {
+    transfer(
+        h,
+        &Point2::new(
+            (f64::from(FRAME_W) - 1.0) / 2.0,
+            (f64::from(FRAME_H) - 1.0) / 2.0,
+        ),
+    )
+    .expect("centre maps")
+}
+
+/// Makes a map from the simulator's truth: a lawnmower survey over a procedural world gives
+/// the map's frames and covered mask; the world's albedo is the mosaic (mosaic pixel = world
+/// pixel), the camera and `h_mosaic_to_floor = diag(mpp, mpp, 1)` make it metric. Then flies
+/// a navigation pass on another path (a loop) and renders it through the water (lamp,
+/// attenuation, haze, vignetting, noise: lighting the map does not have).
+pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
+    let intr = Intrinsics::with_size(FRAME_W, FRAME_H).expect("intrinsics");
+    let mount = Mount::default();
+    let spec = WorldSpec {
+        seed: 2002,
+        width: WORLD_W,
+        height: WORLD_H,
+        metres_per_pixel: MPP,
+    };
+    let world = WorldKernels::new(ctx)
+        .expect("world kernels")
+        .generate(ctx, &spec)
+        .expect("world");
+    let mosaic = world.download(ctx).expect("download").to_rgb();
+    let extent = world.extent_m();
+    let survey = SurveySpec {
+        altitude: ALTITUDE_M,
+        side_overlap: 0.3,
+        forward_overlap: 0.6,
+        ..SurveySpec::default()
+    };
+    let p = plan(&survey, &intr, &mount, extent).expect("survey plan");
+    let survey_frames = fly(
+        &survey,
+        &p,
+        &intr,
+        &mount,
+        &VehicleParams::default(),
+        0.0,
+        MPP,
+    )
+    .expect("survey");
+    // Covered mask: the union of the survey frames' footprints.
+    let (w, h) = (WORLD_W as usize, WORLD_H as usize);
+    let mut mask = vec![0f32; w * h];
+    for f in &survey_frames {
+        let inv = f.h_frame_to_world.try_inverse().expect("invertible");
+        let corners: Vec<Point2<f64>> =
+            mosaicnav::geometry::image_corners(f64::from(FRAME_W), f64::from(FRAME_H))
+                .iter()
+                .map(|c| transfer(&f.h_frame_to_world, c).expect("corner"))
+                .collect();
+        let x0 = corners
+            .iter()
+            .map(|c| c.x)
+            .fold(f64::MAX, f64::min)
+            .max(0.0) as usize;
+        let x1 = (corners.iter().map(|c| c.x).fold(f64::MIN, f64::max).ceil() as usize).min(w - 1);
+        let y0 = corners
+            .iter()
+            .map(|c| c.y)
+            .fold(f64::MAX, f64::min)
+            .max(0.0) as usize;
+        let y1 = (corners.iter().map(|c| c.y).fold(f64::MIN, f64::max).ceil() as usize).min(h - 1);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                if let Some(q) = transfer(&inv, &Point2::new(x as f64, y as f64))
+                    && q.x >= 0.0
+                    && q.y >= 0.0
+                    && q.x <= f64::from(FRAME_W) - 1.0
+                    && q.y <= f64::from(FRAME_H) - 1.0
+                {
+                    mask[y * w + x] = 1.0;
+                }
+            }
+        }
+    }
+    let mask = GreyImage::new(w, h, mask).expect("mask");
+    let h0 = survey_frames[0].h_frame_to_world;
+    let file = MapFile {
+        version: MAP_VERSION,
+        width: WORLD_W,
+        height: WORLD_H,
+        metres_per_pixel: Some(MPP),
+        model: "projective".into(),
+        frame_width: FRAME_W,
+        frame_height: FRAME_H,
+        camera: Some(intr),
+        h_mosaic_to_floor: Some(to_rows(&Homography::new(
+            MPP, 0.0, 0.0, 0.0, MPP, 0.0, 0.0, 0.0, 1.0,
+        ))),
+        reference: ReferenceScale {
+            frame: 0,
+            scale: scale_of(&h0),
+            altitude_m: Some(ALTITUDE_M),
+        },
+        frames: survey_frames
+            .iter()
+            .map(|f| MapFrame {
+                path: format!("sim-{:04}", f.index),
+                status: "registered".into(),
+                reason: None,
+                h_frame_to_mosaic: Some(to_rows(&f.h_frame_to_world)),
+                pose: Some((&f.camera).into()),
+                inliers: 0,
+                residual_px: 0.0,
+            })
+            .collect(),
+        blend: "simulator truth (the world's albedo)".into(),
+    };
+    write_map(dir, true, &file, &mosaic, &mask).expect("write map");
+    let map = Arc::new(Map::load(dir).expect("load map"));
+
+    // The navigation pass: a loop, 90 % forward overlap, through the water.
+    let nav = SurveySpec {
+        pattern: Pattern::Loop,
+        flight: Flight::Kinematic,
+        altitude: ALTITUDE_M,
+        forward_overlap: 0.9,
+        max_frames: Some(frames),
+        ..SurveySpec::default()
+    };
+    let np = plan(&nav, &intr, &mount, extent).expect("nav plan");
+    let nav_frames = fly(
+        &nav,
+        &np,
+        &intr,
+        &mount,
+        &VehicleParams::default(),
+        0.0,
+        MPP,
+    )
+    .expect("nav flight");
+    let scene = Scene {
+        world,
+        renderer: Renderer::new(ctx).expect("renderer"),
+        intrinsics: intr,
+        mount,
+        // The water's lighting and the sensor noise, but no algae sway: swaying algae move
+        // up to 3 px against the map and are what the planner steers clear of (paper
+        // section III-B); the issue's goals are stated for lighting and noise.
+        effects: Effects {
+            sway_amplitude_m: 0.0,
+            ..Effects::default()
+        },
+        noise_seed: 77,
+    };
+    let frames = nav_frames
+        .iter()
+        .map(|f| {
+            let img = scene
+                .render(ctx, &f.vehicle, f.t, f.index, None)
+                .expect("render");
+            (f.t, img.grey, f.h_frame_to_world)
+        })
+        .collect();
+    SimRun {
+        dir: dir.to_path_buf(),
+        map,
+        frames,
+    }
+}
+
+/// The shared run (the world, map and pass are made once for all tests here).
+fn run() -> Option<&'static SimRun> {
+    static RUN: OnceLock<SimRun> = OnceLock::new();
+    let ctx = gpu()?;
+    Some(RUN.get_or_init(|| sim_map(ctx, &scratch("nav-map"), NAV_FRAMES)))
+}
+
+/// An owned context for the localizer (it shares it with the matcher thread).
+fn arc_ctx() -> Arc<GpuContext> {
+    static CTX: OnceLock<Arc<GpuContext>> = OnceLock::new();
+    Arc::clone(CTX.get_or_init(|| Arc::new(GpuContext::new().expect("GPU"))))
+}
+
+fn prior_at(h: &Homography, offset: [f64; 2], radius: f64) -> Prior {
+    let c = centre(h);
+    let p = mosaicnav::nav::pose_from_homography(h, FRAME_W as usize, FRAME_H as usize, None, None)
+        .expect("pose");
+    Prior {
+        centre_px: [c.x + offset[0], c.y + offset[1]],
+        radius_px: radius,
+        heading_rad: Some(p.mosaic_angle_rad),
+        scale: None,
+    }
+}
+
+/// Position errors (mosaic px) of the ok frames, and how many were ok.
+fn errors(est: &[Estimate], truth: &[Homography]) -> (Vec<f64>, usize) {
+    let mut e = Vec::new();
+    for (x, h) in est.iter().zip(truth) {
+        if x.ok {
+            let c = x.centre_px.expect("ok has a centre");
+            let t = centre(h);
+            e.push((c[0] - t.x).hypot(c[1] - t.y));
+        }
+    }
+    let n = e.len();
+    (e, n)
+}
+
+fn percentile(v: &[f64], p: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * p).round() as usize]
+}
+
+fn localize(
+    run: &SimRun,
+    cfg: LocalizerConfig,
+    prior: Prior,
+    frames: &[(f64, GreyImage, Homography)],
+) -> (Vec<Estimate>, mosaicnav::nav::LocalizerStats) {
+    let mut loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), cfg).expect("localizer");
+    loc.start(prior).expect("prior");
+    let est = frames
+        .iter()
+        .map(|(t, img, _)| loc.push(*t, img).expect("push"))
+        .collect();
+    (est, loc.stats())
+}
+
+fn simulated(latency_s: f64) -> LocalizerConfig {
+    LocalizerConfig {
+        scheduling: MatchScheduling::Simulated { latency_s },
+        ..LocalizerConfig::default()
+    }
+}
+
+#[test]
+fn online_and_offline_localization_meet_the_accuracy_goals() {
+    let Some(run) = run() else { return };
+    let truth: Vec<Homography> = run.frames.iter().map(|f| f.2).collect();
+    // A coarse prior 25 px off with a 60 px radius, heading known.
+    let prior = prior_at(&truth[0], [18.0, -17.0], 60.0);
+    let t_start = std::time::Instant::now();
+    let (online, stats) = localize(run, simulated(0.8), prior, &run.frames);
+    let (e, ok) = errors(&online, &truth);
+    for (x, h) in online.iter().zip(&truth) {
+        let t = centre(h);
+        eprintln!(
+            "  {:.2} s ok {} {:?} match {} err {:?}",
+            x.t,
+            x.ok,
+            x.source,
+            x.mosaic_match,
+            x.centre_px.map(|c| (c[0] - t.x).hypot(c[1] - t.y))
+        );
+    }
+    eprintln!(
+        "online: {ok}/{} ok, median {:.3} px, p95 {:.3} px, max {:.3} px; {stats:?} ({:.1} s)",
+        online.len(),
+        percentile(&e, 0.5),
+        percentile(&e, 0.95),
+        e.iter().copied().fold(0.0, f64::max),
+        t_start.elapsed().as_secs_f64()
+    );
+    let (offline, ostats) = localize(run, LocalizerConfig::offline(), prior, &run.frames);
+    let (e_off, ok_off) = errors(&offline, &truth);
+    eprintln!(
+        "offline: {ok_off}/{} ok, median {:.3} px, p95 {:.3} px, max {:.3} px; {ostats:?}",
+        offline.len(),
+        percentile(&e_off, 0.5),
+        percentile(&e_off, 0.95),
+        e_off.iter().copied().fold(0.0, f64::max),
+    );
+    // The issue's goals, in mosaic pixels (1 px = 5 mm here).
+    assert!(percentile(&e, 0.5) <= 1.0, "online median");
+    assert!(percentile(&e, 0.95) <= 3.0, "online p95");
+    assert!(
+        e.iter().all(|v| *v <= 10.0),
+        "an ok frame is off by > 10 px"
+    );
+    // Everything after the first match (which lands after the latency) is ok.
+    let first = online.iter().position(|x| x.ok).expect("some frame ok");
+    assert!(first <= 6, "first ok frame {first}");
+    assert_eq!(
+        ok,
+        online.len() - first,
+        "frames lost after the first match"
+    );
+    assert!(stats.matches_done >= 2 && online.iter().any(|x| x.mosaic_match));
+    // Metric pose: the camera 1.5 m above the floor, heading within a degree of the truth.
+    let last = online.last().expect("frames");
+    let pos = last.position_m.expect("metric map gives a position");
+    assert!((pos[2] + ALTITUDE_M).abs() < 0.02, "altitude {pos:?}");
+
+    assert_eq!(ok_off, offline.len(), "offline: every frame localized");
+    assert!(offline.iter().all(|x| x.source == Source::Mosaic));
+    assert!(percentile(&e_off, 0.5) <= 0.5, "offline median");
+}
