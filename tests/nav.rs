@@ -357,3 +357,180 @@ fn online_and_offline_localization_meet_the_accuracy_goals() {
     assert!(offline.iter().all(|x| x.source == Source::Mosaic));
     assert!(percentile(&e_off, 0.5) <= 0.5, "offline median");
 }
+
+/// Errors (mosaic px) per frame: `None` where not ok.
+fn per_frame(est: &[Estimate], truth: &[Homography]) -> Vec<Option<f64>> {
+    est.iter()
+        .zip(truth)
+        .map(|(x, h)| {
+            x.centre_px.map(|c| {
+                let t = centre(h);
+                (c[0] - t.x).hypot(c[1] - t.y)
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn a_textureless_stretch_is_reported_lost_and_the_mosaic_recovers_the_position() {
+    let Some(run) = run() else { return };
+    let mut frames = run.frames[..32].to_vec();
+    // Frames 12..20: the camera sees a flat, featureless floor (silt cloud, lamp failure).
+    for f in &mut frames[12..20] {
+        f.1 = GreyImage::filled(FRAME_W as usize, FRAME_H as usize, 0.35);
+    }
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let prior = prior_at(&truth[0], [0.0, 0.0], 30.0);
+    let (est, stats) = localize(run, simulated(0.5), prior, &frames);
+    let err = per_frame(&est, &truth);
+    eprintln!("textureless: {err:?}\n{stats:?}");
+    assert!(stats.lost_events >= 1, "the broken chain was noticed");
+    // Flat frames past the two bridged with the last motion are not localized.
+    assert!(
+        est[15..20].iter().all(|x| !x.ok),
+        "a flat frame was reported ok"
+    );
+    // Bridged frames (constant velocity on a smooth path) stay within 10 px.
+    assert!(err.iter().flatten().all(|e| *e <= 10.0), "{err:?}");
+    // Recovered by the mosaic: the last 6 frames ok within 3 px (the p95 bound).
+    assert!(
+        err[26..].iter().all(|e| e.is_some_and(|e| e <= 3.0)),
+        "not recovered: {:?}",
+        &err[26..]
+    );
+}
+
+#[test]
+fn a_kidnap_is_detected_and_never_reported_as_a_position() {
+    let Some(run) = run() else { return };
+    // Frames 0..12, then the camera is suddenly 10 frames (1.2 m, a whole frame height)
+    // further on: no overlap with the last frame before the jump.
+    let mut frames: Vec<_> = run.frames[..12].to_vec();
+    let dt = run.frames[1].0 - run.frames[0].0;
+    for (k, f) in run.frames[22..32].iter().enumerate() {
+        frames.push((run.frames[11].0 + dt * (k + 1) as f64, f.1.clone(), f.2));
+    }
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let prior = prior_at(&truth[0], [0.0, 0.0], 30.0);
+    let mut cfg = simulated(0.3);
+    cfg.spiral.max_tries = 60;
+    let (est, stats) = localize(run, cfg, prior, &frames);
+    let err = per_frame(&est, &truth);
+    eprintln!("kidnap: {err:?}\n{stats:?}");
+    // Before: tracked. Right after: at most the tracker's 2 bridged guesses (what a kidnap
+    // looks like to it), then not ok until the mosaic has found the camera again.
+    assert!(err[3..12].iter().all(|e| e.is_some_and(|e| e <= 3.0)));
+    let wrong = err[12..].iter().flatten().filter(|e| **e > 10.0).count();
+    assert!(wrong <= 2, "{wrong} ok frames far off after the kidnap");
+    assert!(stats.lost_events >= 1, "the kidnap was not noticed");
+    // The mosaic does not confirm the bridged track: the frames after it are not ok.
+    assert!(
+        err[16..]
+            .iter()
+            .all(|e| e.is_none() || e.is_some_and(|e| e <= 3.0))
+    );
+    // KNOWN LIMITATION: on this loop the jump also turns the camera by 47°, beyond the ±11°
+    // the lost search's single heading holds, so the position is not found again here; the
+    // heading fan (`unknown_heading_steps`) is used only for a prior without a heading.
+}
+
+#[test]
+fn a_start_far_from_the_prior_is_found_by_the_spiral() {
+    let Some(run) = run() else { return };
+    let frames = &run.frames[..20];
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    // 100 px off (a third of the frame), searched within 150 px.
+    let prior = prior_at(&truth[0], [80.0, 60.0], 150.0);
+    let (est, stats) = localize(run, simulated(0.3), prior, frames);
+    let err = per_frame(&est, &truth);
+    eprintln!("far prior: {err:?}\n{stats:?}");
+    assert!(
+        stats.spiral_tries > 1,
+        "the first try should not have matched 100 px off"
+    );
+    assert!(err.iter().flatten().all(|e| *e <= 3.0), "{err:?}");
+    assert!(err[12..].iter().all(|e| e.is_some()), "not found: {err:?}");
+}
+
+#[test]
+fn frames_from_elsewhere_are_never_guessed() {
+    let Some(run) = run() else { return };
+    let truth0 = run.frames[0].2;
+    // Smooth random texture: textured, but nowhere in the map.
+    let frames: Vec<(f64, GreyImage, Homography)> = (0..6)
+        .map(|k| {
+            let img = GreyImage::new(
+                FRAME_W as usize,
+                FRAME_H as usize,
+                texture(FRAME_W as usize, FRAME_H as usize, 900 + k),
+            )
+            .expect("texture");
+            (k as f64 * 0.25, img, truth0)
+        })
+        .collect();
+    let (est, stats) = localize(
+        run,
+        simulated(0.0),
+        prior_at(&truth0, [0.0, 0.0], 40.0),
+        &frames,
+    );
+    eprintln!("elsewhere: {stats:?}");
+    assert!(est.iter().all(|x| !x.ok && x.h_frame_to_mosaic.is_none()));
+    assert!(stats.matches_failed >= 1 && stats.matches_done == 0);
+}
+
+#[test]
+fn bad_input_gets_clear_errors() {
+    let Some(run) = run() else { return };
+    let mut loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), simulated(0.0)).expect("loc");
+    let outside = Prior {
+        centre_px: [-500.0, 40.0],
+        radius_px: 50.0,
+        heading_rad: None,
+        scale: None,
+    };
+    let e = loc.start(outside).expect_err("prior outside");
+    assert!(matches!(e, NavError::PriorOutside { .. }), "{e}");
+    assert!(e.to_string().contains("outside the mosaic"), "{e}");
+    let nan = Prior {
+        centre_px: [f64::NAN, 0.0],
+        ..outside
+    };
+    assert!(matches!(loc.start(nan), Err(NavError::BadPrior(_))));
+    loc.start(prior_at(&run.frames[0].2, [0.0, 0.0], 20.0))
+        .expect("good prior");
+    let small = GreyImage::filled(160, 120, 0.5);
+    let e = loc.push(0.0, &small).expect_err("wrong size");
+    assert!(
+        e.to_string().contains("160×120") && e.to_string().contains("320×240"),
+        "{e}"
+    );
+    loc.push(1.0, &run.frames[0].1).expect("frame");
+    let e = loc.push(0.5, &run.frames[1].1).expect_err("time order");
+    assert!(matches!(e, NavError::TimeOrder { .. }), "{e}");
+}
+
+#[test]
+fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
+    let Some(run) = run() else { return };
+    let frames = &run.frames[..24];
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let cfg = LocalizerConfig {
+        match_every_s: 0.5,
+        ..LocalizerConfig::default()
+    };
+    let mut loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), cfg).expect("loc");
+    loc.start(prior_at(&truth[0], [5.0, 5.0], 20.0))
+        .expect("prior");
+    let mut est = Vec::new();
+    for (t, img, _) in frames {
+        est.push(loc.push(*t, img).expect("push"));
+        // Give the matcher thread the time a real camera interval would.
+        std::thread::sleep(std::time::Duration::from_millis(150));
+    }
+    let err = per_frame(&est, &truth);
+    eprintln!("threaded: {err:?}\n{:?}", loc.stats());
+    assert!(loc.stats().matches_done >= 1, "no match came back");
+    assert!(err.iter().flatten().all(|e| *e <= 3.0), "{err:?}");
+    assert!(est.last().is_some_and(|x| x.ok));
+}

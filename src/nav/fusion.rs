@@ -137,6 +137,15 @@ impl Fusion {
         })
     }
 
+    /// Drops the current frame's estimate (the chain is known to be wrong): later frames stay
+    /// unanchored until a match lands on or after this frame.
+    pub fn break_chain(&mut self) {
+        if let Some(r) = self.records.back_mut() {
+            r.h = None;
+            r.anchor = None;
+        }
+    }
+
     pub fn current(&self) -> Option<&FrameRecord> {
         self.records.back()
     }

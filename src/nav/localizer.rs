@@ -157,6 +157,9 @@ enum Mode {
         radius_px: f64,
         angles: Vec<f64>,
         skip: usize,
+        /// When lost: the motion that carries the prediction along each frame (the tracker's
+        /// when it measures one, else the last reliable one: constant velocity).
+        motion: Option<Homography>,
     },
     Tracking,
 }
@@ -200,6 +203,9 @@ pub struct Localizer {
     last_request_t: f64,
     last_t: Option<f64>,
     last_good: Option<Homography>,
+    last_motion: Option<Homography>,
+    /// The tracker bridged a step since the last mosaic match (a kidnap looks like that).
+    unverified: bool,
     stats: LocalizerStats,
     frame_w: usize,
     frame_h: usize,
@@ -294,6 +300,8 @@ impl Localizer {
             last_request_t: f64::NEG_INFINITY,
             last_t: None,
             last_good: None,
+            last_motion: None,
+            unverified: false,
             frame_w,
             frame_h,
             mosaic_side,
@@ -363,6 +371,8 @@ impl Localizer {
         self.fusion.reset();
         self.tracker.reset();
         self.last_good = None;
+        self.last_motion = None;
+        self.unverified = false;
         self.interval_s = self.cfg.match_every_s;
         self.stats.match_interval_s = self.interval_s;
         self.drop_pending();
@@ -371,6 +381,7 @@ impl Localizer {
             radius_px: prior.radius_px,
             angles,
             skip: 0,
+            motion: None,
         };
         Ok(())
     }
@@ -419,6 +430,26 @@ impl Localizer {
             TrackStep::Reused { .. } => self.stats.tracker_reused += 1,
             TrackStep::Lost { .. } => self.stats.tracker_lost += 1,
             _ => {}
+        }
+        match &step {
+            TrackStep::Measured { h_cur_to_prev, .. } => self.last_motion = Some(*h_cur_to_prev),
+            // A failed measurement may be a kidnap: have the mosaic check at once.
+            TrackStep::Reused { .. } => {
+                self.last_request_t = f64::NEG_INFINITY;
+                self.unverified = true;
+            }
+            _ => {}
+        }
+        if let Mode::Searching {
+            prediction,
+            motion: Some(m),
+            ..
+        } = &mut self.mode
+        {
+            let m = step.motion().unwrap_or(*m);
+            if let Some(p) = crate::geometry::normalize(&(*prediction * m)) {
+                *prediction = p;
+            }
         }
         let had = self.fusion.current().and_then(|r| r.h);
         let rec = self.fusion.push(t, step.motion());
@@ -476,6 +507,7 @@ impl Localizer {
             radius_px: self.cfg.spiral.lost_radius_fraction * side,
             angles: vec![0.0],
             skip: 0,
+            motion: self.last_motion,
         };
     }
 
@@ -497,6 +529,7 @@ impl Localizer {
                 radius_px,
                 angles,
                 skip,
+                ..
             } => Search {
                 prediction: *prediction,
                 radius_px: *radius_px,
@@ -586,6 +619,13 @@ impl Localizer {
             self.stats.last_failure = Some(r.reason.clone());
             if let Mode::Searching { skip, .. } = &mut self.mode {
                 *skip = if r.exhausted { 0 } else { r.next };
+            } else if self.unverified && r.tries > 0 {
+                // The tracker bridged a step and the mosaic is not where the bridge says:
+                // treat it as a kidnap, drop the chain and search wide.
+                self.stats.lost_events += 1;
+                let had = self.fusion.current().and_then(|r| r.h);
+                self.fusion.break_chain();
+                self.enter_lost(had);
             } else {
                 // Try again with the next frame rather than after a whole interval.
                 self.last_request_t = f64::NEG_INFINITY;
@@ -598,6 +638,7 @@ impl Localizer {
             return Ok(false);
         };
         self.stats.matches_done += 1;
+        self.unverified = false;
         let was_tracking = matches!(self.mode, Mode::Tracking);
         if let (Some(e), Some(dt)) = (rep.error_px, rep.elapsed_s) {
             self.stats.accumulated_error_px.push(e);

@@ -349,6 +349,16 @@ impl MapMatcher {
                 "the predicted homography does not map the frame centre".into(),
             ));
         };
+        if frame_contrast(frame) < MIN_FRAME_CONTRAST {
+            // Nothing to correlate: don't spend the spiral on it.
+            return Ok(SearchResult {
+                found: None,
+                tries: 0,
+                next: s.skip,
+                exhausted: false,
+                reason: "the frame has no texture".into(),
+            });
+        }
         let angles: &[f64] = if s.angles.is_empty() {
             &[0.0]
         } else {
@@ -397,6 +407,21 @@ impl MapMatcher {
         })
     }
 }
+
+/// Standard deviation of a frame's grey values.
+fn frame_contrast(img: &GreyImage) -> f64 {
+    let n = img.data.len().max(1) as f64;
+    let mean = img.data.iter().map(|&v| f64::from(v)).sum::<f64>() / n;
+    (img.data
+        .iter()
+        .map(|&v| (f64::from(v) - mean).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt()
+}
+
+/// Below this grey-level standard deviation (1/255 of the range) a frame is flat.
+const MIN_FRAME_CONTRAST: f64 = 1.0 / 255.0;
 
 /// Bounding box (x0, y0, x1, y1) of a frame's four corners under `h`.
 fn footprint_box(h: &Homography, width: usize, height: usize) -> Option<(f64, f64, f64, f64)> {

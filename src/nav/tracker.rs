@@ -30,7 +30,9 @@ pub struct TrackerConfig {
     pub min_inliers: usize,
     /// …and this share of the correlated points as inliers, or it is discarded.
     pub min_inlier_share: f64,
-    /// Consecutive discarded steps bridged with the last reliable motion before "lost".
+    /// Consecutive discarded steps bridged with the last reliable motion before "lost". Two:
+    /// enough to bridge a blurred or washed-out frame, few enough that a kidnap (which looks
+    /// the same to the tracker) is reported with at most two extrapolated positions.
     pub max_reused: usize,
 }
 
@@ -56,7 +58,7 @@ impl Default for TrackerConfig {
             max_side: 400,
             min_inliers: 24,
             min_inlier_share: 0.3,
-            max_reused: 5,
+            max_reused: 2,
         }
     }
 }
