@@ -129,6 +129,8 @@ enum Command {
     },
     /// Simulate a survey over a seafloor: frames (PNG), truth.json, and world.png.
     Survey(SurveyArgs),
+    /// Localize frames on a map (tracking + mosaic matching, issue 7): one estimate per frame.
+    Localize(LocalizeArgs),
 }
 
 #[derive(clap::Args)]
@@ -208,6 +210,41 @@ struct SurveyArgs {
     json: bool,
 }
 
+#[derive(clap::Args)]
+struct LocalizeArgs {
+    /// The map directory (mosaic.png, mask.png, map.json).
+    #[arg(long)]
+    map: PathBuf,
+    /// Frames in time order.
+    #[arg(required = true)]
+    frames: Vec<PathBuf>,
+    /// Coarse prior "X,Y[,HEADING]": mosaic pixels, heading in degrees (the frame's rotation
+    /// in the mosaic). Default: the map's first registered frame.
+    #[arg(long, allow_hyphen_values = true)]
+    prior: Option<String>,
+    /// Uncertainty of the prior, mosaic pixels (default: a quarter of the mosaic's side).
+    #[arg(long)]
+    prior_radius: Option<f64>,
+    /// Frame rate, Hz (frame k is at t = k / rate).
+    #[arg(long, default_value_t = 10.0)]
+    rate: f64,
+    /// Seconds between mosaic matches to start with (adapted to the measured drift).
+    #[arg(long, default_value_t = 2.0)]
+    match_every: f64,
+    /// Latency of a mosaic match, seconds (results are used that long after their frame).
+    #[arg(long, default_value_t = 1.0)]
+    latency: f64,
+    /// Match every frame to the mosaic (the offline reference trajectory).
+    #[arg(long)]
+    offline: bool,
+    /// Write the online-vs-offline distance over time (mosaic-match instants circled) as PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// One JSON object per frame, one per line.
+    #[arg(long)]
+    json: bool,
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
@@ -227,6 +264,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Info { json } => info(json),
         Command::Demo { out, seed, json } => demo(&out, seed, json),
         Command::Survey(args) => survey(args),
+        Command::Localize(args) => localize(args),
         Command::Register {
             a,
             b,
@@ -708,6 +746,160 @@ fn survey(a: SurveyArgs) -> Result<()> {
             summary.seconds_world,
             summary.seconds_render,
             summary.seconds_total
+        );
+    }
+    Ok(())
+}
+
+fn localize(a: LocalizeArgs) -> Result<()> {
+    use mosaicnav::nav::{Localizer, LocalizerConfig, MatchScheduling, Prior, Source};
+    use std::sync::Arc;
+    if !(a.rate.is_finite() && a.rate > 0.0) {
+        bail!("--rate must be > 0 Hz, got {}", a.rate);
+    }
+    let map = Arc::new(mosaicnav::mosaic::map::Map::load(&a.map)?);
+    let (w, h) = (map.mosaic.width as f64, map.mosaic.height as f64);
+    let prior = match &a.prior {
+        Some(text) => {
+            let v: Vec<f64> = text
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .with_context(|| format!("--prior {text:?}: expected X,Y[,HEADING]"))?;
+            if !(v.len() == 2 || v.len() == 3) {
+                bail!("--prior {text:?}: expected X,Y[,HEADING]");
+            }
+            Prior {
+                centre_px: [v[0], v[1]],
+                radius_px: a.prior_radius.unwrap_or(0.25 * w.max(h)),
+                heading_rad: v.get(2).map(|d| d.to_radians()),
+                scale: None,
+            }
+        }
+        None => {
+            let first = map
+                .file
+                .frames
+                .iter()
+                .find_map(|f| f.h_frame_to_mosaic.as_ref())
+                .context("the map has no registered frame: give --prior X,Y")?;
+            let hf = mosaicnav::mosaic::map::from_rows(first);
+            let p = mosaicnav::nav::pose_from_homography(
+                &hf,
+                map.file.frame_width as usize,
+                map.file.frame_height as usize,
+                None,
+                None,
+            )
+            .context("the map's first frame has a degenerate homography")?;
+            Prior {
+                centre_px: p.centre_px,
+                radius_px: a.prior_radius.unwrap_or(0.25 * w.max(h)),
+                heading_rad: Some(p.mosaic_angle_rad),
+                scale: Some(p.scale),
+            }
+        }
+    };
+    let frames: Vec<_> = a
+        .frames
+        .iter()
+        .map(|p| raster::load_grey(p).with_context(|| format!("frame {}", p.display())))
+        .collect::<Result<_>>()?;
+    let ctx = Arc::new(GpuContext::new()?);
+    let run = |cfg: LocalizerConfig| -> Result<Vec<mosaicnav::nav::Estimate>> {
+        let mut loc = Localizer::new(Arc::clone(&ctx), Arc::clone(&map), cfg)?;
+        loc.start(prior)?;
+        let mut out = Vec::with_capacity(frames.len());
+        for (k, (img, path)) in frames.iter().zip(&a.frames).enumerate() {
+            let e = loc
+                .push(k as f64 / a.rate, img)
+                .with_context(|| format!("frame {}", path.display()))?;
+            out.push(e);
+        }
+        Ok(out)
+    };
+    let online_cfg = LocalizerConfig {
+        match_every_s: a.match_every,
+        scheduling: MatchScheduling::Simulated {
+            latency_s: a.latency,
+        },
+        ..LocalizerConfig::default()
+    };
+    let main_run = if a.offline {
+        run(LocalizerConfig::offline())?
+    } else {
+        run(online_cfg.clone())?
+    };
+    for (e, path) in main_run.iter().zip(&a.frames) {
+        let source = match e.source {
+            Source::Mosaic => "mosaic",
+            Source::Tracking => "tracking",
+        };
+        if a.json {
+            println!(
+                "{}",
+                json!({
+                    "frame": path.display().to_string(),
+                    "t": e.t,
+                    "ok": e.ok,
+                    "h_frame_to_mosaic": e.h_frame_to_mosaic.as_ref().map(rows),
+                    "centre_px": e.centre_px,
+                    "source": source,
+                    "position_m": e.position_m,
+                    "heading_deg": e.heading_rad.map(f64::to_degrees),
+                })
+            );
+        } else {
+            match e.centre_px {
+                Some(c) => println!(
+                    "{}  t {:.2} s  ({:.1}, {:.1}) px  {source}{}",
+                    path.display(),
+                    e.t,
+                    c[0],
+                    c[1],
+                    if e.mosaic_match { "  [match]" } else { "" }
+                ),
+                None => println!("{}  t {:.2} s  not localized", path.display(), e.t),
+            }
+        }
+    }
+    if let Some(plot_path) = &a.plot {
+        let (online, offline) = if a.offline {
+            (run(online_cfg)?, main_run)
+        } else {
+            let off = run(LocalizerConfig::offline())?;
+            (main_run, off)
+        };
+        let points: Vec<(f64, Option<f64>)> = online
+            .iter()
+            .zip(&offline)
+            .map(|(on, off)| {
+                let d = match (on.centre_px, off.centre_px) {
+                    (Some(p), Some(q)) => Some((p[0] - q[0]).hypot(p[1] - q[1])),
+                    _ => None,
+                };
+                (on.t, d)
+            })
+            .collect();
+        let marks: Vec<f64> = online
+            .iter()
+            .filter(|e| e.mosaic_match)
+            .map(|e| e.t)
+            .collect();
+        let (img, scales) = mosaicnav::report::line_plot(&mosaicnav::report::LinePlot {
+            points: &points,
+            marks: &marks,
+        })?;
+        save_png(&img, plot_path)?;
+        eprintln!(
+            "plot {}: online-vs-offline distance, t {:.1}–{:.1} s (grid {} s), 0–{:.2} px (grid {} px), {} mosaic matches circled",
+            plot_path.display(),
+            scales.t_range.0,
+            scales.t_range.1,
+            scales.t_grid,
+            scales.y_max,
+            scales.y_grid,
+            marks.len()
         );
     }
     Ok(())

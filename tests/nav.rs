@@ -534,3 +534,94 @@ fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
     assert!(err.iter().flatten().all(|e| *e <= 3.0), "{err:?}");
     assert!(est.last().is_some_and(|x| x.ok));
 }
+
+#[test]
+fn the_localize_cli_prints_one_json_object_per_frame_and_refuses_bad_input() {
+    let Some(run) = run() else { return };
+    let dir = scratch("nav-cli");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let mut paths = Vec::new();
+    for (k, (_, img, _)) in run.frames[..8].iter().enumerate() {
+        let p = dir.join(format!("f{k:02}.png"));
+        img.save_png(&p).expect("frame png");
+        paths.push(p);
+    }
+    let p = prior_at(&run.frames[0].2, [0.0, 0.0], 20.0);
+    let prior = format!(
+        "{},{},{}",
+        p.centre_px[0],
+        p.centre_px[1],
+        p.heading_rad.expect("heading").to_degrees()
+    );
+    let plot = dir.join("fig10.png");
+    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["localize", "--map"])
+        .arg(&run.dir)
+        .args(&paths)
+        .args([
+            "--prior",
+            &prior,
+            "--prior-radius",
+            "20",
+            "--rate",
+            "4",
+            "--latency",
+            "0.5",
+        ])
+        .arg("--plot")
+        .arg(&plot)
+        .arg("--json")
+        .output()
+        .expect("run mosaicnav");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON object per line"))
+        .collect();
+    assert_eq!(lines.len(), 8);
+    let last = &lines[7];
+    assert_eq!(last["ok"], true, "{last}");
+    assert!(last["source"] == "tracking" || last["source"] == "mosaic");
+    let c = &last["centre_px"];
+    let t = centre(&run.frames[7].2);
+    // Rounding through 8-bit PNG frames: still within the online p95 bound of 3 px.
+    let err = (c[0].as_f64().expect("x") - t.x).hypot(c[1].as_f64().expect("y") - t.y);
+    assert!(err <= 3.0, "{err} px");
+    assert_eq!(
+        last["h_frame_to_mosaic"].as_array().map(|r| r.len()),
+        Some(3)
+    );
+    assert!(last["position_m"].as_array().is_some() && last["heading_deg"].is_number());
+    assert_eq!(
+        lines[0]["ok"], false,
+        "nothing is known before the first match lands"
+    );
+    assert!(plot.is_file(), "plot written");
+
+    // A missing map, and frames of another size than the map's camera.
+    let bad = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["localize", "--map"])
+        .arg(dir.join("no-map"))
+        .arg(&paths[0])
+        .output()
+        .expect("run");
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("not a map directory"));
+    let small = dir.join("small.png");
+    GreyImage::filled(100, 80, 0.5)
+        .save_png(&small)
+        .expect("png");
+    let bad = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["localize", "--map"])
+        .arg(&run.dir)
+        .arg(&small)
+        .args(["--prior", &prior])
+        .output()
+        .expect("run");
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && e.contains("100×80") && e.contains("320×240"),
+        "{e}"
+    );
+}

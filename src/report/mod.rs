@@ -5,6 +5,9 @@
 //! waypoints drawn over it, on the right the cost image in false colour with the same
 //! overlay. Drawing is done here with plain pixel loops on the `image` crate's buffers (a
 //! plotting crate would cost more to compile than these few lines).
+//!
+//! [`line_plot`]: a value over time with instants marked (the paper's Fig. 10: online vs
+//! offline localization distance, mosaic-match instants as circles).
 
 use std::path::Path;
 
@@ -163,6 +166,122 @@ pub fn plan_figure(fig: &PlanFigure) -> Result<image::RgbImage, ReportError> {
     Ok(out)
 }
 
+/// What [`line_plot`] draws: `points` (time s, value; `None` is a gap) as a polyline and
+/// `marks` (times) as small circles on it: the paper's Fig. 10 (online vs offline distance,
+/// mosaic-match instants marked).
+pub struct LinePlot<'a> {
+    pub points: &'a [(f64, Option<f64>)],
+    pub marks: &'a [f64],
+}
+
+/// The scales of a [`line_plot`] (the picture has no text; the caller prints these).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlotScales {
+    pub t_range: (f64, f64),
+    pub y_max: f64,
+    /// Spacing of the grid lines: seconds, and value units.
+    pub t_grid: f64,
+    pub y_grid: f64,
+}
+
+const PLOT_W: u32 = 900;
+const PLOT_H: u32 = 360;
+const PLOT_MARGIN: f64 = 24.0;
+const GRID_COLOUR: [u8; 3] = [220, 220, 220];
+const AXIS_COLOUR: [u8; 3] = [0, 0, 0];
+const LINE_COLOUR: [u8; 3] = [30, 90, 200];
+const MARK_COLOUR: [u8; 3] = [220, 30, 30];
+
+/// 1, 2 or 5 × a power of ten, about `span / 6`.
+fn nice_step(span: f64) -> f64 {
+    let raw = (span / 6.0).max(1e-9);
+    let p = 10f64.powf(raw.log10().floor());
+    [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * p)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * p)
+}
+
+/// Renders a [`LinePlot`]: white background, light grid, axes at t = start and y = 0.
+pub fn line_plot(p: &LinePlot) -> Result<(image::RgbImage, PlotScales), ReportError> {
+    let finite: Vec<(f64, f64)> = p
+        .points
+        .iter()
+        .filter_map(|(t, v)| v.map(|v| (*t, v)))
+        .filter(|(t, v)| t.is_finite() && v.is_finite())
+        .collect();
+    if finite.is_empty() {
+        return Err(ReportError::Empty("no finite value to plot".into()));
+    }
+    let t0 = p.points.iter().map(|x| x.0).fold(f64::INFINITY, f64::min);
+    let t1 = p
+        .points
+        .iter()
+        .map(|x| x.0)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let t1 = if t1 > t0 { t1 } else { t0 + 1.0 };
+    let y_max = finite.iter().map(|x| x.1).fold(0.0, f64::max).max(1e-6) * 1.1;
+    let scales = PlotScales {
+        t_range: (t0, t1),
+        y_max,
+        t_grid: nice_step(t1 - t0),
+        y_grid: nice_step(y_max),
+    };
+    let mut img = image::RgbImage::from_pixel(PLOT_W, PLOT_H, image::Rgb(BACKGROUND_COLOUR));
+    let (w, h) = (f64::from(PLOT_W), f64::from(PLOT_H));
+    let px = |t: f64| PLOT_MARGIN + (t - t0) / (t1 - t0) * (w - 2.0 * PLOT_MARGIN);
+    let py = |v: f64| h - PLOT_MARGIN - v / y_max * (h - 2.0 * PLOT_MARGIN);
+    let mut c = Canvas {
+        img: &mut img,
+        x_range: (0.0, w),
+    };
+    let mut g = 0.0;
+    while g <= y_max {
+        c.line([px(t0), py(g)], [px(t1), py(g)], 0.0, GRID_COLOUR);
+        g += scales.y_grid;
+    }
+    let mut g = t0;
+    while g <= t1 + 1e-9 {
+        c.line([px(g), py(0.0)], [px(g), py(y_max)], 0.0, GRID_COLOUR);
+        g += scales.t_grid;
+    }
+    c.line([px(t0), py(0.0)], [px(t1), py(0.0)], 0.0, AXIS_COLOUR);
+    c.line([px(t0), py(0.0)], [px(t0), py(y_max)], 0.0, AXIS_COLOUR);
+    let mut prev: Option<[f64; 2]> = None;
+    for (t, v) in p.points {
+        match v.filter(|v| v.is_finite()) {
+            Some(v) => {
+                let q = [px(*t), py(v)];
+                if let Some(a) = prev {
+                    c.line(a, q, PATH_HALF_WIDTH, LINE_COLOUR);
+                }
+                prev = Some(q);
+            }
+            None => prev = None,
+        }
+    }
+    for m in p.marks {
+        // The value at the mark: the nearest plotted point in time.
+        let Some(&(_, v)) = finite
+            .iter()
+            .min_by(|a, b| (a.0 - m).abs().total_cmp(&(b.0 - m).abs()))
+        else {
+            continue;
+        };
+        let (cx, cy) = (px(*m), py(v));
+        for k in 0..48 {
+            let a = std::f64::consts::TAU * f64::from(k) / 48.0;
+            c.dot(
+                (cx + 5.0 * a.cos()).round() as i64,
+                (cy + 5.0 * a.sin()).round() as i64,
+                MARK_COLOUR,
+            );
+        }
+    }
+    Ok((img, scales))
+}
+
 /// Writes `img` as PNG through a temporary name, so a crash leaves no half picture.
 pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), ReportError> {
     let err = |p: &Path, e: &dyn std::fmt::Display| ReportError::Write {
@@ -256,6 +375,35 @@ impl Canvas<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_line_plot_draws_the_line_and_its_marks() {
+        let pts: Vec<(f64, Option<f64>)> = (0..50)
+            .map(|k| {
+                (
+                    k as f64 * 0.2,
+                    if k == 20 { None } else { Some((k % 10) as f64) },
+                )
+            })
+            .collect();
+        let (img, s) = line_plot(&LinePlot {
+            points: &pts,
+            marks: &[2.0, 6.0],
+        })
+        .unwrap();
+        assert_eq!(s.t_range, (0.0, 9.8));
+        assert!((s.y_max - 9.9).abs() < 1e-9);
+        let count = |c: [u8; 3]| img.pixels().filter(|p| p.0 == c).count();
+        assert!(count(LINE_COLOUR) > 500, "line drawn");
+        assert!(count(MARK_COLOUR) > 20, "marks drawn");
+        assert!(
+            line_plot(&LinePlot {
+                points: &[(0.0, None)],
+                marks: &[]
+            })
+            .is_err()
+        );
+    }
 
     #[test]
     fn figure_has_two_panels_and_draws_the_path() {
