@@ -139,6 +139,69 @@ fn main() {
         );
     }
 
+    // The footnote's experiment on real imagery: sparus frame pairs two frames apart, the
+    // second frame as the "mosaic", the map matcher's single try with the reference
+    // homography (registration without a prior) offset by growing distances.
+    let sparus = root().join("../shared/data/sparus");
+    if sparus.is_dir() {
+        let load = |k: usize| {
+            mosaicnav::raster::load_grey(&sparus.join(format!("f{k:03}.png")))
+                .expect("sparus frame")
+        };
+        let registrar = mosaicnav::matching::Registrar::new(&ctx).expect("registrar");
+        let offsets = [0.0, 16.0, 24.0, 32.0, 40.0, 48.0, 64.0, 96.0];
+        let mut ok = vec![0usize; offsets.len()];
+        let mut total = 0usize;
+        for (ka, kb) in [(1, 3), (5, 7), (9, 11), (13, 15), (17, 19)] {
+            let (a, b) = (load(ka), load(kb));
+            let Ok(reference) = registrar.register(
+                &ctx,
+                &a,
+                &b,
+                None,
+                &MapMatcherConfig::default().registration,
+            ) else {
+                println!("sparus f{ka:03}/f{kb:03}: no reference registration, skipped");
+                continue;
+            };
+            let bm = Arc::new(b.clone());
+            let mask = Arc::new(GreyImage::filled(b.width, b.height, 1.0));
+            let m = MapMatcher::new(
+                &ctx,
+                bm,
+                mask,
+                MapMatcherConfig::default(),
+                SpiralConfig::default(),
+            )
+            .expect("matcher");
+            let pa = m.prepare(&ctx, &a).expect("prepare");
+            let c = Point2::new((a.width as f64 - 1.0) / 2.0, (a.height as f64 - 1.0) / 2.0);
+            total += 8;
+            for (i, off) in offsets.iter().enumerate() {
+                for d in 0..8 {
+                    let ang = std::f64::consts::TAU * f64::from(d) / 8.0;
+                    let pred = shift(&reference.h, off * ang.cos(), off * ang.sin());
+                    if let Ok(Ok(found)) = m.try_at(&ctx, &pa, &pred) {
+                        let p = transfer(&found.h_frame_to_mosaic, &c).expect("c");
+                        let q = transfer(&reference.h, &c).expect("c");
+                        if (p - q).norm() < 1.0 {
+                            ok[i] += 1;
+                        }
+                    }
+                }
+            }
+        }
+        for (i, off) in offsets.iter().enumerate() {
+            println!(
+                "sparus breakdown: offset {off:>4.0} px ({:.3} of the 288 px side): {}/{total} tries match",
+                off / 288.0,
+                ok[i]
+            );
+        }
+    } else {
+        println!("sparus: ../shared/data/sparus missing, real-imagery breakdown skipped");
+    }
+
     // Peer: SIFT register on the same consecutive pair, whole process.
     let dir = root().join("target/bench-nav");
     let _ = std::fs::create_dir_all(&dir);

@@ -14,11 +14,15 @@
 //!
 //! On failure the search retries along a spiral around the prediction: rings at multiples of
 //! `step` (one ring per distance interval, as the paper's footnote describes), each ring
-//! sampled about every `step` along its circumference. `step` is a fraction of the frame's
-//! footprint because the registrar's capture range is: the coarsest level has its smaller side
-//! near 64 px and is searched ±8 px there. The fraction comes from the experiment in
-//! `benches/nav.rs` (BENCHMARKS.md, "Localization"): on sparus pairs matching holds to
-//! offsets of about 0.15 of the frame's smaller side and breaks down beyond about 0.2.
+//! sampled about every `step` along its circumference, which leaves no point of the disc
+//! further than 0.67·`step` from a try. `step` is a fraction of the frame's footprint because
+//! the registrar's capture range is: the coarsest level is where the footprint's smaller side
+//! is still ≥ 48 px, searched ±8 px there. The fraction comes from the footnote's experiment
+//! (`benches/nav.rs`, BENCHMARKS.md "Localization"): on five real sparus pairs a single try
+//! matches from every direction up to an offset of 0.083 of the frame's smaller side, from
+//! half the directions (along the axes) up to 0.14, and from none at 0.17 (on the simulated
+//! seafloor at 640×480: 0.10, 0.17 and 0.20). With `step = 0.12·side` the farthest point of the
+//! disc is 0.08·side from a try: inside the range that matches from every direction.
 
 use std::sync::Arc;
 
@@ -56,7 +60,7 @@ pub struct SpiralConfig {
 impl Default for SpiralConfig {
     fn default() -> Self {
         Self {
-            step_fraction: 0.15,
+            step_fraction: 0.12,
             tracking_radius_fraction: 0.15,
             lost_radius_fraction: 1.5,
             max_tries: 24,
@@ -108,9 +112,9 @@ impl Default for MapMatcherConfig {
         Self {
             registration: RegistrationConfig {
                 model: MotionModel::Projective,
-                points: 250,
-                fine_points: 450,
-                fine_passes: 2,
+                points: 150,
+                fine_points: 300,
+                fine_passes: 1,
                 robust: RobustConfig {
                     threshold_px: 1.0,
                     max_iterations: 1000,

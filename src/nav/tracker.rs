@@ -45,8 +45,8 @@ impl Default for TrackerConfig {
         Self {
             registration: RegistrationConfig {
                 model: MotionModel::Similarity,
-                points: 120,
-                fine_points: 200,
+                points: 80,
+                fine_points: 120,
                 fine_passes: 1,
                 robust: RobustConfig {
                     threshold_px: 1.0,
