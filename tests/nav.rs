@@ -625,3 +625,248 @@ fn the_localize_cli_prints_one_json_object_per_frame_and_refuses_bad_input() {
         "{e}"
     );
 }
+
+/// A map of sparus from its own frames: the geometry from `mosaic::estimate`, the mosaic
+/// rendered here by averaging the warped frames (bilinear, on the CPU) because `mosaicnav
+/// build` (issue 4) is not there yet: the integrator can switch this to `build`.
+fn sparus_map(ctx: &GpuContext, frames: &[GreyImage], dir: &Path) -> (Arc<Map>, Vec<Homography>) {
+    use mosaicnav::matching::Registrar;
+    use mosaicnav::mosaic::{self, MosaicConfig};
+    let registrar = Registrar::new(ctx).expect("registrar");
+    let geo =
+        mosaic::estimate(ctx, &registrar, frames, &MosaicConfig::default()).expect("geometry");
+    let hs: Vec<Homography> = geo
+        .frames
+        .iter()
+        .map(|f| f.h_frame_to_mosaic.expect("every sparus frame placed"))
+        .collect();
+    let (w, h) = (geo.width, geo.height);
+    let mut sum = vec![0f64; w * h];
+    let mut count = vec![0u32; w * h];
+    for (img, hf) in frames.iter().zip(&hs) {
+        let inv = hf.try_inverse().expect("invertible");
+        for y in 0..h {
+            for x in 0..w {
+                let Some(q) = transfer(&inv, &Point2::new(x as f64, y as f64)) else {
+                    continue;
+                };
+                if !(q.x >= 0.0
+                    && q.y >= 0.0
+                    && q.x < (img.width - 1) as f64
+                    && q.y < (img.height - 1) as f64)
+                {
+                    continue;
+                }
+                let (x0, y0) = (q.x.floor() as usize, q.y.floor() as usize);
+                let (fx, fy) = (q.x - x0 as f64, q.y - y0 as f64);
+                let g = |xx: usize, yy: usize| f64::from(img.get(xx, yy));
+                let v = (1.0 - fy) * ((1.0 - fx) * g(x0, y0) + fx * g(x0 + 1, y0))
+                    + fy * ((1.0 - fx) * g(x0, y0 + 1) + fx * g(x0 + 1, y0 + 1));
+                sum[y * w + x] += v;
+                count[y * w + x] += 1;
+            }
+        }
+    }
+    let grey: Vec<f32> = sum
+        .iter()
+        .zip(&count)
+        .map(|(s, &c)| {
+            if c > 0 {
+                (*s / f64::from(c)) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mask: Vec<f32> = count
+        .iter()
+        .map(|&c| if c > 0 { 1.0 } else { 0.0 })
+        .collect();
+    let mut rgb = grey.clone();
+    rgb.extend_from_slice(&grey);
+    rgb.extend_from_slice(&grey);
+    let mosaic_img = mosaicnav::raster::RgbImage {
+        width: w,
+        height: h,
+        data: rgb,
+    };
+    let file = MapFile {
+        version: MAP_VERSION,
+        width: w as u32,
+        height: h as u32,
+        metres_per_pixel: None,
+        model: geo.model.name().into(),
+        frame_width: frames[0].width as u32,
+        frame_height: frames[0].height as u32,
+        camera: None,
+        h_mosaic_to_floor: None,
+        reference: ReferenceScale {
+            frame: geo.reference,
+            scale: scale_of(&hs[geo.reference]),
+            altitude_m: None,
+        },
+        frames: hs
+            .iter()
+            .enumerate()
+            .map(|(k, hf)| MapFrame {
+                path: format!("f{:03}.png", k + 1),
+                status: "registered".into(),
+                reason: None,
+                h_frame_to_mosaic: Some(to_rows(hf)),
+                pose: None,
+                inliers: 0,
+                residual_px: 0.0,
+            })
+            .collect(),
+        blend: "mean of warped frames (test helper)".into(),
+    };
+    write_map(
+        dir,
+        true,
+        &file,
+        &mosaic_img,
+        &GreyImage::new(w, h, mask).expect("mask"),
+    )
+    .expect("write map");
+    (Arc::new(Map::load(dir).expect("load")), hs)
+}
+
+/// Camera centres (x, y) from poses.csv, with their time after the video start. The rows are
+/// world→camera transforms (translation t, rotation R from the quaternion), so the camera
+/// centre is `C = −Rᵀ t`.
+fn sparus_poses(dir: &Path) -> Vec<(f64, [f64; 2])> {
+    let offset: f64 = std::fs::read_to_string(dir.join("time_offset.yaml"))
+        .expect("time_offset.yaml")
+        .split(':')
+        .nth(1)
+        .and_then(|v| v.trim().parse().ok())
+        .expect("video start time");
+    std::fs::read_to_string(dir.join("poses.csv"))
+        .expect("poses.csv")
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            let num = |i: usize| v.get(i).and_then(|x| x.parse::<f64>().ok());
+            let t = nalgebra::Vector3::new(num(3)?, num(4)?, num(5)?);
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                num(9)?,
+                num(6)?,
+                num(7)?,
+                num(8)?,
+            ));
+            let c = -(q.to_rotation_matrix().transpose() * t);
+            Some((num(0)? - offset, [c.x, c.y]))
+        })
+        .collect()
+}
+
+#[test]
+fn sparus_every_frame_is_localized_on_a_map_of_its_own_frames() {
+    let (Some(ctx), Some(dir)) = (gpu(), crate::common::data("sparus")) else {
+        return;
+    };
+    let frames: Vec<GreyImage> = (1..=24)
+        .map(|k| mosaicnav::raster::load_grey(&dir.join(format!("f{k:03}.png"))).expect("frame"))
+        .collect();
+    let (map, hs) = sparus_map(ctx, &frames, &scratch("nav-sparus"));
+    let c0 = centre_of(&hs[0], frames[0].width, frames[0].height);
+    let p0 =
+        mosaicnav::nav::pose_from_homography(&hs[0], frames[0].width, frames[0].height, None, None)
+            .expect("pose");
+    let prior = Prior {
+        centre_px: [c0.x + 10.0, c0.y - 10.0],
+        radius_px: 30.0,
+        heading_rad: Some(p0.mosaic_angle_rad),
+        scale: Some(p0.scale),
+    };
+    // 5 frames per second (the clip's rate), offline: every frame matched on the mosaic.
+    let mut loc =
+        Localizer::new(arc_ctx(), Arc::clone(&map), LocalizerConfig::offline()).expect("loc");
+    loc.start(prior).expect("prior");
+    let est: Vec<Estimate> = frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| loc.push(k as f64 / 5.0, f).expect("push"))
+        .collect();
+    eprintln!("sparus: {:?}", loc.stats());
+    assert!(est.iter().all(|e| e.ok), "not every sparus frame localized");
+    // Against the map's own frame placement: within 2 px (the geometry's own pair residuals
+    // are about a pixel, and the mean mosaic blurs where frames disagree).
+    let mut worst = 0.0f64;
+    let mut ours = Vec::new();
+    for (e, hf) in est.iter().zip(&hs) {
+        let c = e.centre_px.expect("centre");
+        let t = centre_of(hf, frames[0].width, frames[0].height);
+        worst = worst.max((c[0] - t.x).hypot(c[1] - t.y));
+        ours.push(c);
+    }
+    eprintln!("sparus: worst distance to the map's frame placement {worst:.2} px");
+    assert!(worst <= 2.0, "{worst} px");
+    // The path's shape against poses.csv after the best 2-D similarity (least squares).
+    let poses = sparus_poses(&dir);
+    let truth: Vec<[f64; 2]> = (0..frames.len())
+        .map(|k| {
+            let t = k as f64 / 5.0;
+            poses
+                .iter()
+                .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+                .expect("poses")
+                .1
+        })
+        .collect();
+    let rel = similarity_residual(&ours, &truth);
+    eprintln!(
+        "sparus: path vs poses.csv after a similarity: rms {:.3} of the path's extent",
+        rel
+    );
+    // Shape, not scale: a residual under a quarter of the path's extent. Unrelated paths of
+    // this length leave 0.5–0.7 (a straight line fitted to a wiggle).
+    assert!(
+        rel < 0.25,
+        "the localized path does not have the shape of poses.csv: {rel:.3}"
+    );
+}
+
+fn centre_of(h: &Homography, w: usize, hgt: usize) -> Point2<f64> {
+    transfer(
+        h,
+        &Point2::new((w as f64 - 1.0) / 2.0, (hgt as f64 - 1.0) / 2.0),
+    )
+    .expect("centre")
+}
+
+/// RMS residual of the best similarity a → b, over b's extent (RMS distance to its mean).
+fn similarity_residual(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    use nalgebra::Complex;
+    let n = a.len() as f64;
+    let ma = a
+        .iter()
+        .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
+    let mb = b
+        .iter()
+        .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
+    let za: Vec<Complex<f64>> = a
+        .iter()
+        .map(|p| Complex::new(p[0] - ma[0], p[1] - ma[1]))
+        .collect();
+    let zb: Vec<Complex<f64>> = b
+        .iter()
+        .map(|p| Complex::new(p[0] - mb[0], p[1] - mb[1]))
+        .collect();
+    // Either handedness (the CSV's axes may be mirrored against the image's).
+    let fit = |za: &[Complex<f64>]| {
+        let num: Complex<f64> = za.iter().zip(&zb).map(|(x, y)| x.conj() * y).sum();
+        let den: f64 = za.iter().map(|x| x.norm_sqr()).sum();
+        let s = num / den;
+        let res: f64 = za
+            .iter()
+            .zip(&zb)
+            .map(|(x, y)| (s * x - y).norm_sqr())
+            .sum();
+        (res / n).sqrt()
+    };
+    let mirrored: Vec<Complex<f64>> = za.iter().map(|z| z.conj()).collect();
+    let extent = (zb.iter().map(|z| z.norm_sqr()).sum::<f64>() / n).sqrt();
+    fit(&za).min(fit(&mirrored)) / extent
+}
