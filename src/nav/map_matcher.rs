@@ -80,7 +80,7 @@ pub fn spiral_offsets(radius_px: f64, step_px: f64) -> Vec<[f64; 2]> {
     while k as f64 * step_px <= radius_px + 1e-9 && out.len() < 100_000 {
         let r = k as f64 * step_px;
         let n = ((std::f64::consts::TAU * k as f64).ceil() as usize).max(6);
-        let stagger = if k % 2 == 0 { 0.5 } else { 0.0 };
+        let stagger = if k.is_multiple_of(2) { 0.5 } else { 0.0 };
         for j in 0..n {
             let a = std::f64::consts::TAU * (j as f64 + stagger) / n as f64;
             out.push([r * a.cos(), r * a.sin()]);
