@@ -103,6 +103,7 @@ fn main() {
             radius_px: 0.0,
             angles: vec![0.0],
             skip: 0,
+            global: false,
         };
         let t = Instant::now();
         let r = matcher.search(&ctx, img, &s).expect("search");

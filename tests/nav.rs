@@ -401,7 +401,7 @@ fn a_textureless_stretch_is_reported_lost_and_the_mosaic_recovers_the_position()
 }
 
 #[test]
-fn a_kidnap_is_detected_and_never_reported_as_a_position() {
+fn after_a_kidnap_the_map_matcher_finds_the_camera_again() {
     let Some(run) = run() else { return };
     // Frames 0..12, then the camera is suddenly 10 frames (1.2 m, a whole frame height)
     // further on: no overlap with the last frame before the jump.
@@ -429,9 +429,13 @@ fn a_kidnap_is_detected_and_never_reported_as_a_position() {
             .iter()
             .all(|e| e.is_none() || e.is_some_and(|e| e <= 3.0))
     );
-    // KNOWN LIMITATION: on this loop the jump also turns the camera by 47°, beyond the ±11°
-    // the lost search's single heading holds, so the position is not found again here; the
-    // heading fan (`unknown_heading_steps`) is used only for a prior without a heading.
+    // The jump also turned the camera by 47° (a loop): the lost search's global tries (no
+    // prior, any heading) find it again; the last frames are ok within 3 px.
+    assert!(
+        err[16..].iter().all(|e| e.is_some_and(|e| e <= 3.0)),
+        "not found again: {:?}",
+        &err[12..]
+    );
 }
 
 #[test]
@@ -477,6 +481,28 @@ fn frames_from_elsewhere_are_never_guessed() {
     eprintln!("elsewhere: {stats:?}");
     assert!(est.iter().all(|x| !x.ok && x.h_frame_to_mosaic.is_none()));
     assert!(stats.matches_failed >= 1 && stats.matches_done == 0);
+
+    // The same frames after a tracked stretch: lost, then the wide global search (any
+    // heading, no prior) must not find them anywhere either.
+    let mut mixed: Vec<(f64, GreyImage, Homography)> = run.frames[..8].to_vec();
+    let dt = run.frames[1].0 - run.frames[0].0;
+    for (k, f) in frames.iter().enumerate() {
+        mixed.push((run.frames[7].0 + dt * (k + 1) as f64, f.1.clone(), truth0));
+    }
+    let (est, stats) = localize(
+        run,
+        simulated(0.0),
+        prior_at(&truth0, [0.0, 0.0], 20.0),
+        &mixed,
+    );
+    eprintln!("elsewhere after tracking: {stats:?}");
+    assert!(est[..8].iter().skip(1).all(|x| x.ok));
+    // At most the tracker's two bridged frames, then nothing.
+    assert!(
+        est[10..].iter().all(|x| !x.ok),
+        "a frame from elsewhere was placed"
+    );
+    assert!(stats.lost_events >= 1 && stats.spiral_tries > 1);
 }
 
 #[test]

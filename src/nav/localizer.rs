@@ -5,7 +5,9 @@
 //! the prior's radius, a fan of headings when the prior has none); after a match it *tracks*,
 //! asking for a mosaic match every `match_every_s` (adapted to the measured drift when
 //! `adaptive`); when the tracker loses the chain (textureless stretch, kidnap) it is *lost*
-//! and searches a wide spiral around the last good position until a match lands. Frames with
+//! and searches a wide spiral of global tries (any heading) around the last good position,
+//! carried along by the last motion, until a match lands. A step the tracker bridged with
+//! its last reliable motion that the next mosaic match does not confirm counts as a kidnap. Frames with
 //! no chain to a mosaic match are reported `ok: false` with no position: never a guess.
 //!
 //! Scheduling ([`MatchScheduling`]): `Threaded` runs the matcher on a thread of its own and
@@ -157,6 +159,8 @@ enum Mode {
         radius_px: f64,
         angles: Vec<f64>,
         skip: usize,
+        /// Global tries (lost: the heading may have changed too).
+        global: bool,
         /// When lost: the motion that carries the prediction along each frame (the tracker's
         /// when it measures one, else the last reliable one: constant velocity).
         motion: Option<Homography>,
@@ -381,6 +385,7 @@ impl Localizer {
             radius_px: prior.radius_px,
             angles,
             skip: 0,
+            global: false,
             motion: None,
         };
         Ok(())
@@ -507,6 +512,7 @@ impl Localizer {
             radius_px: self.cfg.spiral.lost_radius_fraction * side,
             angles: vec![0.0],
             skip: 0,
+            global: true,
             motion: self.last_motion,
         };
     }
@@ -529,12 +535,14 @@ impl Localizer {
                 radius_px,
                 angles,
                 skip,
+                global,
                 ..
             } => Search {
                 prediction: *prediction,
                 radius_px: *radius_px,
-                angles: angles.clone(),
+                angles: if *global { vec![0.0] } else { angles.clone() },
                 skip: *skip,
+                global: *global,
             },
             Mode::Tracking => {
                 if t - self.last_request_t < self.interval_s - 1e-9 {
@@ -550,6 +558,7 @@ impl Localizer {
                     radius_px: self.cfg.spiral.tracking_radius_fraction * side,
                     angles: vec![0.0],
                     skip: 0,
+                    global: false,
                 }
             }
         };

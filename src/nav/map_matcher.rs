@@ -23,6 +23,11 @@
 //! half the directions (along the axes) up to 0.14, and from none at 0.17 (on the simulated
 //! seafloor at 640×480: 0.10, 0.17 and 0.20). With `step = 0.12·side` the farthest point of the
 //! disc is 0.08·side from a try: inside the range that matches from every direction.
+//!
+//! A lost camera (kidnap) may also have turned, beyond the ±11° a prior-guided try holds.
+//! Its search uses *global* tries: a wider cut-out (margin 0.5 of the side) registered with
+//! no prior, so the registrar's Fourier–Mellin start finds any rotation and any position
+//! inside it; rings are then 0.5 of the side apart. The same acceptance checks apply.
 
 use std::sync::Arc;
 
@@ -97,6 +102,10 @@ pub struct MapMatcherConfig {
     /// Margin around the predicted footprint, fraction of its smaller side (the registrar
     /// needs the true footprint inside the cut-out to find it).
     pub margin_fraction: f64,
+    /// Margin of a global try (lost: heading unknown), same unit: such a try registers the
+    /// frame to the cut-out with no prior (the registrar's Fourier–Mellin start, any
+    /// rotation), so it finds the frame anywhere inside the cut-out.
+    pub global_margin_fraction: f64,
     pub min_inliers: usize,
     pub min_inlier_share: f64,
     /// Largest ratio between the found and the predicted scale.
@@ -123,6 +132,7 @@ impl Default for MapMatcherConfig {
                 ..RegistrationConfig::default()
             },
             margin_fraction: 0.3,
+            global_margin_fraction: 0.5,
             min_inliers: 40,
             min_inlier_share: 0.3,
             max_scale_ratio: 1.5,
@@ -151,6 +161,9 @@ pub struct Search {
     pub angles: Vec<f64>,
     /// Spiral positions already tried by an earlier search (resume from there).
     pub skip: usize,
+    /// Global tries (no prior, any heading, wider cut-outs and rings `global_margin_fraction`
+    /// apart): for a lost camera whose heading may have changed (kidnap).
+    pub global: bool,
 }
 
 /// The result of a search.
@@ -241,10 +254,35 @@ impl MapMatcher {
         frame: &PreparedImage,
         prediction: &Homography,
     ) -> Result<Result<MapMatch, String>, NavError> {
+        self.try_with(ctx, frame, prediction, false)
+    }
+
+    /// A try with no prior around `prediction` (see [`Search::global`]).
+    pub fn try_global(
+        &self,
+        ctx: &GpuContext,
+        frame: &PreparedImage,
+        prediction: &Homography,
+    ) -> Result<Result<MapMatch, String>, NavError> {
+        self.try_with(ctx, frame, prediction, true)
+    }
+
+    fn try_with(
+        &self,
+        ctx: &GpuContext,
+        frame: &PreparedImage,
+        prediction: &Homography,
+        global: bool,
+    ) -> Result<Result<MapMatch, String>, NavError> {
         let Some((x0, y0, x1, y1)) = footprint_box(prediction, frame.width, frame.height) else {
             return Ok(Err("the prediction is degenerate".into()));
         };
-        let margin = (self.cfg.margin_fraction * (x1 - x0).min(y1 - y0)).max(16.0);
+        let fraction = if global {
+            self.cfg.global_margin_fraction
+        } else {
+            self.cfg.margin_fraction
+        };
+        let margin = (fraction * (x1 - x0).min(y1 - y0)).max(16.0);
         let cx0 = (x0 - margin).floor().max(0.0);
         let cy0 = (y0 - margin).floor().max(0.0);
         let cx1 = (x1 + margin).ceil().min(self.mosaic.width as f64 - 1.0);
@@ -286,10 +324,13 @@ impl MapMatcher {
         }
         let mut rcfg = self.cfg.registration.clone();
         rcfg.coarsest_side = ((cw.min(ch) >> level) as u32).max(8);
-        let reg = match self
-            .registrar
-            .register_prepared(ctx, frame, &crop, Some(&prior), &rcfg)
-        {
+        let reg = match self.registrar.register_prepared(
+            ctx,
+            frame,
+            &crop,
+            (!global).then_some(&prior),
+            &rcfg,
+        ) {
             Ok(r) => r,
             Err(MatchError::NotRegistered { reason }) | Err(MatchError::BadPrior { reason }) => {
                 return Ok(Err(reason));
@@ -344,7 +385,11 @@ impl MapMatcher {
         let side = Self::footprint_side(&s.prediction, frame.width, frame.height)
             .filter(|v| *v > 1.0)
             .ok_or_else(|| NavError::BadPrior("the predicted homography is degenerate".into()))?;
-        let step = self.spiral.step_fraction * side;
+        let step = if s.global {
+            self.cfg.global_margin_fraction * side
+        } else {
+            self.spiral.step_fraction * side
+        };
         let offsets = spiral_offsets(s.radius_px, step);
         let prepared = self.prepare(ctx, frame)?;
         let c = frame_centre(frame.width, frame.height);
@@ -387,7 +432,7 @@ impl MapMatcher {
                     * translation(-pc.x, -pc.y);
                 let pred = translation(o[0], o[1]) * turn * s.prediction;
                 tries += 1;
-                match self.try_at(ctx, &prepared, &pred)? {
+                match self.try_with(ctx, &prepared, &pred, s.global)? {
                     Ok(mut m) => {
                         m.offset_px = [m.offset_px[0] + o[0], m.offset_px[1] + o[1]];
                         return Ok(SearchResult {
