@@ -17,6 +17,8 @@
 //! - [`plan`]: distance transform, cost map, Dijkstra and waypoints (paper section III-B).
 //! - [`control`]: image and robot-to-camera Jacobians, the servo law and auto-altitude,
 //!   thruster allocation, waypoint sequencing and docking (paper section IV).
+//! - [`nav`]: localization on the mosaic: tracker, map matcher with spiral search, fusion with
+//!   latency compensation, the two-rate localizer (paper section III-A).
 //! - [`report`]: pictures (the planner's Fig. 3-like figure).
 //! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
 //! - [`sim`]: the simulator (procedural seafloor, underwater camera, ROV dynamics, surveys
@@ -28,6 +30,7 @@ pub mod geometry;
 pub mod gpu;
 pub mod matching;
 pub mod mosaic;
+pub mod nav;
 pub mod output;
 pub mod plan;
 pub mod progress;

@@ -11,6 +11,8 @@
 //!
 //! - `control`: the servo law's promised decay, auto-altitude, a closed-loop mission with
 //!   perfect localization over a truth map, and bad mission input through the CLI.
+//! - `nav`: localization on the mosaic on simulated runs with truth (accuracy, lost and found,
+//!   bad input, the `localize` CLI).
 //!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
@@ -18,6 +20,7 @@ mod common;
 mod control;
 mod kernels;
 mod mosaic;
+mod nav;
 mod plan;
 mod raster;
 mod registration;

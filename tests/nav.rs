@@ -1,0 +1,898 @@
+//! Localization on the mosaic (issue 7) on simulated runs with exact truth: a map made from
+//! one survey of a procedural world, a navigation pass flown on another path over it with
+//! the water's lighting and sensor noise (the map holds the bare albedo), and the accuracy
+//! the issue asks for; lost-and-found (textureless stretch, kidnap, a start far from the
+//! prior, frames from elsewhere); bad input through the library and the CLI.
+//!
+//! The map-making lives in one helper, [`sim_map`]: it writes the world itself as the
+//! mosaic (so `h_frame_to_mosaic` is the survey's `h_frame_to_world` exactly). When
+//! `mosaicnav build` exists, that helper is the one place to switch to a rendered mosaic.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Arc, OnceLock};
+
+use nalgebra::Point2;
+
+use mosaicnav::geometry::{Homography, scale_of, transfer};
+use mosaicnav::gpu::GpuContext;
+use mosaicnav::mosaic::map::{
+    MAP_VERSION, Map, MapFile, MapFrame, ReferenceScale, to_rows, write_map,
+};
+use mosaicnav::nav::{
+    Estimate, Localizer, LocalizerConfig, MatchScheduling, NavError, Prior, Source,
+};
+use mosaicnav::raster::GreyImage;
+use mosaicnav::sim::{
+    Effects, Flight, Intrinsics, Mount, Pattern, Renderer, Scene, SurveySpec, VehicleParams,
+    WorldKernels, WorldSpec, fly, plan,
+};
+
+use crate::common::{gpu, texture};
+
+/// 320×240 frames at 1.5 m: about one world pixel (5 mm) per frame pixel.
+const FRAME_W: u32 = 320;
+const FRAME_H: u32 = 240;
+const ALTITUDE_M: f64 = 1.5;
+const MPP: f64 = 0.005;
+/// The world (and mosaic): 1280 × 1024 px = 6.4 m × 5.12 m.
+const WORLD_W: u32 = 1280;
+const WORLD_H: u32 = 1024;
+/// Frames of the navigation pass, and its camera interval (s).
+const NAV_FRAMES: usize = 40;
+
+/// A simulated navigation pass over a map, with the truth.
+pub struct SimRun {
+    pub dir: PathBuf,
+    pub map: Arc<Map>,
+    /// (t, frame, truth h_frame_to_mosaic)
+    pub frames: Vec<(f64, GreyImage, Homography)>,
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target/test-scratch")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
+    p
+}
+
+/// Frame centre under `h`.
+fn centre(h: &Homography) -> Point2<f64> {
+    transfer(
+        h,
+        &Point2::new(
+            (f64::from(FRAME_W) - 1.0) / 2.0,
+            (f64::from(FRAME_H) - 1.0) / 2.0,
+        ),
+    )
+    .expect("centre maps")
+}
+
+/// Makes a map from the simulator's truth: a lawnmower survey over a procedural world gives
+/// the map's frames and covered mask; the world's albedo is the mosaic (mosaic pixel = world
+/// pixel), the camera and `h_mosaic_to_floor = diag(mpp, mpp, 1)` make it metric. Then flies
+/// a navigation pass on another path (a loop) and renders it through the water (lamp,
+/// attenuation, haze, vignetting, noise: lighting the map does not have).
+pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
+    let intr = Intrinsics::with_size(FRAME_W, FRAME_H).expect("intrinsics");
+    let mount = Mount::default();
+    let spec = WorldSpec {
+        seed: 2002,
+        width: WORLD_W,
+        height: WORLD_H,
+        metres_per_pixel: MPP,
+    };
+    let world = WorldKernels::new(ctx)
+        .expect("world kernels")
+        .generate(ctx, &spec)
+        .expect("world");
+    let mosaic = world.download(ctx).expect("download").to_rgb();
+    let extent = world.extent_m();
+    let survey = SurveySpec {
+        altitude: ALTITUDE_M,
+        side_overlap: 0.3,
+        forward_overlap: 0.6,
+        ..SurveySpec::default()
+    };
+    let p = plan(&survey, &intr, &mount, extent).expect("survey plan");
+    let survey_frames = fly(
+        &survey,
+        &p,
+        &intr,
+        &mount,
+        &VehicleParams::default(),
+        0.0,
+        MPP,
+    )
+    .expect("survey");
+    // Covered mask: the union of the survey frames' footprints.
+    let (w, h) = (WORLD_W as usize, WORLD_H as usize);
+    let mut mask = vec![0f32; w * h];
+    for f in &survey_frames {
+        let inv = f.h_frame_to_world.try_inverse().expect("invertible");
+        let corners: Vec<Point2<f64>> =
+            mosaicnav::geometry::image_corners(f64::from(FRAME_W), f64::from(FRAME_H))
+                .iter()
+                .map(|c| transfer(&f.h_frame_to_world, c).expect("corner"))
+                .collect();
+        let x0 = corners
+            .iter()
+            .map(|c| c.x)
+            .fold(f64::MAX, f64::min)
+            .max(0.0) as usize;
+        let x1 = (corners.iter().map(|c| c.x).fold(f64::MIN, f64::max).ceil() as usize).min(w - 1);
+        let y0 = corners
+            .iter()
+            .map(|c| c.y)
+            .fold(f64::MAX, f64::min)
+            .max(0.0) as usize;
+        let y1 = (corners.iter().map(|c| c.y).fold(f64::MIN, f64::max).ceil() as usize).min(h - 1);
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                if let Some(q) = transfer(&inv, &Point2::new(x as f64, y as f64))
+                    && q.x >= 0.0
+                    && q.y >= 0.0
+                    && q.x <= f64::from(FRAME_W) - 1.0
+                    && q.y <= f64::from(FRAME_H) - 1.0
+                {
+                    mask[y * w + x] = 1.0;
+                }
+            }
+        }
+    }
+    let mask = GreyImage::new(w, h, mask).expect("mask");
+    let h0 = survey_frames[0].h_frame_to_world;
+    let file = MapFile {
+        version: MAP_VERSION,
+        width: WORLD_W,
+        height: WORLD_H,
+        metres_per_pixel: Some(MPP),
+        model: "projective".into(),
+        frame_width: FRAME_W,
+        frame_height: FRAME_H,
+        camera: Some(intr),
+        h_mosaic_to_floor: Some(to_rows(&Homography::new(
+            MPP, 0.0, 0.0, 0.0, MPP, 0.0, 0.0, 0.0, 1.0,
+        ))),
+        reference: ReferenceScale {
+            frame: 0,
+            scale: scale_of(&h0),
+            altitude_m: Some(ALTITUDE_M),
+        },
+        frames: survey_frames
+            .iter()
+            .map(|f| MapFrame {
+                path: format!("sim-{:04}", f.index),
+                status: "registered".into(),
+                reason: None,
+                h_frame_to_mosaic: Some(to_rows(&f.h_frame_to_world)),
+                pose: Some((&f.camera).into()),
+                inliers: 0,
+                residual_px: 0.0,
+            })
+            .collect(),
+        blend: "simulator truth (the world's albedo)".into(),
+    };
+    write_map(dir, true, &file, &mosaic, &mask).expect("write map");
+    let map = Arc::new(Map::load(dir).expect("load map"));
+
+    // The navigation pass: a loop, 90 % forward overlap, through the water.
+    let nav = SurveySpec {
+        pattern: Pattern::Loop,
+        flight: Flight::Kinematic,
+        altitude: ALTITUDE_M,
+        forward_overlap: 0.9,
+        max_frames: Some(frames),
+        ..SurveySpec::default()
+    };
+    let np = plan(&nav, &intr, &mount, extent).expect("nav plan");
+    let nav_frames = fly(
+        &nav,
+        &np,
+        &intr,
+        &mount,
+        &VehicleParams::default(),
+        0.0,
+        MPP,
+    )
+    .expect("nav flight");
+    let scene = Scene {
+        world,
+        renderer: Renderer::new(ctx).expect("renderer"),
+        intrinsics: intr,
+        mount,
+        // The water's lighting and the sensor noise, but no algae sway: swaying algae move
+        // up to 3 px against the map and are what the planner steers clear of (paper
+        // section III-B); the issue's goals are stated for lighting and noise.
+        effects: Effects {
+            sway_amplitude_m: 0.0,
+            ..Effects::default()
+        },
+        noise_seed: 77,
+    };
+    let frames = nav_frames
+        .iter()
+        .map(|f| {
+            let img = scene
+                .render(ctx, &f.vehicle, f.t, f.index, None)
+                .expect("render");
+            (f.t, img.grey, f.h_frame_to_world)
+        })
+        .collect();
+    SimRun {
+        dir: dir.to_path_buf(),
+        map,
+        frames,
+    }
+}
+
+/// The shared run (the world, map and pass are made once for all tests here).
+fn run() -> Option<&'static SimRun> {
+    static RUN: OnceLock<SimRun> = OnceLock::new();
+    let ctx = gpu()?;
+    Some(RUN.get_or_init(|| sim_map(ctx, &scratch("nav-map"), NAV_FRAMES)))
+}
+
+/// An owned context for the localizer (it shares it with the matcher thread).
+fn arc_ctx() -> Arc<GpuContext> {
+    static CTX: OnceLock<Arc<GpuContext>> = OnceLock::new();
+    Arc::clone(CTX.get_or_init(|| Arc::new(GpuContext::new().expect("GPU"))))
+}
+
+fn prior_at(h: &Homography, offset: [f64; 2], radius: f64) -> Prior {
+    let c = centre(h);
+    let p = mosaicnav::nav::pose_from_homography(h, FRAME_W as usize, FRAME_H as usize, None, None)
+        .expect("pose");
+    Prior {
+        centre_px: [c.x + offset[0], c.y + offset[1]],
+        radius_px: radius,
+        heading_rad: Some(p.mosaic_angle_rad),
+        scale: None,
+    }
+}
+
+/// Position errors (mosaic px) of the ok frames, and how many were ok.
+fn errors(est: &[Estimate], truth: &[Homography]) -> (Vec<f64>, usize) {
+    let mut e = Vec::new();
+    for (x, h) in est.iter().zip(truth) {
+        if x.ok {
+            let c = x.centre_px.expect("ok has a centre");
+            let t = centre(h);
+            e.push((c[0] - t.x).hypot(c[1] - t.y));
+        }
+    }
+    let n = e.len();
+    (e, n)
+}
+
+fn percentile(v: &[f64], p: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * p).round() as usize]
+}
+
+fn localize(
+    run: &SimRun,
+    cfg: LocalizerConfig,
+    prior: Prior,
+    frames: &[(f64, GreyImage, Homography)],
+) -> (Vec<Estimate>, mosaicnav::nav::LocalizerStats) {
+    let mut loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), cfg).expect("localizer");
+    loc.start(prior).expect("prior");
+    let est = frames
+        .iter()
+        .map(|(t, img, _)| loc.push(*t, img).expect("push"))
+        .collect();
+    (est, loc.stats())
+}
+
+fn simulated(latency_s: f64) -> LocalizerConfig {
+    LocalizerConfig {
+        scheduling: MatchScheduling::Simulated { latency_s },
+        ..LocalizerConfig::default()
+    }
+}
+
+#[test]
+fn online_and_offline_localization_meet_the_accuracy_goals() {
+    let Some(run) = run() else { return };
+    let truth: Vec<Homography> = run.frames.iter().map(|f| f.2).collect();
+    // A coarse prior 25 px off with a 60 px radius, heading known.
+    let prior = prior_at(&truth[0], [18.0, -17.0], 60.0);
+    let t_start = std::time::Instant::now();
+    let (online, stats) = localize(run, simulated(0.8), prior, &run.frames);
+    let (e, ok) = errors(&online, &truth);
+    for (x, h) in online.iter().zip(&truth) {
+        let t = centre(h);
+        eprintln!(
+            "  {:.2} s ok {} {:?} match {} err {:?}",
+            x.t,
+            x.ok,
+            x.source,
+            x.mosaic_match,
+            x.centre_px.map(|c| (c[0] - t.x).hypot(c[1] - t.y))
+        );
+    }
+    eprintln!(
+        "online: {ok}/{} ok, median {:.3} px, p95 {:.3} px, max {:.3} px; {stats:?} ({:.1} s)",
+        online.len(),
+        percentile(&e, 0.5),
+        percentile(&e, 0.95),
+        e.iter().copied().fold(0.0, f64::max),
+        t_start.elapsed().as_secs_f64()
+    );
+    let (offline, ostats) = localize(run, LocalizerConfig::offline(), prior, &run.frames);
+    let (e_off, ok_off) = errors(&offline, &truth);
+    eprintln!(
+        "offline: {ok_off}/{} ok, median {:.3} px, p95 {:.3} px, max {:.3} px; {ostats:?}",
+        offline.len(),
+        percentile(&e_off, 0.5),
+        percentile(&e_off, 0.95),
+        e_off.iter().copied().fold(0.0, f64::max),
+    );
+    // The issue's goals, in mosaic pixels (1 px = 5 mm here).
+    assert!(percentile(&e, 0.5) <= 1.0, "online median");
+    assert!(percentile(&e, 0.95) <= 3.0, "online p95");
+    assert!(
+        e.iter().all(|v| *v <= 10.0),
+        "an ok frame is off by > 10 px"
+    );
+    // Everything after the first match (which lands after the latency) is ok.
+    let first = online.iter().position(|x| x.ok).expect("some frame ok");
+    assert!(first <= 6, "first ok frame {first}");
+    assert_eq!(
+        ok,
+        online.len() - first,
+        "frames lost after the first match"
+    );
+    assert!(stats.matches_done >= 2 && online.iter().any(|x| x.mosaic_match));
+    // Metric pose: the camera 1.5 m above the floor, heading within a degree of the truth.
+    let last = online.last().expect("frames");
+    let pos = last.position_m.expect("metric map gives a position");
+    assert!((pos[2] + ALTITUDE_M).abs() < 0.02, "altitude {pos:?}");
+
+    assert_eq!(ok_off, offline.len(), "offline: every frame localized");
+    assert!(offline.iter().all(|x| x.source == Source::Mosaic));
+    assert!(percentile(&e_off, 0.5) <= 0.5, "offline median");
+}
+
+/// Errors (mosaic px) per frame: `None` where not ok.
+fn per_frame(est: &[Estimate], truth: &[Homography]) -> Vec<Option<f64>> {
+    est.iter()
+        .zip(truth)
+        .map(|(x, h)| {
+            x.centre_px.map(|c| {
+                let t = centre(h);
+                (c[0] - t.x).hypot(c[1] - t.y)
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn a_textureless_stretch_is_reported_lost_and_the_mosaic_recovers_the_position() {
+    let Some(run) = run() else { return };
+    let mut frames = run.frames[..32].to_vec();
+    // Frames 12..20: the camera sees a flat, featureless floor (silt cloud, lamp failure).
+    for f in &mut frames[12..20] {
+        f.1 = GreyImage::filled(FRAME_W as usize, FRAME_H as usize, 0.35);
+    }
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let prior = prior_at(&truth[0], [0.0, 0.0], 30.0);
+    let (est, stats) = localize(run, simulated(0.5), prior, &frames);
+    let err = per_frame(&est, &truth);
+    eprintln!("textureless: {err:?}\n{stats:?}");
+    assert!(stats.lost_events >= 1, "the broken chain was noticed");
+    // Flat frames past the two bridged with the last motion are not localized.
+    assert!(
+        est[15..20].iter().all(|x| !x.ok),
+        "a flat frame was reported ok"
+    );
+    // Bridged frames (constant velocity on a smooth path) stay within 10 px.
+    assert!(err.iter().flatten().all(|e| *e <= 10.0), "{err:?}");
+    // Recovered by the mosaic: the last 6 frames ok within 3 px (the issue's p95 bound).
+    assert!(
+        err[26..].iter().all(|e| e.is_some_and(|e| e <= 3.0)),
+        "not recovered: {:?}",
+        &err[26..]
+    );
+}
+
+#[test]
+fn after_a_kidnap_the_map_matcher_finds_the_camera_again() {
+    let Some(run) = run() else { return };
+    // Frames 0..12, then the camera is suddenly 10 frames (1.2 m, a whole frame height)
+    // further on: no overlap with the last frame before the jump.
+    let mut frames: Vec<_> = run.frames[..12].to_vec();
+    let dt = run.frames[1].0 - run.frames[0].0;
+    for (k, f) in run.frames[22..32].iter().enumerate() {
+        frames.push((run.frames[11].0 + dt * (k + 1) as f64, f.1.clone(), f.2));
+    }
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let prior = prior_at(&truth[0], [0.0, 0.0], 30.0);
+    let mut cfg = simulated(0.3);
+    cfg.spiral.max_tries = 60;
+    let (est, stats) = localize(run, cfg, prior, &frames);
+    let err = per_frame(&est, &truth);
+    eprintln!("kidnap: {err:?}\n{stats:?}");
+    // Before: tracked. Right after: at most the tracker's 2 bridged guesses (what a kidnap
+    // looks like to it), then not ok until the mosaic has found the camera again.
+    assert!(err[3..12].iter().all(|e| e.is_some_and(|e| e <= 3.0)));
+    let wrong = err[12..].iter().flatten().filter(|e| **e > 10.0).count();
+    assert!(wrong <= 2, "{wrong} ok frames far off after the kidnap");
+    assert!(stats.lost_events >= 1, "the kidnap was not noticed");
+    // The mosaic does not confirm the bridged track: the frames after it are not ok.
+    assert!(
+        err[16..]
+            .iter()
+            .all(|e| e.is_none() || e.is_some_and(|e| e <= 3.0))
+    );
+    // The jump also turned the camera by 47° (a loop): the lost search's global tries (no
+    // prior, any heading) find it again; the last frames are ok within 3 px.
+    assert!(
+        err[16..].iter().all(|e| e.is_some_and(|e| e <= 3.0)),
+        "not found again: {:?}",
+        &err[12..]
+    );
+}
+
+#[test]
+fn a_start_far_from_the_prior_is_found_by_the_spiral() {
+    let Some(run) = run() else { return };
+    let frames = &run.frames[..20];
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    // 100 px off (a third of the frame), searched within 150 px.
+    let prior = prior_at(&truth[0], [80.0, 60.0], 150.0);
+    let (est, stats) = localize(run, simulated(0.3), prior, frames);
+    let err = per_frame(&est, &truth);
+    eprintln!("far prior: {err:?}\n{stats:?}");
+    assert!(
+        stats.spiral_tries > 1,
+        "the first try should not have matched 100 px off"
+    );
+    assert!(err.iter().flatten().all(|e| *e <= 3.0), "{err:?}");
+    assert!(err[12..].iter().all(|e| e.is_some()), "not found: {err:?}");
+}
+
+#[test]
+fn frames_from_elsewhere_are_never_guessed() {
+    let Some(run) = run() else { return };
+    let truth0 = run.frames[0].2;
+    // Smooth random texture: textured, but nowhere in the map.
+    let frames: Vec<(f64, GreyImage, Homography)> = (0..6)
+        .map(|k| {
+            let img = GreyImage::new(
+                FRAME_W as usize,
+                FRAME_H as usize,
+                texture(FRAME_W as usize, FRAME_H as usize, 900 + k),
+            )
+            .expect("texture");
+            (k as f64 * 0.25, img, truth0)
+        })
+        .collect();
+    let (est, stats) = localize(
+        run,
+        simulated(0.0),
+        prior_at(&truth0, [0.0, 0.0], 40.0),
+        &frames,
+    );
+    eprintln!("elsewhere: {stats:?}");
+    assert!(est.iter().all(|x| !x.ok && x.h_frame_to_mosaic.is_none()));
+    assert!(stats.matches_failed >= 1 && stats.matches_done == 0);
+
+    // The same frames after a tracked stretch: lost, then the wide global search (any
+    // heading, no prior) must not find them anywhere either.
+    let mut mixed: Vec<(f64, GreyImage, Homography)> = run.frames[..8].to_vec();
+    let dt = run.frames[1].0 - run.frames[0].0;
+    for (k, f) in frames.iter().enumerate() {
+        mixed.push((run.frames[7].0 + dt * (k + 1) as f64, f.1.clone(), truth0));
+    }
+    let (est, stats) = localize(
+        run,
+        simulated(0.0),
+        prior_at(&truth0, [0.0, 0.0], 20.0),
+        &mixed,
+    );
+    eprintln!("elsewhere after tracking: {stats:?}");
+    assert!(est[..8].iter().skip(1).all(|x| x.ok));
+    // At most the tracker's two bridged frames, then nothing.
+    assert!(
+        est[10..].iter().all(|x| !x.ok),
+        "a frame from elsewhere was placed"
+    );
+    assert!(stats.lost_events >= 1 && stats.spiral_tries > 1);
+}
+
+#[test]
+fn bad_input_gets_clear_errors() {
+    let Some(run) = run() else { return };
+    let mut loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), simulated(0.0)).expect("loc");
+    let outside = Prior {
+        centre_px: [-500.0, 40.0],
+        radius_px: 50.0,
+        heading_rad: None,
+        scale: None,
+    };
+    let e = loc.start(outside).expect_err("prior outside");
+    assert!(matches!(e, NavError::PriorOutside { .. }), "{e}");
+    assert!(e.to_string().contains("outside the mosaic"), "{e}");
+    let nan = Prior {
+        centre_px: [f64::NAN, 0.0],
+        ..outside
+    };
+    assert!(matches!(loc.start(nan), Err(NavError::BadPrior(_))));
+    loc.start(prior_at(&run.frames[0].2, [0.0, 0.0], 20.0))
+        .expect("good prior");
+    let small = GreyImage::filled(160, 120, 0.5);
+    let e = loc.push(0.0, &small).expect_err("wrong size");
+    assert!(
+        e.to_string().contains("160×120") && e.to_string().contains("320×240"),
+        "{e}"
+    );
+    loc.push(1.0, &run.frames[0].1).expect("frame");
+    let e = loc.push(0.5, &run.frames[1].1).expect_err("time order");
+    assert!(matches!(e, NavError::TimeOrder { .. }), "{e}");
+}
+
+#[test]
+fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
+    let Some(run) = run() else { return };
+    let frames = &run.frames[..24];
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let cfg = LocalizerConfig {
+        match_every_s: 0.5,
+        ..LocalizerConfig::default()
+    };
+    let mut loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), cfg).expect("loc");
+    loc.start(prior_at(&truth[0], [5.0, 5.0], 20.0))
+        .expect("prior");
+    let mut est = Vec::new();
+    for (t, img, _) in frames {
+        est.push(loc.push(*t, img).expect("push"));
+        // Give the matcher thread the time a real camera interval would.
+        std::thread::sleep(std::time::Duration::from_millis(150));
+    }
+    let err = per_frame(&est, &truth);
+    eprintln!("threaded: {err:?}\n{:?}", loc.stats());
+    assert!(loc.stats().matches_done >= 1, "no match came back");
+    assert!(err.iter().flatten().all(|e| *e <= 3.0), "{err:?}");
+    assert!(est.last().is_some_and(|x| x.ok));
+}
+
+#[test]
+fn the_localize_cli_prints_one_json_object_per_frame_and_refuses_bad_input() {
+    let Some(run) = run() else { return };
+    let dir = scratch("nav-cli");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let mut paths = Vec::new();
+    for (k, (_, img, _)) in run.frames[..8].iter().enumerate() {
+        let p = dir.join(format!("f{k:02}.png"));
+        img.save_png(&p).expect("frame png");
+        paths.push(p);
+    }
+    let p = prior_at(&run.frames[0].2, [0.0, 0.0], 20.0);
+    let prior = format!(
+        "{},{},{}",
+        p.centre_px[0],
+        p.centre_px[1],
+        p.heading_rad.expect("heading").to_degrees()
+    );
+    let plot = dir.join("fig10.png");
+    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["localize", "--map"])
+        .arg(&run.dir)
+        .args(&paths)
+        .args([
+            "--prior",
+            &prior,
+            "--prior-radius",
+            "20",
+            "--rate",
+            "4",
+            "--latency",
+            "0.5",
+        ])
+        .arg("--plot")
+        .arg(&plot)
+        .arg("--json")
+        .output()
+        .expect("run mosaicnav");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON object per line"))
+        .collect();
+    assert_eq!(lines.len(), 8);
+    let last = &lines[7];
+    assert_eq!(last["ok"], true, "{last}");
+    assert!(last["source"] == "tracking" || last["source"] == "mosaic");
+    let c = &last["centre_px"];
+    let t = centre(&run.frames[7].2);
+    // Rounding through 8-bit PNG frames: still within the online p95 bound of 3 px.
+    let err = (c[0].as_f64().expect("x") - t.x).hypot(c[1].as_f64().expect("y") - t.y);
+    assert!(err <= 3.0, "{err} px");
+    assert_eq!(
+        last["h_frame_to_mosaic"].as_array().map(|r| r.len()),
+        Some(3)
+    );
+    assert!(last["position_m"].as_array().is_some() && last["heading_deg"].is_number());
+    assert_eq!(
+        lines[0]["ok"], false,
+        "nothing is known before the first match lands"
+    );
+    assert!(plot.is_file(), "plot written");
+
+    // A missing map, and frames of another size than the map's camera.
+    let bad = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["localize", "--map"])
+        .arg(dir.join("no-map"))
+        .arg(&paths[0])
+        .output()
+        .expect("run");
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("not a map directory"));
+    let small = dir.join("small.png");
+    GreyImage::filled(100, 80, 0.5)
+        .save_png(&small)
+        .expect("png");
+    let bad = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["localize", "--map"])
+        .arg(&run.dir)
+        .arg(&small)
+        .args(["--prior", &prior])
+        .output()
+        .expect("run");
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && e.contains("100×80") && e.contains("320×240"),
+        "{e}"
+    );
+}
+
+/// A map of sparus from its own frames: the geometry from `mosaic::estimate`, the mosaic
+/// rendered here by averaging the warped frames (bilinear, on the CPU) because `mosaicnav
+/// build` (issue 4) is not there yet: the integrator can switch this to `build`.
+fn sparus_map(ctx: &GpuContext, frames: &[GreyImage], dir: &Path) -> (Arc<Map>, Vec<Homography>) {
+    use mosaicnav::matching::Registrar;
+    use mosaicnav::mosaic::{self, MosaicConfig};
+    let registrar = Registrar::new(ctx).expect("registrar");
+    let geo =
+        mosaic::estimate(ctx, &registrar, frames, &MosaicConfig::default()).expect("geometry");
+    let hs: Vec<Homography> = geo
+        .frames
+        .iter()
+        .map(|f| f.h_frame_to_mosaic.expect("every sparus frame placed"))
+        .collect();
+    let (w, h) = (geo.width, geo.height);
+    let mut sum = vec![0f64; w * h];
+    let mut count = vec![0u32; w * h];
+    for (img, hf) in frames.iter().zip(&hs) {
+        let inv = hf.try_inverse().expect("invertible");
+        for y in 0..h {
+            for x in 0..w {
+                let Some(q) = transfer(&inv, &Point2::new(x as f64, y as f64)) else {
+                    continue;
+                };
+                if !(q.x >= 0.0
+                    && q.y >= 0.0
+                    && q.x < (img.width - 1) as f64
+                    && q.y < (img.height - 1) as f64)
+                {
+                    continue;
+                }
+                let (x0, y0) = (q.x.floor() as usize, q.y.floor() as usize);
+                let (fx, fy) = (q.x - x0 as f64, q.y - y0 as f64);
+                let g = |xx: usize, yy: usize| f64::from(img.get(xx, yy));
+                let v = (1.0 - fy) * ((1.0 - fx) * g(x0, y0) + fx * g(x0 + 1, y0))
+                    + fy * ((1.0 - fx) * g(x0, y0 + 1) + fx * g(x0 + 1, y0 + 1));
+                sum[y * w + x] += v;
+                count[y * w + x] += 1;
+            }
+        }
+    }
+    let grey: Vec<f32> = sum
+        .iter()
+        .zip(&count)
+        .map(|(s, &c)| {
+            if c > 0 {
+                (*s / f64::from(c)) as f32
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mask: Vec<f32> = count
+        .iter()
+        .map(|&c| if c > 0 { 1.0 } else { 0.0 })
+        .collect();
+    let mut rgb = grey.clone();
+    rgb.extend_from_slice(&grey);
+    rgb.extend_from_slice(&grey);
+    let mosaic_img = mosaicnav::raster::RgbImage {
+        width: w,
+        height: h,
+        data: rgb,
+    };
+    let file = MapFile {
+        version: MAP_VERSION,
+        width: w as u32,
+        height: h as u32,
+        metres_per_pixel: None,
+        model: geo.model.name().into(),
+        frame_width: frames[0].width as u32,
+        frame_height: frames[0].height as u32,
+        camera: None,
+        h_mosaic_to_floor: None,
+        reference: ReferenceScale {
+            frame: geo.reference,
+            scale: scale_of(&hs[geo.reference]),
+            altitude_m: None,
+        },
+        frames: hs
+            .iter()
+            .enumerate()
+            .map(|(k, hf)| MapFrame {
+                path: format!("f{:03}.png", k + 1),
+                status: "registered".into(),
+                reason: None,
+                h_frame_to_mosaic: Some(to_rows(hf)),
+                pose: None,
+                inliers: 0,
+                residual_px: 0.0,
+            })
+            .collect(),
+        blend: "mean of warped frames (test helper)".into(),
+    };
+    write_map(
+        dir,
+        true,
+        &file,
+        &mosaic_img,
+        &GreyImage::new(w, h, mask).expect("mask"),
+    )
+    .expect("write map");
+    (Arc::new(Map::load(dir).expect("load")), hs)
+}
+
+/// Camera centres (x, y) from poses.csv, with their time after the video start. The rows are
+/// world→camera transforms (translation t, rotation R from the quaternion), so the camera
+/// centre is `C = −Rᵀ t`.
+fn sparus_poses(dir: &Path) -> Vec<(f64, [f64; 2])> {
+    let offset: f64 = std::fs::read_to_string(dir.join("time_offset.yaml"))
+        .expect("time_offset.yaml")
+        .split(':')
+        .nth(1)
+        .and_then(|v| v.trim().parse().ok())
+        .expect("video start time");
+    std::fs::read_to_string(dir.join("poses.csv"))
+        .expect("poses.csv")
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            let num = |i: usize| v.get(i).and_then(|x| x.parse::<f64>().ok());
+            let t = nalgebra::Vector3::new(num(3)?, num(4)?, num(5)?);
+            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                num(9)?,
+                num(6)?,
+                num(7)?,
+                num(8)?,
+            ));
+            let c = -(q.to_rotation_matrix().transpose() * t);
+            Some((num(0)? - offset, [c.x, c.y]))
+        })
+        .collect()
+}
+
+#[test]
+fn sparus_every_frame_is_localized_on_a_map_of_its_own_frames() {
+    let (Some(ctx), Some(dir)) = (gpu(), crate::common::data("sparus")) else {
+        return;
+    };
+    let frames: Vec<GreyImage> = (1..=24)
+        .map(|k| mosaicnav::raster::load_grey(&dir.join(format!("f{k:03}.png"))).expect("frame"))
+        .collect();
+    let (map, hs) = sparus_map(ctx, &frames, &scratch("nav-sparus"));
+    let c0 = centre_of(&hs[0], frames[0].width, frames[0].height);
+    let p0 =
+        mosaicnav::nav::pose_from_homography(&hs[0], frames[0].width, frames[0].height, None, None)
+            .expect("pose");
+    let prior = Prior {
+        centre_px: [c0.x + 10.0, c0.y - 10.0],
+        radius_px: 30.0,
+        heading_rad: Some(p0.mosaic_angle_rad),
+        scale: Some(p0.scale),
+    };
+    // 5 frames per second (the clip's rate), offline: every frame matched on the mosaic.
+    let mut loc =
+        Localizer::new(arc_ctx(), Arc::clone(&map), LocalizerConfig::offline()).expect("loc");
+    loc.start(prior).expect("prior");
+    let est: Vec<Estimate> = frames
+        .iter()
+        .enumerate()
+        .map(|(k, f)| loc.push(k as f64 / 5.0, f).expect("push"))
+        .collect();
+    eprintln!("sparus: {:?}", loc.stats());
+    assert!(est.iter().all(|e| e.ok), "not every sparus frame localized");
+    // Against the map's own frame placement: within 2 px (the geometry's own pair residuals
+    // are about a pixel, and the mean mosaic blurs where frames disagree).
+    let mut worst = 0.0f64;
+    let mut ours = Vec::new();
+    for (e, hf) in est.iter().zip(&hs) {
+        let c = e.centre_px.expect("centre");
+        let t = centre_of(hf, frames[0].width, frames[0].height);
+        worst = worst.max((c[0] - t.x).hypot(c[1] - t.y));
+        ours.push(c);
+    }
+    eprintln!("sparus: worst distance to the map's frame placement {worst:.2} px");
+    assert!(worst <= 2.0, "{worst} px");
+    // The path's shape against poses.csv after the best 2-D similarity (least squares).
+    let poses = sparus_poses(&dir);
+    let truth: Vec<[f64; 2]> = (0..frames.len())
+        .map(|k| {
+            let t = k as f64 / 5.0;
+            poses
+                .iter()
+                .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+                .expect("poses")
+                .1
+        })
+        .collect();
+    let rel = similarity_residual(&ours, &truth);
+    eprintln!(
+        "sparus: path vs poses.csv after a similarity: rms {:.3} of the path's extent",
+        rel
+    );
+    // Shape, not scale: a residual under a quarter of the path's extent. Unrelated paths of
+    // this length leave 0.5–0.7 (a straight line fitted to a wiggle).
+    assert!(
+        rel < 0.25,
+        "the localized path does not have the shape of poses.csv: {rel:.3}"
+    );
+}
+
+fn centre_of(h: &Homography, w: usize, hgt: usize) -> Point2<f64> {
+    transfer(
+        h,
+        &Point2::new((w as f64 - 1.0) / 2.0, (hgt as f64 - 1.0) / 2.0),
+    )
+    .expect("centre")
+}
+
+/// RMS residual of the best similarity a → b, over b's extent (RMS distance to its mean).
+fn similarity_residual(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+    use nalgebra::Complex;
+    let n = a.len() as f64;
+    let ma = a
+        .iter()
+        .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
+    let mb = b
+        .iter()
+        .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
+    let za: Vec<Complex<f64>> = a
+        .iter()
+        .map(|p| Complex::new(p[0] - ma[0], p[1] - ma[1]))
+        .collect();
+    let zb: Vec<Complex<f64>> = b
+        .iter()
+        .map(|p| Complex::new(p[0] - mb[0], p[1] - mb[1]))
+        .collect();
+    // Either handedness (the CSV's axes may be mirrored against the image's).
+    let fit = |za: &[Complex<f64>]| {
+        let num: Complex<f64> = za.iter().zip(&zb).map(|(x, y)| x.conj() * y).sum();
+        let den: f64 = za.iter().map(|x| x.norm_sqr()).sum();
+        let s = num / den;
+        let res: f64 = za
+            .iter()
+            .zip(&zb)
+            .map(|(x, y)| (s * x - y).norm_sqr())
+            .sum();
+        (res / n).sqrt()
+    };
+    let mirrored: Vec<Complex<f64>> = za.iter().map(|z| z.conj()).collect();
+    let extent = (zb.iter().map(|z| z.norm_sqr()).sum::<f64>() / n).sqrt();
+    fit(&za).min(fit(&mirrored)) / extent
+}
