@@ -1,186 +1,315 @@
-//! `mosaicnav demo`: the pipeline on built-in data, from nothing to results, with no
-//! arguments. It runs every stage built so far and grows with them: today it makes a
-//! procedural seafloor-like texture, views it through a known homography (rotation, zoom and
-//! perspective, as a tilted camera would), registers the two views with no prior and reports
-//! the error against the truth. The simulator, mosaic, planning and mission stages join it as
-//! they land.
+//! `mosaicnav demo`: from nothing to results with no arguments, the paper's whole system in
+//! simulation (its section V sea trial):
+//!
+//! 1. a procedural seafloor (the simulator's GPU world);
+//! 2. a survey at the paper's scale: a lawnmower at 4.29 m altitude giving about 45 frames and a
+//!    mosaic of roughly 60 m²;
+//! 3. `build`: geometry (sequential chain, topology, global alignment, camera poses over the
+//!    floor with the calibrated camera and the 4.29 m altitude), illumination correction,
+//!    GPU warp and blend → a metric map;
+//! 4. the map tied to the world from the survey's navigation (as a survey team ties a map to
+//!    its USBL fixes; here the simulator's truth plays that part, and only for the tie: the
+//!    map's scale stays what its altitude made it);
+//! 5. the cost map and clicked-like goals (three loops of five), then the closed-loop mission
+//!    for seven simulated minutes with the vision localizer (tracking every frame, a mosaic
+//!    match every 5 s folded in 1 s late) and the servo law driving the simulated ROV under
+//!    current and waves;
+//! 6. the pictures (mosaic, Figs. 8–10) and `demo.json`.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Point2;
 use serde::Serialize;
 
-use crate::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
+use crate::control::{RouteConfig, RoutePlanner};
+use crate::geometry::camera::Intrinsics;
+use crate::geometry::{Homography, image_corners, transfer};
 use crate::gpu::GpuContext;
-use crate::matching::{MatchError, Registrar, RegistrationConfig};
-use crate::raster::{GreyImage, RasterError};
+use crate::mosaic::build::{BuildOptions, BuildSummary, build};
+use crate::mosaic::map::{Georeference, MAP_JSON, Map, MapError, from_rows, georeference};
+use crate::mosaic::render::{IlluminationConfig, RenderConfig};
+use crate::mosaic::{MosaicConfig, map};
+use crate::progress::Progress;
+use crate::sim::mission::{self, MissionSpec, MissionSummary, VisionPoseSource};
+use crate::sim::{
+    Effects, Mount, SurveyOptions, SurveySpec, VehicleParams, WorldSource, WorldSpec,
+};
 
-/// Size of the demo views (a 4:3 camera).
-const VIEW_W: usize = 640;
-const VIEW_H: usize = 480;
-/// Octaves of value noise in the texture: from blobs a quarter of the view wide down to
-/// 4-pixel grains, like sand with pebbles.
-const OCTAVES: u32 = 6;
-/// Supersampling of the demo views (4 × 4 samples per pixel).
-const DEMO_SUPERSAMPLING: usize = 4;
+/// The paper's altitude over the floor during the trial, m.
+pub const PAPER_ALTITUDE_M: f64 = 4.29;
+/// The demo camera: 320×240 (the paper tracked 192×144) with a 40° horizontal field of view,
+/// so that the paper's altitude gives its mosaic of tens of square metres from ~45 frames.
+const FRAME_W: u32 = 320;
+const FRAME_H: u32 = 240;
+const HFOV_DEG: f64 = 40.0;
+/// World: 2048² at 5 mm (10.24 m square).
+const WORLD_SIDE: u32 = 2048;
+const WORLD_MPP: f64 = 0.005;
+/// Survey overlaps: 84 % along track (a video-like rate), 30 % across.
+const FORWARD_OVERLAP: f64 = 0.84;
+const SIDE_OVERLAP: f64 = 0.3;
+/// The mission: the paper's seven minutes, its 7 Hz tracking, a mosaic match every 5 s that
+/// takes 1 s (the paper's took about 3 s; ours take 0.1–0.2 s on lavapipe).
+const MISSION_S: f64 = 420.0;
+const CAMERA_HZ: f64 = 7.0;
+const MATCH_LATENCY_S: f64 = 1.0;
+/// Clicked-like goals: loops × points per loop, each at least this far from the border (m).
+const LOOPS: usize = 3;
+const PER_LOOP: usize = 5;
+const GOAL_CLEARANCE_M: f64 = 0.8;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
-    #[error(transparent)]
-    Match(#[from] MatchError),
-    #[error(transparent)]
-    Raster(#[from] RasterError),
-    #[error("cannot write demo output in {path}: {message}")]
-    Output { path: PathBuf, message: String },
+    #[error("survey: {0}")]
+    Sim(#[from] crate::sim::SimError),
+    #[error("build: {0}")]
+    Build(#[from] crate::mosaic::build::BuildError),
+    #[error("map: {0}")]
+    Map(#[from] MapError),
+    #[error("mission: {0}")]
+    Mission(#[from] mission::MissionError),
+    #[error("control: {0}")]
+    Control(#[from] crate::control::ControlError),
+    #[error("camera: {0}")]
+    Camera(#[from] crate::geometry::camera::CameraError),
+    #[error("{what} {path}: {message}")]
+    Io {
+        what: &'static str,
+        path: PathBuf,
+        message: String,
+    },
 }
 
-/// What the demo measured.
+fn io(what: &'static str, path: &Path, e: impl ToString) -> DemoError {
+    DemoError::Io {
+        what,
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+/// What the demo did and measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoReport {
     pub adapter: String,
-    pub view: [usize; 2],
-    pub truth_rotation_deg: f64,
-    pub truth_zoom: f64,
-    pub corner_error_px: f64,
-    pub inliers: usize,
-    pub matches: usize,
-    pub rms_px: f64,
-    pub register_seconds: f64,
+    pub seed: u64,
+    pub survey_frames: usize,
+    pub survey_path_m: f64,
+    pub build: BuildSummary,
+    /// Area the mosaic covers, m².
+    pub mosaic_area_m2: f64,
+    pub georeference: Georeference,
+    pub goals: Vec<[f64; 2]>,
+    pub mission: MissionSummary,
+    pub seconds: DemoTimes,
+    pub peak_memory_mib: Option<f64>,
     pub outputs: Vec<PathBuf>,
 }
 
-/// Seeded hash of a lattice point to [0, 1).
-fn lattice(seed: u64, x: i64, y: i64) -> f64 {
-    let mut z = seed
-        ^ (x as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ (y as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoTimes {
+    pub survey: f64,
+    pub build: f64,
+    pub mission: f64,
+    pub total: f64,
 }
 
-/// Smoothly interpolated value noise with a period of `cell` pixels.
-fn value_noise(seed: u64, x: f64, y: f64, cell: f64) -> f64 {
-    let (u, v) = (x / cell, y / cell);
-    let (x0, y0) = (u.floor(), v.floor());
-    let (fx, fy) = (u - x0, v - y0);
-    let s = |t: f64| t * t * (3.0 - 2.0 * t);
-    let (sx, sy) = (s(fx), s(fy));
-    let (ix, iy) = (x0 as i64, y0 as i64);
-    let top = lattice(seed, ix, iy) * (1.0 - sx) + lattice(seed, ix + 1, iy) * sx;
-    let bottom = lattice(seed, ix, iy + 1) * (1.0 - sx) + lattice(seed, ix + 1, iy + 1) * sx;
-    top * (1.0 - sy) + bottom * sy
-}
-
-/// The texture at a (continuous) world position: octaves of value noise, contrast in [0, 1].
-fn texture_at(seed: u64, x: f64, y: f64) -> f64 {
-    let mut sum = 0.0;
-    let mut norm = 0.0;
-    for o in 0..OCTAVES {
-        let cell = (VIEW_W as f64 / 4.0) / f64::from(1u32 << o);
-        let amp = 0.75f64.powi(o as i32);
-        sum += amp * value_noise(seed.wrapping_add(u64::from(o)), x, y, cell);
-        norm += amp;
-    }
-    (sum / norm - 0.5) * 2.0 + 0.5
-}
-
-/// A `width × height` view of the procedural texture through `h_view_to_world`, with
-/// `ss × ss` supersampling (area filtering). Exact ground truth for tests of the geometry
-/// stages until the simulator's renderer replaces it.
-pub fn render_view(
+/// Runs the demo into `out` (replaced if it holds an earlier demo), world seed `seed`.
+pub fn run(
+    ctx: &Arc<GpuContext>,
+    out: &Path,
     seed: u64,
-    h_view_to_world: &Homography,
-    width: usize,
-    height: usize,
-    ss: usize,
-) -> GreyImage {
-    const SS_MIN: usize = 1;
-    let ss = ss.max(SS_MIN);
-    let mut data = vec![0.0f32; width * height];
-    for y in 0..height {
-        for x in 0..width {
-            let mut acc = 0.0;
-            for j in 0..ss {
-                for i in 0..ss {
-                    let p = Point2::new(
-                        x as f64 + (i as f64 + 0.5) / ss as f64 - 0.5,
-                        y as f64 + (j as f64 + 0.5) / ss as f64 - 0.5,
-                    );
-                    if let Some(q) = transfer(h_view_to_world, &p) {
-                        acc += texture_at(seed, q.x, q.y);
-                    }
-                }
-            }
-            data[y * width + x] = (acc / (ss * ss) as f64).clamp(0.0, 1.0) as f32;
+    progress: &dyn Progress,
+) -> Result<DemoReport, DemoError> {
+    let t0 = Instant::now();
+    std::fs::create_dir_all(out).map_err(|e| io("cannot create", out, e))?;
+    let camera = Intrinsics::with_fov(FRAME_W, FRAME_H, HFOV_DEG)?;
+    let world = WorldSpec {
+        seed,
+        width: WORLD_SIDE,
+        height: WORLD_SIDE,
+        metres_per_pixel: WORLD_MPP,
+    };
+
+    // 1–2. World and survey.
+    let survey_dir = out.join("survey");
+    let opts = SurveyOptions {
+        world: WorldSource::Procedural(world),
+        spec: SurveySpec {
+            altitude: PAPER_ALTITUDE_M,
+            forward_overlap: FORWARD_OVERLAP,
+            side_overlap: SIDE_OVERLAP,
+            ..SurveySpec::default()
+        },
+        intrinsics: camera,
+        mount: Mount::default(),
+        effects: Effects::default(),
+        vehicle: VehicleParams::default(),
+        noise_seed: seed,
+        out: survey_dir.clone(),
+        force: true,
+    };
+    progress.start("survey", 1);
+    let survey = crate::sim::run_survey(ctx, &opts, |_, _| {})?;
+    progress.finish();
+    let t_survey = t0.elapsed().as_secs_f64();
+
+    // 3. Build the map with the calibrated camera and the altitude.
+    let calib = out.join("camera.json");
+    let text = serde_json::to_string_pretty(&camera).map_err(|e| io("cannot write", &calib, e))?;
+    std::fs::write(&calib, text).map_err(|e| io("cannot write", &calib, e))?;
+    let frames: Vec<PathBuf> = (0..survey.frames)
+        .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
+        .collect();
+    let map_dir = out.join("map");
+    let summary = build(
+        ctx,
+        &BuildOptions {
+            inputs: frames,
+            out: map_dir.clone(),
+            force: true,
+            mosaic: MosaicConfig::default(),
+            calib: Some(calib.clone()),
+            altitude_m: Some(PAPER_ALTITUDE_M),
+            render: RenderConfig::default(),
+            illumination: Some(IlluminationConfig::default()),
+        },
+        progress,
+    )?;
+    let t_build = t0.elapsed().as_secs_f64() - t_survey;
+
+    // 4. Tie the map's floor frame to the world with the survey's truth.
+    let georef = tie_to_world(&map_dir, &survey_dir, camera)?;
+    let map = Arc::new(Map::load(&map_dir)?);
+    let mpp = map.file.metres_per_pixel.unwrap_or(f64::NAN);
+    let covered = map.mask.data.iter().filter(|&&v| v > 0.5).count() as f64;
+
+    // 5. Goals and the mission.
+    let planner = RoutePlanner::new(
+        &map.mask.to_mask(),
+        map.mask.width,
+        map.mask.height,
+        &RouteConfig::default(),
+    )?;
+    let goals = mission::clicked_goals(&map, &planner, LOOPS, PER_LOOP, GOAL_CLEARANCE_M)?;
+    let spec = MissionSpec {
+        goals: goals.clone(),
+        duration_s: MISSION_S,
+        camera_hz: CAMERA_HZ,
+        noise_seed: seed + 1,
+        ..MissionSpec::default()
+    };
+    let mut source = VisionPoseSource::new(
+        ctx.clone(),
+        map.clone(),
+        VisionPoseSource::paper_config(MATCH_LATENCY_S),
+    )?;
+    let t_m = Instant::now();
+    let result = mission::fly(
+        ctx,
+        &map,
+        &WorldSource::Procedural(world),
+        &spec,
+        &mut source,
+        progress,
+    )?;
+    let t_mission = t_m.elapsed().as_secs_f64();
+    let mission_dir = mission::write_outputs(&out.join("mission"), true, &map, &result)?;
+
+    // 6. Report.
+    let mut outputs = vec![
+        survey_dir.clone(),
+        map_dir.join(map::MOSAIC_PNG),
+        map_dir.join(MAP_JSON),
+    ];
+    outputs.extend(mission::OUTPUT_FILES.iter().map(|f| mission_dir.join(f)));
+    let report = DemoReport {
+        adapter: ctx.report().name,
+        seed,
+        survey_frames: survey.frames,
+        survey_path_m: survey.path_length_m,
+        build: summary,
+        mosaic_area_m2: covered * mpp * mpp,
+        georeference: georef,
+        goals,
+        mission: result.summary.clone(),
+        seconds: DemoTimes {
+            survey: t_survey,
+            build: t_build,
+            mission: t_mission,
+            total: t0.elapsed().as_secs_f64(),
+        },
+        peak_memory_mib: crate::mosaic::build::peak_memory_bytes().map(|b| b as f64 / 1048576.0),
+        outputs,
+    };
+    let json = out.join("demo.json");
+    let text = serde_json::to_string_pretty(&report).map_err(|e| io("cannot write", &json, e))?;
+    std::fs::write(&json, text).map_err(|e| io("cannot write", &json, e))?;
+    Ok(report)
+}
+
+/// Ties the built map to the simulator's world: every registered frame's corners, placed on
+/// the map's floor by the map and on the world by the survey's truth, are the tie points.
+fn tie_to_world(
+    map_dir: &Path,
+    survey_dir: &Path,
+    camera: Intrinsics,
+) -> Result<Georeference, DemoError> {
+    let truth_path = survey_dir.join("truth.json");
+    let text =
+        std::fs::read_to_string(&truth_path).map_err(|e| io("cannot read", &truth_path, e))?;
+    let truth: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| io("cannot parse", &truth_path, e))?;
+    let mpp_w = truth["world_metres_per_pixel"]
+        .as_f64()
+        .unwrap_or(WORLD_MPP);
+    let json_path = map_dir.join(MAP_JSON);
+    let text = std::fs::read_to_string(&json_path).map_err(|e| io("cannot read", &json_path, e))?;
+    let mut file: map::MapFile =
+        serde_json::from_str(&text).map_err(|e| io("cannot parse", &json_path, e))?;
+    let m2f = file
+        .h_mosaic_to_floor
+        .as_ref()
+        .map(from_rows)
+        .ok_or_else(|| io("not metric", &json_path, "no h_mosaic_to_floor"))?;
+    let corners = image_corners(f64::from(camera.width), f64::from(camera.height));
+    let (mut floor, mut world) = (Vec::new(), Vec::new());
+    let empty = Vec::new();
+    let truth_frames = truth["frames"].as_array().unwrap_or(&empty);
+    for (f, t) in file.frames.iter().zip(truth_frames) {
+        let Some(h_map) = f.h_frame_to_mosaic.as_ref().map(from_rows) else {
+            continue;
+        };
+        let Some(rows) = t["h_frame_to_world"].as_array() else {
+            continue;
+        };
+        let vals: Vec<f64> = rows
+            .iter()
+            .flat_map(|r| r.as_array().cloned().unwrap_or_default())
+            .filter_map(|v| v.as_f64())
+            .collect();
+        if vals.len() != 9 {
+            continue;
+        }
+        let h_truth = Homography::from_row_slice(&vals);
+        for c in &corners {
+            let (Some(m), Some(w)) = (transfer(&h_map, c), transfer(&h_truth, c)) else {
+                continue;
+            };
+            let Some(fl) = transfer(&m2f, &Point2::new(m.x, m.y)) else {
+                continue;
+            };
+            floor.push([fl.x, fl.y]);
+            world.push([w.x * mpp_w, w.y * mpp_w]);
         }
     }
-    GreyImage {
-        width,
-        height,
-        data,
-    }
-}
-
-/// Runs the demo, writing its pictures and `demo.json` into `out`.
-pub fn run(ctx: &GpuContext, out: &Path, seed: u64) -> Result<DemoReport, DemoError> {
-    let err = |e: std::io::Error| DemoError::Output {
-        path: out.to_path_buf(),
-        message: e.to_string(),
-    };
-    std::fs::create_dir_all(out).map_err(err)?;
-    let (cx, cy) = ((VIEW_W as f64 - 1.0) / 2.0, (VIEW_H as f64 - 1.0) / 2.0);
-    let (rot_deg, zoom) = (35.0f64, 0.85f64);
-    // View A is the world itself; view B looks at it rotated, zoomed out, shifted and tilted.
-    let mut tilt = Homography::identity();
-    tilt[(2, 0)] = 1.5e-4;
-    tilt[(2, 1)] = -1.0e-4;
-    let h_a_to_b: Homography = similarity(1.0, 0.0, cx + 25.0, cy - 15.0)
-        * tilt
-        * similarity(zoom, rot_deg.to_radians(), 0.0, 0.0)
-        * similarity(1.0, 0.0, -cx, -cy);
-    let h_b_to_world = h_a_to_b.try_inverse().unwrap_or_else(Homography::identity);
-    let a = render_view(
-        seed,
-        &Homography::identity(),
-        VIEW_W,
-        VIEW_H,
-        DEMO_SUPERSAMPLING,
-    );
-    let b = render_view(seed, &h_b_to_world, VIEW_W, VIEW_H, DEMO_SUPERSAMPLING);
-    let (pa, pb) = (out.join("view_a.png"), out.join("view_b.png"));
-    a.save_png(&pa)?;
-    b.save_png(&pb)?;
-
-    let registrar = Registrar::new(ctx)?;
-    let cfg = RegistrationConfig {
-        model: MotionModel::Projective,
-        ..RegistrationConfig::default()
-    };
-    let t = Instant::now();
-    let reg = registrar.register(ctx, &a, &b, None, &cfg)?;
-    let seconds = t.elapsed().as_secs_f64();
-    let truth = h_a_to_b / h_a_to_b[(2, 2)];
-    let report = DemoReport {
-        adapter: ctx.describe(),
-        view: [VIEW_W, VIEW_H],
-        truth_rotation_deg: rot_deg,
-        truth_zoom: zoom,
-        corner_error_px: mean_corner_error(&reg.h, &truth, VIEW_W as f64, VIEW_H as f64),
-        inliers: reg.inliers,
-        matches: reg.matches,
-        rms_px: reg.rms_px,
-        register_seconds: seconds,
-        outputs: vec![pa, pb, out.join("demo.json")],
-    };
-    let json = serde_json::to_string_pretty(&report).map_err(|e| DemoError::Output {
-        path: out.join("demo.json"),
-        message: e.to_string(),
-    })?;
-    // Written beside, then renamed: a crash leaves no half file.
-    let tmp = out.join(".demo.json.tmp");
-    std::fs::write(&tmp, json).map_err(err)?;
-    std::fs::rename(&tmp, out.join("demo.json")).map_err(err)?;
-    Ok(report)
+    let g = georeference(&mut file, &floor, &world)?;
+    let text =
+        serde_json::to_string_pretty(&file).map_err(|e| io("cannot write", &json_path, e))?;
+    let tmp = map_dir.join(".map.json.tmp");
+    std::fs::write(&tmp, text).map_err(|e| io("cannot write", &tmp, e))?;
+    std::fs::rename(&tmp, &json_path).map_err(|e| io("cannot write", &json_path, e))?;
+    Ok(g)
 }

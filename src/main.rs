@@ -217,10 +217,14 @@ struct MissionArgs {
     /// No wave-induced roll and pitch.
     #[arg(long)]
     no_waves: bool,
-    /// Pose source: truth (perfect localization) or drift (the truth with the error pattern
-    /// of tracking drift corrected by mosaic matches every 5 s arriving 3 s late).
-    #[arg(long, default_value = "truth")]
+    /// Pose source: vision (the localizer: tracking on every frame, a mosaic match every 5 s
+    /// folded in after --latency), truth (perfect localization, to test the control loop) or
+    /// drift (the truth with the error pattern of tracking drift corrected by late matches).
+    #[arg(long, default_value = "vision")]
     pose: String,
+    /// Simulated latency of a mosaic match with --pose vision, seconds (the paper's took 3 s).
+    #[arg(long, default_value_t = 1.0)]
+    latency: f64,
     /// Render pure reflectance: no lamp, water, vignetting, noise or algae sway.
     #[arg(long)]
     no_effects: bool,
@@ -617,26 +621,69 @@ fn plan(req: &PlanRequest, json: bool) -> Result<()> {
 }
 
 fn demo(out: &std::path::Path, seed: u64, json: bool) -> Result<()> {
-    let ctx = GpuContext::new()?;
-    let r = mosaicnav::demo::run(&ctx, out, seed)?;
+    let ctx = std::sync::Arc::new(GpuContext::new()?);
+    if !json {
+        println!(
+            "mosaicnav demo on {}: world seed {seed}, survey, build, plan, and a 7-minute mission (results in {})",
+            ctx.report().name,
+            out.display()
+        );
+    }
+    let progress = mosaicnav::progress::Terminal::new();
+    let r = mosaicnav::demo::run(&ctx, out, seed, &progress)?;
     if json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());
     }
-    println!("mosaicnav demo on {}", r.adapter);
+    let b = &r.build;
+    let m = &r.mission;
     println!(
-        "registration of two {}×{} views (rotation {}°, zoom {}, tilt), no prior:",
-        r.view[0], r.view[1], r.truth_rotation_deg, r.truth_zoom
+        "survey: {} frames over {:.1} m at {} m altitude ({:.1} s)",
+        r.survey_frames,
+        r.survey_path_m,
+        mosaicnav::demo::PAPER_ALTITUDE_M,
+        r.seconds.survey
     );
     println!(
-        "  corner error vs truth {:.3} px, {} inliers of {} matches, rms {:.3} px, {:.0} ms",
-        r.corner_error_px,
-        r.inliers,
-        r.matches,
-        r.rms_px,
-        r.register_seconds * 1e3
+        "map: {}×{} px at {:.1} mm/px, {:.0} m² covered, {} of {} frames, {} component(s) ({:.1} s); \
+         tied to the world within {:.3} m rms, scale error {:+.2} %",
+        b.width,
+        b.height,
+        b.metres_per_pixel.unwrap_or(f64::NAN) * 1e3,
+        r.mosaic_area_m2,
+        b.frames_used,
+        b.frames,
+        b.components,
+        r.seconds.build,
+        r.georeference.rms_m,
+        (r.georeference.scale - 1.0) * 100.0
     );
-    println!("outputs:");
+    println!(
+        "mission: {}/{} goals reached (worst {:.3} m), {:.1} m in {:.0} s; position error median {:.3} m, \
+         p95 {:.3} m, max {:.3} m; lost {} times (longest {:.1} s); {} mosaic matches; \
+         {} frames outside the valid region; {:.2}× real time",
+        m.goals_reached,
+        m.goals_total,
+        m.goals
+            .iter()
+            .filter_map(|g| g.error_m)
+            .fold(0.0f64, f64::max),
+        m.distance_m,
+        m.duration_s,
+        m.position_error_m.median,
+        m.position_error_m.p95,
+        m.position_error_m.max,
+        m.lost_events,
+        m.longest_lost_s,
+        m.mosaic_matches,
+        m.frames_outside_valid,
+        m.realtime_factor
+    );
+    println!(
+        "total {:.0} s wall, peak memory {:.0} MiB; pictures and data:",
+        r.seconds.total,
+        r.peak_memory_mib.unwrap_or(f64::NAN)
+    );
     for p in &r.outputs {
         println!("  {}", p.display());
     }
@@ -970,6 +1017,7 @@ fn parse_current(text: &str) -> Result<[f64; 3]> {
 
 /// Which pose source `mission` flies with.
 enum PoseKind {
+    Vision,
     Truth,
     Drift,
 }
@@ -1014,9 +1062,10 @@ fn mission(a: MissionArgs) -> Result<()> {
         spec.effects = Effects::none();
     }
     let pose_kind = match a.pose.as_str() {
+        "vision" => PoseKind::Vision,
         "truth" => PoseKind::Truth,
         "drift" => PoseKind::Drift,
-        other => bail!("unknown --pose '{other}' (valid: truth, drift)"),
+        other => bail!("unknown --pose '{other}' (valid: vision, truth, drift)"),
     };
     // Every check that needs no device, before opening one: map, goals, reachability, output.
     let prepared = mission::prepare(&map, &spec)?;
@@ -1043,8 +1092,20 @@ fn mission(a: MissionArgs) -> Result<()> {
         }
         (None, None) => bail!("give --seed N or --world IMAGE (the world the map was made from)"),
     };
-    let ctx = GpuContext::new()?;
+    if !(a.latency.is_finite() && a.latency >= 0.0) {
+        bail!(
+            "--latency must be a finite number of seconds ≥ 0, got {}",
+            a.latency
+        );
+    }
+    let ctx = std::sync::Arc::new(GpuContext::new()?);
+    let map = std::sync::Arc::new(map);
     let mut pose: Box<dyn mission::PoseSource> = match pose_kind {
+        PoseKind::Vision => Box::new(mission::VisionPoseSource::new(
+            ctx.clone(),
+            map.clone(),
+            mission::VisionPoseSource::paper_config(a.latency),
+        )?),
         PoseKind::Truth => Box::new(TruthPoseSource::new(prepared.camera)),
         PoseKind::Drift => Box::new(mission::DriftingPoseSource::new(
             prepared.camera,

@@ -2,12 +2,12 @@
 //! through known homographies, with sensor noise, so registration errors accumulate along the
 //! chain and global alignment has something to remove.
 
-use mosaicnav::demo::render_view;
 use mosaicnav::geometry::camera::{CameraPose, Intrinsics};
 use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
 use mosaicnav::matching::Registrar;
 use mosaicnav::mosaic::{self, FrameStatus, MosaicConfig, MosaicError};
 use mosaicnav::raster::GreyImage;
+use mosaicnav::sim::procedural::render_view;
 
 use crate::common::{Rng, gpu};
 

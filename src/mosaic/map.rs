@@ -328,6 +328,40 @@ mod tests {
     }
 
     #[test]
+    fn georeferencing_recovers_a_rigid_motion_and_reports_the_scale() {
+        let (mut file, _, _) = sample();
+        let m2f = from_rows(file.h_mosaic_to_floor.as_ref().unwrap());
+        let (theta, t) = (0.7f64, [3.0, -1.5]);
+        let (c, s) = (theta.cos(), theta.sin());
+        let floor: Vec<[f64; 2]> = (0..12)
+            .map(|k| [(k % 4) as f64 * 0.7 - 1.0, (k / 4) as f64 * 0.5 + 0.2])
+            .collect();
+        // The world sees the floor 1 % larger: the fit stays rigid and reports the scale.
+        let world: Vec<[f64; 2]> = floor
+            .iter()
+            .map(|p| {
+                let (x, y) = (p[0] * 1.01, p[1] * 1.01);
+                [c * x - s * y + t[0], s * x + c * y + t[1]]
+            })
+            .collect();
+        let g = georeference(&mut file, &floor, &world).unwrap();
+        // Exact data up to the 1 % scale: the scale comes back to 1e-9, and the residual is
+        // what a 1 % scale leaves over a ~1 m spread (below 1 cm).
+        assert!((g.scale - 1.01).abs() < 1e-9, "{g:?}");
+        assert!(g.rms_m < 0.01 && g.rms_m > 0.0, "{g:?}");
+        let new = from_rows(file.h_mosaic_to_floor.as_ref().unwrap());
+        let p = crate::geometry::transfer(&new, &nalgebra::Point2::new(0.0, 0.0)).unwrap();
+        let q = crate::geometry::transfer(&m2f, &nalgebra::Point2::new(0.0, 0.0)).unwrap();
+        let want = [c * q.x - s * q.y + t[0], s * q.x + c * q.y + t[1]];
+        // The centroid carries the scale's share: within the residual.
+        assert!(
+            (p.x - want[0]).hypot(p.y - want[1]) < 0.02,
+            "{p:?} vs {want:?}"
+        );
+        assert!(georeference(&mut file, &floor[..1], &world[..1]).is_err());
+    }
+
+    #[test]
     fn a_map_reads_back_as_written_and_bad_maps_are_named() {
         let root = std::env::temp_dir().join(format!("mosaicnav-map-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
@@ -364,4 +398,88 @@ mod tests {
         ));
         let _ = std::fs::remove_dir_all(&root);
     }
+}
+
+/// How well a map's floor frame was tied to an external one ([`georeference`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Georeference {
+    /// RMS distance between the tie points after the rigid fit, metres.
+    pub rms_m: f64,
+    /// Scale of the best similarity between the two (1 = the map's metric scale is exact).
+    pub scale: f64,
+    pub points: usize,
+}
+
+/// Re-expresses a metric map's floor frame in an external one (the survey's navigation, or
+/// the simulator's world) from tie points: `floor_m[i]` (the map's floor, metres) is the
+/// place `world_m[i]`. The map's floor frame is otherwise the gauge of its own final stage
+/// (the reference camera's nadir, its image axes); a rigid motion — no scale, so the map's own
+/// metric scale stays what its altitude made it, and any error in it shows in `scale` — is
+/// fitted by least squares and applied to `h_mosaic_to_floor` and every frame's pose.
+pub fn georeference(
+    file: &mut MapFile,
+    floor_m: &[[f64; 2]],
+    world_m: &[[f64; 2]],
+) -> Result<Georeference, MapError> {
+    let bad = |why: String| MapError::Inconsistent {
+        path: PathBuf::from(MAP_JSON),
+        why,
+    };
+    let Some(m2f) = file.h_mosaic_to_floor.as_ref().map(from_rows) else {
+        return Err(bad("the map is not metric (no h_mosaic_to_floor)".into()));
+    };
+    let n = floor_m.len();
+    if n < 2 || n != world_m.len() {
+        return Err(bad(format!(
+            "georeferencing needs at least 2 tie points in pairs, got {n} and {}",
+            world_m.len()
+        )));
+    }
+    let mean = |p: &[[f64; 2]]| {
+        let s = p.iter().fold([0.0, 0.0], |a, q| [a[0] + q[0], a[1] + q[1]]);
+        [s[0] / n as f64, s[1] / n as f64]
+    };
+    let (ma, mb) = (mean(floor_m), mean(world_m));
+    let (mut dot, mut cross, mut var_a) = (0.0, 0.0, 0.0);
+    for (a, b) in floor_m.iter().zip(world_m) {
+        let (ax, ay) = (a[0] - ma[0], a[1] - ma[1]);
+        let (bx, by) = (b[0] - mb[0], b[1] - mb[1]);
+        dot += ax * bx + ay * by;
+        cross += ax * by - ay * bx;
+        var_a += ax * ax + ay * ay;
+    }
+    if !(var_a > 0.0) {
+        return Err(bad("the tie points all coincide".into()));
+    }
+    // 2-D Procrustes: the rotation maximising Σ bᵀ R a.
+    let theta = cross.atan2(dot);
+    let (c, s) = (theta.cos(), theta.sin());
+    let t = [
+        mb[0] - (c * ma[0] - s * ma[1]),
+        mb[1] - (s * ma[0] + c * ma[1]),
+    ];
+    let rigid = Homography::new(c, -s, t[0], s, c, t[1], 0.0, 0.0, 1.0);
+    let mut sq = 0.0;
+    for (a, b) in floor_m.iter().zip(world_m) {
+        let p = [c * a[0] - s * a[1] + t[0], s * a[0] + c * a[1] + t[1]];
+        sq += (p[0] - b[0]).powi(2) + (p[1] - b[1]).powi(2);
+    }
+    let scale = dot.hypot(cross) / var_a;
+    file.h_mosaic_to_floor = Some(to_rows(&(rigid * m2f)));
+    let rot = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), theta);
+    for f in &mut file.frames {
+        if let Some(p) = &mut f.pose {
+            let mut pose = p.to_pose();
+            let q = pose.position;
+            pose.position =
+                nalgebra::Vector3::new(c * q.x - s * q.y + t[0], s * q.x + c * q.y + t[1], q.z);
+            pose.rotation = rot * pose.rotation;
+            *p = PoseRecord::from(&pose);
+        }
+    }
+    Ok(Georeference {
+        rms_m: (sq / n as f64).sqrt(),
+        scale,
+        points: n,
+    })
 }

@@ -9,39 +9,12 @@
 //! [`prepare`] checks that, the goals (mosaic pixels, inside the valid region) and that every
 //! leg can be planned, all before any frame is rendered.
 //!
-//! Pose sources: [`TruthPoseSource`] is perfect localization from the simulator's truth (for
-//! testing the control loop itself); [`DriftingPoseSource`] adds the error pattern of the
-//! paper's two-rate localizer (tracking drift corrected by late mosaic matches) to it. The vision localizer (`nav::Localizer`) plugs in by
-//! implementing [`PoseSource`]: `start` forwards the prior, `push` the frame, and the
-//! estimate's fields map one to one onto [`PoseEstimate`]; it must ignore the
+//! Pose sources: [`VisionPoseSource`] is the system itself, the two-rate localizer of
+//! [`crate::nav`] (image-to-image tracking on every frame, image-to-mosaic matching at its
+//! own rate with its latency); [`TruthPoseSource`] is perfect localization from the
+//! simulator's truth (for testing the control loop alone); [`DriftingPoseSource`] adds the
+//! error pattern of the paper's two-rate localizer to the truth. A vision source ignores the
 //! [`FrameTruth`] argument, which exists for truth-based sources only.
-//!
-//! The adapter for the vision localizer, once `nav` lands (a few lines in this module):
-//!
-//! ```ignore
-//! impl PoseSource for crate::nav::Localizer {
-//!     fn name(&self) -> String { "vision (nav::Localizer)".into() }
-//!     fn start(&mut self, p: &PosePrior) {
-//!         crate::nav::Localizer::start(self, crate::nav::Prior {
-//!             centre_px: p.centre_px, radius_px: p.radius_px,
-//!             heading_rad: p.heading_rad, scale: p.scale,
-//!         });
-//!     }
-//!     fn push(&mut self, t: f64, frame: &GreyImage, _truth: &FrameTruth)
-//!         -> Result<PoseEstimate, MissionError> {
-//!         let e = crate::nav::Localizer::push(self, t, frame)
-//!             .map_err(|e| MissionError::Source { t, why: e.to_string() })?;
-//!         Ok(PoseEstimate {
-//!             t: e.t, ok: e.ok, h_frame_to_mosaic: e.h_frame_to_mosaic,
-//!             centre_px: e.centre_px, mosaic_match: e.mosaic_match,
-//!             source: match e.source {
-//!                 crate::nav::Source::Mosaic => EstimateSource::Mosaic,
-//!                 crate::nav::Source::Tracking => EstimateSource::Tracking,
-//!             },
-//!         })
-//!     }
-//! }
-//! ```
 //!
 //! [`write_outputs`] writes `trajectory.csv`, `summary.json`, `estimated.tum`, `truth.tum`
 //! and the figures (Fig. 8, 9, 10 of the paper) through [`crate::output::StagedDir`].
@@ -196,6 +169,96 @@ impl PoseSource for TruthPoseSource {
             centre_px: self.intrinsics.and_then(|i| centre_on_mosaic(&i, &h)),
             source: EstimateSource::Truth,
             mosaic_match: false,
+        })
+    }
+}
+
+/// The vision localizer ([`crate::nav::Localizer`]) as the mission's pose source: what a
+/// vehicle would run. The mission is deterministic because the localizer's map matches are
+/// scheduled in simulated time ([`crate::nav::MatchScheduling::Simulated`]): a match asked
+/// for at `t` is folded in at `t + latency`, as the paper's 3 s matches were.
+pub struct VisionPoseSource {
+    localizer: crate::nav::Localizer,
+    /// A failed start (a prior outside the mosaic) is reported at the next frame.
+    start_error: Option<String>,
+}
+
+impl VisionPoseSource {
+    pub fn new(
+        ctx: std::sync::Arc<GpuContext>,
+        map: std::sync::Arc<Map>,
+        cfg: crate::nav::LocalizerConfig,
+    ) -> Result<Self, MissionError> {
+        let localizer =
+            crate::nav::Localizer::new(ctx, map, cfg).map_err(|e| MissionError::Source {
+                t: 0.0,
+                why: e.to_string(),
+            })?;
+        Ok(Self {
+            localizer,
+            start_error: None,
+        })
+    }
+
+    /// The paper's schedule: a mosaic match every 5 s (adapted to the measured drift), with a
+    /// latency of `latency_s` simulated seconds.
+    pub fn paper_config(latency_s: f64) -> crate::nav::LocalizerConfig {
+        crate::nav::LocalizerConfig {
+            match_every_s: 5.0,
+            scheduling: crate::nav::MatchScheduling::Simulated { latency_s },
+            ..crate::nav::LocalizerConfig::default()
+        }
+    }
+
+    pub fn stats(&self) -> crate::nav::LocalizerStats {
+        self.localizer.stats()
+    }
+}
+
+impl PoseSource for VisionPoseSource {
+    fn name(&self) -> String {
+        "vision (nav::Localizer: tracking + mosaic matching)".into()
+    }
+
+    fn start(&mut self, p: &PosePrior) {
+        self.start_error = self
+            .localizer
+            .start(crate::nav::Prior {
+                centre_px: p.centre_px,
+                radius_px: p.radius_px,
+                heading_rad: p.heading_rad,
+                scale: p.scale,
+            })
+            .err()
+            .map(|e| e.to_string());
+    }
+
+    fn push(
+        &mut self,
+        t: f64,
+        frame: &GreyImage,
+        _truth: &FrameTruth,
+    ) -> Result<PoseEstimate, MissionError> {
+        if let Some(why) = self.start_error.take() {
+            return Err(MissionError::Source { t, why });
+        }
+        let e = self
+            .localizer
+            .push(t, frame)
+            .map_err(|e| MissionError::Source {
+                t,
+                why: e.to_string(),
+            })?;
+        Ok(PoseEstimate {
+            t: e.t,
+            ok: e.ok,
+            h_frame_to_mosaic: e.h_frame_to_mosaic,
+            centre_px: e.centre_px,
+            mosaic_match: e.mosaic_match,
+            source: match e.source {
+                crate::nav::Source::Mosaic => EstimateSource::Mosaic,
+                crate::nav::Source::Tracking => EstimateSource::Tracking,
+            },
         })
     }
 }

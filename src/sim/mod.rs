@@ -27,6 +27,7 @@
 
 pub mod camera;
 pub mod mission;
+pub mod procedural;
 pub mod render;
 pub mod survey;
 pub mod vehicle;
