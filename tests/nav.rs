@@ -4,9 +4,13 @@
 //! the issue asks for; lost-and-found (textureless stretch, kidnap, a start far from the
 //! prior, frames from elsewhere); bad input through the library and the CLI.
 //!
-//! The map-making lives in one helper, [`sim_map`]: it writes the world itself as the
-//! mosaic (so `h_frame_to_mosaic` is the survey's `h_frame_to_world` exactly). When
-//! `mosaicnav build` exists, that helper is the one place to switch to a rendered mosaic.
+//! Two map-making helpers. [`built_map`] is the spec's setting: a survey rendered with its own
+//! lighting and noise, written to disk and BUILT into a metric map by `mosaic::build`; the
+//! truth in mosaic pixels goes through the map's mosaic ↔ world gauge fitted over the survey
+//! frames (see there). The accuracy goals are checked on it. [`sim_map`] writes the world
+//! itself as the mosaic (so `h_frame_to_mosaic` is the survey's `h_frame_to_world` exactly):
+//! it keeps the lost-and-found and bad-input tests about the localizer alone, free of the
+//! build's errors, and is cheaper to make.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -14,18 +18,22 @@ use std::sync::{Arc, OnceLock};
 
 use nalgebra::Point2;
 
-use mosaicnav::geometry::{Homography, scale_of, transfer};
+use mosaicnav::geometry::{Correspondence, Homography, MotionModel, fit_model, scale_of, transfer};
 use mosaicnav::gpu::GpuContext;
+use mosaicnav::mosaic::MosaicConfig;
+use mosaicnav::mosaic::build::{BuildOptions, build};
 use mosaicnav::mosaic::map::{
-    MAP_VERSION, Map, MapFile, MapFrame, ReferenceScale, to_rows, write_map,
+    MAP_VERSION, Map, MapFile, MapFrame, ReferenceScale, from_rows, to_rows, write_map,
 };
+use mosaicnav::mosaic::render::{IlluminationConfig, RenderConfig};
 use mosaicnav::nav::{
     Estimate, Localizer, LocalizerConfig, MatchScheduling, NavError, Prior, Source,
 };
+use mosaicnav::progress::Quiet;
 use mosaicnav::raster::GreyImage;
 use mosaicnav::sim::{
-    Effects, Flight, Intrinsics, Mount, Pattern, Renderer, Scene, SurveySpec, VehicleParams,
-    WorldKernels, WorldSpec, fly, plan,
+    Effects, Flight, Intrinsics, Mount, Pattern, Renderer, Scene, SurveyOptions, SurveySpec,
+    VehicleParams, WorldKernels, WorldSource, WorldSpec, fly, plan, run_survey,
 };
 
 use crate::common::{gpu, texture};
@@ -78,12 +86,7 @@ fn centre(h: &Homography) -> Point2<f64> {
 pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
     let intr = Intrinsics::with_size(FRAME_W, FRAME_H).expect("intrinsics");
     let mount = Mount::default();
-    let spec = WorldSpec {
-        seed: 2002,
-        width: WORLD_W,
-        height: WORLD_H,
-        metres_per_pixel: MPP,
-    };
+    let spec = world_spec();
     let world = WorldKernels::new(ctx)
         .expect("world kernels")
         .generate(ctx, &spec)
@@ -178,7 +181,26 @@ pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
     write_map(dir, true, &file, &mosaic, &mask).expect("write map");
     let map = Arc::new(Map::load(dir).expect("load map"));
 
-    // The navigation pass: a loop, 90 % forward overlap, through the water.
+    let frames = nav_pass(ctx, world, frames, &Homography::identity());
+    SimRun {
+        dir: dir.to_path_buf(),
+        map,
+        frames,
+    }
+}
+
+/// The navigation pass over `world`: a loop (another path than the lawnmower survey), 90 %
+/// forward overlap, rendered through the water (lamp, attenuation, haze, vignetting, noise
+/// with its own seed). Truth per frame: `h_world_to_mosaic · h_frame_to_world`.
+fn nav_pass(
+    ctx: &GpuContext,
+    world: mosaicnav::sim::GpuWorld,
+    frames: usize,
+    h_world_to_mosaic: &Homography,
+) -> Vec<(f64, GreyImage, Homography)> {
+    let intr = Intrinsics::with_size(FRAME_W, FRAME_H).expect("intrinsics");
+    let mount = Mount::default();
+    let extent = world.extent_m();
     let nav = SurveySpec {
         pattern: Pattern::Loop,
         flight: Flight::Kinematic,
@@ -212,20 +234,156 @@ pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
         },
         noise_seed: 77,
     };
-    let frames = nav_frames
+    nav_frames
         .iter()
         .map(|f| {
             let img = scene
                 .render(ctx, &f.vehicle, f.t, f.index, None)
                 .expect("render");
-            (f.t, img.grey, f.h_frame_to_world)
+            (f.t, img.grey, h_world_to_mosaic * f.h_frame_to_world)
         })
-        .collect();
-    SimRun {
-        dir: dir.to_path_buf(),
-        map,
-        frames,
+        .collect()
+}
+
+/// The procedural world both map-making helpers survey: 1280 × 1024 px = 6.4 m × 5.12 m.
+fn world_spec() -> WorldSpec {
+    WorldSpec {
+        seed: 2002,
+        width: WORLD_W,
+        height: WORLD_H,
+        metres_per_pixel: MPP,
     }
+}
+
+/// What [`built_map`] learnt about the built map's geometry against the world.
+#[derive(Debug)]
+pub struct BuiltGauge {
+    /// Survey frames placed in the map, of those flown.
+    pub placed: usize,
+    pub flown: usize,
+    /// RMS / max distance (mosaic px) between each placed frame's corners in the map and the
+    /// same corners through the truth and the fitted gauge: the map's own geometry error,
+    /// a floor under what localization on it can reach.
+    pub corner_rms_px: f64,
+    pub corner_max_px: f64,
+    /// The gauge's scale, mosaic px per world px (the metric map: about 1).
+    pub scale: f64,
+}
+
+/// A map BUILT from a simulated survey (the spec's setting): a lawnmower survey of the world
+/// rendered with its own lighting (the lamp elsewhere, another exposure) and noise seed,
+/// written to disk by `sim::run_survey`, built by `mosaic::build` with the altitude (the
+/// metric final stage), then the navigation pass of [`nav_pass`] over the same world.
+///
+/// The truth in mosaic pixels needs the map's mosaic ↔ world relation. A mosaic is only
+/// defined up to a global transform (the gauge: build fixes it by its reference frame and the
+/// metric stage), so that relation is *estimated*: the best similarity world → mosaic in least
+/// squares over every placed survey frame's four corners, the map's `h_frame_to_mosaic`
+/// against the survey truth's `h_frame_to_world`. That is the right gauge because it removes
+/// only what no map can know (where its origin and axes lie on the floor) and nothing else:
+/// one transform for the whole map, so the map's internal errors (drift, a bent strip) are not
+/// absorbed frame by frame and show up as navigation error, as they would at sea; and a
+/// similarity, not a homography, because a metric map of a flat floor is a similarity of the
+/// floor, so a projective distortion of the map counts as error too.
+pub fn built_map(ctx: &GpuContext, dir: &Path, frames: usize) -> (SimRun, BuiltGauge) {
+    let intr = Intrinsics::with_size(FRAME_W, FRAME_H).expect("intrinsics");
+    let survey_dir = dir.join("survey");
+    let opts = SurveyOptions {
+        world: WorldSource::Procedural(world_spec()),
+        spec: SurveySpec {
+            pattern: Pattern::Lawnmower,
+            flight: Flight::Kinematic,
+            altitude: ALTITUDE_M,
+            side_overlap: 0.3,
+            forward_overlap: 0.6,
+            ..SurveySpec::default()
+        },
+        intrinsics: intr,
+        mount: Mount::default(),
+        // Other lighting than the navigation pass: the lamp on the other side, brighter
+        // exposure; no sway (see `nav_pass`).
+        effects: Effects {
+            sway_amplitude_m: 0.0,
+            lamp_offset: [-0.25, 0.1, 0.15],
+            exposure: 1.15,
+            ..Effects::default()
+        },
+        vehicle: VehicleParams::default(),
+        noise_seed: 5,
+        out: survey_dir.clone(),
+        force: true,
+    };
+    run_survey(ctx, &opts, |_, _| {}).expect("survey");
+    let truth: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(survey_dir.join("truth.json")).expect("truth.json"),
+    )
+    .expect("truth parses");
+    let tframes = truth["frames"].as_array().expect("frames");
+    let inputs: Vec<PathBuf> = tframes
+        .iter()
+        .map(|f| survey_dir.join(f["path"].as_str().expect("path")))
+        .collect();
+    let map_dir = dir.join("map");
+    let bopts = BuildOptions {
+        inputs,
+        out: map_dir.clone(),
+        force: true,
+        mosaic: MosaicConfig::default(),
+        calib: None,
+        altitude_m: Some(ALTITUDE_M),
+        render: RenderConfig::default(),
+        illumination: Some(IlluminationConfig::default()),
+    };
+    build(ctx, &bopts, &Quiet).expect("build");
+    let map = Arc::new(Map::load(&map_dir).expect("load built map"));
+
+    // The gauge: world → mosaic over all placed frames' corners.
+    let (fw, fh) = (f64::from(FRAME_W), f64::from(FRAME_H));
+    let mut pairs = Vec::new();
+    for (mf, tf) in map.file.frames.iter().zip(tframes) {
+        let Some(h) = mf.h_frame_to_mosaic.as_ref().map(from_rows) else {
+            continue;
+        };
+        let rows: [[f64; 3]; 3] =
+            serde_json::from_value(tf["h_frame_to_world"].clone()).expect("3×3");
+        let t = from_rows(&rows);
+        for c in mosaicnav::geometry::image_corners(fw, fh) {
+            pairs.push((
+                transfer(&t, &c).expect("world"),
+                transfer(&h, &c).expect("mosaic"),
+            ));
+        }
+    }
+    let corr: Vec<Correspondence> = pairs
+        .iter()
+        .map(|(w, m)| Correspondence::new(*w, *m))
+        .collect();
+    let g = fit_model(MotionModel::Similarity, &corr).expect("gauge fit");
+    let d: Vec<f64> = pairs
+        .iter()
+        .map(|(w, m)| (transfer(&g, w).expect("gauge") - m).norm())
+        .collect();
+    let gauge = BuiltGauge {
+        placed: pairs.len() / 4,
+        flown: tframes.len(),
+        corner_rms_px: (d.iter().map(|v| v * v).sum::<f64>() / d.len() as f64).sqrt(),
+        corner_max_px: d.iter().copied().fold(0.0, f64::max),
+        scale: scale_of(&g),
+    };
+
+    let world = WorldKernels::new(ctx)
+        .expect("world kernels")
+        .generate(ctx, &world_spec())
+        .expect("world");
+    let nav = nav_pass(ctx, world, frames, &g);
+    (
+        SimRun {
+            dir: map_dir,
+            map,
+            frames: nav,
+        },
+        gauge,
+    )
 }
 
 /// The shared run (the world, map and pass are made once for all tests here).
@@ -233,6 +391,13 @@ fn run() -> Option<&'static SimRun> {
     static RUN: OnceLock<SimRun> = OnceLock::new();
     let ctx = gpu()?;
     Some(RUN.get_or_init(|| sim_map(ctx, &scratch("nav-map"), NAV_FRAMES)))
+}
+
+/// The spec's run: a map built from a survey, the navigation pass over it (made once).
+fn built_run() -> Option<&'static (SimRun, BuiltGauge)> {
+    static RUN: OnceLock<(SimRun, BuiltGauge)> = OnceLock::new();
+    let ctx = gpu()?;
+    Some(RUN.get_or_init(|| built_map(ctx, &scratch("nav-built"), NAV_FRAMES)))
 }
 
 /// An owned context for the localizer (it shares it with the matcher thread).
@@ -296,8 +461,34 @@ fn simulated(latency_s: f64) -> LocalizerConfig {
 }
 
 #[test]
-fn online_and_offline_localization_meet_the_accuracy_goals() {
-    let Some(run) = run() else { return };
+fn online_and_offline_localization_on_a_built_map_meet_the_accuracy_goals() {
+    let Some((run, gauge)) = built_run() else {
+        return;
+    };
+    eprintln!("built map: {gauge:?}");
+    // Every survey frame made it into the map (a dropped one would leave a hole the pass
+    // may fly over).
+    assert_eq!(gauge.placed, gauge.flown, "survey frames dropped by build");
+    // The metric map: build's altitude stage makes 1 mosaic px ≈ 1 world px (5 mm); 2 %
+    // allows the reference frame's altitude off 1.5 m by wave-induced heave and tilt.
+    assert!(
+        (gauge.scale - 1.0).abs() < 0.02,
+        "map scale {}",
+        gauge.scale
+    );
+    assert!(
+        run.map
+            .file
+            .metres_per_pixel
+            .is_some_and(|m| (m / MPP - 1.0).abs() < 0.02),
+        "map metres_per_pixel {:?}",
+        run.map.file.metres_per_pixel
+    );
+    // The map's own geometry against the truth (mosaic px), the floor under localization on
+    // it: the frame corners (the most extrapolated points) within 1 px RMS and 3 px worst, or
+    // the bounds below test the build rather than the localizer.
+    assert!(gauge.corner_rms_px <= 1.0, "map geometry {gauge:?}");
+    assert!(gauge.corner_max_px <= 3.0, "map geometry {gauge:?}");
     let truth: Vec<Homography> = run.frames.iter().map(|f| f.2).collect();
     // A coarse prior 25 px off with a 60 px radius, heading known.
     let prior = prior_at(&truth[0], [18.0, -17.0], 60.0);
