@@ -110,7 +110,17 @@ impl Default for MosaicConfig {
     fn default() -> Self {
         Self {
             model: MotionModel::Similarity,
-            registration: RegistrationConfig::default(),
+            // Two resampled passes at full resolution instead of the registrar's three: the
+            // global alignment keeps at most `max_matches_per_pair` matches per pair, and the
+            // third pass costs about an eighth of the geometry stage for errors that stay
+            // within noise of each other (tests/mosaic.rs, RMS corner error after global
+            // alignment, 3 → 2 passes: 48-frame loop 0.070 → 0.074 px, 118-frame lawnmower
+            // 0.108 → 0.096 px, tilted survey pose + plane 0.231 → 0.294 px). One pass is not
+            // enough: it let a false match into the lawnmower (31 px instead of 0.1 px).
+            registration: RegistrationConfig {
+                fine_passes: 2,
+                ..RegistrationConfig::default()
+            },
             min_overlap: 0.3,
             max_rounds: 6,
             max_skip: 3,
