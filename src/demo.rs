@@ -11,7 +11,8 @@
 //!    its USBL fixes; here the simulator's truth plays that part, and only for the tie: the
 //!    map's scale stays what its altitude made it);
 //! 5. the cost map and clicked-like goals (three loops of five), then the closed-loop mission
-//!    for seven simulated minutes with the vision localizer (tracking every frame, a mosaic
+//!    (the paper's seven simulated minutes with `--mission-seconds 420`; one minute by
+//!    default) with the vision localizer (tracking every frame, a mosaic
 //!    match every 5 s folded in 1 s late) and the servo law driving the simulated ROV under
 //!    current and waves;
 //! 6. the pictures (mosaic, Figs. 8–10) and `demo.json`.
@@ -52,7 +53,11 @@ const FORWARD_OVERLAP: f64 = 0.84;
 const SIDE_OVERLAP: f64 = 0.3;
 /// The mission: the paper's seven minutes, its 7 Hz tracking, a mosaic match every 5 s that
 /// takes 1 s (the paper's took about 3 s; ours take 0.1–0.2 s on lavapipe).
-const MISSION_S: f64 = 420.0;
+/// The paper's trial lasted seven minutes (`--mission-seconds 420`); the default demo flies
+/// the first minute, because the vision localizer currently slows down over long missions on
+/// lavapipe (see BENCHMARKS.md) and the demo should finish in a few minutes.
+pub const PAPER_MISSION_S: f64 = 420.0;
+pub const DEFAULT_MISSION_S: f64 = 60.0;
 const CAMERA_HZ: f64 = 7.0;
 const MATCH_LATENCY_S: f64 = 1.0;
 /// Clicked-like goals: loops × points per loop, each at least this far from the border (m).
@@ -121,8 +126,14 @@ pub fn run(
     ctx: &Arc<GpuContext>,
     out: &Path,
     seed: u64,
+    mission_s: f64,
     progress: &dyn Progress,
 ) -> Result<DemoReport, DemoError> {
+    if !(mission_s.is_finite() && mission_s > 0.0) {
+        return Err(DemoError::Mission(mission::MissionError::Bad(format!(
+            "the mission duration must be > 0 s, got {mission_s}"
+        ))));
+    }
     let t0 = Instant::now();
     std::fs::create_dir_all(out).map_err(|e| io("cannot create", out, e))?;
     let camera = Intrinsics::with_fov(FRAME_W, FRAME_H, HFOV_DEG)?;
@@ -196,7 +207,7 @@ pub fn run(
     let goals = mission::clicked_goals(&map, &planner, LOOPS, PER_LOOP, GOAL_CLEARANCE_M)?;
     let spec = MissionSpec {
         goals: goals.clone(),
-        duration_s: MISSION_S,
+        duration_s: mission_s,
         camera_hz: CAMERA_HZ,
         noise_seed: seed + 1,
         ..MissionSpec::default()

@@ -56,6 +56,9 @@ enum Command {
         /// Seed of the procedural world.
         #[arg(long, default_value_t = 2002)]
         seed: u64,
+        /// Simulated length of the mission, seconds (the paper's trial: 420).
+        #[arg(long, default_value_t = mosaicnav::demo::DEFAULT_MISSION_S)]
+        mission_seconds: f64,
         /// Print the report as JSON.
         #[arg(long)]
         json: bool,
@@ -396,7 +399,12 @@ fn main() -> ExitCode {
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info { json } => info(json),
-        Command::Demo { out, seed, json } => demo(&out, seed, json),
+        Command::Demo {
+            out,
+            seed,
+            mission_seconds,
+            json,
+        } => demo(&out, seed, mission_seconds, json),
         Command::Survey(args) => survey(args),
         Command::Build(args) => build(args),
         Command::Mission(args) => mission(args),
@@ -620,17 +628,17 @@ fn plan(req: &PlanRequest, json: bool) -> Result<()> {
     Ok(())
 }
 
-fn demo(out: &std::path::Path, seed: u64, json: bool) -> Result<()> {
+fn demo(out: &std::path::Path, seed: u64, mission_s: f64, json: bool) -> Result<()> {
     let ctx = std::sync::Arc::new(GpuContext::new()?);
     if !json {
         println!(
-            "mosaicnav demo on {}: world seed {seed}, survey, build, plan, and a 7-minute mission (results in {})",
+            "mosaicnav demo on {}: world seed {seed}, survey, build, plan, and a {mission_s:.0} s mission (results in {})",
             ctx.report().name,
             out.display()
         );
     }
     let progress = mosaicnav::progress::Terminal::new();
-    let r = mosaicnav::demo::run(&ctx, out, seed, &progress)?;
+    let r = mosaicnav::demo::run(&ctx, out, seed, mission_s, &progress)?;
     if json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());

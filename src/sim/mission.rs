@@ -200,11 +200,12 @@ impl VisionPoseSource {
         })
     }
 
-    /// The paper's schedule: a mosaic match every 5 s (adapted to the measured drift), with a
-    /// latency of `latency_s` simulated seconds.
+    /// The paper's schedule: a mosaic match every 5 s, with a latency of `latency_s`
+    /// simulated seconds.
     pub fn paper_config(latency_s: f64) -> crate::nav::LocalizerConfig {
         crate::nav::LocalizerConfig {
             match_every_s: 5.0,
+            adaptive: false,
             scheduling: crate::nav::MatchScheduling::Simulated { latency_s },
             ..crate::nav::LocalizerConfig::default()
         }
