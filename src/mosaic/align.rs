@@ -253,6 +253,15 @@ pub(super) fn solve_cg(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVecto
     x
 }
 
+/// A point that maps to infinity costs this much (a large, finite penalty keeps LM's
+/// comparison meaningful).
+pub(super) const INFINITE_RESIDUAL_PX: f64 = 1e6;
+
+/// Huber's cost of a residual of length `e`: quadratic up to `k`, linear beyond.
+pub(super) fn huber_cost(e: f64, k: f64) -> f64 {
+    if e <= k { e * e } else { 2.0 * k * e - k * k }
+}
+
 /// Evenly spaced subset of at most `max` matches.
 pub(super) fn subsample(m: &[Correspondence], max: usize) -> Vec<Correspondence> {
     if m.len() <= max {
@@ -303,9 +312,6 @@ pub fn align(
         })
         .collect();
 
-    // A point that maps to infinity costs this much (a large, finite penalty keeps LM's
-    // comparison meaningful).
-    const INFINITE_RESIDUAL_PX: f64 = 1e6;
     let eval = |params: &[Vec<f64>], huber: f64| -> (f64, f64, Vec<f64>) {
         let mut cost = 0.0;
         let mut sq = 0.0;
@@ -321,11 +327,7 @@ pub fn align(
                 let e = transfer_residual(model, &hi, &hj_inv, &m.src, &m.dst)
                     .map_or(INFINITE_RESIDUAL_PX, |(r, _, _)| r[0].hypot(r[1]));
                 pair_sq += e * e;
-                cost += if e <= huber {
-                    e * e
-                } else {
-                    2.0 * huber * e - huber * huber
-                };
+                cost += huber_cost(e, huber);
             }
             sq += pair_sq;
             count += ms.len();

@@ -34,7 +34,10 @@ use std::collections::HashMap;
 use nalgebra::{DMatrix, DVector, Point2, Rotation3, Vector3};
 
 use super::MosaicError;
-use super::align::{AlignConfig, AlignReport, Normal, PairMatches, solve_step, subsample};
+use super::align::{
+    AlignConfig, AlignReport, INFINITE_RESIDUAL_PX, Normal, PairMatches, huber_cost, solve_step,
+    subsample,
+};
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::geometry::{Correspondence, Homography};
 
@@ -143,7 +146,6 @@ pub fn refine_poses(
         .map(|p| subsample(&p.matches, cfg.max_matches_per_pair))
         .collect();
     let huber = cfg.huber_px;
-    const INFINITE_RESIDUAL_PX: f64 = 1e6;
     let eval = |poses: &[Option<CameraPose>]| -> (f64, f64, Vec<f64>) {
         let (mut cost, mut sq, mut count) = (0.0, 0.0, 0usize);
         let mut per_pair = Vec::with_capacity(pairs.len());
@@ -159,11 +161,7 @@ pub fn refine_poses(
                 let e = transfer_residual(&h, &m.src, &m.dst)
                     .map_or(INFINITE_RESIDUAL_PX, |r| r[0].hypot(r[1]));
                 pair_sq += e * e;
-                cost += if e <= huber {
-                    e * e
-                } else {
-                    2.0 * huber * e - huber * huber
-                };
+                cost += huber_cost(e, huber);
             }
             sq += pair_sq;
             count += ms.len();
