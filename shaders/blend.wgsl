@@ -5,7 +5,7 @@
 // The colour is Σ_k (Σw·C)_k / (Σw)_k: the blend of each band, bands summed (one band for
 // every mode but multi-band). Uncovered pixels are 0.
 //
-// Bindings (group 0): 0 uniform Params, 1 accumulator (read), 2 output (read_write).
+// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 accumulator (read), 2 output (read_write).
 
 struct Params {
     tile_w: u32,
@@ -14,7 +14,7 @@ struct Params {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> acc: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read_write> out: array<vec4<f32>>;
 

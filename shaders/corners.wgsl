@@ -11,7 +11,7 @@
 //   pixel in row-major order. Cells with no admissible pixel report response −1. Each cell
 //   writes four floats: x, y (exact integers), response, 0.
 //
-// Bindings (group 0): 0 uniform Params, 1 input (image / products / response),
+// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 input (image / products / response),
 // 2 output (products / response / cells).
 
 struct Params {
@@ -25,7 +25,7 @@ struct Params {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> input: array<f32>;
 @group(0) @binding(2) var<storage, read_write> output: array<f32>;
 

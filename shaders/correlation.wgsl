@@ -14,14 +14,14 @@
 // which is OpenCV's TM_CCOEFF_NORMED. Flat windows (zero variance) score 0; a flat template
 // scores FLAT_SCORE everywhere so the peak pass can flag it.
 //
-// `sample_templates` bindings: 0 uniform TemplateParams, 1 image A, 2 per-point PointGeom,
+// `sample_templates` bindings: 0 params TemplateParams (read-only storage: see gpu::kernel::Binding::Params), 1 image A, 2 per-point PointGeom,
 //   3 templates out (n_points × T² f32). One invocation per template pixel.
-// `zncc` bindings: 0 uniform ZnccParams, 1 image B, 2 templates, 3 window origins
+// `zncc` bindings: 0 params ZnccParams (read-only storage: see gpu::kernel::Binding::Params), 1 image B, 2 templates, 3 window origins
 //   (vec2<i32> per point), 4 scores out (n_points × P² f32). Workgroup (band, point): the
 //   template and the window rows the band needs sit in workgroup memory; each invocation
 //   computes a strip of 4 horizontally adjacent positions, so every window value loaded is
 //   used 4 times and the template value once per 4 FMAs (what lavapipe's SIMD rewards).
-// `find_peaks` bindings: 0 uniform PeakParams, 1 scores, 2 peaks out (8 words per point).
+// `find_peaks` bindings: 0 params PeakParams (read-only storage: see gpu::kernel::Binding::Params), 1 scores, 2 peaks out (8 words per point).
 
 const FLAT_SCORE: f32 = -2.0;
 // Workgroup memory: SHARED_FLOATS for template + window band, plus 64 vec2 for reductions:
@@ -65,7 +65,7 @@ struct PeakParams {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> tp: TemplateParams;
+@group(0) @binding(0) var<storage, read> tp: TemplateParams;
 @group(0) @binding(1) var<storage, read> src_a: array<f32>;
 @group(0) @binding(2) var<storage, read> geoms: array<PointGeom>;
 @group(0) @binding(3) var<storage, read_write> templates_out: array<f32>;
@@ -122,7 +122,7 @@ fn sample_templates(@builtin(global_invocation_id) gid: vec3<u32>) {
     templates_out[idx] = sample_a(a.x / a.z, a.y / a.z);
 }
 
-@group(0) @binding(0) var<uniform> zp: ZnccParams;
+@group(0) @binding(0) var<storage, read> zp: ZnccParams;
 @group(0) @binding(1) var<storage, read> img_b: array<f32>;
 @group(0) @binding(2) var<storage, read> templates_in: array<f32>;
 @group(0) @binding(3) var<storage, read> origins: array<vec2<i32>>;
@@ -233,7 +233,7 @@ fn zncc(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     }
 }
 
-@group(0) @binding(0) var<uniform> pp: PeakParams;
+@group(0) @binding(0) var<storage, read> pp: PeakParams;
 @group(0) @binding(1) var<storage, read> scores_in: array<f32>;
 @group(0) @binding(2) var<storage, read_write> peaks_out: array<f32>;
 

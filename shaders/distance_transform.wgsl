@@ -11,7 +11,7 @@
 // is written as INF_SENTINEL (1e20).
 //
 // Bindings (all group 0):
-//   binding 0  uniform          Params { width: u32, height: u32, pass_kind: u32, output_sqrt: u32 }
+//   binding 0  params (storage) Params { width: u32, height: u32, pass_kind: u32, output_sqrt: u32 }
 //                               (16 bytes). pass_kind 0 = columns, 1 = rows.
 //                               output_sqrt != 0: write sqrt(g) (final distances) instead of g.
 //   binding 1  storage, read    src:     array<f32>, width*height, row-major (y*width + x)
@@ -28,7 +28,7 @@
 // Sequence: upload src0[i] = 0.0 where mask[i] == 0, 1e20 otherwise;
 //   pass A: Params{w, h, 0, 0}, src = src0, dst = tmp       (squared distances over columns)
 //   pass B: Params{w, h, 1, 1}, src = tmp,  dst = out       (rows, sqrt -> pixels)
-// Use two uniform buffers / bind groups (one per pass) so both passes can be recorded in one
+// Use two parameter buffers / bind groups (one per pass) so both passes can be recorded in one
 // command encoder; the scratch buffer may be shared (passes are ordered by the usage scope).
 // If the mask has no zero pixel, every output is sqrt(1e20) = 1e10: check on the CPU first
 // (the Rust twin returns PlanError::NoBackground).
@@ -52,7 +52,7 @@ const INF_THRESHOLD: f32 = 0.5e20;
 // WGSL constant expressions reject.
 const NEG_BIG: f32 = -1e30;
 
-@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(0) var<storage, read> params: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 @group(0) @binding(3) var<storage, read_write> scratch: array<u32>;

@@ -5,7 +5,7 @@
 // x_src = 2 x_dst + 0.5, the pixel-centre convention used for every level change.
 // Borders replicate the edge pixel. The output is floor(w/2) × floor(h/2).
 //
-// Bindings (group 0): 0 uniform Params, 1 source f32 image, 2 destination f32 image.
+// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 source f32 image, 2 destination f32 image.
 
 struct Params {
     src_w: u32,
@@ -14,7 +14,7 @@ struct Params {
     dst_h: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> src: array<f32>;
 @group(0) @binding(2) var<storage, read_write> dst: array<f32>;
 

@@ -5,7 +5,7 @@
 // centre lies at source coordinate 2x + 0.5. All levels live in one buffer, each at its
 // texel offset; the source level is read and the next one written in one dispatch.
 //
-// Bindings (group 0): 0 uniform Params, 1 pyramid (vec4 texels, read_write).
+// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 pyramid (vec4 texels, read_write).
 
 struct Params {
     src_offset: u32,
@@ -18,7 +18,7 @@ struct Params {
     _pad1: u32,
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read_write> pyr: array<vec4<f32>>;
 
 fn src_at(x: i32, y: i32) -> vec4<f32> {

@@ -21,7 +21,7 @@
 //
 // The CPU twin `render_reference` (src/sim/render.rs) mirrors this file.
 //
-// Bindings (group 0): 0 uniform Params, 1 level table (vec4<u32> w, h, offset, in_base),
+// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 level table (vec4<u32> w, h, offset, in_base),
 // 2 world base, 3 world mips (packed RGBA8), 4 out RGBA8 (u32), 5 out grey (f32).
 
 struct Params {
@@ -43,7 +43,7 @@ struct Params {
     flags: vec4<u32>,     // effects on, noise on, noise seed, undistort on
 }
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> levels: array<vec4<u32>>;
 @group(0) @binding(2) var<storage, read> base: array<u32>;
 @group(0) @binding(3) var<storage, read> mips: array<u32>;

@@ -32,7 +32,7 @@
 //                sharply (p doubles per band, at most 16), so fine detail switches frames over a few
 //                pixels and low frequencies over the whole overlap (Burt & Adelson's rule).
 //
-// Bindings (group 0): 0 uniform Params (with the level table: texel offset, width, height),
+// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params) (with the level table: texel offset, width, height),
 // 1 frame pyramid (vec4 texels), 2 reference (vec4 per tile pixel; robust passes),
 // 3 accumulator.
 
@@ -69,7 +69,7 @@ const MODE_MULTIBAND: u32 = 4u;
 // Sharpest band weight wf^16: WF_MIN^16 ≈ 6.6e-28 stays a normal f32.
 const MAX_POWER: f32 = 16.0;
 
-@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> pyr: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read> reference: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> acc: array<vec4<f32>>;

@@ -3,7 +3,7 @@
 // Level 0 lives in `base`, levels ≥ 1 in `mips`, each level at its texel offset. Odd sizes:
 // the output is floor(w/2) × floor(h/2), the last row/column of odd sources is dropped.
 //
-// Bindings (group 0): 0 uniform MipParams, 1 base (read), 2 mips (read_write).
+// Bindings (group 0): 0 params MipParams (read-only storage: see gpu::kernel::Binding::Params), 1 base (read), 2 mips (read_write).
 
 struct MipParams {
     src_w: u32,
@@ -17,7 +17,7 @@ struct MipParams {
     _pad: u32,
 }
 
-@group(0) @binding(0) var<uniform> m: MipParams;
+@group(0) @binding(0) var<storage, read> m: MipParams;
 @group(0) @binding(1) var<storage, read> base: array<u32>;
 @group(0) @binding(2) var<storage, read_write> mips: array<u32>;
 

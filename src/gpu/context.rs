@@ -273,14 +273,15 @@ impl GpuContext {
         })
     }
 
-    /// A uniform buffer holding one `T`.
-    pub fn uniform_buffer<T: Pod>(&self, label: &str, value: &T) -> Result<wgpu::Buffer, GpuError> {
+    /// A kernel's parameter block holding one `T`, bound as [`super::kernel::Binding::Params`]
+    /// (a read-only storage buffer; why not a uniform buffer is said there).
+    pub fn params_buffer<T: Pod>(&self, label: &str, value: &T) -> Result<wgpu::Buffer, GpuError> {
         self.scoped(label, || {
             self.device
                 .create_buffer_init(&wgpu::util::BufferInitDescriptor {
                     label: Some(label),
                     contents: bytemuck::bytes_of(value),
-                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
                 })
         })
     }

@@ -53,7 +53,7 @@ pub struct CornerKernel {
 impl CornerKernel {
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         let b = [
-            Binding::Uniform,
+            Binding::Params,
             Binding::StorageRead,
             Binding::StorageReadWrite,
         ];
@@ -85,7 +85,7 @@ impl CornerKernel {
             _pad: 0,
         };
         let n = u64::from(w) * u64::from(h);
-        let ubuf = ctx.uniform_buffer("corners params", &p)?;
+        let ubuf = ctx.params_buffer("corners params", &p)?;
         let products = ctx.storage_buffer("corners products", n * 3 * 4)?;
         let response = ctx.storage_buffer("corners response", n * 4)?;
         let cells = ctx.storage_buffer("corners cells", u64::from(cx * cy) * 16)?;

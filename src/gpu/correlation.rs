@@ -137,7 +137,7 @@ impl CorrelationKernel {
                 "correlation.templates",
                 SHADER,
                 "sample_templates",
-                &[Uniform, StorageRead, StorageRead, StorageReadWrite],
+                &[Params, StorageRead, StorageRead, StorageReadWrite],
             )?,
             zncc: ComputeKernel::new(
                 ctx,
@@ -145,7 +145,7 @@ impl CorrelationKernel {
                 SHADER,
                 "zncc",
                 &[
-                    Uniform,
+                    Params,
                     StorageRead,
                     StorageRead,
                     StorageRead,
@@ -157,7 +157,7 @@ impl CorrelationKernel {
                 "correlation.peaks",
                 SHADER,
                 "find_peaks",
-                &[Uniform, StorageRead, StorageReadWrite],
+                &[Params, StorageRead, StorageReadWrite],
             )?,
         })
     }
@@ -238,7 +238,7 @@ impl CorrelationKernel {
             u64::from(n) * u64::from(n_pos * n_pos) * 4,
         )?;
         let peaks_buf = ctx.storage_buffer("correlation peaks", u64::from(n) * 32)?;
-        let tparams = ctx.uniform_buffer(
+        let tparams = ctx.params_buffer(
             "correlation template params",
             &TemplateParams {
                 src_w: a.width,
@@ -247,7 +247,7 @@ impl CorrelationKernel {
                 n_points: n,
             },
         )?;
-        let zparams = ctx.uniform_buffer(
+        let zparams = ctx.params_buffer(
             "correlation zncc params",
             &ZnccParams {
                 img_w: b.width,
@@ -260,7 +260,7 @@ impl CorrelationKernel {
                 _pad: 0,
             },
         )?;
-        let pparams = ctx.uniform_buffer(
+        let pparams = ctx.params_buffer(
             "correlation peak params",
             &PeakParams {
                 n_pos,

@@ -54,7 +54,7 @@ impl DistanceKernel {
                 SHADER,
                 "main",
                 &[
-                    Binding::Uniform,
+                    Binding::Params,
                     Binding::StorageRead,
                     Binding::StorageReadWrite,
                     Binding::StorageReadWrite,
@@ -115,8 +115,8 @@ impl DistanceKernel {
         };
         // One uniform buffer per pass so both dispatches go in one encoder.
         let params_a =
-            ctx.uniform_buffer("distance transform columns params", &pass(PASS_COLUMNS, 0))?;
-        let params_b = ctx.uniform_buffer("distance transform rows params", &pass(PASS_ROWS, 1))?;
+            ctx.params_buffer("distance transform columns params", &pass(PASS_COLUMNS, 0))?;
+        let params_b = ctx.params_buffer("distance transform rows params", &pass(PASS_ROWS, 1))?;
         let bind_a = self
             .kernel
             .bind(ctx, &[&params_a, &src, &columns, &scratch])?;

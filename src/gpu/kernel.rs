@@ -6,7 +6,14 @@ use super::{GpuContext, GpuError};
 /// How a kernel sees one binding of group 0 (bindings are numbered in order).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Binding {
-    Uniform,
+    /// The call's small parameter block ([`GpuContext::params_buffer`]): a read-only storage
+    /// buffer, not a uniform buffer. Lavapipe inlines the values of uniforms that steer
+    /// branches and loops into the shader and JIT-compiles a new variant for every distinct
+    /// set of values: a frame pose, a search radius or a crop size per call meant an LLVM
+    /// compile per call (a 20 s mission took 58 s with Mesa's shader cache off against 4.9 s
+    /// with it warm, and the cache grew by thousands of entries an hour). Storage buffers are
+    /// never inlined; on a hardware GPU the difference is nil for a few dozen bytes.
+    Params,
     StorageRead,
     StorageReadWrite,
 }
@@ -42,8 +49,8 @@ impl ComputeKernel {
                     binding: i as u32,
                     visibility: wgpu::ShaderStages::COMPUTE,
                     ty: match b {
-                        Binding::Uniform => wgpu::BindingType::Buffer {
-                            ty: wgpu::BufferBindingType::Uniform,
+                        Binding::Params => wgpu::BindingType::Buffer {
+                            ty: wgpu::BufferBindingType::Storage { read_only: true },
                             has_dynamic_offset: false,
                             min_binding_size: None,
                         },

@@ -40,7 +40,7 @@ impl PyramidKernel {
                 SHADER,
                 "main",
                 &[
-                    Binding::Uniform,
+                    Binding::Params,
                     Binding::StorageRead,
                     Binding::StorageReadWrite,
                 ],
@@ -71,7 +71,7 @@ impl PyramidKernel {
                 dst_w: w,
                 dst_h: h,
             };
-            let ubuf = ctx.uniform_buffer("pyramid params", &params)?;
+            let ubuf = ctx.params_buffer("pyramid params", &params)?;
             let dst = ctx.storage_buffer("pyramid level", u64::from(w) * u64::from(h) * 4)?;
             let bg = self.kernel.bind(ctx, &[&ubuf, &src.buffer, &dst])?;
             self.kernel

@@ -210,7 +210,7 @@ impl WarpKernel {
                 WARP_SHADER,
                 "main",
                 &[
-                    Binding::Uniform,
+                    Binding::Params,
                     Binding::StorageRead,
                     Binding::StorageRead,
                     Binding::StorageReadWrite,
@@ -221,7 +221,7 @@ impl WarpKernel {
                 "pyramid rgba",
                 PYRAMID_SHADER,
                 "main",
-                &[Binding::Uniform, Binding::StorageReadWrite],
+                &[Binding::Params, Binding::StorageReadWrite],
             )?,
         })
     }
@@ -265,7 +265,7 @@ impl WarpKernel {
                 dst_h: d[2],
                 _pad: [0; 2],
             };
-            let ubuf = ctx.uniform_buffer("pyramid rgba params", &u)?;
+            let ubuf = ctx.params_buffer("pyramid rgba params", &u)?;
             let bg = self.pyramid.bind(ctx, &[&ubuf, &buffer])?;
             self.pyramid.record(
                 enc,
@@ -330,7 +330,7 @@ impl WarpKernel {
             _pad: [0.0; 2],
             level_table,
         };
-        let ubuf = ctx.uniform_buffer("warp params", &u)?;
+        let ubuf = ctx.params_buffer("warp params", &u)?;
         let bg = self
             .kernel
             .bind(ctx, &[&ubuf, &frame.buffer, reference, acc])?;
@@ -357,7 +357,7 @@ impl BlendKernel {
                 BLEND_SHADER,
                 "main",
                 &[
-                    Binding::Uniform,
+                    Binding::Params,
                     Binding::StorageRead,
                     Binding::StorageReadWrite,
                 ],
@@ -384,7 +384,7 @@ impl BlendKernel {
             bands,
             _pad: 0,
         };
-        let ubuf = ctx.uniform_buffer("blend params", &u)?;
+        let ubuf = ctx.params_buffer("blend params", &u)?;
         let bg = self.kernel.bind(ctx, &[&ubuf, acc, out])?;
         self.kernel.record(
             enc,

@@ -350,7 +350,7 @@ impl Renderer {
                 SHADER,
                 "render",
                 &[
-                    Binding::Uniform,
+                    Binding::Params,
                     Binding::StorageRead,
                     Binding::StorageRead,
                     Binding::StorageRead,
@@ -371,7 +371,7 @@ impl Renderer {
         let params = RenderParams::new(req, world.levels.len(), world.metres_per_pixel)?;
         let (w, h) = (req.intrinsics.width, req.intrinsics.height);
         let n = u64::from(w) * u64::from(h) * 4;
-        let ubuf = ctx.uniform_buffer("render params", &params)?;
+        let ubuf = ctx.params_buffer("render params", &params)?;
         let rgba = ctx.storage_buffer("render rgba", n)?;
         let grey = ctx.storage_buffer("render grey", n)?;
         let bg = self.kernel.bind(

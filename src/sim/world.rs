@@ -533,7 +533,7 @@ impl WorldKernels {
                 "world generate",
                 WORLD_SHADER,
                 "generate",
-                &[Binding::Uniform, Binding::StorageReadWrite],
+                &[Binding::Params, Binding::StorageReadWrite],
             )?,
             downsample: ComputeKernel::new(
                 ctx,
@@ -541,7 +541,7 @@ impl WorldKernels {
                 MIP_SHADER,
                 "downsample",
                 &[
-                    Binding::Uniform,
+                    Binding::Params,
                     Binding::StorageRead,
                     Binding::StorageReadWrite,
                 ],
@@ -593,7 +593,7 @@ impl WorldKernels {
             mpp: spec.metres_per_pixel as f32,
             _pad: [0; 2],
         };
-        let ubuf = ctx.uniform_buffer("world generate params", &params)?;
+        let ubuf = ctx.params_buffer("world generate params", &params)?;
         let out = ctx.storage_buffer(
             "world generate block",
             u64::from(width) * u64::from(height) * 4,
@@ -660,7 +660,7 @@ impl WorldKernels {
                 src_in_base: s.in_base,
                 _pad: 0,
             };
-            let ubuf = ctx.uniform_buffer("world mip params", &params)?;
+            let ubuf = ctx.params_buffer("world mip params", &params)?;
             let bg = self.downsample.bind(ctx, &[&ubuf, &base, &mips])?;
             self.downsample.record(
                 &mut enc,
