@@ -1,6 +1,10 @@
 //! Waypoints to each goal: planned over the mosaic's cost map by [`crate::plan`] from the
 //! current position, then followed in order with a switching radius, and the goal itself
-//! approached until docked (within the docking radius for a settling time). A new goal
+//! approached until docked: held for a settling time, never farther than the holding radius,
+//! with the mean position over that time within the docking radius. The mean is what makes
+//! docking possible under waves: their roll and pitch swing the image centre over the floor
+//! by the altitude times the angle (±4 cm per half degree at the paper's 4.29 m), around the
+//! vehicle's own position, and the law cannot hold the swinging point still. A new goal
 //! (the next of the list, or one set by [`Sequencer::set_goals`]) is planned from wherever
 //! the vehicle is then, as the paper's operator clicks did.
 //!
@@ -19,8 +23,11 @@ use crate::plan::waypoints::WaypointConfig;
 pub struct RouteConfig {
     /// An intermediate waypoint counts as passed within this distance, m.
     pub switch_radius_m: f64,
-    /// The goal counts as docked within this distance…, m
+    /// The goal counts as docked when the mean position over the settling time is within
+    /// this distance…, m
     pub dock_radius_m: f64,
+    /// …and no position during it farther than this, m…
+    pub hold_radius_m: f64,
     /// …held for this long, s.
     pub settle_s: f64,
     pub cost: CostConfig,
@@ -29,13 +36,15 @@ pub struct RouteConfig {
 
 impl Default for RouteConfig {
     /// 0.4 m switching (about one vehicle length: passes turning points without stopping);
-    /// docking within 0.05 m for 1 s (half the 0.1 m the issue asks of a reached goal, so
-    /// the estimate's own error has room).
+    /// docking with the mean position over 2 s within 0.05 m (half the 0.1 m the issue asks
+    /// of a reached goal, so the estimate's own error has room) and every position within
+    /// 0.15 m (a wave swing, not a pass by).
     fn default() -> Self {
         Self {
             switch_radius_m: 0.4,
             dock_radius_m: 0.05,
-            settle_s: 1.0,
+            hold_radius_m: 0.15,
+            settle_s: 2.0,
             cost: CostConfig::default(),
             waypoints: WaypointConfig::default(),
         }
@@ -47,6 +56,7 @@ impl RouteConfig {
         for (name, v) in [
             ("switch radius (m)", self.switch_radius_m),
             ("dock radius (m)", self.dock_radius_m),
+            ("hold radius (m)", self.hold_radius_m),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ControlError::BadParameter {
@@ -177,7 +187,10 @@ pub struct Sequencer {
     goal: usize,
     leg: Vec<[f64; 2]>,
     next: usize,
-    docked_since: Option<f64>,
+    /// Positions (time, mosaic px) since the vehicle came within the holding radius of the
+    /// goal, the last `settle_s` of them.
+    holding: std::collections::VecDeque<(f64, [f64; 2])>,
+    holding_since: Option<f64>,
     docked: Vec<usize>,
 }
 
@@ -188,7 +201,8 @@ impl Sequencer {
             goal: 0,
             leg: Vec::new(),
             next: 0,
-            docked_since: None,
+            holding: std::collections::VecDeque::new(),
+            holding_since: None,
             docked: Vec::new(),
         }
     }
@@ -202,7 +216,12 @@ impl Sequencer {
         self.goal = first;
         self.leg.clear();
         self.next = 0;
-        self.docked_since = None;
+        self.stop_holding();
+    }
+
+    fn stop_holding(&mut self) {
+        self.holding.clear();
+        self.holding_since = None;
     }
 
     pub fn goals(&self) -> &[[f64; 2]] {
@@ -263,13 +282,26 @@ impl Sequencer {
             self.next += 1;
         }
         if self.next == last {
-            if dist(pos, self.leg[last]) < cfg.dock_radius_m {
-                let since = *self.docked_since.get_or_insert(t);
-                if t - since >= cfg.settle_s {
+            if dist(pos, self.leg[last]) <= cfg.hold_radius_m {
+                let since = *self.holding_since.get_or_insert(t);
+                self.holding.push_back((t, pos));
+                while self
+                    .holding
+                    .front()
+                    .is_some_and(|&(t0, _)| t - t0 > cfg.settle_s)
+                {
+                    self.holding.pop_front();
+                }
+                let n = self.holding.len() as f64;
+                let mean = self
+                    .holding
+                    .iter()
+                    .fold([0.0, 0.0], |m, &(_, p)| [m[0] + p[0] / n, m[1] + p[1] / n]);
+                if t - since >= cfg.settle_s && dist(mean, self.leg[last]) < cfg.dock_radius_m {
                     let g = self.goal;
                     self.docked.push(g);
                     self.goal += 1;
-                    self.docked_since = None;
+                    self.stop_holding();
                     let target = Target {
                         point_px: self.leg[last],
                         goal: g,
@@ -282,7 +314,7 @@ impl Sequencer {
                     return Ok((Some(target), RouteEvent::Docked { goal: g }));
                 }
             } else {
-                self.docked_since = None;
+                self.stop_holding();
             }
         }
         Ok((
@@ -354,22 +386,34 @@ mod tests {
             s.update(t, *w, mpp, &cfg, &p).unwrap();
             t += 0.1;
         }
-        // At the goal (0.03 m off, within the 0.05 m radius): docked only after 1 s.
+        // At the goal (0.03 m off, within the 0.05 m radius): docked only after 2 s.
         let near = [goals[0][0] + 3.0, goals[0][1]];
         let (a, ea) = s.update(10.0, near, mpp, &cfg, &p).unwrap();
         assert!(a.unwrap().docking && ea == RouteEvent::None);
-        let (_, eb) = s.update(10.5, near, mpp, &cfg, &p).unwrap();
+        let (_, eb) = s.update(11.5, near, mpp, &cfg, &p).unwrap();
         assert_eq!(eb, RouteEvent::None);
-        // Stepping out resets the settling clock.
-        s.update(10.6, [goals[0][0] + 20.0, goals[0][1]], mpp, &cfg, &p)
+        // Stepping out of the holding radius (0.2 m > 0.15 m) resets the settling clock.
+        s.update(11.6, [goals[0][0] + 20.0, goals[0][1]], mpp, &cfg, &p)
             .unwrap();
-        s.update(11.0, near, mpp, &cfg, &p).unwrap();
-        let (_, ec) = s.update(11.9, near, mpp, &cfg, &p).unwrap();
-        assert_eq!(ec, RouteEvent::None);
-        let (_, ed) = s.update(12.0, near, mpp, &cfg, &p).unwrap();
+        // Held 0.08 m off (inside the holding radius, outside the docking radius) for 3 s:
+        // the mean is off, so not docked.
+        let off = [goals[0][0] + 8.0, goals[0][1]];
+        for k in 0..=30 {
+            let (_, e) = s.update(12.0 + 0.1 * k as f64, off, mpp, &cfg, &p).unwrap();
+            assert_eq!(e, RouteEvent::None, "{k}");
+        }
+        // Then at the goal, 0.03 m off, swinging once to 0.12 m on the other side (as a wave
+        // swings the image centre): the mean over the last 2 s decides, and it is within.
+        s.update(20.0, [goals[0][0] + 20.0, goals[0][1]], mpp, &cfg, &p)
+            .unwrap();
+        s.update(20.1, near, mpp, &cfg, &p).unwrap();
+        let (_, ec) = s.update(22.0, near, mpp, &cfg, &p).unwrap();
+        assert_eq!(ec, RouteEvent::None, "1.9 s held");
+        let far_side = [goals[0][0] - 12.0, goals[0][1]];
+        let (_, ed) = s.update(22.1, far_side, mpp, &cfg, &p).unwrap();
         assert_eq!(ed, RouteEvent::Docked { goal: 0 });
         // The next goal is planned from where the vehicle is now.
-        let (_, ee) = s.update(12.1, near, mpp, &cfg, &p).unwrap();
+        let (_, ee) = s.update(22.2, near, mpp, &cfg, &p).unwrap();
         assert!(matches!(ee, RouteEvent::Planned { goal: 1, .. }));
         assert_eq!(*s.leg().last().unwrap(), goals[1]);
         assert_eq!(s.docked(), &[0]);

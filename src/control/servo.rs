@@ -28,7 +28,8 @@
 //! is handled by the SVD pseudo-inverse. `Z`, the depth of the docking point, comes from the
 //! homography's scale and the map's metric scale (`Z ≈ f·s·mpp` for a down-looking camera).
 //!
-//! Auto-altitude. The homography's scale `s = √|det H₂ₓ₂|` (7) grows with the altitude: one
+//! Auto-altitude. The homography's scale `s = √|det H₂ₓ₂|` (7), taken at the image centre
+//! ([`centre_scale`]: tilt leaves it unchanged to first order), grows with the altitude: one
 //! frame pixel covers `Z/(f·mpp)` mosaic pixels. With the reference scale `s_d` of the map,
 //! the wanted camera velocity along its optical axis (towards the floor) is
 //! `u_cam = k (s − s_d)` (8; the paper's sign is for its mosaic-to-image scale), and the
@@ -162,6 +163,19 @@ pub fn homography_scale(h: &Homography) -> f64 {
     d.abs().sqrt()
 }
 
+/// Eq. (7) where it matters, at the image centre: `√|det J|` of the homography's Jacobian
+/// at the principal point, mosaic pixels per frame pixel. For a level camera it equals
+/// [`homography_scale`]; for a tilted one `√|det H₂ₓ₂|` is the scale at pixel (0, 0), the
+/// image corner, which differs from the centre's by a few percent per degree of tilt: the
+/// altitude law would read wave-induced roll and pitch as altitude errors and heave with them
+/// (and heave while surging pitches the vehicle further, through the Munk moment).
+/// `det J(p) = det H / w(p)³` with `w(p)` the third coordinate of `H·p`.
+pub fn centre_scale(intr: &Intrinsics, h: &Homography) -> Option<f64> {
+    let w = h[(2, 0)] * intr.cx + h[(2, 1)] * intr.cy + h[(2, 2)];
+    let s = (h.determinant() / (w * w * w)).abs().sqrt();
+    (w.abs() > 1e-12 && s.is_finite() && s > 0.0).then_some(s)
+}
+
 /// The image centre (principal point) projected on the mosaic, pixels.
 pub fn centre_on_mosaic(intr: &Intrinsics, h_frame_to_mosaic: &Homography) -> Option<[f64; 2]> {
     crate::geometry::transfer(h_frame_to_mosaic, &Point2::new(intr.cx, intr.cy))
@@ -203,7 +217,8 @@ pub fn horizontal(
     let (u, v) = (g.x / g.z, g.y / g.z);
     let x = (u - intr.cx) / intr.fx;
     let y = (v - intr.cy) / intr.fy;
-    let depth = homography_scale(h_frame_to_mosaic) * intr.fx * geom.mosaic_mpp;
+    let depth =
+        centre_scale(intr, h_frame_to_mosaic).unwrap_or(f64::NAN) * intr.fx * geom.mosaic_mpp;
     if !(depth.is_finite() && depth > 0.0) {
         return Err(bad_h(h_frame_to_mosaic, "its scale gives no depth"));
     }
@@ -237,15 +252,15 @@ pub fn horizontal(
     })
 }
 
-/// Eqs. (8)–(9): the heave speed (m/s, + down) that brings the homography's scale to
-/// `reference_scale`, and the scale error `s − s_d`.
+/// Eqs. (8)–(9): the heave speed (m/s, + down) that brings the homography's scale at the
+/// image centre ([`centre_scale`]) to `reference_scale`, and the scale error `s − s_d`.
 pub fn altitude(
     geom: &ServoGeometry,
     cfg: &ServoConfig,
     h_frame_to_mosaic: &Homography,
     reference_scale: f64,
 ) -> Result<(f64, f64), ControlError> {
-    let s = homography_scale(h_frame_to_mosaic);
+    let s = centre_scale(&geom.intrinsics, h_frame_to_mosaic).unwrap_or(f64::NAN);
     if !(s.is_finite() && s > 0.0) {
         return Err(bad_h(h_frame_to_mosaic, "its scale is not > 0"));
     }
@@ -334,6 +349,40 @@ mod tests {
         assert!(e_high > 0.0 && w_high > 0.0 && w_low < 0.0);
         // 0.2 m too high with λ_z = 0.5/s: descend at 0.1 m/s.
         assert!((w_high - 0.1).abs() < 1e-9, "{w_high}");
+    }
+
+    #[test]
+    fn centre_scale_is_the_jacobian_at_the_principal_point_and_ignores_tilt() {
+        let g = geometry();
+        let intr = g.intrinsics;
+        let level = h_for(&g, 1.0, 2.0, 0.3, 2.0);
+        let s_level = centre_scale(&intr, &level).unwrap();
+        assert!((s_level - homography_scale(&level)).abs() < 1e-12);
+        // The same camera rolled by 3°: the scale at the centre moves only to second order
+        // (1/cos^1.5 θ − 1 = 0.2 % at 3°), the corner's √|det H₂ₓ₂| by several percent.
+        let mut pose = CameraPose::looking_down(1.0, 2.0, 2.0, 0.3);
+        pose.rotation = Rotation3::from_euler_angles(3f64.to_radians(), 0.0, 0.0) * pose.rotation;
+        let tilted = pose.h_frame_to_world(&intr, g.mosaic_mpp).unwrap();
+        let s_tilted = centre_scale(&intr, &tilted).unwrap();
+        // Numeric Jacobian at the principal point (central differences, 0.5 px).
+        let f = |x: f64, y: f64| crate::geometry::transfer(&tilted, &Point2::new(x, y)).unwrap();
+        let (c, d) = ((intr.cx, intr.cy), 0.5);
+        let (xp, xm) = (f(c.0 + d, c.1), f(c.0 - d, c.1));
+        let (yp, ym) = (f(c.0, c.1 + d), f(c.0, c.1 - d));
+        let j = Matrix2::new(
+            (xp.x - xm.x) / (2.0 * d),
+            (yp.x - ym.x) / (2.0 * d),
+            (xp.y - xm.y) / (2.0 * d),
+            (yp.y - ym.y) / (2.0 * d),
+        );
+        assert!((s_tilted - j.determinant().abs().sqrt()).abs() < 1e-6 * s_tilted);
+        let rel = |a: f64| (a / s_level - 1.0).abs();
+        assert!(rel(s_tilted) < 0.003, "centre {}", rel(s_tilted));
+        assert!(
+            rel(homography_scale(&tilted)) > 0.01,
+            "corner {}",
+            rel(homography_scale(&tilted))
+        );
     }
 
     /// Kinematic closed loop: the vehicle moves exactly as commanded (no dynamics); returns

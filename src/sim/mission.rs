@@ -30,7 +30,7 @@ use super::render::Effects;
 use super::vehicle::{Vehicle, VehicleParams, VehicleState, Waves};
 use super::world::{GpuWorld, unpack_rgb};
 use super::{Scene, SimError};
-use crate::control::servo::{ServoGeometry, centre_on_mosaic, homography_scale};
+use crate::control::servo::{ServoGeometry, centre_on_mosaic, centre_scale, homography_scale};
 use crate::control::{ControlError, Controller, ControllerConfig, RouteEvent, RoutePlanner};
 use crate::geometry::Homography;
 use crate::geometry::camera::{CameraPose, Intrinsics};
@@ -581,16 +581,19 @@ pub struct MissionSpec {
     pub mount: Mount,
     pub effects: Effects,
     pub noise_seed: u64,
-    /// A goal counts as reached when docked within this distance of it (by the truth), m.
+    /// A goal counts as reached when docked with the true image centre's mean over the
+    /// settling time within this distance of it, m.
     pub goal_tolerance_m: f64,
 }
 
 impl Default for MissionSpec {
     /// 10 Hz camera (the paper tracked at about 7 Hz); a 0.02 m/s current and gentle waves
-    /// (0.6 N·m roll, 0.5 N·m pitch, 6 s period: about 1.4° of roll, which swings the image
-    /// centre on the floor by about 4 cm at 1.7 m), the sea state of a sheltered pier. The
-    /// servo law is proportional, so a current c leaves a steady offset of about c/λ
-    /// (0.033 m at λ = 0.6/s).
+    /// (0.2 N·m roll, 0.15 N·m pitch, 6 s period: about 0.5° of roll and pitch hovering and
+    /// up to 0.9° of pitch under way, measured on the vehicle model with 20 N of surge; at the
+    /// paper's 4.29 m altitude 0.5° swings the image centre on the floor by ±3.7 cm), a swell
+    /// felt at a few metres' depth by a vehicle off a sheltered pier. The servo law is
+    /// proportional, so a current c leaves a steady offset of about c/λ (0.033 m at
+    /// λ = 0.6/s).
     fn default() -> Self {
         Self {
             goals: Vec::new(),
@@ -603,8 +606,8 @@ impl Default for MissionSpec {
             vehicle: VehicleParams {
                 current: [0.016, -0.012, 0.0],
                 waves: Some(Waves {
-                    roll_moment_nm: 0.6,
-                    pitch_moment_nm: 0.5,
+                    roll_moment_nm: 0.2,
+                    pitch_moment_nm: 0.15,
                     period_s: 6.0,
                 }),
                 ..VehicleParams::default()
@@ -674,14 +677,18 @@ pub fn prepare(map: &Map, spec: &MissionSpec) -> Result<Prepared, MissionError> 
     }
     spec.vehicle.validate()?;
     spec.effects.validate()?;
-    let reference_scale = map.file.reference.scale;
-    let reference_altitude_m = reference_scale * camera.fx * mpp;
     let reference_h = map
         .file
         .frames
         .get(map.file.reference.frame)
         .and_then(|f| f.h_frame_to_mosaic.as_ref())
         .map(crate::mosaic::map::from_rows);
+    // The altitude law compares scales at the image centre; the file's √|det A| is the
+    // reference frame's scale at its corner pixel, the same only for a level camera.
+    let reference_scale = reference_h
+        .and_then(|h| centre_scale(&camera, &h))
+        .unwrap_or(map.file.reference.scale);
+    let reference_altitude_m = reference_scale * camera.fx * mpp;
     let start_px = match (spec.start_px, reference_h) {
         (Some(p), _) => p,
         (None, Some(h)) => centre_on_mosaic(&camera, &h).ok_or_else(|| {
@@ -779,8 +786,13 @@ pub struct GoalRecord {
     pub docked: bool,
     pub reached: bool,
     pub t_docked_s: Option<f64>,
-    /// The true image centre's distance from the goal at docking, m.
+    /// The true image centre's mean position over the settling time that docked the goal
+    /// (the controller's own docking test, by the truth), its distance from the goal, m:
+    /// what decides `reached`.
     pub error_m: Option<f64>,
+    /// The true image centre's distance from the goal at the docking instant, m (larger
+    /// under waves, whose roll and pitch swing the centre around the vehicle's position).
+    pub error_at_dock_m: Option<f64>,
 }
 
 /// A leg planned during the run.
@@ -989,6 +1001,7 @@ pub fn run(
             reached: false,
             t_docked_s: None,
             error_m: None,
+            error_at_dock_m: None,
         })
         .collect();
     let centre_px = Point2::new(prep.camera.cx, prep.camera.cy);
@@ -1048,11 +1061,27 @@ pub fn run(
             }),
             RouteEvent::Docked { goal } => {
                 if let Some(r) = goals.get_mut(goal) {
-                    let (a, b) = (to_floor(r.goal_px), to_floor(true_centre));
-                    let e = (a[0] - b[0]).hypot(a[1] - b[1]);
+                    let settle = spec.controller.route.settle_s;
+                    let window: Vec<[f64; 2]> = samples
+                        .iter()
+                        .filter(|s| s.t >= t - settle - 1e-9)
+                        .map(|s| s.true_centre_px)
+                        .chain(std::iter::once(true_centre))
+                        .collect();
+                    let n = window.len() as f64;
+                    let mean = window
+                        .iter()
+                        .fold([0.0, 0.0], |m, p| [m[0] + p[0] / n, m[1] + p[1] / n]);
+                    let g = to_floor(r.goal_px);
+                    let off = |p: [f64; 2]| {
+                        let q = to_floor(p);
+                        (g[0] - q[0]).hypot(g[1] - q[1])
+                    };
+                    let e = off(mean);
                     r.docked = true;
                     r.t_docked_s = Some(t);
                     r.error_m = Some(e);
+                    r.error_at_dock_m = Some(off(true_centre));
                     r.reached = e <= spec.goal_tolerance_m;
                 }
             }
