@@ -10,11 +10,10 @@
 //! 4. the map tied to the world from the survey's navigation (as a survey team ties a map to
 //!    its USBL fixes; here the simulator's truth plays that part, and only for the tie: the
 //!    map's scale stays what its altitude made it);
-//! 5. the cost map and clicked-like goals (three loops of five), then the closed-loop mission
-//!    (the paper's seven simulated minutes with `--mission-seconds 420`; one minute by
-//!    default) with the vision localizer (tracking every frame, a mosaic
-//!    match every 5 s folded in 1 s late) and the servo law driving the simulated ROV under
-//!    current and waves;
+//! 5. the cost map and clicked-like goals (four loops of five), then the closed-loop mission
+//!    (the paper's seven simulated minutes) with the vision localizer (tracking every frame,
+//!    a mosaic match every 5 s folded in 1 s late) and the servo law driving the simulated
+//!    ROV under current and waves;
 //! 6. the pictures (mosaic, Figs. 8–10) and `demo.json`.
 
 use std::path::{Path, PathBuf};
@@ -53,15 +52,14 @@ const FORWARD_OVERLAP: f64 = 0.84;
 const SIDE_OVERLAP: f64 = 0.3;
 /// The mission: the paper's seven minutes, its 7 Hz tracking, a mosaic match every 5 s that
 /// takes 1 s (the paper's took about 3 s; ours take 0.1–0.2 s on lavapipe).
-/// The paper's trial lasted seven minutes (`--mission-seconds 420`); the default demo flies
-/// the first minute, because the vision localizer currently slows down over long missions on
-/// lavapipe (see BENCHMARKS.md) and the demo should finish in a few minutes.
 pub const PAPER_MISSION_S: f64 = 420.0;
-pub const DEFAULT_MISSION_S: f64 = 60.0;
+pub const DEFAULT_MISSION_S: f64 = PAPER_MISSION_S;
 const CAMERA_HZ: f64 = 7.0;
 const MATCH_LATENCY_S: f64 = 1.0;
 /// Clicked-like goals: loops × points per loop, each at least this far from the border (m).
-const LOOPS: usize = 3;
+/// Four loops of five take about 5½ of the seven minutes at the demo's scale (about 16 s a
+/// goal: the leg, then 2 s of docking), the rest is station keeping on the last.
+const LOOPS: usize = 4;
 const PER_LOOP: usize = 5;
 const GOAL_CLEARANCE_M: f64 = 0.8;
 

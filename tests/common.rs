@@ -6,7 +6,7 @@
 //! tests and a quiet skip would read as a pass.
 
 use std::path::PathBuf;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use mosaicnav::gpu::GpuContext;
 
@@ -26,13 +26,22 @@ pub fn missing<T>(why: &str) -> Option<T> {
 
 /// The shared device, opened once for the whole binary; logs the adapter the first time.
 pub fn gpu() -> Option<&'static GpuContext> {
-    static CTX: OnceLock<Result<GpuContext, String>> = OnceLock::new();
+    gpu_arc_ref().map(|c| &**c)
+}
+
+/// The same device, owned (the localizer shares it with its matcher thread).
+pub fn gpu_arc() -> Option<Arc<GpuContext>> {
+    gpu_arc_ref().cloned()
+}
+
+fn gpu_arc_ref() -> Option<&'static Arc<GpuContext>> {
+    static CTX: OnceLock<Result<Arc<GpuContext>, String>> = OnceLock::new();
     let ctx = CTX.get_or_init(|| {
         let r = GpuContext::new().map_err(|e| e.to_string());
         if let Ok(c) = &r {
             eprintln!("tests run on GPU adapter: {}", c.describe());
         }
-        r
+        r.map(Arc::new)
     });
     match ctx {
         Ok(c) => Some(c),

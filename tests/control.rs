@@ -2,7 +2,7 @@
 //! image error decays at the promised rate λ where the limits allow, and still converges
 //! where they do not), auto-altitude, a short closed-loop mission over a truth map with the
 //! ground-truth pose source (goals reached within 0.1 m, never outside the valid region,
-//! outputs written), and bad input through the CLI.
+//! outputs written), the same loop on the vision localizer, and bad input through the CLI.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -249,9 +249,18 @@ fn scratch(name: &str) -> PathBuf {
 /// A truth map of [`WORLD`]: 256 × 256 px at 2 cm, a 2.3 m disc, 160 × 120 camera at 1.5 m.
 fn map_dir() -> Option<&'static Path> {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
+    truth_map_dir(&DIR, "control-map", 4, (160, 120))
+}
+
+fn truth_map_dir(
+    cell: &'static OnceLock<PathBuf>,
+    name: &str,
+    downsample: usize,
+    (width, height): (u32, u32),
+) -> Option<&'static Path> {
     let ctx = gpu()?;
-    Some(DIR.get_or_init(|| {
-        let dir = scratch("control-map");
+    Some(cell.get_or_init(|| {
+        let dir = scratch(name);
         let world = WorldKernels::new(ctx)
             .expect("kernels")
             .generate(ctx, &WORLD)
@@ -260,10 +269,10 @@ fn map_dir() -> Option<&'static Path> {
             ctx,
             &world,
             &TruthMapSpec {
-                downsample: 4,
+                downsample,
                 centre_m: [2.56, 2.56],
                 radius_m: 2.3,
-                camera: Intrinsics::with_size(160, 120).expect("camera"),
+                camera: Intrinsics::with_size(width, height).expect("camera"),
                 altitude_m: 1.5,
             },
             &dir,
@@ -439,16 +448,18 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
     );
     for g in &s.goals {
         assert!(g.docked, "{g:?}");
-        // Docked means the estimate was within 0.05 m of the goal; the truth is then within
-        // that plus the estimate's own error at the instant (triangle inequality), which the
-        // drift model keeps under about 7 cm.
+        // Docked means the estimate's mean over the settling time was within 0.05 m of the
+        // goal; the truth's mean is then within that plus the estimate's largest error over
+        // the same window (triangle inequality), which the drift model keeps under ~7 cm.
         let t = g.t_docked_s.expect("time");
-        let at = result
+        let settle = spec.controller.route.settle_s;
+        let worst = result
             .samples
             .iter()
-            .find(|x| (x.t - t).abs() < 1e-9)
-            .expect("sample");
-        let bound = 0.05 + at.error_m.expect("error") + 1e-6;
+            .filter(|x| x.t >= t - settle - 1e-9 && x.t <= t + 1e-9)
+            .map(|x| x.error_m.expect("error"))
+            .fold(0.0f64, f64::max);
+        let bound = 0.05 + worst + 1e-6;
         assert!(g.error_m.expect("error") <= bound, "{g:?} vs bound {bound}");
     }
     // Between matches the error grows; at a match it drops (not to zero: the match is late).
@@ -462,6 +473,54 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
         "{drops} of {} matches lowered the error",
         s.mosaic_matches
     );
+}
+
+#[test]
+fn the_demo_flies_on_the_vision_localizer_and_docks_the_goals_it_reaches() {
+    // The loop the issue is about, end to end as `mosaicnav demo` runs it: survey at 4.29 m,
+    // build, tie to the world, clicked-like goals, and the mission on the vision localizer
+    // (tracking every frame at 7 Hz, a mosaic match every 5 s arriving 1 s late) under the
+    // default current and swell; 75 simulated seconds instead of the paper's 420 to keep the
+    // suite short (the full run is in BENCHMARKS.md).
+    let Some(ctx) = crate::common::gpu_arc() else {
+        return;
+    };
+    let out = scratch("control-demo");
+    let r = mosaicnav::demo::run(&ctx, &out, 2002, 75.0, &Quiet).expect("demo");
+    let s = &r.mission;
+    eprintln!(
+        "demo mission: {}/{} goals, {:.1} m in {:.1} s, error median {:.4} m p95 {:.4} m, \
+         {} matches, {} lost events (longest {:.1} s), {:.1}x real time",
+        s.goals_reached,
+        s.goals_total,
+        s.distance_m,
+        s.duration_s,
+        s.position_error_m.median,
+        s.position_error_m.p95,
+        s.mosaic_matches,
+        s.lost_events,
+        s.longest_lost_s,
+        s.realtime_factor
+    );
+    // At about 16 s a goal, 75 s dock at least three (the 420 s run docks all 20).
+    let docked: Vec<_> = s.goals.iter().filter(|g| g.docked).collect();
+    assert!(docked.len() >= 3, "{} docked: {:?}", docked.len(), s.goals);
+    for g in &docked {
+        // The issue's tolerance, by the truth.
+        assert!(g.reached && g.error_m.is_some_and(|e| e <= 0.1), "{g:?}");
+    }
+    assert_eq!(s.frames_outside_valid, 0, "left the valid region");
+    // The issue: never lost for more than 5 s.
+    assert!(s.longest_lost_s <= 5.0, "lost for {} s", s.longest_lost_s);
+    // The estimate is vision's, not the truth, and within a few centimetres of it (the
+    // localizer's own tests hold it to sub-pixel; a mosaic pixel here is about 1 cm).
+    assert!(
+        s.position_error_m.max > 0.0 && s.position_error_m.p95 < 0.05,
+        "{:?}",
+        s.position_error_m
+    );
+    assert!(s.mosaic_matches >= 10, "{} matches", s.mosaic_matches);
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 fn mosaicnav(args: &[&str]) -> (bool, String) {

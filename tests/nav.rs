@@ -400,10 +400,10 @@ fn built_run() -> Option<&'static (SimRun, BuiltGauge)> {
     Some(RUN.get_or_init(|| built_map(ctx, &scratch("nav-built"), NAV_FRAMES)))
 }
 
-/// An owned context for the localizer (it shares it with the matcher thread).
+/// An owned context for the localizer (it shares it with the matcher thread): the binary's
+/// one device.
 fn arc_ctx() -> Arc<GpuContext> {
-    static CTX: OnceLock<Arc<GpuContext>> = OnceLock::new();
-    Arc::clone(CTX.get_or_init(|| Arc::new(GpuContext::new().expect("GPU"))))
+    crate::common::gpu_arc().expect("GPU")
 }
 
 fn prior_at(h: &Homography, offset: [f64; 2], radius: f64) -> Prior {
