@@ -94,7 +94,11 @@ pub struct ServoConfig {
 impl Default for ServoConfig {
     /// λ = 0.6/s (the error halves every 1.2 s); 0.6 m/s and 0.6 rad/s, about half the
     /// default vehicle's top speeds (1.21 m/s, 1 rad/s), so the thrusters keep authority to
-    /// hold the course against current and waves; λ_z = 0.5/s, 0.2 m/s heave.
+    /// hold the course against current and waves; λ_z = 0.5/s, 0.2 m/s heave. Goals more
+    /// than 30° off the bow are turned to first: at 60° the law's arcs towards a goal behind
+    /// the beam swung the camera up to 0.8 m off the straight leg, out of the valid region of
+    /// the demo's map near its border (seed 7: 10 frames outside in 420 s, none at 30°, and
+    /// the 20 goals docked in 295 s instead of 372 s).
     fn default() -> Self {
         Self {
             lambda: 0.6,
@@ -103,7 +107,7 @@ impl Default for ServoConfig {
             altitude_lambda: 0.5,
             max_heave: 0.2,
             rank_tolerance: 1e-3,
-            turn_first_bearing_rad: 60f64.to_radians(),
+            turn_first_bearing_rad: 30f64.to_radians(),
         }
     }
 }
