@@ -476,6 +476,56 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
 }
 
 #[test]
+fn the_vision_localizer_finds_its_start_on_a_truth_map_whose_frames_are_turned() {
+    // The truth map's reference frame is turned 90° in the mosaic against the demo's; the
+    // localizer's prior heading is that rotation, not the heading on the floor. With the
+    // floor heading it never found its first match and the vehicle never moved.
+    let Some(ctx) = crate::common::gpu_arc() else {
+        return;
+    };
+    let Some(dir) = map_dir() else { return };
+    let map = std::sync::Arc::new(Map::load(dir).expect("map"));
+    let world = WorldKernels::new(&ctx)
+        .expect("kernels")
+        .generate(&ctx, &WORLD)
+        .expect("world");
+    let spec = MissionSpec {
+        goals: vec![[188.0, 128.0]],
+        duration_s: 12.0,
+        camera_hz: 7.0,
+        ..MissionSpec::default()
+    };
+    let camera = map.file.camera.expect("camera");
+    let scene = Scene {
+        world,
+        renderer: Renderer::new(&ctx).expect("renderer"),
+        intrinsics: camera,
+        mount: spec.mount,
+        effects: Effects::default(),
+        noise_seed: 2,
+    };
+    let mut source = mission::VisionPoseSource::new(
+        ctx.clone(),
+        map.clone(),
+        mission::VisionPoseSource::paper_config(1.0),
+    )
+    .expect("localizer");
+    let result = mission::run(&ctx, &scene, &map, &spec, &mut source, &Quiet).expect("mission");
+    let s = &result.summary;
+    // Matches at 0, 5 and 10 s (the last lands at 11 s).
+    assert!(s.mosaic_matches >= 3, "{} matches: {s:?}", s.mosaic_matches);
+    // Lost only until the first match lands (1 s).
+    assert!(s.longest_lost_s <= 1.5, "lost for {} s", s.longest_lost_s);
+    // Within 2.5 px of this 2 cm map.
+    assert!(s.position_error_m.p95 < 0.05, "{:?}", s.position_error_m);
+    assert!(
+        s.distance_m > 0.5,
+        "the vehicle should be under way: {} m",
+        s.distance_m
+    );
+}
+
+#[test]
 fn the_demo_flies_on_the_vision_localizer_and_docks_the_goals_it_reaches() {
     // The loop the issue is about, end to end as `mosaicnav demo` runs it: survey at 4.29 m,
     // build, tie to the world, clicked-like goals, and the mission on the vision localizer

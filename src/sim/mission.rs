@@ -982,10 +982,24 @@ pub fn run(
     let steps_per_frame = ((1.0 / spec.camera_hz) / spec.vehicle.dt).round().max(1.0) as usize;
     let frame_dt = steps_per_frame as f64 * spec.vehicle.dt;
     let total_frames = (spec.duration_s / frame_dt).floor() as usize + 1;
+    // The localizer's prior heading is the frame's rotation in the mosaic (the angle of the
+    // image's +x axis in mosaic pixels), not the heading on the floor the start is given by:
+    // the commanded start, seen through the map, converts one into the other. (Passing the
+    // floor heading was 90° off on maps whose frames are not rotated like the demo's, and
+    // the localizer never found its first match.)
+    let start_h = h_w2m * scene.h_frame_to_world(&start)?;
+    let start_angle = crate::nav::pose::pose_from_homography(
+        &start_h,
+        prep.camera.width as usize,
+        prep.camera.height as usize,
+        None,
+        None,
+    )
+    .map(|p| p.mosaic_angle_rad);
     source.start(&PosePrior {
         centre_px: prep.start_px,
         radius_px: 1.0 / prep.mosaic_mpp,
-        heading_rad: Some(prep.start_heading_rad),
+        heading_rad: start_angle,
         scale: Some(prep.reference_scale),
     });
     progress.start("mission", total_frames as u64);
