@@ -968,6 +968,7 @@ fn build(a: BuildArgs) -> Result<()> {
     let ctx = GpuContext::new()?;
     let progress = mosaicnav::progress::Terminal::new();
     let s = build_map(&ctx, &opts, &progress).context("building the map")?;
+    mosaicnav::gpu::profile::report();
     for d in &s.dropped {
         eprintln!("dropped frame {} ({}): {}", d.index, d.path, d.reason);
     }

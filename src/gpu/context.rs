@@ -292,8 +292,11 @@ impl GpuContext {
         what: &str,
         encoder: wgpu::CommandEncoder,
     ) -> Result<(), GpuError> {
+        let t = profile::start();
         let index = self.queue.submit(Some(encoder.finish()));
-        self.wait(what, Some(index))
+        let r = self.wait(what, Some(index));
+        profile::add(what, t);
+        r
     }
 
     fn wait(&self, what: &str, index: Option<wgpu::SubmissionIndex>) -> Result<(), GpuError> {
@@ -380,5 +383,53 @@ impl GpuContext {
             s.unmap();
         }
         Ok(out)
+    }
+}
+
+/// Opt-in wall-clock accounting of device work by label (`MOSAICNAV_PROFILE=1`): each
+/// submission's submit-to-idle time (on a software adapter, the kernels' run time) and each
+/// pipeline's creation, summed per label; [`profile::report`] prints the table to stderr.
+pub mod profile {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    use std::time::Instant;
+
+    fn enabled() -> bool {
+        static ON: OnceLock<bool> = OnceLock::new();
+        *ON.get_or_init(|| std::env::var_os("MOSAICNAV_PROFILE").is_some_and(|v| v != "0"))
+    }
+
+    fn table() -> &'static Mutex<HashMap<String, (f64, u64)>> {
+        static T: OnceLock<Mutex<HashMap<String, (f64, u64)>>> = OnceLock::new();
+        T.get_or_init(|| Mutex::new(HashMap::new()))
+    }
+
+    /// A start time when profiling is on.
+    pub fn start() -> Option<Instant> {
+        enabled().then(Instant::now)
+    }
+
+    /// Adds the time since `t` to `what`'s total.
+    pub fn add(what: &str, t: Option<Instant>) {
+        let Some(t) = t else { return };
+        let dt = t.elapsed().as_secs_f64();
+        if let Ok(mut m) = table().lock() {
+            let e = m.entry(what.to_string()).or_insert((0.0, 0));
+            e.0 += dt;
+            e.1 += 1;
+        }
+    }
+
+    /// Prints the totals, largest first (nothing when profiling is off).
+    pub fn report() {
+        if !enabled() {
+            return;
+        }
+        let Ok(m) = table().lock() else { return };
+        let mut v: Vec<_> = m.iter().collect();
+        v.sort_by(|a, b| b.1.0.total_cmp(&a.1.0));
+        for (k, (s, n)) in v {
+            eprintln!("profile {k:>32}: {s:8.3} s in {n} calls");
+        }
     }
 }

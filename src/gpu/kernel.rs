@@ -35,7 +35,8 @@ impl ComputeKernel {
         entry: &str,
         bindings: &[Binding],
     ) -> Result<Self, GpuError> {
-        ctx.scoped(label, || {
+        let t = super::profile::start();
+        let out = ctx.scoped(label, || {
             let module = ctx
                 .device
                 .create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -98,7 +99,9 @@ impl ComputeKernel {
             pipeline,
             layout,
             bindings: bindings.to_vec(),
-        })
+        });
+        super::profile::add(&format!("pipeline {label}"), t);
+        out
     }
 
     /// Binds `buffers` (in binding order) for one call.

@@ -19,7 +19,7 @@ mod kernel;
 pub mod pyramid;
 pub mod warp;
 
-pub use context::{AdapterReport, GpuContext, GpuError, LimitsReport};
+pub use context::{AdapterReport, GpuContext, GpuError, LimitsReport, profile};
 pub use kernel::{Binding, ComputeKernel, encoder};
 
 /// An `f32` grey image resident on the device: `width × height` values, row-major.
