@@ -60,6 +60,12 @@ pub struct RegistrationConfig {
     pub robust: RobustConfig,
     /// Extra passes at the finest level with templates resampled through the refined model.
     pub fine_passes: usize,
+    /// With a prior, the coarsest level first searches this radius instead of
+    /// `coarse_radius` (falling back to `coarse_radius` when that finds no reliable fit): a
+    /// prior from a mosaic's own estimate is good to a few coarse pixels, and the wide search
+    /// costs (2·coarse_radius+1)² / (2·prior_radius+1)² times as much per point (289 / 49
+    /// positions for 8 / 3). `None`: always `coarse_radius`.
+    pub prior_radius: Option<u32>,
 }
 
 impl Default for RegistrationConfig {
@@ -80,6 +86,7 @@ impl Default for RegistrationConfig {
                 ..RobustConfig::default()
             },
             fine_passes: 3,
+            prior_radius: None,
         }
     }
 }
@@ -127,6 +134,10 @@ pub struct PreparedImage {
     pub pyramid: GpuPyramid,
     pub width: usize,
     pub height: usize,
+    /// Selected points per selection setting, kept for every registration this image takes
+    /// part in as A: a mosaic registers each frame against several partners, and the corner
+    /// kernels cost as much as the correlation on lavapipe.
+    points: std::sync::Mutex<PointCache>,
 }
 
 /// The kernels registration needs, built once.
@@ -141,8 +152,9 @@ const MAX_LEVELS: usize = 8;
 /// The identity start is accepted without the initializer when at least this share of the
 /// correlated points are inliers of its coarse fit.
 const IDENTITY_ACCEPT_SHARE: f64 = 0.6;
-/// Selected points per (A level, count), shared by the passes of one registration.
-type PointCache = std::collections::HashMap<(usize, usize), Vec<Point2<f64>>>;
+/// Selected points per (A level, count, cell spacing, margin, tensor radius): a pure function
+/// of the image and these numbers.
+type PointCache = std::collections::HashMap<(usize, usize, u32, u32, u32), Vec<Point2<f64>>>;
 /// The pyramid goes down to this smaller side.
 const PYRAMID_MIN_SIDE: u32 = 12;
 /// Exclusion radius (positions) around the best peak when looking for the second best.
@@ -206,6 +218,7 @@ impl Registrar {
             pyramid,
             width: img.width,
             height: img.height,
+            points: Default::default(),
         })
     }
 
@@ -234,7 +247,6 @@ impl Registrar {
     ) -> Result<Registration, MatchError> {
         let coarsest = coarsest_level(b, cfg.coarsest_side);
         let mut reports = Vec::new();
-        let mut points = PointCache::new();
         let coarse_model = if cfg.model == MotionModel::Translation {
             MotionModel::Translation
         } else {
@@ -242,8 +254,8 @@ impl Registrar {
         };
         let choose = |hyps: &[Hypothesis],
                       min_share: Option<f64>,
-                      reports: &mut Vec<LevelReport>,
-                      points: &mut PointCache| {
+                      radius: u32,
+                      reports: &mut Vec<LevelReport>| {
             self.choose_hypothesis(
                 ctx,
                 a,
@@ -253,8 +265,8 @@ impl Registrar {
                 coarse_model,
                 cfg,
                 min_share,
+                radius,
                 reports,
-                points,
             )
         };
         let (h, start) = match prior {
@@ -273,7 +285,17 @@ impl Registrar {
                     h,
                     kind: StartKind::Prior,
                 }];
-                choose(&hyps, None, &mut reports, &mut points)?
+                // A narrow search first; whatever it cannot settle (no reliable coarse fit,
+                // or a descent that fails) gets the wide search from scratch.
+                if let Some(r) = cfg.prior_radius.filter(|&r| r < cfg.coarse_radius)
+                    && let Ok((h, start)) = choose(&hyps, None, r, &mut reports)
+                {
+                    if let Ok(reg) = self.descend(ctx, a, b, coarsest, h, start, cfg, reports) {
+                        return Ok(reg);
+                    }
+                    reports = Vec::new();
+                }
+                choose(&hyps, None, cfg.coarse_radius, &mut reports)?
             }
             None => {
                 // Pairs from video move little: the identity settles most of them, and the
@@ -285,8 +307,8 @@ impl Registrar {
                 if let Ok((h, start)) = choose(
                     &identity,
                     Some(IDENTITY_ACCEPT_SHARE),
+                    cfg.coarse_radius,
                     &mut reports,
-                    &mut points,
                 ) {
                     // A periodic or smooth texture can pass the identity at the coarsest
                     // level by a false fit that the finer levels then reject: fall back to
@@ -294,18 +316,18 @@ impl Registrar {
                     // lawnmower with 57 % overlap: identity "accepted" at level 1, 8 matches
                     // at level 0).
                     if let Ok(r) =
-                        self.descend(ctx, a, b, coarsest, h, start, cfg, reports, &mut points)
+                        self.descend(ctx, a, b, coarsest, h, start, cfg, reports)
                     {
                         return Ok(r);
                     }
                 }
                 let mut reports = Vec::new();
                 let hyps = self.initial_hypotheses(ctx, a, b, cfg)?;
-                let (h, start) = choose(&hyps, None, &mut reports, &mut points)?;
-                return self.descend(ctx, a, b, coarsest, h, start, cfg, reports, &mut points);
+                let (h, start) = choose(&hyps, None, cfg.coarse_radius, &mut reports)?;
+                return self.descend(ctx, a, b, coarsest, h, start, cfg, reports);
             }
         };
-        self.descend(ctx, a, b, coarsest, h, start, cfg, reports, &mut points)
+        self.descend(ctx, a, b, coarsest, h, start, cfg, reports)
     }
 
     /// From a starting estimate at the coarsest level down to full resolution.
@@ -320,7 +342,6 @@ impl Registrar {
         start: StartKind,
         cfg: &RegistrationConfig,
         mut reports: Vec<LevelReport>,
-        points: &mut PointCache,
     ) -> Result<Registration, MatchError> {
         for level in (0..coarsest).rev() {
             let passes = if level == 0 {
@@ -340,7 +361,6 @@ impl Registrar {
                     cfg.fine_radius,
                     cfg,
                     last,
-                    points,
                 )?;
                 let lf =
                     lf.into_iter()
@@ -378,7 +398,6 @@ impl Registrar {
                 cfg.fine_radius,
                 cfg,
                 true,
-                points,
             )?
             .into_iter()
             .next()
@@ -468,7 +487,10 @@ impl Registrar {
         };
         // A flat or tiny coarse image only means Fourier–Mellin has nothing to say; the
         // identity hypothesis and the correlation stage still get their chance.
-        if let Ok(candidates) = initializer::fourier_mellin(va, vb, &InitializerConfig::default()) {
+        let t = crate::gpu::profile::start();
+        let fm = initializer::fourier_mellin(va, vb, &InitializerConfig::default());
+        crate::gpu::profile::add("cpu fourier-mellin", t);
+        if let Ok(candidates) = fm {
             let f = f64::from(1u32 << level);
             for c in candidates {
                 out.push(Hypothesis {
@@ -493,8 +515,8 @@ impl Registrar {
         model: MotionModel,
         cfg: &RegistrationConfig,
         min_share: Option<f64>,
+        radius: u32,
         reports: &mut Vec<LevelReport>,
-        points: &mut PointCache,
     ) -> Result<(Homography, StartKind), MatchError> {
         let hs: Vec<&Homography> = hypotheses.iter().map(|h| &h.h).collect();
         let fits = self.match_level(
@@ -504,10 +526,9 @@ impl Registrar {
             level,
             &hs,
             model,
-            cfg.coarse_radius,
+            radius,
             cfg,
             false,
-            points,
         )?;
         let mut best: Option<(usize, LevelFit)> = None;
         for (i, f) in fits.into_iter().enumerate() {
@@ -555,7 +576,6 @@ impl Registrar {
         radius: u32,
         cfg: &RegistrationConfig,
         finest: bool,
-        points: &mut PointCache,
     ) -> Result<Vec<Option<LevelFit>>, MatchError> {
         let shape = CorrelationShape {
             template: cfg.template,
@@ -602,20 +622,31 @@ impl Registrar {
                 ..PointConfig::default()
             };
             let margin = (half as u32) + 1;
-            let key = (a_level, count);
-            if !points.contains_key(&key) {
-                let (cells, cx, _) = self.corners.cell_maxima(
-                    ctx,
-                    img_a,
-                    CornerParams {
-                        radius: pcfg.radius,
-                        cell: spacing,
-                        margin,
-                    },
-                )?;
-                points.insert(key, select_points(&cells, cx, &pcfg));
-            }
-            let pts = points[&key].clone();
+            let key = (a_level, count, spacing, margin, pcfg.radius);
+            let cached = a
+                .points
+                .lock()
+                .ok()
+                .and_then(|m| m.get(&key).cloned());
+            let pts = match cached {
+                Some(p) => p,
+                None => {
+                    let (cells, cx, _) = self.corners.cell_maxima(
+                        ctx,
+                        img_a,
+                        CornerParams {
+                            radius: pcfg.radius,
+                            cell: spacing,
+                            margin,
+                        },
+                    )?;
+                    let p = select_points(&cells, cx, &pcfg);
+                    if let Ok(mut m) = a.points.lock() {
+                        m.insert(key, p.clone());
+                    }
+                    p
+                }
+            };
             let (wa, ha) = (f64::from(img_a.width), f64::from(img_a.height));
             let (wb, hb) = (f64::from(img_b.width), f64::from(img_b.height));
             let slot = match by_a_level.iter().position(|(l, _, _)| *l == a_level) {
@@ -699,7 +730,10 @@ impl Registrar {
                 out.push(None);
                 continue;
             }
-            let fit = match fit_robust(model, &c, &robust) {
+            let t = crate::gpu::profile::start();
+            let fit = fit_robust(model, &c, &robust);
+            crate::gpu::profile::add("cpu robust fit", t);
+            let fit = match fit {
                 Ok(f) => f,
                 Err(_) => {
                     out.push(None);

@@ -119,6 +119,10 @@ impl Default for MosaicConfig {
             // enough: it let a false match into the lawnmower (31 px instead of 0.1 px).
             registration: RegistrationConfig {
                 fine_passes: 2,
+                // Every pair after the first has a prior (the constant-velocity motion, or
+                // the estimate for non-consecutive pairs): a narrow coarse search first, the
+                // wide one only where it fails.
+                prior_radius: Some(3),
                 ..RegistrationConfig::default()
             },
             min_overlap: 0.3,
@@ -296,6 +300,14 @@ impl PreparedCache {
         Ok(())
     }
 
+    /// Keeps an image prepared elsewhere (the sequential stage's) while there is room, so
+    /// the later pairs need not upload it, rebuild its pyramid or select its points again.
+    fn offer(&mut self, k: usize, image: PreparedImage) {
+        if self.frames.len() < PREPARED_CACHE_FRAMES {
+            self.frames.entry(k).or_insert(image);
+        }
+    }
+
     fn get(&self, k: usize) -> Result<&PreparedImage, MosaicError> {
         self.frames
             .get(&k)
@@ -382,6 +394,9 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     let mut last_pixels: Option<Vec<f32>> = None;
     let mut last_motion: Option<Homography> = None;
     let mut failures = 0usize;
+    // Non-consecutive pairs revisit the same frames many times: keep their pyramids (the
+    // sequential stage hands over the frames it is done with).
+    let mut prepared = PreparedCache::default();
     progress.start("sequential", n as u64);
     for i in 0..n {
         progress.step(i as u64);
@@ -453,7 +468,9 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 });
                 last_motion = Some(r.h);
                 failures = 0;
-                last = Some((i, cur));
+                if let Some((p, img)) = last.replace((i, cur)) {
+                    prepared.offer(p, img);
+                }
                 last_pixels = Some(image.into_owned().data);
             }
             Err(e) => {
@@ -463,7 +480,9 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 failures += 1;
                 if failures > cfg.max_skip {
                     // Too long a gap: this frame starts its own component next time round.
-                    last = None;
+                    if let Some((p, img)) = last.take() {
+                        prepared.offer(p, img);
+                    }
                     last_motion = None;
                     failures = 0;
                 }
@@ -471,9 +490,10 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
         }
     }
     progress.finish();
+    if let Some((p, img)) = last.take() {
+        prepared.offer(p, img);
+    }
     let sequential = h_to.clone();
-    // Non-consecutive pairs revisit the same frames many times: keep their pyramids.
-    let mut prepared = PreparedCache::default();
 
     // Components after the first: try to join each to the previous one by registering its
     // first frame against the previous component's last frames with no prior.
