@@ -1,7 +1,7 @@
 // Resolve a tile's accumulators into colour and the valid-region mask.
 //
-// Input planes of vec4 (see warp.wgsl): for band k < bands (Σw·R, Σw·G, Σw·B, Σw); then
-// coverage in .x. Output per tile pixel: (R, G, B, mask), mask 1 = some frame covered it.
+// Input planes of vec4 (see warp.wgsl): for band k < bands (Σw·R, Σw·G, Σw·B, Σw); a pixel
+// is covered where the last band's Σw is positive. Output per tile pixel: (R, G, B, mask), mask 1 = some frame covered it.
 // The colour is Σ_k (Σw·C)_k / (Σw)_k: the blend of each band, bands summed (one band for
 // every mode but multi-band). Uncovered pixels are 0.
 //
@@ -25,7 +25,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let n = p.tile_w * p.tile_h;
     let i = gid.y * p.tile_w + gid.x;
-    let covered = acc[p.bands * n + i].x > 0.0;
+    let covered = acc[(p.bands - 1u) * n + i].w > 0.0;
     var c = vec3<f32>(0.0);
     if (covered) {
         for (var k = 0u; k < p.bands; k++) {

@@ -18,7 +18,8 @@
 // (0, 1], floored at WF_MIN so edge pixels still count.
 //
 // Accumulator planes of vec4 (each tile_w × tile_h, plane p at p·tile_w·tile_h): for band k
-// (k < bands) (Σw·R, Σw·G, Σw·B, Σw); then one coverage plane (.x = frames seen).
+// (k < bands) (Σw·R, Σw·G, Σw·B, Σw). No coverage plane: the last band's Σw is > 0 exactly
+// where a frame was drawn (its weight is wf ≥ WF_MIN, or 1), which is what the resolve tests.
 // Modes:
 //   0 last-in:   band 0 = (R, G, B, 1), overwritten.
 //   1 average:   band 0 += (R, G, B, 1).
@@ -66,8 +67,8 @@ const MODE_AVERAGE: u32 = 1u;
 const MODE_FEATHER: u32 = 2u;
 const MODE_ROBUST: u32 = 3u;
 const MODE_MULTIBAND: u32 = 4u;
-// Sharpest band weight wf^16: WF_MIN^16 ≈ 6.6e-28 stays a normal f32.
-const MAX_POWER: f32 = 16.0;
+// Sharpest band weight wf^16 = wf^(2^4): WF_MIN^16 ≈ 6.6e-28 stays a normal f32.
+const MAX_POWER_LOG2: u32 = 4u;
 
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> pyr: array<vec4<f32>>;
@@ -143,11 +144,16 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     let n = p.tile_w * p.tile_h;
     let i = y * p.tile_w + x;
-    acc[p.bands * n + i].x += 1.0;
 
     if (p.mode == MODE_MULTIBAND) {
         var prev = sample_rgb(lod, u, v);
-        var power = min(f32(1u << (p.bands - 1u)), MAX_POWER);
+        // wf^p_k by squaring (no pow per band): p_k = 2^e_k, e_k = max(min(bands − 1, 4) − k, 0).
+        let w1 = wf;
+        let w2 = w1 * w1;
+        let w4 = w2 * w2;
+        let w8 = w4 * w4;
+        let w16 = w8 * w8;
+        let top = min(p.bands - 1u, MAX_POWER_LOG2);
         for (var k = 0u; k < p.bands; k++) {
             var band: vec3<f32>;
             if (k + 1u < p.bands) {
@@ -157,9 +163,16 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             } else {
                 band = prev;
             }
-            let w = pow(wf, power);
+            let ek = select(0u, top - k, k < top);
+            var w = w1;
+            switch ek {
+                case 4u: { w = w16; }
+                case 3u: { w = w8; }
+                case 2u: { w = w4; }
+                case 1u: { w = w2; }
+                default: {}
+            }
             acc[k * n + i] += vec4<f32>(w * band, w);
-            power = max(power * 0.5, 1.0);
         }
         return;
     }

@@ -28,8 +28,8 @@ const TILE: u32 = 16;
 pub const MIN_LEVEL_SIDE: u32 = 4;
 /// The feather weight's floor (as `WF_MIN` in warp.wgsl).
 const WF_MIN: f32 = 0.02;
-/// The sharpest multi-band weight exponent (as `MAX_POWER` in warp.wgsl).
-const MAX_POWER: f32 = 16.0;
+/// The sharpest multi-band weight exponent is 2^this = 16 (as in warp.wgsl).
+const MAX_POWER_LOG2: usize = 4;
 /// At most this many bands: the level table and the exponents assume it.
 pub const MAX_BANDS: u32 = 8;
 
@@ -43,10 +43,11 @@ pub enum BlendRule {
     MultiBand = 4,
 }
 
-/// Accumulator values (f32) per tile pixel for `bands` bands: one vec4 per band, plus one
-/// for coverage.
+/// Accumulator values (f32) per tile pixel for `bands` bands: one vec4 per band. No coverage
+/// plane: the last band's weight sum is positive exactly where some frame was drawn (its
+/// weight is the feather weight itself, at least `WF_MIN`, or 1), so the mask comes from it.
 pub fn accumulator_planes(bands: u32) -> u32 {
-    4 * (bands + 1)
+    4 * bands
 }
 
 /// One warp call: which tile region, through which homography, by which rule.
@@ -476,7 +477,6 @@ pub fn warp_reference(
             let ey = (v + 0.5 - b).min(fh - 0.5 - b - v) / (0.5 * fh - b);
             let wf = (ex.clamp(0.0, 1.0) * ey.clamp(0.0, 1.0)).max(WF_MIN);
             let i = y as usize * tw + x as usize;
-            acc[4 * (bands * n + i)] += 1.0;
             let add = |acc: &mut [f32], plane: usize, c: [f32; 3], w: f32| {
                 let o = 4 * (plane * n + i);
                 for ch in 0..3 {
@@ -487,7 +487,16 @@ pub fn warp_reference(
             match params.rule {
                 BlendRule::MultiBand => {
                     let mut prev = sample_rgb_ref(frame, lod, u, v);
-                    let mut power = ((1u32 << (bands - 1)) as f32).min(MAX_POWER);
+                    // wf^p_k, p_k = 2^e_k, e_k = max(min(bands − 1, 4) − k, 0), by squaring
+                    // as the shader does.
+                    let top = (bands - 1).min(MAX_POWER_LOG2);
+                    let squares: [f32; 5] = {
+                        let mut q = [wf; 5];
+                        for e in 1..5 {
+                            q[e] = q[e - 1] * q[e - 1];
+                        }
+                        q
+                    };
                     for k in 0..bands {
                         let band = if k + 1 < bands {
                             let next = sample_rgb_ref(frame, lod.max((k + 1) as f32), u, v);
@@ -497,8 +506,7 @@ pub fn warp_reference(
                         } else {
                             prev
                         };
-                        add(acc, k, band, wf.powf(power));
-                        power = (power * 0.5).max(1.0);
+                        add(acc, k, band, squares[top.saturating_sub(k)]);
                     }
                 }
                 BlendRule::LastIn => {
@@ -528,7 +536,7 @@ pub fn resolve_reference(acc: &[f32], tile_w: u32, tile_h: u32, bands: u32) -> V
     let bands = bands as usize;
     let mut out = vec![0.0f32; 4 * n];
     for i in 0..n {
-        if acc[4 * (bands * n + i)] <= 0.0 {
+        if acc[4 * ((bands - 1) * n + i) + 3] <= 0.0 {
             continue;
         }
         for k in 0..bands {
