@@ -292,33 +292,30 @@ pub fn fourier_mellin(
     );
     // One peak list per spectrum window, interleaved best-first so each window contributes
     // its strongest peaks (see SPECTRUM_WINDOW_ALPHAS), then merged by non-maximum suppression.
-    let per_window: Vec<Vec<Peak>> = SPECTRUM_WINDOW_ALPHAS
-        .iter()
-        .map(|&alpha| {
-            let spec_a = emphasised_spectrum(&img_a, mean_a, alpha, n, &fft_n);
-            let spec_b = emphasised_spectrum(&img_b, mean_b, alpha, n, &fft_n);
-            let mut f_lpa = to_complex(&lp.sample(&spec_a, n));
-            let mut f_lpb = to_complex(&lp.sample(&spec_b, n));
-            fft_lp.forward(&mut f_lpa);
-            fft_lp.forward(&mut f_lpb);
-            let surface = phase_correlation_surface(
-                &f_lpa,
-                &f_lpb,
-                lp.n_phi,
-                lp.n_r,
-                LOGPOLAR_PEAK_SIGMA,
-                &fft_lp,
-            );
-            find_peaks(
-                &surface,
-                lp.n_phi,
-                lp.n_r,
-                cfg.rotation_scale_peaks,
-                LOGPOLAR_NMS_RADIUS,
-                |_, dr| dr >= dr_range.0 && dr <= dr_range.1,
-            )
-        })
-        .collect();
+    let per_window: Vec<Vec<Peak>> = par_map(&SPECTRUM_WINDOW_ALPHAS, |&alpha| {
+        let spec_a = emphasised_spectrum(&img_a, mean_a, alpha, n, &fft_n);
+        let spec_b = emphasised_spectrum(&img_b, mean_b, alpha, n, &fft_n);
+        let mut f_lpa = to_complex(&lp.sample(&spec_a, n));
+        let mut f_lpb = to_complex(&lp.sample(&spec_b, n));
+        fft_lp.forward(&mut f_lpa);
+        fft_lp.forward(&mut f_lpb);
+        let surface = phase_correlation_surface(
+            &f_lpa,
+            &f_lpb,
+            lp.n_phi,
+            lp.n_r,
+            LOGPOLAR_PEAK_SIGMA,
+            &fft_lp,
+        );
+        find_peaks(
+            &surface,
+            lp.n_phi,
+            lp.n_r,
+            cfg.rotation_scale_peaks,
+            LOGPOLAR_NMS_RADIUS,
+            |_, dr| dr >= dr_range.0 && dr <= dr_range.1,
+        )
+    });
     let mut rs_peaks: Vec<Peak> = Vec::new();
     for rank in 0..cfg.rotation_scale_peaks {
         for p in per_window.iter().filter_map(|list| list.get(rank)) {
@@ -382,38 +379,42 @@ pub fn fourier_mellin(
         min_overlap_fraction: cfg.min_overlap_fraction,
     };
 
-    let mut candidates = Vec::new();
-    for &(theta0, scale) in &hypotheses {
-        for theta in [theta0, theta0 + PI] {
-            let theta = wrap_angle(theta);
-            let m = rotation_scale(theta, scale);
-            let Some(m_inv) = m.try_inverse() else {
-                continue;
-            };
-            let mut f_w = warp_into_canvas(&pre_a, &m_inv, c_a, c_b, img_b.w, img_b.h, n);
-            fft_n.forward(&mut f_w);
-            let t_surface =
-                phase_correlation_surface(&f_w, &f_b, n, n, TRANSLATION_PEAK_SIGMA, &fft_n);
-            let t_peaks = find_peaks(
-                &t_surface,
-                n,
-                n,
-                cfg.translation_peaks,
-                TRANSLATION_NMS_RADIUS,
-                |_, _| true,
-            );
-            for tp in t_peaks {
-                let h = compose_similarity(scale, theta, c_a, c_b, Vector2::new(tp.x, tp.y));
-                let score = scorer.score(&h, 1);
-                candidates.push(SimilarityCandidate {
-                    scale,
-                    rotation_rad: theta,
-                    h,
-                    score,
-                });
-            }
+    let tries: Vec<(f64, f64)> = hypotheses
+        .iter()
+        .flat_map(|&(theta0, scale)| [(theta0, scale), (theta0 + PI, scale)])
+        .collect();
+    let per_try: Vec<Vec<SimilarityCandidate>> = par_map(&tries, |&(theta, scale)| {
+        let mut candidates = Vec::new();
+        let theta = wrap_angle(theta);
+        let m = rotation_scale(theta, scale);
+        let Some(m_inv) = m.try_inverse() else {
+            return candidates;
+        };
+        let mut f_w = warp_into_canvas(&pre_a, &m_inv, c_a, c_b, img_b.w, img_b.h, n);
+        fft_n.forward(&mut f_w);
+        let t_surface = phase_correlation_surface(&f_w, &f_b, n, n, TRANSLATION_PEAK_SIGMA, &fft_n);
+        let t_peaks = find_peaks(
+            &t_surface,
+            n,
+            n,
+            cfg.translation_peaks,
+            TRANSLATION_NMS_RADIUS,
+            |_, _| true,
+        );
+        for tp in t_peaks {
+            let h = compose_similarity(scale, theta, c_a, c_b, Vector2::new(tp.x, tp.y));
+            let score = scorer.score(&h, 1);
+            candidates.push(SimilarityCandidate {
+                scale,
+                rotation_rad: theta,
+                h,
+                score,
+            });
         }
-    }
+        candidates
+    });
+    // In the order of the sequential loop, so the result does not depend on the threads.
+    let candidates: Vec<SimilarityCandidate> = per_try.into_iter().flatten().collect();
     if candidates.is_empty() {
         return Err(InitializerError::NoCandidates {
             min_scale: cfg.min_scale,
@@ -425,9 +426,9 @@ pub fn fourier_mellin(
     let diag = ((img_b.w * img_b.w + img_b.h * img_b.h) as f64).sqrt();
     let merge_px = (DEDUP_CORNER_FRACTION * diag).max(DEDUP_MIN_PX);
     let mut ranked = rank_and_merge(candidates, usize::MAX, merge_px, img_a.w, img_a.h);
-    for cand in ranked.iter_mut().take(REFINE_TOP) {
-        *cand = refine(cand, &scorer, c_b);
-    }
+    let top = ranked.len().min(REFINE_TOP);
+    let refined = par_map(&ranked[..top], |cand| refine(cand, &scorer, c_b));
+    ranked.splice(..top, refined);
     Ok(rank_and_merge(
         ranked,
         cfg.max_candidates,
@@ -726,6 +727,32 @@ fn validate_view(v: &GreyView, which: &'static str) -> Result<(Plane, f64), Init
 }
 
 /// 2-D complex FFT of a row-major `w × h` buffer (rows, then columns via a transpose).
+/// `f` over `items` on up to as many threads as the machine has cores, results in item
+/// order. Fourier–Mellin runs while the device is idle, so on a software adapter its cores
+/// are free; each item here is an FFT-sized job (milliseconds), far above a thread's start.
+fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(items.len());
+    if threads <= 1 {
+        return items.iter().map(&f).collect();
+    }
+    let chunk = items.len().div_ceil(threads);
+    std::thread::scope(|s| {
+        let handles: Vec<_> = items
+            .chunks(chunk)
+            .map(|c| {
+                let f = &f;
+                s.spawn(move || c.iter().map(f).collect::<Vec<R>>())
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            .collect()
+    })
+}
+
 struct Fft2 {
     w: usize,
     h: usize,

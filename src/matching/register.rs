@@ -315,9 +315,7 @@ impl Registrar {
                     // the global initializer rather than give up (seen on a tilted
                     // lawnmower with 57 % overlap: identity "accepted" at level 1, 8 matches
                     // at level 0).
-                    if let Ok(r) =
-                        self.descend(ctx, a, b, coarsest, h, start, cfg, reports)
-                    {
+                    if let Ok(r) = self.descend(ctx, a, b, coarsest, h, start, cfg, reports) {
                         return Ok(r);
                     }
                 }
@@ -388,17 +386,7 @@ impl Registrar {
         }
         // Tiny images: the coarsest level was full resolution, decided in choose_hypothesis.
         let lf = self
-            .match_level(
-                ctx,
-                a,
-                b,
-                0,
-                &[&h],
-                cfg.model,
-                cfg.fine_radius,
-                cfg,
-                true,
-            )?
+            .match_level(ctx, a, b, 0, &[&h], cfg.model, cfg.fine_radius, cfg, true)?
             .into_iter()
             .next()
             .flatten()
@@ -519,17 +507,7 @@ impl Registrar {
         reports: &mut Vec<LevelReport>,
     ) -> Result<(Homography, StartKind), MatchError> {
         let hs: Vec<&Homography> = hypotheses.iter().map(|h| &h.h).collect();
-        let fits = self.match_level(
-            ctx,
-            a,
-            b,
-            level,
-            &hs,
-            model,
-            radius,
-            cfg,
-            false,
-        )?;
+        let fits = self.match_level(ctx, a, b, level, &hs, model, radius, cfg, false)?;
         let mut best: Option<(usize, LevelFit)> = None;
         for (i, f) in fits.into_iter().enumerate() {
             let Some(f) = f else { continue };
@@ -623,11 +601,7 @@ impl Registrar {
             };
             let margin = (half as u32) + 1;
             let key = (a_level, count, spacing, margin, pcfg.radius);
-            let cached = a
-                .points
-                .lock()
-                .ok()
-                .and_then(|m| m.get(&key).cloned());
+            let cached = a.points.lock().ok().and_then(|m| m.get(&key).cloned());
             let pts = match cached {
                 Some(p) => p,
                 None => {
