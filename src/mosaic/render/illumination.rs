@@ -371,16 +371,45 @@ pub fn estimate(
             *wt = 1.0 / (1.0 + (r / scale).powi(2));
         }
     }
-    // The fall-off at every pixel, clamped and normalised to mean 1.
-    let mut phi = vec![0.0; p];
+    // The fall-off at every pixel, clamped and normalised to mean 1. Per row the polynomial
+    // is folded into one in ξ alone (coefficient of ξ^a: Σ c·η^b), so a pixel costs degree + 1
+    // multiply-adds and one exp instead of a powi per monomial; rows are shared by the cores
+    // (the device is idle meanwhile). Full-resolution frames make this a 2-megapixel loop.
     let bound = cfg.max_ratio.max(1.0).ln();
-    let mut falloff: Vec<f64> = (0..w * h)
-        .map(|k| {
-            basis.eval((k % w) as f64, (k / w) as f64, &mut phi);
-            let l: f64 = phi.iter().zip(solution.iter()).map(|(a, b)| a * b).sum();
-            l.clamp(-bound, bound).exp()
+    let max_a = basis.exps.iter().map(|e| e.0).max().unwrap_or(0).max(0) as usize;
+    let xi_pows: Vec<f64> = (0..w)
+        .flat_map(|x| {
+            let xi = (x as f64 - basis.cx) / basis.sx;
+            (0..=max_a).map(move |a| xi.powi(a as i32))
         })
         .collect();
+    let row = |y: usize, out: &mut [f64]| {
+        let eta = (y as f64 - basis.cy) / basis.sy;
+        let mut ca = vec![0.0; max_a + 1];
+        for (&(a, b), c) in basis.exps.iter().zip(solution.iter()) {
+            ca[a as usize] += c * eta.powi(b);
+        }
+        for (x, o) in out.iter_mut().enumerate() {
+            let px = &xi_pows[x * (max_a + 1)..(x + 1) * (max_a + 1)];
+            let l: f64 = px.iter().zip(&ca).map(|(p, c)| p * c).sum();
+            *o = l.clamp(-bound, bound).exp();
+        }
+    };
+    let mut falloff = vec![0.0f64; w * h];
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .clamp(1, h.max(1));
+    let rows_per = h.div_ceil(threads).max(1);
+    std::thread::scope(|sc| {
+        for (c, chunk) in falloff.chunks_mut(rows_per * w).enumerate() {
+            let row = &row;
+            sc.spawn(move || {
+                for (r, out) in chunk.chunks_mut(w).enumerate() {
+                    row(c * rows_per + r, out);
+                }
+            });
+        }
+    });
     let mean = falloff.iter().sum::<f64>() / falloff.len() as f64;
     for v in &mut falloff {
         *v /= mean;
