@@ -213,9 +213,39 @@ pub fn load_grey(path: &Path) -> Result<GreyImage, RasterError> {
     GreyImage::new(w, h, data)
 }
 
+/// [`load_grey`] and [`load_rgb`] of one file from one decode (the same values as the two
+/// calls give).
+pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterError> {
+    let img = decode(path)?;
+    let rgb = rgb_planes(img.to_rgb32f());
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let data: Vec<f32> = match img {
+        image::DynamicImage::ImageLuma8(g) => {
+            g.into_raw().iter().map(|&v| f32::from(v) / 255.0).collect()
+        }
+        image::DynamicImage::ImageLuma16(g) => g
+            .into_raw()
+            .iter()
+            .map(|&v| f32::from(v) / 65535.0)
+            .collect(),
+        _ => {
+            let n = w * h;
+            (0..n)
+                .map(|i| {
+                    LUMA[0] * rgb.data[i] + LUMA[1] * rgb.data[n + i] + LUMA[2] * rgb.data[2 * n + i]
+                })
+                .collect()
+        }
+    };
+    Ok((GreyImage::new(w, h, data)?, rgb))
+}
+
 /// Loads any supported file as planar RGB f32 (grey files give three equal planes).
 pub fn load_rgb(path: &Path) -> Result<RgbImage, RasterError> {
-    let img = decode(path)?.into_rgb32f();
+    Ok(rgb_planes(decode(path)?.into_rgb32f()))
+}
+
+fn rgb_planes(img: image::Rgb32FImage) -> RgbImage {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let n = w * h;
     let mut data = vec![0.0f32; 3 * n];
@@ -224,9 +254,9 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage, RasterError> {
         data[n + i] = p[1];
         data[2 * n + i] = p[2];
     }
-    Ok(RgbImage {
+    RgbImage {
         width: w,
         height: h,
         data,
-    })
+    }
 }

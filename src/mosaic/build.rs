@@ -35,6 +35,10 @@ use crate::output::{OutputError, StagedDir};
 use crate::progress::Progress;
 use crate::raster::{self, GreyImage, RasterError};
 
+/// Colour frames kept in memory from the load stage for the render, at most (bytes of f32
+/// planes): 256 MiB holds 24 sparus frames 8 times over, or ten 1920 × 1080 frames.
+const KEEP_COLOUR_BYTES: usize = 256 << 20;
+
 /// File extensions taken from a folder of frames.
 pub const FRAME_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "tif", "tiff", "pgm", "ppm", "pnm"];
 
@@ -356,8 +360,19 @@ pub fn build(
 
     progress.start("load frames", paths.len() as u64);
     let mut grey: Vec<GreyImage> = Vec::with_capacity(paths.len());
+    // Short sequences keep their colour frames from this one decode for the render stage
+    // (decoding is a tenth of scene-pair's run); long ones stream them from disk again.
+    let mut colour: Vec<Option<raster::RgbImage>> = Vec::new();
+    let mut colour_bytes = 0usize;
     for (k, p) in paths.iter().enumerate() {
-        let g = raster::load_grey(p)?;
+        let g = if colour_bytes < KEEP_COLOUR_BYTES {
+            let (g, rgb) = raster::load_grey_and_rgb(p)?;
+            colour_bytes += rgb.data.len() * 4;
+            colour.push((colour_bytes <= KEEP_COLOUR_BYTES).then_some(rgb));
+            g
+        } else {
+            raster::load_grey(p)?
+        };
         if let Some(f) = grey.first()
             && (g.width, g.height) != (f.width, f.height)
         {
@@ -428,8 +443,13 @@ pub fn build(
         })
         .collect();
     let renderer = Renderer::new(ctx)?;
-    let mut load =
-        |k: usize| -> Result<raster::RgbImage, RenderError> { Ok(raster::load_rgb(&paths[k])?) };
+    // A kept frame is handed over once (the robust blend's later passes read the file).
+    let mut load = |k: usize| -> Result<raster::RgbImage, RenderError> {
+        match colour.get_mut(k).and_then(Option::take) {
+            Some(rgb) => Ok(rgb),
+            None => Ok(raster::load_rgb(&paths[k])?),
+        }
+    };
     let rendered: Rendered = renderer.render(
         ctx,
         &canvas,
