@@ -78,6 +78,99 @@ fn response(@builtin(global_invocation_id) gid: vec3<u32>) {
     output[i] = 0.5 * (a + c) - sqrt(half_diff * half_diff + b * b);
 }
 
+// `fused`: `gradients` and `response` in one pass for radius ≤ FUSED_MAX_RADIUS, through
+// workgroup memory: the image tile with its apron is read once, the products are formed once
+// per tile pixel, and the box is summed separably (rows, then columns): about 2 + 3·2(2R+1)
+// workgroup reads per pixel instead of 3 storage writes + 3(2R+1)² storage reads. The same
+// values as the two passes up to the order of the additions.
+const FUSED_MAX_RADIUS: u32 = 4u;
+const FT: u32 = 16u;
+// Image tile: FT + 2(R + 1) per side; products: FT + 2R per side; row sums: FT columns.
+const IMG_SIDE: u32 = 26u;
+const PROD_SIDE: u32 = 24u;
+var<workgroup> t_img: array<f32, 676>;
+var<workgroup> t_xx: array<f32, 576>;
+var<workgroup> t_xy: array<f32, 576>;
+var<workgroup> t_yy: array<f32, 576>;
+var<workgroup> r_xx: array<f32, 384>;
+var<workgroup> r_xy: array<f32, 384>;
+var<workgroup> r_yy: array<f32, 384>;
+
+@compute @workgroup_size(16, 16, 1)
+fn fused(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(local_invocation_index) li: u32,
+) {
+    let r = min(p.radius, FUSED_MAX_RADIUS);
+    let ps = FT + 2u * r;
+    let is = ps + 2u;
+    let ox = i32(wg.x * FT) - i32(r) - 1;
+    let oy = i32(wg.y * FT) - i32(r) - 1;
+    let wi = i32(p.w);
+    let hi = i32(p.h);
+    for (var k = li; k < is * is; k += 256u) {
+        let x = clamp(ox + i32(k % is), 0, wi - 1);
+        let y = clamp(oy + i32(k / is), 0, hi - 1);
+        t_img[k] = input[u32(y) * p.w + u32(x)];
+    }
+    workgroupBarrier();
+    for (var k = li; k < ps * ps; k += 256u) {
+        let i = k % ps;
+        let j = k / ps;
+        let gx = ox + 1 + i32(i);
+        let gy = oy + 1 + i32(j);
+        var ix = 0.0;
+        var iy = 0.0;
+        if (gx > 0 && gx + 1 < wi && gy > 0 && gy + 1 < hi) {
+            let c = (j + 1u) * is + i + 1u;
+            ix = 0.5 * (t_img[c + 1u] - t_img[c - 1u]);
+            iy = 0.5 * (t_img[c + is] - t_img[c - is]);
+        }
+        t_xx[k] = ix * ix;
+        t_xy[k] = ix * iy;
+        t_yy[k] = iy * iy;
+    }
+    workgroupBarrier();
+    for (var k = li; k < ps * FT; k += 256u) {
+        let c = k % FT;
+        let j = k / FT;
+        var a = 0.0;
+        var b = 0.0;
+        var d = 0.0;
+        for (var i = c; i <= c + 2u * r; i++) {
+            a += t_xx[j * ps + i];
+            b += t_xy[j * ps + i];
+            d += t_yy[j * ps + i];
+        }
+        r_xx[k] = a;
+        r_xy[k] = b;
+        r_yy[k] = d;
+    }
+    workgroupBarrier();
+    let lx = li % FT;
+    let ly = li / FT;
+    let x = wg.x * FT + lx;
+    let y = wg.y * FT + ly;
+    if (x >= p.w || y >= p.h) {
+        return;
+    }
+    let i = y * p.w + x;
+    if (x < r + 1u || y < r + 1u || x + r + 1u >= p.w || y + r + 1u >= p.h) {
+        output[i] = 0.0;
+        return;
+    }
+    var a = 0.0;
+    var b = 0.0;
+    var c = 0.0;
+    for (var j = ly; j <= ly + 2u * r; j++) {
+        a += r_xx[j * FT + lx];
+        b += r_xy[j * FT + lx];
+        c += r_yy[j * FT + lx];
+    }
+    let half_diff = 0.5 * (a - c);
+    output[i] = 0.5 * (a + c) - sqrt(half_diff * half_diff + b * b);
+}
+
 @compute @workgroup_size(64, 1, 1)
 fn cell_max(@builtin(global_invocation_id) gid: vec3<u32>) {
     let id = gid.x;

@@ -47,8 +47,13 @@ pub struct CornerParams {
 pub struct CornerKernel {
     gradients: ComputeKernel,
     response: ComputeKernel,
+    /// Both of the above in one pass through workgroup memory (radius ≤ 4).
+    fused: ComputeKernel,
     cell_max: ComputeKernel,
 }
+
+/// The largest structure-tensor radius the fused kernel takes (as in corners.wgsl).
+const FUSED_MAX_RADIUS: u32 = 4;
 
 impl CornerKernel {
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
@@ -60,6 +65,7 @@ impl CornerKernel {
         Ok(Self {
             gradients: ComputeKernel::new(ctx, "corners.gradients", SHADER, "gradients", &b)?,
             response: ComputeKernel::new(ctx, "corners.response", SHADER, "response", &b)?,
+            fused: ComputeKernel::new(ctx, "corners.fused", SHADER, "fused", &b)?,
             cell_max: ComputeKernel::new(ctx, "corners.cell_max", SHADER, "cell_max", &b)?,
         })
     }
@@ -86,15 +92,20 @@ impl CornerKernel {
         };
         let n = u64::from(w) * u64::from(h);
         let ubuf = ctx.params_buffer("corners params", &p)?;
-        let products = ctx.storage_buffer("corners products", n * 3 * 4)?;
         let response = ctx.storage_buffer("corners response", n * 4)?;
         let cells = ctx.storage_buffer("corners cells", u64::from(cx * cy) * 16)?;
         let mut enc = encoder(ctx, "corners");
         let tiles = (groups_for(w, TILE), groups_for(h, TILE), 1);
-        let bg = self.gradients.bind(ctx, &[&ubuf, &img.buffer, &products])?;
-        self.gradients.record(&mut enc, &bg, tiles);
-        let bg = self.response.bind(ctx, &[&ubuf, &products, &response])?;
-        self.response.record(&mut enc, &bg, tiles);
+        if params.radius <= FUSED_MAX_RADIUS {
+            let bg = self.fused.bind(ctx, &[&ubuf, &img.buffer, &response])?;
+            self.fused.record(&mut enc, &bg, tiles);
+        } else {
+            let products = ctx.storage_buffer("corners products", n * 3 * 4)?;
+            let bg = self.gradients.bind(ctx, &[&ubuf, &img.buffer, &products])?;
+            self.gradients.record(&mut enc, &bg, tiles);
+            let bg = self.response.bind(ctx, &[&ubuf, &products, &response])?;
+            self.response.record(&mut enc, &bg, tiles);
+        }
         let bg = self.cell_max.bind(ctx, &[&ubuf, &response, &cells])?;
         self.cell_max
             .record(&mut enc, &bg, (groups_for(cx * cy, CELL_GROUP), 1, 1));
