@@ -10,6 +10,8 @@
 //!
 //! `cargo bench --bench build` (needs `../shared/data` and the peers' Python from
 //! `../shared/peers/setup.sh` or `MOSAICNAV_PEER_PYTHON`). Prints medians and ratios.
+//! `MOSAICNAV_BASELINE_BIN=path/to/mosaicnav` also times that binary's `build` in the same
+//! run, interleaved with ours (before/after figures of a change under the same load).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -19,7 +21,11 @@ use mosaicnav::geometry::Homography;
 use mosaicnav::gpu::GpuContext;
 use mosaicnav::gpu::encoder;
 use mosaicnav::gpu::warp::{BlendRule, WarpKernel, WarpParams, accumulator_planes};
-use mosaicnav::mosaic::render::{BlendMode, Canvas, RenderConfig, RenderFrame, Renderer};
+use mosaicnav::mosaic::MosaicConfig;
+use mosaicnav::mosaic::build::{BuildOptions, build as build_map};
+use mosaicnav::mosaic::render::{
+    BlendMode, Canvas, IlluminationConfig, RenderConfig, RenderFrame, Renderer,
+};
 use mosaicnav::progress::Quiet;
 
 #[path = "common/mod.rs"]
@@ -70,11 +76,27 @@ fn main() {
     let _ = std::fs::remove_dir_all(&scratch);
     std::fs::create_dir_all(&scratch).expect("scratch");
 
+    let baseline = std::env::var_os("MOSAICNAV_BASELINE_BIN").map(PathBuf::from);
     println!("\n## build vs OpenCV Stitcher (SCANS)");
+    if let Some(b) = &baseline {
+        println!("baseline binary: {}", b.display());
+    }
     println!(
-        "| set | frames | ours: build, whole process (median of {BUILD_REPEAT}) | geometry / render (last run) | peer: Stitcher (median of {PEER_REPEAT}) | ours / peer |"
+        "| set | frames | ours: build, whole process (median of {BUILD_REPEAT}) | geometry / render (last run) | peer: Stitcher (median of {PEER_REPEAT}) | ours / peer | ours in process, device open (median of {BUILD_REPEAT}) | in process / peer |{}",
+        if baseline.is_some() {
+            " baseline build (median) | baseline / peer |"
+        } else {
+            ""
+        }
     );
-    println!("| --- | --- | --- | --- | --- | --- |");
+    println!(
+        "| --- | --- | --- | --- | --- | --- | --- | --- |{}",
+        if baseline.is_some() {
+            " --- | --- |"
+        } else {
+            ""
+        }
+    );
     for set in ["sparus", "skerki6", "scene-pair", "boat"] {
         let dir = root().join("../shared/data").join(set);
         if !dir.is_dir() {
@@ -84,9 +106,27 @@ fn main() {
         let frames = frames_of(&dir);
         let out = scratch.join(set);
         let mut times = Vec::new();
+        let mut base_times = Vec::new();
         let mut summary = serde_json::Value::Null;
         let mut failed = None;
         for _ in 0..BUILD_REPEAT {
+            if let Some(b) = &baseline {
+                let t = Instant::now();
+                let ok = Command::new(b)
+                    .arg("build")
+                    .args(&frames)
+                    .arg("--out")
+                    .arg(scratch.join(format!("{set}-baseline")))
+                    .args(["--force", "--json"])
+                    .env("XDG_RUNTIME_DIR", "/tmp")
+                    .output()
+                    .is_ok_and(|o| o.status.success());
+                base_times.push(if ok {
+                    t.elapsed().as_secs_f64()
+                } else {
+                    f64::NAN
+                });
+            }
             let t = Instant::now();
             let o = Command::new(&bin)
                 .arg("build")
@@ -104,6 +144,29 @@ fn main() {
             }
             summary = serde_json::from_slice(&o.stdout).unwrap_or_default();
         }
+        // In process, the device already open (and every pipeline made by the runs above):
+        // what a program calling the library pays, beside the peer's in-process figure.
+        let mut inproc = Vec::new();
+        for _ in 0..BUILD_REPEAT {
+            let opts = BuildOptions {
+                inputs: frames.clone(),
+                out: scratch.join(format!("{set}-inproc")),
+                force: true,
+                mosaic: MosaicConfig::default(),
+                calib: None,
+                altitude_m: None,
+                render: RenderConfig::default(),
+                illumination: Some(IlluminationConfig::default()),
+            };
+            let t = Instant::now();
+            let ok = build_map(&ctx, &opts, &Quiet).is_ok();
+            inproc.push(if ok {
+                t.elapsed().as_secs_f64()
+            } else {
+                f64::NAN
+            });
+        }
+        let inproc = median(inproc);
         let stage = |name: &str| {
             summary["stages"]
                 .as_array()
@@ -129,8 +192,21 @@ fn main() {
             (true, Some(ps)) => format!("{:.2}×", median(times.clone()) / ps),
             _ => "—".into(),
         };
+        let inproc_cols = format!(
+            " {inproc:.2} s | {} |",
+            peer_s.map_or("—".into(), |ps| format!("{:.2}×", inproc / ps))
+        );
+        let base_cols = if baseline.is_some() {
+            let m = median(base_times.clone());
+            format!(
+                " {m:.2} s | {} |",
+                peer_s.map_or("—".into(), |ps| format!("{:.2}×", m / ps))
+            )
+        } else {
+            String::new()
+        };
         println!(
-            "| {set} | {} | {ours} | {:.2} s / {:.2} s ({}×{} px, {} drawn, {} dropped) | {} | {ratio} |",
+            "| {set} | {} | {ours} | {:.2} s / {:.2} s ({}×{} px, {} drawn, {} dropped) | {} | {ratio} |{inproc_cols}{base_cols}",
             frames.len(),
             stage("geometry"),
             stage("render"),
