@@ -232,7 +232,9 @@ pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterErr
             let n = w * h;
             (0..n)
                 .map(|i| {
-                    LUMA[0] * rgb.data[i] + LUMA[1] * rgb.data[n + i] + LUMA[2] * rgb.data[2 * n + i]
+                    LUMA[0] * rgb.data[i]
+                        + LUMA[1] * rgb.data[n + i]
+                        + LUMA[2] * rgb.data[2 * n + i]
                 })
                 .collect()
         }
