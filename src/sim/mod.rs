@@ -132,6 +132,15 @@ impl Scene {
     }
 }
 
+impl From<crate::output::OutputError> for SimError {
+    fn from(e: crate::output::OutputError) -> Self {
+        match e {
+            crate::output::OutputError::Refused { path, why } => Self::OutputExists { path, why },
+            crate::output::OutputError::Io { path, message } => Self::Io { path, message },
+        }
+    }
+}
+
 /// Errors of the simulator.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {

@@ -617,21 +617,10 @@ pub fn run_survey(
         mpp,
     )?;
 
-    // Everything goes into a hidden sibling directory first, renamed into place at the end.
-    let out = &opts.out;
-    let parent = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "survey".into());
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
-    }
-    std::fs::create_dir_all(&tmp).map_err(|e| io_err(&tmp, e))?;
+    // Everything goes into a hidden sibling directory first, renamed into place at the end
+    // (dropped on an error, it is removed and an existing directory is left as it was).
+    let staged = crate::output::StagedDir::begin(&opts.out, opts.force)?;
+    let tmp = staged.path().to_path_buf();
     let (world_w, world_h) = (world.width(), world.height());
     let result = (|| -> Result<f64, SimError> {
         let t_render = Instant::now();
@@ -713,29 +702,10 @@ pub fn run_survey(
         std::fs::write(tmp.join("truth.json"), text).map_err(|e| io_err(&tmp, e))?;
         Ok(seconds_render)
     })();
-    let seconds_render = match result {
-        Ok(s) => s,
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-    // Into place: an existing (empty, or forced) directory is moved aside first.
-    let old = parent.join(format!(".{name}.old-{}", std::process::id()));
-    if out.exists() {
-        std::fs::rename(out, &old).map_err(|e| io_err(out, e))?;
-    }
-    if let Err(e) = std::fs::rename(&tmp, out) {
-        if old.exists() {
-            let _ = std::fs::rename(&old, out);
-        }
-        return Err(io_err(out, e));
-    }
-    if old.exists() {
-        std::fs::remove_dir_all(&old).map_err(|e| io_err(&old, e))?;
-    }
+    let seconds_render = result?;
+    let out = staged.commit()?;
     Ok(SurveySummary {
-        out: out.clone(),
+        out,
         frames: frames.len(),
         world_size_px: [world_w, world_h],
         world_metres_per_pixel: mpp,
