@@ -619,6 +619,10 @@ pub fn run_survey(
 
     // Everything goes into a hidden sibling directory first, renamed into place at the end
     // (dropped on an error, it is removed and an existing directory is left as it was).
+    // Missing parent folders are made, as the survey writer always did (`--out a/b/c`).
+    if let Some(parent) = opts.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
+    }
     let staged = crate::output::StagedDir::begin(&opts.out, opts.force)?;
     let tmp = staged.path().to_path_buf();
     let (world_w, world_h) = (world.width(), world.height());
