@@ -189,27 +189,30 @@ fn decode(path: &Path) -> Result<image::DynamicImage, RasterError> {
     Ok(img)
 }
 
+/// A grey file's own values as f32 in [0, 1]; `None` for colour (or grey with alpha), whose
+/// grey is the luma of its f32 RGB.
+fn stored_grey(img: &image::DynamicImage) -> Option<Vec<f32>> {
+    match img {
+        image::DynamicImage::ImageLuma8(g) => {
+            Some(g.iter().map(|&v| f32::from(v) / 255.0).collect())
+        }
+        image::DynamicImage::ImageLuma16(g) => {
+            Some(g.iter().map(|&v| f32::from(v) / 65535.0).collect())
+        }
+        _ => None,
+    }
+}
+
 /// Loads any supported file as grey f32 (colour is converted to luma).
 pub fn load_grey(path: &Path) -> Result<GreyImage, RasterError> {
     let img = decode(path)?;
     let (w, h) = (img.width() as usize, img.height() as usize);
-    let data: Vec<f32> = match img {
-        image::DynamicImage::ImageLuma8(g) => {
-            g.into_raw().iter().map(|&v| f32::from(v) / 255.0).collect()
-        }
-        image::DynamicImage::ImageLuma16(g) => g
-            .into_raw()
-            .iter()
-            .map(|&v| f32::from(v) / 65535.0)
-            .collect(),
-        other => {
-            // Colour (or grey with alpha): through 32-bit float RGB, then luma.
-            let rgb = other.into_rgb32f();
-            rgb.pixels()
-                .map(|p| LUMA[0] * p[0] + LUMA[1] * p[1] + LUMA[2] * p[2])
-                .collect()
-        }
-    };
+    let data = stored_grey(&img).unwrap_or_else(|| {
+        img.into_rgb32f()
+            .pixels()
+            .map(|p| LUMA[0] * p[0] + LUMA[1] * p[1] + LUMA[2] * p[2])
+            .collect()
+    });
     GreyImage::new(w, h, data)
 }
 
@@ -219,26 +222,14 @@ pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterErr
     let img = decode(path)?;
     let rgb = rgb_planes(img.to_rgb32f());
     let (w, h) = (img.width() as usize, img.height() as usize);
-    let data: Vec<f32> = match img {
-        image::DynamicImage::ImageLuma8(g) => {
-            g.into_raw().iter().map(|&v| f32::from(v) / 255.0).collect()
-        }
-        image::DynamicImage::ImageLuma16(g) => g
-            .into_raw()
-            .iter()
-            .map(|&v| f32::from(v) / 65535.0)
-            .collect(),
-        _ => {
-            let n = w * h;
-            (0..n)
-                .map(|i| {
-                    LUMA[0] * rgb.data[i]
-                        + LUMA[1] * rgb.data[n + i]
-                        + LUMA[2] * rgb.data[2 * n + i]
-                })
-                .collect()
-        }
-    };
+    let data = stored_grey(&img).unwrap_or_else(|| {
+        let n = w * h;
+        (0..n)
+            .map(|i| {
+                LUMA[0] * rgb.data[i] + LUMA[1] * rgb.data[n + i] + LUMA[2] * rgb.data[2 * n + i]
+            })
+            .collect()
+    });
     Ok((GreyImage::new(w, h, data)?, rgb))
 }
 

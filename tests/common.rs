@@ -131,3 +131,26 @@ pub fn texture(w: usize, h: usize, seed: u64) -> Vec<f32> {
         .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
     v.iter().map(|x| ((x - lo) / (hi - lo)) as f32).collect()
 }
+
+/// A fresh scratch path under `target/test-scratch` (removed if left by an earlier run; its
+/// parent exists, the path itself does not).
+pub fn scratch(name: &str) -> PathBuf {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target/test-scratch")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
+    p
+}
+
+/// Runs the `mosaicnav` binary: whether it succeeded, and its stderr (which must never show
+/// a panic, whatever the input).
+pub fn mosaicnav_cli(args: &[&str]) -> (bool, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(args)
+        .output()
+        .expect("the binary runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
+    (out.status.success(), stderr)
+}

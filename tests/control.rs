@@ -5,7 +5,6 @@
 //! outputs written), the same loop on the vision localizer, and bad input through the CLI.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 use nalgebra::{Rotation3, Vector3};
@@ -21,7 +20,7 @@ use mosaicnav::sim::{
     Effects, Mount, Renderer, Scene, Vehicle, VehicleParams, VehicleState, WorldKernels, WorldSpec,
 };
 
-use crate::common::gpu;
+use crate::common::{gpu, mosaicnav_cli as mosaicnav, scratch};
 
 /// Mosaic scale of the synthetic homographies, m per pixel.
 const MPP: f64 = 0.02;
@@ -237,15 +236,6 @@ const WORLD: WorldSpec = WorldSpec {
     metres_per_pixel: 0.005,
 };
 
-fn scratch(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target/test-scratch")
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
-    p
-}
-
 /// A truth map of [`WORLD`]: 256 × 256 px at 2 cm, a 2.3 m disc, 160 × 120 camera at 1.5 m.
 fn map_dir() -> Option<&'static Path> {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
@@ -282,15 +272,33 @@ fn truth_map_dir(
     }))
 }
 
+/// The simulator over [`WORLD`] with the map's camera on the mission's mount.
+fn scene(
+    ctx: &mosaicnav::gpu::GpuContext,
+    camera: Intrinsics,
+    spec: &MissionSpec,
+    effects: Effects,
+    noise_seed: u64,
+) -> Scene {
+    let world = WorldKernels::new(ctx)
+        .expect("kernels")
+        .generate(ctx, &WORLD)
+        .expect("world");
+    Scene {
+        world,
+        renderer: Renderer::new(ctx).expect("renderer"),
+        intrinsics: camera,
+        mount: spec.mount,
+        effects,
+        noise_seed,
+    }
+}
+
 #[test]
 fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map() {
     let Some(ctx) = gpu() else { return };
     let Some(dir) = map_dir() else { return };
     let map = Map::load(dir).expect("map");
-    let world = WorldKernels::new(ctx)
-        .expect("kernels")
-        .generate(ctx, &WORLD)
-        .expect("world");
     let spec = MissionSpec {
         // Mosaic pixels: 1.2 m east, then south-west across the centre, then north-west.
         goals: vec![[188.0, 128.0], [100.0, 185.0], [90.0, 80.0]],
@@ -299,14 +307,7 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
         ..MissionSpec::default()
     };
     let camera = map.file.camera.expect("camera");
-    let scene = Scene {
-        world,
-        renderer: Renderer::new(ctx).expect("renderer"),
-        intrinsics: camera,
-        mount: spec.mount,
-        effects: Effects::default(),
-        noise_seed: 1,
-    };
+    let scene = scene(ctx, camera, &spec, Effects::default(), 1);
     let mut source = TruthPoseSource::new(camera);
     let result = mission::run(ctx, &scene, &map, &spec, &mut source, &Quiet).expect("mission");
     let s = &result.summary;
@@ -411,10 +412,6 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
     let Some(ctx) = gpu() else { return };
     let Some(dir) = map_dir() else { return };
     let map = Map::load(dir).expect("map");
-    let world = WorldKernels::new(ctx)
-        .expect("kernels")
-        .generate(ctx, &WORLD)
-        .expect("world");
     let spec = MissionSpec {
         goals: vec![[188.0, 128.0], [100.0, 185.0]],
         duration_s: 90.0,
@@ -422,14 +419,7 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
         ..MissionSpec::default()
     };
     let camera = map.file.camera.expect("camera");
-    let scene = Scene {
-        world,
-        renderer: Renderer::new(ctx).expect("renderer"),
-        intrinsics: camera,
-        mount: spec.mount,
-        effects: Effects::none(),
-        noise_seed: 1,
-    };
+    let scene = scene(ctx, camera, &spec, Effects::none(), 1);
     let mut source = mission::DriftingPoseSource::new(camera, 0.02, 7);
     let result = mission::run(ctx, &scene, &map, &spec, &mut source, &Quiet).expect("mission");
     let s = &result.summary;
@@ -485,10 +475,6 @@ fn the_vision_localizer_finds_its_start_on_a_truth_map_whose_frames_are_turned()
     };
     let Some(dir) = map_dir() else { return };
     let map = std::sync::Arc::new(Map::load(dir).expect("map"));
-    let world = WorldKernels::new(&ctx)
-        .expect("kernels")
-        .generate(&ctx, &WORLD)
-        .expect("world");
     let spec = MissionSpec {
         goals: vec![[188.0, 128.0]],
         duration_s: 12.0,
@@ -496,14 +482,7 @@ fn the_vision_localizer_finds_its_start_on_a_truth_map_whose_frames_are_turned()
         ..MissionSpec::default()
     };
     let camera = map.file.camera.expect("camera");
-    let scene = Scene {
-        world,
-        renderer: Renderer::new(&ctx).expect("renderer"),
-        intrinsics: camera,
-        mount: spec.mount,
-        effects: Effects::default(),
-        noise_seed: 2,
-    };
+    let scene = scene(&ctx, camera, &spec, Effects::default(), 2);
     let mut source = mission::VisionPoseSource::new(
         ctx.clone(),
         map.clone(),
@@ -571,16 +550,6 @@ fn the_demo_flies_on_the_vision_localizer_and_docks_the_goals_it_reaches() {
     );
     assert!(s.mosaic_matches >= 10, "{} matches", s.mosaic_matches);
     let _ = std::fs::remove_dir_all(&out);
-}
-
-fn mosaicnav(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
-        .args(args)
-        .output()
-        .expect("the binary runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
-    (out.status.success(), stderr)
 }
 
 #[test]

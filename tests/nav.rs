@@ -36,7 +36,7 @@ use mosaicnav::sim::{
     VehicleParams, WorldKernels, WorldSource, WorldSpec, fly, plan, run_survey,
 };
 
-use crate::common::{gpu, texture};
+use crate::common::{gpu, scratch, texture};
 
 /// 320×240 frames at 1.5 m: about one world pixel (5 mm) per frame pixel.
 const FRAME_W: u32 = 320;
@@ -55,15 +55,6 @@ pub struct SimRun {
     pub map: Arc<Map>,
     /// (t, frame, truth h_frame_to_mosaic)
     pub frames: Vec<(f64, GreyImage, Homography)>,
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target/test-scratch")
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
-    p
 }
 
 /// Frame centre under `h`.

@@ -29,12 +29,7 @@ use mosaicnav::sim::{
 use crate::common::{data, gpu, texture};
 
 fn scratch(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target/test-scratch")
-        .join(format!("render-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
-    p
+    crate::common::scratch(&format!("render-{name}"))
 }
 
 fn rgb_texture(w: usize, h: usize, seed: u64) -> Vec<f32> {

@@ -3,7 +3,7 @@
 //! survey's truth against an independent measurement (SIFT, `peer.py register`), and bad
 //! input through the CLI.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use nalgebra::{Vector2, Vector3};
@@ -16,7 +16,7 @@ use mosaicnav::sim::{
     SurveySpec, VehicleParams, WorldKernels, WorldSource, WorldSpec, render_reference, run_survey,
 };
 
-use crate::common::{gpu, peer};
+use crate::common::{gpu, mosaicnav_cli as mosaicnav, peer, scratch};
 
 /// Per-channel differences, in 8-bit code values, between two packed RGBA8 images.
 struct Diff {
@@ -48,15 +48,6 @@ fn diff_rgb(a: &[u32], b: &[u32]) -> Diff {
         over_1,
         worst_at,
     }
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target/test-scratch")
-        .join(format!("{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&p);
-    std::fs::create_dir_all(p.parent().expect("parent")).expect("scratch dir");
-    p
 }
 
 #[test]
@@ -434,16 +425,6 @@ fn survey_truth_agrees_with_sift_on_the_rendered_frames() {
         assert!(*e < 1.0, "pair {k}: {e:.3} px ≥ 1 px");
     }
     let _ = std::fs::remove_dir_all(&out);
-}
-
-fn mosaicnav(args: &[&str]) -> (bool, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
-        .args(args)
-        .output()
-        .expect("the binary runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
-    (out.status.success(), stderr)
 }
 
 #[test]
