@@ -61,6 +61,16 @@ struct Params {
     level_table: array<vec4<u32>, 8>,
 }
 
+// The blend rule and whether a robust reference exists are pipeline constants, not
+// parameters: lavapipe executes every side of a branch under a lane mask, so a rule read from
+// the parameter block would cost all the rules' sampling (see gpu::ComputeKernel::
+// specialized; last-in and feather ran 2-3x faster specialised). The parameter block's mode
+// and has_reference fields are kept for the layout and are not read. The band count stays a
+// parameter: a constant count unrolls the band loop, which ran about 1.5x slower (register
+// pressure).
+override MODE: u32 = 0u;
+override HAS_REFERENCE: bool = false;
+
 const WF_MIN: f32 = 0.02;
 const MODE_LAST: u32 = 0u;
 const MODE_AVERAGE: u32 = 1u;
@@ -145,7 +155,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let n = p.tile_w * p.tile_h;
     let i = y * p.tile_w + x;
 
-    if (p.mode == MODE_MULTIBAND) {
+    if (MODE == MODE_MULTIBAND) {
         var prev = sample_rgb(lod, u, v);
         // wf^p_k by squaring (no pow per band): p_k = 2^e_k, e_k = max(min(bands − 1, 4) − k, 0).
         let w1 = wf;
@@ -174,14 +184,19 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             }
             acc[k * n + i] += vec4<f32>(w * band, w);
         }
-        return;
+    } else {
+        single_band(i, lod, u, v, wf);
     }
+}
+
+// Every rule but multi-band: one sample, one accumulator.
+fn single_band(i: u32, lod: f32, u: f32, v: f32, wf: f32) {
     let c = sample_rgb(lod, u, v);
-    if (p.mode == MODE_LAST) {
+    if (MODE == MODE_LAST) {
         acc[i] = vec4<f32>(c, 1.0);
-    } else if (p.mode == MODE_AVERAGE) {
+    } else if (MODE == MODE_AVERAGE) {
         acc[i] += vec4<f32>(c, 1.0);
-    } else if (p.mode == MODE_ROBUST && p.has_reference == 1u) {
+    } else if (MODE == MODE_ROBUST && HAS_REFERENCE) {
         let d = abs(c - reference[i].xyz);
         let e = max(d.x, max(d.y, d.z)) / p.robust_scale;
         let w = wf / (1.0 + e * e);

@@ -35,6 +35,28 @@ impl ComputeKernel {
         entry: &str,
         bindings: &[Binding],
     ) -> Result<Self, GpuError> {
+        Self::specialized(ctx, label, source, entry, bindings, &[])
+    }
+
+    /// As [`ComputeKernel::new`], with values for the shader's pipeline-overridable
+    /// constants (`override` in WGSL).
+    ///
+    /// Why kernels are specialised rather than branching on a parameter: lavapipe runs a
+    /// shader as SIMD lanes and executes *both* sides of every `if` under a lane mask, even
+    /// when the condition is the same for every lane, and every loop until its last lane is
+    /// done. A mode switch read from a buffer therefore costs the sum of all its modes (a
+    /// probe on this box: a store-only path took 7.5 ms alone and 262 ms inside a shader with
+    /// seven other 8-sample modes beside it). A constant condition is folded when the
+    /// pipeline is built, so only the chosen mode's code is left. On a hardware GPU uniform
+    /// branches are cheap, and specialising costs nothing there either.
+    pub fn specialized(
+        ctx: &GpuContext,
+        label: &'static str,
+        source: &str,
+        entry: &str,
+        bindings: &[Binding],
+        constants: &[(&str, f64)],
+    ) -> Result<Self, GpuError> {
         let t = super::profile::start();
         let out = ctx
             .scoped(label, || {
@@ -90,7 +112,10 @@ impl ComputeKernel {
                             layout: Some(&pipeline_layout),
                             module: &module,
                             entry_point: Some(entry),
-                            compilation_options: Default::default(),
+                            compilation_options: wgpu::PipelineCompilationOptions {
+                                constants,
+                                ..Default::default()
+                            },
                             cache: None,
                         });
                 (pipeline, layout)

@@ -14,6 +14,8 @@
 //! This layer knows tiles, frames and homographies as numbers only; choosing tiles and
 //! streaming frames is `mosaic::render`'s job.
 
+use std::sync::{Arc, Mutex};
+
 use bytemuck::{Pod, Zeroable};
 
 use super::pyramid::downsample_reference;
@@ -195,28 +197,52 @@ pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyram
     }
 }
 
-/// The warp-and-accumulate kernel and the colour pyramid that feeds it: both pipelines
-/// built once.
+/// Which specialisation of warp.wgsl a call needs: rule, robust reference present.
+type WarpVariant = (BlendRule, bool);
+
+/// The warp-and-accumulate kernel and the colour pyramid that feeds it. The warp pipeline is
+/// specialised per blend rule (see [`ComputeKernel::specialized`]) and built the first time
+/// a variant is asked for; a build uses one, the robust rule two.
 pub struct WarpKernel {
-    kernel: ComputeKernel,
+    variants: Mutex<Vec<(WarpVariant, Arc<ComputeKernel>)>>,
     pyramid: ComputeKernel,
 }
 
 impl WarpKernel {
+    /// The pipeline for `variant`, built on first use.
+    fn variant(
+        &self,
+        ctx: &GpuContext,
+        variant: WarpVariant,
+    ) -> Result<Arc<ComputeKernel>, GpuError> {
+        let mut cache = self.variants.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, k)) = cache.iter().find(|(v, _)| *v == variant) {
+            return Ok(k.clone());
+        }
+        let (rule, reference) = variant;
+        let kernel = Arc::new(ComputeKernel::specialized(
+            ctx,
+            "warp",
+            WARP_SHADER,
+            "main",
+            &[
+                Binding::Params,
+                Binding::StorageRead,
+                Binding::StorageRead,
+                Binding::StorageReadWrite,
+            ],
+            &[
+                ("MODE", rule as u32 as f64),
+                ("HAS_REFERENCE", if reference { 1.0 } else { 0.0 }),
+            ],
+        )?);
+        cache.push((variant, kernel.clone()));
+        Ok(kernel)
+    }
+
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
-            kernel: ComputeKernel::new(
-                ctx,
-                "warp",
-                WARP_SHADER,
-                "main",
-                &[
-                    Binding::Params,
-                    Binding::StorageRead,
-                    Binding::StorageRead,
-                    Binding::StorageReadWrite,
-                ],
-            )?,
+            variants: Mutex::new(Vec::new()),
             pyramid: ComputeKernel::new(
                 ctx,
                 "pyramid rgba",
@@ -332,10 +358,10 @@ impl WarpKernel {
             level_table,
         };
         let ubuf = ctx.params_buffer("warp params", &u)?;
-        let bg = self
-            .kernel
-            .bind(ctx, &[&ubuf, &frame.buffer, reference, acc])?;
-        self.kernel.record(
+        let has_reference = params.rule == BlendRule::Robust && params.has_reference;
+        let kernel = self.variant(ctx, (params.rule, has_reference))?;
+        let bg = kernel.bind(ctx, &[&ubuf, &frame.buffer, reference, acc])?;
+        kernel.record(
             enc,
             &bg,
             (groups_for(x1 - x0, TILE), groups_for(y1 - y0, TILE), 1),
