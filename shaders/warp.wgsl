@@ -70,6 +70,13 @@ struct Params {
 // pressure).
 override MODE: u32 = 0u;
 override HAS_REFERENCE: bool = false;
+// Levels l ≥ EXACT_FROM are sampled as level l itself wherever the rule asks for
+// S(max(lod, l)): the host checked that lod ≤ EXACT_FROM over the whole region (a frame drawn
+// at or above its own resolution has lod 0 everywhere), so the trilinear blend there has
+// weight 0 on the second level. Lavapipe would compute that second level anyway (both sides
+// of a branch run), so the bound halves the multi-band rule's sampling where frames are not
+// minified. The result is the same as without it.
+override EXACT_FROM: u32 = 8u;
 
 const WF_MIN: f32 = 0.02;
 const MODE_LAST: u32 = 0u;
@@ -156,7 +163,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let i = y * p.tile_w + x;
 
     if (MODE == MODE_MULTIBAND) {
-        var prev = sample_rgb(lod, u, v);
         // wf^p_k by squaring (no pow per band): p_k = 2^e_k, e_k = max(min(bands − 1, 4) − k, 0).
         let w1 = wf;
         let w2 = w1 * w1;
@@ -164,34 +170,54 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let w8 = w4 * w4;
         let w16 = w8 * w8;
         let top = min(p.bands - 1u, MAX_POWER_LOG2);
-        for (var k = 0u; k < p.bands; k++) {
-            var band: vec3<f32>;
-            if (k + 1u < p.bands) {
-                let next = sample_rgb(max(lod, f32(k + 1u)), u, v);
-                band = prev - next;
-                prev = next;
-            } else {
-                band = prev;
-            }
-            let ek = select(0u, top - k, k < top);
-            var w = w1;
-            switch ek {
-                case 4u: { w = w16; }
-                case 3u: { w = w8; }
-                case 2u: { w = w4; }
-                case 1u: { w = w2; }
-                default: {}
-            }
-            acc[k * n + i] += vec4<f32>(w * band, w);
+        // S(max(lod, l)) for l < EXACT_FROM is trilinear; from EXACT_FROM on it is level l
+        // itself (one bilinear): two loops rather than a branch, which lavapipe would run
+        // both sides of.
+        var prev: vec3<f32>;
+        if (EXACT_FROM == 0u) {
+            prev = sample_level(0u, u, v).xyz;
+        } else {
+            prev = sample_rgb(lod, u, v);
         }
+        let split = min(max(EXACT_FROM, 1u) - 1u, p.bands - 1u);
+        for (var k = 0u; k < split; k++) {
+            let next = sample_rgb(max(lod, f32(k + 1u)), u, v);
+            add_band(k, n, i, prev - next, power_weight(select(0u, top - k, k < top), w1, w2, w4, w8, w16));
+            prev = next;
+        }
+        for (var k = split; k + 1u < p.bands; k++) {
+            let next = sample_level(k + 1u, u, v).xyz;
+            add_band(k, n, i, prev - next, power_weight(select(0u, top - k, k < top), w1, w2, w4, w8, w16));
+            prev = next;
+        }
+        add_band(p.bands - 1u, n, i, prev, w1);
     } else {
         single_band(i, lod, u, v, wf);
     }
 }
 
+// wf^(2^e) from the precomputed squares, without a branch or an indexed array.
+fn power_weight(e: u32, w1: f32, w2: f32, w4: f32, w8: f32, w16: f32) -> f32 {
+    var w = w1;
+    w = select(w, w2, e == 1u);
+    w = select(w, w4, e == 2u);
+    w = select(w, w8, e == 3u);
+    w = select(w, w16, e == 4u);
+    return w;
+}
+
+fn add_band(k: u32, n: u32, i: u32, band: vec3<f32>, w: f32) {
+    acc[k * n + i] += vec4<f32>(w * band, w);
+}
+
 // Every rule but multi-band: one sample, one accumulator.
 fn single_band(i: u32, lod: f32, u: f32, v: f32, wf: f32) {
-    let c = sample_rgb(lod, u, v);
+    var c: vec3<f32>;
+    if (EXACT_FROM == 0u) {
+        c = sample_level(0u, u, v).xyz;
+    } else {
+        c = sample_rgb(lod, u, v);
+    }
     if (MODE == MODE_LAST) {
         acc[i] = vec4<f32>(c, 1.0);
     } else if (MODE == MODE_AVERAGE) {

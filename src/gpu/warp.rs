@@ -116,6 +116,60 @@ struct BlendUniform {
 /// Level table entry: texel offset of the level, width, height, 0.
 pub type LevelEntry = [u32; 4];
 
+/// The first pyramid level the warp may sample as itself rather than trilinearly (warp.wgsl's
+/// `EXACT_FROM`): the smallest integer `m` with lod ≤ m + [`EXACT_SLACK`] over the whole
+/// region, capped at the bands the rule reads (1 for single-band rules, where only "level 0
+/// exactly" matters). Frames drawn at or above their own resolution (ρ ≤ 1) give 0.
+///
+/// lod = log2 ρ (at least 0), ρ the longer Jacobian column of tile → frame, evaluated on a
+/// 9 × 9 grid over the region and taken 0.1 % larger: ρ is affine in the pixel over the
+/// projective denominator, so between grid points it strays from the grid's values by far
+/// less than that for any homography a survey produces. Where lod exceeds m by up to the
+/// slack, level m stands in for a trilinear blend with weight ≤ the slack on level m + 1.
+pub const EXACT_SLACK: f64 = 0.002;
+
+pub fn exact_from(params: &WarpParams) -> u32 {
+    let cap = if params.rule == BlendRule::MultiBand {
+        params.bands
+    } else {
+        1
+    };
+    let m = &params.h_tile_to_frame;
+    let [x0, y0, x1, y1] = params.region;
+    if x1 <= x0 || y1 <= y0 {
+        return cap;
+    }
+    let mut rho_max = 0.0f64;
+    const STEPS: u32 = 8;
+    for j in 0..=STEPS {
+        for i in 0..=STEPS {
+            let x = f64::from(x0) + f64::from(x1 - 1 - x0) * f64::from(i) / f64::from(STEPS);
+            let y = f64::from(y0) + f64::from(y1 - 1 - y0) * f64::from(j) / f64::from(STEPS);
+            let r: [f64; 3] = std::array::from_fn(|k| {
+                f64::from(m[k][0]) * x + f64::from(m[k][1]) * y + f64::from(m[k][2])
+            });
+            if r[2] <= 0.0 {
+                return cap;
+            }
+            let (u, v) = (r[0] / r[2], r[1] / r[2]);
+            let dx = (
+                (f64::from(m[0][0]) - u * f64::from(m[2][0])) / r[2],
+                (f64::from(m[1][0]) - v * f64::from(m[2][0])) / r[2],
+            );
+            let dy = (
+                (f64::from(m[0][1]) - u * f64::from(m[2][1])) / r[2],
+                (f64::from(m[1][1]) - v * f64::from(m[2][1])) / r[2],
+            );
+            rho_max = rho_max.max(dx.0.hypot(dx.1)).max(dy.0.hypot(dy.1));
+        }
+    }
+    let lod = (rho_max * 1.001).log2();
+    if !lod.is_finite() {
+        return cap;
+    }
+    ((lod - EXACT_SLACK).ceil().max(0.0) as u32).min(cap)
+}
+
 /// Pyramid level sizes for a `w × h` frame: halving while the smaller side stays ≥
 /// [`MIN_LEVEL_SIDE`], at most `max_levels` levels (base included).
 pub fn level_sizes(w: u32, h: u32, max_levels: usize) -> Vec<(u32, u32)> {
@@ -197,8 +251,9 @@ pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyram
     }
 }
 
-/// Which specialisation of warp.wgsl a call needs: rule, robust reference present.
-type WarpVariant = (BlendRule, bool);
+/// Which specialisation of warp.wgsl a call needs: rule, robust reference present, and the
+/// first level sampled exactly ([`exact_from`]).
+type WarpVariant = (BlendRule, bool, u32);
 
 /// The warp-and-accumulate kernel and the colour pyramid that feeds it. The warp pipeline is
 /// specialised per blend rule (see [`ComputeKernel::specialized`]) and built the first time
@@ -219,7 +274,7 @@ impl WarpKernel {
         if let Some((_, k)) = cache.iter().find(|(v, _)| *v == variant) {
             return Ok(k.clone());
         }
-        let (rule, reference) = variant;
+        let (rule, reference, exact) = variant;
         let kernel = Arc::new(ComputeKernel::specialized(
             ctx,
             "warp",
@@ -233,6 +288,7 @@ impl WarpKernel {
             ],
             &[
                 ("MODE", rule as u32 as f64),
+                ("EXACT_FROM", exact as f64),
                 ("HAS_REFERENCE", if reference { 1.0 } else { 0.0 }),
             ],
         )?);
@@ -359,7 +415,7 @@ impl WarpKernel {
         };
         let ubuf = ctx.params_buffer("warp params", &u)?;
         let has_reference = params.rule == BlendRule::Robust && params.has_reference;
-        let kernel = self.variant(ctx, (params.rule, has_reference))?;
+        let kernel = self.variant(ctx, (params.rule, has_reference, exact_from(params)))?;
         let bg = kernel.bind(ctx, &[&ubuf, &frame.buffer, reference, acc])?;
         kernel.record(
             enc,
@@ -476,6 +532,7 @@ pub fn warp_reference(
     let b = params
         .border
         .clamp(0.0, 0.25 * frame.width.min(frame.height) as f32);
+    let exact = exact_from(params);
     for y in y0..y1.min(params.tile_h) {
         for x in x0..x1.min(params.tile_w) {
             let (xf, yf) = (x as f32, y as f32);
@@ -503,6 +560,15 @@ pub fn warp_reference(
             let ey = (v + 0.5 - b).min(fh - 0.5 - b - v) / (0.5 * fh - b);
             let wf = (ex.clamp(0.0, 1.0) * ey.clamp(0.0, 1.0)).max(WF_MIN);
             let i = y as usize * tw + x as usize;
+            // S(max(lod, l)) as the shader takes it: level l itself from `exact` on.
+            let sample_at = |l: u32, lod: f32| -> [f32; 3] {
+                if l >= exact {
+                    let s = sample_level_ref(frame, l as usize, u, v);
+                    [s[0], s[1], s[2]]
+                } else {
+                    sample_rgb_ref(frame, lod.max(l as f32), u, v)
+                }
+            };
             let add = |acc: &mut [f32], plane: usize, c: [f32; 3], w: f32| {
                 let o = 4 * (plane * n + i);
                 for ch in 0..3 {
@@ -512,7 +578,7 @@ pub fn warp_reference(
             };
             match params.rule {
                 BlendRule::MultiBand => {
-                    let mut prev = sample_rgb_ref(frame, lod, u, v);
+                    let mut prev = sample_at(0, lod);
                     // wf^p_k, p_k = 2^e_k, e_k = max(min(bands − 1, 4) − k, 0), by squaring
                     // as the shader does.
                     let top = (bands - 1).min(MAX_POWER_LOG2);
@@ -525,7 +591,7 @@ pub fn warp_reference(
                     };
                     for k in 0..bands {
                         let band = if k + 1 < bands {
-                            let next = sample_rgb_ref(frame, lod.max((k + 1) as f32), u, v);
+                            let next = sample_at(k as u32 + 1, lod);
                             let b = std::array::from_fn(|c| prev[c] - next[c]);
                             prev = next;
                             b
@@ -536,21 +602,19 @@ pub fn warp_reference(
                     }
                 }
                 BlendRule::LastIn => {
-                    let c = sample_rgb_ref(frame, lod, u, v);
+                    let c = sample_at(0, lod);
                     acc[4 * i..4 * i + 4].copy_from_slice(&[c[0], c[1], c[2], 1.0]);
                 }
-                BlendRule::Average => add(acc, 0, sample_rgb_ref(frame, lod, u, v), 1.0),
+                BlendRule::Average => add(acc, 0, sample_at(0, lod), 1.0),
                 BlendRule::Robust if params.has_reference => {
-                    let c = sample_rgb_ref(frame, lod, u, v);
+                    let c = sample_at(0, lod);
                     let d = (0..3)
                         .map(|ch| (c[ch] - reference[4 * i + ch]).abs())
                         .fold(0.0f32, f32::max);
                     let e = d / params.robust_scale.max(1e-6);
                     add(acc, 0, c, wf / (1.0 + e * e));
                 }
-                BlendRule::Feather | BlendRule::Robust => {
-                    add(acc, 0, sample_rgb_ref(frame, lod, u, v), wf)
-                }
+                BlendRule::Feather | BlendRule::Robust => add(acc, 0, sample_at(0, lod), wf),
             }
         }
     }
@@ -576,4 +640,48 @@ pub fn resolve_reference(acc: &[f32], tile_w: u32, tile_h: u32, bands: u32) -> V
         out[4 * i + 3] = 1.0;
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(scale: f32, rule: BlendRule, bands: u32) -> WarpParams {
+        WarpParams {
+            h_tile_to_frame: [[scale, 0.0, 3.0], [0.0, scale, -2.0], [0.0, 0.0, 1.0]],
+            region: [0, 0, 200, 100],
+            tile_w: 200,
+            tile_h: 100,
+            rule,
+            bands,
+            robust_scale: 0.06,
+            has_reference: false,
+            border: 0.0,
+        }
+    }
+
+    #[test]
+    fn exact_levels_start_where_the_region_is_no_longer_minified() {
+        let mb = BlendRule::MultiBand;
+        // At or above the frame's resolution: every level exactly (ρ = 1 or 0.5).
+        assert_eq!(exact_from(&params(1.0, mb, 5)), 0);
+        assert_eq!(exact_from(&params(0.5, mb, 5)), 0);
+        // ρ = 1.03 (lod 0.044): level 0 needs the trilinear blend, levels ≥ 1 do not.
+        assert_eq!(exact_from(&params(1.03, mb, 5)), 1);
+        // ρ = 3 (lod 1.58) → 2; ρ = 4 (lod exactly 2) → 2, not 3.
+        assert_eq!(exact_from(&params(3.0, mb, 5)), 2);
+        assert_eq!(exact_from(&params(4.0, mb, 5)), 2);
+        // Capped at the bands read: 5 for multi-band, 1 for a single-band rule.
+        assert_eq!(exact_from(&params(100.0, mb, 5)), 5);
+        assert_eq!(exact_from(&params(3.0, BlendRule::Feather, 1)), 1);
+        assert_eq!(exact_from(&params(0.9, BlendRule::LastIn, 1)), 0);
+        // A projective map that zooms out towards one side: the grid finds the far side.
+        let mut p = params(1.0, mb, 5);
+        p.h_tile_to_frame[2] = [-0.004, 0.0, 1.0];
+        // At x = 199 the denominator is 0.204: ρ ≈ 1/0.204² ≈ 24 → lod 4.6 → capped 5.
+        assert_eq!(exact_from(&p), 5);
+        // Behind the camera somewhere in the region: no exact levels.
+        p.h_tile_to_frame[2] = [-0.01, 0.0, 1.0];
+        assert_eq!(exact_from(&p), 5);
+    }
 }
