@@ -1,11 +1,12 @@
-// Colour Gaussian pyramid, one level down, on RGBA texels (the warp's frame pyramid).
+// Colour Gaussian pyramid, one level down, on half-float RGB texels (the warp's frame
+// pyramid: two words per texel, pack2x16float(R, G) and pack2x16float(B, 0); see warp.wgsl).
 //
 // The same filter as pyramid.wgsl, per channel: output texel (x, y) is the separable
 // [1 3 3 1]/8 filter over source texels 2x-1 .. 2x+2 (and in y), edges replicated, so its
 // centre lies at source coordinate 2x + 0.5. All levels live in one buffer, each at its
 // texel offset; the source level is read and the next one written in one dispatch.
 //
-// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 pyramid (vec4 texels, read_write).
+// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 pyramid (vec2<u32> texels, read_write).
 
 struct Params {
     src_offset: u32,
@@ -19,12 +20,13 @@ struct Params {
 }
 
 @group(0) @binding(0) var<storage, read> p: Params;
-@group(0) @binding(1) var<storage, read_write> pyr: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read_write> pyr: array<vec2<u32>>;
 
-fn src_at(x: i32, y: i32) -> vec4<f32> {
+fn src_at(x: i32, y: i32) -> vec3<f32> {
     let cx = u32(clamp(x, 0, i32(p.src_w) - 1));
     let cy = u32(clamp(y, 0, i32(p.src_h) - 1));
-    return pyr[p.src_offset + cy * p.src_w + cx];
+    let t = pyr[p.src_offset + cy * p.src_w + cx];
+    return vec3<f32>(unpack2x16float(t.x), unpack2x16float(t.y).x);
 }
 
 // Binomial taps 1, 3, 3, 1 (normalised by 8 per axis).
@@ -39,13 +41,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let x0 = i32(gid.x) * 2 - 1;
     let y0 = i32(gid.y) * 2 - 1;
-    var acc = vec4<f32>(0.0);
+    var acc = vec3<f32>(0.0);
     for (var j = 0; j < 4; j++) {
-        var row = vec4<f32>(0.0);
+        var row = vec3<f32>(0.0);
         for (var i = 0; i < 4; i++) {
             row += tap(i) * src_at(x0 + i, y0 + j);
         }
         acc += tap(j) * row;
     }
-    pyr[p.dst_offset + gid.y * p.dst_w + gid.x] = acc / 64.0;
+    let c = acc / 64.0;
+    pyr[p.dst_offset + gid.y * p.dst_w + gid.x] = vec2<u32>(pack2x16float(c.xy), pack2x16float(vec2<f32>(c.z, 0.0)));
 }

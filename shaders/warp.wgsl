@@ -5,9 +5,11 @@
 // one after another, which makes "last in" the last frame drawn.
 //
 // Sampling. `h` maps tile pixels to frame pixels (x_f ~ H x_t, pixel centres at integers).
-// The frame arrives as its Gaussian pyramid (level l: x_full = (x_l + 0.5)·2^l − 0.5), RGBA
-// texels (A unused) so one tap is one vec4 load (lavapipe is bound by loads), level l at
-// texel offset levels[l].x. Where the frame is minified the level of detail
+// The frame arrives as its Gaussian pyramid (level l: x_full = (x_l + 0.5)·2^l − 0.5), one
+// texel = two words of half floats (R, G | B, 0), level l at texel offset levels[l].x.
+// Lavapipe is bound by storage loads, each word a load per lane: half floats take a
+// bilinear tap from 16 words (f32 RGBA) to 8, at 11 significant bits (0.12 grey level at 1.0,
+// far inside the 1 grey level the twins are held to). Where the frame is minified the level of detail
 // is lod = log2(ρ), ρ the longer of the two columns of the Jacobian of H (how many frame
 // pixels one tile pixel spans): trilinear sampling between the two nearest levels is the area
 // filter. Bilinear inside a level, edges clamped.
@@ -34,7 +36,7 @@
 //                pixels and low frequencies over the whole overlap (Burt & Adelson's rule).
 //
 // Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params) (with the level table: texel offset, width, height),
-// 1 frame pyramid (vec4 texels), 2 reference (vec4 per tile pixel; robust passes),
+// 1 frame pyramid (vec2<u32> texels of half floats), 2 reference (vec4 per tile pixel; robust passes),
 // 3 accumulator.
 
 struct Params {
@@ -88,7 +90,7 @@ const MODE_MULTIBAND: u32 = 4u;
 const MAX_POWER_LOG2: u32 = 4u;
 
 @group(0) @binding(0) var<storage, read> p: Params;
-@group(0) @binding(1) var<storage, read> pyr: array<vec4<f32>>;
+@group(0) @binding(1) var<storage, read> pyr: array<vec2<u32>>;
 @group(0) @binding(2) var<storage, read> reference: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read_write> acc: array<vec4<f32>>;
 
@@ -98,7 +100,12 @@ fn to_frame(x: f32, y: f32) -> vec3<f32> {
 }
 
 // Bilinear sample of level l at full-resolution frame coordinates (u, v).
-fn sample_level(l: u32, u: f32, v: f32) -> vec4<f32> {
+fn texel(i: u32) -> vec3<f32> {
+    let t = pyr[i];
+    return vec3<f32>(unpack2x16float(t.x), unpack2x16float(t.y).x);
+}
+
+fn sample_level(l: u32, u: f32, v: f32) -> vec3<f32> {
     let e = p.level_table[l];
     let w = e.y;
     let h = e.z;
@@ -113,8 +120,8 @@ fn sample_level(l: u32, u: f32, v: f32) -> vec4<f32> {
     let fy = clamp(yc - f32(y0), 0.0, 1.0);
     let r0 = e.x + y0 * w;
     let r1 = e.x + y1 * w;
-    let a = mix(pyr[r0 + x0], pyr[r0 + x1], fx);
-    let b = mix(pyr[r1 + x0], pyr[r1 + x1], fx);
+    let a = mix(texel(r0 + x0), texel(r0 + x1), fx);
+    let b = mix(texel(r1 + x0), texel(r1 + x1), fx);
     return mix(a, b, fy);
 }
 
@@ -124,11 +131,11 @@ fn sample_rgb(lod: f32, u: f32, v: f32) -> vec3<f32> {
     let la = u32(floor(l));
     let lb = min(la + 1u, p.levels - 1u);
     let t = l - f32(la);
-    let a = sample_level(la, u, v).xyz;
+    let a = sample_level(la, u, v);
     if (t <= 0.0 || la == lb) {
         return a;
     }
-    return mix(a, sample_level(lb, u, v).xyz, t);
+    return mix(a, sample_level(lb, u, v), t);
 }
 
 @compute @workgroup_size(16, 16, 1)
@@ -175,7 +182,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         // both sides of.
         var prev: vec3<f32>;
         if (EXACT_FROM == 0u) {
-            prev = sample_level(0u, u, v).xyz;
+            prev = sample_level(0u, u, v);
         } else {
             prev = sample_rgb(lod, u, v);
         }
@@ -186,7 +193,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             prev = next;
         }
         for (var k = split; k + 1u < p.bands; k++) {
-            let next = sample_level(k + 1u, u, v).xyz;
+            let next = sample_level(k + 1u, u, v);
             add_band(k, n, i, prev - next, power_weight(select(0u, top - k, k < top), w1, w2, w4, w8, w16));
             prev = next;
         }
@@ -214,7 +221,7 @@ fn add_band(k: u32, n: u32, i: u32, band: vec3<f32>, w: f32) {
 fn single_band(i: u32, lod: f32, u: f32, v: f32, wf: f32) {
     var c: vec3<f32>;
     if (EXACT_FROM == 0u) {
-        c = sample_level(0u, u, v).xyz;
+        c = sample_level(0u, u, v);
     } else {
         c = sample_rgb(lod, u, v);
     }

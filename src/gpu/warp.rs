@@ -1,7 +1,7 @@
 //! Warping frames into canvas tiles and blending them (`shaders/warp.wgsl`,
 //! `shaders/blend.wgsl`), with their CPU twins.
 //!
-//! A frame goes to the device as a colour Gaussian pyramid of RGBA texels ([`FramePyramid`],
+//! A frame goes to the device as a colour Gaussian pyramid of half-float RGB texels ([`FramePyramid`],
 //! `shaders/pyramid_rgba.wgsl`: the grey pyramid's filter per channel), so the warp can
 //! area-filter where
 //! the frame is minified (trilinear between levels) and the multi-band rule can take a
@@ -113,6 +113,13 @@ struct BlendUniform {
     _pad: u32,
 }
 
+/// One pyramid texel as warp.wgsl and pyramid_rgba.wgsl store it: `pack2x16float(R, G)`,
+/// `pack2x16float(B, 0)` (the low half is the first component).
+fn pack_texel(c: [f32; 3]) -> [u32; 2] {
+    let h = |v: f32| u32::from(half::f16::from_f32(v).to_bits());
+    [h(c[0]) | (h(c[1]) << 16), h(c[2])]
+}
+
 /// Level table entry: texel offset of the level, width, height, 0.
 pub type LevelEntry = [u32; 4];
 
@@ -197,8 +204,8 @@ fn level_table(sizes: &[(u32, u32)]) -> Vec<LevelEntry> {
         .collect()
 }
 
-/// A frame's colour pyramid on the device: one buffer of RGBA texels, level l at texel
-/// `table[l][0]`.
+/// A frame's colour pyramid on the device: one buffer of half-float RGB texels (two words
+/// each, see [`pack_texel`]), level l at texel `table[l][0]`.
 pub struct FramePyramid {
     pub buffer: wgpu::Buffer,
     pub table: Vec<LevelEntry>,
@@ -212,7 +219,8 @@ impl FramePyramid {
     }
 }
 
-/// The same pyramid on the host (the twin's input): RGBA texels and table.
+/// The same pyramid on the host (the twin's input): RGBA texels (values rounded to half
+/// floats, as the device holds them) and table.
 pub struct HostPyramid {
     pub data: Vec<[f32; 4]>,
     pub table: Vec<LevelEntry>,
@@ -235,6 +243,13 @@ pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyram
             }
         }
         debug_assert_eq!(planes[0].len(), (lw * lh) as usize);
+        // Each level as the device stores it (half floats), and the next one filtered from
+        // that, as pyramid_rgba.wgsl does.
+        for p in &mut planes {
+            for v in p.iter_mut() {
+                *v = half::f16::from_f32(*v).to_f32();
+            }
+        }
         data.extend(
             planes[0]
                 .iter()
@@ -331,9 +346,9 @@ impl WarpKernel {
         let sizes = level_sizes(w, h, max_levels.min(MAX_BANDS as usize));
         let table = level_table(&sizes);
         let total: usize = sizes.iter().map(|&(a, b)| (a * b) as usize).sum();
-        let mut texels = vec![[0.0f32; 4]; total];
+        let mut texels = vec![[0u32; 2]; total];
         for (i, t) in texels.iter_mut().take(n).enumerate() {
-            *t = [rgb[i], rgb[n + i], rgb[2 * n + i], 0.0];
+            *t = pack_texel([rgb[i], rgb[n + i], rgb[2 * n + i]]);
         }
         let buffer = ctx.storage_buffer_init("warp frame pyramid", &texels)?;
         drop(texels);
