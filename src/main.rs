@@ -384,7 +384,10 @@ struct LocalizeArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
+    let result = run(cli);
+    // MOSAICNAV_PROFILE=1: the device time per label, for whichever command ran.
+    mosaicnav::gpu::profile::report();
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("mosaicnav: error: {e}");
@@ -968,7 +971,6 @@ fn build(a: BuildArgs) -> Result<()> {
     let ctx = GpuContext::new()?;
     let progress = mosaicnav::progress::Terminal::new();
     let s = build_map(&ctx, &opts, &progress).context("building the map")?;
-    mosaicnav::gpu::profile::report();
     for d in &s.dropped {
         eprintln!("dropped frame {} ({}): {}", d.index, d.path, d.reason);
     }
