@@ -171,6 +171,85 @@ fn fused(
     output[i] = 0.5 * (a + c) - sqrt(half_diff * half_diff + b * b);
 }
 
+// `strip_r2`: the same response as `fused` for radius 2 (the point selector's), with no
+//   workgroup memory. One invocation owns one column x and a strip of STRIP_ROWS output rows;
+//   it walks down the image rows y0 − 3 .. y0 + STRIP_ROWS + 2 keeping three rows of seven
+//   values (x − 3 .. x + 3) and the last five row sums of the tensor products in registers.
+//   Why: on lavapipe every workgroup-memory or storage access is a load per lane, and
+//   `fused` makes about 69 of them per pixel; this makes about 10 (7 per row, 22 rows per 16
+//   outputs). The sums run in `fused`'s order (products left to right, rows top to bottom),
+//   so the two agree to rounding. Products next to the image border are not zeroed here as
+//   `fused` does: every output pixel that would read one is within radius + 1 of the border
+//   and written 0 either way.
+const STRIP_ROWS: u32 = 16u;
+
+fn row7(y: i32, x: i32) -> array<f32, 7> {
+    let wi = i32(p.w);
+    let cy = u32(clamp(y, 0, i32(p.h) - 1));
+    var r: array<f32, 7>;
+    r[0] = input[cy * p.w + u32(clamp(x - 3, 0, wi - 1))];
+    r[1] = input[cy * p.w + u32(clamp(x - 2, 0, wi - 1))];
+    r[2] = input[cy * p.w + u32(clamp(x - 1, 0, wi - 1))];
+    r[3] = input[cy * p.w + u32(clamp(x, 0, wi - 1))];
+    r[4] = input[cy * p.w + u32(clamp(x + 1, 0, wi - 1))];
+    r[5] = input[cy * p.w + u32(clamp(x + 2, 0, wi - 1))];
+    r[6] = input[cy * p.w + u32(clamp(x + 3, 0, wi - 1))];
+    return r;
+}
+
+// (Ix², IxIy, Iy²) from the left, right, up and down neighbours.
+fn tensor(l: f32, r: f32, u: f32, d: f32) -> vec3<f32> {
+    let ix = 0.5 * (r - l);
+    let iy = 0.5 * (d - u);
+    return vec3<f32>(ix * ix, ix * iy, iy * iy);
+}
+
+// Σ over x − 2 .. x + 2 of the products on the centre row c (u above, d below).
+fn row_sum(u: array<f32, 7>, c: array<f32, 7>, d: array<f32, 7>) -> vec3<f32> {
+    var s = vec3<f32>(0.0) + tensor(c[0], c[2], u[1], d[1]);
+    s += tensor(c[1], c[3], u[2], d[2]);
+    s += tensor(c[2], c[4], u[3], d[3]);
+    s += tensor(c[3], c[5], u[4], d[4]);
+    s += tensor(c[4], c[6], u[5], d[5]);
+    return s;
+}
+
+@compute @workgroup_size(64, 1, 1)
+fn strip_r2(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let x = gid.x;
+    let y0 = gid.y * STRIP_ROWS;
+    let xi = i32(x);
+    var up = row7(i32(y0) - 3, xi);
+    var mid = row7(i32(y0) - 2, xi);
+    var q0 = vec3<f32>(0.0);
+    var q1 = vec3<f32>(0.0);
+    var q2 = vec3<f32>(0.0);
+    var q3 = vec3<f32>(0.0);
+    var q4 = vec3<f32>(0.0);
+    // Iteration it loads row y0 − 1 + it, sums the products of row y0 − 2 + it, and from
+    // it = 4 on writes output row y0 + it − 4 (whose box is rows y0 + it − 6 .. y0 + it − 2).
+    for (var it = 0u; it < STRIP_ROWS + 4u; it++) {
+        let down = row7(i32(y0) - 1 + i32(it), xi);
+        q0 = q1;
+        q1 = q2;
+        q2 = q3;
+        q3 = q4;
+        q4 = row_sum(up, mid, down);
+        up = mid;
+        mid = down;
+        let y = y0 + it - 4u;
+        if (it >= 4u && x < p.w && y < p.h) {
+            let box = vec3<f32>(0.0) + q0 + q1 + q2 + q3 + q4;
+            var v = 0.0;
+            if (x >= 3u && y >= 3u && x + 3u < p.w && y + 3u < p.h) {
+                let half_diff = 0.5 * (box.x - box.z);
+                v = 0.5 * (box.x + box.z) - sqrt(half_diff * half_diff + box.y * box.y);
+            }
+            output[y * p.w + x] = v;
+        }
+    }
+}
+
 @compute @workgroup_size(64, 1, 1)
 fn cell_max(@builtin(global_invocation_id) gid: vec3<u32>) {
     let id = gid.x;

@@ -50,29 +50,34 @@ fn corner_cell_maxima_match_cpu_twin() {
     let img = texture(w, h, 2);
     let kernel = CornerKernel::new(ctx).unwrap();
     let gimg = GpuImage::upload(ctx, "test", &img, w as u32, h as u32).unwrap();
-    let params = CornerParams {
-        radius: 2,
-        cell: 16,
-        margin: 5,
-    };
-    let (cells, cx, cy) = kernel.cell_maxima(ctx, &gimg, params).unwrap();
-    assert_eq!((cx, cy), (8, 6));
-    let want = cell_maxima_reference(&response_reference(&img, w, h, 2), w, h, params);
-    assert_eq!(cells.len(), want.len());
-    for (i, (g, c)) in cells.iter().zip(&want).enumerate() {
-        // λmin of sums of 25 squared f32 gradients: relative 1e-4 covers the f32 rounding.
-        let tol = 1e-4 * c.response.abs().max(1e-3);
-        assert!(
-            (g.response - c.response).abs() <= tol,
-            "cell {i}: gpu {g:?} vs cpu {c:?}"
-        );
-        if (g.x, g.y) != (c.x, c.y) {
-            // Only a near-tie may move the argmax.
-            let alt = response_reference(&img, w, h, 2)[g.y as usize * w + g.x as usize];
+    // Radius 2 runs the register-strip kernel, 1 and 3 the workgroup-memory one.
+    for radius in [2u32, 1, 3] {
+        let params = CornerParams {
+            radius,
+            cell: 16,
+            margin: 5,
+        };
+        let (cells, cx, cy) = kernel.cell_maxima(ctx, &gimg, params).unwrap();
+        assert_eq!((cx, cy), (8, 6));
+        let response = response_reference(&img, w, h, radius as usize);
+        let want = cell_maxima_reference(&response, w, h, params);
+        assert_eq!(cells.len(), want.len());
+        for (i, (g, c)) in cells.iter().zip(&want).enumerate() {
+            // λmin of sums of (2r+1)² squared f32 gradients: relative 1e-4 covers the f32
+            // rounding.
+            let tol = 1e-4 * c.response.abs().max(1e-3);
             assert!(
-                (alt - c.response).abs() <= tol,
-                "cell {i}: argmax moved without a tie: {g:?} vs {c:?}"
+                (g.response - c.response).abs() <= tol,
+                "radius {radius}, cell {i}: gpu {g:?} vs cpu {c:?}"
             );
+            if (g.x, g.y) != (c.x, c.y) {
+                // Only a near-tie may move the argmax.
+                let alt = response[g.y as usize * w + g.x as usize];
+                assert!(
+                    (alt - c.response).abs() <= tol,
+                    "radius {radius}, cell {i}: argmax moved without a tie: {g:?} vs {c:?}"
+                );
+            }
         }
     }
 }

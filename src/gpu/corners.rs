@@ -49,8 +49,15 @@ pub struct CornerKernel {
     response: ComputeKernel,
     /// Both of the above in one pass through workgroup memory (radius ≤ 4).
     fused: ComputeKernel,
+    /// Radius 2 (the point selector's) in registers, column strips (see corners.wgsl):
+    /// 2-5x faster than `fused` on lavapipe, the same response to rounding.
+    strip_r2: ComputeKernel,
     cell_max: ComputeKernel,
 }
+
+/// `strip_r2`'s workgroup width and rows per invocation (as in corners.wgsl).
+const STRIP_GROUP: u32 = 64;
+const STRIP_ROWS: u32 = 16;
 
 /// The largest structure-tensor radius the fused kernel takes (as in corners.wgsl).
 const FUSED_MAX_RADIUS: u32 = 4;
@@ -66,6 +73,7 @@ impl CornerKernel {
             gradients: ComputeKernel::new(ctx, "corners.gradients", SHADER, "gradients", &b)?,
             response: ComputeKernel::new(ctx, "corners.response", SHADER, "response", &b)?,
             fused: ComputeKernel::new(ctx, "corners.fused", SHADER, "fused", &b)?,
+            strip_r2: ComputeKernel::new(ctx, "corners.strip_r2", SHADER, "strip_r2", &b)?,
             cell_max: ComputeKernel::new(ctx, "corners.cell_max", SHADER, "cell_max", &b)?,
         })
     }
@@ -96,7 +104,14 @@ impl CornerKernel {
         let cells = ctx.storage_buffer("corners cells", u64::from(cx * cy) * 16)?;
         let mut enc = encoder(ctx, "corners");
         let tiles = (groups_for(w, TILE), groups_for(h, TILE), 1);
-        if params.radius <= FUSED_MAX_RADIUS {
+        if params.radius == 2 {
+            let bg = self.strip_r2.bind(ctx, &[&ubuf, &img.buffer, &response])?;
+            self.strip_r2.record(
+                &mut enc,
+                &bg,
+                (groups_for(w, STRIP_GROUP), groups_for(h, STRIP_ROWS), 1),
+            );
+        } else if params.radius <= FUSED_MAX_RADIUS {
             let bg = self.fused.bind(ctx, &[&ubuf, &img.buffer, &response])?;
             self.fused.record(&mut enc, &bg, tiles);
         } else {
