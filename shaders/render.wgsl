@@ -50,6 +50,16 @@ struct Params {
 @group(0) @binding(4) var<storage, read_write> out_rgba: array<u32>;
 @group(0) @binding(5) var<storage, read_write> out_grey: array<f32>;
 
+// Which stages run are pipeline constants (the host sets them from the same flags it writes
+// into Params, which the shader no longer reads for this): lavapipe executes both sides of
+// every branch, so a render without blur, sway or optics paid for all of them (see
+// gpu::ComputeKernel::specialized).
+override BLUR: bool = false;
+override SWAY: bool = false;
+override UNDISTORT: bool = false;
+override OPTICS: bool = false;
+override NOISE: bool = false;
+
 const TAU: f32 = 6.2831853;
 const UNDISTORT_ITERATIONS: i32 = 8;
 
@@ -103,7 +113,7 @@ fn apply(h: array<vec4<f32>, 3>, x: vec2<f32>) -> vec3<f32> {
 // The floor colour seen at world pixel w, after the algae sway.
 fn floor_at(w: vec2<f32>, lod: f32) -> vec3<f32> {
     var q = w;
-    if (p.sway.x > 0.0) {
+    if (SWAY) {
         let a = trilinear(w, lod).w;
         let ph = p.sway.y + p.sway.z * w.x + p.sway.w * w.y;
         q = w + p.sway.x * a * vec2<f32>(sin(ph), cos(ph));
@@ -130,7 +140,7 @@ fn render(@builtin(global_invocation_id) gid: vec3<u32>) {
     let cx = p.intr.z;
     let cy = p.intr.w;
     var xu = vec2<f32>(f32(gid.x), f32(gid.y));
-    if (p.flags.w != 0u) {
+    if (UNDISTORT) {
         let d = vec2<f32>((xu.x - cx) / fx, (xu.y - cy) / fy);
         var u = d;
         for (var k = 0; k < UNDISTORT_ITERATIONS; k++) {
@@ -147,7 +157,7 @@ fn render(@builtin(global_invocation_id) gid: vec3<u32>) {
     let lod = log2(max(max(length(jx), length(jy)), 1e-6));
     var albedo = vec3<f32>(0.0);
     let n = max(p.size.w, 1u);
-    if (n == 1u) {
+    if (!BLUR) {
         albedo = floor_at(w0, lod);
     } else {
         for (var s = 0u; s < n; s++) {
@@ -161,7 +171,7 @@ fn render(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     var v = albedo;
     let idx = gid.y * width + gid.x;
-    if (p.flags.x != 0u) {
+    if (OPTICS) {
         let ray_c = vec3<f32>((xu.x - cx) / fx, (xu.y - cy) / fy, 1.0);
         let ray = vec3<f32>(dot(p.rot[0].xyz, ray_c), dot(p.rot[1].xyz, ray_c), dot(p.rot[2].xyz, ray_c));
         let t = -p.cam_pos.z / ray.z;
@@ -180,7 +190,7 @@ fn render(@builtin(global_invocation_id) gid: vec3<u32>) {
         let rho2 = (dx * dx + dy * dy) / (cx * cx + cy * cy);
         v = (direct + haze) * max(0.0, 1.0 - p.haze.w * rho2);
     }
-    if (p.flags.y != 0u) {
+    if (NOISE) {
         let h = pcg(idx ^ pcg(p.flags.z));
         let sx = sqrt(p.dist.z * p.dist.z * max(v.x, 0.0) + p.dist.w * p.dist.w);
         let sy = sqrt(p.dist.z * p.dist.z * max(v.y, 0.0) + p.dist.w * p.dist.w);

@@ -17,6 +17,8 @@ use super::camera::{CameraPose, Intrinsics};
 use super::world::{GpuWorld, LevelInfo, WorldImage, pack4, unpack4};
 use crate::geometry::Homography;
 use crate::gpu::encoder;
+use std::sync::{Arc, Mutex};
+
 use crate::gpu::{Binding, ComputeKernel, GpuContext, GpuImage, groups_for};
 use crate::raster::GreyImage;
 
@@ -330,9 +332,11 @@ pub fn save_rgba_png(
     })
 }
 
-/// The render kernel, pipeline built once.
+/// The render kernel, specialised per set of stages (blur, sway, undistortion, optics,
+/// noise: WGSL override constants, see [`ComputeKernel::specialized`]) and built the first
+/// time a set is asked for; a run uses one or two.
 pub struct Renderer {
-    kernel: ComputeKernel,
+    variants: Mutex<Vec<(u8, Arc<ComputeKernel>)>>,
 }
 
 /// A frame resident on the device (what the navigation stages consume without readback).
@@ -341,24 +345,55 @@ pub struct GpuFrame {
     pub grey: GpuImage,
 }
 
+impl RenderParams {
+    /// Which of render.wgsl's stages these parameters switch on, as a bit set: blur, sway,
+    /// undistortion, optics, noise (the shader's override constants, in that order).
+    fn stages(&self) -> u8 {
+        u8::from(self.size[3] > 1)
+            | u8::from(self.sway[0] > 0.0) << 1
+            | u8::from(self.flags[3] != 0) << 2
+            | u8::from(self.flags[0] != 0) << 3
+            | u8::from(self.flags[1] != 0) << 4
+    }
+}
+
 impl Renderer {
-    pub fn new(ctx: &GpuContext) -> Result<Self, SimError> {
+    pub fn new(_ctx: &GpuContext) -> Result<Self, SimError> {
         Ok(Self {
-            kernel: ComputeKernel::new(
-                ctx,
-                "render",
-                SHADER,
-                "render",
-                &[
-                    Binding::Params,
-                    Binding::StorageRead,
-                    Binding::StorageRead,
-                    Binding::StorageRead,
-                    Binding::StorageReadWrite,
-                    Binding::StorageReadWrite,
-                ],
-            )?,
+            variants: Mutex::new(Vec::new()),
         })
+    }
+
+    /// The pipeline for the stage set `stages` ([`RenderParams::stages`]), built on first use.
+    fn kernel(&self, ctx: &GpuContext, stages: u8) -> Result<Arc<ComputeKernel>, SimError> {
+        let mut cache = self.variants.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, k)) = cache.iter().find(|(s, _)| *s == stages) {
+            return Ok(k.clone());
+        }
+        let on = |bit: u8| if stages & (1 << bit) != 0 { 1.0 } else { 0.0 };
+        let k = Arc::new(ComputeKernel::specialized(
+            ctx,
+            "render",
+            SHADER,
+            "render",
+            &[
+                Binding::Params,
+                Binding::StorageRead,
+                Binding::StorageRead,
+                Binding::StorageRead,
+                Binding::StorageReadWrite,
+                Binding::StorageReadWrite,
+            ],
+            &[
+                ("BLUR", on(0)),
+                ("SWAY", on(1)),
+                ("UNDISTORT", on(2)),
+                ("OPTICS", on(3)),
+                ("NOISE", on(4)),
+            ],
+        )?);
+        cache.push((stages, k.clone()));
+        Ok(k)
     }
 
     /// Renders `req` into device buffers.
@@ -374,7 +409,8 @@ impl Renderer {
         let ubuf = ctx.params_buffer("render params", &params)?;
         let rgba = ctx.storage_buffer("render rgba", n)?;
         let grey = ctx.storage_buffer("render grey", n)?;
-        let bg = self.kernel.bind(
+        let kernel = self.kernel(ctx, params.stages())?;
+        let bg = kernel.bind(
             ctx,
             &[
                 &ubuf,
@@ -386,8 +422,7 @@ impl Renderer {
             ],
         )?;
         let mut enc = encoder(ctx, "render");
-        self.kernel
-            .record(&mut enc, &bg, (groups_for(w, TILE), groups_for(h, TILE), 1));
+        kernel.record(&mut enc, &bg, (groups_for(w, TILE), groups_for(h, TILE), 1));
         ctx.submit_and_wait("render", enc)?;
         Ok(GpuFrame {
             rgba,
