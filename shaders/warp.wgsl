@@ -6,7 +6,7 @@
 //
 // Sampling. `h` maps tile pixels to frame pixels (x_f ~ H x_t, pixel centres at integers).
 // The frame arrives as its Gaussian pyramid (level l: x_full = (x_l + 0.5)·2^l − 0.5), one
-// texel = two words of half floats (R, G | B, 0), level l at texel offset levels[l].x.
+// texel = two words of IEEE half floats (R | G << 16, B), level l at texel offset levels[l].x.
 // Lavapipe is bound by storage loads, each word a load per lane: half floats take a
 // bilinear tap from 16 words (f32 RGBA) to 8, at 11 significant bits (0.12 grey level at 1.0,
 // far inside the 1 grey level the twins are held to). Where the frame is minified the level of detail
@@ -100,9 +100,19 @@ fn to_frame(x: f32, y: f32) -> vec3<f32> {
 }
 
 // Bilinear sample of level l at full-resolution frame coordinates (u, v).
+// IEEE half (low 16 bits of h) → f32, by bits: WGSL's unpack2x16float needs a capability
+// wgpu withholds on lavapipe builds without native f16, and the pyramid never holds negative,
+// infinite or NaN values, nor any needing more than a subnormal.
+fn half_to_f32(h: u32) -> f32 {
+    let e = (h >> 10u) & 0x1fu;
+    let m = h & 0x3ffu;
+    let normal = bitcast<f32>(((h & 0x8000u) << 16u) | ((e + 112u) << 23u) | (m << 13u));
+    return select(normal, f32(m) * 5.9604645e-8, e == 0u);
+}
+
 fn texel(i: u32) -> vec3<f32> {
     let t = pyr[i];
-    return vec3<f32>(unpack2x16float(t.x), unpack2x16float(t.y).x);
+    return vec3<f32>(half_to_f32(t.x & 0xffffu), half_to_f32(t.x >> 16u), half_to_f32(t.y & 0xffffu));
 }
 
 fn sample_level(l: u32, u: f32, v: f32) -> vec3<f32> {

@@ -113,8 +113,8 @@ struct BlendUniform {
     _pad: u32,
 }
 
-/// One pyramid texel as warp.wgsl and pyramid_rgba.wgsl store it: `pack2x16float(R, G)`,
-/// `pack2x16float(B, 0)` (the low half is the first component).
+/// One pyramid texel as warp.wgsl and pyramid_rgba.wgsl store it: IEEE halves `R | G << 16`
+/// and `B` (rounded to nearest even, as the shaders' own conversion).
 fn pack_texel(c: [f32; 3]) -> [u32; 2] {
     let h = |v: f32| u32::from(half::f16::from_f32(v).to_bits());
     [h(c[0]) | (h(c[1]) << 16), h(c[2])]
