@@ -8,7 +8,8 @@
 //! - [`raster`]: image types and file I/O.
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement, the
 //!   calibrated camera and floor-induced homographies (CPU, f64).
-//! - [`output`], [`progress`]: atomic output directories; progress reporting of long stages.
+//! - [`output`], [`progress`], [`parallel`]: atomic output directories; progress reporting of
+//!   long stages; CPU work over the cores.
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment, camera poses over
 //!   the floor plane (paper section II), and the map format.
@@ -32,6 +33,7 @@ pub mod matching;
 pub mod mosaic;
 pub mod nav;
 pub mod output;
+pub mod parallel;
 pub mod plan;
 pub mod progress;
 pub mod raster;

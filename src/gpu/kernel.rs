@@ -1,5 +1,8 @@
 //! [`ComputeKernel`]: a compute pipeline and its bind-group layout, built once from one WGSL
-//! file; calls create only bind groups and record dispatches.
+//! file; calls create only bind groups and record dispatches. [`Specializations`]: one entry
+//! point's pipelines per set of override constants, each built on first use.
+
+use std::sync::{Arc, Mutex};
 
 use super::{GpuContext, GpuError};
 
@@ -73,12 +76,7 @@ impl ComputeKernel {
                         binding: i as u32,
                         visibility: wgpu::ShaderStages::COMPUTE,
                         ty: match b {
-                            Binding::Params => wgpu::BindingType::Buffer {
-                                ty: wgpu::BufferBindingType::Storage { read_only: true },
-                                has_dynamic_offset: false,
-                                min_binding_size: None,
-                            },
-                            Binding::StorageRead => wgpu::BindingType::Buffer {
+                            Binding::Params | Binding::StorageRead => wgpu::BindingType::Buffer {
                                 ty: wgpu::BufferBindingType::Storage { read_only: true },
                                 has_dynamic_offset: false,
                                 min_binding_size: None,
@@ -174,6 +172,57 @@ impl ComputeKernel {
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, bind_group, &[]);
         pass.dispatch_workgroups(groups.0, groups.1, groups.2);
+    }
+}
+
+/// One WGSL entry point specialised per key (its override constants), each pipeline built
+/// the first time its key is asked for: see [`ComputeKernel::specialized`] for why kernels
+/// are specialised rather than branching. A run asks for a handful of keys.
+pub struct Specializations<K> {
+    label: &'static str,
+    source: &'static str,
+    entry: &'static str,
+    bindings: Vec<Binding>,
+    built: Mutex<Vec<(K, Arc<ComputeKernel>)>>,
+}
+
+impl<K: PartialEq + Copy> Specializations<K> {
+    pub fn new(
+        label: &'static str,
+        source: &'static str,
+        entry: &'static str,
+        bindings: &[Binding],
+    ) -> Self {
+        Self {
+            label,
+            source,
+            entry,
+            bindings: bindings.to_vec(),
+            built: Mutex::new(Vec::new()),
+        }
+    }
+
+    /// The pipeline for `key`, built with `constants(key)` on first use.
+    pub fn get(
+        &self,
+        ctx: &GpuContext,
+        key: K,
+        constants: impl FnOnce(K) -> Vec<(&'static str, f64)>,
+    ) -> Result<Arc<ComputeKernel>, GpuError> {
+        let mut built = self.built.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, k)) = built.iter().find(|(b, _)| *b == key) {
+            return Ok(k.clone());
+        }
+        let kernel = Arc::new(ComputeKernel::specialized(
+            ctx,
+            self.label,
+            self.source,
+            self.entry,
+            &self.bindings,
+            &constants(key),
+        )?);
+        built.push((key, kernel.clone()));
+        Ok(kernel)
     }
 }
 

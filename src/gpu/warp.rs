@@ -14,12 +14,10 @@
 //! This layer knows tiles, frames and homographies as numbers only; choosing tiles and
 //! streaming frames is `mosaic::render`'s job.
 
-use std::sync::{Arc, Mutex};
-
 use bytemuck::{Pod, Zeroable};
 
 use super::pyramid::downsample_reference;
-use super::{Binding, ComputeKernel, GpuContext, GpuError, groups_for};
+use super::{Binding, ComputeKernel, GpuContext, GpuError, Specializations, groups_for};
 
 const WARP_SHADER: &str = include_str!("../../shaders/warp.wgsl");
 const PYRAMID_SHADER: &str = include_str!("../../shaders/pyramid_rgba.wgsl");
@@ -123,6 +121,10 @@ fn pack_texel(c: [f32; 3]) -> [u32; 2] {
 /// Level table entry: texel offset of the level, width, height, 0.
 pub type LevelEntry = [u32; 4];
 
+/// How far (in levels of detail) lod may exceed the bound [`exact_from`] returns: where it
+/// does, level m stands in for a trilinear blend with weight ≤ this on level m + 1.
+pub const EXACT_SLACK: f64 = 0.002;
+
 /// The first pyramid level the warp may sample as itself rather than trilinearly (warp.wgsl's
 /// `EXACT_FROM`): the smallest integer `m` with lod ≤ m + [`EXACT_SLACK`] over the whole
 /// region, capped at the bands the rule reads (1 for single-band rules, where only "level 0
@@ -131,10 +133,7 @@ pub type LevelEntry = [u32; 4];
 /// lod = log2 ρ (at least 0), ρ the longer Jacobian column of tile → frame, evaluated on a
 /// 9 × 9 grid over the region and taken 0.1 % larger: ρ is affine in the pixel over the
 /// projective denominator, so between grid points it strays from the grid's values by far
-/// less than that for any homography a survey produces. Where lod exceeds m by up to the
-/// slack, level m stands in for a trilinear blend with weight ≤ the slack on level m + 1.
-pub const EXACT_SLACK: f64 = 0.002;
-
+/// less than that for any homography a survey produces.
 pub fn exact_from(params: &WarpParams) -> u32 {
     let cap = if params.rule == BlendRule::MultiBand {
         params.bands
@@ -271,49 +270,27 @@ pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyram
 type WarpVariant = (BlendRule, bool, u32);
 
 /// The warp-and-accumulate kernel and the colour pyramid that feeds it. The warp pipeline is
-/// specialised per blend rule (see [`ComputeKernel::specialized`]) and built the first time
-/// a variant is asked for; a build uses one, the robust rule two.
+/// specialised per [`WarpVariant`] (see [`ComputeKernel::specialized`]); a build uses one or
+/// two.
 pub struct WarpKernel {
-    variants: Mutex<Vec<(WarpVariant, Arc<ComputeKernel>)>>,
+    variants: Specializations<WarpVariant>,
     pyramid: ComputeKernel,
 }
 
 impl WarpKernel {
-    /// The pipeline for `variant`, built on first use.
-    fn variant(
-        &self,
-        ctx: &GpuContext,
-        variant: WarpVariant,
-    ) -> Result<Arc<ComputeKernel>, GpuError> {
-        let mut cache = self.variants.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, k)) = cache.iter().find(|(v, _)| *v == variant) {
-            return Ok(k.clone());
-        }
-        let (rule, reference, exact) = variant;
-        let kernel = Arc::new(ComputeKernel::specialized(
-            ctx,
-            "warp",
-            WARP_SHADER,
-            "main",
-            &[
-                Binding::Params,
-                Binding::StorageRead,
-                Binding::StorageRead,
-                Binding::StorageReadWrite,
-            ],
-            &[
-                ("MODE", rule as u32 as f64),
-                ("EXACT_FROM", exact as f64),
-                ("HAS_REFERENCE", if reference { 1.0 } else { 0.0 }),
-            ],
-        )?);
-        cache.push((variant, kernel.clone()));
-        Ok(kernel)
-    }
-
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
-            variants: Mutex::new(Vec::new()),
+            variants: Specializations::new(
+                "warp",
+                WARP_SHADER,
+                "main",
+                &[
+                    Binding::Params,
+                    Binding::StorageRead,
+                    Binding::StorageRead,
+                    Binding::StorageReadWrite,
+                ],
+            ),
             pyramid: ComputeKernel::new(
                 ctx,
                 "pyramid rgba",
@@ -430,7 +407,16 @@ impl WarpKernel {
         };
         let ubuf = ctx.params_buffer("warp params", &u)?;
         let has_reference = params.rule == BlendRule::Robust && params.has_reference;
-        let kernel = self.variant(ctx, (params.rule, has_reference, exact_from(params)))?;
+        let variant = (params.rule, has_reference, exact_from(params));
+        let kernel = self
+            .variants
+            .get(ctx, variant, |(rule, reference, exact)| {
+                vec![
+                    ("MODE", rule as u32 as f64),
+                    ("EXACT_FROM", f64::from(exact)),
+                    ("HAS_REFERENCE", if reference { 1.0 } else { 0.0 }),
+                ]
+            })?;
         let bg = kernel.bind(ctx, &[&ubuf, &frame.buffer, reference, acc])?;
         kernel.record(
             enc,

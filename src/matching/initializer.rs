@@ -63,6 +63,8 @@ use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
+use crate::parallel::par_map;
+
 /// Smallest accepted image side in pixels: below this the log-polar band and the
 /// translation correlation have too few samples to mean anything.
 pub const MIN_SIDE: usize = 16;
@@ -727,32 +729,6 @@ fn validate_view(v: &GreyView, which: &'static str) -> Result<(Plane, f64), Init
 }
 
 /// 2-D complex FFT of a row-major `w × h` buffer (rows, then columns via a transpose).
-/// `f` over `items` on up to as many threads as the machine has cores, results in item
-/// order. Fourier–Mellin runs while the device is idle, so on a software adapter its cores
-/// are free; each item here is an FFT-sized job (milliseconds), far above a thread's start.
-fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(items.len());
-    if threads <= 1 {
-        return items.iter().map(&f).collect();
-    }
-    let chunk = items.len().div_ceil(threads);
-    std::thread::scope(|s| {
-        let handles: Vec<_> = items
-            .chunks(chunk)
-            .map(|c| {
-                let f = &f;
-                s.spawn(move || c.iter().map(f).collect::<Vec<R>>())
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
-            .collect()
-    })
-}
-
 struct Fft2 {
     w: usize,
     h: usize,

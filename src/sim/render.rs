@@ -17,9 +17,7 @@ use super::camera::{CameraPose, Intrinsics};
 use super::world::{GpuWorld, LevelInfo, WorldImage, pack4, unpack4};
 use crate::geometry::Homography;
 use crate::gpu::encoder;
-use std::sync::{Arc, Mutex};
-
-use crate::gpu::{Binding, ComputeKernel, GpuContext, GpuImage, groups_for};
+use crate::gpu::{Binding, GpuContext, GpuImage, Specializations, groups_for};
 use crate::raster::GreyImage;
 
 const SHADER: &str = include_str!("../../shaders/render.wgsl");
@@ -333,10 +331,10 @@ pub fn save_rgba_png(
 }
 
 /// The render kernel, specialised per set of stages (blur, sway, undistortion, optics,
-/// noise: WGSL override constants, see [`ComputeKernel::specialized`]) and built the first
-/// time a set is asked for; a run uses one or two.
+/// noise: WGSL override constants, see [`crate::gpu::ComputeKernel::specialized`]) and built
+/// the first time a set is asked for; a run uses one or two.
 pub struct Renderer {
-    variants: Mutex<Vec<(u8, Arc<ComputeKernel>)>>,
+    variants: Specializations<u8>,
 }
 
 /// A frame resident on the device (what the navigation stages consume without readback).
@@ -360,40 +358,20 @@ impl RenderParams {
 impl Renderer {
     pub fn new(_ctx: &GpuContext) -> Result<Self, SimError> {
         Ok(Self {
-            variants: Mutex::new(Vec::new()),
+            variants: Specializations::new(
+                "render",
+                SHADER,
+                "render",
+                &[
+                    Binding::Params,
+                    Binding::StorageRead,
+                    Binding::StorageRead,
+                    Binding::StorageRead,
+                    Binding::StorageReadWrite,
+                    Binding::StorageReadWrite,
+                ],
+            ),
         })
-    }
-
-    /// The pipeline for the stage set `stages` ([`RenderParams::stages`]), built on first use.
-    fn kernel(&self, ctx: &GpuContext, stages: u8) -> Result<Arc<ComputeKernel>, SimError> {
-        let mut cache = self.variants.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some((_, k)) = cache.iter().find(|(s, _)| *s == stages) {
-            return Ok(k.clone());
-        }
-        let on = |bit: u8| if stages & (1 << bit) != 0 { 1.0 } else { 0.0 };
-        let k = Arc::new(ComputeKernel::specialized(
-            ctx,
-            "render",
-            SHADER,
-            "render",
-            &[
-                Binding::Params,
-                Binding::StorageRead,
-                Binding::StorageRead,
-                Binding::StorageRead,
-                Binding::StorageReadWrite,
-                Binding::StorageReadWrite,
-            ],
-            &[
-                ("BLUR", on(0)),
-                ("SWAY", on(1)),
-                ("UNDISTORT", on(2)),
-                ("OPTICS", on(3)),
-                ("NOISE", on(4)),
-            ],
-        )?);
-        cache.push((stages, k.clone()));
-        Ok(k)
     }
 
     /// Renders `req` into device buffers.
@@ -409,7 +387,16 @@ impl Renderer {
         let ubuf = ctx.params_buffer("render params", &params)?;
         let rgba = ctx.storage_buffer("render rgba", n)?;
         let grey = ctx.storage_buffer("render grey", n)?;
-        let kernel = self.kernel(ctx, params.stages())?;
+        let kernel = self.variants.get(ctx, params.stages(), |stages| {
+            let on = |bit: u8| if stages & (1 << bit) != 0 { 1.0 } else { 0.0 };
+            vec![
+                ("BLUR", on(0)),
+                ("SWAY", on(1)),
+                ("UNDISTORT", on(2)),
+                ("OPTICS", on(3)),
+                ("NOISE", on(4)),
+            ]
+        })?;
         let bg = kernel.bind(
             ctx,
             &[

@@ -383,33 +383,22 @@ pub fn estimate(
             (0..=max_a).map(move |a| xi.powi(a as i32))
         })
         .collect();
-    let row = |y: usize, out: &mut [f64]| {
+    let row = |&y: &usize| -> Vec<f64> {
         let eta = (y as f64 - basis.cy) / basis.sy;
         let mut ca = vec![0.0; max_a + 1];
         for (&(a, b), c) in basis.exps.iter().zip(solution.iter()) {
             ca[a as usize] += c * eta.powi(b);
         }
-        for (x, o) in out.iter_mut().enumerate() {
-            let px = &xi_pows[x * (max_a + 1)..(x + 1) * (max_a + 1)];
-            let l: f64 = px.iter().zip(&ca).map(|(p, c)| p * c).sum();
-            *o = l.clamp(-bound, bound).exp();
-        }
+        (0..w)
+            .map(|x| {
+                let px = &xi_pows[x * (max_a + 1)..(x + 1) * (max_a + 1)];
+                let l: f64 = px.iter().zip(&ca).map(|(p, c)| p * c).sum();
+                l.clamp(-bound, bound).exp()
+            })
+            .collect()
     };
-    let mut falloff = vec![0.0f64; w * h];
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |t| t.get())
-        .clamp(1, h.max(1));
-    let rows_per = h.div_ceil(threads).max(1);
-    std::thread::scope(|sc| {
-        for (c, chunk) in falloff.chunks_mut(rows_per * w).enumerate() {
-            let row = &row;
-            sc.spawn(move || {
-                for (r, out) in chunk.chunks_mut(w).enumerate() {
-                    row(c * rows_per + r, out);
-                }
-            });
-        }
-    });
+    let rows: Vec<usize> = (0..h).collect();
+    let mut falloff: Vec<f64> = crate::parallel::par_map(&rows, row).concat();
     let mean = falloff.iter().sum::<f64>() / falloff.len() as f64;
     for v in &mut falloff {
         *v /= mean;
