@@ -1,6 +1,7 @@
 //! Batched area correlation on the device (`shaders/correlation.wgsl`): templates sampled
-//! (cubic convolution) through a per-point estimate, ZNCC over search windows for all points in one dispatch,
-//! sub-pixel peaks with a distinctiveness measure; and the CPU twins of the three kernels.
+//! (cubic convolution) through a per-point estimate and normalised, ZNCC over search windows
+//! for all points in one dispatch (strips of 8 positions in registers), sub-pixel peaks with a
+//! distinctiveness measure; and the CPU twins of the sampling, ZNCC and peak kernels.
 //!
 //! ZNCC (OpenCV's `TM_CCOEFF_NORMED`) at displacement d, template t (n = T² pixels, mean t̄):
 //!   ncc(d) = Σ (t(k) − t̄) w(k+d) / ( ‖t − t̄‖ · sqrt(Σ w(k+d)² − (Σ w(k+d))²/n) ).
@@ -12,10 +13,8 @@ use super::kernel::encoder;
 use super::{Binding, ComputeKernel, GpuContext, GpuError, GpuImage, groups_for};
 
 const SHADER: &str = include_str!("../../shaders/correlation.wgsl");
-/// Must match `SHARED_FLOATS` in the shader: template + window band in workgroup memory.
-const SHARED_FLOATS: u32 = 3968;
-/// The 4-wide strips may read up to 3 floats past the band (results discarded).
-const STRIP_OVERRUN: u32 = 4;
+/// Must match `STRIP` in the shader: positions per `zncc` invocation.
+const STRIP: u32 = 8;
 const GROUP: u32 = 64;
 const MAX_GROUPS_PER_DIM: u32 = 65535;
 /// Score the shader writes for a template without variance.
@@ -94,15 +93,21 @@ struct TemplateParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
+struct NormParams {
+    t: u32,
+    n_points: u32,
+    _pad: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
 struct ZnccParams {
     img_w: u32,
     img_h: u32,
     t: u32,
-    win: u32,
     n_pos: u32,
-    band_rows: u32,
     n_points: u32,
-    _pad: u32,
+    _pad: [u32; 3],
 }
 
 #[repr(C)]
@@ -114,9 +119,10 @@ struct PeakParams {
     _pad: u32,
 }
 
-/// The three correlation kernels.
+/// The four correlation kernels.
 pub struct CorrelationKernel {
     templates: ComputeKernel,
+    normalize: ComputeKernel,
     zncc: ComputeKernel,
     peaks: ComputeKernel,
 }
@@ -139,6 +145,13 @@ impl CorrelationKernel {
                 "sample_templates",
                 &[Params, StorageRead, StorageRead, StorageReadWrite],
             )?,
+            normalize: ComputeKernel::new(
+                ctx,
+                "correlation.normalize",
+                SHADER,
+                "normalize_templates",
+                &[Params, StorageRead, StorageReadWrite, StorageReadWrite],
+            )?,
             zncc: ComputeKernel::new(
                 ctx,
                 "correlation.zncc",
@@ -146,6 +159,7 @@ impl CorrelationKernel {
                 "zncc",
                 &[
                     Params,
+                    StorageRead,
                     StorageRead,
                     StorageRead,
                     StorageRead,
@@ -160,23 +174,6 @@ impl CorrelationKernel {
                 &[Params, StorageRead, StorageReadWrite],
             )?,
         })
-    }
-
-    /// Rows of positions per workgroup so that template + window band fit workgroup memory.
-    pub fn band_rows(shape: CorrelationShape) -> Result<u32, GpuError> {
-        let (t, w) = (shape.template, shape.window);
-        let avail = SHARED_FLOATS.saturating_sub(t * t + STRIP_OVERRUN);
-        let max_rows = (avail / w).saturating_sub(t - 1);
-        if max_rows == 0 {
-            return Err(GpuError::TooLarge {
-                what: format!("correlation of a {t}×{t} template in a {w}×{w} window"),
-                needed: u64::from((t * t + t * w + STRIP_OVERRUN) * 4),
-                limit: u64::from(SHARED_FLOATS * 4),
-            });
-        }
-        let n_pos = shape.positions();
-        let bands = n_pos.div_ceil(max_rows);
-        Ok(n_pos.div_ceil(bands))
     }
 
     fn check_shape(shape: CorrelationShape) -> Result<(), GpuError> {
@@ -204,7 +201,7 @@ impl CorrelationKernel {
     ) -> Result<CorrelationRun, GpuError> {
         Self::check_shape(shape)?;
         let n = geoms.len() as u32;
-        let (t, win) = (shape.template, shape.window);
+        let t = shape.template;
         let n_pos = shape.positions();
         if n == 0 {
             return Ok(CorrelationRun {
@@ -220,8 +217,6 @@ impl CorrelationKernel {
                 got: n as usize,
             });
         }
-        let band_rows = Self::band_rows(shape)?;
-        let bands = n_pos.div_ceil(band_rows);
         let r = shape.radius() as i32;
         let half = (t / 2) as i32;
         let origins: Vec<[i32; 2]> = geoms
@@ -247,17 +242,28 @@ impl CorrelationKernel {
                 n_points: n,
             },
         )?;
+        let normalized = ctx.storage_buffer(
+            "correlation normalised templates",
+            u64::from(n) * u64::from(t * t) * 4,
+        )?;
+        let stats = ctx.storage_buffer("correlation template stats", u64::from(n) * 8)?;
+        let nparams = ctx.params_buffer(
+            "correlation normalise params",
+            &NormParams {
+                t,
+                n_points: n,
+                _pad: [0; 2],
+            },
+        )?;
         let zparams = ctx.params_buffer(
             "correlation zncc params",
             &ZnccParams {
                 img_w: b.width,
                 img_h: b.height,
                 t,
-                win,
                 n_pos,
-                band_rows,
                 n_points: n,
-                _pad: 0,
+                _pad: [0; 3],
             },
         )?;
         let pparams = ctx.params_buffer(
@@ -271,26 +277,41 @@ impl CorrelationKernel {
         )?;
 
         let mut enc = encoder(ctx, "correlation");
-        let tgroups = groups_for(n * t * t, GROUP);
         let bg = self
             .templates
             .bind(ctx, &[&tparams, &a.buffer, &geom_buf, &templates])?;
-        self.templates.record(
-            &mut enc,
-            &bg,
-            (
-                tgroups.min(MAX_GROUPS_PER_DIM),
-                tgroups.div_ceil(MAX_GROUPS_PER_DIM),
-                1,
-            ),
-        );
+        // One invocation per template pixel, groups of 8 × 8 (see the shader).
+        let side = t.div_ceil(8);
+        self.templates.record(&mut enc, &bg, (side, side, n));
+        let bg = self
+            .normalize
+            .bind(ctx, &[&nparams, &templates, &normalized, &stats])?;
+        self.normalize
+            .record(&mut enc, &bg, spread(groups_for(n, GROUP)));
         let bg = self.zncc.bind(
             ctx,
-            &[&zparams, &b.buffer, &templates, &origin_buf, &scores],
+            &[
+                &zparams,
+                &b.buffer,
+                &normalized,
+                &stats,
+                &origin_buf,
+                &scores,
+            ],
         )?;
-        self.zncc.record(&mut enc, &bg, (bands, n, 1));
+        let strips = n_pos.div_ceil(STRIP);
+        let invocations = u64::from(n) * u64::from(n_pos * strips);
+        let zgroups = u32::try_from(invocations.div_ceil(u64::from(GROUP))).map_err(|_| {
+            GpuError::BadSize {
+                what: "correlation batch (points × positions)".into(),
+                expected: (u64::from(MAX_GROUPS_PER_DIM) * u64::from(MAX_GROUPS_PER_DIM)) as usize,
+                got: invocations as usize,
+            }
+        })?;
+        self.zncc.record(&mut enc, &bg, spread(zgroups));
         let bg = self.peaks.bind(ctx, &[&pparams, &scores, &peaks_buf])?;
-        self.peaks.record(&mut enc, &bg, (n, 1, 1));
+        self.peaks
+            .record(&mut enc, &bg, spread(groups_for(n, GROUP)));
         let raw: Vec<f32> = ctx
             .submit_and_read("correlation", enc, &[&peaks_buf])?
             .remove(0);
@@ -315,6 +336,15 @@ impl CorrelationKernel {
             templates,
         })
     }
+}
+
+/// Workgroups of a 1-D dispatch over (x, y): the shaders index `gid.x + gid.y · 65535 · 64`.
+fn spread(groups: u32) -> (u32, u32, u32) {
+    (
+        groups.min(MAX_GROUPS_PER_DIM),
+        groups.div_ceil(MAX_GROUPS_PER_DIM),
+        1,
+    )
 }
 
 impl CorrelationRun {
