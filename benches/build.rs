@@ -20,7 +20,7 @@ use std::time::Instant;
 use mosaicnav::geometry::Homography;
 use mosaicnav::gpu::GpuContext;
 use mosaicnav::gpu::encoder;
-use mosaicnav::gpu::warp::{BlendRule, WarpKernel, WarpParams, accumulator_planes};
+use mosaicnav::gpu::warp::{BlendRule, WarpKernel, WarpParams, accumulator_cells};
 use mosaicnav::mosaic::MosaicConfig;
 use mosaicnav::mosaic::build::{BuildOptions, build as build_map};
 use mosaicnav::mosaic::render::{
@@ -248,7 +248,7 @@ fn main() {
     let warp = WarpKernel::new(&ctx).expect("warp kernel");
     let n = (w * h) as u64;
     let acc = ctx
-        .storage_buffer("bench acc", n * u64::from(accumulator_planes(1)) * 4)
+        .storage_buffer("bench acc", accumulator_cells(w, h, 1) * 16)
         .expect("acc");
     let dummy = ctx.storage_buffer("bench ref", 16).expect("ref");
     let mut enc = encoder(&ctx, "bench upload");
@@ -263,6 +263,7 @@ fn main() {
         tile_h: h,
         rule: BlendRule::LastIn,
         bands: 1,
+        plane: 0,
         robust_scale: 0.06,
         has_reference: false,
         border: 0.0,

@@ -1,16 +1,48 @@
 // Resolve a tile's accumulators into colour and the valid-region mask.
 //
-// Input planes of vec4 (see warp.wgsl): for band k < bands (Σw·R, Σw·G, Σw·B, Σw); a pixel
-// is covered where the last band's Σw is positive. Output per tile pixel: (R, G, B, mask), mask 1 = some frame covered it.
-// The colour is Σ_k (Σw·C)_k / (Σw)_k: the blend of each band, bands summed (one band for
-// every mode but multi-band). Uncovered pixels are 0.
+// Input cells of vec4 (Σw·R, Σw·G, Σw·B, Σw) in planes (see warp.wgsl and
+// gpu::warp::BandPlane): plane 0 (G_0) is the tile itself; multi-band adds, for levels
+// l = 1..=K, G_l (level l, band l's weights) and H_{l−1} (level l, band l−1's weights), each
+// a grid of spacing 2^l with one cell of halo. A pixel is covered where G_0's Σw is positive.
+// Output per tile pixel: (R, G, B, mask), mask 1 = some frame covered it; uncovered pixels
+// are 0.
 //
-// Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params), 1 accumulator (read), 2 output (read_write).
+// Single band: the colour is G_0's (Σw·C)/(Σw).
+// Multi-band: the mosaic is G_0 − E(H_0) + E(G_1) − E(H_1) + … + E(G_K), E the expansion to
+// full resolution. `collapse` runs once per level from K down to 1 and folds it Burt &
+// Adelson's way: R_l = G_l − H_{l−1} + E(R_{l+1}) on level l's grid (blends normalised, E
+// bilinear from the next coarser grid), written over G_l's cells as (R, G, B, 1) where a frame
+// reached the cell and 0 elsewhere; `main` then adds E(R_1) to G_0. G_l and H_{l−1} share
+// their cells and coverage, so where one frame covers a pixel every difference is 0 and the
+// pixel is that frame's level 0 exactly. Expansions leave out cells no frame reached and
+// renormalise the others' weights (the warp's margin makes a covered pixel's cells covered;
+// the renormalisation keeps a missing one from darkening it).
+//
+// Bindings (group 0): 0 params (read-only storage: see gpu::kernel::Binding::Params),
+// 1 accumulator (`main`: read; `collapse`: read_write, coarse planes overwritten), 2 output
+// (`main` only).
+
+// Whether the tile has multi-band planes (collapsed into G_1) to add.
+override COLLAPSED: bool = false;
 
 struct Params {
     tile_w: u32,
     tile_h: u32,
-    bands: u32,
+    // Plane G_1 (holding R_1 after the collapse): offset (cells), width.
+    g1_offset: u32,
+    g1_w: u32,
+}
+
+struct CollapseParams {
+    // G_l: offset, width, height; H_{l−1}: offset.
+    g_offset: u32,
+    g_w: u32,
+    g_h: u32,
+    h_offset: u32,
+    // R_{l+1} (over G_{l+1}): offset, width; has_coarser = 0 at the coarsest level.
+    r_offset: u32,
+    r_w: u32,
+    has_coarser: u32,
     _pad: u32,
 }
 
@@ -18,22 +50,71 @@ struct Params {
 @group(0) @binding(1) var<storage, read> acc: array<vec4<f32>>;
 @group(0) @binding(2) var<storage, read_write> out: array<vec4<f32>>;
 
+// Weighted blend of one cell: (w·C/Σw, w) where a frame reached it, (0, 0) otherwise.
+fn tap(a: vec4<f32>, w: f32) -> vec4<f32> {
+    return select(vec4<f32>(0.0), vec4<f32>(w * a.xyz / a.w, w), a.w > 0.0);
+}
+
+fn blend_of(a: vec4<f32>) -> vec3<f32> {
+    return select(vec3<f32>(0.0), a.xyz / a.w, a.w > 0.0);
+}
+
+// Renormalised bilinear sum of four taps: the colour, 0 when no tap was reached.
+fn expanded(t: vec4<f32>) -> vec3<f32> {
+    return select(vec3<f32>(0.0), t.xyz / t.w, t.w > 0.0);
+}
+
 @compute @workgroup_size(16, 16, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     if (gid.x >= p.tile_w || gid.y >= p.tile_h) {
         return;
     }
-    let n = p.tile_w * p.tile_h;
     let i = gid.y * p.tile_w + gid.x;
-    let covered = acc[(p.bands - 1u) * n + i].w > 0.0;
-    var c = vec3<f32>(0.0);
-    if (covered) {
-        for (var k = 0u; k < p.bands; k++) {
-            let a = acc[k * n + i];
-            if (a.w > 0.0) {
-                c += a.xyz / a.w;
-            }
-        }
+    let a0 = acc[i];
+    let covered = a0.w > 0.0;
+    var c = blend_of(a0);
+    if (COLLAPSED) {
+        // R_1's cell coordinates (halo 1) of the pixel centre.
+        let gx = (f32(gid.x) + 0.5) * 0.5 + 0.5;
+        let gy = (f32(gid.y) + 0.5) * 0.5 + 0.5;
+        let ax = floor(gx);
+        let ay = floor(gy);
+        let fx = gx - ax;
+        let fy = gy - ay;
+        let r0 = p.g1_offset + u32(ay) * p.g1_w + u32(ax);
+        let r1 = r0 + p.g1_w;
+        let t = tap(acc[r0], (1.0 - fx) * (1.0 - fy)) + tap(acc[r0 + 1u], fx * (1.0 - fy))
+            + tap(acc[r1], (1.0 - fx) * fy) + tap(acc[r1 + 1u], fx * fy);
+        c += expanded(t);
     }
-    out[i] = vec4<f32>(c, select(0.0, 1.0, covered));
+    out[i] = vec4<f32>(select(vec3<f32>(0.0), c, covered), select(0.0, 1.0, covered));
+}
+
+@group(0) @binding(0) var<storage, read> cp: CollapseParams;
+@group(0) @binding(1) var<storage, read_write> planes: array<vec4<f32>>;
+
+@compute @workgroup_size(16, 16, 1)
+fn collapse(@builtin(global_invocation_id) gid: vec3<u32>) {
+    if (gid.x >= cp.g_w || gid.y >= cp.g_h) {
+        return;
+    }
+    let i = cp.g_offset + gid.y * cp.g_w + gid.x;
+    let g = planes[i];
+    let h = planes[cp.h_offset + gid.y * cp.g_w + gid.x];
+    var c = blend_of(g) - blend_of(h);
+    if (cp.has_coarser != 0u) {
+        // Cell (a, b) of level l (halo 1) sits at (a/2 + ¼, b/2 + ¼) of level l+1's cells.
+        let gx = f32(gid.x) * 0.5 + 0.25;
+        let gy = f32(gid.y) * 0.5 + 0.25;
+        let ax = floor(gx);
+        let ay = floor(gy);
+        let fx = gx - ax;
+        let fy = gy - ay;
+        let r0 = cp.r_offset + u32(ay) * cp.r_w + u32(ax);
+        let r1 = r0 + cp.r_w;
+        let t = tap(planes[r0], (1.0 - fx) * (1.0 - fy)) + tap(planes[r0 + 1u], fx * (1.0 - fy))
+            + tap(planes[r1], (1.0 - fx) * fy) + tap(planes[r1 + 1u], fx * fy);
+        c += expanded(t);
+    }
+    planes[i] = select(vec4<f32>(0.0), vec4<f32>(c, 1.0), g.w > 0.0);
 }

@@ -19,9 +19,11 @@
 // distances to the (cropped) edges, wf = min(u+½−b, w−½−b−u)/(w/2−b) · (the same in v) ∈
 // (0, 1], floored at WF_MIN so edge pixels still count.
 //
-// Accumulator planes of vec4 (each tile_w × tile_h, plane p at p·tile_w·tile_h): for band k
-// (k < bands) (Σw·R, Σw·G, Σw·B, Σw). No coverage plane: the last band's Σw is > 0 exactly
-// where a frame was drawn (its weight is wf ≥ WF_MIN, or 1), which is what the resolve tests.
+// Accumulator cells of vec4 (Σw·R, Σw·G, Σw·B, Σw), one plane per band (gpu::warp::
+// band_planes): plane 0 is the tile at full resolution, a plane of level l ≥ 1 a grid of
+// spacing 2^l tile pixels with a cell of halo on every side, so a dispatch covers cells, not
+// pixels. No coverage plane: plane 0's Σw is > 0 exactly where a frame was drawn (its weight
+// is at least WF_MIN^16, a normal f32), which is what the resolve tests.
 // Modes:
 //   0 last-in:   band 0 = (R, G, B, 1), overwritten.
 //   1 average:   band 0 += (R, G, B, 1).
@@ -29,11 +31,16 @@
 //   3 robust:    band 0 += wf·ρ(r)·(R, G, B, 1), ρ(r) = 1/(1 + (r/s)²) (Cauchy), r the largest
 //                channel difference to `reference` (the previous pass's result), s = scale;
 //                without a reference (first pass) it is feather.
-//   4 multiband: band k of the frame's Laplacian stack, B_k = S(k) − S(k+1) (S(l) the sample
-//                at level max(l, lod)), the last band S(bands−1), accumulated with weight
-//                wf^p_k: the coarsest band feathers smoothly (p = 1), finer bands ever more
-//                sharply (p doubles per band, at most 16), so fine detail switches frames over a few
-//                pixels and low frequencies over the whole overlap (Burt & Adelson's rule).
+//   4 multiband: one dispatch per plane: plane G_k adds S(k) (S(l) the sample at level
+//                max(l, lod)) on the grid of level k, plane H_k adds S(k+1) on the grid of
+//                level k+1, both with band k's weight wf^p_k; the resolve sums the expanded
+//                G planes and subtracts the H planes, so band k is S(k) − S(k+1) (see
+//                gpu::warp::BandPlane: where one frame covers a pixel the sum telescopes back
+//                to its level 0). The coarsest band feathers smoothly (p = 1), finer bands
+//                ever more sharply (p doubles per band, at most 16), so fine detail switches
+//                frames over a few pixels and low frequencies over the whole overlap (Burt &
+//                Adelson's rule). One sample per cell and the levels shrinking by 4 make the
+//                bands cost about 5/3 of one full-resolution pass, not one pass each.
 //
 // Bindings (group 0): 0 params Params (read-only storage: see gpu::kernel::Binding::Params) (with the level table: texel offset, width, height),
 // 1 frame pyramid (vec2<u32> texels of half floats), 2 reference (vec4 per tile pixel; robust passes),
@@ -44,7 +51,7 @@ struct Params {
     h0: vec4<f32>,
     h1: vec4<f32>,
     h2: vec4<f32>,
-    // Region of the tile to process: x0, y0, x1, y1 (tile pixels, end exclusive).
+    // Cells of the band's plane to process: x0, y0, x1, y1 (end exclusive).
     region: vec4<u32>,
     tile_w: u32,
     tile_h: u32,
@@ -57,8 +64,20 @@ struct Params {
     robust_scale: f32,
     // Frame pixels this close to an edge are not used (video borders are often black).
     border: f32,
-    _pad1: f32,
-    _pad2: f32,
+    // The plane this dispatch adds to (gpu::warp::BandPlane): Gaussian level `level`, cell
+    // (a, b) samples tile pixel ((a − halo + ½)·2^level − ½, (b − halo + ½)·2^level − ½) and
+    // is cell plane_offset + b·plane_w + a of the accumulator.
+    level: u32,
+    halo: u32,
+    plane_offset: u32,
+    plane_w: u32,
+    // Tile pixels per ρ a cell may lie past the frame's edge and still take its edge-clamped
+    // colour: 0 at level 0, 3 cells for a coarser plane, so that every cell the resolve's
+    // bilinear collapse reaches from a covered pixel is covered too (gpu::warp::
+    // COARSE_MARGIN_CELLS).
+    margin: f32,
+    // Multi-band: the plane's band weight is wf^(2^weight_log2).
+    weight_log2: u32,
     // Level l: texel offset, width, height, 0.
     level_table: array<vec4<u32>, 8>,
 }
@@ -72,13 +91,12 @@ struct Params {
 // pressure).
 override MODE: u32 = 0u;
 override HAS_REFERENCE: bool = false;
-// Levels l ≥ EXACT_FROM are sampled as level l itself wherever the rule asks for
-// S(max(lod, l)): the host checked that lod ≤ EXACT_FROM over the whole region (a frame drawn
-// at or above its own resolution has lod 0 everywhere), so the trilinear blend there has
-// weight 0 on the second level. Lavapipe would compute that second level anyway (both sides
-// of a branch run), so the bound halves the multi-band rule's sampling where frames are not
-// minified. The result is the same as without it.
-override EXACT_FROM: u32 = 8u;
+// Whether S(max(lod, level)) may be sampled as the level itself: the host checked
+// lod ≤ level over the dispatch's pixels (a frame drawn at or above its own resolution has
+// lod 0 everywhere), so the trilinear blend there has weight 0 on the next level. Lavapipe
+// would compute that next level anyway (both sides of a branch run), so the check halves the
+// sampling where frames are not minified. The result is the same as without it.
+override EXACT: bool = false;
 
 const WF_MIN: f32 = 0.02;
 const MODE_LAST: u32 = 0u;
@@ -150,65 +168,54 @@ fn sample_rgb(lod: f32, u: f32, v: f32) -> vec3<f32> {
 
 @compute @workgroup_size(16, 16, 1)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let x = p.region.x + gid.x;
-    let y = p.region.y + gid.y;
-    if (x >= p.region.z || y >= p.region.w) {
+    let a = p.region.x + gid.x;
+    let b = p.region.y + gid.y;
+    if (a >= p.region.z || b >= p.region.w) {
         return;
     }
-    let q = to_frame(f32(x), f32(y));
+    let scale = f32(1u << p.level);
+    let halo = f32(p.halo);
+    let q = to_frame((f32(a) - halo + 0.5) * scale - 0.5, (f32(b) - halo + 0.5) * scale - 0.5);
     if (q.z <= 0.0) {
         return;
     }
     let u = q.x / q.z;
     let v = q.y / q.z;
-    let fw = f32(p.frame_w);
-    let fh = f32(p.frame_h);
-    let b = p.border;
-    if (u < b - 0.5 || v < b - 0.5 || u > fw - 0.5 - b || v > fh - 0.5 - b) {
-        return;
-    }
     // Jacobian columns by the exact projective derivative at this pixel.
     let dx = (vec2<f32>(p.h0.x, p.h1.x) - vec2<f32>(u, v) * p.h2.x) / q.z;
     let dy = (vec2<f32>(p.h0.y, p.h1.y) - vec2<f32>(u, v) * p.h2.y) / q.z;
     let rho = max(length(dx), length(dy));
+    let fw = f32(p.frame_w);
+    let fh = f32(p.frame_h);
+    let bd = p.border;
+    let mg = p.margin * rho;
+    if (u < bd - 0.5 - mg || v < bd - 0.5 - mg || u > fw - 0.5 - bd + mg || v > fh - 0.5 - bd + mg) {
+        return;
+    }
     let lod = max(log2(max(rho, 1e-6)), 0.0);
-    let ex = min(u + 0.5 - b, fw - 0.5 - b - u) / (0.5 * fw - b);
-    let ey = min(v + 0.5 - b, fh - 0.5 - b - v) / (0.5 * fh - b);
+    let ex = min(u + 0.5 - bd, fw - 0.5 - bd - u) / (0.5 * fw - bd);
+    let ey = min(v + 0.5 - bd, fh - 0.5 - bd - v) / (0.5 * fh - bd);
     let wf = max(clamp(ex, 0.0, 1.0) * clamp(ey, 0.0, 1.0), WF_MIN);
 
-    let n = p.tile_w * p.tile_h;
-    let i = y * p.tile_w + x;
+    let i = p.plane_offset + b * p.plane_w + a;
 
     if (MODE == MODE_MULTIBAND) {
-        // wf^p_k by squaring (no pow per band): p_k = 2^e_k, e_k = max(min(bands − 1, 4) − k, 0).
+        // One plane per dispatch, on its own grid: S(level), weighted by the plane's band.
+        var c: vec3<f32>;
+        if (EXACT) {
+            c = sample_level(p.level, u, v);
+        } else {
+            c = sample_rgb(max(lod, f32(p.level)), u, v);
+        }
         let w1 = wf;
         let w2 = w1 * w1;
         let w4 = w2 * w2;
         let w8 = w4 * w4;
         let w16 = w8 * w8;
-        let top = min(p.bands - 1u, MAX_POWER_LOG2);
-        // S(max(lod, l)) for l < EXACT_FROM is trilinear; from EXACT_FROM on it is level l
-        // itself (one bilinear): two loops rather than a branch, which lavapipe would run
-        // both sides of.
-        var prev: vec3<f32>;
-        if (EXACT_FROM == 0u) {
-            prev = sample_level(0u, u, v);
-        } else {
-            prev = sample_rgb(lod, u, v);
-        }
-        let split = min(max(EXACT_FROM, 1u) - 1u, p.bands - 1u);
-        for (var k = 0u; k < split; k++) {
-            let next = sample_rgb(max(lod, f32(k + 1u)), u, v);
-            add_band(k, n, i, prev - next, power_weight(select(0u, top - k, k < top), w1, w2, w4, w8, w16));
-            prev = next;
-        }
-        for (var k = split; k + 1u < p.bands; k++) {
-            let next = sample_level(k + 1u, u, v);
-            add_band(k, n, i, prev - next, power_weight(select(0u, top - k, k < top), w1, w2, w4, w8, w16));
-            prev = next;
-        }
-        add_band(p.bands - 1u, n, i, prev, w1);
+        let w = power_weight(p.weight_log2, w1, w2, w4, w8, w16);
+        acc[i] += vec4<f32>(w * c, w);
     } else {
+        // Single-band rules: band 0, whose plane is the tile, so i is also the tile pixel.
         single_band(i, lod, u, v, wf);
     }
 }
@@ -223,14 +230,10 @@ fn power_weight(e: u32, w1: f32, w2: f32, w4: f32, w8: f32, w16: f32) -> f32 {
     return w;
 }
 
-fn add_band(k: u32, n: u32, i: u32, band: vec3<f32>, w: f32) {
-    acc[k * n + i] += vec4<f32>(w * band, w);
-}
-
 // Every rule but multi-band: one sample, one accumulator.
 fn single_band(i: u32, lod: f32, u: f32, v: f32, wf: f32) {
     var c: vec3<f32>;
-    if (EXACT_FROM == 0u) {
+    if (EXACT) {
         c = sample_level(0u, u, v);
     } else {
         c = sample_rgb(lod, u, v);

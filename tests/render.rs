@@ -10,7 +10,7 @@ use mosaicnav::geometry::{
 };
 use mosaicnav::gpu::encoder;
 use mosaicnav::gpu::warp::{
-    BlendKernel, BlendRule, WarpKernel, WarpParams, accumulator_planes, host_pyramid,
+    BlendKernel, BlendRule, WarpKernel, WarpParams, accumulator_cells, host_pyramid,
     resolve_reference, warp_reference,
 };
 use mosaicnav::mosaic::MosaicConfig;
@@ -63,31 +63,46 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
         BlendRule::MultiBand,
     ] {
         let bands = if rule == BlendRule::MultiBand { 4 } else { 1 };
-        let planes = accumulator_planes(bands) as usize;
+        let cells = accumulator_cells(tw, th, bands) as usize;
         // The robust rule reads a reference: the twin's feather blend of the same frames.
         let reference: Vec<f32> = (0..4 * n)
             .map(|i| ((i * 7919) % 255) as f32 / 255.0)
             .collect();
-        let params = |h: &Homography| WarpParams {
-            h_tile_to_frame: to_f32(h),
-            region: [2, 1, tw - 3, th],
-            tile_w: tw,
-            tile_h: th,
-            rule,
-            bands,
-            robust_scale: 0.1,
-            has_reference: rule == BlendRule::Robust,
-            border: 1.5,
+        // One call per accumulator plane: plane 0 over the region, each coarser plane over
+        // the cells near it (as mosaic::render draws a frame).
+        let region = [2, 1, tw - 3, th];
+        let calls = |h: &Homography| -> Vec<WarpParams> {
+            let base = WarpParams {
+                h_tile_to_frame: to_f32(h),
+                region,
+                tile_w: tw,
+                tile_h: th,
+                rule,
+                bands,
+                plane: 0,
+                robust_scale: 0.1,
+                has_reference: rule == BlendRule::Robust,
+                border: 1.5,
+            };
+            let tile_box = region.map(f64::from);
+            let planes = if rule == BlendRule::MultiBand {
+                2 * bands - 1
+            } else {
+                1
+            };
+            (0..planes).map(|j| base.for_plane(j, tile_box)).collect()
         };
-        let mut acc_cpu = vec![0.0f32; planes * n];
+        let mut acc_cpu = vec![0.0f32; 4 * cells];
         for (f, h) in frames.iter().zip(&hs) {
             let pyr = host_pyramid(f, fw, fh, 8);
-            warp_reference(&pyr, &params(h), &reference, &mut acc_cpu);
+            for c in calls(h) {
+                warp_reference(&pyr, &c, &reference, &mut acc_cpu);
+            }
         }
         let cpu = resolve_reference(&acc_cpu, tw, th, bands);
 
         let acc = ctx
-            .storage_buffer_init("test acc", &vec![0.0f32; planes * n])
+            .storage_buffer_init("test acc", &vec![0.0f32; 4 * cells])
             .expect("acc");
         let ref_buf = ctx
             .storage_buffer_init("test ref", &reference)
@@ -99,8 +114,10 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
             let pyr = warp
                 .upload_frame(ctx, &mut enc, f, fw, fh, 8)
                 .expect("upload");
-            warp.record(ctx, &mut enc, &pyr, &params(h), &ref_buf, &acc)
-                .expect("warp");
+            for c in calls(h) {
+                warp.record(ctx, &mut enc, &pyr, &c, &ref_buf, &acc)
+                    .expect("warp");
+            }
             keep.push(pyr);
         }
         blend
@@ -188,9 +205,12 @@ fn a_tiled_canvas_renders_exactly_as_one_tile() {
     let Some(ctx) = gpu() else { return };
     let (w, h) = (64, 48);
     let (frames, hs) = synthetic_sequence(5, w, h);
+    // The frames span about x 20..190, y 30..115. Multi-band frames also fill the halo cells
+    // of tiles within `WarpParams::halo_reach` (74 px for 5 bands), so the canvas reaches
+    // well past that: its far tiles must stay unallocated.
     let canvas = Canvas {
-        width: 200,
-        height: 130,
+        width: 320,
+        height: 200,
         h_mosaic_to_canvas: Homography::identity(),
     };
     let draw: Vec<RenderFrame> = hs

@@ -43,30 +43,193 @@ pub enum BlendRule {
     MultiBand = 4,
 }
 
-/// Accumulator values (f32) per tile pixel for `bands` bands: one vec4 per band. No coverage
-/// plane: the last band's weight sum is positive exactly where some frame was drawn (its
-/// weight is the feather weight itself, at least `WF_MIN`, or 1), so the mask comes from it.
-pub fn accumulator_planes(bands: u32) -> u32 {
-    4 * bands
+/// One plane of a tile's accumulator: vec4 cells (Σw·R, Σw·G, Σw·B, Σw) on a grid of spacing
+/// 2^log2 tile pixels holding the frames' Gaussian level `log2` blended with the weights of
+/// band `band`. Cell (a, b) sits at tile pixel x = (a − halo + ½)·2^log2 − ½ (the pyramid's
+/// level convention), so a plane of level 0 is the tile itself and a coarser one has one cell
+/// of halo on every side: the resolve's bilinear expansion at the tile's edge pixels reads
+/// cells centred in the neighbouring tiles, which frames drawn there fill as well.
+///
+/// Multi-band with bands 0..=K has planes G_k (level k, band k's weights) for every k and
+/// H_k (level k + 1, band k's weights) for k < K; the mosaic is
+///   Σ_k E(G_k) − Σ_{k<K} E(H_k),
+/// E the expansion to full resolution. Band k is G_k − H_k: its Gaussian level minus the next
+/// level, both blended with band k's weights, and where one frame covers a pixel H_k and
+/// G_{k+1} hold the same samples, so the sum telescopes back to that frame's level 0 exactly.
+/// Each plane holds one sample per cell, so the bands cost about 5/3 of one full-resolution
+/// pass (levels shrink by 4), not one pass per band.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BandPlane {
+    /// First cell (vec4 index) of the plane in the tile's accumulator.
+    pub offset: u32,
+    pub w: u32,
+    pub h: u32,
+    pub halo: u32,
+    /// Grid spacing 2^log2 and the Gaussian level sampled.
+    pub log2: u32,
+    /// Whose weights (band k: wf^(2^e_k)).
+    pub band: u32,
+    /// An H plane: the resolve subtracts it.
+    pub subtract: bool,
 }
 
-/// One warp call: which tile region, through which homography, by which rule.
+impl BandPlane {
+    /// The tile pixel (x, y) that cell (a, b) samples.
+    pub fn tile_xy(&self, a: u32, b: u32) -> (f32, f32) {
+        let s = (1u32 << self.log2) as f32;
+        let c = |v: u32| (v as f32 - self.halo as f32 + 0.5) * s - 0.5;
+        (c(a), c(b))
+    }
+}
+
+/// The planes of a `tile_w × tile_h` tile's accumulator for `bands` bands (1 for every rule
+/// but multi-band): G_0, H_0, G_1, H_1, …, G_K (see [`BandPlane`]); one plane (G_0, the tile)
+/// for a single band. No coverage plane: G_0's weight sum is positive exactly where some
+/// frame was drawn (its weight is at least `WF_MIN`^16 ≈ 6.6e-28, a normal f32, or 1), so the
+/// mask comes from it.
+pub fn band_planes(tile_w: u32, tile_h: u32, bands: u32) -> Vec<BandPlane> {
+    let bands = bands.max(1);
+    let mut offset = 0;
+    (0..2 * bands - 1)
+        .map(|j| {
+            let (band, subtract) = (j / 2, j % 2 == 1);
+            let log2 = band + u32::from(subtract);
+            let halo = u32::from(log2 > 0);
+            let plane = BandPlane {
+                offset,
+                w: tile_w.div_ceil(1 << log2) + 2 * halo,
+                h: tile_h.div_ceil(1 << log2) + 2 * halo,
+                halo,
+                log2,
+                band,
+                subtract,
+            };
+            offset += plane.w * plane.h;
+            plane
+        })
+        .collect()
+}
+
+/// Cells (vec4 of f32) of a tile's accumulator: about 5/3 of the tile's pixels for
+/// multi-band, the tile's pixels for the other rules.
+pub fn accumulator_cells(tile_w: u32, tile_h: u32, bands: u32) -> u64 {
+    band_planes(tile_w, tile_h, bands)
+        .iter()
+        .map(|p| u64::from(p.w) * u64::from(p.h))
+        .sum()
+}
+
+/// One warp call: which cells of which accumulator plane, through which homography, by which
+/// rule.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WarpParams {
     /// Tile pixels → frame pixels.
     pub h_tile_to_frame: [[f32; 3]; 3],
-    /// Region of the tile to process: x0, y0, x1, y1 (end exclusive).
+    /// Cells of plane `plane` to process: x0, y0, x1, y1 (end exclusive); for plane 0 these
+    /// are tile pixels. [`WarpParams::for_plane`] maps a box of tile pixels to another plane.
     pub region: [u32; 4],
     pub tile_w: u32,
     pub tile_h: u32,
     pub rule: BlendRule,
     /// Bands of the multi-band rule (1 for the others); at most the frame's levels.
     pub bands: u32,
+    /// The accumulator plane this call adds to ([`band_planes`]: multi-band draws a frame
+    /// with one call per plane; 0 for the other rules).
+    pub plane: u32,
     /// Robust rule: the Cauchy scale (colour units, 0..1) and whether a reference exists.
     pub robust_scale: f32,
     pub has_reference: bool,
     /// Frame pixels within this many pixels of an edge are not drawn.
     pub border: f32,
+}
+
+/// How far past a frame's edge (in cells of the plane, times ρ frame pixels per tile pixel)
+/// a coarse plane's cells still take the frame's edge-clamped colour (at the floor weight).
+/// The resolve expands each level from its four nearest cells of the next coarser one
+/// (blend.wgsl): a covered pixel's level-1 cells lie within √2 cells of the footprint, and a
+/// level-l cell within m cells has its level-(l+1) cells within m/2 + √2 of theirs, so a
+/// margin m ≥ 2√2 keeps every cell the collapse reaches covered (as warp.wgsl's `margin`).
+pub const COARSE_MARGIN_CELLS: f32 = 3.0;
+
+impl WarpParams {
+    /// The plane this call writes (plane 0 when `plane` is out of range; `record` refuses
+    /// such a call).
+    pub fn target(&self) -> BandPlane {
+        let planes = band_planes(self.tile_w, self.tile_h, self.bands);
+        planes
+            .get(self.plane as usize)
+            .copied()
+            .unwrap_or(planes[0])
+    }
+
+    /// The tile-pixel box (x0, y0, x1, y1, end exclusive, clipped to the tile) whose pixels
+    /// the call's cells sample.
+    pub fn tile_box(&self) -> [u32; 4] {
+        let plane = self.target();
+        let [x0, y0, x1, y1] = self.region;
+        if x1 <= x0 || y1 <= y0 {
+            return [0; 4];
+        }
+        let (ax, ay) = plane.tile_xy(x0, y0);
+        let (bx, by) = plane.tile_xy(x1 - 1, y1 - 1);
+        let clip = |v: f32, hi: u32| v.clamp(0.0, (hi - 1) as f32);
+        [
+            clip(ax.floor(), self.tile_w) as u32,
+            clip(ay.floor(), self.tile_h) as u32,
+            clip(bx.ceil(), self.tile_w) as u32 + 1,
+            clip(by.ceil(), self.tile_h) as u32 + 1,
+        ]
+    }
+
+    /// This call as the call for plane `j` over the cells near `tile_box` (x0, y0, x1, y1 in
+    /// tile pixels, end exclusive; it may reach past the tile, into the neighbours whose
+    /// pixels the halo cells sample): for a coarse plane every cell within
+    /// [`COARSE_MARGIN_CELLS`] + 1 cells of the box, so the cells a frame reaches through the
+    /// margin are visited. A multi-band frame takes one such call per coarse plane over its
+    /// footprint's box (plane 0 may be split into several regions; a coarse plane's calls for
+    /// one frame must not overlap, or the frame would count twice there).
+    pub fn for_plane(&self, j: u32, tile_box: [f64; 4]) -> WarpParams {
+        let mut out = *self;
+        out.plane = j;
+        let plane = out.target();
+        let s = f64::from(1u32 << plane.log2);
+        let pad = if plane.log2 == 0 {
+            0.0
+        } else {
+            f64::from(COARSE_MARGIN_CELLS) + 1.0
+        };
+        // Cell a samples tile x = (a − halo + ½)·s − ½, i.e. a = (x + ½)/s − ½ + halo.
+        let cell = |x: f64| (x + 0.5) / s - 0.5 + f64::from(plane.halo);
+        let lo = |x: f64, hi: u32| (cell(x).floor() - pad).clamp(0.0, f64::from(hi)) as u32;
+        let up =
+            |x: f64, hi: u32| (cell(x - 1.0).ceil() + pad + 1.0).clamp(0.0, f64::from(hi)) as u32;
+        let [x0, y0, x1, y1] = tile_box;
+        let r = [
+            lo(x0, plane.w),
+            lo(y0, plane.h),
+            up(x1, plane.w),
+            up(y1, plane.h),
+        ];
+        out.region = if r[2] <= r[0] || r[3] <= r[1] {
+            [0; 4]
+        } else {
+            r
+        };
+        out
+    }
+
+    /// How far (tile pixels) past a tile's edges a multi-band frame of `bands` bands still
+    /// reaches the tile's cells: the coarsest plane's halo cell (half a cell out) and its
+    /// margin and padding. Frames this close to a tile must be drawn into it too.
+    pub fn halo_reach(bands: u32) -> u32 {
+        if bands <= 1 {
+            return 0;
+        }
+        let cell = 1u32 << (bands - 1);
+        // The halo cell's centre lies half a cell (and half a pixel) out; a frame's calls visit
+        // cells within the margin and one more cell of its footprint's box (`for_plane`).
+        cell / 2 + ((COARSE_MARGIN_CELLS + 1.0) * cell as f32).ceil() as u32 + 2
+    }
 }
 
 #[repr(C)]
@@ -86,7 +249,12 @@ struct WarpUniform {
     has_reference: u32,
     robust_scale: f32,
     border: f32,
-    _pad: [f32; 2],
+    level: u32,
+    halo: u32,
+    plane_offset: u32,
+    plane_w: u32,
+    margin: f32,
+    weight_log2: u32,
     level_table: [[u32; 4]; MAX_BANDS as usize],
 }
 
@@ -107,7 +275,20 @@ struct DownUniform {
 struct BlendUniform {
     tile_w: u32,
     tile_h: u32,
-    bands: u32,
+    g1_offset: u32,
+    g1_w: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct CollapseUniform {
+    g_offset: u32,
+    g_w: u32,
+    g_h: u32,
+    h_offset: u32,
+    r_offset: u32,
+    r_w: u32,
+    has_coarser: u32,
     _pad: u32,
 }
 
@@ -126,8 +307,8 @@ pub type LevelEntry = [u32; 4];
 pub const EXACT_SLACK: f64 = 0.002;
 
 /// The first pyramid level the warp may sample as itself rather than trilinearly (warp.wgsl's
-/// `EXACT_FROM`): the smallest integer `m` with lod ≤ m + [`EXACT_SLACK`] over the whole
-/// region, capped at the bands the rule reads (1 for single-band rules, where only "level 0
+/// sampling choice): the smallest integer `m` with lod ≤ m + [`EXACT_SLACK`] over the tile
+/// pixels the call samples ([`WarpParams::tile_box`]), capped at the bands the rule reads (1 for single-band rules, where only "level 0
 /// exactly" matters). Frames drawn at or above their own resolution (ρ ≤ 1) give 0.
 ///
 /// lod = log2 ρ (at least 0), ρ the longer Jacobian column of tile → frame, evaluated on a
@@ -141,7 +322,7 @@ pub fn exact_from(params: &WarpParams) -> u32 {
         1
     };
     let m = &params.h_tile_to_frame;
-    let [x0, y0, x1, y1] = params.region;
+    let [x0, y0, x1, y1] = params.tile_box();
     if x1 <= x0 || y1 <= y0 {
         return cap;
     }
@@ -265,9 +446,39 @@ pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyram
     }
 }
 
-/// Which specialisation of warp.wgsl a call needs: rule, robust reference present, and the
-/// first level sampled exactly ([`exact_from`]).
-type WarpVariant = (BlendRule, bool, u32);
+/// Which specialisation of warp.wgsl a call needs: rule, robust reference present, and
+/// whether the plane's level is sampled exactly ([`exact_from`]).
+type WarpVariant = (BlendRule, bool, bool);
+
+/// Margin past the frame's edges, in tile pixels per ρ (warp.wgsl's `margin`): none for a
+/// level-0 plane, [`COARSE_MARGIN_CELLS`] cells for a coarser one.
+fn coarse_margin(plane: &BandPlane) -> f32 {
+    if plane.log2 == 0 {
+        0.0
+    } else {
+        COARSE_MARGIN_CELLS * (1u32 << plane.log2) as f32
+    }
+}
+
+/// Band k's weight is wf^(2^e_k), e_k = max(min(bands − 1, 4) − k, 0): the coarsest band
+/// feathers smoothly, finer ones ever more sharply.
+fn weight_log2(params: &WarpParams, plane: &BandPlane) -> u32 {
+    if params.rule != BlendRule::MultiBand {
+        return 0;
+    }
+    let top = (params.bands - 1).min(MAX_POWER_LOG2 as u32);
+    top.saturating_sub(plane.band)
+}
+
+/// The variant of one call.
+fn variant_of(params: &WarpParams) -> WarpVariant {
+    let has_reference = params.rule == BlendRule::Robust && params.has_reference;
+    (
+        params.rule,
+        has_reference,
+        params.target().log2 >= exact_from(params),
+    )
+}
 
 /// The warp-and-accumulate kernel and the colour pyramid that feeds it. The warp pipeline is
 /// specialised per [`WarpVariant`] (see [`ComputeKernel::specialized`]); a build uses one or
@@ -380,6 +591,26 @@ impl WarpKernel {
                 got: bands as usize,
             });
         }
+        let planes = if params.rule == BlendRule::MultiBand {
+            2 * bands - 1
+        } else {
+            1
+        };
+        if params.plane >= planes {
+            return Err(GpuError::BadSize {
+                what: "warp plane (below 2·bands − 1; only multi-band has more than one)".into(),
+                expected: planes as usize - 1,
+                got: params.plane as usize,
+            });
+        }
+        let plane = params.target();
+        if x1 > plane.w || y1 > plane.h {
+            return Err(GpuError::BadSize {
+                what: format!("warp region (inside plane {})", params.plane),
+                expected: (plane.w * plane.h) as usize,
+                got: (x1 * y1) as usize,
+            });
+        }
         let m = &params.h_tile_to_frame;
         let mut level_table = [[0u32; 4]; MAX_BANDS as usize];
         for (d, e) in level_table.iter_mut().zip(&frame.table) {
@@ -402,19 +633,23 @@ impl WarpKernel {
             border: params
                 .border
                 .clamp(0.0, 0.25 * frame.width.min(frame.height) as f32),
-            _pad: [0.0; 2],
+            level: plane.log2,
+            halo: plane.halo,
+            plane_offset: plane.offset,
+            plane_w: plane.w,
+            margin: coarse_margin(&plane),
+            weight_log2: weight_log2(params, &plane),
             level_table,
         };
         let ubuf = ctx.params_buffer("warp params", &u)?;
-        let has_reference = params.rule == BlendRule::Robust && params.has_reference;
-        let variant = (params.rule, has_reference, exact_from(params));
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
         let kernel = self
             .variants
-            .get(ctx, variant, |(rule, reference, exact)| {
+            .get(ctx, variant_of(params), |(rule, reference, exact)| {
                 vec![
                     ("MODE", rule as u32 as f64),
-                    ("EXACT_FROM", f64::from(exact)),
-                    ("HAS_REFERENCE", if reference { 1.0 } else { 0.0 }),
+                    ("HAS_REFERENCE", flag(reference)),
+                    ("EXACT", flag(exact)),
                 ]
             })?;
         let bg = kernel.bind(ctx, &[&ubuf, &frame.buffer, reference, acc])?;
@@ -429,14 +664,15 @@ impl WarpKernel {
 
 /// The resolve kernel: accumulators → colour + mask.
 pub struct BlendKernel {
-    kernel: ComputeKernel,
+    /// `main`, specialised on whether multi-band planes were collapsed into G_1.
+    resolve: Specializations<bool>,
+    collapse: ComputeKernel,
 }
 
 impl BlendKernel {
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
-            kernel: ComputeKernel::new(
-                ctx,
+            resolve: Specializations::new(
                 "blend",
                 BLEND_SHADER,
                 "main",
@@ -445,12 +681,20 @@ impl BlendKernel {
                     Binding::StorageRead,
                     Binding::StorageReadWrite,
                 ],
+            ),
+            collapse: ComputeKernel::new(
+                ctx,
+                "blend.collapse",
+                BLEND_SHADER,
+                "collapse",
+                &[Binding::Params, Binding::StorageReadWrite],
             )?,
         })
     }
 
     /// Records the resolve of `acc` (a `tile_w × tile_h` tile of `bands` bands) into `out`
-    /// (a vec4 per pixel: R, G, B, mask).
+    /// (a vec4 per pixel: R, G, B, mask). With more than one band the coarse planes of `acc`
+    /// are collapsed in place (blend.wgsl), so `acc` is spent: resolve a tile once.
     #[allow(clippy::too_many_arguments)]
     pub fn record(
         &self,
@@ -462,15 +706,46 @@ impl BlendKernel {
         tile_h: u32,
         bands: u32,
     ) -> Result<(), GpuError> {
+        if bands == 0 || bands > MAX_BANDS {
+            return Err(GpuError::BadSize {
+                what: "blend bands (1 ..= 8)".into(),
+                expected: MAX_BANDS as usize,
+                got: bands as usize,
+            });
+        }
+        let planes = band_planes(tile_w, tile_h, bands);
+        // Coarsest level first: R_l = G_l − H_{l−1} + E(R_{l+1}) over G_l's cells.
+        for l in (1..bands as usize).rev() {
+            let (g, h) = (planes[2 * l], planes[2 * l - 1]);
+            let coarser = planes.get(2 * l + 2).copied();
+            let u = CollapseUniform {
+                g_offset: g.offset,
+                g_w: g.w,
+                g_h: g.h,
+                h_offset: h.offset,
+                r_offset: coarser.map_or(0, |r| r.offset),
+                r_w: coarser.map_or(0, |r| r.w),
+                has_coarser: u32::from(coarser.is_some()),
+                _pad: 0,
+            };
+            let ubuf = ctx.params_buffer("blend collapse params", &u)?;
+            let bg = self.collapse.bind(ctx, &[&ubuf, acc])?;
+            self.collapse
+                .record(enc, &bg, (groups_for(g.w, TILE), groups_for(g.h, TILE), 1));
+        }
+        let g1 = planes.get(2).copied();
         let u = BlendUniform {
             tile_w,
             tile_h,
-            bands,
-            _pad: 0,
+            g1_offset: g1.map_or(0, |p| p.offset),
+            g1_w: g1.map_or(0, |p| p.w),
         };
         let ubuf = ctx.params_buffer("blend params", &u)?;
-        let bg = self.kernel.bind(ctx, &[&ubuf, acc, out])?;
-        self.kernel.record(
+        let kernel = self.resolve.get(ctx, g1.is_some(), |collapsed| {
+            vec![("COLLAPSED", if collapsed { 1.0 } else { 0.0 })]
+        })?;
+        let bg = kernel.bind(ctx, &[&ubuf, acc, out])?;
+        kernel.record(
             enc,
             &bg,
             (groups_for(tile_w, TILE), groups_for(tile_h, TILE), 1),
@@ -516,35 +791,34 @@ fn sample_rgb_ref(p: &HostPyramid, lod: f32, u: f32, v: f32) -> [f32; 3] {
     std::array::from_fn(|c| a[c] + (b[c] - a[c]) * t)
 }
 
-/// CPU twin of [`WarpKernel::record`]: adds `frame` to `acc` (vec4 planes flattened) by
-/// `params`' rule; `reference` is a vec4 per tile pixel, flattened.
+/// CPU twin of [`WarpKernel::record`]: adds `frame` to `acc` (the tile's cells, vec4s
+/// flattened, laid out by [`band_planes`]) by `params`' rule; `reference` is a vec4 per tile
+/// pixel, flattened.
 pub fn warp_reference(
     frame: &HostPyramid,
     params: &WarpParams,
     reference: &[f32],
     acc: &mut [f32],
 ) {
-    let bands = params.bands as usize;
-    let (tw, th) = (params.tile_w as usize, params.tile_h as usize);
-    let n = tw * th;
+    let tw = params.tile_w as usize;
+    let plane = params.target();
     let m = &params.h_tile_to_frame;
     let (fw, fh) = (frame.width as f32, frame.height as f32);
     let [x0, y0, x1, y1] = params.region;
     let b = params
         .border
         .clamp(0.0, 0.25 * frame.width.min(frame.height) as f32);
-    let exact = exact_from(params);
-    for y in y0..y1.min(params.tile_h) {
-        for x in x0..x1.min(params.tile_w) {
-            let (xf, yf) = (x as f32, y as f32);
+    let (_, _, exact) = variant_of(params);
+    let margin = coarse_margin(&plane);
+    let e = weight_log2(params, &plane);
+    for cy in y0..y1.min(plane.h) {
+        for cx in x0..x1.min(plane.w) {
+            let (xf, yf) = plane.tile_xy(cx, cy);
             let q: [f32; 3] = std::array::from_fn(|r| m[r][0] * xf + m[r][1] * yf + m[r][2]);
             if q[2] <= 0.0 {
                 continue;
             }
             let (u, v) = (q[0] / q[2], q[1] / q[2]);
-            if u < b - 0.5 || v < b - 0.5 || u > fw - 0.5 - b || v > fh - 0.5 - b {
-                continue;
-            }
             let dx = (
                 (m[0][0] - u * m[2][0]) / q[2],
                 (m[1][0] - v * m[2][0]) / q[2],
@@ -556,66 +830,59 @@ pub fn warp_reference(
             let rho = (dx.0 * dx.0 + dx.1 * dx.1)
                 .sqrt()
                 .max((dy.0 * dy.0 + dy.1 * dy.1).sqrt());
+            let mg = margin * rho;
+            if u < b - 0.5 - mg
+                || v < b - 0.5 - mg
+                || u > fw - 0.5 - b + mg
+                || v > fh - 0.5 - b + mg
+            {
+                continue;
+            }
             let lod = rho.max(1e-6).log2().max(0.0);
             let ex = (u + 0.5 - b).min(fw - 0.5 - b - u) / (0.5 * fw - b);
             let ey = (v + 0.5 - b).min(fh - 0.5 - b - v) / (0.5 * fh - b);
             let wf = (ex.clamp(0.0, 1.0) * ey.clamp(0.0, 1.0)).max(WF_MIN);
-            let i = y as usize * tw + x as usize;
-            // S(max(lod, l)) as the shader takes it: level l itself from `exact` on.
-            let sample_at = |l: u32, lod: f32| -> [f32; 3] {
-                if l >= exact {
+            let i = (plane.offset + cy * plane.w + cx) as usize;
+            // S(max(lod, l)) as the shader takes it: level l itself where the call's variant
+            // says it is exact.
+            let sample_at = |l: u32| -> [f32; 3] {
+                if exact {
                     let s = sample_level_ref(frame, l as usize, u, v);
                     [s[0], s[1], s[2]]
                 } else {
                     sample_rgb_ref(frame, lod.max(l as f32), u, v)
                 }
             };
-            let add = |acc: &mut [f32], plane: usize, c: [f32; 3], w: f32| {
-                let o = 4 * (plane * n + i);
+            let add = |acc: &mut [f32], c: [f32; 3], w: f32| {
                 for ch in 0..3 {
-                    acc[o + ch] += w * c[ch];
+                    acc[4 * i + ch] += w * c[ch];
                 }
-                acc[o + 3] += w;
+                acc[4 * i + 3] += w;
             };
             match params.rule {
                 BlendRule::MultiBand => {
-                    let mut prev = sample_at(0, lod);
-                    // wf^p_k, p_k = 2^e_k, e_k = max(min(bands − 1, 4) − k, 0), by squaring
-                    // as the shader does.
-                    let top = (bands - 1).min(MAX_POWER_LOG2);
-                    let squares: [f32; 5] = {
-                        let mut q = [wf; 5];
-                        for e in 1..5 {
-                            q[e] = q[e - 1] * q[e - 1];
-                        }
-                        q
-                    };
-                    for k in 0..bands {
-                        let band = if k + 1 < bands {
-                            let next = sample_at(k as u32 + 1, lod);
-                            let b = std::array::from_fn(|c| prev[c] - next[c]);
-                            prev = next;
-                            b
-                        } else {
-                            prev
-                        };
-                        add(acc, k, band, squares[top.saturating_sub(k)]);
+                    // wf^(2^e) by squaring, as the shader does.
+                    let mut w = wf;
+                    for _ in 0..e {
+                        w *= w;
                     }
+                    add(acc, sample_at(plane.log2), w);
                 }
                 BlendRule::LastIn => {
-                    let c = sample_at(0, lod);
+                    let c = sample_at(0);
                     acc[4 * i..4 * i + 4].copy_from_slice(&[c[0], c[1], c[2], 1.0]);
                 }
-                BlendRule::Average => add(acc, 0, sample_at(0, lod), 1.0),
+                BlendRule::Average => add(acc, sample_at(0), 1.0),
                 BlendRule::Robust if params.has_reference => {
-                    let c = sample_at(0, lod);
+                    let c = sample_at(0);
+                    let r = 4 * (cy as usize * tw + cx as usize);
                     let d = (0..3)
-                        .map(|ch| (c[ch] - reference[4 * i + ch]).abs())
+                        .map(|ch| (c[ch] - reference[r + ch]).abs())
                         .fold(0.0f32, f32::max);
                     let e = d / params.robust_scale.max(1e-6);
-                    add(acc, 0, c, wf / (1.0 + e * e));
+                    add(acc, c, wf / (1.0 + e * e));
                 }
-                BlendRule::Feather | BlendRule::Robust => add(acc, 0, sample_at(0, lod), wf),
+                BlendRule::Feather | BlendRule::Robust => add(acc, sample_at(0), wf),
             }
         }
     }
@@ -623,22 +890,100 @@ pub fn warp_reference(
 
 /// CPU twin of [`BlendKernel::record`]: a vec4 (R, G, B, mask) per pixel, flattened.
 pub fn resolve_reference(acc: &[f32], tile_w: u32, tile_h: u32, bands: u32) -> Vec<f32> {
-    let n = (tile_w * tile_h) as usize;
-    let bands = bands as usize;
-    let mut out = vec![0.0f32; 4 * n];
-    for i in 0..n {
-        if acc[4 * ((bands - 1) * n + i) + 3] <= 0.0 {
-            continue;
+    let planes = band_planes(tile_w, tile_h, bands);
+    let mut acc = acc.to_vec();
+    let cell = |acc: &[f32], i: u32| -> [f32; 4] {
+        let i = 4 * i as usize;
+        [acc[i], acc[i + 1], acc[i + 2], acc[i + 3]]
+    };
+    let blend_of = |a: [f32; 4]| -> [f32; 3] {
+        if a[3] > 0.0 {
+            [a[0] / a[3], a[1] / a[3], a[2] / a[3]]
+        } else {
+            [0.0; 3]
         }
-        for k in 0..bands {
-            let a = &acc[4 * (k * n + i)..4 * (k * n + i) + 4];
+    };
+    // Renormalised bilinear expansion of a collapsed plane at its cell coordinates (gx, gy).
+    let expand = |acc: &[f32], offset: u32, w: u32, gx: f32, gy: f32| -> [f32; 3] {
+        let (ax, ay) = (gx.floor(), gy.floor());
+        let (fx, fy) = (gx - ax, gy - ay);
+        let r0 = offset + ay as u32 * w + ax as u32;
+        let r1 = r0 + w;
+        let mut t = [0.0f32; 4];
+        for (i, wt) in [
+            (r0, (1.0 - fx) * (1.0 - fy)),
+            (r0 + 1, fx * (1.0 - fy)),
+            (r1, (1.0 - fx) * fy),
+            (r1 + 1, fx * fy),
+        ] {
+            let a = cell(acc, i);
             if a[3] > 0.0 {
                 for ch in 0..3 {
-                    out[4 * i + ch] += a[ch] / a[3];
+                    t[ch] += wt * a[ch] / a[3];
                 }
+                t[3] += wt;
             }
         }
-        out[4 * i + 3] = 1.0;
+        blend_of(t)
+    };
+    for l in (1..bands as usize).rev() {
+        let (g, h) = (planes[2 * l], planes[2 * l - 1]);
+        let coarser = planes.get(2 * l + 2).copied();
+        for b in 0..g.h {
+            for a in 0..g.w {
+                let i = g.offset + b * g.w + a;
+                let gv = cell(&acc, i);
+                let hv = cell(&acc, h.offset + b * g.w + a);
+                let (gb, hb) = (blend_of(gv), blend_of(hv));
+                let mut c: [f32; 3] = std::array::from_fn(|ch| gb[ch] - hb[ch]);
+                if let Some(r) = coarser {
+                    let e = expand(
+                        &acc,
+                        r.offset,
+                        r.w,
+                        a as f32 * 0.5 + 0.25,
+                        b as f32 * 0.5 + 0.25,
+                    );
+                    for ch in 0..3 {
+                        c[ch] += e[ch];
+                    }
+                }
+                let o = 4 * i as usize;
+                let v = if gv[3] > 0.0 {
+                    [c[0], c[1], c[2], 1.0]
+                } else {
+                    [0.0; 4]
+                };
+                acc[o..o + 4].copy_from_slice(&v);
+            }
+        }
+    }
+    let n = (tile_w * tile_h) as usize;
+    let mut out = vec![0.0f32; 4 * n];
+    for y in 0..tile_h {
+        for x in 0..tile_w {
+            let i = y * tile_w + x;
+            let a0 = cell(&acc, i);
+            if a0[3] <= 0.0 {
+                continue;
+            }
+            let mut c = blend_of(a0);
+            if let Some(g1) = planes.get(2) {
+                let e = expand(
+                    &acc,
+                    g1.offset,
+                    g1.w,
+                    (x as f32 + 0.5) * 0.5 + 0.5,
+                    (y as f32 + 0.5) * 0.5 + 0.5,
+                );
+                for ch in 0..3 {
+                    c[ch] += e[ch];
+                }
+            }
+            let o = 4 * i as usize;
+            out[o..o + 3].copy_from_slice(&c);
+            out[o + 3] = 1.0;
+        }
     }
     out
 }
@@ -655,6 +1000,7 @@ mod tests {
             tile_h: 100,
             rule,
             bands,
+            plane: 0,
             robust_scale: 0.06,
             has_reference: false,
             border: 0.0,

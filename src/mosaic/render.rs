@@ -16,15 +16,19 @@
 //!   every contribution by a Cauchy function of its difference to the previous pass's
 //!   result, so moving fish or algae seen by a minority of frames drop out; memory stays
 //!   one reference image per tile), feather (distance-to-edge weights) and multi-band
-//!   (Laplacian stack taken from each frame's pyramid, per-band feather weights sharpened
-//!   toward the finer bands). The kernels are `gpu::warp`.
+//!   (Laplacian bands taken from each frame's pyramid onto canvas grids of their own
+//!   resolution, per-band feather weights sharpened toward the finer bands). The kernels are
+//!   `gpu::warp`.
 //!
 //! Multi-band here is a streaming variant of Burt & Adelson's: the bands are taken in each
-//! frame's own coordinates (differences of its Gaussian pyramid levels sampled at the canvas
-//! pixel), not from a pyramid of the canvas, so no frame has to be kept or re-visited and
-//! tiles need no apron; the per-band weights are wf^p with p = 16, 8, 4, 2, 1 from the finest
-//! band to the coarsest instead of blurred winner-take-all masks. Where one frame covers a
-//! pixel the bands sum back to that frame exactly.
+//! frame's own coordinates (its Gaussian pyramid levels sampled at canvas grid cells), not
+//! from a pyramid of the canvas, so no frame has to be kept or re-visited. Band k lives on a
+//! canvas grid of 2^k pixels with one cell of halo per tile (so the tiles' collapses meet
+//! without seams): a frame adds its level k and its level k + 1, both weighted wf^p with
+//! p = 16, 8, 4, 2, 1 from the finest band to the coarsest instead of blurred winner-take-all
+//! masks, and the resolve collapses the grids coarse to fine (`gpu::warp::BandPlane`). Where
+//! one frame covers a pixel the bands sum back to that frame exactly; the whole stack costs
+//! about 5/3 of one full-resolution pass.
 
 pub mod illumination;
 
@@ -32,8 +36,8 @@ use std::str::FromStr;
 
 use crate::geometry::{Homography, normalize, transfer};
 use crate::gpu::warp::{
-    BlendKernel, BlendRule, FramePyramid, MAX_BANDS, WarpKernel, WarpParams, accumulator_planes,
-    level_sizes,
+    BlendKernel, BlendRule, FramePyramid, MAX_BANDS, WarpKernel, WarpParams, accumulator_cells,
+    band_planes, level_sizes,
 };
 use crate::gpu::{GpuContext, GpuError, encoder as kernel_encoder};
 use crate::progress::Progress;
@@ -369,7 +373,7 @@ struct Tile {
 }
 
 /// The largest tile side ≤ `wanted` (a power of two, ≥ 16) whose accumulators fit a binding.
-fn tile_side(ctx: &GpuContext, wanted: u32, planes: u32) -> u32 {
+fn tile_side(ctx: &GpuContext, wanted: u32, bands: u32) -> u32 {
     let limit = ctx
         .limits
         .max_storage_buffer_binding_size
@@ -378,7 +382,7 @@ fn tile_side(ctx: &GpuContext, wanted: u32, planes: u32) -> u32 {
     if t > wanted {
         t /= 2;
     }
-    while t > 16 && u64::from(t) * u64::from(t) * u64::from(planes) * 4 > limit {
+    while t > 16 && accumulator_cells(t, t, bands) * 16 > limit {
         t /= 2;
     }
     t.max(16)
@@ -433,8 +437,8 @@ impl Renderer {
         } else {
             1
         };
-        let planes = accumulator_planes(bands);
-        let side = tile_side(ctx, cfg.tile_size, planes);
+        let side = tile_side(ctx, cfg.tile_size, bands);
+        let planes = band_planes(side, side, bands).len() as u32;
         let (nx, ny) = (canvas.width.div_ceil(side), canvas.height.div_ceil(side));
         let mut tiles: Vec<Tile> = (0..ny)
             .flat_map(|ty| (0..nx).map(move |tx| (tx, ty)))
@@ -513,6 +517,8 @@ impl Renderer {
                     levels.len(),
                 )?;
                 drop(rgb);
+                // Multi-band frames also feed the halo cells of tiles they come near.
+                let reach = WarpParams::halo_reach(bands);
                 for t in tiles.iter_mut() {
                     let region = [
                         bx[0].max(t.x0),
@@ -520,18 +526,27 @@ impl Renderer {
                         bx[2].min(t.x0 + t.w),
                         bx[3].min(t.y0 + t.h),
                     ];
-                    if region[2] <= region[0] || region[3] <= region[1] {
+                    let near = bx[0] < t.x0 + t.w + reach
+                        && bx[1] < t.y0 + t.h + reach
+                        && bx[2] + reach > t.x0
+                        && bx[3] + reach > t.y0;
+                    if !near {
                         continue;
                     }
                     if t.acc.is_none() {
-                        let bytes = u64::from(planes) * u64::from(t.w * t.h) * 4;
+                        let bytes = accumulator_cells(t.w, t.h, bands) * 16;
                         let b = ctx.storage_buffer("render tile accumulator", bytes)?;
                         enc.clear_buffer(&b, 0, None);
                         device_bytes += b.size();
                         t.acc = Some(b);
                     }
                     let Some(acc) = t.acc.as_ref() else { continue };
-                    for ya in (region[1]..region[3]).step_by(WARP_BAND_ROWS as usize) {
+                    // Band 0 (every rule's only band) in slabs of rows cut to the footprint.
+                    let inside = region[2] > region[0] && region[3] > region[1];
+                    for ya in (region[1]..region[3])
+                        .step_by(WARP_BAND_ROWS as usize)
+                        .filter(|_| inside)
+                    {
                         let yb = (ya + WARP_BAND_ROWS).min(region[3]);
                         let Some((xa, xb)) = slab_columns(quad, ya, yb, canvas.width) else {
                             continue;
@@ -540,19 +555,22 @@ impl Renderer {
                         if xb <= xa {
                             continue;
                         }
-                        self.record_tile(
-                            ctx,
-                            &mut enc,
-                            &pyramid,
-                            inv,
-                            t,
-                            [xa, ya, xb, yb],
-                            bands,
-                            cfg,
-                            pass,
-                            acc,
-                            &no_reference,
-                        )?;
+                        let params = self.tile_params(inv, t, [xa, ya, xb, yb], bands, cfg, pass);
+                        self.record_call(ctx, &mut enc, &pyramid, t, &params, acc, &no_reference)?;
+                    }
+                    // Multi-band's other planes: one call each over the footprint's box
+                    // (their cells are few, and calls on one plane must not overlap).
+                    let whole =
+                        self.tile_params(inv, t, [t.x0, t.y0, t.x0, t.y0], bands, cfg, pass);
+                    let tile_box = [
+                        f64::from(bx[0]) - f64::from(t.x0),
+                        f64::from(bx[1]) - f64::from(t.y0),
+                        f64::from(bx[2]) - f64::from(t.x0),
+                        f64::from(bx[3]) - f64::from(t.y0),
+                    ];
+                    for j in 1..planes {
+                        let params = whole.for_plane(j, tile_box);
+                        self.record_call(ctx, &mut enc, &pyramid, t, &params, acc, &no_reference)?;
                     }
                 }
                 ctx.submit_and_wait("render frame", enc)?;
@@ -627,21 +645,16 @@ impl Renderer {
         })
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn record_tile(
+    /// The band-0 warp call for `region` (canvas pixels) of tile `t`.
+    fn tile_params(
         &self,
-        ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
-        pyramid: &FramePyramid,
         h_canvas_to_frame: &Homography,
         t: &Tile,
         region: [u32; 4],
         bands: u32,
         cfg: &RenderConfig,
         pass: usize,
-        acc: &wgpu::Buffer,
-        no_reference: &wgpu::Buffer,
-    ) -> Result<(), RenderError> {
+    ) -> WarpParams {
         // Tile pixels → canvas pixels is a translation by the tile's corner.
         let shift = Homography::new(
             1.0,
@@ -656,7 +669,7 @@ impl Renderer {
         );
         let m = h_canvas_to_frame * shift;
         let m = normalize(&m).unwrap_or(m);
-        let params = WarpParams {
+        WarpParams {
             h_tile_to_frame: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)] as f32)),
             region: [
                 region[0] - t.x0,
@@ -668,13 +681,27 @@ impl Renderer {
             tile_h: t.h,
             rule: cfg.blend.rule(),
             bands,
+            plane: 0,
             robust_scale: cfg.robust_scale,
             has_reference: pass > 0 && t.reference.is_some(),
             border: cfg.border_px,
-        };
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_call(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        pyramid: &FramePyramid,
+        t: &Tile,
+        params: &WarpParams,
+        acc: &wgpu::Buffer,
+        no_reference: &wgpu::Buffer,
+    ) -> Result<(), RenderError> {
         let reference = t.reference.as_ref().unwrap_or(no_reference);
         self.warp
-            .record(ctx, enc, pyramid, &params, reference, acc)?;
+            .record(ctx, enc, pyramid, params, reference, acc)?;
         Ok(())
     }
 }
