@@ -20,10 +20,14 @@
 //
 // Bindings (group 0): 0 params (read-only storage: see gpu::kernel::Binding::Params),
 // 1 accumulator (`main`: read; `collapse`: read_write, coarse planes overwritten), 2 output
-// (`main` only).
+// (`main` only; layout by PLANAR).
 
 // Whether the tile has multi-band planes (collapsed into G_1) to add.
 override COLLAPSED: bool = false;
+// Output layout: false, a vec4 (R, G, B, mask) per pixel (the robust blend's reference);
+// true, four planes R, G, B, mask of tile_w × tile_h floats each, so the host copies the
+// mosaic's planar rows as they are.
+override PLANAR: bool = false;
 
 struct Params {
     tile_w: u32,
@@ -48,7 +52,7 @@ struct CollapseParams {
 
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> acc: array<vec4<f32>>;
-@group(0) @binding(2) var<storage, read_write> out: array<vec4<f32>>;
+@group(0) @binding(2) var<storage, read_write> out: array<f32>;
 
 // Weighted blend of one cell: (w·C/Σw, w) where a frame reached it, (0, 0) otherwise.
 fn tap(a: vec4<f32>, w: f32) -> vec4<f32> {
@@ -87,7 +91,19 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             + tap(acc[r1], (1.0 - fx) * fy) + tap(acc[r1 + 1u], fx * fy);
         c += expanded(t);
     }
-    out[i] = vec4<f32>(select(vec3<f32>(0.0), c, covered), select(0.0, 1.0, covered));
+    let v = vec4<f32>(select(vec3<f32>(0.0), c, covered), select(0.0, 1.0, covered));
+    if (PLANAR) {
+        let n = p.tile_w * p.tile_h;
+        out[i] = v.x;
+        out[n + i] = v.y;
+        out[2u * n + i] = v.z;
+        out[3u * n + i] = v.w;
+    } else {
+        out[4u * i] = v.x;
+        out[4u * i + 1u] = v.y;
+        out[4u * i + 2u] = v.z;
+        out[4u * i + 3u] = v.w;
+    }
 }
 
 @group(0) @binding(0) var<storage, read> cp: CollapseParams;

@@ -664,8 +664,9 @@ impl WarpKernel {
 
 /// The resolve kernel: accumulators → colour + mask.
 pub struct BlendKernel {
-    /// `main`, specialised on whether multi-band planes were collapsed into G_1.
-    resolve: Specializations<bool>,
+    /// `main`, specialised on whether multi-band planes were collapsed into G_1 and on the
+    /// output layout (planar or not).
+    resolve: Specializations<(bool, bool)>,
     collapse: ComputeKernel,
 }
 
@@ -706,6 +707,37 @@ impl BlendKernel {
         tile_h: u32,
         bands: u32,
     ) -> Result<(), GpuError> {
+        self.record_layout(ctx, enc, acc, out, tile_w, tile_h, bands, false)
+    }
+
+    /// As [`BlendKernel::record`], with `out` as four planes R, G, B, mask of
+    /// `tile_w × tile_h` floats: the mosaic's own planar layout, copied row by row.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_planar(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        acc: &wgpu::Buffer,
+        out: &wgpu::Buffer,
+        tile_w: u32,
+        tile_h: u32,
+        bands: u32,
+    ) -> Result<(), GpuError> {
+        self.record_layout(ctx, enc, acc, out, tile_w, tile_h, bands, true)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_layout(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        acc: &wgpu::Buffer,
+        out: &wgpu::Buffer,
+        tile_w: u32,
+        tile_h: u32,
+        bands: u32,
+        planar: bool,
+    ) -> Result<(), GpuError> {
         if bands == 0 || bands > MAX_BANDS {
             return Err(GpuError::BadSize {
                 what: "blend bands (1 ..= 8)".into(),
@@ -741,9 +773,12 @@ impl BlendKernel {
             g1_w: g1.map_or(0, |p| p.w),
         };
         let ubuf = ctx.params_buffer("blend params", &u)?;
-        let kernel = self.resolve.get(ctx, g1.is_some(), |collapsed| {
-            vec![("COLLAPSED", if collapsed { 1.0 } else { 0.0 })]
-        })?;
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
+        let kernel = self
+            .resolve
+            .get(ctx, (g1.is_some(), planar), |(collapsed, planar)| {
+                vec![("COLLAPSED", flag(collapsed)), ("PLANAR", flag(planar))]
+            })?;
         let bg = kernel.bind(ctx, &[&ubuf, acc, out])?;
         kernel.record(
             enc,

@@ -618,19 +618,19 @@ impl Renderer {
             let out = ctx.storage_buffer("render tile output", 4 * n as u64 * 4)?;
             let mut enc = kernel_encoder(ctx, "render resolve");
             self.blend
-                .record(ctx, &mut enc, acc, &out, t.w, t.h, bands)?;
+                .record_planar(ctx, &mut enc, acc, &out, t.w, t.h, bands)?;
             let v: Vec<f32> = ctx
                 .submit_and_read("render resolve", enc, &[&out])?
                 .remove(0);
+            // Planes R, G, B, mask: each tile row is a run of one canvas row.
+            let (w, x0) = (t.w as usize, t.x0 as usize);
             for y in 0..t.h as usize {
-                let row = (t.y0 as usize + y) * cw + t.x0 as usize;
-                for x in 0..t.w as usize {
-                    let i = y * t.w as usize + x;
-                    for c in 0..3 {
-                        mosaic.data[c * cw * ch + row + x] = v[4 * i + c];
-                    }
-                    mask.data[row + x] = v[4 * i + 3];
+                let row = (t.y0 as usize + y) * cw + x0;
+                for c in 0..3 {
+                    let src = &v[c * n + y * w..c * n + (y + 1) * w];
+                    mosaic.data[c * cw * ch + row..c * cw * ch + row + w].copy_from_slice(src);
                 }
+                mask.data[row..row + w].copy_from_slice(&v[3 * n + y * w..3 * n + (y + 1) * w]);
             }
         }
         Ok(Rendered {
