@@ -246,7 +246,6 @@ fn main() {
     );
     let inv = hm.try_inverse().expect("invertible");
     let warp = WarpKernel::new(&ctx).expect("warp kernel");
-    let n = (w * h) as u64;
     let acc = ctx
         .storage_buffer("bench acc", accumulator_cells(w, h, 1) * 16)
         .expect("acc");
