@@ -783,6 +783,13 @@ impl Fft2 {
     }
 }
 
+/// |c| as √(re² + im²): `Complex::norm` calls libm's `hypot`, which guards against overflow
+/// these spectra can never reach (pixel values ≤ 1, N ≤ 4096) and took 5 % of a whole
+/// skerki6 build in a profile.
+fn magnitude(c: &Complex<f64>) -> f64 {
+    c.norm_sqr().sqrt()
+}
+
 fn to_complex(v: &[f64]) -> Vec<Complex<f64>> {
     v.iter().map(|&r| Complex::new(r, 0.0)).collect()
 }
@@ -840,7 +847,7 @@ fn emphasised_spectrum(img: &Plane, mean: f64, alpha: f64, n: usize, fft: &Fft2)
             let su = (u + half) % n;
             let x = cos_pi[u] * cos_pi[v];
             let emphasis = (1.0 - x) * (2.0 - x);
-            out[sv * n + su] = buf[v * n + u].norm() * emphasis;
+            out[sv * n + su] = magnitude(&buf[v * n + u]) * emphasis;
         }
     }
     let mean_mag = out.iter().sum::<f64>() / out.len() as f64;
@@ -913,7 +920,7 @@ fn phase_correlation_surface(
     fft: &Fft2,
 ) -> Vec<f64> {
     let mut cross: Vec<Complex<f64>> = f1.iter().zip(f2).map(|(a, b)| a.conj() * b).collect();
-    let max_mag = cross.iter().map(|c| c.norm()).fold(0.0, f64::max);
+    let max_mag = cross.iter().map(magnitude).fold(0.0, f64::max);
     // Bins with (relatively) no energy carry no phase information: drop them instead of
     // amplifying rounding noise to unit magnitude.
     let floor = max_mag * 1e-12;
@@ -932,7 +939,7 @@ fn phase_correlation_surface(
     for y in 0..h {
         for x in 0..w {
             let c = &mut cross[y * w + x];
-            let m = c.norm();
+            let m = magnitude(c);
             *c = if m > floor {
                 *c * (gx[x] * gy[y] / m)
             } else {
