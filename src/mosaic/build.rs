@@ -364,29 +364,40 @@ pub fn build(
     // (decoding is a tenth of scene-pair's run); long ones stream them from disk again.
     let mut colour: Vec<Option<raster::RgbImage>> = Vec::new();
     let mut colour_bytes = 0usize;
-    for (k, p) in paths.iter().enumerate() {
-        let g = if colour_bytes < KEEP_COLOUR_BYTES {
-            let (g, rgb) = raster::load_grey_and_rgb(p)?;
-            colour_bytes += rgb.data.len() * 4;
-            colour.push((colour_bytes <= KEEP_COLOUR_BYTES).then_some(rgb));
-            g
-        } else {
-            raster::load_grey(p)?
-        };
-        if let Some(f) = grey.first()
-            && (g.width, g.height) != (f.width, f.height)
-        {
-            return Err(BuildError::SizeMismatch {
-                index: k,
-                path: p.clone(),
-                width: g.width,
-                height: g.height,
-                width0: f.width,
-                height0: f.height,
-            });
+    // Decoding is CPU work while the device idles: a batch of frames per core at a time,
+    // taken in order (so what is kept, and the first error reported, are as sequential).
+    let batch = std::thread::available_parallelism().map_or(1, |n| n.get());
+    for (b, chunk) in paths.chunks(batch).enumerate() {
+        let with_colour = colour_bytes < KEEP_COLOUR_BYTES;
+        let decoded = crate::parallel::par_map(chunk, |p| {
+            if with_colour {
+                raster::load_grey_and_rgb(p).map(|(g, rgb)| (g, Some(rgb)))
+            } else {
+                raster::load_grey(p).map(|g| (g, None))
+            }
+        });
+        for (i, (p, d)) in chunk.iter().zip(decoded).enumerate() {
+            let k = b * batch + i;
+            let (g, rgb) = d?;
+            if let Some(rgb) = rgb {
+                colour_bytes += rgb.data.len() * 4;
+                colour.push((colour_bytes <= KEEP_COLOUR_BYTES).then_some(rgb));
+            }
+            if let Some(f) = grey.first()
+                && (g.width, g.height) != (f.width, f.height)
+            {
+                return Err(BuildError::SizeMismatch {
+                    index: k,
+                    path: p.clone(),
+                    width: g.width,
+                    height: g.height,
+                    width0: f.width,
+                    height0: f.height,
+                });
+            }
+            grey.push(g);
+            progress.step(k as u64 + 1);
         }
-        grey.push(g);
-        progress.step(k as u64 + 1);
     }
     progress.finish();
     let (fw, fh) = (grey[0].width, grey[0].height);
