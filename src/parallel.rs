@@ -1,5 +1,5 @@
-//! [`par_map`]: CPU work split over the machine's cores, for the few CPU stages that run
-//! while the device is idle (on a software adapter its cores are free then).
+//! [`par_map`] and [`par_fill`]: CPU work split over the machine's cores, for the few CPU
+//! stages that run while the device is idle (on a software adapter its cores are free then).
 
 /// `f` over `items` on up to as many threads as the machine has cores, contiguous chunks per
 /// thread, results in item order (so they do not depend on the threads). Meant for items of
@@ -27,9 +27,40 @@ pub fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec
     })
 }
 
+/// `f(start, part)` over `items` cut into one contiguous part per core (`start` is the part's
+/// first index), in place: for filling a large output buffer element by element.
+pub fn par_fill<T: Send>(items: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(items.len());
+    if threads <= 1 {
+        f(0, items);
+        return;
+    }
+    let chunk = items.len().div_ceil(threads);
+    std::thread::scope(|s| {
+        for (k, part) in items.chunks_mut(chunk).enumerate() {
+            let f = &f;
+            s.spawn(move || f(k * chunk, part));
+        }
+    });
+}
+
 #[cfg(test)]
 mod tests {
-    use super::par_map;
+    use super::{par_fill, par_map};
+
+    #[test]
+    fn every_part_is_filled_with_its_own_indices() {
+        let mut v = vec![0usize; 1001];
+        par_fill(&mut v, |start, part| {
+            for (i, x) in part.iter_mut().enumerate() {
+                *x = start + i;
+            }
+        });
+        assert!(v.iter().enumerate().all(|(i, &x)| x == i));
+        par_fill(&mut [] as &mut [usize], |_, _| {});
+    }
 
     #[test]
     fn results_come_in_item_order() {

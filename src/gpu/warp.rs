@@ -535,9 +535,13 @@ impl WarpKernel {
         let table = level_table(&sizes);
         let total: usize = sizes.iter().map(|&(a, b)| (a * b) as usize).sum();
         let mut texels = vec![[0u32; 2]; total];
-        for (i, t) in texels.iter_mut().take(n).enumerate() {
-            *t = pack_texel([rgb[i], rgb[n + i], rgb[2 * n + i]]);
-        }
+        // Half-float packing of a 1080p frame is tens of milliseconds on one core.
+        crate::parallel::par_fill(&mut texels[..n], |start, part| {
+            for (k, t) in part.iter_mut().enumerate() {
+                let i = start + k;
+                *t = pack_texel([rgb[i], rgb[n + i], rgb[2 * n + i]]);
+            }
+        });
         let buffer = ctx.storage_buffer_init("warp frame pyramid", &texels)?;
         drop(texels);
         for l in 1..table.len() {
