@@ -175,10 +175,21 @@ struct LevelFit {
 
 impl Registrar {
     pub fn new(ctx: &GpuContext) -> Result<Self, MatchError> {
-        Ok(Self {
-            pyramid: PyramidKernel::new(ctx)?,
-            corners: CornerKernel::new(ctx)?,
-            correlation: CorrelationKernel::new(ctx)?,
+        // Pipeline creation is CPU work (WGSL to SPIR-V, then the driver's compile or cache
+        // lookup: about 45 ms for these eleven pipelines on lavapipe), done before anything
+        // else runs: the correlation kernels build on a second thread.
+        std::thread::scope(|s| {
+            let correlation = s.spawn(|| CorrelationKernel::new(ctx));
+            let pyramid = PyramidKernel::new(ctx);
+            let corners = CornerKernel::new(ctx);
+            let correlation = correlation
+                .join()
+                .unwrap_or_else(|e| std::panic::resume_unwind(e));
+            Ok(Self {
+                pyramid: pyramid?,
+                corners: corners?,
+                correlation: correlation?,
+            })
         })
     }
 
