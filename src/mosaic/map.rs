@@ -270,8 +270,14 @@ pub fn write_map_into(
             message: e,
         })
     };
-    mosaic.save_png(&dir.join(MOSAIC_PNG))?;
-    mask.save_png(&dir.join(MASK_PNG))?;
+    // Two independent PNG encodes (the mosaic's is seconds for a large canvas): one each core.
+    let (m, k) = std::thread::scope(|s| {
+        let m = s.spawn(|| mosaic.save_png(&dir.join(MOSAIC_PNG)));
+        let k = mask.save_png(&dir.join(MASK_PNG));
+        (m.join().unwrap_or_else(|e| std::panic::resume_unwind(e)), k)
+    });
+    m?;
+    k?;
     let text = serde_json::to_string_pretty(file).map_err(|e| io(e.to_string()))?;
     std::fs::write(dir.join(MAP_JSON), text).map_err(|e| io(e.to_string()))?;
     Ok(())
