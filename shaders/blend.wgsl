@@ -63,8 +63,23 @@ fn blend_of(a: vec4<f32>) -> vec3<f32> {
     return select(vec3<f32>(0.0), a.xyz / a.w, a.w > 0.0);
 }
 
-// Renormalised bilinear sum of four taps: the colour, 0 when no tap was reached.
-fn expanded(t: vec4<f32>) -> vec3<f32> {
+// The four cells around cell coordinates g of a plane (offset, width): the first cell's index
+// and g's fraction past it.
+struct Around {
+    first: u32,
+    f: vec2<f32>,
+}
+
+fn around(g: vec2<f32>, offset: u32, w: u32) -> Around {
+    let a = floor(g);
+    return Around(offset + u32(a.y) * w + u32(a.x), g - a);
+}
+
+// Renormalised bilinear blend of the four cells c00, c10 (next column), c01 (next row), c11
+// at fraction f: the colour, 0 when no frame reached any of them.
+fn expand4(c00: vec4<f32>, c10: vec4<f32>, c01: vec4<f32>, c11: vec4<f32>, f: vec2<f32>) -> vec3<f32> {
+    let t = tap(c00, (1.0 - f.x) * (1.0 - f.y)) + tap(c10, f.x * (1.0 - f.y))
+        + tap(c01, (1.0 - f.x) * f.y) + tap(c11, f.x * f.y);
     return select(vec3<f32>(0.0), t.xyz / t.w, t.w > 0.0);
 }
 
@@ -79,17 +94,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     var c = blend_of(a0);
     if (COLLAPSED) {
         // R_1's cell coordinates (halo 1) of the pixel centre.
-        let gx = (f32(gid.x) + 0.5) * 0.5 + 0.5;
-        let gy = (f32(gid.y) + 0.5) * 0.5 + 0.5;
-        let ax = floor(gx);
-        let ay = floor(gy);
-        let fx = gx - ax;
-        let fy = gy - ay;
-        let r0 = p.g1_offset + u32(ay) * p.g1_w + u32(ax);
-        let r1 = r0 + p.g1_w;
-        let t = tap(acc[r0], (1.0 - fx) * (1.0 - fy)) + tap(acc[r0 + 1u], fx * (1.0 - fy))
-            + tap(acc[r1], (1.0 - fx) * fy) + tap(acc[r1 + 1u], fx * fy);
-        c += expanded(t);
+        let n = around((vec2<f32>(gid.xy) + 0.5) * 0.5 + 0.5, p.g1_offset, p.g1_w);
+        let r = n.first + p.g1_w;
+        c += expand4(acc[n.first], acc[n.first + 1u], acc[r], acc[r + 1u], n.f);
     }
     let v = vec4<f32>(select(vec3<f32>(0.0), c, covered), select(0.0, 1.0, covered));
     if (PLANAR) {
@@ -120,17 +127,9 @@ fn collapse(@builtin(global_invocation_id) gid: vec3<u32>) {
     var c = blend_of(g) - blend_of(h);
     if (cp.has_coarser != 0u) {
         // Cell (a, b) of level l (halo 1) sits at (a/2 + ¼, b/2 + ¼) of level l+1's cells.
-        let gx = f32(gid.x) * 0.5 + 0.25;
-        let gy = f32(gid.y) * 0.5 + 0.25;
-        let ax = floor(gx);
-        let ay = floor(gy);
-        let fx = gx - ax;
-        let fy = gy - ay;
-        let r0 = cp.r_offset + u32(ay) * cp.r_w + u32(ax);
-        let r1 = r0 + cp.r_w;
-        let t = tap(planes[r0], (1.0 - fx) * (1.0 - fy)) + tap(planes[r0 + 1u], fx * (1.0 - fy))
-            + tap(planes[r1], (1.0 - fx) * fy) + tap(planes[r1 + 1u], fx * fy);
-        c += expanded(t);
+        let n = around(vec2<f32>(gid.xy) * 0.5 + 0.25, cp.r_offset, cp.r_w);
+        let r = n.first + cp.r_w;
+        c += expand4(planes[n.first], planes[n.first + 1u], planes[r], planes[r + 1u], n.f);
     }
     planes[i] = select(vec4<f32>(0.0), vec4<f32>(c, 1.0), g.w > 0.0);
 }

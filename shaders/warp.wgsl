@@ -85,10 +85,10 @@ struct Params {
 // The blend rule and whether a robust reference exists are pipeline constants, not
 // parameters: lavapipe executes every side of a branch under a lane mask, so a rule read from
 // the parameter block would cost all the rules' sampling (see gpu::ComputeKernel::
-// specialized; last-in and feather ran 2-3x faster specialised). The parameter block's mode
-// and has_reference fields are kept for the layout and are not read. The band count stays a
-// parameter: a constant count unrolls the band loop, which ran about 1.5x slower (register
-// pressure).
+// specialized; last-in and feather ran 2-3x faster specialised). The parameter block's
+// tile_w, tile_h, bands, mode and has_reference fields are kept for the layout and are not
+// read (the plane's offset and width place the cell; the host turns the band into
+// weight_log2).
 override MODE: u32 = 0u;
 override HAS_REFERENCE: bool = false;
 // Whether S(max(lod, level)) may be sampled as the level itself: the host checked
@@ -104,8 +104,6 @@ const MODE_AVERAGE: u32 = 1u;
 const MODE_FEATHER: u32 = 2u;
 const MODE_ROBUST: u32 = 3u;
 const MODE_MULTIBAND: u32 = 4u;
-// Sharpest band weight wf^16 = wf^(2^4): WF_MIN^16 ≈ 6.6e-28 stays a normal f32.
-const MAX_POWER_LOG2: u32 = 4u;
 
 @group(0) @binding(0) var<storage, read> p: Params;
 @group(0) @binding(1) var<storage, read> pyr: array<vec2<u32>>;
@@ -117,7 +115,6 @@ fn to_frame(x: f32, y: f32) -> vec3<f32> {
     return vec3<f32>(dot(p.h0.xyz, q), dot(p.h1.xyz, q), dot(p.h2.xyz, q));
 }
 
-// Bilinear sample of level l at full-resolution frame coordinates (u, v).
 // IEEE half (low 16 bits of h) → f32, by bits: WGSL's unpack2x16float needs a capability
 // wgpu withholds on lavapipe builds without native f16, and the pyramid never holds negative,
 // infinite or NaN values, nor any needing more than a subnormal.
@@ -133,6 +130,7 @@ fn texel(i: u32) -> vec3<f32> {
     return vec3<f32>(half_to_f32(t.x & 0xffffu), half_to_f32(t.x >> 16u), half_to_f32(t.y & 0xffffu));
 }
 
+// Bilinear sample of level l at full-resolution frame coordinates (u, v).
 fn sample_level(l: u32, u: f32, v: f32) -> vec3<f32> {
     let e = p.level_table[l];
     let w = e.y;
@@ -164,6 +162,14 @@ fn sample_rgb(lod: f32, u: f32, v: f32) -> vec3<f32> {
         return a;
     }
     return mix(a, sample_level(lb, u, v), t);
+}
+
+// S(max(lod, l)): level l itself where the host found it exact (EXACT), else trilinear.
+fn sample_at(l: u32, lod: f32, u: f32, v: f32) -> vec3<f32> {
+    if (EXACT) {
+        return sample_level(l, u, v);
+    }
+    return sample_rgb(max(lod, f32(l)), u, v);
 }
 
 @compute @workgroup_size(16, 16, 1)
@@ -201,12 +207,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     if (MODE == MODE_MULTIBAND) {
         // One plane per dispatch, on its own grid: S(level), weighted by the plane's band.
-        var c: vec3<f32>;
-        if (EXACT) {
-            c = sample_level(p.level, u, v);
-        } else {
-            c = sample_rgb(max(lod, f32(p.level)), u, v);
-        }
+        let c = sample_at(p.level, lod, u, v);
         let w1 = wf;
         let w2 = w1 * w1;
         let w4 = w2 * w2;
@@ -232,12 +233,7 @@ fn power_weight(e: u32, w1: f32, w2: f32, w4: f32, w8: f32, w16: f32) -> f32 {
 
 // Every rule but multi-band: one sample, one accumulator.
 fn single_band(i: u32, lod: f32, u: f32, v: f32, wf: f32) {
-    var c: vec3<f32>;
-    if (EXACT) {
-        c = sample_level(0u, u, v);
-    } else {
-        c = sample_rgb(lod, u, v);
-    }
+    let c = sample_at(0u, lod, u, v);
     if (MODE == MODE_LAST) {
         acc[i] = vec4<f32>(c, 1.0);
     } else if (MODE == MODE_AVERAGE) {

@@ -5,9 +5,7 @@
 /// thread, results in item order (so they do not depend on the threads). Meant for items of
 /// at least tens of microseconds each: a thread costs about that to start.
 pub fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec<R> {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(items.len());
+    let threads = threads_for(items.len());
     if threads <= 1 {
         return items.iter().map(&f).collect();
     }
@@ -30,9 +28,7 @@ pub fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync) -> Vec
 /// `f(start, part)` over `items` cut into one contiguous part per core (`start` is the part's
 /// first index), in place: for filling a large output buffer element by element.
 pub fn par_fill<T: Send>(items: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(items.len());
+    let threads = threads_for(items.len());
     if threads <= 1 {
         f(0, items);
         return;
@@ -44,6 +40,13 @@ pub fn par_fill<T: Send>(items: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
             s.spawn(move || f(k * chunk, part));
         }
     });
+}
+
+/// Threads for `len` items: one per core, never more than the items.
+fn threads_for(len: usize) -> usize {
+    std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(len)
 }
 
 #[cfg(test)]

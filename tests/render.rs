@@ -10,7 +10,7 @@ use mosaicnav::geometry::{
 };
 use mosaicnav::gpu::encoder;
 use mosaicnav::gpu::warp::{
-    BlendKernel, BlendRule, WarpKernel, WarpParams, accumulator_cells, host_pyramid,
+    BlendKernel, BlendRule, ResolveLayout, WarpKernel, WarpParams, accumulator_cells, host_pyramid,
     resolve_reference, warp_reference,
 };
 use mosaicnav::mosaic::MosaicConfig;
@@ -85,12 +85,9 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
                 border: 1.5,
             };
             let tile_box = region.map(f64::from);
-            let planes = if rule == BlendRule::MultiBand {
-                2 * bands - 1
-            } else {
-                1
-            };
-            (0..planes).map(|j| base.for_plane(j, tile_box)).collect()
+            (0..base.planes())
+                .map(|j| base.for_plane(j, tile_box))
+                .collect()
         };
         let mut acc_cpu = vec![0.0f32; 4 * cells];
         for (f, h) in frames.iter().zip(&hs) {
@@ -121,7 +118,16 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
             keep.push(pyr);
         }
         blend
-            .record(ctx, &mut enc, &acc, &out, tw, th, bands)
+            .record(
+                ctx,
+                &mut enc,
+                &acc,
+                &out,
+                tw,
+                th,
+                bands,
+                ResolveLayout::Interleaved,
+            )
             .expect("blend");
         let gpu_out: Vec<f32> = ctx
             .submit_and_read("test warp", enc, &[&out])

@@ -152,6 +152,16 @@ pub struct WarpParams {
 pub const COARSE_MARGIN_CELLS: f32 = 3.0;
 
 impl WarpParams {
+    /// How many accumulator planes the rule draws a frame into: 2·bands − 1 for multi-band
+    /// ([`band_planes`]), 1 for the others.
+    pub fn planes(&self) -> u32 {
+        if self.rule == BlendRule::MultiBand {
+            2 * self.bands.max(1) - 1
+        } else {
+            1
+        }
+    }
+
     /// The plane this call writes (plane 0 when `plane` is out of range; `record` refuses
     /// such a call).
     pub fn target(&self) -> BandPlane {
@@ -595,11 +605,7 @@ impl WarpKernel {
                 got: bands as usize,
             });
         }
-        let planes = if params.rule == BlendRule::MultiBand {
-            2 * bands - 1
-        } else {
-            1
-        };
+        let planes = params.planes();
         if params.plane >= planes {
             return Err(GpuError::BadSize {
                 what: "warp plane (below 2·bands − 1; only multi-band has more than one)".into(),
@@ -666,6 +672,16 @@ impl WarpKernel {
     }
 }
 
+/// How [`BlendKernel::record`] lays out its output.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResolveLayout {
+    /// A vec4 (R, G, B, mask) per pixel: what the robust rule reads as its reference.
+    Interleaved,
+    /// Four planes R, G, B, mask of `tile_w × tile_h` floats: the mosaic's own planar layout,
+    /// copied row by row.
+    Planar,
+}
+
 /// The resolve kernel: accumulators → colour + mask.
 pub struct BlendKernel {
     /// `main`, specialised on whether multi-band planes were collapsed into G_1 and on the
@@ -698,8 +714,9 @@ impl BlendKernel {
     }
 
     /// Records the resolve of `acc` (a `tile_w × tile_h` tile of `bands` bands) into `out`
-    /// (a vec4 per pixel: R, G, B, mask). With more than one band the coarse planes of `acc`
-    /// are collapsed in place (blend.wgsl), so `acc` is spent: resolve a tile once.
+    /// (R, G, B, mask per pixel, laid out by `layout`). With more than one band the coarse
+    /// planes of `acc` are collapsed in place (blend.wgsl), so `acc` is spent: resolve a tile
+    /// once.
     #[allow(clippy::too_many_arguments)]
     pub fn record(
         &self,
@@ -710,37 +727,7 @@ impl BlendKernel {
         tile_w: u32,
         tile_h: u32,
         bands: u32,
-    ) -> Result<(), GpuError> {
-        self.record_layout(ctx, enc, acc, out, tile_w, tile_h, bands, false)
-    }
-
-    /// As [`BlendKernel::record`], with `out` as four planes R, G, B, mask of
-    /// `tile_w × tile_h` floats: the mosaic's own planar layout, copied row by row.
-    #[allow(clippy::too_many_arguments)]
-    pub fn record_planar(
-        &self,
-        ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
-        acc: &wgpu::Buffer,
-        out: &wgpu::Buffer,
-        tile_w: u32,
-        tile_h: u32,
-        bands: u32,
-    ) -> Result<(), GpuError> {
-        self.record_layout(ctx, enc, acc, out, tile_w, tile_h, bands, true)
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn record_layout(
-        &self,
-        ctx: &GpuContext,
-        enc: &mut wgpu::CommandEncoder,
-        acc: &wgpu::Buffer,
-        out: &wgpu::Buffer,
-        tile_w: u32,
-        tile_h: u32,
-        bands: u32,
-        planar: bool,
+        layout: ResolveLayout,
     ) -> Result<(), GpuError> {
         if bands == 0 || bands > MAX_BANDS {
             return Err(GpuError::BadSize {
@@ -778,11 +765,11 @@ impl BlendKernel {
         };
         let ubuf = ctx.params_buffer("blend params", &u)?;
         let flag = |b: bool| if b { 1.0 } else { 0.0 };
-        let kernel = self
-            .resolve
-            .get(ctx, (g1.is_some(), planar), |(collapsed, planar)| {
-                vec![("COLLAPSED", flag(collapsed)), ("PLANAR", flag(planar))]
-            })?;
+        let kernel = self.resolve.get(
+            ctx,
+            (g1.is_some(), layout == ResolveLayout::Planar),
+            |(collapsed, planar)| vec![("COLLAPSED", flag(collapsed)), ("PLANAR", flag(planar))],
+        )?;
         let bg = kernel.bind(ctx, &[&ubuf, acc, out])?;
         kernel.record(
             enc,

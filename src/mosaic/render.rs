@@ -36,8 +36,8 @@ use std::str::FromStr;
 
 use crate::geometry::{Homography, normalize, transfer};
 use crate::gpu::warp::{
-    BlendKernel, BlendRule, FramePyramid, MAX_BANDS, WarpKernel, WarpParams, accumulator_cells,
-    band_planes, level_sizes,
+    BlendKernel, BlendRule, FramePyramid, MAX_BANDS, ResolveLayout::*, WarpKernel, WarpParams,
+    accumulator_cells, level_sizes,
 };
 use crate::gpu::{GpuContext, GpuError, encoder as kernel_encoder};
 use crate::progress::Progress;
@@ -438,7 +438,6 @@ impl Renderer {
             1
         };
         let side = tile_side(ctx, cfg.tile_size, bands);
-        let planes = band_planes(side, side, bands).len() as u32;
         let (nx, ny) = (canvas.width.div_ceil(side), canvas.height.div_ceil(side));
         let mut tiles: Vec<Tile> = (0..ny)
             .flat_map(|ty| (0..nx).map(move |tx| (tx, ty)))
@@ -483,6 +482,8 @@ impl Renderer {
         };
         // Stands in for the reference buffer where the rule reads none.
         let no_reference = ctx.storage_buffer("render no reference", 16)?;
+        // Multi-band frames also feed the halo cells of tiles they come near.
+        let reach = WarpParams::halo_reach(bands);
         let mut device_bytes = 0u64;
         for pass in 0..passes {
             progress.start(
@@ -517,8 +518,6 @@ impl Renderer {
                     levels.len(),
                 )?;
                 drop(rgb);
-                // Multi-band frames also feed the halo cells of tiles they come near.
-                let reach = WarpParams::halo_reach(bands);
                 for t in tiles.iter_mut() {
                     let region = [
                         bx[0].max(t.x0),
@@ -541,12 +540,9 @@ impl Renderer {
                         t.acc = Some(b);
                     }
                     let Some(acc) = t.acc.as_ref() else { continue };
-                    // Band 0 (every rule's only band) in slabs of rows cut to the footprint.
-                    let inside = region[2] > region[0] && region[3] > region[1];
-                    for ya in (region[1]..region[3])
-                        .step_by(WARP_BAND_ROWS as usize)
-                        .filter(|_| inside)
-                    {
+                    // Band 0 (every rule's only band) in slabs of rows cut to the footprint
+                    // (none when the footprint only comes near the tile: the region is empty).
+                    for ya in (region[1]..region[3]).step_by(WARP_BAND_ROWS as usize) {
                         let yb = (ya + WARP_BAND_ROWS).min(region[3]);
                         let Some((xa, xb)) = slab_columns(quad, ya, yb, canvas.width) else {
                             continue;
@@ -568,7 +564,7 @@ impl Renderer {
                         f64::from(bx[2]) - f64::from(t.x0),
                         f64::from(bx[3]) - f64::from(t.y0),
                     ];
-                    for j in 1..planes {
+                    for j in 1..whole.planes() {
                         let params = whole.for_plane(j, tile_box);
                         self.record_call(ctx, &mut enc, &pyramid, t, &params, acc, &no_reference)?;
                     }
@@ -586,7 +582,7 @@ impl Renderer {
                     let n = u64::from(t.w * t.h) * 16;
                     let out = ctx.storage_buffer("render tile resolve", n)?;
                     self.blend
-                        .record(ctx, &mut enc, acc, &out, t.w, t.h, bands)?;
+                        .record(ctx, &mut enc, acc, &out, t.w, t.h, bands, Interleaved)?;
                     let r = match t.reference.take() {
                         Some(r) => r,
                         None => {
@@ -618,7 +614,7 @@ impl Renderer {
             let out = ctx.storage_buffer("render tile output", 4 * n as u64 * 4)?;
             let mut enc = kernel_encoder(ctx, "render resolve");
             self.blend
-                .record_planar(ctx, &mut enc, acc, &out, t.w, t.h, bands)?;
+                .record(ctx, &mut enc, acc, &out, t.w, t.h, bands, Planar)?;
             let v: Vec<f32> = ctx
                 .submit_and_read("render resolve", enc, &[&out])?
                 .remove(0);
