@@ -172,23 +172,18 @@ impl WarpParams {
             .unwrap_or(planes[0])
     }
 
-    /// The tile-pixel box (x0, y0, x1, y1, end exclusive, clipped to the tile) whose pixels
-    /// the call's cells sample.
-    pub fn tile_box(&self) -> [u32; 4] {
+    /// The tile-pixel coordinates of the call's first and last cells, (x0, y0, x1, y1)
+    /// inclusive, `None` for an empty region. A coarse plane's halo cells lie outside the tile
+    /// (negative, or past its size): the box is not clipped, since they are sampled too.
+    pub fn sampled_box(&self) -> Option<[f64; 4]> {
         let plane = self.target();
         let [x0, y0, x1, y1] = self.region;
         if x1 <= x0 || y1 <= y0 {
-            return [0; 4];
+            return None;
         }
         let (ax, ay) = plane.tile_xy(x0, y0);
         let (bx, by) = plane.tile_xy(x1 - 1, y1 - 1);
-        let clip = |v: f32, hi: u32| v.clamp(0.0, (hi - 1) as f32);
-        [
-            clip(ax.floor(), self.tile_w) as u32,
-            clip(ay.floor(), self.tile_h) as u32,
-            clip(bx.ceil(), self.tile_w) as u32 + 1,
-            clip(by.ceil(), self.tile_h) as u32 + 1,
-        ]
+        Some([ax, ay, bx, by].map(f64::from))
     }
 
     /// This call as the call for plane `j` over the cells near `tile_box` (x0, y0, x1, y1 in
@@ -318,8 +313,9 @@ pub const EXACT_SLACK: f64 = 0.002;
 
 /// The first pyramid level the warp may sample as itself rather than trilinearly (warp.wgsl's
 /// sampling choice): the smallest integer `m` with lod ≤ m + [`EXACT_SLACK`] over the tile
-/// pixels the call samples ([`WarpParams::tile_box`]), capped at the bands the rule reads (1 for single-band rules, where only "level 0
-/// exactly" matters). Frames drawn at or above their own resolution (ρ ≤ 1) give 0.
+/// pixels the call samples ([`WarpParams::sampled_box`], halo cells included), capped at the
+/// bands the rule reads (1 for single-band rules, where only "level 0 exactly" matters).
+/// Frames drawn at or above their own resolution (ρ ≤ 1) give 0.
 ///
 /// lod = log2 ρ (at least 0), ρ the longer Jacobian column of tile → frame, evaluated on a
 /// 9 × 9 grid over the region and taken 0.1 % larger: ρ is affine in the pixel over the
@@ -332,16 +328,15 @@ pub fn exact_from(params: &WarpParams) -> u32 {
         1
     };
     let m = &params.h_tile_to_frame;
-    let [x0, y0, x1, y1] = params.tile_box();
-    if x1 <= x0 || y1 <= y0 {
+    let Some([x0, y0, x1, y1]) = params.sampled_box() else {
         return cap;
-    }
+    };
     let mut rho_max = 0.0f64;
     const STEPS: u32 = 8;
     for j in 0..=STEPS {
         for i in 0..=STEPS {
-            let x = f64::from(x0) + f64::from(x1 - 1 - x0) * f64::from(i) / f64::from(STEPS);
-            let y = f64::from(y0) + f64::from(y1 - 1 - y0) * f64::from(j) / f64::from(STEPS);
+            let x = x0 + (x1 - x0) * f64::from(i) / f64::from(STEPS);
+            let y = y0 + (y1 - y0) * f64::from(j) / f64::from(STEPS);
             let r: [f64; 3] = std::array::from_fn(|k| {
                 f64::from(m[k][0]) * x + f64::from(m[k][1]) * y + f64::from(m[k][2])
             });
