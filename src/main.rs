@@ -669,27 +669,7 @@ fn demo(out: &std::path::Path, seed: u64, mission_s: f64, json: bool) -> Result<
         r.georeference.rms_m,
         (r.georeference.scale - 1.0) * 100.0
     );
-    println!(
-        "mission: {}/{} goals reached (worst {:.3} m), {:.1} m in {:.0} s; position error median {:.3} m, \
-         p95 {:.3} m, max {:.3} m; lost {} times (longest {:.1} s); {} mosaic matches; \
-         {} frames outside the valid region; {:.2}× real time",
-        m.goals_reached,
-        m.goals_total,
-        m.goals
-            .iter()
-            .filter_map(|g| g.error_m)
-            .fold(0.0f64, f64::max),
-        m.distance_m,
-        m.duration_s,
-        m.position_error_m.median,
-        m.position_error_m.p95,
-        m.position_error_m.max,
-        m.lost_events,
-        m.longest_lost_s,
-        m.mosaic_matches,
-        m.frames_outside_valid,
-        m.realtime_factor
-    );
+    println!("mission: {m}");
     println!(
         "total {:.0} s wall, peak memory {:.0} MiB; pictures and data:",
         r.seconds.total,
@@ -1132,25 +1112,7 @@ fn mission(a: MissionArgs) -> Result<()> {
     if a.json {
         println!("{}", serde_json::to_string(s)?);
     } else {
-        println!(
-            "{}/{} goals reached; {:.1} m in {:.1} s; estimate error median {:.3} m, p95 {:.3} m, max {:.3} m; \
-             lost {} times (longest {:.1} s); {} mosaic matches; {} frames outside the valid region; \
-             {:.2}× real time ({:.1} s wall); pose source: {}",
-            s.goals_reached,
-            s.goals_total,
-            s.distance_m,
-            s.duration_s,
-            s.position_error_m.median,
-            s.position_error_m.p95,
-            s.position_error_m.max,
-            s.lost_events,
-            s.longest_lost_s,
-            s.mosaic_matches,
-            s.frames_outside_valid,
-            s.realtime_factor,
-            s.wall_s,
-            s.source
-        );
+        println!("{s}");
         println!(
             "outputs in {}: {}",
             out.display(),

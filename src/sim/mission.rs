@@ -853,6 +853,43 @@ pub struct MissionSummary {
     pub reference_altitude_m: f64,
 }
 
+impl MissionSummary {
+    /// The largest settled distance to a goal among the goals that docked, metres (0 if none did).
+    pub fn worst_goal_error_m(&self) -> f64 {
+        self.goals
+            .iter()
+            .filter_map(|g| g.error_m)
+            .fold(0.0f64, f64::max)
+    }
+}
+
+/// The one-line account `mission` and `demo` both print.
+impl std::fmt::Display for MissionSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}/{} goals reached (worst {:.3} m), {:.1} m in {:.1} s; position error median {:.3} m, \
+             p95 {:.3} m, max {:.3} m; lost {} times (longest {:.1} s); {} mosaic matches; \
+             {} frames outside the valid region; {:.2}× real time ({:.1} s wall); pose source: {}",
+            self.goals_reached,
+            self.goals_total,
+            self.worst_goal_error_m(),
+            self.distance_m,
+            self.duration_s,
+            self.position_error_m.median,
+            self.position_error_m.p95,
+            self.position_error_m.max,
+            self.lost_events,
+            self.longest_lost_s,
+            self.mosaic_matches,
+            self.frames_outside_valid,
+            self.realtime_factor,
+            self.wall_s,
+            self.source
+        )
+    }
+}
+
 /// A finished run.
 #[derive(Clone, Debug, Serialize)]
 pub struct MissionResult {
