@@ -87,7 +87,7 @@ impl GreyImage {
             .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
             .collect();
         let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, bytes)
-            .ok_or_else(|| RasterError::BadSize {
+            .ok_or(RasterError::BadSize {
                 width: self.width,
                 height: self.height,
                 channels: 1,
@@ -130,7 +130,7 @@ impl RgbImage {
             ]);
         }
         let img = image::RgbImage::from_raw(self.width as u32, self.height as u32, bytes)
-            .ok_or_else(|| RasterError::BadSize {
+            .ok_or(RasterError::BadSize {
                 width: self.width,
                 height: self.height,
                 channels: 3,

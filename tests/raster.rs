@@ -28,7 +28,8 @@ fn formats_and_depths_decode_to_the_same_grey() {
         let v = grey8.get_pixel(x, y)[0];
         image::Rgb([v, v, v])
     });
-    let cases: Vec<(&str, Box<dyn Fn(&std::path::Path)>)> = vec![
+    type Writer<'a> = Box<dyn Fn(&std::path::Path) + 'a>;
+    let cases: Vec<(&str, Writer)> = vec![
         ("png8.png", Box::new(|p| grey8.save(p).unwrap())),
         ("png16.png", Box::new(|p| grey16.save(p).unwrap())),
         ("rgb.png", Box::new(|p| rgb8.save(p).unwrap())),

@@ -403,7 +403,7 @@ mod tests {
         .enumerate()
         {
             let mut pose = CameraPose::looking_down(x, y, alt, hdg);
-            pose.rotation = pose.rotation * Rotation3::from_euler_angles(roll, pitch, 0.0);
+            pose.rotation *= Rotation3::from_euler_angles(roll, pitch, 0.0);
             let h = pose.h_floor_to_frame(&intr)
                 * (0.37 * (i as f64 + 1.0) * if i == 1 { -1.0 } else { 1.0 });
             let back = CameraPose::from_floor_homography(&intr, &h).unwrap();

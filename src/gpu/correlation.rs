@@ -501,9 +501,9 @@ pub fn peaks_reference(scores: &[f32], n_pos: usize, exclusion: usize) -> Vec<Pe
             let last = n_pos as i64 - 1;
             let at = |x: i64, y: i64| s[(y as usize) * n_pos + x as usize];
             let mut second = -1.0f32;
-            for k in 0..total {
+            for (k, &sk) in s.iter().enumerate().take(total) {
                 let (x, y) = ((k % n_pos) as i64, (k / n_pos) as i64);
-                if (x - bx).abs().max((y - by).abs()) <= exclusion as i64 || s[k] <= second {
+                if (x - bx).abs().max((y - by).abs()) <= exclusion as i64 || sk <= second {
                     continue;
                 }
                 let mut is_max = true;

@@ -123,6 +123,9 @@ fn dh_times(model: MotionModel, q: &Vector3<f64>) -> [[f64; 8]; 3] {
     d
 }
 
+/// A transfer residual (2 components) and its Jacobians for p_i and p_j (2 rows of ≤ 8).
+type TransferResidual = ([f64; 2], [[f64; 8]; 2], [[f64; 8]; 2]);
+
 /// The transfer residual π(H_j⁻¹ H_i x̃) − y and its Jacobians (2 × k) for p_i and p_j.
 /// `None` where the point maps to infinity.
 fn transfer_residual(
@@ -131,7 +134,7 @@ fn transfer_residual(
     hj_inv: &Homography,
     x: &Point2<f64>,
     y: &Point2<f64>,
-) -> Option<([f64; 2], [[f64; 8]; 2], [[f64; 8]; 2])> {
+) -> Option<TransferResidual> {
     let xt = Vector3::new(x.x, x.y, 1.0);
     let u = hi * xt;
     let z = hj_inv * u;

@@ -454,7 +454,8 @@ pub fn georeference(
         cross += ax * by - ay * bx;
         var_a += ax * ax + ay * ay;
     }
-    if !(var_a > 0.0) {
+    // Also refuses a NaN variance.
+    if var_a.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return Err(bad("the tie points all coincide".into()));
     }
     // 2-D Procrustes: the rotation maximising Σ bᵀ R a.

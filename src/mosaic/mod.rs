@@ -292,9 +292,8 @@ impl PreparedCache {
             self.frames.retain(|k, _| wanted.contains(k));
         }
         for &k in wanted {
-            if !self.frames.contains_key(&k) {
-                self.frames
-                    .insert(k, registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?);
+            if let std::collections::hash_map::Entry::Vacant(e) = self.frames.entry(k) {
+                e.insert(registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?);
             }
         }
         Ok(())

@@ -128,7 +128,7 @@ pub(super) fn solve_direct(
                 s -= env[row_r + t] * env[row_c + t];
             }
             if c == r {
-                if !(s > 0.0) || !s.is_finite() {
+                if s.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || !s.is_finite() {
                     return None;
                 }
                 env[at(r, r)] = s.sqrt();

@@ -97,11 +97,11 @@ pub fn predicted_pairs(
     let mut out = Vec::new();
     for i in 0..footprints.len() {
         let Some(fi) = &footprints[i] else { continue };
-        for j in i + 2..footprints.len() {
+        for (j, fj) in footprints.iter().enumerate().skip(i + 2) {
             if known.contains(&(i, j)) {
                 continue;
             }
-            let Some(fj) = &footprints[j] else { continue };
+            let Some(fj) = fj else { continue };
             let o = overlap_fraction(fi, fj);
             if o >= min_overlap {
                 out.push((i, j, o));
