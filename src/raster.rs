@@ -220,7 +220,7 @@ pub fn load_grey(path: &Path) -> Result<GreyImage, RasterError> {
 /// calls give).
 pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterError> {
     let img = decode(path)?;
-    let rgb = rgb_planes(img.to_rgb32f());
+    let rgb = rgb_planes(&img);
     let (w, h) = (img.width() as usize, img.height() as usize);
     let data = stored_grey(&img).unwrap_or_else(|| {
         let n = w * h;
@@ -235,21 +235,94 @@ pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterErr
 
 /// Loads any supported file as planar RGB f32 (grey files give three equal planes).
 pub fn load_rgb(path: &Path) -> Result<RgbImage, RasterError> {
-    Ok(rgb_planes(decode(path)?.into_rgb32f()))
+    Ok(rgb_planes(&decode(path)?))
 }
 
-fn rgb_planes(img: image::Rgb32FImage) -> RgbImage {
+/// Grey u8 → f32 as the image crate expands grey to RGB (not plain v / 255 in its last
+/// bit), taken from the crate itself once so the grey byte path agrees with it bit for bit.
+fn grey_unit_table() -> &'static [f32; 256] {
+    static TABLE: std::sync::OnceLock<[f32; 256]> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let ramp = image::GrayImage::from_fn(256, 1, |x, _| image::Luma([x as u8]));
+        let f = image::DynamicImage::ImageLuma8(ramp).to_rgb32f();
+        std::array::from_fn(|v| f.get_pixel(v as u32, 0)[0])
+    })
+}
+
+/// Planar RGB f32 of a decoded file. 8-bit RGB and grey (most survey video) are converted
+/// straight from their bytes, bit for bit as `to_rgb32f` gives them, without its
+/// interleaved f32 copy (a 1080p frame's 25 MB, mostly page faults); the rest go through it.
+fn rgb_planes(img: &image::DynamicImage) -> RgbImage {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let n = w * h;
     let mut data = vec![0.0f32; 3 * n];
-    for (i, p) in img.pixels().enumerate() {
-        data[i] = p[0];
-        data[n + i] = p[1];
-        data[2 * n + i] = p[2];
+    let (r, rest) = data.split_at_mut(n);
+    let (g, b) = rest.split_at_mut(n);
+    match img {
+        image::DynamicImage::ImageRgb8(px) => {
+            // What the crate's RGB → RGB f32 cast does per channel.
+            let unit = |v: u8| f32::from(v) / 255.0;
+            for (i, p) in px.as_raw().chunks_exact(3).enumerate() {
+                r[i] = unit(p[0]);
+                g[i] = unit(p[1]);
+                b[i] = unit(p[2]);
+            }
+        }
+        image::DynamicImage::ImageLuma8(px) => {
+            let table = grey_unit_table();
+            for (i, &v) in px.as_raw().iter().enumerate() {
+                let v = table[usize::from(v)];
+                r[i] = v;
+                g[i] = v;
+                b[i] = v;
+            }
+        }
+        other => {
+            for (i, p) in other.to_rgb32f().pixels().enumerate() {
+                r[i] = p[0];
+                g[i] = p[1];
+                b[i] = p[2];
+            }
+        }
     }
     RgbImage {
         width: w,
         height: h,
         data,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The byte paths must give bit for bit what the general conversion gives, or frames
+    /// would render differently by file format.
+    #[test]
+    fn byte_paths_match_the_general_conversion_exactly() {
+        let (w, h) = (23u32, 17u32);
+        let byte = |x: u32, y: u32, c: u32| ((x * 37 + y * 101 + c * 59) % 256) as u8;
+        let rgb = image::RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([byte(x, y, 0), byte(x, y, 1), byte(x, y, 2)])
+        });
+        let grey = image::GrayImage::from_fn(w, h, |x, y| image::Luma([byte(x, y, 0)]));
+        for img in [
+            image::DynamicImage::ImageRgb8(rgb),
+            image::DynamicImage::ImageLuma8(grey),
+        ] {
+            let fast = rgb_planes(&img);
+            let n = (w * h) as usize;
+            let slow = img.to_rgb32f();
+            assert_eq!((fast.width, fast.height), (w as usize, h as usize));
+            for (i, p) in slow.pixels().enumerate() {
+                for c in 0..3 {
+                    assert_eq!(
+                        fast.data[c * n + i].to_bits(),
+                        p[c].to_bits(),
+                        "pixel {i} channel {c}"
+                    );
+                }
+            }
+        }
     }
 }
