@@ -11,6 +11,8 @@ use super::{Binding, ComputeKernel, GpuContext, GpuError, GpuImage, groups_for};
 
 const SHADER: &str = include_str!("../../shaders/pyramid.wgsl");
 const TILE: u32 = 16;
+/// Output pixels per invocation along each axis (pyramid.wgsl works in 2 × 2 blocks).
+const BLOCK: u32 = 2;
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
@@ -74,8 +76,15 @@ impl PyramidKernel {
             let ubuf = ctx.params_buffer("pyramid params", &params)?;
             let dst = ctx.storage_buffer("pyramid level", u64::from(w) * u64::from(h) * 4)?;
             let bg = self.kernel.bind(ctx, &[&ubuf, &src.buffer, &dst])?;
-            self.kernel
-                .record(&mut enc, &bg, (groups_for(w, TILE), groups_for(h, TILE), 1));
+            self.kernel.record(
+                &mut enc,
+                &bg,
+                (
+                    groups_for(w.div_ceil(BLOCK), TILE),
+                    groups_for(h.div_ceil(BLOCK), TILE),
+                    1,
+                ),
+            );
             levels.push(GpuImage {
                 buffer: dst,
                 width: w,

@@ -565,7 +565,12 @@ impl WarpKernel {
             self.pyramid.record(
                 enc,
                 &bg,
-                (groups_for(d[1], TILE), groups_for(d[2], TILE), 1),
+                // pyramid_rgba.wgsl makes a 2 × 2 block of texels per invocation.
+                (
+                    groups_for(d[1].div_ceil(2), TILE),
+                    groups_for(d[2].div_ceil(2), TILE),
+                    1,
+                ),
             );
         }
         Ok(FramePyramid {
