@@ -86,13 +86,14 @@ impl GreyImage {
             .iter()
             .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
             .collect();
-        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, bytes)
-            .ok_or(RasterError::BadSize {
+        let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, bytes).ok_or(
+            RasterError::BadSize {
                 width: self.width,
                 height: self.height,
                 channels: 1,
                 got: self.data.len(),
-            })?;
+            },
+        )?;
         img.save(path).map_err(|e| RasterError::Write {
             path: path.to_path_buf(),
             message: e.to_string(),
@@ -129,13 +130,14 @@ impl RgbImage {
                 q(self.data[2 * n + i]),
             ]);
         }
-        let img = image::RgbImage::from_raw(self.width as u32, self.height as u32, bytes)
-            .ok_or(RasterError::BadSize {
+        let img = image::RgbImage::from_raw(self.width as u32, self.height as u32, bytes).ok_or(
+            RasterError::BadSize {
                 width: self.width,
                 height: self.height,
                 channels: 3,
                 got: self.data.len(),
-            })?;
+            },
+        )?;
         img.save(path).map_err(|e| RasterError::Write {
             path: path.to_path_buf(),
             message: e.to_string(),
