@@ -495,7 +495,9 @@ impl Renderer {
                 placed.len() as u64,
             );
             for (done, (index, inv, bx, quad)) in placed.iter().enumerate() {
+                let t = crate::gpu::profile::start();
                 let mut rgb = load(*index)?;
+                crate::gpu::profile::add("cpu render load", t);
                 if (rgb.width, rgb.height) != (frame_w, frame_h) {
                     return Err(RenderError::SizeMismatch {
                         index: *index,
@@ -505,9 +507,12 @@ impl Renderer {
                         expected_h: frame_h,
                     });
                 }
+                let t = crate::gpu::profile::start();
                 if let Some(c) = correction {
                     c.apply(*index, &mut rgb);
                 }
+                crate::gpu::profile::add("cpu render illumination", t);
+                let t = crate::gpu::profile::start();
                 let mut enc = kernel_encoder(ctx, "render frame");
                 let pyramid = self.warp.upload_frame(
                     ctx,
@@ -518,6 +523,7 @@ impl Renderer {
                     levels.len(),
                 )?;
                 drop(rgb);
+                crate::gpu::profile::add("cpu render upload", t);
                 for t in tiles.iter_mut() {
                     let region = [
                         bx[0].max(t.x0),
@@ -618,6 +624,7 @@ impl Renderer {
             let v: Vec<f32> = ctx
                 .submit_and_read("render resolve", enc, &[&out])?
                 .remove(0);
+            let t_copy = crate::gpu::profile::start();
             // Planes R, G, B, mask: each tile row is a run of one canvas row.
             let (w, x0) = (t.w as usize, t.x0 as usize);
             for y in 0..t.h as usize {
@@ -628,6 +635,7 @@ impl Renderer {
                 }
                 mask.data[row..row + w].copy_from_slice(&v[3 * n + y * w..3 * n + (y + 1) * w]);
             }
+            crate::gpu::profile::add("cpu render canvas copy", t_copy);
         }
         Ok(Rendered {
             mosaic,
