@@ -334,9 +334,27 @@ impl GpuContext {
     pub fn submit_and_read<T: Pod>(
         &self,
         what: &str,
-        mut encoder: wgpu::CommandEncoder,
+        encoder: wgpu::CommandEncoder,
         buffers: &[&wgpu::Buffer],
     ) -> Result<Vec<Vec<T>>, GpuError> {
+        let mut out = Vec::with_capacity(buffers.len());
+        self.submit_and_visit(what, encoder, buffers, |_, v: &[T]| {
+            out.push(v.to_vec());
+        })?;
+        Ok(out)
+    }
+
+    /// As [`GpuContext::submit_and_read`], but hands each buffer's contents to `visit`
+    /// (with its index) straight from the mapped copy instead of collecting them into new
+    /// vectors: a mosaic tile's readback is tens of megabytes that would be copied once more
+    /// (and page-faulted in) only to be copied into the canvas.
+    pub fn submit_and_visit<T: Pod>(
+        &self,
+        what: &str,
+        mut encoder: wgpu::CommandEncoder,
+        buffers: &[&wgpu::Buffer],
+        mut visit: impl FnMut(usize, &[T]),
+    ) -> Result<(), GpuError> {
         let mut staging = Vec::with_capacity(buffers.len());
         for b in buffers {
             let s = self.scoped(what, || {
@@ -351,8 +369,7 @@ impl GpuContext {
             staging.push(s);
         }
         self.submit_and_wait(what, encoder)?;
-        let mut out = Vec::with_capacity(staging.len());
-        for s in &staging {
+        for (k, s) in staging.iter().enumerate() {
             let (tx, rx) = mpsc::channel();
             s.slice(..).map_async(wgpu::MapMode::Read, move |r| {
                 let _ = tx.send(r);
@@ -378,11 +395,15 @@ impl GpuContext {
                 message: e.to_string(),
             })?;
             let usable = view.len() / std::mem::size_of::<T>() * std::mem::size_of::<T>();
-            out.push(bytemuck::pod_collect_to_vec(&view[..usable]));
+            // Mapped ranges are aligned for any T a kernel writes; copy only if one is not.
+            match bytemuck::try_cast_slice::<u8, T>(&view[..usable]) {
+                Ok(v) => visit(k, v),
+                Err(_) => visit(k, &bytemuck::pod_collect_to_vec::<u8, T>(&view[..usable])),
+            }
             drop(view);
             s.unmap();
         }
-        Ok(out)
+        Ok(())
     }
 }
 

@@ -621,21 +621,22 @@ impl Renderer {
             let mut enc = kernel_encoder(ctx, "render resolve");
             self.blend
                 .record(ctx, &mut enc, acc, &out, t.w, t.h, bands, Planar)?;
-            let v: Vec<f32> = ctx
-                .submit_and_read("render resolve", enc, &[&out])?
-                .remove(0);
-            let t_copy = crate::gpu::profile::start();
-            // Planes R, G, B, mask: each tile row is a run of one canvas row.
+            // Planes R, G, B, mask: each tile row is a run of one canvas row, copied straight
+            // from the mapped readback.
             let (w, x0) = (t.w as usize, t.x0 as usize);
-            for y in 0..t.h as usize {
-                let row = (t.y0 as usize + y) * cw + x0;
-                for c in 0..3 {
-                    let src = &v[c * n + y * w..c * n + (y + 1) * w];
-                    mosaic.data[c * cw * ch + row..c * cw * ch + row + w].copy_from_slice(src);
+            let plane = cw * ch;
+            ctx.submit_and_visit("render resolve", enc, &[&out], |_, v: &[f32]| {
+                let t_copy = crate::gpu::profile::start();
+                for y in 0..t.h as usize {
+                    let row = (t.y0 as usize + y) * cw + x0;
+                    for c in 0..3 {
+                        let src = &v[c * n + y * w..c * n + (y + 1) * w];
+                        mosaic.data[c * plane + row..c * plane + row + w].copy_from_slice(src);
+                    }
+                    mask.data[row..row + w].copy_from_slice(&v[3 * n + y * w..3 * n + (y + 1) * w]);
                 }
-                mask.data[row..row + w].copy_from_slice(&v[3 * n + y * w..3 * n + (y + 1) * w]);
-            }
-            crate::gpu::profile::add("cpu render canvas copy", t_copy);
+                crate::gpu::profile::add("cpu render canvas copy", t_copy);
+            })?;
         }
         Ok(Rendered {
             mosaic,
