@@ -327,10 +327,23 @@ pub fn exact_from(params: &WarpParams) -> u32 {
     } else {
         1
     };
-    let m = &params.h_tile_to_frame;
-    let Some([x0, y0, x1, y1]) = params.sampled_box() else {
+    let Some(b) = params.sampled_box() else {
         return cap;
     };
+    let Some(rho_max) = max_footprint(&params.h_tile_to_frame, b) else {
+        return cap;
+    };
+    let lod = rho_max.log2();
+    if !lod.is_finite() {
+        return cap;
+    }
+    ((lod - EXACT_SLACK).ceil().max(0.0) as u32).min(cap)
+}
+
+/// The largest ρ (frame pixels per tile pixel, the longer Jacobian column of `m`: tile →
+/// frame) over the box (x0, y0, x1, y1 inclusive), from a 9 × 9 grid taken 0.1 % larger (see
+/// [`exact_from`]); `None` where the box reaches the homography's horizon.
+fn max_footprint(m: &[[f32; 3]; 3], [x0, y0, x1, y1]: [f64; 4]) -> Option<f64> {
     let mut rho_max = 0.0f64;
     const STEPS: u32 = 8;
     for j in 0..=STEPS {
@@ -341,7 +354,7 @@ pub fn exact_from(params: &WarpParams) -> u32 {
                 f64::from(m[k][0]) * x + f64::from(m[k][1]) * y + f64::from(m[k][2])
             });
             if r[2] <= 0.0 {
-                return cap;
+                return None;
             }
             let (u, v) = (r[0] / r[2], r[1] / r[2]);
             let dx = (
@@ -355,11 +368,27 @@ pub fn exact_from(params: &WarpParams) -> u32 {
             rho_max = rho_max.max(dx.0.hypot(dx.1)).max(dy.0.hypot(dy.1));
         }
     }
-    let lod = (rho_max * 1.001).log2();
+    Some(rho_max * 1.001)
+}
+
+/// How many pyramid levels (base included, at most `max_levels`) a single-band warp of a
+/// frame samples over the canvas box `canvas_box` (x0, y0, x1, y1, pixel centres inclusive),
+/// `m` the canvas → frame homography: levels 0 ..= m, m the smallest integer with lod ≤ m +
+/// [`EXACT_SLACK`] (as [`exact_from`]), so 1 where the frame is nowhere minified. Every sample
+/// is as through the whole pyramid, except that a trilinear weight ≤ `EXACT_SLACK` on level
+/// m + 1 is dropped; what it saves is building levels no pixel reads (for a 1080p frame drawn
+/// at its own resolution, tens of milliseconds on lavapipe).
+pub fn single_band_levels(m: &[[f32; 3]; 3], canvas_box: [f64; 4], max_levels: usize) -> usize {
+    let Some(rho_max) = max_footprint(m, canvas_box) else {
+        return max_levels;
+    };
+    let lod = rho_max.log2();
     if !lod.is_finite() {
-        return cap;
+        return max_levels;
     }
-    ((lod - EXACT_SLACK).ceil().max(0.0) as u32).min(cap)
+    ((lod - EXACT_SLACK).ceil().max(0.0) as usize)
+        .saturating_add(1)
+        .min(max_levels)
 }
 
 /// Pyramid level sizes for a `w × h` frame: halving while the smaller side stays ≥
@@ -1031,6 +1060,47 @@ mod tests {
             has_reference: false,
             border: 0.0,
         }
+    }
+
+    /// A single-band warp through the levels `single_band_levels` keeps gives the same
+    /// accumulators, bit for bit here (no lod falls within EXACT_SLACK above an integer), as
+    /// through the whole pyramid; one level fewer would not.
+    #[test]
+    fn single_band_warps_need_only_the_levels_their_minification_reaches() {
+        let (fw, fh) = (240u32, 180u32);
+        let rgb: Vec<f32> = (0..3 * fw * fh)
+            .map(|i| ((i.wrapping_mul(2654435761) >> 7) % 1000) as f32 / 1000.0)
+            .collect();
+        let full = host_pyramid(&rgb, fw, fh, 8);
+        // Identity: nowhere minified, one level. A projective zoom-out towards the right.
+        let identity = params(1.0, BlendRule::Feather, 1);
+        let mut zoom = params(1.0, BlendRule::Feather, 1);
+        zoom.h_tile_to_frame = [[1.2, 0.1, 3.0], [-0.05, 1.2, -2.0], [0.0025, 0.0, 1.0]];
+        let b = |p: &WarpParams| p.sampled_box().unwrap();
+        assert_eq!(
+            single_band_levels(&identity.h_tile_to_frame, b(&identity), 8),
+            1
+        );
+        let n = single_band_levels(&zoom.h_tile_to_frame, b(&zoom), 8);
+        assert!((2..8).contains(&n), "{n} levels");
+        let cells = (zoom.tile_w * zoom.tile_h) as usize * 4;
+        let run = |levels: usize, p: &WarpParams| {
+            let mut acc = vec![0.0f32; cells];
+            warp_reference(&host_pyramid(&rgb, fw, fh, levels), p, &[], &mut acc);
+            acc
+        };
+        let whole = |p: &WarpParams| {
+            let mut acc = vec![0.0f32; cells];
+            warp_reference(&full, p, &[], &mut acc);
+            acc
+        };
+        let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+        assert!(same(&run(1, &identity), &whole(&identity)));
+        assert!(same(&run(n, &zoom), &whole(&zoom)));
+        assert!(
+            !same(&run(n - 1, &zoom), &whole(&zoom)),
+            "{n} levels are not all needed"
+        );
     }
 
     #[test]

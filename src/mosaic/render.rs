@@ -37,7 +37,7 @@ use std::str::FromStr;
 use crate::geometry::{Homography, normalize, transfer};
 use crate::gpu::warp::{
     BlendKernel, BlendRule, FramePyramid, MAX_BANDS, ResolveLayout::*, WarpKernel, WarpParams,
-    accumulator_cells, level_sizes,
+    accumulator_cells, level_sizes, single_band_levels,
 };
 use crate::gpu::{GpuContext, GpuError, encoder as kernel_encoder};
 use crate::progress::Progress;
@@ -473,7 +473,18 @@ impl Renderer {
                 clip((b[3] - 0.5).ceil() + 1.0, canvas.height) as u32,
             ];
             let quad = footprint_quad(&f.h_frame_to_canvas, frame_w, frame_h);
-            placed.push((f.index, inv, bx, quad));
+            // Multi-band reads every band's level; the other rules only the levels the
+            // frame's minification reaches.
+            let frame_levels =
+                if cfg.blend == BlendMode::MultiBand || bx[2] <= bx[0] || bx[3] <= bx[1] {
+                    levels.len()
+                } else {
+                    let m: [[f32; 3]; 3] =
+                        std::array::from_fn(|r| std::array::from_fn(|c| inv[(r, c)] as f32));
+                    let b = [bx[0], bx[1], bx[2] - 1, bx[3] - 1].map(f64::from);
+                    single_band_levels(&m, b, levels.len())
+                };
+            placed.push((f.index, inv, bx, quad, frame_levels));
         }
         let passes = if cfg.blend == BlendMode::Robust {
             1 + cfg.robust_passes
@@ -494,7 +505,7 @@ impl Renderer {
                 },
                 placed.len() as u64,
             );
-            for (done, (index, inv, bx, quad)) in placed.iter().enumerate() {
+            for (done, (index, inv, bx, quad, frame_levels)) in placed.iter().enumerate() {
                 let t = crate::gpu::profile::start();
                 let mut rgb = load(*index)?;
                 crate::gpu::profile::add("cpu render load", t);
@@ -520,7 +531,7 @@ impl Renderer {
                     &rgb.data,
                     frame_w as u32,
                     frame_h as u32,
-                    levels.len(),
+                    *frame_levels,
                 )?;
                 drop(rgb);
                 crate::gpu::profile::add("cpu render upload", t);
