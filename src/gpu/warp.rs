@@ -420,6 +420,14 @@ fn level_table(sizes: &[(u32, u32)]) -> Vec<LevelEntry> {
 
 /// A frame's colour pyramid on the device: one buffer of half-float RGB texels (two words
 /// each, see [`pack_texel`]), level l at texel `table[l][0]`.
+/// Host and device memory that consecutive frame uploads share
+/// ([`WarpKernel::upload_frame_reusing`]).
+#[derive(Default)]
+pub struct UploadScratch {
+    texels: Vec<[u32; 2]>,
+    buffer: Option<wgpu::Buffer>,
+}
+
 pub struct FramePyramid {
     pub buffer: wgpu::Buffer,
     pub table: Vec<LevelEntry>,
@@ -557,6 +565,26 @@ impl WarpKernel {
         h: u32,
         max_levels: usize,
     ) -> Result<FramePyramid, GpuError> {
+        let mut scratch = UploadScratch::default();
+        self.upload_frame_reusing(ctx, enc, rgb, w, h, max_levels, &mut scratch)
+    }
+
+    /// As [`WarpKernel::upload_frame`], reusing `scratch`'s packing memory and device buffer
+    /// (the previous frame's pyramid, once its work is done: the caller must have waited
+    /// for it) and keeping them there for the next frame. A streamed 1080p frame otherwise
+    /// costs a fresh 17 MB of packed texels and a fresh 22 MB pyramid, every page of which is
+    /// faulted in and zeroed by the kernel.
+    #[allow(clippy::too_many_arguments)]
+    pub fn upload_frame_reusing(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        rgb: &[f32],
+        w: u32,
+        h: u32,
+        max_levels: usize,
+        scratch: &mut UploadScratch,
+    ) -> Result<FramePyramid, GpuError> {
         let n = w as usize * h as usize;
         if rgb.len() != 3 * n || n == 0 {
             return Err(GpuError::BadSize {
@@ -568,7 +596,9 @@ impl WarpKernel {
         let sizes = level_sizes(w, h, max_levels.min(MAX_BANDS as usize));
         let table = level_table(&sizes);
         let total: usize = sizes.iter().map(|&(a, b)| (a * b) as usize).sum();
-        let mut texels = vec![[0u32; 2]; total];
+        // Only level 0 is packed and sent: the pyramid kernel writes the others.
+        let texels = &mut scratch.texels;
+        texels.resize(n, [0; 2]);
         // Half-float packing of a 1080p frame is tens of milliseconds on one core.
         crate::parallel::par_fill(&mut texels[..n], |start, part| {
             for (k, t) in part.iter_mut().enumerate() {
@@ -576,8 +606,14 @@ impl WarpKernel {
                 *t = pack_texel([rgb[i], rgb[n + i], rgb[2 * n + i]]);
             }
         });
-        let buffer = ctx.storage_buffer_init("warp frame pyramid", &texels)?;
-        drop(texels);
+        let bytes = total as u64 * 8;
+        let buffer = match scratch.buffer.take() {
+            Some(b) if b.size() >= bytes => b,
+            _ => ctx.storage_buffer("warp frame pyramid", bytes)?,
+        };
+        ctx.queue
+            .write_buffer(&buffer, 0, bytemuck::cast_slice(&texels[..n]));
+        scratch.buffer = Some(buffer.clone());
         for l in 1..table.len() {
             let (s, d) = (table[l - 1], table[l]);
             let u = DownUniform {

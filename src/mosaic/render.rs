@@ -36,8 +36,8 @@ use std::str::FromStr;
 
 use crate::geometry::{Homography, normalize, transfer};
 use crate::gpu::warp::{
-    BlendKernel, BlendRule, FramePyramid, MAX_BANDS, ResolveLayout::*, WarpKernel, WarpParams,
-    accumulator_cells, level_sizes, single_band_levels,
+    BlendKernel, BlendRule, FramePyramid, MAX_BANDS, ResolveLayout::*, UploadScratch, WarpKernel,
+    WarpParams, accumulator_cells, level_sizes, single_band_levels,
 };
 use crate::gpu::{GpuContext, GpuError, encoder as kernel_encoder};
 use crate::progress::Progress;
@@ -496,6 +496,9 @@ impl Renderer {
         // Multi-band frames also feed the halo cells of tiles they come near.
         let reach = WarpParams::halo_reach(bands);
         let mut device_bytes = 0u64;
+        // Each frame's pyramid is done with before the next is uploaded (one submission and
+        // wait per frame), so one packing buffer and one device buffer serve them all.
+        let mut scratch = UploadScratch::default();
         for pass in 0..passes {
             progress.start(
                 &if passes > 1 {
@@ -525,13 +528,14 @@ impl Renderer {
                 crate::gpu::profile::add("cpu render illumination", t);
                 let t = crate::gpu::profile::start();
                 let mut enc = kernel_encoder(ctx, "render frame");
-                let pyramid = self.warp.upload_frame(
+                let pyramid = self.warp.upload_frame_reusing(
                     ctx,
                     &mut enc,
                     &rgb.data,
                     frame_w as u32,
                     frame_h as u32,
                     *frame_levels,
+                    &mut scratch,
                 )?;
                 drop(rgb);
                 crate::gpu::profile::add("cpu render upload", t);
