@@ -85,33 +85,56 @@ impl CornerKernel {
         img: &GpuImage,
         params: CornerParams,
     ) -> Result<(Vec<CellMax>, u32, u32), GpuError> {
+        self.cell_maxima_for(ctx, img, params.radius, params.margin, &[params.cell])
+            .map(|mut v| v.remove(0))
+    }
+
+    /// Cell maxima of one response of `img` over several cell sizes, in one submission:
+    /// registration selects points at two densities at its finest level, and the response
+    /// (most of the cost, 40 ms for a 1080p frame on lavapipe) is the same for both.
+    pub fn cell_maxima_for(
+        &self,
+        ctx: &GpuContext,
+        img: &GpuImage,
+        radius: u32,
+        margin: u32,
+        cells: &[u32],
+    ) -> Result<Vec<(Vec<CellMax>, u32, u32)>, GpuError> {
         let (w, h) = (img.width, img.height);
-        let cell = params.cell.max(1);
-        let (cx, cy) = (w.div_ceil(cell), h.div_ceil(cell));
-        let p = Params {
-            w,
-            h,
-            radius: params.radius,
-            cell,
-            cells_x: cx,
-            cells_y: cy,
-            margin: params.margin,
-            _pad: 0,
+        let grid = |cell: u32| {
+            let cell = cell.max(1);
+            (cell, w.div_ceil(cell), h.div_ceil(cell))
+        };
+        let params = |cell: u32| {
+            let (cell, cells_x, cells_y) = grid(cell);
+            Params {
+                w,
+                h,
+                radius,
+                cell,
+                cells_x,
+                cells_y,
+                margin,
+                _pad: 0,
+            }
         };
         let n = u64::from(w) * u64::from(h);
-        let ubuf = ctx.params_buffer("corners params", &p)?;
+        // The response kernels read only w, h and radius.
+        let ubuf = ctx.params_buffer(
+            "corners params",
+            &params(cells.first().copied().unwrap_or(1)),
+        )?;
         let response = ctx.storage_buffer("corners response", n * 4)?;
-        let cells = ctx.storage_buffer("corners cells", u64::from(cx * cy) * 16)?;
         let mut enc = encoder(ctx, "corners");
         let tiles = (groups_for(w, TILE), groups_for(h, TILE), 1);
-        if params.radius == 2 {
+        if radius == 2 {
             let bg = self.strip_r2.bind(ctx, &[&ubuf, &img.buffer, &response])?;
             self.strip_r2.record(
                 &mut enc,
                 &bg,
                 (groups_for(w, STRIP_GROUP), groups_for(h, STRIP_ROWS), 1),
             );
-        } else if params.radius <= FUSED_MAX_RADIUS {
+        } else if radius <= FUSED_MAX_RADIUS {
             let bg = self.fused.bind(ctx, &[&ubuf, &img.buffer, &response])?;
             self.fused.record(&mut enc, &bg, tiles);
         } else {
@@ -121,20 +144,38 @@ impl CornerKernel {
             let bg = self.response.bind(ctx, &[&ubuf, &products, &response])?;
             self.response.record(&mut enc, &bg, tiles);
         }
-        let bg = self.cell_max.bind(ctx, &[&ubuf, &response, &cells])?;
-        self.cell_max
-            .record(&mut enc, &bg, (groups_for(cx * cy, CELL_GROUP), 1, 1));
-        let raw: Vec<f32> = ctx.submit_and_read("corners", enc, &[&cells])?.remove(0);
-        let out = raw
-            .chunks_exact(4)
-            .take((cx * cy) as usize)
-            .map(|c| CellMax {
-                x: c[0] as u32,
-                y: c[1] as u32,
-                response: c[2],
+        let mut outs = Vec::with_capacity(cells.len());
+        for &cell in cells {
+            let p = params(cell);
+            let ubuf = ctx.params_buffer("corners params", &p)?;
+            let out = ctx.storage_buffer("corners cells", u64::from(p.cells_x * p.cells_y) * 16)?;
+            let bg = self.cell_max.bind(ctx, &[&ubuf, &response, &out])?;
+            self.cell_max.record(
+                &mut enc,
+                &bg,
+                (groups_for(p.cells_x * p.cells_y, CELL_GROUP), 1, 1),
+            );
+            outs.push(out);
+        }
+        let raw: Vec<Vec<f32>> =
+            ctx.submit_and_read("corners", enc, &outs.iter().collect::<Vec<_>>())?;
+        Ok(raw
+            .iter()
+            .zip(cells)
+            .map(|(raw, &cell)| {
+                let (_, cx, cy) = grid(cell);
+                let maxima = raw
+                    .chunks_exact(4)
+                    .take((cx * cy) as usize)
+                    .map(|c| CellMax {
+                        x: c[0] as u32,
+                        y: c[1] as u32,
+                        response: c[2],
+                    })
+                    .collect();
+                (maxima, cx, cy)
             })
-            .collect();
-        Ok((out, cx, cy))
+            .collect())
     }
 }
 

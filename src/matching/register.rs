@@ -26,7 +26,7 @@ use crate::geometry::{
     self, Correspondence, Homography, MotionModel, Reliability, RobustConfig, RobustFit,
     fit_robust, level_change, normalize, transfer,
 };
-use crate::gpu::corners::{CornerKernel, CornerParams};
+use crate::gpu::corners::CornerKernel;
 use crate::gpu::correlation::{CorrelationKernel, CorrelationShape, PointGeom};
 use crate::gpu::pyramid::{GpuPyramid, PyramidKernel};
 use crate::gpu::{GpuContext, GpuImage};
@@ -600,36 +600,47 @@ impl Registrar {
                 continue;
             };
             let count = if finest { cfg.fine_points } else { cfg.points };
-            let spacing =
+            let spacing_for = |count: usize| {
                 ((f64::from(img_a.width) * f64::from(img_a.height) / (2.0 * count as f64))
                     .sqrt()
                     .floor() as u32)
-                    .clamp(4, 64);
-            let pcfg = PointConfig {
+                    .clamp(4, 64)
+            };
+            let config_for = |count: usize| PointConfig {
                 count,
-                spacing,
+                spacing: spacing_for(count),
                 ..PointConfig::default()
             };
+            let pcfg = config_for(count);
             let margin = (half as u32) + 1;
-            let key = (a_level, count, spacing, margin, pcfg.radius);
+            let key_for = |c: &PointConfig| (a_level, c.count, c.spacing, margin, c.radius);
+            let key = key_for(&pcfg);
             let cached = a.points.lock().ok().and_then(|m| m.get(&key).cloned());
             let pts = match cached {
                 Some(p) => p,
                 None => {
-                    let (cells, cx, _) = self.corners.cell_maxima(
-                        ctx,
-                        img_a,
-                        CornerParams {
-                            radius: pcfg.radius,
-                            cell: spacing,
-                            margin,
-                        },
-                    )?;
-                    let p = select_points(&cells, cx, &pcfg);
-                    if let Ok(mut m) = a.points.lock() {
-                        m.insert(key, p.clone());
+                    // Level 0's earlier passes take `points`, its last `fine_points`: select
+                    // both from one corner response (the response is most of the cost).
+                    let mut wanted = vec![pcfg];
+                    if level == 0 && !finest && cfg.fine_passes > 1 {
+                        let fine = config_for(cfg.fine_points);
+                        if key_for(&fine) != key {
+                            wanted.push(fine);
+                        }
                     }
-                    p
+                    let cells: Vec<u32> = wanted.iter().map(|c| c.spacing).collect();
+                    let maxima =
+                        self.corners
+                            .cell_maxima_for(ctx, img_a, pcfg.radius, margin, &cells)?;
+                    let mut first = None;
+                    for (c, (cells, cx, _)) in wanted.iter().zip(&maxima) {
+                        let p = select_points(cells, *cx, c);
+                        if let Ok(mut m) = a.points.lock() {
+                            m.insert(key_for(c), p.clone());
+                        }
+                        first.get_or_insert(p);
+                    }
+                    first.unwrap_or_default()
                 }
             };
             let (wa, ha) = (f64::from(img_a.width), f64::from(img_a.height));
