@@ -84,7 +84,7 @@ impl GreyImage {
         let bytes: Vec<u8> = self
             .data
             .iter()
-            .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .map(|&v| unit_to_u8(v))
             .collect();
         let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, bytes).ok_or(
             RasterError::BadSize {
@@ -121,7 +121,7 @@ impl RgbImage {
                 got: self.data.len(),
             });
         }
-        let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+        let q = unit_to_u8;
         let mut bytes = Vec::with_capacity(3 * n);
         for i in 0..n {
             bytes.extend([
@@ -158,6 +158,16 @@ impl RgbImage {
             data,
         }
     }
+}
+
+/// `(v.clamp(0, 1) · 255).round() as u8`, bit for bit, without `round`: on x86-64's baseline
+/// (no SSE4.1) that is a libm call per value, and a 9.7 Mpix mosaic has 29 million of them.
+/// Truncation is floor for x ≥ 0, and x − ⌊x⌋ is exact in f32 below 2^23, so comparing it with
+/// ½ rounds half away from zero as `round` does. NaN gives 0, as the `as` cast does.
+pub fn unit_to_u8(v: f32) -> u8 {
+    let x = v.clamp(0.0, 1.0) * 255.0;
+    let i = x as u32;
+    (i + u32::from(x - i as f32 >= 0.5)) as u8
 }
 
 fn decode(path: &Path) -> Result<image::DynamicImage, RasterError> {
@@ -297,6 +307,34 @@ fn rgb_planes(img: &image::DynamicImage) -> RgbImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The quantiser must agree with `round` everywhere, including every f32 within a few
+    /// ulps of the half-way points, where `x + 0.5` rounding would not.
+    #[test]
+    fn unit_to_u8_rounds_exactly_as_round() {
+        let reference = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+        let mut checked = 0;
+        for k in 0..=255u32 {
+            let half = (k as f32 + 0.5) / 255.0;
+            let mut v = half;
+            for _ in 0..64 {
+                v = f32::from_bits(v.to_bits() - 1);
+            }
+            for _ in 0..128 {
+                assert_eq!(unit_to_u8(v), reference(v), "v = {v:e}");
+                v = f32::from_bits(v.to_bits() + 1);
+                checked += 1;
+            }
+        }
+        for i in 0..=100_000u32 {
+            let v = i as f32 / 100_000.0 * 1.2 - 0.1;
+            assert_eq!(unit_to_u8(v), reference(v), "v = {v:e}");
+        }
+        for v in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -0.0, 1.0, 0.0] {
+            assert_eq!(unit_to_u8(v), reference(v), "v = {v:e}");
+        }
+        assert_eq!(checked, 256 * 128);
+    }
 
     /// The byte paths must give bit for bit what the general conversion gives, or frames
     /// would render differently by file format.
