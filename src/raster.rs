@@ -81,11 +81,7 @@ impl GreyImage {
 
     /// Writes an 8-bit grey PNG (values clamped to [0, 1]).
     pub fn save_png(&self, path: &Path) -> Result<(), RasterError> {
-        let bytes: Vec<u8> = self
-            .data
-            .iter()
-            .map(|&v| unit_to_u8(v))
-            .collect();
+        let bytes: Vec<u8> = self.data.iter().map(|&v| unit_to_u8(v)).collect();
         let img = image::GrayImage::from_raw(self.width as u32, self.height as u32, bytes).ok_or(
             RasterError::BadSize {
                 width: self.width,
