@@ -117,13 +117,12 @@ impl RgbImage {
                 got: self.data.len(),
             });
         }
-        let q = unit_to_u8;
         let mut bytes = Vec::with_capacity(3 * n);
         for i in 0..n {
             bytes.extend([
-                q(self.data[i]),
-                q(self.data[n + i]),
-                q(self.data[2 * n + i]),
+                unit_to_u8(self.data[i]),
+                unit_to_u8(self.data[n + i]),
+                unit_to_u8(self.data[2 * n + i]),
             ]);
         }
         let img = image::RgbImage::from_raw(self.width as u32, self.height as u32, bytes).ok_or(

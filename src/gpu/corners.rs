@@ -119,11 +119,8 @@ impl CornerKernel {
             }
         };
         let n = u64::from(w) * u64::from(h);
-        // The response kernels read only w, h and radius.
-        let ubuf = ctx.params_buffer(
-            "corners params",
-            &params(cells.first().copied().unwrap_or(1)),
-        )?;
+        // The response kernels read only w, h and radius: any cell size will do.
+        let ubuf = ctx.params_buffer("corners params", &params(1))?;
         let response = ctx.storage_buffer("corners response", n * 4)?;
         let mut enc = encoder(ctx, "corners");
         let tiles = (groups_for(w, TILE), groups_for(h, TILE), 1);

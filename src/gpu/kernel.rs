@@ -226,6 +226,11 @@ impl<K: PartialEq + Copy> Specializations<K> {
     }
 }
 
+/// A boolean `override` constant's value (WGSL takes pipeline constants as f64).
+pub fn flag(on: bool) -> f64 {
+    if on { 1.0 } else { 0.0 }
+}
+
 /// A fresh command encoder labelled for `what`.
 pub fn encoder(ctx: &GpuContext, what: &str) -> wgpu::CommandEncoder {
     ctx.device

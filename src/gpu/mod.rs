@@ -20,7 +20,7 @@ pub mod pyramid;
 pub mod warp;
 
 pub use context::{AdapterReport, GpuContext, GpuError, LimitsReport, profile};
-pub use kernel::{Binding, ComputeKernel, Specializations, encoder};
+pub use kernel::{Binding, ComputeKernel, Specializations, encoder, flag};
 
 /// An `f32` grey image resident on the device: `width × height` values, row-major.
 pub struct GpuImage {

@@ -17,7 +17,7 @@
 use bytemuck::{Pod, Zeroable};
 
 use super::pyramid::downsample_reference;
-use super::{Binding, ComputeKernel, GpuContext, GpuError, Specializations, groups_for};
+use super::{Binding, ComputeKernel, GpuContext, GpuError, Specializations, flag, groups_for};
 
 const WARP_SHADER: &str = include_str!("../../shaders/warp.wgsl");
 const PYRAMID_SHADER: &str = include_str!("../../shaders/pyramid_rgba.wgsl");
@@ -418,8 +418,6 @@ fn level_table(sizes: &[(u32, u32)]) -> Vec<LevelEntry> {
         .collect()
 }
 
-/// A frame's colour pyramid on the device: one buffer of half-float RGB texels (two words
-/// each, see [`pack_texel`]), level l at texel `table[l][0]`.
 /// Host and device memory that consecutive frame uploads share
 /// ([`WarpKernel::upload_frame_reusing`]).
 #[derive(Default)]
@@ -428,6 +426,8 @@ pub struct UploadScratch {
     buffer: Option<wgpu::Buffer>,
 }
 
+/// A frame's colour pyramid on the device: one buffer of half-float RGB texels (two words
+/// each, see [`pack_texel`]), level l at texel `table[l][0]`.
 pub struct FramePyramid {
     pub buffer: wgpu::Buffer,
     pub table: Vec<LevelEntry>,
@@ -600,7 +600,7 @@ impl WarpKernel {
         let texels = &mut scratch.texels;
         texels.resize(n, [0; 2]);
         // Half-float packing of a 1080p frame is tens of milliseconds on one core.
-        crate::parallel::par_fill(&mut texels[..n], |start, part| {
+        crate::parallel::par_fill(texels, |start, part| {
             for (k, t) in part.iter_mut().enumerate() {
                 let i = start + k;
                 *t = pack_texel([rgb[i], rgb[n + i], rgb[2 * n + i]]);
@@ -612,7 +612,7 @@ impl WarpKernel {
             _ => ctx.storage_buffer("warp frame pyramid", bytes)?,
         };
         ctx.queue
-            .write_buffer(&buffer, 0, bytemuck::cast_slice(&texels[..n]));
+            .write_buffer(&buffer, 0, bytemuck::cast_slice(texels.as_slice()));
         scratch.buffer = Some(buffer.clone());
         for l in 1..table.len() {
             let (s, d) = (table[l - 1], table[l]);
@@ -717,7 +717,6 @@ impl WarpKernel {
             level_table,
         };
         let ubuf = ctx.params_buffer("warp params", &u)?;
-        let flag = |b: bool| if b { 1.0 } else { 0.0 };
         let kernel = self
             .variants
             .get(ctx, variant_of(params), |(rule, reference, exact)| {
@@ -829,7 +828,6 @@ impl BlendKernel {
             g1_w: g1.map_or(0, |p| p.w),
         };
         let ubuf = ctx.params_buffer("blend params", &u)?;
-        let flag = |b: bool| if b { 1.0 } else { 0.0 };
         let kernel = self.resolve.get(
             ctx,
             (g1.is_some(), layout == ResolveLayout::Planar),
@@ -1107,7 +1105,6 @@ mod tests {
         let rgb: Vec<f32> = (0..3 * fw * fh)
             .map(|i| ((i.wrapping_mul(2654435761) >> 7) % 1000) as f32 / 1000.0)
             .collect();
-        let full = host_pyramid(&rgb, fw, fh, 8);
         // Identity: nowhere minified, one level. A projective zoom-out towards the right.
         let identity = params(1.0, BlendRule::Feather, 1);
         let mut zoom = params(1.0, BlendRule::Feather, 1);
@@ -1125,11 +1122,7 @@ mod tests {
             warp_reference(&host_pyramid(&rgb, fw, fh, levels), p, &[], &mut acc);
             acc
         };
-        let whole = |p: &WarpParams| {
-            let mut acc = vec![0.0f32; cells];
-            warp_reference(&full, p, &[], &mut acc);
-            acc
-        };
+        let whole = |p: &WarpParams| run(8, p);
         let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
         assert!(same(&run(1, &identity), &whole(&identity)));
         assert!(same(&run(n, &zoom), &whole(&zoom)));

@@ -289,6 +289,11 @@ fn slab_columns(quad: &[(f64, f64); 4], y0: u32, y1: u32, width: u32) -> Option<
     (x1 > x0).then_some((x0, x1))
 }
 
+/// A homography's rows as the warp kernel takes them.
+fn rows_f32(h: &Homography) -> [[f32; 3]; 3] {
+    std::array::from_fn(|r| std::array::from_fn(|c| h[(r, c)] as f32))
+}
+
 /// The canvas covering every frame with a homography (`hs[k]`: frame k → mosaic).
 pub fn canvas_for(
     hs: &[Option<Homography>],
@@ -479,10 +484,8 @@ impl Renderer {
                 if cfg.blend == BlendMode::MultiBand || bx[2] <= bx[0] || bx[3] <= bx[1] {
                     levels.len()
                 } else {
-                    let m: [[f32; 3]; 3] =
-                        std::array::from_fn(|r| std::array::from_fn(|c| inv[(r, c)] as f32));
                     let b = [bx[0], bx[1], bx[2] - 1, bx[3] - 1].map(f64::from);
-                    single_band_levels(&m, b, levels.len())
+                    single_band_levels(&rows_f32(&inv), b, levels.len())
                 };
             placed.push((f.index, inv, bx, quad, frame_levels));
         }
@@ -509,9 +512,9 @@ impl Renderer {
                 placed.len() as u64,
             );
             for (done, (index, inv, bx, quad, frame_levels)) in placed.iter().enumerate() {
-                let t = crate::gpu::profile::start();
+                let timer = crate::gpu::profile::start();
                 let mut rgb = load(*index)?;
-                crate::gpu::profile::add("cpu render load", t);
+                crate::gpu::profile::add("cpu render load", timer);
                 if (rgb.width, rgb.height) != (frame_w, frame_h) {
                     return Err(RenderError::SizeMismatch {
                         index: *index,
@@ -521,12 +524,12 @@ impl Renderer {
                         expected_h: frame_h,
                     });
                 }
-                let t = crate::gpu::profile::start();
+                let timer = crate::gpu::profile::start();
                 if let Some(c) = correction {
                     c.apply(*index, &mut rgb);
                 }
-                crate::gpu::profile::add("cpu render illumination", t);
-                let t = crate::gpu::profile::start();
+                crate::gpu::profile::add("cpu render illumination", timer);
+                let timer = crate::gpu::profile::start();
                 let mut enc = kernel_encoder(ctx, "render frame");
                 let pyramid = self.warp.upload_frame_reusing(
                     ctx,
@@ -538,7 +541,7 @@ impl Renderer {
                     &mut scratch,
                 )?;
                 drop(rgb);
-                crate::gpu::profile::add("cpu render upload", t);
+                crate::gpu::profile::add("cpu render upload", timer);
                 for t in tiles.iter_mut() {
                     let region = [
                         bx[0].max(t.x0),
@@ -641,7 +644,7 @@ impl Renderer {
             let (w, x0) = (t.w as usize, t.x0 as usize);
             let plane = cw * ch;
             ctx.submit_and_visit("render resolve", enc, &[&out], |_, v: &[f32]| {
-                let t_copy = crate::gpu::profile::start();
+                let timer = crate::gpu::profile::start();
                 for y in 0..t.h as usize {
                     let row = (t.y0 as usize + y) * cw + x0;
                     for c in 0..3 {
@@ -650,7 +653,7 @@ impl Renderer {
                     }
                     mask.data[row..row + w].copy_from_slice(&v[3 * n + y * w..3 * n + (y + 1) * w]);
                 }
-                crate::gpu::profile::add("cpu render canvas copy", t_copy);
+                crate::gpu::profile::add("cpu render canvas copy", timer);
             })?;
         }
         Ok(Rendered {
@@ -690,7 +693,7 @@ impl Renderer {
         let m = h_canvas_to_frame * shift;
         let m = normalize(&m).unwrap_or(m);
         WarpParams {
-            h_tile_to_frame: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)] as f32)),
+            h_tile_to_frame: rows_f32(&m),
             region: [
                 region[0] - t.x0,
                 region[1] - t.y0,

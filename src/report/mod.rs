@@ -131,8 +131,7 @@ pub fn plan_figure(fig: &PlanFigure) -> Result<image::RgbImage, ReportError> {
                 Some(bg) => {
                     let n = bg.width * bg.height;
                     let i = iy * bg.width + ix;
-                    [bg.data[i], bg.data[n + i], bg.data[2 * n + i]]
-                        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+                    [bg.data[i], bg.data[n + i], bg.data[2 * n + i]].map(crate::raster::unit_to_u8)
                 }
                 None if c.is_finite() => VALID_COLOUR,
                 None => FORBIDDEN_COLOUR,

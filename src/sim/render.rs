@@ -17,7 +17,7 @@ use super::camera::{CameraPose, Intrinsics};
 use super::world::{GpuWorld, LevelInfo, WorldImage, pack4, unpack4};
 use crate::geometry::Homography;
 use crate::gpu::encoder;
-use crate::gpu::{Binding, GpuContext, GpuImage, Specializations, groups_for};
+use crate::gpu::{Binding, GpuContext, GpuImage, Specializations, flag, groups_for};
 use crate::raster::GreyImage;
 
 const SHADER: &str = include_str!("../../shaders/render.wgsl");
@@ -388,7 +388,7 @@ impl Renderer {
         let rgba = ctx.storage_buffer("render rgba", n)?;
         let grey = ctx.storage_buffer("render grey", n)?;
         let kernel = self.variants.get(ctx, params.stages(), |stages| {
-            let on = |bit: u8| if stages & (1 << bit) != 0 { 1.0 } else { 0.0 };
+            let on = |bit: u8| flag(stages & (1 << bit) != 0);
             vec![
                 ("BLUR", on(0)),
                 ("SWAY", on(1)),
