@@ -31,6 +31,7 @@ use crate::mosaic::build::{BuildOptions, BuildSummary, build};
 use crate::mosaic::map::{Georeference, MAP_JSON, Map, MapError, from_rows, georeference};
 use crate::mosaic::render::{IlluminationConfig, RenderConfig};
 use crate::mosaic::{MosaicConfig, map};
+use crate::output::{FileKind, OutputKind, write_file};
 use crate::progress::Progress;
 use crate::sim::mission::{self, MissionSpec, MissionSummary, VisionPoseSource};
 use crate::sim::{
@@ -63,6 +64,27 @@ const LOOPS: usize = 4;
 const PER_LOOP: usize = 5;
 const GOAL_CLEARANCE_M: f64 = 0.8;
 
+/// A demo folder as the demo recognises its own earlier output, which it replaces without
+/// `--force` (it is the demo's default folder): `demo.json` or the survey's `truth.json`, and
+/// nothing but what the demo writes. Anything else in the folder makes the demo refuse.
+pub static DEMO_OUTPUT: OutputKind = OutputKind {
+    what: "demo folder",
+    markers: &[
+        ("demo.json", &["adapter", "seed", "mission"]),
+        (
+            "survey/truth.json",
+            &["frames", "world_metres_per_pixel", "camera"],
+        ),
+    ],
+    files: &["demo.json", "camera.json"],
+    numbered: &[],
+    dirs: &[
+        ("survey", &crate::sim::survey::SURVEY_OUTPUT),
+        ("map", &crate::mosaic::map::MAP_OUTPUT),
+        ("mission", &mission::MISSION_OUTPUT),
+    ],
+};
+
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
     #[error("survey: {0}")]
@@ -77,6 +99,8 @@ pub enum DemoError {
     Control(#[from] crate::control::ControlError),
     #[error("camera: {0}")]
     Camera(#[from] crate::geometry::camera::CameraError),
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
     #[error("{what} {path}: {message}")]
     Io {
         what: &'static str,
@@ -133,6 +157,8 @@ pub fn run(
         ))));
     }
     let t0 = Instant::now();
+    // An earlier demo is replaced; anything else in `out` is refused before any work.
+    crate::output::preflight(out, true, &DEMO_OUTPUT, &[])?;
     std::fs::create_dir_all(out).map_err(|e| io("cannot create", out, e))?;
     let camera = Intrinsics::with_fov(FRAME_W, FRAME_H, HFOV_DEG)?;
     let world = WorldSpec {
@@ -168,7 +194,7 @@ pub fn run(
     // 3. Build the map with the calibrated camera and the altitude.
     let calib = out.join("camera.json");
     let text = serde_json::to_string_pretty(&camera).map_err(|e| io("cannot write", &calib, e))?;
-    std::fs::write(&calib, text).map_err(|e| io("cannot write", &calib, e))?;
+    write_file(&calib, text.as_bytes(), FileKind::Text, &[])?;
     let frames: Vec<PathBuf> = (0..survey.frames)
         .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
         .collect();
@@ -255,7 +281,7 @@ pub fn run(
     };
     let json = out.join("demo.json");
     let text = serde_json::to_string_pretty(&report).map_err(|e| io("cannot write", &json, e))?;
-    std::fs::write(&json, text).map_err(|e| io("cannot write", &json, e))?;
+    write_file(&json, text.as_bytes(), FileKind::Text, &[])?;
     Ok(report)
 }
 
@@ -317,8 +343,6 @@ fn tie_to_world(
     let g = georeference(&mut file, &floor, &world)?;
     let text =
         serde_json::to_string_pretty(&file).map_err(|e| io("cannot write", &json_path, e))?;
-    let tmp = map_dir.join(".map.json.tmp");
-    std::fs::write(&tmp, text).map_err(|e| io("cannot write", &tmp, e))?;
-    std::fs::rename(&tmp, &json_path).map_err(|e| io("cannot write", &json_path, e))?;
+    write_file(&json_path, text.as_bytes(), FileKind::Text, &[])?;
     Ok(g)
 }

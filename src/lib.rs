@@ -5,11 +5,13 @@
 //!
 //! Stages, in the direction data flows (later modules use earlier ones, never the reverse):
 //! - [`gpu`]: the one device, buffers, and one struct per compute kernel (`shaders/*.wgsl`).
-//! - [`raster`]: image types and file I/O.
+//! - [`input`], [`raster`]: reading user files safely (regular files only, bounded); image
+//!   types and file I/O, with sizes checked from headers before decoding.
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement, the
 //!   calibrated camera and floor-induced homographies (CPU, f64).
-//! - [`output`], [`progress`], [`parallel`]: atomic output directories; progress reporting of
-//!   long stages; CPU work over the cores.
+//! - [`output`], [`progress`], [`parallel`]: outputs written atomically that replace only
+//!   what the program wrote (README's "Safety"); progress reporting of long stages; CPU work
+//!   over the cores.
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment, camera poses over
 //!   the floor plane (paper section II), and the map format.
@@ -29,6 +31,7 @@ pub mod control;
 pub mod demo;
 pub mod geometry;
 pub mod gpu;
+pub mod input;
 pub mod matching;
 pub mod mosaic;
 pub mod nav;

@@ -13,6 +13,7 @@ use mosaicnav::geometry::{Homography, MotionModel, RobustMethod};
 use mosaicnav::gpu::GpuContext;
 use mosaicnav::gpu::distance::DistanceKernel;
 use mosaicnav::matching::{Registrar, RegistrationConfig};
+use mosaicnav::output::{FileKind, check_file_replaceable};
 use mosaicnav::plan::cost::{CostConfig, build_cost_map};
 use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
 use mosaicnav::plan::planner::{Plan, plan_on_cost, plan_on_map};
@@ -54,10 +55,10 @@ enum Command {
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
         /// Seed of the procedural world.
-        #[arg(long, default_value_t = 2002)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = 2002)]
         seed: u64,
         /// Simulated length of the mission, seconds (the paper's trial: 420).
-        #[arg(long, default_value_t = mosaicnav::demo::DEFAULT_MISSION_S)]
+        #[arg(long, allow_hyphen_values = true, default_value_t = mosaicnav::demo::DEFAULT_MISSION_S)]
         mission_seconds: f64,
         /// Print the report as JSON.
         #[arg(long)]
@@ -118,7 +119,7 @@ enum Command {
         #[arg(long, allow_hyphen_values = true)]
         to: String,
         /// Mosaic pixels per planning cell (integer ≥ 1) [default: 4].
-        #[arg(long, conflicts_with = "cost")]
+        #[arg(long, allow_hyphen_values = true, conflicts_with = "cost")]
         scale: Option<usize>,
         /// Write the reduced cost grid (float64 .npy, +inf = forbidden) for later --cost runs.
         #[arg(long, conflicts_with = "cost")]
@@ -173,7 +174,7 @@ struct BuildArgs {
     #[arg(long)]
     no_illumination: bool,
     /// Largest canvas tile side, pixels.
-    #[arg(long, default_value_t = 2048)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 2048)]
     tile_size: u32,
     /// Print one JSON summary.
     #[arg(long)]
@@ -187,13 +188,13 @@ struct MissionArgs {
     #[arg(long)]
     map: PathBuf,
     /// Seed of the procedural world the map was made from.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     seed: Option<u64>,
     /// The photograph the map was made from, instead.
     #[arg(long)]
     world: Option<PathBuf>,
     /// Metres per world pixel.
-    #[arg(long, default_value_t = 0.005)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.005)]
     world_mpp: f64,
     /// Size of the procedural world, WxH pixels.
     #[arg(long, default_value = "4096x4096")]
@@ -212,7 +213,7 @@ struct MissionArgs {
     #[arg(long)]
     stop_when_done: bool,
     /// Camera rate, Hz.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 10.0)]
     camera_hz: f64,
     /// Water current "X,Y" m/s in the world frame [default: 0.016,-0.012].
     #[arg(long, allow_hyphen_values = true)]
@@ -226,7 +227,7 @@ struct MissionArgs {
     #[arg(long, default_value = "vision")]
     pose: String,
     /// Simulated latency of a mosaic match with --pose vision, seconds (the paper's took 3 s).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1.0)]
     latency: f64,
     /// Render pure reflectance: no lamp, water, vignetting, noise or algae sway.
     #[arg(long)]
@@ -244,25 +245,25 @@ struct MissionArgs {
 #[derive(clap::Args)]
 struct TruthMapArgs {
     /// Seed of the procedural world.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     seed: u64,
     #[arg(long, default_value = "4096x4096")]
     world_size: String,
-    #[arg(long, default_value_t = 0.005)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.005)]
     world_mpp: f64,
     /// World pixels per mosaic pixel.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 4)]
     downsample: usize,
     /// Radius of the valid disc, m (centred on the world).
-    #[arg(long, default_value_t = 4.5)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 4.5)]
     radius: f64,
     /// Frame size of the camera that will fly, WxH.
     #[arg(long, default_value = "320x240")]
     size: String,
-    #[arg(long, default_value_t = 56.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 56.0)]
     hfov: f64,
     /// Reference camera altitude, m.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 2.0)]
     altitude: f64,
     #[arg(long)]
     out: PathBuf,
@@ -274,13 +275,13 @@ struct TruthMapArgs {
 #[command(group(clap::ArgGroup::new("source").required(true).args(["seed", "world"])))]
 struct SurveyArgs {
     /// Seed of the procedural world.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     seed: Option<u64>,
     /// A photograph to use as the world instead.
     #[arg(long)]
     world: Option<PathBuf>,
     /// Metres per world pixel (the photograph's scale, or the procedural world's resolution).
-    #[arg(long, default_value_t = 0.005)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.005)]
     world_mpp: f64,
     /// Size of the procedural world, WxH pixels.
     #[arg(long, default_value = "4096x4096")]
@@ -298,13 +299,13 @@ struct SurveyArgs {
     #[arg(long, default_value = "kinematic")]
     flight: String,
     /// Stop after this many frames (default: the whole pattern).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     frames: Option<usize>,
     /// Frame size, WxH pixels.
     #[arg(long, default_value = "640x480")]
     size: String,
     /// Horizontal field of view, degrees.
-    #[arg(long, default_value_t = 56.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 56.0)]
     hfov: f64,
     /// Radial distortion coefficients.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
@@ -315,13 +316,13 @@ struct SurveyArgs {
     #[arg(long, default_value_t = 3.0, allow_hyphen_values = true)]
     altitude: f64,
     /// Survey speed, m/s.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.5)]
     speed: f64,
     /// Overlap of neighbouring lanes (0..1).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.3)]
     side_overlap: f64,
     /// Overlap of consecutive frames (0..1); sets the camera rate.
-    #[arg(long, default_value_t = 0.8)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.8)]
     forward_overlap: f64,
     /// Camera tilt forward and pan to starboard, degrees.
     #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
@@ -332,15 +333,15 @@ struct SurveyArgs {
     #[arg(long)]
     no_effects: bool,
     /// Motion blur: samples over the exposure (1 = off) and exposure time in ms.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1)]
     blur_samples: u32,
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
     exposure_ms: f64,
     /// Water current, "X,Y" m/s in the world frame (vehicle flight).
     #[arg(long, allow_hyphen_values = true)]
     current: Option<String>,
     /// Seed of the sensor noise.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0)]
     noise_seed: u64,
     /// Print one JSON object.
     #[arg(long)]
@@ -360,16 +361,16 @@ struct LocalizeArgs {
     #[arg(long, allow_hyphen_values = true)]
     prior: Option<String>,
     /// Uncertainty of the prior, mosaic pixels (default: a quarter of the mosaic's side).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     prior_radius: Option<f64>,
     /// Frame rate, Hz (frame k is at t = k / rate).
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 10.0)]
     rate: f64,
     /// Seconds between mosaic matches to start with (adapted to the measured drift).
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 2.0)]
     match_every: f64,
     /// Latency of a mosaic match, seconds (results are used that long after their frame).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1.0)]
     latency: f64,
     /// Match every frame to the mosaic (the offline reference trajectory).
     #[arg(long)]
@@ -462,7 +463,8 @@ fn run(cli: Cli) -> Result<()> {
 
 fn distance(mask_path: &Path, out: &Path, cpu: bool, json: bool) -> Result<()> {
     let t0 = Instant::now();
-    let img = raster::load_grey(mask_path)?;
+    check_file_replaceable(out, FileKind::Npy, &[mask_path])?;
+    let img = raster::load_grey_within(mask_path, &raster::ImageLimits::MASK)?;
     let mask = img.to_mask();
     let (dt, device) = if cpu {
         let dt = distance_transform(&mask, img.width, img.height)
@@ -529,8 +531,13 @@ fn parse_point(flag: &str, text: &str) -> Result<(f64, f64)> {
     Ok((num(x)?, num(y)?))
 }
 
-fn load_mask(path: &Path, what: &str) -> Result<(Vec<u8>, usize, usize)> {
-    let img = raster::load_grey(path).with_context(|| format!("reading the {what}"))?;
+fn load_mask(
+    path: &Path,
+    what: &str,
+    limits: &raster::ImageLimits,
+) -> Result<(Vec<u8>, usize, usize)> {
+    let img =
+        raster::load_grey_within(path, limits).with_context(|| format!("reading the {what}"))?;
     Ok((img.to_mask(), img.width, img.height))
 }
 
@@ -540,11 +547,12 @@ fn plan_mask(
     mosaic_path: Option<PathBuf>,
     req: &PlanRequest,
     waypoint_cfg: &WaypointConfig,
+    limits: &raster::ImageLimits,
 ) -> Result<(Plan, Grid<f64>, usize, Option<RgbImage>)> {
-    let (mask, w, h) = load_mask(mask_path, "valid mask")?;
+    let (mask, w, h) = load_mask(mask_path, "valid mask", limits)?;
     let avoid = match &req.avoid {
         Some(p) => {
-            let (a, aw, ah) = load_mask(p, "avoid mask")?;
+            let (a, aw, ah) = load_mask(p, "avoid mask", &raster::ImageLimits::MASK)?;
             if (aw, ah) != (w, h) {
                 bail!(
                     "the avoid mask {} is {aw}×{ah} but the valid mask {} is {w}×{h}",
@@ -567,7 +575,7 @@ fn plan_mask(
         let pic = mosaic_path
             .filter(|m| m.is_file())
             .unwrap_or_else(|| mask_path.to_path_buf());
-        Some(raster::load_rgb(&pic)?)
+        Some(raster::load_rgb_within(&pic, limits)?)
     } else {
         None
     };
@@ -576,6 +584,22 @@ fn plan_mask(
 
 fn plan(req: &PlanRequest, json: bool) -> Result<()> {
     let waypoint_cfg = WaypointConfig::default();
+    // Outputs are checked before any work; none may be one of the inputs.
+    let mut inputs: Vec<PathBuf> = req.avoid.iter().cloned().collect();
+    match &req.source {
+        Source::Cost(p) | Source::Mask(p) => inputs.push(p.clone()),
+        Source::Map(d) => inputs.extend([d.join(MAP_MASK), d.join(MAP_MOSAIC)]),
+    }
+    let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+    if let Some(p) = &req.save_cost {
+        check_file_replaceable(p, FileKind::Npy, &inputs)?;
+    }
+    if let Some(p) = &req.plot {
+        check_file_replaceable(p, FileKind::Png, &inputs)?;
+    }
+    if req.save_cost.is_some() && req.save_cost == req.plot {
+        bail!("--save-cost and --plot name the same file");
+    }
     // (plan, cost grid, scale, picture for --plot)
     let (result, cost, scale, background): (Plan, Grid<f64>, usize, Option<RgbImage>) =
         match &req.source {
@@ -586,13 +610,21 @@ fn plan(req: &PlanRequest, json: bool) -> Result<()> {
                 let p = plan_on_cost(&cost, req.from, req.to, &waypoint_cfg)?;
                 (p, cost, 1, None)
             }
-            Source::Mask(path) => plan_mask(path, None, req, &waypoint_cfg)?,
-            Source::Map(dir) => plan_mask(
-                &dir.join(MAP_MASK),
-                Some(dir.join(MAP_MOSAIC)),
-                req,
-                &waypoint_cfg,
-            )?,
+            Source::Mask(path) => {
+                plan_mask(path, None, req, &waypoint_cfg, &raster::ImageLimits::MASK)?
+            }
+            Source::Map(dir) => {
+                // The rasters must have the size map.json declares (checked from headers).
+                let file = mosaicnav::mosaic::map::MapFile::read(dir)?;
+                let limits = raster::ImageLimits::exactly("map's mask", file.width, file.height);
+                plan_mask(
+                    &dir.join(MAP_MASK),
+                    Some(dir.join(MAP_MOSAIC)),
+                    req,
+                    &waypoint_cfg,
+                    &limits,
+                )?
+            }
         };
     if let Some(path) = &req.save_cost {
         npy::write_npy_f64(path, &cost)?;
@@ -722,7 +754,16 @@ fn parse_matrix(text: &str) -> Result<Homography> {
     if vals.iter().any(|v| !v.is_finite()) {
         bail!("--prior holds a non-finite number");
     }
-    Ok(Homography::from_row_slice(&vals))
+    let h = Homography::from_row_slice(&vals);
+    // Relative to the entries' size, so a prior scaled by any factor is judged the same.
+    let norm = vals.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let det = (h / norm).determinant();
+    if !(norm > 0.0 && det.abs() > 1e-12) {
+        bail!(
+            "--prior is singular (determinant {det:e}): it maps the image onto a line or a point"
+        );
+    }
+    Ok(h)
 }
 
 fn rows(h: &Homography) -> Vec<Vec<f64>> {
@@ -879,15 +920,16 @@ fn survey(a: SurveyArgs) -> Result<()> {
     };
     // Refuse bad input before opening the device.
     opts.spec.validate()?;
+    opts.mount.validate()?;
     opts.effects.validate()?;
     opts.vehicle.validate()?;
     if let WorldSource::Procedural(w) = &opts.world {
         w.validate()?;
     }
-    mosaicnav::sim::survey::check_output_dir(&opts.out, opts.force)?;
+    mosaicnav::sim::survey::check_output(&opts)?;
     if let WorldSource::Image { path, .. } = &opts.world {
         // Read it once now so an unreadable image fails before any GPU work.
-        raster::load_rgb(path)
+        raster::image_size(path, &mosaicnav::sim::world::WORLD_IMAGE_LIMITS)
             .with_context(|| format!("reading the world image {}", path.display()))?;
     }
     let ctx = GpuContext::new()?;
@@ -948,6 +990,8 @@ fn build(a: BuildArgs) -> Result<()> {
         },
         illumination: (!a.no_illumination).then(IlluminationConfig::default),
     };
+    // Bad input is refused before the device is opened.
+    mosaicnav::mosaic::build::preflight(&opts).context("building the map")?;
     let ctx = GpuContext::new()?;
     let progress = mosaicnav::progress::Terminal::new();
     let s = build_map(&ctx, &opts, &progress).context("building the map")?;
@@ -1060,10 +1104,15 @@ fn mission(a: MissionArgs) -> Result<()> {
     };
     // Every check that needs no device, before opening one: map, goals, reachability, output.
     let prepared = mission::prepare(&map, &spec)?;
-    mosaicnav::sim::survey::check_output_dir(&a.out, a.force)?;
+    mosaicnav::output::preflight(
+        &a.out,
+        a.force,
+        &mission::MISSION_OUTPUT,
+        &[a.map.as_path()],
+    )?;
     let source = match (&a.world, a.seed) {
         (Some(path), _) => {
-            raster::load_rgb(path)
+            raster::image_size(path, &mosaicnav::sim::world::WORLD_IMAGE_LIMITS)
                 .with_context(|| format!("reading the world image {}", path.display()))?;
             WorldSource::Image {
                 path: path.clone(),
@@ -1124,6 +1173,7 @@ fn mission(a: MissionArgs) -> Result<()> {
 
 fn truth_map(a: TruthMapArgs) -> Result<()> {
     use mosaicnav::sim::mission::{TruthMapSpec, truth_map};
+    mosaicnav::output::preflight(&a.out, a.force, &mosaicnav::mosaic::map::MAP_OUTPUT, &[])?;
     let (ww, wh) = parse_size(&a.world_size, "--world-size")?;
     let (w, h) = parse_size(&a.size, "--size")?;
     let spec = WorldSpec {
@@ -1160,6 +1210,12 @@ fn localize(a: LocalizeArgs) -> Result<()> {
     use std::sync::Arc;
     if !(a.rate.is_finite() && a.rate > 0.0) {
         bail!("--rate must be > 0 Hz, got {}", a.rate);
+    }
+    if let Some(p) = &a.plot {
+        let mut inputs: Vec<&Path> = a.frames.iter().map(PathBuf::as_path).collect();
+        let map_files = [a.map.join(MAP_MASK), a.map.join(MAP_MOSAIC)];
+        inputs.extend(map_files.iter().map(PathBuf::as_path));
+        check_file_replaceable(p, FileKind::Png, &inputs)?;
     }
     let map = Arc::new(mosaicnav::mosaic::map::Map::load(&a.map)?);
     let (w, h) = (map.mosaic.width as f64, map.mosaic.height as f64);

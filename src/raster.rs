@@ -25,6 +25,13 @@ pub enum RasterError {
         width: u32,
         height: u32,
     },
+    #[error("image {path} is {width}×{height}: {why}")]
+    TooLarge {
+        path: PathBuf,
+        width: u32,
+        height: u32,
+        why: String,
+    },
     #[error("cannot write image {path}: {message}")]
     Write { path: PathBuf, message: String },
     #[error("image data of {got} values does not fill {width}×{height}×{channels}")]
@@ -165,27 +172,161 @@ pub fn unit_to_u8(v: f32) -> u8 {
     (i + u32::from(x - i as f32 >= 0.5)) as u8
 }
 
-fn decode(path: &Path) -> Result<image::DynamicImage, RasterError> {
-    let bytes = std::fs::read(path).map_err(|e| RasterError::Read {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    if bytes.is_empty() {
-        return Err(RasterError::Decode {
+/// How large an image file may be for what it is read as. Sizes are checked from the file's
+/// header before anything is decoded, so a small file that claims 20000 × 20000 pixels (a
+/// decompression bomb) is refused at the cost of its header, not of gigabytes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ImageLimits {
+    /// What the image is, for messages ("frame", "mask").
+    pub what: &'static str,
+    pub max_width: u32,
+    pub max_height: u32,
+    pub max_pixels: u64,
+    /// Exactly this size, when the size is known beforehand (a map's rasters).
+    pub exact: Option<(u32, u32)>,
+    pub max_file_bytes: u64,
+}
+
+impl ImageLimits {
+    /// A video or camera frame: up to 16384 px a side and 64 Mpix (8K video is 33 Mpix).
+    pub const FRAME: Self = Self {
+        what: "frame",
+        max_width: 16384,
+        max_height: 16384,
+        max_pixels: 64 << 20,
+        exact: None,
+        max_file_bytes: 1 << 30,
+    };
+    /// A mask or picture given on its own (`distance`, `plan --mask`): 16384 px a side.
+    pub const MASK: Self = Self {
+        what: "mask",
+        max_width: 16384,
+        max_height: 16384,
+        max_pixels: 16384 * 16384,
+        exact: None,
+        max_file_bytes: 2 << 30,
+    };
+
+    /// A raster whose size is declared elsewhere (a map's mosaic.png and mask.png, by
+    /// map.json): that size and no other, however large.
+    pub fn exactly(what: &'static str, width: u32, height: u32) -> Self {
+        Self {
+            what,
+            max_width: width,
+            max_height: height,
+            max_pixels: u64::from(width) * u64::from(height),
+            exact: Some((width, height)),
+            max_file_bytes: u64::MAX,
+        }
+    }
+
+    fn check(&self, path: &Path, width: u32, height: u32) -> Result<(), RasterError> {
+        let too_large = |why: String| RasterError::TooLarge {
             path: path.to_path_buf(),
-            message: "the file is empty".into(),
+            width,
+            height,
+            why,
+        };
+        if let Some((w, h)) = self.exact {
+            if (width, height) != (w, h) {
+                return Err(too_large(format!("the {} must be {w}×{h}", self.what)));
+            }
+            return Ok(());
+        }
+        if width > self.max_width || height > self.max_height {
+            return Err(too_large(format!(
+                "a {} may be at most {}×{} pixels",
+                self.what, self.max_width, self.max_height
+            )));
+        }
+        if u64::from(width) * u64::from(height) > self.max_pixels {
+            return Err(too_large(format!(
+                "a {} may have at most {} Mpix",
+                self.what,
+                self.max_pixels >> 20
+            )));
+        }
+        Ok(())
+    }
+}
+
+fn decode_err(path: &Path, message: impl Into<String>) -> RasterError {
+    RasterError::Decode {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+fn read_err(path: &Path, message: impl Into<String>) -> RasterError {
+    RasterError::Read {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64, RasterError> {
+    crate::input::check_regular_file(path, max_bytes).map_err(|e| read_err(path, e.to_string()))
+}
+
+/// The width and height a file's header declares, checked against `limits`, without decoding
+/// its pixels.
+pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), RasterError> {
+    check_regular_file(path, limits.max_file_bytes)?;
+    let reader = image::ImageReader::open(path)
+        .map_err(|e| read_err(path, e.to_string()))?
+        .with_guessed_format()
+        .map_err(|e| decode_err(path, e.to_string()))?;
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| decode_err(path, e.to_string()))?;
+    if w == 0 || h == 0 {
+        return Err(RasterError::Empty {
+            path: path.to_path_buf(),
+            width: w,
+            height: h,
         });
     }
-    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+    limits.check(path, w, h)?;
+    Ok((w, h))
+}
+
+/// A JPEG must end with its end-of-image marker (FF D9; zero padding after it is allowed): a
+/// truncated file otherwise decodes "successfully", its missing part drawn as grey. The
+/// marker cannot occur inside entropy-coded data (FF is always stuffed there).
+fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), RasterError> {
+    let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    if end < 2 || bytes[end - 2..end] != [0xFF, 0xD9] {
+        return Err(decode_err(
+            path,
+            "the JPEG is truncated (it does not end with the end-of-image marker)",
+        ));
+    }
+    Ok(())
+}
+
+fn decode(path: &Path, limits: &ImageLimits) -> Result<image::DynamicImage, RasterError> {
+    let (w, h) = image_size(path, limits)?;
+    let bytes = crate::input::read_file(path, limits.max_file_bytes)
+        .map_err(|e| read_err(path, e.to_string()))?;
+    if bytes.is_empty() {
+        return Err(decode_err(path, "the file is empty"));
+    }
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .map_err(|e| RasterError::Decode {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
-    let img = reader.decode().map_err(|e| RasterError::Decode {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+        .map_err(|e| decode_err(path, e.to_string()))?;
+    if reader.format() == Some(image::ImageFormat::Jpeg) {
+        check_jpeg_complete(path, &bytes)?;
+    }
+    // The decoder's own limits: the size checked above (a header the first read saw, in
+    // case the file changed) and an allocation bound of that many 16-bit RGBA pixels.
+    let mut l = image::Limits::default();
+    l.max_image_width = Some(w);
+    l.max_image_height = Some(h);
+    l.max_alloc = Some(u64::from(w) * u64::from(h) * 8 + (64 << 20));
+    reader.limits(l);
+    let img = reader
+        .decode()
+        .map_err(|e| decode_err(path, e.to_string()))?;
     if img.width() == 0 || img.height() == 0 {
         return Err(RasterError::Empty {
             path: path.to_path_buf(),
@@ -210,9 +351,15 @@ fn stored_grey(img: &image::DynamicImage) -> Option<Vec<f32>> {
     }
 }
 
-/// Loads any supported file as grey f32 (colour is converted to luma).
+/// Loads any supported file as grey f32 (colour is converted to luma), within the limits of
+/// a frame ([`ImageLimits::FRAME`]).
 pub fn load_grey(path: &Path) -> Result<GreyImage, RasterError> {
-    let img = decode(path)?;
+    load_grey_within(path, &ImageLimits::FRAME)
+}
+
+/// [`load_grey`] within `limits`.
+pub fn load_grey_within(path: &Path, limits: &ImageLimits) -> Result<GreyImage, RasterError> {
+    let img = decode(path, limits)?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     let data = stored_grey(&img).unwrap_or_else(|| {
         img.into_rgb32f()
@@ -226,7 +373,7 @@ pub fn load_grey(path: &Path) -> Result<GreyImage, RasterError> {
 /// [`load_grey`] and [`load_rgb`] of one file from one decode (the same values as the two
 /// calls give).
 pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterError> {
-    let img = decode(path)?;
+    let img = decode(path, &ImageLimits::FRAME)?;
     let rgb = rgb_planes(&img);
     let (w, h) = (img.width() as usize, img.height() as usize);
     let data = stored_grey(&img).unwrap_or_else(|| {
@@ -240,9 +387,15 @@ pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterErr
     Ok((GreyImage::new(w, h, data)?, rgb))
 }
 
-/// Loads any supported file as planar RGB f32 (grey files give three equal planes).
+/// Loads any supported file as planar RGB f32 (grey files give three equal planes), within
+/// the limits of a frame.
 pub fn load_rgb(path: &Path) -> Result<RgbImage, RasterError> {
-    Ok(rgb_planes(&decode(path)?))
+    load_rgb_within(path, &ImageLimits::FRAME)
+}
+
+/// [`load_rgb`] within `limits`.
+pub fn load_rgb_within(path: &Path, limits: &ImageLimits) -> Result<RgbImage, RasterError> {
+    Ok(rgb_planes(&decode(path, limits)?))
 }
 
 /// Grey u8 → f32 as the image crate expands grey to RGB (not plain v / 255 in its last

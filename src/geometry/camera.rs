@@ -276,7 +276,8 @@ impl Intrinsics {
             path: path.to_path_buf(),
             why,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        // A calibration is a few hundred bytes; a megabyte is not one.
+        let text = crate::input::read_text(path, 1 << 20).map_err(|e| err(e.to_string()))?;
         let intr: Intrinsics = serde_json::from_str(&text).map_err(|e| {
             err(format!(
                 "{e} (expected {{\"width\", \"height\", \"fx\", \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"

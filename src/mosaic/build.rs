@@ -334,6 +334,57 @@ fn not_joined_reason(component: Option<usize>) -> String {
     }
 }
 
+/// Everything the run reads, none of which may be inside the output: `--force` replaces it.
+fn run_inputs<'a>(opts: &'a BuildOptions, paths: &'a [PathBuf]) -> Vec<&'a Path> {
+    opts.inputs
+        .iter()
+        .chain(paths)
+        .chain(&opts.calib)
+        .map(PathBuf::as_path)
+        .collect()
+}
+
+/// Every check `build` can make without the device, so that bad input is refused before any
+/// work and at the cost of a few file headers: the settings, the calibration, the frame list,
+/// each frame's size from its header (within [`raster::ImageLimits::FRAME`], all alike; a
+/// decompression bomb is refused here, undecoded) and the output folder. Returns the frame
+/// files and the calibration.
+pub fn preflight(opts: &BuildOptions) -> Result<(Vec<PathBuf>, Option<Intrinsics>), BuildError> {
+    if let Some(a) = opts.altitude_m
+        && !(a.is_finite() && a > 0.0)
+    {
+        return Err(BuildError::BadAltitude(a));
+    }
+    opts.render.validate()?;
+    let calib = opts.calib.as_deref().map(Intrinsics::load).transpose()?;
+    let paths = list_frames(&opts.inputs)?;
+    crate::output::preflight(
+        &opts.out,
+        opts.force,
+        &crate::mosaic::map::MAP_OUTPUT,
+        &run_inputs(opts, &paths),
+    )?;
+    let mut first: Option<(u32, u32)> = None;
+    for (index, p) in paths.iter().enumerate() {
+        let (w, h) = raster::image_size(p, &raster::ImageLimits::FRAME)?;
+        match first {
+            None => first = Some((w, h)),
+            Some((w0, h0)) if (w, h) != (w0, h0) => {
+                return Err(BuildError::SizeMismatch {
+                    index,
+                    path: p.clone(),
+                    width: w as usize,
+                    height: h as usize,
+                    width0: w0 as usize,
+                    height0: h0 as usize,
+                });
+            }
+            Some(_) => {}
+        }
+    }
+    Ok((paths, calib))
+}
+
 /// Runs the whole pipeline and writes the map.
 pub fn build(
     ctx: &GpuContext,
@@ -347,15 +398,15 @@ pub fn build(
         list: Vec::new(),
         progress,
     };
-    if let Some(a) = opts.altitude_m
-        && !(a.is_finite() && a > 0.0)
-    {
-        return Err(BuildError::BadAltitude(a));
-    }
-    let calib = opts.calib.as_deref().map(Intrinsics::load).transpose()?;
-    // The output is checked (and its staging directory made) before any work.
-    let staged = StagedDir::begin(&opts.out, opts.force)?;
-    let paths = list_frames(&opts.inputs)?;
+    let (paths, calib) = preflight(opts)?;
+    let inputs = run_inputs(opts, &paths);
+    // The staging directory is made (and the output locked) before any work.
+    let staged = StagedDir::begin(
+        &opts.out,
+        opts.force,
+        &crate::mosaic::map::MAP_OUTPUT,
+        &inputs,
+    )?;
     st.done("frames");
 
     progress.start("load frames", paths.len() as u64);

@@ -14,14 +14,24 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::Homography;
 use crate::geometry::camera::{CameraPose, Intrinsics};
-use crate::output::{OutputError, StagedDir};
-use crate::raster::{GreyImage, RasterError, RgbImage};
+use crate::output::{OutputError, OutputKind, StagedDir};
+use crate::raster::{GreyImage, ImageLimits, RasterError, RgbImage};
 
 /// The map format this build writes and reads.
 pub const MAP_VERSION: u32 = 1;
 pub const MAP_JSON: &str = "map.json";
 pub const MOSAIC_PNG: &str = "mosaic.png";
 pub const MASK_PNG: &str = "mask.png";
+
+/// A map directory as `--force` recognises it: our `map.json` (with its `version`, size and
+/// frames), and nothing but the three files.
+pub static MAP_OUTPUT: OutputKind = OutputKind {
+    what: "map folder",
+    markers: &[(MAP_JSON, &["version", "width", "height", "frames"])],
+    files: &[MAP_JSON, MOSAIC_PNG, MASK_PNG],
+    numbered: &[],
+    dirs: &[],
+};
 
 /// Errors of reading or writing a map.
 #[derive(Debug, thiserror::Error)]
@@ -137,6 +147,51 @@ pub struct MapFile {
 }
 
 /// A loaded map.
+/// The largest map.json read (a map of 100,000 frames is well under it).
+const MAX_MAP_JSON_BYTES: u64 = 256 << 20;
+
+impl MapFile {
+    /// Reads and parses `dir/map.json` alone (not the rasters): its version, and a size that
+    /// is not zero.
+    pub fn read(dir: &Path) -> Result<Self, MapError> {
+        let not_a_map = |why: String| MapError::NotAMap {
+            path: dir.to_path_buf(),
+            why,
+        };
+        if !dir.is_dir() {
+            return Err(not_a_map("it is not a directory".into()));
+        }
+        let json_path = dir.join(MAP_JSON);
+        let text = crate::input::read_text(&json_path, MAX_MAP_JSON_BYTES)
+            .map_err(|e| not_a_map(format!("cannot read {MAP_JSON}: {e}")))?;
+        let value: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| not_a_map(format!("{MAP_JSON} is not JSON: {e}")))?;
+        let version = value.get("version").and_then(|v| v.as_u64());
+        match version {
+            Some(v) if v == u64::from(MAP_VERSION) => {}
+            Some(v) => {
+                return Err(MapError::Version {
+                    path: dir.to_path_buf(),
+                    found: u32::try_from(v).unwrap_or(u32::MAX),
+                });
+            }
+            None => return Err(not_a_map(format!("{MAP_JSON} has no \"version\""))),
+        }
+        let file: MapFile =
+            serde_json::from_value(value).map_err(|e| not_a_map(format!("{MAP_JSON}: {e}")))?;
+        if file.width == 0 || file.height == 0 {
+            return Err(MapError::Inconsistent {
+                path: dir.to_path_buf(),
+                why: format!(
+                    "{MAP_JSON} declares a {}×{} mosaic",
+                    file.width, file.height
+                ),
+            });
+        }
+        Ok(file)
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Map {
     pub dir: PathBuf,
@@ -147,35 +202,19 @@ pub struct Map {
 }
 
 impl Map {
-    /// Reads and checks a map directory.
+    /// Reads and checks a map directory. The rasters are checked against the size map.json
+    /// declares from their headers, before they are decoded.
     pub fn load(dir: &Path) -> Result<Self, MapError> {
-        let not_a_map = |why: String| MapError::NotAMap {
-            path: dir.to_path_buf(),
-            why,
-        };
-        if !dir.is_dir() {
-            return Err(not_a_map("it is not a directory".into()));
-        }
-        let json_path = dir.join(MAP_JSON);
-        let text = std::fs::read_to_string(&json_path)
-            .map_err(|e| not_a_map(format!("cannot read {MAP_JSON}: {e}")))?;
-        let value: serde_json::Value = serde_json::from_str(&text)
-            .map_err(|e| not_a_map(format!("{MAP_JSON} is not JSON: {e}")))?;
-        let version = value.get("version").and_then(|v| v.as_u64());
-        match version {
-            Some(v) if v == u64::from(MAP_VERSION) => {}
-            Some(v) => {
-                return Err(MapError::Version {
-                    path: dir.to_path_buf(),
-                    found: v as u32,
-                });
-            }
-            None => return Err(not_a_map(format!("{MAP_JSON} has no \"version\""))),
-        }
-        let file: MapFile =
-            serde_json::from_value(value).map_err(|e| not_a_map(format!("{MAP_JSON}: {e}")))?;
-        let mosaic = crate::raster::load_rgb(&dir.join(MOSAIC_PNG))?;
-        let mask = crate::raster::load_grey(&dir.join(MASK_PNG))?;
+        let file = MapFile::read(dir)?;
+        let (w, h) = (file.width, file.height);
+        let mosaic = crate::raster::load_rgb_within(
+            &dir.join(MOSAIC_PNG),
+            &ImageLimits::exactly("map's mosaic", w, h),
+        )?;
+        let mask = crate::raster::load_grey_within(
+            &dir.join(MASK_PNG),
+            &ImageLimits::exactly("map's mask", w, h),
+        )?;
         let map = Self {
             dir: dir.to_path_buf(),
             file,
@@ -244,7 +283,7 @@ impl Map {
 }
 
 /// Writes a map directory atomically (see [`StagedDir`]): refuses an existing non-empty
-/// `dir` unless `force`.
+/// `dir` unless `force`, and even then anything but a map of ours.
 pub fn write_map(
     dir: &Path,
     force: bool,
@@ -252,7 +291,7 @@ pub fn write_map(
     mosaic: &RgbImage,
     mask: &GreyImage,
 ) -> Result<PathBuf, MapError> {
-    let staged = StagedDir::begin(dir, force)?;
+    let staged = StagedDir::begin(dir, force, &MAP_OUTPUT, &[])?;
     write_map_into(staged.path(), file, mosaic, mask)?;
     Ok(staged.commit()?)
 }
@@ -264,10 +303,10 @@ pub fn write_map_into(
     mosaic: &RgbImage,
     mask: &GreyImage,
 ) -> Result<(), MapError> {
-    let io = |e: String| {
+    let io = |e: std::io::Error| {
         MapError::Output(OutputError::Io {
             path: dir.join(MAP_JSON),
-            message: e,
+            source: e,
         })
     };
     // Two independent PNG encodes (the mosaic's is seconds for a large canvas): one each core.
@@ -278,8 +317,8 @@ pub fn write_map_into(
     });
     m?;
     k?;
-    let text = serde_json::to_string_pretty(file).map_err(|e| io(e.to_string()))?;
-    std::fs::write(dir.join(MAP_JSON), text).map_err(|e| io(e.to_string()))?;
+    let text = serde_json::to_string_pretty(file).map_err(|e| io(e.into()))?;
+    std::fs::write(dir.join(MAP_JSON), text).map_err(io)?;
     Ok(())
 }
 

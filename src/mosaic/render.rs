@@ -173,7 +173,8 @@ impl Default for RenderConfig {
 }
 
 impl RenderConfig {
-    fn validate(&self) -> Result<(), RenderError> {
+    /// Refuses settings the renderer cannot use (checked by `build` before any work).
+    pub fn validate(&self) -> Result<(), RenderError> {
         let bad = |name, value: f64, why| Err(RenderError::BadConfig { name, value, why });
         if self.bands == 0 || self.bands > MAX_BANDS {
             return bad("bands", f64::from(self.bands), "must be 1 ..= 8");

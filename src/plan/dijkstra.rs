@@ -52,7 +52,19 @@ pub struct PathResult {
     pub cells: Vec<Cell>,
 }
 
-/// Checks that every cost is `> 0` (`+∞` allowed); reports the first offending cell.
+/// The smallest finite cost the search accepts: above it, a move's `(a + b) / 2 · √2` and
+/// every partial sum stay normal floating-point numbers (a subnormal cost of 1e-320 has a
+/// few significant bits, and the search then picks paths 3× longer than the best).
+pub const MIN_COST: f64 = 1e-290;
+/// The largest ratio of finite costs accepted: past it a cheap move added to a path sum of
+/// expensive ones is lost in rounding (f64 keeps ~16 digits; this leaves ~4 for a sum over
+/// a large grid), and the path found is no longer the cheapest.
+pub const MAX_COST_RATIO: f64 = 1e12;
+
+/// Checks that every cost is `> 0` (`+∞` allowed), reporting the first offending cell, and
+/// that the finite costs lie in a range the search represents exactly enough: each at least
+/// [`MIN_COST`], their ratio at most [`MAX_COST_RATIO`], and small enough that no path sum
+/// over the whole grid can overflow to `+∞` (which would read as "forbidden").
 pub fn validate_costs(cost: &Grid<f64>) -> Result<(), PlanError> {
     check_len(cost.width, cost.height, cost.data.len())?;
     if cost.data.is_empty() {
@@ -67,6 +79,27 @@ pub fn validate_costs(cost: &Grid<f64>) -> Result<(), PlanError> {
         return Err(PlanError::InvalidCost {
             cell: Cell::new(i % cost.width, i / cost.width),
             value: cost.data[i],
+        });
+    }
+    let (lo, hi) = cost
+        .data
+        .iter()
+        .filter(|c| c.is_finite())
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), &c| {
+            (lo.min(c), hi.max(c))
+        });
+    if hi == 0.0 {
+        return Ok(());
+    }
+    // A path visits each cell once: its sum is below cells · √2 · the largest cost.
+    let max_cost = f64::MAX / (4.0 * cost.data.len() as f64);
+    if lo < MIN_COST || hi > max_cost || hi / lo > MAX_COST_RATIO {
+        return Err(PlanError::CostRange {
+            min: lo,
+            max: hi,
+            min_allowed: MIN_COST,
+            max_allowed: max_cost,
+            max_ratio: MAX_COST_RATIO,
         });
     }
     Ok(())

@@ -168,6 +168,18 @@ pub enum PlanError {
         "cost at cell {cell} is {value}: costs must be positive (or +inf for forbidden), not NaN, zero or negative"
     )]
     InvalidCost { cell: Cell, value: f64 },
+    #[error(
+        "finite costs range over [{min:e}, {max:e}], which the planner cannot represent exactly: \
+         each must be ≥ {min_allowed:e} and ≤ {max_allowed:e}, and the largest at most \
+         {max_ratio:e} times the smallest (rescale the costs)"
+    )]
+    CostRange {
+        min: f64,
+        max: f64,
+        min_allowed: f64,
+        max_allowed: f64,
+        max_ratio: f64,
+    },
     #[error("goal {goal} cannot be reached from start {start}: forbidden cells separate them")]
     Unreachable { start: Cell, goal: Cell },
     #[error("path is empty")]
@@ -184,6 +196,8 @@ pub enum PlanError {
         #[source]
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 /// `width · height` with overflow checked.

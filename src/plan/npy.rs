@@ -99,17 +99,16 @@ pub fn encode_npy_f64(grid: &Grid<f64>) -> Result<Vec<u8>, PlanError> {
     Ok(encode("<f8", grid.width, grid.height, &body))
 }
 
-/// Writes to `<path>.tmp` and renames, so a crash never leaves a half-written grid.
+/// Writes through a unique temporary file beside `path` ([`crate::output::write_file`]): a
+/// crash never leaves a half-written grid, no other file is touched, and an existing `path`
+/// is replaced only if it is a `.npy` file.
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), PlanError> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    let io = |p: &Path| {
-        let p = p.display().to_string();
-        move |source| PlanError::Io { path: p, source }
-    };
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    Ok(crate::output::write_file(
+        path,
+        bytes,
+        crate::output::FileKind::Npy,
+        &[],
+    )?)
 }
 
 /// Writes `grid` as a 2-D little-endian float32 `.npy` file.
@@ -125,7 +124,8 @@ pub fn write_npy_f64(path: impl AsRef<Path>, grid: &Grid<f64>) -> Result<(), Pla
 /// Reads a 2-D `'<f4'` or `'<f8'` `.npy` file.
 pub fn read_npy(path: impl AsRef<Path>) -> Result<NpyArray, PlanError> {
     let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| PlanError::Io {
+    // A grid of 2^16 × 2^16 float64 cells, 32 GiB: larger than any planner grid.
+    let bytes = crate::input::read_file(path, 32 << 30).map_err(|source| PlanError::Io {
         path: path.display().to_string(),
         source,
     })?;

@@ -64,6 +64,8 @@ pub enum ReportError {
     },
     #[error("cannot write {path}: {message}")]
     Write { path: String, message: String },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 /// What [`plan_figure`] draws. Coordinates of `path` and `waypoints` are the input's: mosaic
@@ -286,18 +288,24 @@ pub fn line_plot(p: &LinePlot) -> Result<(image::RgbImage, PlotScales), ReportEr
     Ok((img, scales))
 }
 
-/// Writes `img` as PNG through a temporary name, so a crash leaves no half picture.
+/// Writes `img` as PNG through a unique temporary name ([`crate::output::write_file`]), so a
+/// crash leaves no half picture; an existing `path` is replaced only if it is a PNG.
 pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), ReportError> {
-    let err = |p: &Path, e: &dyn std::fmt::Display| ReportError::Write {
-        path: p.display().to_string(),
+    let mut bytes = Vec::new();
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| ReportError::Write {
+        path: path.display().to_string(),
         message: e.to_string(),
-    };
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = std::path::PathBuf::from(tmp);
-    img.save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| err(&tmp, &e))?;
-    std::fs::rename(&tmp, path).map_err(|e| err(path, &e))
+    })?;
+    Ok(crate::output::write_file(
+        path,
+        &bytes,
+        crate::output::FileKind::Png,
+        &[],
+    )?)
 }
 
 /// `ln` of the smallest and largest finite cost (`(0, 0)` when none is finite).

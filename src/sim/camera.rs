@@ -39,6 +39,40 @@ pub struct Mount {
     pub tilt: f64,
 }
 
+impl Mount {
+    /// Refuses a mount no camera can have: non-finite numbers, or a tilt of 90° or more
+    /// (the optical axis at or above the horizon never meets the floor).
+    pub fn validate(&self) -> Result<(), super::SimError> {
+        let bad = |name: &str, value: f64, why: &str| {
+            Err(super::SimError::BadParameter {
+                name: name.into(),
+                value,
+                why: why.into(),
+            })
+        };
+        for (i, v) in self.offset.iter().enumerate() {
+            if !v.is_finite() {
+                return bad(&format!("camera offset[{i}]"), *v, "must be finite (m)");
+            }
+        }
+        if !self.pan.is_finite() {
+            return bad(
+                "pan",
+                self.pan.to_degrees(),
+                "must be a finite angle (degrees)",
+            );
+        }
+        if !(self.tilt.is_finite() && self.tilt.abs() < std::f64::consts::FRAC_PI_2) {
+            return bad(
+                "tilt",
+                self.tilt.to_degrees(),
+                "must be finite and strictly between -90 and 90 degrees",
+            );
+        }
+        Ok(())
+    }
+}
+
 impl Default for Mount {
     /// The paper's ROV carries its camera housing low on the crash frame, forward of the
     /// centre; assumed 0.25 m forward and 0.20 m below the centre of gravity, looking down.

@@ -1252,6 +1252,18 @@ pub const OUTPUT_FILES: [&str; 7] = [
     "fig10_error.png",
 ];
 
+/// A mission folder as `--force` recognises it: our `summary.json` and the files above.
+pub static MISSION_OUTPUT: crate::output::OutputKind = crate::output::OutputKind {
+    what: "mission folder",
+    markers: &[(
+        "summary.json",
+        &["source", "distance_m", "goals_total", "position_error_m"],
+    )],
+    files: &OUTPUT_FILES,
+    numbered: &[],
+    dirs: &[],
+};
+
 const TRUE_COLOUR: [u8; 3] = [40, 220, 40];
 const EST_COLOUR: [u8; 3] = [255, 40, 40];
 const GOAL_COLOUR: [u8; 3] = [255, 220, 0];
@@ -1339,14 +1351,15 @@ fn write(path: &Path, text: &str) -> Result<(), MissionError> {
     })
 }
 
-/// The mission's outputs into `out` (atomically; refuses a non-empty `out` unless `force`).
+/// The mission's outputs into `out` (atomically; refuses a non-empty `out` unless `force`,
+/// and even then anything but a mission folder of ours or one holding the map).
 pub fn write_outputs(
     out: &Path,
     force: bool,
     map: &Map,
     result: &MissionResult,
 ) -> Result<PathBuf, MissionError> {
-    let staged = StagedDir::begin(out, force)?;
+    let staged = StagedDir::begin(out, force, &MISSION_OUTPUT, &[map.dir.as_path()])?;
     let dir = staged.path();
     write(&dir.join("trajectory.csv"), &trajectory_csv(result))?;
     let summary = serde_json::to_string_pretty(&result.summary).map_err(|e| MissionError::Io {

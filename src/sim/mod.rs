@@ -132,15 +132,6 @@ impl Scene {
     }
 }
 
-impl From<crate::output::OutputError> for SimError {
-    fn from(e: crate::output::OutputError) -> Self {
-        match e {
-            crate::output::OutputError::Refused { path, why } => Self::OutputExists { path, why },
-            crate::output::OutputError::Io { path, message } => Self::Io { path, message },
-        }
-    }
-}
-
 /// Errors of the simulator.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -174,8 +165,8 @@ pub enum SimError {
         needed_m: f64,
         altitude: f64,
     },
-    #[error("output directory {path} cannot be used: {why}")]
-    OutputExists { path: PathBuf, why: String },
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
     #[error("I/O error on {path}: {message}")]
     Io { path: PathBuf, message: String },
     #[error(transparent)]

@@ -520,27 +520,36 @@ pub struct SurveySummary {
     pub seconds_total: f64,
 }
 
-/// Checks `out` before any work: it may not exist, may be empty, or may be replaced (force).
-pub fn check_output_dir(out: &Path, force: bool) -> Result<(), SimError> {
-    if out.exists() {
-        if !out.is_dir() {
-            return Err(SimError::OutputExists {
-                path: out.to_path_buf(),
-                why: "it is not a directory".into(),
-            });
-        }
-        let non_empty = std::fs::read_dir(out)
-            .map_err(|e| io_err(out, e))?
-            .next()
-            .is_some();
-        if non_empty && !force {
-            return Err(SimError::OutputExists {
-                path: out.to_path_buf(),
-                why: "it is not empty (use --force to replace it)".into(),
-            });
-        }
+/// A survey folder as `--force` recognises it: our `truth.json`, the numbered frames and the
+/// world picture, nothing else.
+pub static SURVEY_OUTPUT: crate::output::OutputKind = crate::output::OutputKind {
+    what: "survey folder",
+    markers: &[(
+        "truth.json",
+        &["frames", "world_metres_per_pixel", "camera"],
+    )],
+    files: &["truth.json", "world.png"],
+    numbered: &[("frame_", ".png")],
+    dirs: &[],
+};
+
+/// The survey's inputs that must never be inside its output (the world photograph).
+fn survey_inputs(opts: &SurveyOptions) -> Vec<&Path> {
+    match &opts.world {
+        WorldSource::Image { path, .. } => vec![path.as_path()],
+        WorldSource::Procedural(_) => Vec::new(),
     }
-    Ok(())
+}
+
+/// Checks `out` before any work ([`crate::output::preflight`]): absent, empty, or with
+/// `force` a survey of ours that does not hold the world image.
+pub fn check_output(opts: &SurveyOptions) -> Result<(), SimError> {
+    Ok(crate::output::preflight(
+        &opts.out,
+        opts.force,
+        &SURVEY_OUTPUT,
+        &survey_inputs(opts),
+    )?)
 }
 
 fn io_err(path: &Path, e: std::io::Error) -> SimError {
@@ -569,7 +578,7 @@ pub fn load_world(
             metres_per_pixel,
         } => {
             super::world::check_mpp(*metres_per_pixel)?;
-            let img = raster::load_rgb(path)?;
+            let img = raster::load_rgb_within(path, &super::world::WORLD_IMAGE_LIMITS)?;
             let texels = pack_rgb(&img);
             kernels.upload(
                 ctx,
@@ -592,12 +601,13 @@ pub fn run_survey(
     let t0 = Instant::now();
     opts.spec.validate()?;
     opts.intrinsics.validate()?;
+    opts.mount.validate()?;
     opts.effects.validate()?;
     opts.vehicle.validate()?;
     if let WorldSource::Procedural(w) = &opts.world {
         w.validate()?;
     }
-    check_output_dir(&opts.out, opts.force)?;
+    check_output(opts)?;
     let kernels = WorldKernels::new(ctx)?;
     let world = load_world(ctx, &kernels, &opts.world)?;
     let seconds_world = t0.elapsed().as_secs_f64();
@@ -623,7 +633,12 @@ pub fn run_survey(
     if let Some(parent) = opts.out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
     }
-    let staged = crate::output::StagedDir::begin(&opts.out, opts.force)?;
+    let staged = crate::output::StagedDir::begin(
+        &opts.out,
+        opts.force,
+        &SURVEY_OUTPUT,
+        &survey_inputs(opts),
+    )?;
     let tmp = staged.path().to_path_buf();
     let (world_w, world_h) = (world.width(), world.height());
     let result = (|| -> Result<f64, SimError> {

@@ -32,6 +32,17 @@ const MIN_LEVEL_SIDE: u32 = 8;
 /// Largest world side accepted, in pixels (so sizes multiply safely and stay plausible).
 pub const MAX_WORLD_SIDE: u32 = 16384;
 
+/// A world photograph (`survey --world`) may be as large as a world, and no larger: checked
+/// from its header before it is decoded.
+pub const WORLD_IMAGE_LIMITS: crate::raster::ImageLimits = crate::raster::ImageLimits {
+    what: "world image",
+    max_width: MAX_WORLD_SIDE,
+    max_height: MAX_WORLD_SIDE,
+    max_pixels: MAX_WORLD_SIDE as u64 * MAX_WORLD_SIDE as u64,
+    exact: None,
+    max_file_bytes: 2 << 30,
+};
+
 /// Default procedural world: 4096 × 4096 px at 5 mm/px, i.e. 20.48 m × 20.48 m.
 pub const DEFAULT_WORLD_SIDE: u32 = 4096;
 pub const DEFAULT_METRES_PER_PIXEL: f64 = 0.005;
