@@ -143,6 +143,24 @@ pub fn scratch(name: &str) -> PathBuf {
     p
 }
 
+/// Runs the `mosaicnav` binary with no input: whether it succeeded, its stdout and its
+/// stderr (which must never show a panic, whatever the input).
+pub fn mosaicnav_output(args: &[&str]) -> (bool, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(args)
+        .env("XDG_RUNTIME_DIR", "/tmp")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .expect("the binary runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr,
+    )
+}
+
 /// Runs the `mosaicnav` binary: whether it succeeded, and its stderr (which must never show
 /// a panic, whatever the input).
 pub fn mosaicnav_cli(args: &[&str]) -> (bool, String) {

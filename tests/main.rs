@@ -6,6 +6,9 @@
 //!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
 //! - `render`: warp and blend kernels against their twins, tiling, simulated surveys
 //!   mosaicked back into their world, real sequences, and `build`'s bad input.
+//! - `safety`: what `--force` and `demo` may replace, one writer per output, decompression
+//!   bombs, truncated files, FIFOs, file outputs, numbers checked up front, and a bounded
+//!   property test of every decoder and parser a user's file reaches.
 //! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
 //!   truth against SIFT, bad survey input through the CLI.
 //!
@@ -25,5 +28,6 @@ mod plan;
 mod raster;
 mod registration;
 mod render;
+mod safety;
 mod shaders;
 mod sim;

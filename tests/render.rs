@@ -3,7 +3,6 @@
 //! and without lighting to correct), the real sequences, and bad input through the CLI.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use mosaicnav::geometry::{
     Correspondence, Homography, MotionModel, fit_model, image_corners, similarity, transfer,
@@ -26,7 +25,7 @@ use mosaicnav::sim::{
     WorldSource, WorldSpec, run_survey,
 };
 
-use crate::common::{data, gpu, texture};
+use crate::common::{data, gpu, mosaicnav_output as mosaicnav, texture};
 
 fn scratch(name: &str) -> PathBuf {
     crate::common::scratch(&format!("render-{name}"))
@@ -162,7 +161,7 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
 
 /// Frames of `w × h` cut from one texture by known similarities (steps of 0.4 frame
 /// widths, a slight turn), as an in-memory sequence.
-fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<RgbImage>, Vec<Homography>) {
+pub fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<RgbImage>, Vec<Homography>) {
     synthetic_sequence_step(k, w, h, 0.4)
 }
 
@@ -635,21 +634,6 @@ fn skerki6_builds_into_one_map() {
     real_set_builds("skerki6");
 }
 
-fn mosaicnav(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
-        .args(args)
-        .env("XDG_RUNTIME_DIR", "/tmp")
-        .output()
-        .expect("the binary runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr,
-    )
-}
-
 #[test]
 fn build_cli_refuses_bad_input_and_loses_nothing() {
     let Some(ctx) = gpu() else { return };
@@ -709,22 +693,11 @@ fn build_cli_refuses_bad_input_and_loses_nothing() {
     let (ok, _, stderr) = mosaicnav(&["build", &seq[0], &seq[1], "--out", &bad_out]);
     assert!(!ok && stderr.contains("cannot be used"), "{stderr}");
 
-    // A read-only parent folder (not for root, who writes anyway).
-    let ro = dir.join("read-only");
-    std::fs::create_dir_all(&ro).expect("dir");
-    // /proc/self belongs to the process's effective user.
-    let is_root = std::fs::metadata("/proc/self").is_ok_and(|m| {
-        use std::os::unix::fs::MetadataExt;
-        m.uid() == 0
-    });
-    if !is_root {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o555)).expect("chmod");
-        let ro_out = s(&ro.join("map"));
-        let (ok, _, stderr) = mosaicnav(&["build", &seq[0], &seq[1], "--out", &ro_out]);
-        assert!(!ok && stderr.contains("cannot write"), "{stderr}");
-        std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).expect("chmod");
-    }
+    // A parent folder nobody may write in, root included (CI runs as root, so a chmod-ed
+    // folder would prove nothing there): /proc refuses new entries to every user.
+    let (ok, _, stderr) = mosaicnav(&["build", &seq[0], &seq[1], "--out", "/proc/mosaicnav-map"]);
+    assert!(!ok && stderr.contains("cannot write"), "{stderr}");
+    assert!(!Path::new("/proc/mosaicnav-map").exists());
 
     // Other bad input, each named clearly, none leaving a map or a staging folder behind.
     let text = dir.join("text.png");
