@@ -386,8 +386,18 @@ struct LocalizeArgs {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = run(cli);
-    // MOSAICNAV_PROFILE=1: the device time per label, for whichever command ran.
+    // MOSAICNAV_PROFILE=1: the device time per label, for whichever command ran, and the
+    // process's peak memory (VmHWM: this process's own, unlike a parent's rusage of it,
+    // which on Linux also counts the parent's pages from before the exec).
     mosaicnav::gpu::profile::report();
+    if mosaicnav::gpu::profile::enabled()
+        && let Some(b) = mosaicnav::mosaic::build::peak_memory_bytes()
+    {
+        eprintln!(
+            "profile peak memory (VmHWM): {:.1} MiB",
+            b as f64 / 1048576.0
+        );
+    }
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

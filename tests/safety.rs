@@ -11,32 +11,26 @@ use mosaicnav::raster::RgbImage;
 
 use crate::common::{Rng, gpu, mosaicnav_output as cli, scratch};
 
-/// Runs the binary and measures the child's own peak resident memory (its rusage from
-/// `wait4`, so other tests' children running at the same time do not count). Returns
+/// Runs the binary with `MOSAICNAV_PROFILE=1` and reads back the peak resident memory it
+/// reports for itself (VmHWM of its own address space; a parent's `wait4` rusage would count
+/// the test process's pages too, since Linux carries the pre-exec peak over). Returns
 /// success, stderr and the peak in MiB.
-fn cli_peak_mib(args: &[&str], dir: &Path) -> (bool, String, f64) {
-    let err_path = dir.join(format!("stderr-{}.txt", args[0]));
-    let child = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+fn cli_peak_mib(args: &[&str]) -> (bool, String, f64) {
+    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
         .args(args)
         .env("XDG_RUNTIME_DIR", "/tmp")
+        .env("MOSAICNAV_PROFILE", "1")
         .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(&err_path).expect("stderr file"))
-        .spawn()
+        .output()
         .expect("the binary runs");
-    let pid = child.id() as libc::pid_t;
-    let mut status = 0;
-    // SAFETY: an all-zero rusage is a valid value for wait4 to fill.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: pid is our own child, not yet waited for; both pointers are valid.
-    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
-    assert_eq!(r, pid, "wait4: {}", std::io::Error::last_os_error());
-    std::mem::forget(child);
-    let stderr = std::fs::read_to_string(&err_path).unwrap_or_default();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
-    let ok = libc::WIFEXITED(status) && libc::WEXITSTATUS(status) == 0;
-    // ru_maxrss is in KiB on Linux.
-    (ok, stderr, usage.ru_maxrss as f64 / 1024.0)
+    let peak = stderr
+        .lines()
+        .find_map(|l| l.strip_prefix("profile peak memory (VmHWM): "))
+        .and_then(|v| v.trim_end_matches(" MiB").parse::<f64>().ok())
+        .unwrap_or_else(|| panic!("{args:?} reported no peak memory: {stderr}"));
+    (out.status.success(), stderr, peak)
 }
 
 fn s(p: &Path) -> String {
@@ -346,7 +340,7 @@ fn decompression_bombs_are_refused_from_the_header_with_little_memory() {
     // below 100 MiB (decoding this one would take 1.1 GiB as 8-bit RGB, 4.8 GiB as f32).
     const REFUSED_PEAK_MIB: f64 = 100.0;
     for args in &cases {
-        let (ok, stderr, peak) = cli_peak_mib(args, &dir);
+        let (ok, stderr, peak) = cli_peak_mib(args);
         assert!(!ok, "{args:?} accepted a 20000×20000 bomb");
         assert!(
             stderr.contains("20000×20000"),

@@ -415,7 +415,8 @@ pub mod profile {
     use std::sync::{Mutex, OnceLock};
     use std::time::Instant;
 
-    fn enabled() -> bool {
+    /// Whether `MOSAICNAV_PROFILE` asks for the report.
+    pub fn enabled() -> bool {
         static ON: OnceLock<bool> = OnceLock::new();
         *ON.get_or_init(|| std::env::var_os("MOSAICNAV_PROFILE").is_some_and(|v| v != "0"))
     }
