@@ -800,7 +800,11 @@ impl FileKind {
         match self {
             FileKind::Npy => head.starts_with(b"\x93NUMPY"),
             FileKind::Png => head.starts_with(b"\x89PNG\r\n\x1a\n"),
-            FileKind::Text => std::str::from_utf8(head).is_ok() || head.len() == 4096,
+            // UTF-8 throughout, allowing a character cut by the end of the sample.
+            FileKind::Text => match std::str::from_utf8(head) {
+                Ok(_) => true,
+                Err(e) => e.error_len().is_none(),
+            },
         }
     }
 }
@@ -1175,6 +1179,14 @@ mod tests {
         std::fs::write(&thesis, "my thesis").unwrap();
         assert!(write_file(&thesis, b"\x93NUMPY", FileKind::Npy, &[]).is_err());
         assert_eq!(std::fs::read_to_string(&thesis).unwrap(), "my thesis");
+        // Text replaces text, however long (the 4 KiB sample here ends inside a character),
+        // but not a binary file.
+        let txt = root.0.join("notes.json");
+        std::fs::write(&txt, format!("a{}", "é".repeat(3000))).unwrap();
+        write_file(&txt, b"{}", FileKind::Text, &[]).unwrap();
+        std::fs::write(&txt, [0xFFu8; 5000]).unwrap();
+        assert!(write_file(&txt, b"{}", FileKind::Text, &[]).is_err());
+        std::fs::remove_file(&txt).unwrap();
         // A user's `X.tmp` beside the output is never touched.
         let user_tmp = root.0.join("dt.npy.tmp");
         std::fs::write(&user_tmp, "user's").unwrap();
