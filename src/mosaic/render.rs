@@ -11,6 +11,8 @@
 //! - Streaming: frames are loaded one at a time through the caller's loader, corrected
 //!   ([`illumination`]), uploaded with their pyramid, warped into the tiles their footprint
 //!   touches (one submission per frame), and dropped.
+//! - [`quality`]: the figures `build` reports and tests hold: overlapping frames' agreement
+//!   as drawn, and the rendered mosaic's saturated and crushed fractions.
 //! - Blend modes ([`BlendMode`]): last-in, average, robust (iteratively reweighted mean:
 //!   the first pass is the feather blend, each further pass re-streams the frames and weighs
 //!   every contribution by a Cauchy function of its difference to the previous pass's
@@ -31,6 +33,7 @@
 //! about 5/3 of one full-resolution pass.
 
 pub mod illumination;
+pub mod quality;
 
 use std::str::FromStr;
 
