@@ -6,6 +6,8 @@
 //!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
 //! - `render`: warp and blend kernels against their twins, tiling, simulated surveys
 //!   mosaicked back into their world, real sequences, and `build`'s bad input.
+//! - `illumination`: the correction against none on lamp-lit, dark and tilted simulated
+//!   surveys, the short sparus runs and the real sets, by `build`'s quality figure.
 //! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
 //!   truth against SIFT, bad survey input through the CLI.
 //!
@@ -18,6 +20,7 @@
 
 mod common;
 mod control;
+mod illumination;
 mod kernels;
 mod mosaic;
 mod nav;

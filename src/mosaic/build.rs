@@ -6,9 +6,13 @@
 //! 2. load: every frame as grey for the geometry (the geometry stage needs them all);
 //! 3. geometry: [`crate::mosaic::estimate`] (sequential chain, topology, global alignment,
 //!    and the metric final stage when a camera is given);
-//! 4. illumination: the fall-off and gains from the overlaps ([`render::illumination`]);
-//! 5. render: frames streamed from disk again in colour, warped, blended ([`render`]);
-//! 6. write: the map, through a staging directory made *before* any work, so an unwritable
+//! 4. illumination: the fall-off and gains from the overlaps, and which of no correction,
+//!    gains alone, fall-off and gains is applied ([`render::illumination`]'s rule);
+//! 5. quality: the frames' agreement in their overlaps as they will be drawn
+//!    ([`render::quality`]; the summary's `quality`, with the rendered mosaic's clipped
+//!    fractions added after the render);
+//! 6. render: frames streamed from disk again in colour, warped, blended ([`render`]);
+//! 7. write: the map, through a staging directory made *before* any work, so an unwritable
 //!    folder or an existing map fails at once and a failure at any stage leaves nothing.
 //!
 //! The map's mosaic frame is the canvas: `h_frame_to_mosaic = T · H` with `H` the geometry's
@@ -23,6 +27,8 @@ use serde::Serialize;
 use super::map::{
     MAP_VERSION, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, to_rows, write_map_into,
 };
+use super::render::illumination::Form;
+use super::render::quality::{self, PairQuality};
 use super::render::{
     self, Canvas, IlluminationConfig, RenderConfig, RenderError, RenderFrame, Rendered, Renderer,
 };
@@ -115,16 +121,65 @@ pub struct DroppedFrame {
     pub reason: String,
 }
 
-/// The illumination estimate, in numbers.
+/// The illumination decision, in numbers ([`render::illumination`]'s rule).
 #[derive(Clone, Debug, Serialize)]
 pub struct IlluminationReport {
+    /// The form applied: "none", "gains" or "falloff+gains".
+    pub applied: String,
+    /// Why that form, with the figures.
+    pub reason: String,
     pub samples: usize,
     pub pairs: usize,
-    /// Range of the fall-off (mean 1) and of the gains.
+    /// Range of the applied fall-off (mean 1) and gains.
     pub falloff_min: f32,
     pub falloff_max: f32,
     pub gain_min: f32,
     pub gain_max: f32,
+    /// Common exposure step folded into the gains against clipping (1: none).
+    pub exposure: f32,
+    /// Held-out median absolute log-ratio residual over the overlaps of each form.
+    pub residual_none: f64,
+    pub residual_gains: f64,
+    pub residual_falloff: f64,
+    /// Every form scored, the applied one included.
+    pub candidates: Vec<CandidateReport>,
+}
+
+/// One form of the correction as the build scored it.
+#[derive(Clone, Debug, Serialize)]
+pub struct CandidateReport {
+    pub form: String,
+    pub heldout_residual: f64,
+    /// The overlaps' agreement had this form been drawn ([`QualityReport`]'s figures).
+    pub median_abs_diff: f32,
+    pub ghosting: f32,
+    pub overlap_clipped: f32,
+    /// Extra fraction of the frames' pixels it pushes to ≥ 250 and to ≤ 5 (of 255).
+    pub extra_saturated: f64,
+    pub extra_crushed: f64,
+    pub falloff_min: f32,
+    pub falloff_max: f32,
+    pub gain_min: f32,
+    pub gain_max: f32,
+}
+
+/// How well the mosaic holds together ([`quality`]): the frames' agreement in their overlaps as
+/// drawn (corrected as rendered, clipped to 8 bits) and the rendered mosaic's clipped pixels.
+#[derive(Clone, Debug, Serialize)]
+pub struct QualityReport {
+    /// Overlap-weighted median absolute difference between overlapping frames, grey levels.
+    pub median_abs_diff: f32,
+    /// Overlap-weighted gradient disagreement (0: edges coincide, 1: unrelated).
+    pub ghosting: f32,
+    /// Fraction of the overlaps' points clipped in either frame as drawn (left out of the two
+    /// figures above).
+    pub overlap_clipped: f32,
+    /// Covered mosaic pixels whose brightest channel is ≥ 250 (of 255), fraction.
+    pub saturated_fraction: f64,
+    /// Covered mosaic pixels whose brightest channel is ≤ 5, fraction.
+    pub crushed_fraction: f64,
+    /// Per frame pair with an overlap.
+    pub pairs: Vec<PairQuality>,
 }
 
 /// What `build --json` prints.
@@ -150,6 +205,7 @@ pub struct BuildSummary {
     /// Fraction of the canvas covered by some frame.
     pub coverage: f64,
     pub illumination: Option<IlluminationReport>,
+    pub quality: QualityReport,
     pub stages: Vec<StageReport>,
     pub seconds_total: f64,
     pub peak_memory_mib: Option<f64>,
@@ -427,19 +483,88 @@ pub fn build(
         .map(|f| f.h_frame_to_mosaic)
         .collect();
     let canvas = render::canvas_for(&hs, fw, fh, opts.render.max_canvas_pixels)?;
-    let illumination = match &opts.illumination {
+    let estimate = match &opts.illumination {
         Some(icfg) => {
             st.announce("illumination");
             let pairs: Vec<(usize, usize)> = geometry.pairs.iter().map(|p| (p.i, p.j)).collect();
-            let ill = render::illumination::estimate(&grey, &hs, &pairs, icfg)?;
+            let est = render::illumination::estimate(&grey, &hs, &pairs, icfg)?;
             progress.finish();
-            Some(ill)
+            Some(est)
         }
         None => None,
     };
+    // What the renderer applies: nothing when the decision was no correction.
+    let illumination = estimate
+        .as_ref()
+        .map(|e| e.chosen())
+        .filter(|c| c.form != Form::None);
+    st.done("illumination");
+    // The overlaps' agreement as the frames will be drawn (drawn frames only: a duplicate
+    // would agree with its original trivially).
+    let drawn_pairs: Vec<(usize, usize)> = geometry
+        .pairs
+        .iter()
+        .map(|p| (p.i, p.j))
+        .filter(|&(i, j)| {
+            [i, j].iter().all(|&k| {
+                geometry
+                    .frames
+                    .get(k)
+                    .is_some_and(|f| f.status == FrameStatus::Registered)
+            })
+        })
+        .collect();
+    let border = f64::from(opts.render.border_px);
+    let overlap = quality::overlap_quality(&grey, &hs, &drawn_pairs, illumination, border);
+    let report = estimate.as_ref().map(|e| {
+        let chosen = e.chosen();
+        let (gain_min, gain_max) = chosen.gain_range();
+        let candidates = e
+            .candidates
+            .iter()
+            .map(|c| {
+                // The chosen form's figures are the summary's own.
+                let q = if c.form == chosen.form {
+                    (overlap.median_abs_diff, overlap.ghosting, overlap.clipped)
+                } else {
+                    let q = quality::overlap_quality(&grey, &hs, &drawn_pairs, Some(c), border);
+                    (q.median_abs_diff, q.ghosting, q.clipped)
+                };
+                let (gmin, gmax) = c.gain_range();
+                CandidateReport {
+                    form: c.form.name().to_string(),
+                    heldout_residual: c.heldout_residual,
+                    median_abs_diff: q.0,
+                    ghosting: q.1,
+                    overlap_clipped: q.2,
+                    extra_saturated: c.extra_saturated,
+                    extra_crushed: c.extra_crushed,
+                    falloff_min: c.falloff_range.0,
+                    falloff_max: c.falloff_range.1,
+                    gain_min: gmin,
+                    gain_max: gmax,
+                }
+            })
+            .collect();
+        IlluminationReport {
+            applied: e.chosen.name().to_string(),
+            reason: e.reason.clone(),
+            samples: chosen.samples,
+            pairs: chosen.pairs,
+            falloff_min: chosen.falloff_range.0,
+            falloff_max: chosen.falloff_range.1,
+            gain_min,
+            gain_max,
+            exposure: chosen.exposure,
+            residual_none: e.candidate(Form::None).heldout_residual,
+            residual_gains: e.candidate(Form::Gains).heldout_residual,
+            residual_falloff: e.candidate(Form::FalloffAndGains).heldout_residual,
+            candidates,
+        }
+    });
     // The grey frames are not needed any more: rendering streams colour frames from disk.
     drop(grey);
-    st.done("illumination");
+    st.done("quality");
 
     let draw: Vec<RenderFrame> = geometry
         .frames
@@ -468,7 +593,7 @@ pub fn build(
         fw,
         fh,
         &mut load,
-        illumination.as_ref(),
+        illumination,
         &opts.render,
         progress,
     )?;
@@ -500,6 +625,8 @@ pub fn build(
         })
         .collect();
     let covered = rendered.mask.data.iter().filter(|&&v| v > 0.5).count();
+    let (saturated_fraction, crushed_fraction) =
+        quality::clipped_fractions(&rendered.mosaic, &rendered.mask);
     Ok(BuildSummary {
         out,
         frames: paths.len(),
@@ -521,14 +648,15 @@ pub fn build(
         tiles_used: rendered.tiles_used,
         passes: rendered.passes,
         coverage: covered as f64 / rendered.mask.data.len().max(1) as f64,
-        illumination: illumination.as_ref().map(|i| IlluminationReport {
-            samples: i.samples,
-            pairs: i.pairs,
-            falloff_min: i.falloff_range.0,
-            falloff_max: i.falloff_range.1,
-            gain_min: i.gains.iter().copied().fold(f32::MAX, f32::min),
-            gain_max: i.gains.iter().copied().fold(f32::MIN, f32::max),
-        }),
+        illumination: report,
+        quality: QualityReport {
+            median_abs_diff: overlap.median_abs_diff,
+            ghosting: overlap.ghosting,
+            overlap_clipped: overlap.clipped,
+            saturated_fraction,
+            crushed_fraction,
+            pairs: overlap.pairs,
+        },
         stages: st.list,
         seconds_total: st.t0.elapsed().as_secs_f64(),
         peak_memory_mib: peak_memory_bytes().map(mib),

@@ -10,7 +10,8 @@
 //!   number of frames.
 //! - Streaming: frames are loaded one at a time through the caller's loader, corrected
 //!   ([`illumination`]), uploaded with their pyramid, warped into the tiles their footprint
-//!   touches (one submission per frame), and dropped.
+//!   touches (one submission per frame), and dropped. The correction is whichever form
+//!   [`illumination::estimate`] chose (none, gains alone, fall-off and gains).
 //! - [`quality`]: the figures `build` reports and tests hold: overlapping frames' agreement
 //!   as drawn, and the rendered mosaic's saturated and crushed fractions.
 //! - Blend modes ([`BlendMode`]): last-in, average, robust (iteratively reweighted mean:
