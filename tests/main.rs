@@ -9,6 +9,8 @@
 //! - `safety`: what `--force` and `demo` may replace, one writer per output, decompression
 //!   bombs, truncated files, FIFOs, file outputs, numbers checked up front, and a bounded
 //!   property test of every decoder and parser a user's file reaches.
+//! - `illumination`: the correction against none on lamp-lit, dark and tilted simulated
+//!   surveys, the short sparus runs and the real sets, by `build`'s quality figure.
 //! - `sim`: the simulator's kernels against their twins, crop and area-filter rendering, survey
 //!   truth against SIFT, bad survey input through the CLI.
 //!
@@ -21,6 +23,7 @@
 
 mod common;
 mod control;
+mod illumination;
 mod kernels;
 mod mosaic;
 mod nav;
