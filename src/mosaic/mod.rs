@@ -1,14 +1,27 @@
 //! Mosaic geometry (paper section II): from an image sequence, one globally consistent set of
 //! frame-to-mosaic homographies.
 //!
-//! 1. Sequential stage: each frame is registered to the last registered one with a reduced
-//!    model, the prior predicted from the previous motion, and the motions are cascaded into
-//!    frame-to-mosaic homographies (the approximate topology of the camera path). Identical
-//!    frames are reported as duplicates; a frame that will not register is reported and
-//!    bridged (the next frame is registered to the last good one); after `max_skip` failures
-//!    in a row a new component starts, never a corrupted chain.
-//! 2. Topology inference: the current estimate predicts which non-consecutive frames overlap
-//!    ([`topology`]); those pairs are registered with the prior the estimate gives and the
+//! 1. Sequential stage: each frame is registered to the anchor (the last registered frame)
+//!    with a reduced model, the prior predicted from the previous motion, and the motions are
+//!    cascaded into frame-to-mosaic homographies (the approximate topology of the camera
+//!    path). Identical frames are reported as duplicates. A frame that will not register to
+//!    the anchor is registered to the frame that failed just before it, if any: a turn, a
+//!    blurred or blank frame breaks the chain, and the frames after the break link to each
+//!    other and start a new component (the failed frame with them), instead of being tried
+//!    against an anchor they do not overlap. The anchor is kept for up to `max_skip` failures
+//!    in a row, so a few bad frames are bridged; never a corrupted chain.
+//! 1b. Join search ([`search`]): when that leaves several components (and frames that linked
+//!    to nothing), every cross-component frame pair is ranked by a cheap rotation-invariant
+//!    comparison of thumbnails' local descriptors, with no prior and no regard to time; the
+//!    best are verified by full registration, with the similarity the comparison voted for as
+//!    the prior, a few per pair of components, and each verified pair merges two components.
+//!    Surveys that do not overlap stay apart (nothing joins without a verified registration
+//!    that agrees with the votes). The ranking's recall is the weak part: on dark, vignetted
+//!    frames with 30 % side overlap it finds only some of the true cross-leg pairs (see
+//!    [`search`]), so such a lawnmower may stay in several components. Frames that cannot
+//!    be placed (no texture, no overlap found) are reported with the reason.
+//! 2. Topology inference: the current estimate (joined) predicts which non-consecutive frames
+//!    overlap ([`topology`]: the cross-leg pairs of a lawnmower); those pairs are registered with the prior the estimate gives and the
 //!    reliable ones kept.
 //! 3. Global alignment ([`align`]): all frames' homographies refined together over the matches
 //!    of every verified pair, gauge fixed on the reference frame. Steps 2 and 3 alternate until
@@ -23,8 +36,9 @@
 //! PCG where the envelope would be too large (`sparse`). Frames come from a [`FrameSource`]: in memory
 //! or read from files on demand, so thousands of frames are never all in memory.
 //!
-//! The mosaic frame is the reference frame's pixel grid (frame 0 of the first component), or
-//! with the final stage the floor's (world X, Y in metres / metres per pixel).
+//! The mosaic frame is the reference frame's pixel grid (the first frame of the largest
+//! component; only that component is placed), or with the final stage the floor's (world X,
+//! Y in metres / metres per pixel).
 //!
 //! After the geometry: [`render`] warps and blends the frames on the GPU into a tiled canvas
 //! (illumination corrected, with the valid-region mask), and [`build`] runs the whole
@@ -35,6 +49,7 @@ pub mod build;
 pub mod map;
 pub mod pose;
 pub mod render;
+pub mod search;
 mod sparse;
 pub mod topology;
 
@@ -43,7 +58,7 @@ use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
 
 use crate::geometry::camera::{CameraPose, Intrinsics};
-use crate::geometry::{Homography, MotionModel, normalize};
+use crate::geometry::{Homography, MotionModel, mean_corner_error, normalize};
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
 use crate::matching::{MatchError, Registrar, RegistrationConfig};
@@ -272,6 +287,22 @@ struct PreparedCache {
     frames: HashMap<usize, PreparedImage>,
 }
 
+/// Join search: full registrations tried per pair of groups before that pair is given up
+/// (candidates are ranked, so a true overlap is nearly always among the first).
+const JOIN_TRIES_PER_GROUP_PAIR: usize = 3;
+/// Join search: failed verifications at most, per group at the start: bounds the full
+/// registrations of a survey whose groups truly do not overlap (each costs about a second at
+/// 480×360 on lavapipe).
+const JOIN_FAILURE_BUDGET_PER_GROUP: usize = 4;
+/// A join's registration must land within this fraction of the frame's diagonal (mean corner
+/// distance) of the similarity the search voted for: two independent findings that agree.
+/// The votes are good to a few pixels; a registration elsewhere is a different answer.
+const JOIN_AGREEMENT_OF_DIAGONAL: f64 = 0.05;
+
+/// Topology: predicted overlap (fraction of a frame) down to which pairs across components
+/// that the join search joined are tried (see `estimate_with_progress`).
+const JOINED_MIN_OVERLAP: f64 = 0.15;
+
 /// Frames kept on the device by [`PreparedCache`].
 const PREPARED_CACHE_FRAMES: usize = 32;
 
@@ -388,14 +419,33 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
 
     // 1. Sequential stage.
     let mut components = 0usize;
+    // The anchor: the last registered frame of the current chain, what the next frame is
+    // registered to (bridging over up to `max_skip` failures).
     let mut last: Option<(usize, PreparedImage)> = None;
-    // The last registered frame's pixels, for duplicate detection without keeping them all.
+    // The anchor's pixels, for duplicate detection without keeping them all.
     let mut last_pixels: Option<Vec<f32>> = None;
     let mut last_motion: Option<Homography> = None;
     let mut failures = 0usize;
+    // The last frame that failed to link, kept prepared: when the next frame does not link
+    // to the anchor either, it is registered to this one, and the two start a component (the
+    // frames after a turn link to each other instead of being lost for want of the anchor).
+    let mut pending: Option<(usize, PreparedImage)> = None;
+    // Per frame, what the join search compares (made while the frame is loaded anyway).
+    let mut signatures: Vec<Option<search::Signature>> = vec![None; n];
+    let mut first_frame: Option<usize> = None;
     // Non-consecutive pairs revisit the same frames many times: keep their pyramids (the
     // sequential stage hands over the frames it is done with).
     let mut prepared = PreparedCache::default();
+    // Constant-velocity prior first (the camera's motion in its own frame survives a turn,
+    // so it serves the pair after one too); without one, or if it fails, the registrar's own
+    // start (identity, then the global initializer).
+    let link = |prev: &PreparedImage, cur: &PreparedImage, prior: Option<&Homography>| {
+        let mut result = registrar.register_prepared(ctx, prev, cur, prior, &reg_cfg);
+        if result.is_err() && prior.is_some() {
+            result = registrar.register_prepared(ctx, prev, cur, None, &reg_cfg);
+        }
+        result
+    };
     progress.start("sequential", n as u64);
     for i in 0..n {
         progress.step(i as u64);
@@ -426,24 +476,44 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 continue;
             }
         };
-        let Some((p, prev)) = &last else {
+        signatures[i] = search::signature(&image);
+        if last.is_none() && pending.is_none() {
+            // The first frame: a component of its own until something links to it.
+            first_frame.get_or_insert(i);
             h_to[i] = Some(Homography::identity());
             component[i] = Some(components);
             components += 1;
             last = Some((i, cur));
             last_pixels = Some(image.into_owned().data);
             continue;
-        };
-        let p = *p;
-        // Constant-velocity prior first; without one (or if it fails), the registrar's own
-        // start (identity, then the global initializer).
-        let mut result =
-            registrar.register_prepared(ctx, prev, &cur, last_motion.as_ref(), &reg_cfg);
-        if result.is_err() && last_motion.is_some() {
-            result = registrar.register_prepared(ctx, prev, &cur, None, &reg_cfg);
         }
-        match result {
-            Ok(r) => {
+        let mut why = Vec::new();
+        // To the anchor (bridging), then to the frame that failed just before.
+        let mut linked = None;
+        if let Some((p, prev)) = &last {
+            match link(prev, &cur, last_motion.as_ref()) {
+                Ok(r) => linked = Some((*p, r)),
+                Err(e) => why.push(format!("to frame {p}: {e}")),
+            }
+        }
+        if linked.is_none()
+            && let Some((q, prev)) = &pending
+        {
+            match link(prev, &cur, last_motion.as_ref()) {
+                Ok(r) => {
+                    // A new component starts at the failed frame.
+                    let q = *q;
+                    status[q] = FrameStatus::Registered;
+                    h_to[q] = Some(Homography::identity());
+                    component[q] = Some(components);
+                    components += 1;
+                    linked = Some((q, r));
+                }
+                Err(e) => why.push(format!("to frame {q}: {e}")),
+            }
+        }
+        match linked {
+            Some((p, r)) => {
                 let h_p = h_to[p].ok_or_else(|| MosaicError::Inconsistent {
                     reason: format!("frame {p} lost its estimate"),
                 })?;
@@ -467,94 +537,202 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 });
                 last_motion = Some(r.h);
                 failures = 0;
-                if let Some((p, img)) = last.replace((i, cur)) {
-                    prepared.offer(p, img);
+                for (k, img) in [last.replace((i, cur)), pending.take()]
+                    .into_iter()
+                    .flatten()
+                {
+                    prepared.offer(k, img);
                 }
                 last_pixels = Some(image.into_owned().data);
             }
-            Err(e) => {
+            None => {
                 status[i] = FrameStatus::Unregistered {
-                    reason: e.to_string(),
+                    reason: why.join("; "),
                 };
                 failures += 1;
+                if let Some((k, img)) = pending.replace((i, cur)) {
+                    prepared.offer(k, img);
+                }
                 if failures > cfg.max_skip {
-                    // Too long a gap: this frame starts its own component next time round.
+                    // Too long a gap to bridge: from now on only the failed frames link.
                     if let Some((p, img)) = last.take() {
                         prepared.offer(p, img);
                     }
-                    last_motion = None;
-                    failures = 0;
+                    last_pixels = None;
                 }
             }
         }
     }
     progress.finish();
-    if let Some((p, img)) = last.take() {
-        prepared.offer(p, img);
+    for (k, img) in [last.take(), pending.take()].into_iter().flatten() {
+        prepared.offer(k, img);
     }
-    let sequential = h_to.clone();
-
-    // Components after the first: try to join each to the previous one by registering its
-    // first frame against the previous component's last frames with no prior.
-    for c in 1..components {
-        let Some(first_c) =
-            (0..n).find(|&k| component[k] == Some(c) && status[k] == FrameStatus::Registered)
-        else {
-            continue;
-        };
-        let candidates: Vec<usize> = (0..first_c)
-            .rev()
-            .filter(|&k| {
-                component[k].is_some_and(|ck| ck < c) && status[k] == FrameStatus::Registered
-            })
-            .take(cfg.max_skip + 1)
-            .collect();
-        for k in candidates {
-            prepared.ensure(ctx, registrar, frames, &[k, first_c], &reg_cfg)?;
-            let (a, b) = (prepared.get(k)?, prepared.get(first_c)?);
-            if let Ok(r) = registrar.register_prepared(ctx, a, b, None, &reg_cfg) {
-                let (Some(h_k), Some(h_first)) = (h_to[k], h_to[first_c]) else {
-                    continue;
+    // A component of one frame is a frame nothing linked to (the first frame of a sequence
+    // whose second did not register): not placed by itself; the join search may place it.
+    if n > 1 {
+        let mut size: HashMap<usize, usize> = HashMap::new();
+        for c in component.iter().flatten() {
+            *size.entry(*c).or_default() += 1;
+        }
+        for k in 0..n {
+            if status[k] == FrameStatus::Registered
+                && component[k].is_some_and(|c| size.get(&c) == Some(&1))
+            {
+                status[k] = FrameStatus::Unregistered {
+                    reason: "no registration to its neighbours in time".into(),
                 };
-                let Some(inv) = invert(&r.h) else { continue };
-                // New mosaic pose of first_c, and the change to apply to its whole component.
-                let target = h_k * inv;
-                let Some(fix) = invert(&h_first).map(|hi| target * hi) else {
-                    continue;
-                };
-                let to = component[k];
-                for m in 0..n {
-                    if component[m] == Some(c) {
-                        h_to[m] = h_to[m].and_then(|hm| normalize(&(fix * hm)));
-                        component[m] = to;
-                    }
-                }
-                verified.push(VerifiedPair {
-                    i: k,
-                    j: first_c,
-                    h_i_to_j: r.h,
-                    inliers: r.inliers,
-                    rms_px: r.rms_px,
-                    consecutive: false,
-                });
-                pairs.push(PairMatches {
-                    i: k,
-                    j: first_c,
-                    matches: r.correspondences,
-                });
-                break;
+                h_to[k] = None;
+                component[k] = None;
             }
         }
     }
+    let sequential = h_to.clone();
 
+    // Join search: the components, and the frames left out (unregistered but with texture,
+    // each a group of its own), joined where frames of two groups overlap, found by the
+    // signatures' ranking and verified by full registration.
+    let mut group: Vec<Option<usize>> = component.clone();
+    let mut next_group = components;
+    for k in 0..n {
+        if matches!(status[k], FrameStatus::Unregistered { .. }) && signatures[k].is_some() {
+            group[k] = Some(next_group);
+            next_group += 1;
+        }
+    }
+    let seq_group = group.clone();
+    let distinct_groups: HashSet<usize> = group.iter().flatten().copied().collect();
+    if distinct_groups.len() > 1 {
+        let candidates = search::rank(&signatures, &group);
+        progress.start("join search", candidates.len() as u64);
+        let mut groups = search::Groups::default();
+        let mut tries: HashMap<(usize, usize), usize> = HashMap::new();
+        let mut failed = 0usize;
+        let max_failed = JOIN_FAILURE_BUDGET_PER_GROUP * distinct_groups.len();
+        for (done, cand) in candidates.iter().enumerate() {
+            progress.step(done as u64);
+            let (Some(gi), Some(gj)) = (group[cand.i], group[cand.j]) else {
+                continue;
+            };
+            let (ri, rj) = (groups.find(gi), groups.find(gj));
+            if ri == rj || failed >= max_failed {
+                continue;
+            }
+            let key = (ri.min(rj), ri.max(rj));
+            if tries.get(&key).copied().unwrap_or(0) >= JOIN_TRIES_PER_GROUP_PAIR {
+                continue;
+            }
+            let (i, j) = (cand.i, cand.j);
+            prepared.ensure(ctx, registrar, frames, &[i, j], &reg_cfg)?;
+            let (a, b) = (prepared.get(i)?, prepared.get(j)?);
+            let r = registrar
+                .register_prepared(ctx, a, b, Some(&cand.h_i_to_j), &reg_cfg)
+                .ok()
+                .filter(|r| {
+                    // Two independent findings must agree: a registration far from what the
+                    // votes said is not trusted to join surveys.
+                    mean_corner_error(&r.h, &cand.h_i_to_j, w, h)
+                        <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h)
+                });
+            let Some(r) = r else {
+                *tries.entry(key).or_default() += 1;
+                failed += 1;
+                continue;
+            };
+            // The group of the later root moves into the other's frame: the moved frame's
+            // new pose from the pair, and the same change for its whole group. A lone frame
+            // sits in its own pixel grid (identity).
+            let (stay, moved, step, g_stay, g_moved) = if ri <= rj {
+                (i, j, invert(&r.h), ri, rj)
+            } else {
+                (j, i, Some(r.h), rj, ri)
+            };
+            let stay_h = h_to[stay].unwrap_or_else(Homography::identity);
+            let old = h_to[moved].unwrap_or_else(Homography::identity);
+            let Some(fix) = step
+                .and_then(|s| normalize(&(stay_h * s)))
+                .and_then(|t| invert(&old).map(|oi| t * oi))
+            else {
+                continue;
+            };
+            let to = match component[stay] {
+                Some(c) => c,
+                None => {
+                    status[stay] = FrameStatus::Registered;
+                    h_to[stay] = Some(stay_h);
+                    component[stay] = Some(components);
+                    components += 1;
+                    components - 1
+                }
+            };
+            for m in 0..n {
+                if group[m].is_some_and(|g| groups.find(g) == g_moved) {
+                    let hm = h_to[m].unwrap_or_else(Homography::identity);
+                    h_to[m] = normalize(&(fix * hm));
+                    component[m] = Some(to);
+                    if matches!(status[m], FrameStatus::Unregistered { .. }) {
+                        status[m] = FrameStatus::Registered;
+                    }
+                }
+            }
+            groups.union(g_moved, g_stay);
+            verified.push(VerifiedPair {
+                i,
+                j,
+                h_i_to_j: r.h,
+                inliers: r.inliers,
+                rms_px: r.rms_px,
+                consecutive: false,
+            });
+            pairs.push(PairMatches {
+                i,
+                j,
+                matches: r.correspondences,
+            });
+        }
+        progress.finish();
+    }
+    for k in 0..n {
+        if signatures[k].is_none()
+            && let FrameStatus::Unregistered { reason } = &mut status[k]
+        {
+            reason.push_str("; too little texture to search for an overlapping frame");
+        } else if let FrameStatus::Unregistered { reason } = &mut status[k] {
+            reason.push_str("; the join search found no overlapping frame");
+        }
+    }
     // 2 ⇄ 3. Topology and global alignment.
-    let reference = 0;
-    let reference =
-        (reference..n)
-            .find(|&k| h_to[k].is_some())
-            .ok_or_else(|| MosaicError::Inconsistent {
-                reason: "no frame could be registered".into(),
-            })?;
+    // Duplicates follow the frame they copy (which the joins may have placed or moved).
+    for k in 0..n {
+        if let FrameStatus::Duplicate { of } = status[k] {
+            h_to[k] = h_to[of];
+            component[k] = component[of];
+        }
+    }
+    // Nothing registered to anything: the first frame alone is the mosaic, as a one-frame
+    // sequence is.
+    if component.iter().all(Option::is_none)
+        && let Some(k) = first_frame
+    {
+        status[k] = FrameStatus::Registered;
+        h_to[k] = Some(Homography::identity());
+        component[k] = Some(components);
+    }
+    // The reference: the first frame of the largest component (the one that is placed).
+    let mut size: HashMap<usize, usize> = HashMap::new();
+    for c in component.iter().flatten() {
+        *size.entry(*c).or_default() += 1;
+    }
+    let reference = (0..n)
+        .filter(|&k| h_to[k].is_some() && component[k].is_some())
+        .max_by_key(|&k| {
+            (
+                component[k].and_then(|c| size.get(&c)).copied(),
+                std::cmp::Reverse(k),
+            )
+        })
+        .ok_or_else(|| MosaicError::Inconsistent {
+            reason: "no frame could be registered".into(),
+        })?;
     let mut known: HashSet<(usize, usize)> =
         pairs.iter().map(|p| (p.i.min(p.j), p.i.max(p.j))).collect();
     let align_cfg = AlignConfig {
@@ -569,7 +747,14 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 _ => None,
             })
             .collect();
-        let candidates = topology::predicted_pairs(&footprints, cfg.min_overlap, &known);
+        // Pairs across the components the search joined (a lawnmower's neighbouring legs)
+        // are taken down to a smaller overlap: each join is one pair, and legs that meet with
+        // 30 % side overlap, yawed and zoomed a little, are predicted a little under 30 %.
+        let candidates: Vec<_> =
+            topology::predicted_pairs(&footprints, cfg.min_overlap.min(JOINED_MIN_OVERLAP), &known)
+                .into_iter()
+                .filter(|&(i, j, o)| o >= cfg.min_overlap || seq_group[i] != seq_group[j])
+                .collect();
         progress.start(
             &format!("topology round {}", _round + 1),
             candidates.len() as u64,
@@ -631,6 +816,13 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
         }
     }
 
+    // Duplicates take the aligned estimate of the frame they copy (they are in no pair).
+    for k in 0..n {
+        if let FrameStatus::Duplicate { of } = status[k] {
+            h_to[k] = h_to[of];
+        }
+    }
+
     // 4. The final stage: poses over the floor plane; the mosaic becomes the floor.
     let mut metric = None;
     if let Some((intr, altitude)) = metric_setup {
@@ -675,6 +867,9 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
         // reference's resolution.
         let metres_per_pixel = altitude / intr.fx.max(intr.fy);
         for k in 0..n {
+            if let FrameStatus::Duplicate { of } = status[k] {
+                poses[k] = poses[of];
+            }
             if let Some(p) = &poses[k] {
                 h_to[k] = pose::h_frame_to_floor_mosaic(&intr, p, metres_per_pixel);
             }
