@@ -659,3 +659,103 @@ fn frames_stream_from_files_and_bad_files_are_reported() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A lawnmower as real dives fly it (issue 18): `legs` legs of `per_leg` views of `W × H`,
+/// 60 % forward and 30 % side overlap, a 180° turn straight from one leg's last view to the
+/// next leg's first (no views in the turn), ±3° yaw jitter and ±3 % altitude; rendered dark,
+/// low in contrast and vignetted by a lamp, with sensor noise and 8-bit quantisation. Returns
+/// frames and their true view → world homographies, legs offset by `origin` in the world.
+fn dark_lawnmower(
+    legs: usize,
+    per_leg: usize,
+    origin: (f64, f64),
+    seed: u64,
+) -> (Vec<GreyImage>, Vec<Homography>) {
+    let mut rng = Rng::new(seed);
+    let (cx, cy) = ((W as f64 - 1.0) / 2.0, (H as f64 - 1.0) / 2.0);
+    let (step, spacing) = (0.4 * W as f64, 0.7 * H as f64);
+    let mut frames = Vec::new();
+    let mut truth = Vec::new();
+    for leg in 0..legs {
+        for k in 0..per_leg {
+            let along = if leg % 2 == 0 { k } else { per_leg - 1 - k } as f64 * step;
+            let base = if leg % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
+            let heading = base + (2.0 * rng.unit() - 1.0) * 3f64.to_radians();
+            let zoom = 1.0 + 0.03 * (2.0 * rng.unit() - 1.0);
+            let hm = similarity(1.0, 0.0, origin.0 + along, origin.1 + leg as f64 * spacing)
+                * similarity(zoom, heading, 0.0, 0.0)
+                * similarity(1.0, 0.0, -cx, -cy);
+            let mut img = render_view(seed, &hm, W, H, 2);
+            // Lamp-lit and dark: a quarter of the range, over a dark floor, falling to 45 %
+            // at the corners.
+            let r2max = cx * cx + cy * cy;
+            for y in 0..H {
+                for x in 0..W {
+                    let rho2 = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)) / r2max;
+                    let v = &mut img.data[y * W + x];
+                    let lit = (0.06 + 0.25 * f64::from(*v)) * (1.0 - 0.55 * rho2);
+                    let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+                    let g = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+                    *v = ((lit + 0.008 * g).clamp(0.0, 1.0) * 255.0).round() as f32 / 255.0;
+                }
+            }
+            frames.push(img);
+            truth.push(hm);
+        }
+    }
+    (frames, truth)
+}
+
+#[test]
+fn frames_after_a_turn_and_a_blank_frame_link_to_each_other() {
+    let Some(ctx) = gpu() else { return };
+    // Two legs of 5 with a 180° turn straight between them (frame 4 → 5 does not register:
+    // 30 % overlap, turned), and a blank frame in the first leg.
+    let (mut frames, _) = dark_lawnmower(2, 5, (300.0, 300.0), 41);
+    let blank = 2;
+    frames[blank] = GreyImage::filled(W, H, 0.05);
+    let registrar = Registrar::new(ctx).unwrap();
+    let t0 = std::time::Instant::now();
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
+    eprintln!(
+        "turn + blank: {} components, {} pairs {:?}, statuses {:?}, {:.1} s",
+        geo.components,
+        geo.pairs.len(),
+        geo.pairs.iter().map(|p| (p.i, p.j)).collect::<Vec<_>>(),
+        geo.frames.iter().map(|f| &f.status).collect::<Vec<_>>(),
+        t0.elapsed().as_secs_f64()
+    );
+    // The blank frame is reported with the reason; the chain bridges it.
+    match &geo.frames[blank].status {
+        FrameStatus::Unregistered { reason } => assert!(reason.contains("texture"), "{reason}"),
+        other => panic!("blank frame: {other:?}"),
+    }
+    // No frame is lost for want of a predecessor: the old sequencing tried frames 6–8
+    // against frame 4 (no overlap) and dropped them with 5.
+    for k in (0..frames.len()).filter(|&k| k != blank) {
+        assert_eq!(geo.frames[k].status, FrameStatus::Registered, "frame {k}");
+    }
+    // The frames after each break link to each other: 3 → 4 after the blank frame (1 → 3
+    // is 80 % of a frame apart, too far to bridge), 5 → 6 after the turn.
+    let comp = |r: std::ops::Range<usize>| {
+        let c: std::collections::HashSet<_> = r.map(|k| geo.frames[k].component).collect();
+        assert_eq!(c.len(), 1, "a run split: {c:?}");
+        c.into_iter().next().flatten()
+    };
+    assert!(comp(0..2).is_some() && comp(3..5).is_some() && comp(5..10).is_some());
+    for pair in [(3, 4), (5, 6)] {
+        assert!(
+            geo.pairs
+                .iter()
+                .any(|p| p.consecutive && (p.i, p.j) == pair),
+            "the failed frame {} was not linked to its successor",
+            pair.0
+        );
+    }
+    // Frame 4 → 5 (the turn) could register or not; at most three components either way.
+    assert!(geo.components <= 3, "{} components", geo.components);
+}
