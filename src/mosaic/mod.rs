@@ -10,7 +10,8 @@
 //!    other and start a new component (the failed frame with them), instead of being tried
 //!    against an anchor they do not overlap. The anchor is kept for up to `max_skip` failures
 //!    in a row, so a few bad frames are bridged; never a corrupted chain.
-//! 1b. Join search ([`search`]): when that leaves several components (and frames that linked
+//!
+//!    Join search ([`search`]): when that leaves several components (and frames that linked
 //!    to nothing), every cross-component frame pair is ranked by a cheap rotation-invariant
 //!    comparison of thumbnails' local descriptors, with no prior and no regard to time; the
 //!    best are verified by full registration, with the similarity the comparison voted for as

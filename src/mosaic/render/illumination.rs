@@ -463,7 +463,7 @@ impl<'a> Realised<'a> {
         let n = with_data.len();
         let coef: Vec<f64> = sol.iter().take(p).copied().collect();
         let (lo, hi) = cfg.falloff_bounds;
-        let bounds = (lo.min(1.0).max(1e-3).ln(), hi.max(1.0).ln());
+        let bounds = (lo.clamp(1e-3, 1.0).ln(), hi.max(1.0).ln());
         // The shift that gives mean 1, on a coarse grid (the fall-off is smooth).
         let grid: Vec<f64> = (0..32)
             .flat_map(|j| {
@@ -908,26 +908,24 @@ mod tests {
     use super::*;
     use crate::geometry::similarity;
 
+    /// Frames, their homographies to the mosaic, and the overlapping pairs.
+    type Sequence = (Vec<GreyImage>, Vec<Option<Homography>>, Vec<(usize, usize)>);
+
     /// A floor texture (rich at every scale the 64-pixel sampling sees) and the frames a camera
     /// sliding along x sees of it under `light` (frame coordinates → multiplier) and `gains`.
-    fn sequence(
-        n: usize,
-        step: f64,
-        light: &dyn Fn(f64, f64) -> f64,
-        gains: &[f64],
-    ) -> (Vec<GreyImage>, Vec<Option<Homography>>, Vec<(usize, usize)>) {
+    fn sequence(n: usize, step: f64, light: &dyn Fn(f64, f64) -> f64, gains: &[f64]) -> Sequence {
         let (w, h) = (160usize, 120usize);
         let floor = |x: f64, y: f64| {
             0.45 + 0.15 * (x * 0.05).sin() * (y * 0.07).cos() + 0.1 * (x * 0.013 + y * 0.021).sin()
         };
         let mut frames = Vec::new();
         let mut hs = Vec::new();
-        for k in 0..n {
+        for (k, &gain) in gains.iter().enumerate().take(n) {
             let ox = step * k as f64;
             let data = (0..w * h)
                 .map(|p| {
                     let (x, y) = ((p % w) as f64, (p / w) as f64);
-                    (floor(x + ox, y) * light(x, y) * gains[k]) as f32
+                    (floor(x + ox, y) * light(x, y) * gain) as f32
                 })
                 .collect();
             frames.push(GreyImage::new(w, h, data).unwrap());
