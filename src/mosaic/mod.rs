@@ -348,6 +348,31 @@ impl PreparedCache {
     }
 }
 
+/// Records a verified registration of `i` to `j`: its pair for topology and the report, its
+/// matches for the global alignment.
+fn keep_pair(
+    verified: &mut Vec<VerifiedPair>,
+    pairs: &mut Vec<PairMatches>,
+    i: usize,
+    j: usize,
+    r: crate::matching::register::Registration,
+    consecutive: bool,
+) {
+    verified.push(VerifiedPair {
+        i,
+        j,
+        h_i_to_j: r.h,
+        inliers: r.inliers,
+        rms_px: r.rms_px,
+        consecutive,
+    });
+    pairs.push(PairMatches {
+        i,
+        j,
+        matches: r.correspondences,
+    });
+}
+
 fn invert(h: &Homography) -> Option<Homography> {
     h.try_inverse().and_then(|m| normalize(&m))
 }
@@ -523,20 +548,8 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 })?;
                 h_to[i] = normalize(&(h_p * inv));
                 component[i] = component[p];
-                verified.push(VerifiedPair {
-                    i: p,
-                    j: i,
-                    h_i_to_j: r.h,
-                    inliers: r.inliers,
-                    rms_px: r.rms_px,
-                    consecutive: true,
-                });
-                pairs.push(PairMatches {
-                    i: p,
-                    j: i,
-                    matches: r.correspondences,
-                });
                 last_motion = Some(r.h);
+                keep_pair(&mut verified, &mut pairs, p, i, r, true);
                 failures = 0;
                 for (k, img) in [last.replace((i, cur)), pending.take()]
                     .into_iter()
@@ -676,19 +689,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 }
             }
             groups.union(g_moved, g_stay);
-            verified.push(VerifiedPair {
-                i,
-                j,
-                h_i_to_j: r.h,
-                inliers: r.inliers,
-                rms_px: r.rms_px,
-                consecutive: false,
-            });
-            pairs.push(PairMatches {
-                i,
-                j,
-                matches: r.correspondences,
-            });
+            keep_pair(&mut verified, &mut pairs, i, j, r, false);
         }
         progress.finish();
     }
@@ -784,19 +785,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
             prepared.ensure(ctx, registrar, frames, &[i, j], &reg_cfg)?;
             let (a, b) = (prepared.get(i)?, prepared.get(j)?);
             if let Ok(r) = registrar.register_prepared(ctx, a, b, Some(&prior), &reg_cfg) {
-                verified.push(VerifiedPair {
-                    i,
-                    j,
-                    h_i_to_j: r.h,
-                    inliers: r.inliers,
-                    rms_px: r.rms_px,
-                    consecutive: false,
-                });
-                pairs.push(PairMatches {
-                    i,
-                    j,
-                    matches: r.correspondences,
-                });
+                keep_pair(&mut verified, &mut pairs, i, j, r, false);
                 degree[i] += 1;
                 degree[j] += 1;
                 added += 1;
