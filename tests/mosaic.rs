@@ -759,3 +759,196 @@ fn frames_after_a_turn_and_a_blank_frame_link_to_each_other() {
     // Frame 4 → 5 (the turn) could register or not; at most three components either way.
     assert!(geo.components <= 3, "{} components", geo.components);
 }
+
+/// Per frame, the mean corner error (pixels) against the truth after the best global
+/// homography between mosaic and world (the gauge is not an error), over the frames placed.
+fn corner_errors_after_global_homography(
+    est: &[Option<Homography>],
+    truth: &[Homography],
+) -> Vec<f64> {
+    let corners = mosaicnav::geometry::image_corners(W as f64, H as f64);
+    let mut corr = Vec::new();
+    for (e, t) in est.iter().zip(truth) {
+        let Some(e) = e else { continue };
+        for c in &corners {
+            let (a, b) = (transfer(e, c).unwrap(), transfer(t, c).unwrap());
+            corr.push(mosaicnav::geometry::Correspondence::new(a, b));
+        }
+    }
+    let g = mosaicnav::geometry::fit_model(MotionModel::Projective, &corr).unwrap();
+    corr.chunks(4)
+        .map(|c| {
+            c.iter()
+                .map(|m| (transfer(&g, &m.src).unwrap() - m.dst).norm())
+                .sum::<f64>()
+                / 4.0
+        })
+        .collect()
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[s.len() / 2]
+}
+
+/// Runs the geometry on `frames` and checks the issue's bounds against `truth`: one
+/// component, every frame but `blank` placed, median corner error ≤ 0.5 px and max ≤ 2 px
+/// after the best global homography. Returns (median, max, seconds).
+fn one_component_within_bounds(
+    label: &str,
+    frames: &[GreyImage],
+    truth: &[Homography],
+    blank: &[usize],
+) -> (f64, f64, f64) {
+    let ctx = gpu().expect("checked by the caller");
+    let registrar = Registrar::new(ctx).unwrap();
+    let t0 = std::time::Instant::now();
+    let geo = mosaic::estimate(ctx, &registrar, frames, &MosaicConfig::default()).unwrap();
+    let secs = t0.elapsed().as_secs_f64();
+    for (k, f) in geo.frames.iter().enumerate() {
+        if blank.contains(&k) {
+            match &f.status {
+                FrameStatus::Unregistered { reason } => {
+                    assert!(reason.contains("texture"), "{label} frame {k}: {reason}")
+                }
+                other => panic!("{label}: blank frame {k} is {other:?}"),
+            }
+            assert!(f.h_frame_to_mosaic.is_none());
+        } else {
+            assert!(
+                f.h_frame_to_mosaic.is_some(),
+                "{label} frame {k} not placed: {:?}, component {:?}",
+                f.status,
+                f.component
+            );
+        }
+    }
+    assert_eq!(geo.components, 1, "{label}: {} components", geo.components);
+    let est: Vec<Option<Homography>> = geo.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
+    let errors = corner_errors_after_global_homography(&est, truth);
+    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    eprintln!(
+        "{label}: {} frames, {} pairs ({} non-consecutive), corner error median {med:.3} px, \
+         max {max:.3} px, {secs:.1} s",
+        frames.len(),
+        geo.pairs.len(),
+        geo.pairs.iter().filter(|p| !p.consecutive).count()
+    );
+    // The issue's bounds: sub-pixel on the whole, no frame off by more than 2 px.
+    assert!(
+        med <= 0.5,
+        "{label}: median corner error {med:.3} px > 0.5 px"
+    );
+    assert!(max <= 2.0, "{label}: max corner error {max:.3} px > 2 px");
+    (med, max, secs)
+}
+
+#[test]
+fn dark_lawnmower_broken_at_every_turn_and_more_is_one_component() {
+    let Some(_) = gpu() else { return };
+    let (mut frames, mut truth) = dark_lawnmower(3, 7, (300.0, 300.0), 41);
+    // More breaks than the turns: a blank frame in leg 0 (nothing to place it with), a frame
+    // blurred beyond the chain's reach in leg 1, and a frame of leg 2 lost (the views either
+    // side overlap by 20 % only).
+    let blank = 3;
+    frames[blank] = GreyImage::filled(W, H, 0.05);
+    let blurred = 9;
+    for _ in 0..3 {
+        frames[blurred] = box3(&frames[blurred]);
+    }
+    frames.remove(17);
+    truth.remove(17);
+    one_component_within_bounds("broken dark lawnmower", &frames, &truth, &[blank]);
+}
+
+#[test]
+fn lawnmower_out_of_flight_order_is_one_component() {
+    let Some(_) = gpu() else { return };
+    let (frames, truth) = dark_lawnmower(3, 6, (300.0, 300.0), 43);
+    // Reversed: every turn breaks the chain the other way round.
+    let rev: Vec<usize> = (0..frames.len()).rev().collect();
+    // Shuffled (seeded): consecutive files rarely overlap at all.
+    let mut shuffled: Vec<usize> = (0..frames.len()).collect();
+    let mut rng = Rng::new(5);
+    for k in (1..shuffled.len()).rev() {
+        shuffled.swap(k, (rng.next_u64() % (k as u64 + 1)) as usize);
+    }
+    for (label, order) in [("reversed", rev), ("shuffled", shuffled)] {
+        let f: Vec<GreyImage> = order.iter().map(|&k| frames[k].clone()).collect();
+        let t: Vec<Homography> = order.iter().map(|&k| truth[k]).collect();
+        one_component_within_bounds(label, &f, &t, &[]);
+    }
+}
+
+#[test]
+fn four_dark_legs_of_ten_turned_at_every_end_are_one_component() {
+    let Some(_) = gpu() else { return };
+    // The held-out lawnmower's shape: 4 legs of 10, 60 % forward and 30 % side overlap,
+    // 180° turns with no views in them (every turn breaks the chain).
+    let (frames, truth) = dark_lawnmower(4, 10, (300.0, 300.0), 51);
+    one_component_within_bounds("4 × 10 dark lawnmower", &frames, &truth, &[]);
+}
+
+#[test]
+fn disjoint_patches_stay_two_components() {
+    let Some(ctx) = gpu() else { return };
+    // Two small surveys of one seafloor, 2,000 px apart: nothing overlaps across them.
+    let (mut frames, _) = dark_lawnmower(2, 4, (300.0, 300.0), 47);
+    let (second, _) = dark_lawnmower(2, 4, (2300.0, 300.0), 47);
+    let split = frames.len();
+    frames.extend(second);
+    let registrar = Registrar::new(ctx).unwrap();
+    let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
+    eprintln!(
+        "two patches: {} components, {} pairs, components {:?}",
+        geo.components,
+        geo.pairs.len(),
+        geo.frames.iter().map(|f| f.component).collect::<Vec<_>>()
+    );
+    assert_eq!(geo.components, 2, "two disjoint patches");
+    // Nothing invented to join them: no verified pair crosses, each patch is one component.
+    for p in &geo.pairs {
+        assert_eq!(
+            p.i < split,
+            p.j < split,
+            "pair {}→{} joins the disjoint patches",
+            p.i,
+            p.j
+        );
+    }
+    let label = |r: std::ops::Range<usize>| {
+        let c: std::collections::HashSet<_> = r.map(|k| geo.frames[k].component).collect();
+        assert_eq!(c.len(), 1, "a patch split: {c:?}");
+        c.into_iter().next().flatten()
+    };
+    let (a, b) = (label(0..split), label(split..frames.len()));
+    assert!(a.is_some() && b.is_some() && a != b);
+    // Only the reference's patch is placed; the other is reported by its component.
+    let placed = geo
+        .frames
+        .iter()
+        .filter(|f| f.h_frame_to_mosaic.is_some())
+        .count();
+    assert_eq!(placed, split);
+}
+
+/// A 3 × 3 box blur (borders clamped).
+fn box3(img: &GreyImage) -> GreyImage {
+    let (w, h) = (img.width, img.height);
+    let mut out = img.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let mut s = 0.0;
+            for dy in -1i64..=1 {
+                for dx in -1i64..=1 {
+                    let xx = (x as i64 + dx).clamp(0, w as i64 - 1) as usize;
+                    let yy = (y as i64 + dy).clamp(0, h as i64 - 1) as usize;
+                    s += img.data[yy * w + xx];
+                }
+            }
+            out.data[y * w + x] = s / 9.0;
+        }
+    }
+    out
+}

@@ -12,15 +12,17 @@
 //!    in a row, so a few bad frames are bridged; never a corrupted chain.
 //!
 //!    Join search ([`search`]): when that leaves several components (and frames that linked
-//!    to nothing), every cross-component frame pair is ranked by a cheap rotation-invariant
-//!    comparison of thumbnails' local descriptors, with no prior and no regard to time; the
-//!    best are verified by full registration, with the similarity the comparison voted for as
-//!    the prior, a few per pair of components, and each verified pair merges two components.
-//!    Surveys that do not overlap stay apart (nothing joins without a verified registration
-//!    that agrees with the votes). The ranking's recall is the weak part: on dark, vignetted
-//!    frames with 30 % side overlap it finds only some of the true cross-leg pairs (see
-//!    [`search`]), so such a lawnmower may stay in several components. Frames that cannot
-//!    be placed (no texture, no overlap found) are reported with the reason.
+//!    to nothing), each component is rendered, in pieces of a few frames, as a small
+//!    contrast-normalised mosaic from thumbnails and the chain's poses, and every pair of
+//!    pieces of different components is correlated over all rotations and translations,
+//!    with no prior and no regard to time (a lawnmower's neighbouring legs share a strip
+//!    along their whole length, which one frame pair's thin overlap cannot show). Each
+//!    placement the pixels support names the frame pairs it says overlap most; the best are
+//!    verified by full registration with that placement as the prior, a few per pair of
+//!    components, and each verified pair merges two components. Surveys that do not overlap
+//!    stay apart (nothing joins without a verified registration that agrees with the
+//!    search). Frames that cannot be placed (no texture, no overlap found) are reported with
+//!    the reason.
 //! 2. Topology inference: the current estimate (joined) predicts which non-consecutive frames
 //!    overlap ([`topology`]: the cross-leg pairs of a lawnmower); those pairs are registered with the prior the estimate gives and the
 //!    reliable ones kept.
@@ -297,7 +299,8 @@ const JOIN_TRIES_PER_GROUP_PAIR: usize = 3;
 const JOIN_FAILURE_BUDGET_PER_GROUP: usize = 4;
 /// A join's registration must land within this fraction of the frame's diagonal (mean corner
 /// distance) of the similarity the search voted for: two independent findings that agree.
-/// The votes are good to a few pixels; a registration elsewhere is a different answer.
+/// The search's placements are good to several pixels; a registration elsewhere is a
+/// different answer.
 const JOIN_AGREEMENT_OF_DIAGONAL: f64 = 0.05;
 
 /// Topology: predicted overlap (fraction of a frame) down to which pairs across components
@@ -457,7 +460,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     // frames after a turn link to each other instead of being lost for want of the anchor).
     let mut pending: Option<(usize, PreparedImage)> = None;
     // Per frame, what the join search compares (made while the frame is loaded anyway).
-    let mut signatures: Vec<Option<search::Signature>> = vec![None; n];
+    let mut thumbs: Vec<Option<search::Thumb>> = vec![None; n];
     let mut first_frame: Option<usize> = None;
     // Non-consecutive pairs revisit the same frames many times: keep their pyramids (the
     // sequential stage hands over the frames it is done with).
@@ -502,7 +505,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 continue;
             }
         };
-        signatures[i] = search::signature(&image);
+        thumbs[i] = search::thumbnail(&image);
         if last.is_none() && pending.is_none() {
             // The first frame: a component of its own until something links to it.
             first_frame.get_or_insert(i);
@@ -604,11 +607,11 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
 
     // Join search: the components, and the frames left out (unregistered but with texture,
     // each a group of its own), joined where frames of two groups overlap, found by the
-    // signatures' ranking and verified by full registration.
+    // search's placements and verified by full registration.
     let mut group: Vec<Option<usize>> = component.clone();
     let mut next_group = components;
     for k in 0..n {
-        if matches!(status[k], FrameStatus::Unregistered { .. }) && signatures[k].is_some() {
+        if matches!(status[k], FrameStatus::Unregistered { .. }) && thumbs[k].is_some() {
             group[k] = Some(next_group);
             next_group += 1;
         }
@@ -616,7 +619,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     let seq_group = group.clone();
     let distinct_groups: HashSet<usize> = group.iter().flatten().copied().collect();
     if distinct_groups.len() > 1 {
-        let candidates = search::rank(&signatures, &group);
+        let candidates = search::rank(&thumbs, &group, &h_to, (w, h));
         progress.start("join search", candidates.len() as u64);
         let mut groups = search::Groups::default();
         let mut tries: HashMap<(usize, usize), usize> = HashMap::new();
@@ -643,7 +646,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 .ok()
                 .filter(|r| {
                     // Two independent findings must agree: a registration far from what the
-                    // votes said is not trusted to join surveys.
+                    // search said is not trusted to join surveys.
                     mean_corner_error(&r.h, &cand.h_i_to_j, w, h)
                         <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h)
                 });
@@ -694,7 +697,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
         progress.finish();
     }
     for k in 0..n {
-        if signatures[k].is_none()
+        if thumbs[k].is_none()
             && let FrameStatus::Unregistered { reason } = &mut status[k]
         {
             reason.push_str("; too little texture to search for an overlapping frame");

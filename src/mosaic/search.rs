@@ -1,119 +1,93 @@
-//! Join search: which frames of different components overlap, with no prior at all.
+//! Join search: where the components of a survey lie relative to each other, with no prior.
 //!
 //! When the sequential chain breaks (a turn, blur, a blank frame) the survey comes out as
 //! several components, and nothing in time says where one lies relative to another: a
 //! lawnmower's legs meet side by side, turned 180°, and a folder of images need not be in
-//! flight order. This module ranks every cross-component frame pair cheaply; the caller
-//! verifies only the best few by full registration.
+//! flight order. This module finds, for every pair of components, the placements of one
+//! relative to the other that their pixels support, and turns each into the frame pairs that
+//! placement says overlap most; the caller verifies those by full registration.
 //!
-//! Each frame gets a [`Signature`] once, on the CPU, while the sequential stage has it loaded:
+//! Why whole components and not frame pairs: one frame pair of a dark, vignetted lawnmower
+//! with 30 % side overlap shares a strip too thin to decide anything (measured: oriented
+//! local descriptors on the thumbnails found 3–6 repeatable points of 120 on true cross-leg
+//! pairs, no more consistent votes than chance). Two neighbouring legs share that strip along
+//! their whole length, and the chain already knows how each leg's frames lie to each other.
 //!
-//! 1. A thumbnail: block means over `f × f` pixels, `f` the smallest integer that brings the
-//!    longer side to at most [`THUMB_SIDE`], then a 3 × 3 box for noise.
-//! 2. Local contrast normalisation, which removes lamp vignetting and dark, low-contrast
-//!    exposure: `n = (v − μ_R) / sqrt(σ²_R + (σ_g / 2)²)`, μ_R and σ²_R the box mean and
-//!    variance of radius [`NORM_RADIUS`], σ_g the whole thumbnail's high-passed deviation (the
-//!    floor keeps flat regions from amplifying noise). A thumbnail whose σ_g is below
-//!    [`MIN_TEXTURE`] has no signature: there is nothing to search with.
-//! 3. Up to [`POINTS`] points where the smaller eigenvalue of the structure tensor (5 × 5) is
-//!    largest, at least [`MIN_POINT_DISTANCE`] apart.
-//! 4. At each point an orientation, the phase of the first angular harmonic of the
-//!    normalised image on [`RINGS`] rings (as ORB's intensity centroid), and a descriptor:
-//!    a small grid of samples turned to that orientation (rotation-invariant up to the
-//!    orientation's noise), zero mean and unit length.
+//! 1. Each frame gets a [`Thumb`] once, on the CPU, while the sequential stage has it loaded:
+//!    block means over `f × f` pixels (`f` brings the longer side to at most [`THUMB_SIDE`]),
+//!    a 3 × 3 box for noise, then local contrast normalisation, which removes lamp
+//!    vignetting and dark, low-contrast exposure: `n = (v − μ_R) / sqrt(σ²_R + (σ_g / 2)²)`,
+//!    μ_R, σ²_R the box mean and variance of radius [`NORM_RADIUS`], σ_g the thumbnail's
+//!    high-passed deviation (the floor keeps flat regions from amplifying noise). A thumbnail
+//!    whose σ_g is below [`MIN_TEXTURE`] has none: nothing to search with.
+//! 2. Each group (component, or lone frame) is cut into patches of at most [`PATCH_FRAMES`]
+//!    frames consecutive in the group (so a patch is a compact piece of floor, and the work
+//!    stays bounded for long components), and each patch is rendered from its thumbnails
+//!    with the chain's poses: a small normalised mosaic and its coverage mask.
+//! 3. Every pair of patches of different groups is correlated over all translations (FFT)
+//!    at every rotation in steps of [`ANGLE_STEP_DEG`]: the masked correlation `c(u)` over
+//!    the overlap of `n(u)` pixels scores `z = c / √n`, the overlap's evidence in units of
+//!    chance (unit-variance texture that does not match gives `z` of order 1), for overlaps
+//!    of at least [`MIN_OVERLAP_OF_FRAME`] of a frame. The best few placements per patch
+//!    pair over all rotations (rotations [`ANGLE_STEP_DEG`] × 2 apart) are kept.
+//! 4. Each placement names the frame pairs of the two patches it says overlap most; they are
+//!    the [`Candidate`]s, best `z` first, with the similarity as the registration's prior.
 //!
-//! Comparing two signatures ([`compare`]): each point of A takes its [`NEIGHBOURS`] nearest
-//! descriptors in B; each such match votes, in coarse Hough bins, for the rotation its
-//! harmonics' phases imply and the translation that goes with it; the fullest bins' matches
-//! form 2-point similarity hypotheses (scale within [`SCALE_RANGE`]), and the score is the
-//! number of matches within [`INLIER_PX`] (thumbnail pixels) of the best one, which is
-//! returned with it as the prior for the full registration. The work is
-//! POINTS² × [`DESCRIPTOR_LEN`] multiply-adds per pair plus a few thousand for the votes —
-//! quadratic in frames, but small (not yet benchmarked). [`rank`] does all cross-group pairs
-//! in parallel and sorts them best first.
-//!
-//! Measured limitation (tests/mosaic.rs-style dark lawnmowers, 240×180, 30 % side overlap,
-//! 180° turns): the true cross-leg pairs score 4–6 votes, no more than the best chance pairs
-//! of unrelated frames, so only some joins are found; the verification keeps false ones out.
-//! The Fourier–Mellin initializer on 120×90 thumbnails was tried as the ranking too and
-//! separated them no better (scores 0.21–0.29 for true and false pairs alike).
+//! Scale is not searched: frames of one survey are within a few per cent of one altitude
+//! (the registration's verification takes the rest). Cost: per pair of patches
+//! `360 / ANGLE_STEP_DEG` rotations × two FFTs of about (2 × patch side)² points; quadratic in
+//! patches across groups, linear in frames for a chain with few breaks (BENCHMARKS.md).
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
-use crate::geometry::{Homography, similarity};
+use nalgebra::Point2;
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftPlanner};
+
+use crate::geometry::{Homography, similarity, transfer};
 use crate::parallel::par_map;
 use crate::raster::GreyImage;
 
-/// The thumbnail's longer side is at most this many pixels (320×240 frames at full
-/// resolution, 640×480 at half). Not smaller: a 30 % side overlap is a strip of 72 rows of a
-/// 240-row frame, and a descriptor needs its 17-pixel disc inside it on both sides (measured:
-/// at half resolution the true cross-leg pairs of a dark lawnmower got no more votes than
-/// chance).
-pub const THUMB_SIDE: usize = 320;
+/// The thumbnail's longer side is at most this many pixels (a 320×240 frame at a quarter,
+/// 1360×1024 at 1/17). A 30 % side overlap is then 13–18 rows: enough along a leg, and the
+/// correlation's FFTs stay a few hundred points a side.
+pub const THUMB_SIDE: usize = 64;
 /// Box radius (thumbnail pixels) of the local contrast normalisation: a few texture cells,
 /// much less than the vignetting's scale (the frame).
-const NORM_RADIUS: usize = 8;
+const NORM_RADIUS: usize = 4;
 /// Minimum high-passed standard deviation of a thumbnail, in grey levels of full scale 1:
 /// a blank or lens-capped frame (8-bit quantisation alone is 0.001).
 pub const MIN_TEXTURE: f32 = 0.002;
-/// Points per signature.
-pub const POINTS: usize = 120;
-/// Minimum distance between points (thumbnail pixels): spread over the frame.
-const MIN_POINT_DISTANCE: f32 = 4.0;
-/// Ring radii (thumbnail pixels) of the orientation estimate: a disc of 17 thumbnail pixels,
-/// a few texture cells.
-const RINGS: [f32; 4] = [2.0, 4.0, 6.0, 8.0];
-/// Samples per ring (the first harmonic, without aliasing at r = 8).
-const RING_SAMPLES: usize = 24;
-/// The descriptor: a `PATCH_GRID²` grid of samples `PATCH_STEP` apart (thumbnail pixels)
-/// turned to the point's orientation, zero mean, unit length (distance = 2 − 2·NCC). Its
-/// corners reach 7.1 px, inside the rings' 8.
-const PATCH_GRID: usize = 6;
-const PATCH_STEP: f32 = 2.0;
-pub const DESCRIPTOR_LEN: usize = PATCH_GRID * PATCH_GRID;
-/// Nearest descriptors of B taken per point of A.
-const NEIGHBOURS: usize = 3;
-/// Hough bins: rotation (30°: the harmonics' phase is good to about 10° on noisy texture) and
-/// translation (thumbnail pixels: a 10° error moves t by up to 16 px at the corners).
-const HOUGH_ANGLE_RAD: f64 = std::f64::consts::PI / 6.0;
-const HOUGH_SHIFT_PX: f64 = 16.0;
-/// The fullest bins whose matches are verified exactly, and matches taken per bin.
-const HOUGH_BINS_VERIFIED: usize = 4;
-const HOUGH_MEMBERS: usize = 24;
-/// Scale between two overlapping frames of one survey: altitude changes of ±25 %.
-const SCALE_RANGE: (f64, f64) = (0.8, 1.25);
-/// Inlier distance of a vote, thumbnail pixels (about the points' repeatability).
-const INLIER_PX: f64 = 2.0;
-/// A hypothesis is made of two matches at least this far apart (thumbnail pixels), so its
-/// angle and scale are well defined.
-const MIN_BASELINE_PX: f64 = 6.0;
-/// A pair is a candidate with at least this many consistent matches: by chance, four of a
-/// handful of ratio-test matches landing within 2 px under one similarity in a 160-pixel
-/// thumbnail is rare (about 1e-3 per pair), and the full registration verifies anyway.
-pub const MIN_VOTES: usize = 4;
+/// Frames per patch: a straight run of 8 frames at 60 % overlap is 3.8 frames long.
+pub const PATCH_FRAMES: usize = 8;
+/// Rotation step of the search: at half a step off, a patch's far end (about 100 thumbnail
+/// pixels from its centre) moves by 4.5 px, about the texture's correlation length at
+/// thumbnail scale, so the peak survives over the overlap's middle.
+const ANGLE_STEP_DEG: f64 = 5.0;
+/// Smallest overlap scored, as a fraction of one frame's thumbnail area: a 30 % side
+/// overlap of one frame pair and more, not the corner-to-corner touches where a handful of
+/// pixels can correlate by chance.
+const MIN_OVERLAP_OF_FRAME: f64 = 0.15;
+/// Placements kept per pair of patches.
+const PLACEMENTS_PER_PATCH_PAIR: usize = 2;
+/// Frame pairs named per placement (the ones with the largest predicted overlap).
+const PAIRS_PER_PLACEMENT: usize = 2;
+/// Smallest predicted overlap (fraction of a frame) of a named frame pair.
+const MIN_PAIR_OVERLAP: f64 = 0.1;
+/// A placement below this `z` is not a candidate. Measured on dark lawnmowers (see
+/// tests/mosaic.rs): unrelated patches peak at `z` ≈ 5–9 over all rotations and shifts,
+/// true side overlaps at 15 and more.
+pub const MIN_Z: f64 = 10.0;
 
-/// What [`compare`] keeps of a frame.
+/// What the search keeps of a frame: its normalised thumbnail.
 #[derive(Clone, Debug)]
-pub struct Signature {
-    /// Point positions, thumbnail pixels.
-    points: Vec<[f32; 2]>,
-    /// `points.len() × DESCRIPTOR_LEN`, row-major.
-    descriptors: Vec<f32>,
-    /// Per point, Σ over rings of the first angular harmonic (its orientation): its phase
-    /// turns with the image, so two matched points say by how much one frame is turned from
-    /// the other.
-    phase: Vec<(f32, f32)>,
+pub struct Thumb {
+    data: Vec<f32>,
+    width: usize,
+    height: usize,
     /// Thumbnail pixel → frame pixel: `x = f·(u + 0.5) − 0.5`.
     factor: f64,
-}
-
-impl Signature {
-    pub fn len(&self) -> usize {
-        self.points.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.points.is_empty()
-    }
 }
 
 /// A ranked candidate pair: frames `i` and `j` of different groups.
@@ -121,9 +95,10 @@ impl Signature {
 pub struct Candidate {
     pub i: usize,
     pub j: usize,
-    /// Consistent matches (the rank).
-    pub votes: usize,
-    /// The voted similarity, frame i's pixels → frame j's: the prior of the verification.
+    /// The placement's evidence `z` (see the module doc): the rank.
+    pub score: f64,
+    /// The placement's similarity, frame i's pixels → frame j's: the prior of the
+    /// verification.
     pub h_i_to_j: Homography,
 }
 
@@ -169,15 +144,13 @@ fn bilinear(img: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     top * (1.0 - fy) + bottom * fy
 }
 
-/// The frame's signature, `None` when it has too little texture (or is too small) to search.
-pub fn signature(img: &GreyImage) -> Option<Signature> {
+/// The frame's thumbnail, `None` when it has too little texture (or is too small) to search.
+pub fn thumbnail(img: &GreyImage) -> Option<Thumb> {
     let factor = img.width.max(img.height).div_ceil(THUMB_SIDE).max(1);
     let (tw, th) = (img.width / factor, img.height / factor);
-    let margin = RINGS[RINGS.len() - 1].ceil() as usize + 2;
-    if tw < 2 * margin + 4 || th < 2 * margin + 4 {
+    if tw < 4 * NORM_RADIUS || th < 4 * NORM_RADIUS {
         return None;
     }
-    // 1. Thumbnail.
     let mut thumb = vec![0.0f32; tw * th];
     let inv = 1.0 / (factor * factor) as f32;
     for ty in 0..th {
@@ -194,7 +167,6 @@ pub fn signature(img: &GreyImage) -> Option<Signature> {
         return None;
     }
     let thumb = box_mean(&thumb, tw, th, 1);
-    // 2. Local contrast normalisation.
     let mean = box_mean(&thumb, tw, th, NORM_RADIUS);
     let hp: Vec<f32> = thumb.iter().zip(&mean).map(|(v, m)| v - m).collect();
     let sq: Vec<f32> = hp.iter().map(|v| v * v).collect();
@@ -204,345 +176,409 @@ pub fn signature(img: &GreyImage) -> Option<Signature> {
         return None;
     }
     let floor = (global / 2.0).powi(2);
-    let norm: Vec<f32> = hp
+    let data = hp
         .iter()
         .zip(&var)
         .map(|(v, s)| v / (s + floor).sqrt())
         .collect();
-    // 3. Points: the structure tensor's smaller eigenvalue, strongest first, spread apart.
-    let mut gxx = vec![0.0f32; tw * th];
-    let mut gyy = vec![0.0f32; tw * th];
-    let mut gxy = vec![0.0f32; tw * th];
-    for y in 1..th - 1 {
-        for x in 1..tw - 1 {
-            let gx = (norm[y * tw + x + 1] - norm[y * tw + x - 1]) * 0.5;
-            let gy = (norm[(y + 1) * tw + x] - norm[(y - 1) * tw + x]) * 0.5;
-            gxx[y * tw + x] = gx * gx;
-            gyy[y * tw + x] = gy * gy;
-            gxy[y * tw + x] = gx * gy;
-        }
-    }
-    let (sxx, syy, sxy) = (
-        box_mean(&gxx, tw, th, 2),
-        box_mean(&gyy, tw, th, 2),
-        box_mean(&gxy, tw, th, 2),
-    );
-    let mut strength: Vec<(f32, usize)> = Vec::new();
-    for y in margin..th - margin {
-        for x in margin..tw - margin {
-            let k = y * tw + x;
-            let (a, b, c) = (sxx[k], syy[k], sxy[k]);
-            let lmin = 0.5 * (a + b - ((a - b) * (a - b) + 4.0 * c * c).sqrt());
-            // Local maxima only (3 × 3).
-            let is_max = (-1isize..=1).all(|dy| {
-                (-1isize..=1).all(|dx| {
-                    let q = ((y as isize + dy) as usize) * tw + (x as isize + dx) as usize;
-                    if q == k {
-                        return true;
-                    }
-                    let (a2, b2, c2) = (sxx[q], syy[q], sxy[q]);
-                    let l2 = 0.5 * (a2 + b2 - ((a2 - b2) * (a2 - b2) + 4.0 * c2 * c2).sqrt());
-                    lmin >= l2
-                })
-            });
-            if is_max && lmin > 0.0 {
-                strength.push((lmin, k));
-            }
-        }
-    }
-    strength.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-    let mut points: Vec<[f32; 2]> = Vec::with_capacity(POINTS);
-    let d2 = MIN_POINT_DISTANCE * MIN_POINT_DISTANCE;
-    for &(_, k) in &strength {
-        let p = [(k % tw) as f32, (k / tw) as f32];
-        if points
-            .iter()
-            .all(|q| (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) >= d2)
-        {
-            points.push(p);
-            if points.len() == POINTS {
-                break;
-            }
-        }
-    }
-    if points.len() < MIN_VOTES {
-        return None;
-    }
-    // 4. Orientation from the rings' first harmonic, then the patch sampled in that frame.
-    let (cos, sin): (Vec<f32>, Vec<f32>) = (0..RING_SAMPLES)
-        .map(|s| {
-            let a = 2.0 * std::f32::consts::PI * s as f32 / RING_SAMPLES as f32;
-            (a.cos(), a.sin())
-        })
-        .unzip();
-    let mut descriptors = Vec::with_capacity(points.len() * DESCRIPTOR_LEN);
-    let mut phase = Vec::with_capacity(points.len());
-    for p in &points {
-        // c1 = Σ_rings Σ_s v(p + r·e_s)·e^{−iφ_s}: for a point whose surroundings are
-        // brighter towards angle α, c1 ∝ e^{−iα}.
-        let (mut re, mut im) = (0.0f32, 0.0f32);
-        for &r in &RINGS {
-            for s in 0..RING_SAMPLES {
-                let v = bilinear(&norm, tw, th, p[0] + r * cos[s], p[1] + r * sin[s]);
-                re += v * cos[s];
-                im -= v * sin[s];
-            }
-        }
-        let alpha = (-im).atan2(re);
-        let (sa, ca) = alpha.sin_cos();
-        let mut d = [0.0f32; DESCRIPTOR_LEN];
-        let half = (PATCH_GRID as f32 - 1.0) / 2.0;
-        for gy in 0..PATCH_GRID {
-            for gx in 0..PATCH_GRID {
-                let (u, v) = (
-                    (gx as f32 - half) * PATCH_STEP,
-                    (gy as f32 - half) * PATCH_STEP,
-                );
-                d[gy * PATCH_GRID + gx] = bilinear(
-                    &norm,
-                    tw,
-                    th,
-                    p[0] + ca * u - sa * v,
-                    p[1] + sa * u + ca * v,
-                );
-            }
-        }
-        let mean = d.iter().sum::<f32>() / DESCRIPTOR_LEN as f32;
-        d.iter_mut().for_each(|v| *v -= mean);
-        let len = d.iter().map(|v| v * v).sum::<f32>().sqrt();
-        if len > 0.0 && len.is_finite() {
-            d.iter_mut().for_each(|v| *v /= len);
-        }
-        descriptors.extend_from_slice(&d);
-        phase.push((re, im));
-    }
-    Some(Signature {
-        points,
-        descriptors,
-        phase,
+    Some(Thumb {
+        data,
+        width: tw,
+        height: th,
         factor: factor as f64,
     })
 }
 
-/// The consistent matches between two signatures and the similarity they vote for (frame
-/// a's pixels → frame b's), `None` below [`MIN_VOTES`].
-///
-/// Each point of A is matched to its [`NEIGHBOURS`] nearest descriptors in B (a survey's
-/// texture repeats: the true partner is often second). Every match votes for a rotation (its
-/// harmonics' phase difference) and the translation that rotation implies, in coarse bins;
-/// the matches of the best bins then vote exactly, by 2-point similarity hypotheses, and
-/// the best hypothesis' inliers among all matches are the score.
-pub fn compare(a: &Signature, b: &Signature) -> Option<(usize, Homography)> {
-    if a.len() < MIN_VOTES || b.len() < MIN_VOTES || a.factor != b.factor {
+/// A piece of one group rendered from its frames' thumbnails: pixel `m` of the patch is
+/// the group's pixel `f·(m + origin)`.
+struct Patch {
+    group: usize,
+    /// (frame, frame → group pixels).
+    frames: Vec<(usize, Homography)>,
+    data: Vec<f32>,
+    mask: Vec<f32>,
+    width: usize,
+    height: usize,
+    origin: [f64; 2],
+}
+
+fn render_patch(
+    group: usize,
+    frames: Vec<(usize, Homography)>,
+    thumbs: &[Option<Thumb>],
+    factor: f64,
+) -> Option<Patch> {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    let mut inverse = Vec::with_capacity(frames.len());
+    for &(k, pose) in &frames {
+        let t = thumbs[k].as_ref()?;
+        let (fw, fh) = (t.width as f64 * factor, t.height as f64 * factor);
+        for c in [[0.0, 0.0], [fw, 0.0], [0.0, fh], [fw, fh]] {
+            let p = transfer(&pose, &Point2::new(c[0], c[1]))?;
+            for d in 0..2 {
+                lo[d] = lo[d].min(p[d] / factor);
+                hi[d] = hi[d].max(p[d] / factor);
+            }
+        }
+        inverse.push(pose.try_inverse()?);
+    }
+    let origin = [lo[0].floor(), lo[1].floor()];
+    let (width, height) = (
+        (hi[0] - origin[0]).ceil() as usize + 1,
+        (hi[1] - origin[1]).ceil() as usize + 1,
+    );
+    // A group's poses from a chain that went wrong can be huge; a patch is a few frames.
+    if width * height > 64 * THUMB_SIDE * THUMB_SIDE * PATCH_FRAMES {
         return None;
     }
-    // Tentative matches a → b: (point in a, point in b, rotation a → b).
-    let mut matches: Vec<([f64; 2], [f64; 2], f64)> = Vec::with_capacity(a.len() * NEIGHBOURS);
-    for (ia, pa) in a.points.iter().enumerate() {
-        let da = &a.descriptors[ia * DESCRIPTOR_LEN..(ia + 1) * DESCRIPTOR_LEN];
-        let mut best = [(f32::INFINITY, usize::MAX); NEIGHBOURS];
-        for (jb, db) in b.descriptors.chunks_exact(DESCRIPTOR_LEN).enumerate() {
-            let mut s = 0.0f32;
-            for (x, y) in da.iter().zip(db) {
-                s += (x - y) * (x - y);
-            }
-            if s < best[NEIGHBOURS - 1].0 {
-                let mut k = NEIGHBOURS - 1;
-                while k > 0 && best[k - 1].0 > s {
-                    best[k] = best[k - 1];
-                    k -= 1;
-                }
-                best[k] = (s, jb);
-            }
-        }
-        let ca = a.phase[ia];
-        for &(_, jb) in best.iter().filter(|b| b.1 != usize::MAX) {
-            let pb = b.points[jb];
-            let cb = b.phase[jb];
-            // B's ring samples are A's turned by θ: c_B = e^{−iθ} c_A, θ = arg(c_A·conj(c_B)).
-            let theta =
-                f64::from(ca.1 * cb.0 - ca.0 * cb.1).atan2(f64::from(ca.0 * cb.0 + ca.1 * cb.1));
-            matches.push((
-                [f64::from(pa[0]), f64::from(pa[1])],
-                [f64::from(pb[0]), f64::from(pb[1])],
-                theta,
-            ));
-        }
-    }
-    if matches.len() < MIN_VOTES {
-        return None;
-    }
-    // Coarse Hough votes over (θ, t), t = p_b − R(θ)·p_a about the thumbnail's centre (so a
-    // rotation error moves t by at most half a thumbnail × the error).
-    let c = [f64::from(THUMB_SIDE as u32) / 2.0; 2];
-    let bin_of = |m: &([f64; 2], [f64; 2], f64)| {
-        let (sn, cs) = m.2.sin_cos();
-        let (x, y) = (m.0[0] - c[0], m.0[1] - c[1]);
-        let (tx, ty) = (
-            m.1[0] - c[0] - (cs * x - sn * y),
-            m.1[1] - c[1] - (sn * x + cs * y),
-        );
-        let t = (m.2 + std::f64::consts::PI) / HOUGH_ANGLE_RAD;
-        (
-            t.floor() as i64,
-            (tx / HOUGH_SHIFT_PX).floor() as i64,
-            (ty / HOUGH_SHIFT_PX).floor() as i64,
-        )
-    };
-    let angle_bins = (2.0 * std::f64::consts::PI / HOUGH_ANGLE_RAD).round() as i64;
-    // (bin, match) pairs sorted by bin: runs of one bin are its votes.
-    let mut votes_in: Vec<((i64, i64, i64), u32)> = Vec::with_capacity(matches.len() * 8);
-    for (k, m) in matches.iter().enumerate() {
-        let (t, x, y) = bin_of(m);
-        // Each vote in its bin and the next one down on every axis, so a cluster on a bin
-        // edge is not split.
-        for dt in 0..2 {
-            for dx in 0..2 {
-                for dy in 0..2 {
-                    votes_in.push((((t - dt).rem_euclid(angle_bins), x - dx, y - dy), k as u32));
-                }
-            }
-        }
-    }
-    votes_in.sort_unstable();
-    let mut runs: Vec<(usize, usize)> = Vec::new();
-    let mut start = 0;
-    for k in 1..=votes_in.len() {
-        if k == votes_in.len() || votes_in[k].0 != votes_in[start].0 {
-            if k - start >= MIN_VOTES {
-                runs.push((start, k));
-            }
-            start = k;
-        }
-    }
-    runs.sort_by(|x, y| (y.1 - y.0).cmp(&(x.1 - x.0)).then(x.0.cmp(&y.0)));
-    let mut best: Option<(usize, [f64; 4])> = None;
-    for &(from, to) in runs.iter().take(HOUGH_BINS_VERIFIED) {
-        let members: Vec<([f64; 2], [f64; 2], f64)> = votes_in[from..to]
-            .iter()
-            .take(HOUGH_MEMBERS)
-            .map(|&(_, k)| matches[k as usize])
-            .collect();
-        // The bin's best 2-point hypothesis by its own members, then scored on all matches.
-        let mut bin_best: Option<(usize, [f64; 4])> = None;
-        for (x, &(a1, b1, _)) in members.iter().enumerate() {
-            for &(a2, b2, _) in &members[x + 1..] {
-                let (dax, day) = (a2[0] - a1[0], a2[1] - a1[1]);
-                let (dbx, dby) = (b2[0] - b1[0], b2[1] - b1[1]);
-                let la = dax * dax + day * day;
-                if la < MIN_BASELINE_PX * MIN_BASELINE_PX {
-                    continue;
-                }
-                // s = (db / da) as complex numbers.
-                let (sr, si) = ((dbx * dax + dby * day) / la, (dby * dax - dbx * day) / la);
-                let scale = sr.hypot(si);
-                if !(SCALE_RANGE.0..=SCALE_RANGE.1).contains(&scale) {
-                    continue;
-                }
-                let (tx, ty) = (
-                    b1[0] - (sr * a1[0] - si * a1[1]),
-                    b1[1] - (si * a1[0] + sr * a1[1]),
+    let mut sum = vec![0.0f32; width * height];
+    let mut count = vec![0.0f32; width * height];
+    for (&(k, _), inv) in frames.iter().zip(&inverse) {
+        let t = thumbs[k].as_ref()?;
+        for my in 0..height {
+            for mx in 0..width {
+                let g = Point2::new(
+                    factor * (mx as f64 + origin[0]),
+                    factor * (my as f64 + origin[1]),
                 );
-                let model = [sr, si, tx, ty];
-                let v = consensus(&members, model).len();
-                if bin_best.is_none_or(|(bv, _)| v > bv) {
-                    bin_best = Some((v, model));
+                let Some(x) = transfer(inv, &g) else { continue };
+                let (u, v) = ((x.x + 0.5) / factor - 0.5, (x.y + 0.5) / factor - 0.5);
+                if u < 0.0 || v < 0.0 || u > (t.width - 1) as f64 || v > (t.height - 1) as f64 {
+                    continue;
+                }
+                let q = my * width + mx;
+                sum[q] += bilinear(&t.data, t.width, t.height, u as f32, v as f32);
+                count[q] += 1.0;
+            }
+        }
+    }
+    let mask: Vec<f32> = count
+        .iter()
+        .map(|&c| if c > 0.0 { 1.0 } else { 0.0 })
+        .collect();
+    let data = sum
+        .iter()
+        .zip(&count)
+        .map(|(&s, &c)| if c > 0.0 { s / c } else { 0.0 })
+        .collect();
+    Some(Patch {
+        group,
+        frames,
+        data,
+        mask,
+        width,
+        height,
+        origin,
+    })
+}
+
+/// The smallest size ≥ n whose factors are 2, 3 and 5 (fast FFTs).
+fn smooth_size(n: usize) -> usize {
+    (n..)
+        .find(|&m| {
+            let mut r = m;
+            for p in [2, 3, 5] {
+                while r % p == 0 {
+                    r /= p;
+                }
+            }
+            r == 1
+        })
+        .unwrap_or(n)
+}
+
+/// A 2-D FFT of a `w × h` row-major buffer (rows, then columns through a transpose).
+struct Fft2 {
+    w: usize,
+    h: usize,
+    rows: Arc<dyn Fft<f32>>,
+    cols: Arc<dyn Fft<f32>>,
+}
+
+impl Fft2 {
+    fn new(planner: &mut FftPlanner<f32>, w: usize, h: usize, inverse: bool) -> Self {
+        let (rows, cols) = if inverse {
+            (planner.plan_fft_inverse(w), planner.plan_fft_inverse(h))
+        } else {
+            (planner.plan_fft_forward(w), planner.plan_fft_forward(h))
+        };
+        Fft2 { w, h, rows, cols }
+    }
+
+    fn run(&self, buf: &mut [Complex<f32>], scratch: &mut Vec<Complex<f32>>) {
+        let (w, h) = (self.w, self.h);
+        self.rows.process(buf);
+        scratch.resize(w * h, Complex::default());
+        for y in 0..h {
+            for x in 0..w {
+                scratch[x * h + y] = buf[y * w + x];
+            }
+        }
+        self.cols.process(scratch);
+        for x in 0..w {
+            for y in 0..h {
+                buf[y * w + x] = scratch[x * h + y];
+            }
+        }
+    }
+}
+
+/// A placement of patch `b` in patch `a`: the similarity of b's group pixels → a's, and
+/// its evidence.
+struct Placement {
+    z: f64,
+    h_b_to_a: Homography,
+}
+
+/// Patch `b` turned by `theta` about its centre, with its mask: `y = R(m − c_b) + c_out`.
+fn rotated(b: &Patch, theta: f64, side: usize) -> (Vec<f32>, Vec<f32>) {
+    let (s, c) = theta.sin_cos();
+    let cb = [(b.width as f64 - 1.0) / 2.0, (b.height as f64 - 1.0) / 2.0];
+    let co = (side as f64 - 1.0) / 2.0;
+    let mut data = vec![0.0f32; side * side];
+    let mut mask = vec![0.0f32; side * side];
+    for y in 0..side {
+        for x in 0..side {
+            // m = Rᵀ(y − c_out) + c_b
+            let (dx, dy) = (x as f64 - co, y as f64 - co);
+            let (mx, my) = (c * dx + s * dy + cb[0], -s * dx + c * dy + cb[1]);
+            if mx < 0.0 || my < 0.0 || mx > (b.width - 1) as f64 || my > (b.height - 1) as f64 {
+                continue;
+            }
+            let m = bilinear(&b.mask, b.width, b.height, mx as f32, my as f32);
+            if m >= 0.999 {
+                data[y * side + x] = bilinear(&b.data, b.width, b.height, mx as f32, my as f32);
+                mask[y * side + x] = 1.0;
+            }
+        }
+    }
+    (data, mask)
+}
+
+/// The best placements of `b` in `a` over all rotations and translations (module doc, 3).
+fn correlate(a: &Patch, b: &Patch, factor: f64, min_overlap: f64) -> Vec<Placement> {
+    // b turned by any angle fits in a square of its diagonal.
+    let side = ((b.width as f64).hypot(b.height as f64).ceil() as usize + 2) | 1;
+    let (pw, ph) = (smooth_size(a.width + side), smooth_size(a.height + side));
+    let mut planner = FftPlanner::<f32>::new();
+    let fwd = Fft2::new(&mut planner, pw, ph, false);
+    let inv = Fft2::new(&mut planner, pw, ph, true);
+    let mut scratch = Vec::new();
+    // Two real signals in one complex FFT: x + i·y; X_k = (Z_k + conj Z_−k)/2,
+    // Y_k = (Z_k − conj Z_−k)/2i.
+    let pack = |data: &[f32], mask: &[f32], w: usize, h: usize| {
+        let mut buf = vec![Complex::<f32>::default(); pw * ph];
+        for y in 0..h {
+            for x in 0..w {
+                buf[y * pw + x] = Complex::new(data[y * w + x] * mask[y * w + x], mask[y * w + x]);
+            }
+        }
+        buf
+    };
+    let split = |z: &[Complex<f32>], k: usize| {
+        let (x, y) = (k % pw, k / pw);
+        let mk = ((ph - y) % ph) * pw + (pw - x) % pw;
+        let (zk, zm) = (z[k], z[mk].conj());
+        ((zk + zm) * 0.5, (zk - zm) * Complex::new(0.0, -0.5))
+    };
+    let mut fa = pack(&a.data, &a.mask, a.width, a.height);
+    fwd.run(&mut fa, &mut scratch);
+    let steps = (360.0 / ANGLE_STEP_DEG).round() as usize;
+    let scale = 1.0 / (pw * ph) as f32;
+    // Per rotation, its best (z, shift).
+    let mut best: Vec<(f64, i64, i64)> = Vec::with_capacity(steps);
+    let mut prod = vec![Complex::<f32>::default(); pw * ph];
+    for step in 0..steps {
+        let theta = (step as f64 * ANGLE_STEP_DEG).to_radians();
+        let (bd, bm) = rotated(b, theta, side);
+        let mut fb = pack(&bd, &bm, side, side);
+        fwd.run(&mut fb, &mut scratch);
+        // c = corr(a·m_a, b·m_b), n = corr(m_a, m_b): C + i·N, both real after the inverse.
+        for (k, p) in prod.iter_mut().enumerate() {
+            let (xa, ma) = split(&fa, k);
+            let (xb, mb) = split(&fb, k);
+            *p = xa * xb.conj() + Complex::new(0.0, 1.0) * (ma * mb.conj());
+        }
+        inv.run(&mut prod, &mut scratch);
+        let mut top = (f64::NEG_INFINITY, 0i64, 0i64);
+        for y in 0..ph {
+            for x in 0..pw {
+                let v = prod[y * pw + x] * scale;
+                let n = f64::from(v.im);
+                if n < min_overlap {
+                    continue;
+                }
+                let z = f64::from(v.re) / n.sqrt();
+                if z > top.0 {
+                    // Shifts past half the buffer are negative (circular correlation).
+                    let ux = if x > pw / 2 {
+                        x as i64 - pw as i64
+                    } else {
+                        x as i64
+                    };
+                    let uy = if y > ph / 2 {
+                        y as i64 - ph as i64
+                    } else {
+                        y as i64
+                    };
+                    top = (z, ux, uy);
                 }
             }
         }
-        if let Some((_, model)) = bin_best {
-            let votes = consensus(&matches, model).len();
-            if best.is_none_or(|(v, _)| votes > v) {
-                best = Some((votes, model));
+        best.push(top);
+    }
+    // Local maxima over rotation, best first, at least two steps apart.
+    let mut order: Vec<usize> = (0..steps).filter(|&k| best[k].0.is_finite()).collect();
+    order.sort_by(|&x, &y| best[y].0.total_cmp(&best[x].0));
+    let mut kept: Vec<usize> = Vec::new();
+    for k in order {
+        let apart = |q: usize| {
+            let d = k.abs_diff(q);
+            d.min(steps - d) >= 2
+        };
+        if kept.iter().all(|&q| apart(q)) {
+            kept.push(k);
+            if kept.len() == PLACEMENTS_PER_PATCH_PAIR {
+                break;
             }
         }
     }
-    let (votes, model) = best?;
-    if votes < MIN_VOTES {
-        return None;
-    }
-    // Least squares over the inliers (closed form for a similarity about the centroids).
-    let inl = consensus(&matches, model);
-    let [sr, si, tx, ty] = model;
-    let k = inl.len() as f64;
-    let (mut ca, mut cb) = ([0.0; 2], [0.0; 2]);
-    for (p, q) in &inl {
-        ca[0] += p[0] / k;
-        ca[1] += p[1] / k;
-        cb[0] += q[0] / k;
-        cb[1] += q[1] / k;
-    }
-    let (mut num_r, mut num_i, mut den) = (0.0, 0.0, 0.0);
-    for (p, q) in &inl {
-        let (ax, ay) = (p[0] - ca[0], p[1] - ca[1]);
-        let (bx, by) = (q[0] - cb[0], q[1] - cb[1]);
-        num_r += bx * ax + by * ay;
-        num_i += by * ax - bx * ay;
-        den += ax * ax + ay * ay;
-    }
-    let (sr, si, tx, ty) = if den > 0.0 {
-        let (sr, si) = (num_r / den, num_i / den);
-        (
-            sr,
-            si,
-            cb[0] - (sr * ca[0] - si * ca[1]),
-            cb[1] - (si * ca[0] + sr * ca[1]),
-        )
-    } else {
-        (sr, si, tx, ty)
-    };
-    // Thumbnail → frame pixels on both sides: x = f·(u + 0.5) − 0.5.
-    let f = a.factor;
-    let to_frame = similarity(f, 0.0, 0.5 * f - 0.5, 0.5 * f - 0.5);
-    let to_thumb = similarity(1.0 / f, 0.0, 0.5 / f - 0.5, 0.5 / f - 0.5);
-    let h_thumb = Homography::new(sr, -si, tx, si, sr, ty, 0.0, 0.0, 1.0);
-    Some((votes, to_frame * h_thumb * to_thumb))
+    let cb = [(b.width as f64 - 1.0) / 2.0, (b.height as f64 - 1.0) / 2.0];
+    let co = (side as f64 - 1.0) / 2.0;
+    kept.into_iter()
+        .map(|k| {
+            let (z, ux, uy) = best[k];
+            let theta = (k as f64 * ANGLE_STEP_DEG).to_radians();
+            // a's patch pixel x_a = y + u, y = R(m_b − c_b) + c_out, m = X/f − origin:
+            // X_a = R·X_b + f·(u + c_out + o_a − R(o_b + c_b)).
+            let (s, c) = theta.sin_cos();
+            let (ox, oy) = (b.origin[0] + cb[0], b.origin[1] + cb[1]);
+            let t = [
+                factor * (ux as f64 + co + a.origin[0] - (c * ox - s * oy)),
+                factor * (uy as f64 + co + a.origin[1] - (s * ox + c * oy)),
+            ];
+            Placement {
+                z,
+                h_b_to_a: similarity(1.0, theta, t[0], t[1]),
+            }
+        })
+        .collect()
 }
 
-/// The matches within [`INLIER_PX`] of the similarity `[re s, im s, tx, ty]`, one per point
-/// of A and of B (a point's other neighbours do not count twice).
-fn consensus(matches: &[([f64; 2], [f64; 2], f64)], model: [f64; 4]) -> Vec<([f64; 2], [f64; 2])> {
-    let [sr, si, tx, ty] = model;
-    let mut out: Vec<([f64; 2], [f64; 2])> = Vec::new();
-    for (p, q, _) in matches {
-        let (x, y) = (sr * p[0] - si * p[1] + tx, si * p[0] + sr * p[1] + ty);
-        if (x - q[0]).powi(2) + (y - q[1]).powi(2) <= INLIER_PX * INLIER_PX
-            && !out.iter().any(|(pp, qq)| pp == p || qq == q)
-        {
-            out.push((*p, *q));
+/// The fraction of frame `b` that `h_b_to_a` maps inside frame `a` (`w × h`), on a grid.
+fn predicted_overlap(h_b_to_a: &Homography, w: f64, h: f64) -> f64 {
+    const N: usize = 8;
+    let mut inside = 0;
+    for gy in 0..N {
+        for gx in 0..N {
+            let p = Point2::new(
+                (gx as f64 + 0.5) / N as f64 * w,
+                (gy as f64 + 0.5) / N as f64 * h,
+            );
+            if let Some(q) = transfer(h_b_to_a, &p)
+                && (0.0..w).contains(&q.x)
+                && (0.0..h).contains(&q.y)
+            {
+                inside += 1;
+            }
         }
     }
-    out
+    inside as f64 / (N * N) as f64
 }
 
-/// Every pair (i < j) of frames with signatures whose groups differ, compared, the candidates
-/// best first (most votes; ties by frame order, so the result does not depend on threads).
-/// `group[k]` is frame k's group, `None` for frames that take no part.
-pub fn rank(signatures: &[Option<Signature>], group: &[Option<usize>]) -> Vec<Candidate> {
-    let frames: Vec<usize> = (0..signatures.len())
-        .filter(|&k| signatures[k].is_some() && group[k].is_some())
-        .collect();
-    // One task per first frame: its row of pairs.
-    let rows = par_map(&frames, |&i| {
-        let mut out = Vec::new();
-        let Some(si) = &signatures[i] else {
-            return out;
+/// Every group's patches correlated with every other group's, and the frame pairs their
+/// placements say overlap, best first (module doc). `group[k]` is frame k's group (`None`:
+/// takes no part), `h_in_group[k]` its pose in the group (frame → the group's pixels, from
+/// the chain; `None` for a lone frame, its own), `(w, h)` the frame size. Ties are broken by
+/// frame order, so the result does not depend on threads.
+pub fn rank(
+    thumbs: &[Option<Thumb>],
+    group: &[Option<usize>],
+    h_in_group: &[Option<Homography>],
+    (w, h): (f64, f64),
+) -> Vec<Candidate> {
+    let Some(factor) = thumbs.iter().flatten().map(|t| t.factor).next() else {
+        return Vec::new();
+    };
+    // Groups' frames in order, cut into patches.
+    let mut members: Vec<(usize, Vec<(usize, Homography)>)> = Vec::new();
+    let mut index: HashMap<usize, usize> = HashMap::new();
+    for k in 0..thumbs.len() {
+        let (Some(g), Some(_)) = (group[k], &thumbs[k]) else {
+            continue;
         };
-        for &j in frames.iter().filter(|&&j| j > i && group[j] != group[i]) {
-            let Some(sj) = &signatures[j] else { continue };
-            if let Some((votes, h)) = compare(si, sj) {
+        let slot = *index.entry(g).or_insert_with(|| {
+            members.push((g, Vec::new()));
+            members.len() - 1
+        });
+        let pose = h_in_group[k].unwrap_or_else(Homography::identity);
+        members[slot].1.push((k, pose));
+    }
+    if members.len() < 2 {
+        return Vec::new();
+    }
+    let mut pieces: Vec<(usize, Vec<(usize, Homography)>)> = Vec::new();
+    for (g, list) in members {
+        for chunk in list.chunks(PATCH_FRAMES) {
+            pieces.push((g, chunk.to_vec()));
+        }
+    }
+    let patches: Vec<Patch> = par_map(&pieces, |(g, list)| {
+        render_patch(*g, list.clone(), thumbs, factor)
+    })
+    .into_iter()
+    .flatten()
+    .collect();
+    let mut jobs: Vec<(usize, usize)> = Vec::new();
+    for a in 0..patches.len() {
+        for b in a + 1..patches.len() {
+            if patches[a].group != patches[b].group {
+                jobs.push((a, b));
+            }
+        }
+    }
+    let thumb_area = (w / factor) * (h / factor);
+    let min_overlap = MIN_OVERLAP_OF_FRAME * thumb_area;
+    let found = par_map(&jobs, |&(a, b)| {
+        let (pa, pb) = (&patches[a], &patches[b]);
+        let mut out = Vec::new();
+        for placement in correlate(pa, pb, factor, min_overlap) {
+            if placement.z < MIN_Z {
+                continue;
+            }
+            // The frame pairs it says overlap most: frame j of b → frame i of a is
+            // pose_i⁻¹ · H · pose_j.
+            let mut named: Vec<(f64, usize, usize, Homography)> = Vec::new();
+            for &(i, pose_i) in &pa.frames {
+                let Some(inv_i) = pose_i.try_inverse() else {
+                    continue;
+                };
+                for &(j, pose_j) in &pb.frames {
+                    let s = inv_i * placement.h_b_to_a * pose_j;
+                    let o = predicted_overlap(&s, w, h);
+                    if o >= MIN_PAIR_OVERLAP {
+                        named.push((o, j, i, s));
+                    }
+                }
+            }
+            named.sort_by(|x, y| y.0.total_cmp(&x.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+            for (_, j, i, s) in named.into_iter().take(PAIRS_PER_PLACEMENT) {
                 out.push(Candidate {
-                    i,
-                    j,
-                    votes,
-                    h_i_to_j: h,
+                    i: j,
+                    j: i,
+                    score: placement.z,
+                    h_i_to_j: s,
                 });
             }
         }
         out
     });
-    let mut all: Vec<Candidate> = rows.into_iter().flatten().collect();
-    all.sort_by(|a, b| b.votes.cmp(&a.votes).then((a.i, a.j).cmp(&(b.i, b.j))));
+    let mut all: Vec<Candidate> = found.into_iter().flatten().collect();
+    all.sort_by(|a, b| {
+        b.score
+            .total_cmp(&a.score)
+            .then((a.i, a.j).cmp(&(b.i, b.j)))
+    });
     all
 }
 
@@ -582,15 +618,11 @@ impl Groups {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{Homography, transfer};
+    use crate::geometry::{mean_corner_error, similarity};
     use crate::sim::procedural::render_view;
 
-    fn view(seed: u64, h: &Homography, w: usize, hgt: usize) -> GreyImage {
-        render_view(seed, h, w, hgt, 1)
-    }
-
     #[test]
-    fn rotated_overlapping_views_vote_for_their_similarity() {
+    fn a_turned_side_overlap_is_found_and_unrelated_floor_is_not() {
         let (w, h) = (240usize, 180usize);
         let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
         let centre = |x: f64, y: f64, a: f64| {
@@ -598,31 +630,52 @@ mod tests {
                 * similarity(1.0, a, 0.0, 0.0)
                 * similarity(1.0, 0.0, -cx, -cy)
         };
-        // Side by side with 35 % overlap, the second turned 150° (not 180°, so a rotation
-        // of the wrong sign would show).
-        let ha = centre(400.0, 400.0, 0.0);
-        let hb = centre(400.0, 400.0 + 0.65 * h as f64, 150f64.to_radians());
-        let (a, b) = (view(5, &ha, w, h), view(5, &hb, w, h));
-        let (sa, sb) = (signature(&a).unwrap(), signature(&b).unwrap());
-        let (votes, est) = compare(&sa, &sb).expect("overlapping views are a candidate");
-        let truth = hb.try_inverse().unwrap() * ha;
-        // The prior is for a registration whose coarse search spans several pixels: within
-        // 3 px at the overlap's centre.
-        let p = nalgebra::Point2::new(cx, h as f64 - 1.0 - 0.15 * h as f64);
-        let d = (transfer(&est, &p).unwrap() - transfer(&truth, &p).unwrap()).norm();
+        // Two legs of three frames, 40 % of a frame apart along, side by side with 32 %
+        // overlap, the second leg turned 170° (not 180°, so a rotation of the wrong sign
+        // would show).
+        let turn = 170f64.to_radians();
+        let poses_a: Vec<Homography> = (0..3)
+            .map(|k| centre(400.0 + 96.0 * k as f64, 400.0, 0.0))
+            .collect();
+        let poses_b: Vec<Homography> = (0..3)
+            .map(|k| centre(592.0 - 96.0 * k as f64, 400.0 + 0.68 * h as f64, turn))
+            .collect();
+        let frames: Vec<Homography> = poses_a.iter().chain(&poses_b).copied().collect();
+        let thumbs: Vec<Option<Thumb>> = frames
+            .iter()
+            .map(|p| thumbnail(&render_view(5, p, w, h, 1)))
+            .collect();
+        let group = vec![Some(0), Some(0), Some(0), Some(1), Some(1), Some(1)];
+        // Each group's poses relative to its first frame, as the chain gives them.
+        let in_group: Vec<Option<Homography>> = (0..6)
+            .map(|k| {
+                let first = if k < 3 { frames[0] } else { frames[3] };
+                Some(first.try_inverse().unwrap() * frames[k])
+            })
+            .collect();
+        let ranked = rank(&thumbs, &group, &in_group, (w as f64, h as f64));
+        let best = ranked.first().expect("the legs' overlap is a candidate");
+        let truth = frames[best.j].try_inverse().unwrap() * frames[best.i];
+        // The registration's prior: within 10 px (mean corner distance), which its coarse
+        // levels take in.
+        let err = mean_corner_error(&best.h_i_to_j, &truth, w as f64, h as f64);
         assert!(
-            d < 3.0,
-            "{votes} votes, the voted similarity is {d:.2} px off"
+            err < 10.0,
+            "z {:.1}: the placement is {err:.1} px off",
+            best.score
         );
-        // A view of another seafloor is no candidate, nor is a blank frame a signature.
-        let c = view(6, &ha, w, h);
-        let sc = signature(&c).unwrap();
+        // The same legs over another seafloor: nothing to find.
+        let mut other = thumbs.clone();
+        for (k, p) in frames.iter().enumerate().skip(3) {
+            other[k] = thumbnail(&render_view(6, p, w, h, 1));
+        }
+        let unrelated = rank(&other, &group, &in_group, (w as f64, h as f64));
         assert!(
-            compare(&sa, &sc).is_none_or(|(v, _)| v < votes / 2),
-            "{:?} votes for unrelated views",
-            compare(&sa, &sc).map(|c| c.0)
+            unrelated.is_empty(),
+            "z {:.1} for unrelated floors",
+            unrelated[0].score
         );
-        assert!(signature(&GreyImage::filled(w, h, 0.3)).is_none());
+        assert!(thumbnail(&GreyImage::filled(w, h, 0.3)).is_none());
     }
 
     #[test]
