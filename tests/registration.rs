@@ -354,6 +354,81 @@ fn skerki_consecutive_frames_agree_with_sift() {
     underwater_pairs_agree_with_peer("skerki6", &names);
 }
 
+/// `img` as a dark, low-contrast, lamp-lit camera would see it: contrast `contrast` about
+/// the mean, 35 % exposure, a lamp fall-off exp(−1.5 ρ²) (ρ = distance from the centre over
+/// half the diagonal), sensor noise σ = 0.01 (2.5 code values), 8-bit quantisation.
+fn dark_lamp_lit(img: &GreyImage, contrast: f64, seed: u64) -> GreyImage {
+    let mut rng = crate::common::Rng::new(seed);
+    let (w, h) = (img.width, img.height);
+    let mean = img.data.iter().map(|&v| f64::from(v)).sum::<f64>() / img.data.len() as f64;
+    let half_diag = 0.5 * (w as f64).hypot(h as f64);
+    let mut out = img.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let rho2 = ((x as f64 - w as f64 / 2.0).powi(2) + (y as f64 - h as f64 / 2.0).powi(2))
+                / (half_diag * half_diag);
+            let v = &mut out.data[y * w + x];
+            let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+            let g = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+            let lit = ((f64::from(*v) - mean) * contrast + 0.5) * 0.35 * (-1.5 * rho2).exp();
+            *v = ((lit + 0.01 * g).clamp(0.0, 1.0) * 255.0).round() as f32 / 255.0;
+        }
+    }
+    out
+}
+
+#[test]
+fn a_dark_lamp_lit_real_pair_registers_at_the_levels_where_its_texture_lives() {
+    let (Some(_), Some(dir)) = (gpu(), data("scene-pair")) else {
+        return;
+    };
+    let (pa, pb) = (dir.join("scene1.png"), dir.join("scene2.png"));
+    // The independent reference: SIFT + MAGSAC++ on the clean pair, where it is confident.
+    let (peer_h, peer_inliers, _) =
+        peer_register(&pa, &pb, "homography").expect("the peer is set up (.ci/run does it)");
+    let peer_h = peer_h.expect("SIFT registers the clean scene pair");
+    assert!(
+        peer_inliers >= 100,
+        "SIFT has {peer_inliers} inliers on the clean pair"
+    );
+    let (clean_a, clean_b) = (
+        raster::load_grey(&pa).unwrap(),
+        raster::load_grey(&pb).unwrap(),
+    );
+    // A quarter of the contrast: at full resolution the grain is under the noise (no
+    // template correlates above min_score), from half resolution up it is not, so the
+    // registration must end at level 1. A fifth: the 120 × 68 coarsest level has nothing
+    // either, so it must also start finer (level 3).
+    let mut compared = 0;
+    for contrast in [0.25, 0.2] {
+        let a = dark_lamp_lit(&clean_a, contrast, 1);
+        let b = dark_lamp_lit(&clean_b, contrast, 2);
+        let reg = register(&a, &b, None, MotionModel::Projective)
+            .unwrap_or_else(|e| panic!("contrast {contrast}: the dark pair did not register: {e}"));
+        let levels: Vec<_> = reg
+            .levels
+            .iter()
+            .map(|l| (l.level, l.matches, l.inliers))
+            .collect();
+        eprintln!(
+            "dark scene pair, contrast {contrast}: {} inliers, levels {levels:?}",
+            reg.inliers
+        );
+        // Against SIFT on the clean frames, over the region our inliers cover: a level-1
+        // finish is good to a fraction of a level-1 pixel; 3 px (of 1920) leaves room for
+        // SIFT's own error on this pair (its fit and ours on the clean pair differ by up to
+        // 2 px at the overlap's corners).
+        let (lo, hi) = inlier_box(&reg);
+        let d = region_distance(&reg.h, &peer_h, lo, hi);
+        assert!(
+            d <= 3.0,
+            "contrast {contrast}: {d:.2} px from SIFT on the clean pair"
+        );
+        compared += 1;
+    }
+    assert_eq!(compared, 2);
+}
+
 #[test]
 fn duplicate_frames_register_to_identity() {
     let (Some(_), Some(dir)) = (gpu(), data("sparus")) else {

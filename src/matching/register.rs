@@ -248,6 +248,15 @@ impl Registrar {
     }
 
     /// Registers two prepared images. `prior` maps A's pixels to B's.
+    ///
+    /// The search starts at the coarsest level; when nothing registers from there, it
+    /// starts again up to [`TEXTURE_FALLBACK_LEVELS`] levels finer. Fine texture (sediment
+    /// grain under a lamp, a low-contrast frame) can be gone from an 85 × 64 level while
+    /// the next levels still hold it: "no starting hypothesis at the coarsest level" is then
+    /// a statement about that level, not about the pair. Pairs that register from the
+    /// coarsest level, video-rate pairs among them, cost nothing more; a pair that truly
+    /// does not overlap costs up to that many more attempts (the Fourier–Mellin candidates
+    /// are computed once).
     pub fn register_prepared(
         &self,
         ctx: &GpuContext,
@@ -257,6 +266,35 @@ impl Registrar {
         cfg: &RegistrationConfig,
     ) -> Result<Registration, MatchError> {
         let coarsest = coarsest_level(b, cfg.coarsest_side);
+        let mut initializer = None;
+        let mut first_failure = None;
+        for start in (coarsest.saturating_sub(TEXTURE_FALLBACK_LEVELS)..=coarsest).rev() {
+            match self.register_from(ctx, a, b, prior, cfg, start, &mut initializer) {
+                Ok(r) => return Ok(r),
+                Err(e @ MatchError::NotRegistered { .. }) => {
+                    first_failure.get_or_insert(e);
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Err(first_failure.unwrap_or_else(|| MatchError::NotRegistered {
+            reason: "no pyramid level to start from".into(),
+        }))
+    }
+
+    /// [`Self::register_prepared`] with the search starting at level `coarsest`;
+    /// `initializer` caches the Fourier–Mellin hypotheses across starts.
+    #[allow(clippy::too_many_arguments)]
+    fn register_from(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        prior: Option<&Homography>,
+        cfg: &RegistrationConfig,
+        coarsest: usize,
+        initializer: &mut Option<Vec<Hypothesis>>,
+    ) -> Result<Registration, MatchError> {
         let mut reports = Vec::new();
         let coarse_model = if cfg.model == MotionModel::Translation {
             MotionModel::Translation
@@ -331,8 +369,11 @@ impl Registrar {
                     }
                 }
                 let mut reports = Vec::new();
-                let hyps = self.initial_hypotheses(ctx, a, b, cfg)?;
-                let (h, start) = choose(&hyps, None, cfg.coarse_radius, &mut reports)?;
+                if initializer.is_none() {
+                    *initializer = Some(self.initial_hypotheses(ctx, a, b, cfg)?);
+                }
+                let hyps = initializer.as_deref().unwrap_or_default();
+                let (h, start) = choose(hyps, None, cfg.coarse_radius, &mut reports)?;
                 return self.descend(ctx, a, b, coarsest, h, start, cfg, reports);
             }
         };
@@ -340,6 +381,15 @@ impl Registrar {
     }
 
     /// From a starting estimate at the coarsest level down to full resolution.
+    ///
+    /// A level where the frames' texture is under the noise (a dark, low-contrast frame at
+    /// full resolution: its templates correlate below `min_score`) yields few matches, not
+    /// wrong ones: when fewer than [`TEXTURELESS_MATCH_SHARE`] of a level's points match,
+    /// and the estimate has already passed a level below the coarsest one (so it is
+    /// confirmed by a second, independent level and not only the coarse choice), the
+    /// registration finishes at the finest level that matched, with that level's fine
+    /// passes; `levels` in the result says where it ended. A level whose matches are many
+    /// but inconsistent still rejects the pair.
     #[allow(clippy::too_many_arguments)]
     fn descend(
         &self,
@@ -352,6 +402,8 @@ impl Registrar {
         cfg: &RegistrationConfig,
         mut reports: Vec<LevelReport>,
     ) -> Result<Registration, MatchError> {
+        // The finest level that matched after the coarse choice.
+        let mut confirmed: Option<usize> = None;
         for level in (0..coarsest).rev() {
             let passes = if level == 0 {
                 cfg.fine_passes.max(1)
@@ -360,40 +412,55 @@ impl Registrar {
             };
             for pass in 0..passes {
                 let last = level == 0 && pass + 1 == passes;
-                let lf = self.match_level(
-                    ctx,
-                    a,
-                    b,
-                    level,
-                    &[&h],
-                    cfg.model,
-                    cfg.fine_radius,
-                    cfg,
-                    last,
-                )?;
-                let lf =
-                    lf.into_iter()
-                        .next()
-                        .flatten()
-                        .ok_or_else(|| MatchError::NotRegistered {
-                            reason: format!("no usable points at level {level}"),
-                        })?;
-                if !lf.fit.is_reliable() {
-                    return Err(MatchError::NotRegistered {
-                        reason: format!(
+                let lf = self
+                    .match_level(
+                        ctx,
+                        a,
+                        b,
+                        level,
+                        &[&h],
+                        cfg.model,
+                        cfg.fine_radius,
+                        cfg,
+                        last,
+                    )?
+                    .into_iter()
+                    .next()
+                    .flatten();
+                // (matches, points, why) of a level that did not register.
+                let failure = match &lf {
+                    None => Some((0, 1, format!("no usable points at level {level}"))),
+                    Some(lf) if !lf.fit.is_reliable() => Some((
+                        lf.correspondences.len(),
+                        lf.report.points.max(1),
+                        format!(
                             "level {level}: {} inliers of {} matches ({:?})",
                             lf.fit.num_inliers,
                             lf.correspondences.len(),
                             lf.fit.reliability
                         ),
-                    });
-                }
+                    )),
+                    Some(_) => None,
+                };
+                let lf = match (lf, failure) {
+                    (Some(lf), None) => lf,
+                    (_, failure) => {
+                        let (matches, points, reason) = failure.unwrap_or_default();
+                        let textureless =
+                            (matches as f64) < TEXTURELESS_MATCH_SHARE * points as f64 && pass == 0;
+                        if let (true, Some(finest)) = (textureless, confirmed) {
+                            return self.finish_at(ctx, a, b, finest, h, start, cfg, reports);
+                        }
+                        return Err(MatchError::NotRegistered { reason });
+                    }
+                };
                 h = lf.fit.h;
                 reports.push(lf.report.clone());
                 if last {
                     return self.finish(a, h, lf, cfg, reports, start);
                 }
             }
+            confirmed = Some(level);
         }
         // Tiny images: the coarsest level was full resolution, decided in choose_hypothesis.
         let lf = self
@@ -407,6 +474,52 @@ impl Registrar {
         reports.push(lf.report.clone());
         let h = lf.fit.h;
         self.finish(a, h, lf, cfg, reports, start)
+    }
+
+    /// Ends the descent at `level` (the finest level whose texture matched): its fine
+    /// passes, as level 0's would be.
+    #[allow(clippy::too_many_arguments)]
+    fn finish_at(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        level: usize,
+        mut h: Homography,
+        start: StartKind,
+        cfg: &RegistrationConfig,
+        mut reports: Vec<LevelReport>,
+    ) -> Result<Registration, MatchError> {
+        let passes = cfg.fine_passes.max(1);
+        for pass in 1..=passes {
+            let last = pass == passes;
+            let lf = self
+                .match_level(
+                    ctx,
+                    a,
+                    b,
+                    level,
+                    &[&h],
+                    cfg.model,
+                    cfg.fine_radius,
+                    cfg,
+                    last,
+                )?
+                .into_iter()
+                .next()
+                .flatten()
+                .ok_or_else(|| MatchError::NotRegistered {
+                    reason: format!("no usable points at level {level}"),
+                })?;
+            h = lf.fit.h;
+            reports.push(lf.report.clone());
+            if last {
+                return self.finish(a, h, lf, cfg, reports, start);
+            }
+        }
+        Err(MatchError::NotRegistered {
+            reason: format!("no pass at level {level}"),
+        })
     }
 
     fn finish(
@@ -753,6 +866,17 @@ impl Registrar {
         Ok(out)
     }
 }
+
+/// How many levels finer than the coarsest a registration may start when nothing registers
+/// from the coarsest (see [`Registrar::register_prepared`]): 1360 × 1024 frames start at
+/// 85 × 64 and may go on from 340 × 256.
+pub const TEXTURE_FALLBACK_LEVELS: usize = 2;
+
+/// A level where fewer than this share of the points match has no texture above the noise
+/// there (see `Registrar::descend`). Measured: a dark, lamp-lit 1920 × 1080 pair matches 0 of
+/// 600 points at full resolution and over half at half resolution; a wrong estimate leaves
+/// many matches that disagree, not few.
+const TEXTURELESS_MATCH_SHARE: f64 = 0.1;
 
 /// The deepest level of `b` whose smaller side is still at least `min_side` (level 0 when
 /// even that is smaller).
