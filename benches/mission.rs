@@ -11,9 +11,10 @@ use std::time::Instant;
 use common::median;
 use mosaicnav::control::RoutePlanner;
 use mosaicnav::gpu::GpuContext;
+use mosaicnav::mission::{MissionSpec, clicked_goals};
 use mosaicnav::mosaic::map::Map;
 use mosaicnav::progress::Quiet;
-use mosaicnav::sim::mission::{self, MissionSpec, TruthMapSpec, TruthPoseSource};
+use mosaicnav::sim::mission::{self, SimSpec, TruthMapSpec, TruthPoseSource};
 use mosaicnav::sim::{Intrinsics, Renderer, Scene, WorldKernels, WorldSpec};
 
 const REPEAT: usize = 3;
@@ -53,18 +54,21 @@ fn main() {
         )
         .expect("truth map");
         let map = Map::load(&dir).expect("map");
-        let mspec = MissionSpec::default();
+        let mspec = SimSpec::default();
         let planner = RoutePlanner::new(
             &map.mask.to_mask(),
             map.mask.width,
             map.mask.height,
-            &mspec.controller.route,
+            &mspec.mission.controller.route,
         )
         .expect("planner");
-        let goals = mission::clicked_goals(&map, &planner, 3, 5, 1.0).expect("goals");
-        let mspec = MissionSpec {
-            goals,
-            duration_s: MISSION_S,
+        let goals = clicked_goals(&map, &planner, 3, 5, 1.0).expect("goals");
+        let mspec = SimSpec {
+            mission: MissionSpec {
+                goals,
+                duration_s: MISSION_S,
+                ..mspec.mission
+            },
             ..mspec
         };
         let scene = Scene {

@@ -27,13 +27,15 @@ use crate::control::{RouteConfig, RoutePlanner};
 use crate::geometry::camera::Intrinsics;
 use crate::geometry::{Homography, image_corners, transfer};
 use crate::gpu::GpuContext;
+use crate::mission::{self, MissionError, MissionSpec, VisionPoseSource};
 use crate::mosaic::build::{BuildOptions, BuildSummary, build};
 use crate::mosaic::map::{Georeference, MAP_JSON, Map, MapError, from_rows, georeference};
 use crate::mosaic::render::{IlluminationConfig, RenderConfig};
 use crate::mosaic::{MosaicConfig, map};
 use crate::output::{FileKind, OutputKind, write_file};
 use crate::progress::Progress;
-use crate::sim::mission::{self, MissionSpec, MissionSummary, VisionPoseSource};
+use crate::report::ReportError;
+use crate::sim::mission::{MissionSummary, SimSpec};
 use crate::sim::{
     Effects, Mount, SurveyOptions, SurveySpec, VehicleParams, WorldSource, WorldSpec,
 };
@@ -81,7 +83,7 @@ pub static DEMO_OUTPUT: OutputKind = OutputKind {
     dirs: &[
         ("survey", &crate::sim::survey::SURVEY_OUTPUT),
         ("map", &crate::mosaic::map::MAP_OUTPUT),
-        ("mission", &mission::MISSION_OUTPUT),
+        ("mission", &crate::report::mission::MISSION_OUTPUT),
     ],
 };
 
@@ -94,7 +96,10 @@ pub enum DemoError {
     #[error("map: {0}")]
     Map(#[from] MapError),
     #[error("mission: {0}")]
-    Mission(#[from] mission::MissionError),
+    Mission(#[from] MissionError),
+    /// Writing the mission's record.
+    #[error("mission: {0}")]
+    Report(#[from] ReportError),
     #[error("control: {0}")]
     Control(#[from] crate::control::ControlError),
     #[error("camera: {0}")]
@@ -152,7 +157,7 @@ pub fn run(
     progress: &dyn Progress,
 ) -> Result<DemoReport, DemoError> {
     if !(mission_s.is_finite() && mission_s > 0.0) {
-        return Err(DemoError::Mission(mission::MissionError::Bad(format!(
+        return Err(DemoError::Mission(MissionError::Bad(format!(
             "the mission duration must be > 0 s, got {mission_s}"
         ))));
     }
@@ -229,12 +234,15 @@ pub fn run(
         &RouteConfig::default(),
     )?;
     let goals = mission::clicked_goals(&map, &planner, LOOPS, PER_LOOP, GOAL_CLEARANCE_M)?;
-    let spec = MissionSpec {
-        goals: goals.clone(),
-        duration_s: mission_s,
-        camera_hz: CAMERA_HZ,
+    let spec = SimSpec {
+        mission: MissionSpec {
+            goals: goals.clone(),
+            duration_s: mission_s,
+            camera_hz: CAMERA_HZ,
+            ..MissionSpec::default()
+        },
         noise_seed: seed + 1,
-        ..MissionSpec::default()
+        ..SimSpec::default()
     };
     let mut source = VisionPoseSource::new(
         ctx.clone(),
@@ -242,7 +250,7 @@ pub fn run(
         VisionPoseSource::paper_config(MATCH_LATENCY_S),
     )?;
     let t_m = Instant::now();
-    let result = mission::fly(
+    let result = crate::sim::mission::fly(
         ctx,
         &map,
         &WorldSource::Procedural(world),
@@ -251,7 +259,8 @@ pub fn run(
         progress,
     )?;
     let t_mission = t_m.elapsed().as_secs_f64();
-    let mission_dir = mission::write_outputs(&out.join("mission"), true, &map, &result)?;
+    let mission_dir =
+        crate::report::mission::write_outputs(&out.join("mission"), true, &map, &result)?;
 
     // 6. Report.
     let mut outputs = vec![
@@ -259,7 +268,11 @@ pub fn run(
         map_dir.join(map::MOSAIC_PNG),
         map_dir.join(MAP_JSON),
     ];
-    outputs.extend(mission::OUTPUT_FILES.iter().map(|f| mission_dir.join(f)));
+    outputs.extend(
+        crate::report::mission::OUTPUT_FILES
+            .iter()
+            .map(|f| mission_dir.join(f)),
+    );
     let report = DemoReport {
         adapter: ctx.report().name,
         seed,

@@ -22,10 +22,17 @@
 //!   thruster allocation, waypoint sequencing and docking (paper section IV).
 //! - [`nav`]: localization on the mosaic: tracker, map matcher with spiral search, fusion with
 //!   latency compensation, the two-rate localizer (paper section III-A).
-//! - [`report`]: pictures (the planner's Fig. 3-like figure).
-//! - [`demo`]: the stages built so far, on built-in data (`mosaicnav demo`).
+//! - [`mission`]: what a vehicle runs: the mission spec, the route planned before the first
+//!   frame, and the loop frame → pose source → controller → thrusters, written against
+//!   camera, pose-source and thruster traits (paper sections IV and V).
 //! - [`sim`]: the simulator (procedural seafloor, underwater camera, ROV dynamics, surveys
-//!   with ground truth). It uses the stages above; none of them uses it.
+//!   with ground truth), and the vehicle the mission flies in simulation: it implements the
+//!   mission's camera and thrusters and scores the run against its truth. It uses the stages
+//!   above; none of them uses it.
+//! - [`report`]: pictures and written records of results: the planner's Fig. 3-like figure,
+//!   the localization plot, and a simulated mission's trajectories and Figs. 8–10.
+//! - [`demo`]: the paper's whole system on built-in data, from nothing to results
+//!   (`mosaicnav demo`).
 
 pub mod control;
 pub mod demo;
@@ -33,6 +40,7 @@ pub mod geometry;
 pub mod gpu;
 pub mod input;
 pub mod matching;
+pub mod mission;
 pub mod mosaic;
 pub mod nav;
 pub mod output;

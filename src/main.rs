@@ -1068,8 +1068,10 @@ enum PoseKind {
 }
 
 fn mission(a: MissionArgs) -> Result<()> {
+    use mosaicnav::mission::{self, MissionSpec, VisionPoseSource};
     use mosaicnav::mosaic::map::Map;
-    use mosaicnav::sim::mission::{self, MissionSpec, TruthPoseSource};
+    use mosaicnav::report::mission::{MISSION_OUTPUT, OUTPUT_FILES, write_outputs};
+    use mosaicnav::sim::mission::{DriftingPoseSource, SimSpec, TruthPoseSource};
     let map = Map::load(&a.map).with_context(|| format!("loading the map {}", a.map.display()))?;
     let goals = if a.goals.trim() == "auto" {
         // Clicked-like goals: 3 loops of 5 points, 1 m from the border.
@@ -1089,13 +1091,16 @@ fn mission(a: MissionArgs) -> Result<()> {
         .as_deref()
         .map(|s| parse_point("--start", s).map(|(x, y)| [x, y]))
         .transpose()?;
-    let mut spec = MissionSpec {
-        goals,
-        duration_s: a.duration,
-        stop_when_done: a.stop_when_done,
-        camera_hz: a.camera_hz,
-        start_px: start,
-        ..MissionSpec::default()
+    let mut spec = SimSpec {
+        mission: MissionSpec {
+            goals,
+            duration_s: a.duration,
+            stop_when_done: a.stop_when_done,
+            camera_hz: a.camera_hz,
+            start_px: start,
+            ..MissionSpec::default()
+        },
+        ..SimSpec::default()
     };
     if let Some(c) = &a.current {
         spec.vehicle.current = parse_current(c)?;
@@ -1113,13 +1118,8 @@ fn mission(a: MissionArgs) -> Result<()> {
         other => bail!("unknown --pose '{other}' (valid: vision, truth, drift)"),
     };
     // Every check that needs no device, before opening one: map, goals, reachability, output.
-    let prepared = mission::prepare(&map, &spec)?;
-    mosaicnav::output::preflight(
-        &a.out,
-        a.force,
-        &mission::MISSION_OUTPUT,
-        &[a.map.as_path()],
-    )?;
+    let prepared = mosaicnav::sim::mission::prepare(&map, &spec)?;
+    mosaicnav::output::preflight(&a.out, a.force, &MISSION_OUTPUT, &[a.map.as_path()])?;
     let source = match (&a.world, a.seed) {
         (Some(path), _) => {
             raster::image_size(path, &mosaicnav::sim::world::WORLD_IMAGE_LIMITS)
@@ -1150,33 +1150,35 @@ fn mission(a: MissionArgs) -> Result<()> {
     }
     let ctx = std::sync::Arc::new(GpuContext::new()?);
     let map = std::sync::Arc::new(map);
-    let mut pose: Box<dyn mission::PoseSource> = match pose_kind {
-        PoseKind::Vision => Box::new(mission::VisionPoseSource::new(
-            ctx.clone(),
-            map.clone(),
-            mission::VisionPoseSource::paper_config(a.latency),
-        )?),
-        PoseKind::Truth => Box::new(TruthPoseSource::new(prepared.camera)),
-        PoseKind::Drift => Box::new(mission::DriftingPoseSource::new(
-            prepared.camera,
-            prepared.mosaic_mpp,
-            spec.noise_seed,
-        )),
+    let (mut vision, mut truth, mut drift);
+    let pose: mosaicnav::sim::mission::Localization = match pose_kind {
+        PoseKind::Vision => {
+            vision = VisionPoseSource::new(
+                ctx.clone(),
+                map.clone(),
+                VisionPoseSource::paper_config(a.latency),
+            )?;
+            (&mut vision).into()
+        }
+        PoseKind::Truth => {
+            truth = TruthPoseSource::new(prepared.camera);
+            (&mut truth).into()
+        }
+        PoseKind::Drift => {
+            drift = DriftingPoseSource::new(prepared.camera, prepared.mosaic_mpp, spec.noise_seed);
+            (&mut drift).into()
+        }
     };
     let progress = mosaicnav::progress::Terminal::new();
-    let result = mission::fly(&ctx, &map, &source, &spec, pose.as_mut(), &progress)?;
-    let out = mission::write_outputs(&a.out, a.force, &map, &result)
+    let result = mosaicnav::sim::mission::fly(&ctx, &map, &source, &spec, pose, &progress)?;
+    let out = write_outputs(&a.out, a.force, &map, &result)
         .with_context(|| format!("writing the mission into {}", a.out.display()))?;
     let s = &result.summary;
     if a.json {
         println!("{}", serde_json::to_string(s)?);
     } else {
         println!("{s}");
-        println!(
-            "outputs in {}: {}",
-            out.display(),
-            mission::OUTPUT_FILES.join(", ")
-        );
+        println!("outputs in {}: {}", out.display(), OUTPUT_FILES.join(", "));
     }
     Ok(())
 }

@@ -13,9 +13,11 @@ use mosaicnav::control::servo::{ServoConfig, ServoGeometry, altitude, horizontal
 use mosaicnav::control::{VelocityTracker, homography_scale};
 use mosaicnav::geometry::Homography;
 use mosaicnav::geometry::camera::{CameraPose, Intrinsics};
+use mosaicnav::mission::{MissionSpec, VisionPoseSource, clicked_goals};
 use mosaicnav::mosaic::map::{Map, write_map};
 use mosaicnav::progress::Quiet;
-use mosaicnav::sim::mission::{self, MissionSpec, TruthMapSpec, TruthPoseSource, truth_map};
+use mosaicnav::report::mission::{OUTPUT_FILES, write_outputs};
+use mosaicnav::sim::mission::{self, SimSpec, TruthMapSpec, TruthPoseSource, truth_map};
 use mosaicnav::sim::{
     Effects, Mount, Renderer, Scene, Vehicle, VehicleParams, VehicleState, WorldKernels, WorldSpec,
 };
@@ -276,7 +278,7 @@ fn truth_map_dir(
 fn scene(
     ctx: &mosaicnav::gpu::GpuContext,
     camera: Intrinsics,
-    spec: &MissionSpec,
+    spec: &SimSpec,
     effects: Effects,
     noise_seed: u64,
 ) -> Scene {
@@ -299,12 +301,15 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
     let Some(ctx) = gpu() else { return };
     let Some(dir) = map_dir() else { return };
     let map = Map::load(dir).expect("map");
-    let spec = MissionSpec {
-        // Mosaic pixels: 1.2 m east, then south-west across the centre, then north-west.
-        goals: vec![[188.0, 128.0], [100.0, 185.0], [90.0, 80.0]],
-        duration_s: 120.0,
-        stop_when_done: true,
-        ..MissionSpec::default()
+    let spec = SimSpec {
+        mission: MissionSpec {
+            // Mosaic pixels: 1.2 m east, then south-west across the centre, then north-west.
+            goals: vec![[188.0, 128.0], [100.0, 185.0], [90.0, 80.0]],
+            duration_s: 120.0,
+            stop_when_done: true,
+            ..MissionSpec::default()
+        },
+        ..SimSpec::default()
     };
     let camera = map.file.camera.expect("camera");
     let scene = scene(ctx, camera, &spec, Effects::default(), 1);
@@ -349,8 +354,8 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
     }
     // Outputs.
     let out = scratch("control-mission-out");
-    mission::write_outputs(&out, false, &map, &result).expect("outputs");
-    for f in mission::OUTPUT_FILES {
+    write_outputs(&out, false, &map, &result).expect("outputs");
+    for f in OUTPUT_FILES {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let csv = std::fs::read_to_string(out.join("trajectory.csv")).expect("csv");
@@ -387,10 +392,10 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
         &map.mask.to_mask(),
         map.mask.width,
         map.mask.height,
-        &spec.controller.route,
+        &spec.mission.controller.route,
     )
     .expect("planner");
-    let auto = mission::clicked_goals(&map, &planner, 2, 4, 0.5).expect("goals");
+    let auto = clicked_goals(&map, &planner, 2, 4, 0.5).expect("goals");
     assert_eq!(auto.len(), 8, "{auto:?}");
     for (i, g) in auto.iter().enumerate() {
         assert!(planner.check("goal", *g).is_ok(), "{g:?}");
@@ -412,11 +417,14 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
     let Some(ctx) = gpu() else { return };
     let Some(dir) = map_dir() else { return };
     let map = Map::load(dir).expect("map");
-    let spec = MissionSpec {
-        goals: vec![[188.0, 128.0], [100.0, 185.0]],
-        duration_s: 90.0,
-        stop_when_done: true,
-        ..MissionSpec::default()
+    let spec = SimSpec {
+        mission: MissionSpec {
+            goals: vec![[188.0, 128.0], [100.0, 185.0]],
+            duration_s: 90.0,
+            stop_when_done: true,
+            ..MissionSpec::default()
+        },
+        ..SimSpec::default()
     };
     let camera = map.file.camera.expect("camera");
     let scene = scene(ctx, camera, &spec, Effects::none(), 1);
@@ -442,7 +450,7 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
         // goal; the truth's mean is then within that plus the estimate's largest error over
         // the same window (triangle inequality), which the drift model keeps under ~7 cm.
         let t = g.t_docked_s.expect("time");
-        let settle = spec.controller.route.settle_s;
+        let settle = spec.mission.controller.route.settle_s;
         let worst = result
             .samples
             .iter()
@@ -475,18 +483,21 @@ fn the_vision_localizer_finds_its_start_on_a_truth_map_whose_frames_are_turned()
     };
     let Some(dir) = map_dir() else { return };
     let map = std::sync::Arc::new(Map::load(dir).expect("map"));
-    let spec = MissionSpec {
-        goals: vec![[188.0, 128.0]],
-        duration_s: 12.0,
-        camera_hz: 7.0,
-        ..MissionSpec::default()
+    let spec = SimSpec {
+        mission: MissionSpec {
+            goals: vec![[188.0, 128.0]],
+            duration_s: 12.0,
+            camera_hz: 7.0,
+            ..MissionSpec::default()
+        },
+        ..SimSpec::default()
     };
     let camera = map.file.camera.expect("camera");
     let scene = scene(&ctx, camera, &spec, Effects::default(), 2);
-    let mut source = mission::VisionPoseSource::new(
+    let mut source = VisionPoseSource::new(
         ctx.clone(),
         map.clone(),
-        mission::VisionPoseSource::paper_config(1.0),
+        VisionPoseSource::paper_config(1.0),
     )
     .expect("localizer");
     let result = mission::run(&ctx, &scene, &map, &spec, &mut source, &Quiet).expect("mission");

@@ -13,7 +13,7 @@
 //! - [`controller`]: all of the above, one update per pose estimate.
 //!
 //! Control knows nothing of how images are matched (it takes homographies) nor of the
-//! simulator (which uses it: `sim::mission` closes the loop).
+//! simulator (`mission` closes the loop with it, on a vehicle or in `sim`).
 
 // `!(x > tol)` is used on purpose: unlike `x <= tol` it is also true for NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]

@@ -13,6 +13,7 @@
 //! axes, for the mission's figures (paper Figs. 8–10).
 
 pub mod draw;
+pub mod mission;
 
 use std::path::Path;
 
@@ -64,6 +65,11 @@ pub enum ReportError {
     },
     #[error("cannot write {path}: {message}")]
     Write { path: String, message: String },
+    #[error("I/O error on {path}: {message}")]
+    Io {
+        path: std::path::PathBuf,
+        message: String,
+    },
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
 }

@@ -12,14 +12,15 @@
 //!   and its CPU twin.
 //! - [`vehicle`]: rigid-body dynamics (added mass, drag, restoring, thruster lag and
 //!   saturation, current, waves), RK4.
-//! - [`mission`]: the closed loop (renderer → pose source → controller → vehicle) over a map
-//!   of the same world, its outputs and figures (`mosaicnav mission`).
+//! - [`mission`]: the simulator as the vehicle a [`crate::mission`] flies (camera and
+//!   thrusters), over a map of the same world; scoring against the truth, truth-based pose
+//!   sources and truth maps (`mosaicnav mission`, `mosaicnav truth-map`).
 //! - [`survey`]: lawnmower and loop surveys flown kinematically or by the vehicle, and the
 //!   `mosaicnav survey` writer (frames, truth.json, world.png).
 //!
 //! Frame conventions are written where each frame is defined (`world`, `camera`, `vehicle`).
-//! The simulator uses the library's stages (gpu, raster, geometry); nothing in the library's
-//! core uses the simulator.
+//! The simulator uses the library's stages (gpu, raster, geometry, and for missions control,
+//! nav and mission); nothing in the library's core uses the simulator.
 
 // `!(x > tol)` is used on purpose: unlike `x <= tol` it is also true for NaN, so user input
 // that is not a number is rejected by the same test (as in `geometry`).

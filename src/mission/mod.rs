@@ -1,0 +1,96 @@
+//! The mission: what a vehicle runs to fly through goals on the mosaic (paper sections IV
+//! and V), with nothing in it that only a simulator could know.
+//!
+//! A vehicle flying on the mosaic is, per frame: a frame and the time it was taken → a pose
+//! source (the localizer of [`crate::nav`]) → the controller of [`crate::control`] → a
+//! thruster command. This module is that loop and what it needs, written against three small
+//! traits so that the same code flies the simulator and a real vehicle:
+//! - [`Camera`]: the next frame and its timestamp;
+//! - [`PoseSource`]: frames to frame → mosaic homographies. It never sees ground truth: the
+//!   vision source ([`VisionPoseSource`]) is the system itself, and a truth-based stand-in
+//!   (the simulator's) has to bring its truth from outside;
+//! - [`Thrusters`]: applies a command.
+//!
+//! A real camera and thruster driver is one impl each; the simulator ([`crate::sim::mission`])
+//! implements both over its rendered world and vehicle dynamics, and keeps everything that
+//! needs the truth (scoring, the valid-region check) to itself.
+//!
+//! - [`spec`]: what to fly ([`MissionSpec`]).
+//! - [`route`]: the map's metric geometry, the start, every leg planned before the first
+//!   frame ([`prepare`]); clicked-like goals for demos ([`clicked_goals`]).
+//! - [`runner`]: the per-frame step and the loop ([`Runner`]).
+//! - [`vision`]: the vision localizer as the mission's pose source.
+//!
+//! Uses `nav`, `control`, `plan` (through `control`'s route planner), `mosaic::map` and
+//! `geometry`; `sim` uses it, nothing earlier in the pipeline does.
+
+pub mod route;
+pub mod runner;
+pub mod spec;
+pub mod vision;
+
+use std::path::PathBuf;
+
+pub use route::{Prepared, clicked_goals, prepare};
+pub use runner::{Runner, Step, frame_count};
+pub use spec::MissionSpec;
+pub use vision::VisionPoseSource;
+
+use crate::control::{ControlError, ThrusterCommand};
+use crate::mosaic::map::MapError;
+use crate::nav::{Estimate, Prior};
+use crate::raster::GreyImage;
+
+/// Errors of a mission.
+#[derive(Debug, thiserror::Error)]
+pub enum MissionError {
+    #[error(
+        "map {path} is not metric: {why}. A mission flies in metres over the world the map was \
+         made from, so the map needs its camera, metres per pixel and mosaic → floor homography \
+         (`mosaicnav build` with a calibrated camera and altitude writes them)"
+    )]
+    NotMetric { path: PathBuf, why: String },
+    #[error("map {path} does not fit this world: {why}")]
+    WrongWorld { path: PathBuf, why: String },
+    #[error("bad mission: {0}")]
+    Bad(String),
+    #[error("the pose source failed at t = {t:.2} s: {why}")]
+    Source { t: f64, why: String },
+    /// The camera or the thrusters failed (a driver's own error, shown as it is).
+    #[error(transparent)]
+    Device(Box<dyn std::error::Error + Send + Sync>),
+    #[error(transparent)]
+    Control(#[from] ControlError),
+    #[error(transparent)]
+    Map(#[from] MapError),
+}
+
+/// A frame and the time it was taken, seconds since the mission started.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    pub t: f64,
+    pub image: GreyImage,
+}
+
+/// Where frames come from.
+pub trait Camera {
+    /// The nominal time between frames, s: the controller's time step.
+    fn period_s(&self) -> f64;
+    /// The next frame, or `None` when the camera has no more.
+    fn next_frame(&mut self) -> Result<Option<Frame>, MissionError>;
+}
+
+/// Where commands go.
+pub trait Thrusters {
+    fn apply(&mut self, command: &ThrusterCommand) -> Result<(), MissionError>;
+}
+
+/// Turns frames into pose estimates; runs on every frame. It sees frames only.
+pub trait PoseSource {
+    /// A short name for the summary ("truth", "vision").
+    fn name(&self) -> String;
+    /// Starts (or restarts) localization near `prior`.
+    fn start(&mut self, prior: &Prior);
+    /// The estimate for the frame taken at `t` seconds.
+    fn push(&mut self, t: f64, frame: &GreyImage) -> Result<Estimate, MissionError>;
+}
