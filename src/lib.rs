@@ -22,6 +22,8 @@
 //!   thruster allocation, waypoint sequencing and docking (paper section IV).
 //! - [`nav`]: localization on the mosaic: tracker, map matcher with spiral search, fusion with
 //!   latency compensation, the two-rate localizer (paper section III-A).
+//! - [`localize`]: a recorded sequence localized on a map, online against offline
+//!   (`mosaicnav localize`).
 //! - [`mission`]: what a vehicle runs: the mission spec, the route planned before the first
 //!   frame, and the loop frame → pose source → controller → thrusters, written against
 //!   camera, pose-source and thruster traits (paper sections IV and V).
@@ -39,6 +41,7 @@ pub mod demo;
 pub mod geometry;
 pub mod gpu;
 pub mod input;
+pub mod localize;
 pub mod matching;
 pub mod mission;
 pub mod mosaic;

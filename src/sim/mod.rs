@@ -174,6 +174,13 @@ pub enum SimError {
     Camera(#[from] crate::geometry::camera::CameraError),
     #[error(transparent)]
     Raster(#[from] crate::raster::RasterError),
+    /// A world photograph that cannot be used (checked before any device work).
+    #[error("reading the world image {}", path.display())]
+    WorldImage {
+        path: PathBuf,
+        #[source]
+        source: crate::raster::RasterError,
+    },
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
 }

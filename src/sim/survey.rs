@@ -552,6 +552,41 @@ pub fn check_output(opts: &SurveyOptions) -> Result<(), SimError> {
     )?)
 }
 
+/// Checks a world source before any device work: a procedural world's numbers, or that the
+/// photograph can be read (its header, within the world image limits).
+pub fn check_world(world: &WorldSource) -> Result<(), SimError> {
+    match world {
+        WorldSource::Procedural(w) => w.validate(),
+        WorldSource::Image { path, .. } => {
+            raster::image_size(path, &super::world::WORLD_IMAGE_LIMITS)
+                .map(|_| ())
+                .map_err(|source| SimError::WorldImage {
+                    path: path.clone(),
+                    source,
+                })
+        }
+    }
+}
+
+/// Everything a survey can refuse without a device, in the order `mosaicnav survey` has
+/// always refused it: the pattern, the mount, the optics, the vehicle, a procedural world's
+/// numbers, the output folder ([`check_output`]), then the world image.
+pub fn preflight(opts: &SurveyOptions) -> Result<(), SimError> {
+    opts.spec.validate()?;
+    opts.mount.validate()?;
+    opts.effects.validate()?;
+    opts.vehicle.validate()?;
+    if let WorldSource::Procedural(w) = &opts.world {
+        w.validate()?;
+    }
+    check_output(opts)?;
+    if let WorldSource::Image { .. } = &opts.world {
+        // Read it once now so an unreadable image fails before any GPU work.
+        check_world(&opts.world)?;
+    }
+    Ok(())
+}
+
 fn io_err(path: &Path, e: std::io::Error) -> SimError {
     SimError::Io {
         path: path.to_path_buf(),

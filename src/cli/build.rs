@@ -1,0 +1,110 @@
+//! `mosaicnav build FRAMES… --out MAPDIR`: the map from a sequence, with bad input refused
+//! before the device is opened ([`mosaicnav::mosaic::build::preflight`]).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+
+use mosaicnav::geometry::MotionModel;
+use mosaicnav::gpu::GpuContext;
+use mosaicnav::mosaic::MosaicConfig;
+use mosaicnav::mosaic::build::{BuildOptions, build as build_map};
+use mosaicnav::mosaic::render::{BlendMode, IlluminationConfig, RenderConfig};
+
+use super::OutDir;
+
+#[derive(clap::Args)]
+pub struct BuildArgs {
+    /// Frame files in order, or folders of them (image files sorted by name).
+    #[arg(required = true)]
+    frames: Vec<PathBuf>,
+    /// The map directory to write.
+    #[command(flatten)]
+    output: OutDir,
+    /// Motion model: similarity, affine or homography.
+    #[arg(long, default_value = "similarity")]
+    model: MotionModel,
+    /// Blend: multiband (seamless), feather, robust (rejects moving things), average or
+    /// last-in.
+    #[arg(long, default_value = "multiband")]
+    blend: BlendMode,
+    /// Camera calibration (JSON: width, height, fx, fy, cx, cy, k1, k2) for a metric map.
+    #[arg(long)]
+    calib: Option<PathBuf>,
+    /// Camera altitude over the floor at the reference frame, metres (sets the scale).
+    #[arg(long, allow_hyphen_values = true)]
+    altitude: Option<f64>,
+    /// Turn the illumination correction off.
+    #[arg(long)]
+    no_illumination: bool,
+    /// Largest canvas tile side, pixels.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 2048)]
+    tile_size: u32,
+    /// Print one JSON summary.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(a: BuildArgs) -> Result<()> {
+    if a.model == MotionModel::Translation {
+        bail!("--model translation cannot place a mosaic (use similarity, affine or homography)");
+    }
+    let opts = BuildOptions {
+        inputs: a.frames,
+        out: a.output.out,
+        force: a.output.force,
+        mosaic: MosaicConfig {
+            model: a.model,
+            ..MosaicConfig::default()
+        },
+        calib: a.calib,
+        altitude_m: a.altitude,
+        render: RenderConfig {
+            blend: a.blend,
+            tile_size: a.tile_size,
+            ..RenderConfig::default()
+        },
+        illumination: (!a.no_illumination).then(IlluminationConfig::default),
+    };
+    // Bad input is refused before the device is opened.
+    mosaicnav::mosaic::build::preflight(&opts).context("building the map")?;
+    let ctx = GpuContext::new()?;
+    let progress = mosaicnav::progress::Terminal::new();
+    let s = build_map(&ctx, &opts, &progress).context("building the map")?;
+    for d in &s.dropped {
+        eprintln!("dropped frame {} ({}): {}", d.index, d.path, d.reason);
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+        return Ok(());
+    }
+    for st in &s.stages {
+        eprintln!(
+            "{:>13}: {:8.3} s, peak memory {}",
+            st.stage,
+            st.seconds,
+            st.peak_memory_mib
+                .map(|m| format!("{m:.0} MiB"))
+                .unwrap_or_else(|| "unknown".into())
+        );
+    }
+    println!(
+        "map {}: {}×{} px, {} of {} frames drawn ({} duplicates, {} dropped), {} component(s), \
+         blend {}, coverage {:.1} %, {:.2} s",
+        s.out.display(),
+        s.width,
+        s.height,
+        s.frames_used,
+        s.frames,
+        s.duplicates,
+        s.dropped.len(),
+        s.components,
+        s.blend,
+        100.0 * s.coverage,
+        s.seconds_total
+    );
+    if let Some(m) = s.metres_per_pixel {
+        println!("scale: {m:.6} m per mosaic pixel");
+    }
+    Ok(())
+}
