@@ -952,3 +952,95 @@ fn box3(img: &GreyImage) -> GreyImage {
     }
     out
 }
+
+/// A straight survey line of `n` views at 2 m, 60 % forward overlap, the camera pitched
+/// `tilt_deg` from nadir about its x axis (an oblique, forward-looking view), ±1° of yaw
+/// jitter, sensor noise. Returns frames and their true frame → world-pixel homographies.
+fn oblique_line(n: usize, tilt_deg: f64, seed: u64) -> (Vec<GreyImage>, Vec<Homography>) {
+    let mut rng = Rng::new(seed);
+    let intr = Intrinsics::with_size(W as u32, H as u32).unwrap();
+    let (altitude, mpp) = (2.0, 0.009);
+    let (_, foot_y) = intr.footprint_m(altitude);
+    let mut frames = Vec::new();
+    let mut truth = Vec::new();
+    for k in 0..n {
+        let yaw = (2.0 * rng.unit() - 1.0) * 1f64.to_radians();
+        let mut pose = CameraPose::looking_down(2.0 + 0.4 * foot_y * k as f64, 2.0, altitude, yaw);
+        pose.rotation *= nalgebra::Rotation3::from_euler_angles(0.0, tilt_deg.to_radians(), 0.0);
+        let h = pose.h_frame_to_world(&intr, mpp).unwrap();
+        frames.push(noisy(render_view(seed, &h, W, H, 2), &mut rng));
+        truth.push(h);
+    }
+    (frames, truth)
+}
+
+#[test]
+fn auto_keeps_the_similarity_for_a_nadir_line_and_takes_the_homography_for_an_oblique_one() {
+    let Some(ctx) = gpu() else { return };
+    let registrar = Registrar::new(ctx).unwrap();
+    let auto = MosaicConfig {
+        auto_model: true,
+        ..MosaicConfig::default()
+    };
+    for (tilt, want) in [
+        (0.0, MotionModel::Similarity),
+        (30.0, MotionModel::Projective),
+    ] {
+        let (frames, truth) = oblique_line(8, tilt, 61);
+        let geo = mosaic::estimate(ctx, &registrar, &frames, &auto).unwrap();
+        let sel = geo
+            .model_selection
+            .as_ref()
+            .expect("auto reports its choice");
+        eprintln!(
+            "line tilted {tilt}°: chose {} over {} pairs, σ {:.2} px, {:?}, reference {}",
+            sel.chosen,
+            sel.pairs,
+            sel.sigma_px,
+            sel.scores
+                .iter()
+                .map(|s| (s.model.as_str(), s.gric.round(), s.rms_px))
+                .collect::<Vec<_>>(),
+            geo.reference
+        );
+        // A nadir line: the similarity. An oblique one: not the similarity (its residual
+        // is over ten times the others'); affine or homography as GRIC decides (on 240-px
+        // frames a 30° view's perspective terms are a few tenths of a pixel, and the
+        // affine's two fewer parameters can win).
+        if want == MotionModel::Similarity {
+            assert_eq!(geo.model, want, "tilt {tilt}°");
+        } else {
+            assert_ne!(geo.model, MotionModel::Similarity, "tilt {tilt}°");
+        }
+        assert_eq!(sel.scores.len(), 3);
+        assert!(sel.pairs >= 7, "{} pairs scored of 7 links", sel.pairs);
+        for (k, f) in geo.frames.iter().enumerate() {
+            assert!(
+                f.h_frame_to_mosaic.is_some(),
+                "tilt {tilt}°: frame {k} not placed"
+            );
+        }
+        let errors = corner_errors_after_global_homography(
+            &geo.frames
+                .iter()
+                .map(|f| f.h_frame_to_mosaic)
+                .collect::<Vec<_>>(),
+            &truth,
+        );
+        let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+        eprintln!(
+            "  corner error after the best global homography: median {med:.3} px, max {max:.3} px"
+        );
+        // The bound for oblique views: the mosaic within 1 px of the truth (median).
+        assert!(med <= 1.0, "tilt {tilt}°: median corner error {med:.3} px");
+        assert!(max <= 2.0, "tilt {tilt}°: max corner error {max:.3} px");
+        if want != MotionModel::Similarity {
+            // A non-similarity chain is referred to its middle, not its first frame.
+            assert!(
+                (2..=5).contains(&geo.reference),
+                "reference {} of 8",
+                geo.reference
+            );
+        }
+    }
+}

@@ -168,6 +168,7 @@ pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
             })
             .collect(),
         blend: "simulator truth (the world's albedo)".into(),
+        model_selection: None,
     };
     write_map(dir, true, &file, &mosaic, &mask).expect("write map");
     let map = Arc::new(Map::load(dir).expect("load map"));
@@ -927,6 +928,7 @@ fn sparus_map(ctx: &GpuContext, frames: &[GreyImage], dir: &Path) -> (Arc<Map>, 
             })
             .collect(),
         blend: "mean of warped frames (test helper)".into(),
+        model_selection: None,
     };
     write_map(
         dir,

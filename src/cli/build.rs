@@ -21,9 +21,10 @@ pub struct BuildArgs {
     /// The map directory to write.
     #[command(flatten)]
     output: OutDir,
-    /// Motion model: similarity, affine or homography.
-    #[arg(long, default_value = "similarity")]
-    model: MotionModel,
+    /// Motion model: auto (chosen from the data by GRIC: similarity for a nadir survey,
+    /// affine or homography for a tilted or oblique one), similarity, affine or homography.
+    #[arg(long, default_value = "auto")]
+    model: ModelArg,
     /// Blend: multiband (seamless), feather, robust (rejects moving things), average or
     /// last-in.
     #[arg(long, default_value = "multiband")]
@@ -45,16 +46,43 @@ pub struct BuildArgs {
     json: bool,
 }
 
-pub fn run(a: BuildArgs) -> Result<()> {
-    if a.model == MotionModel::Translation {
-        bail!("--model translation cannot place a mosaic (use similarity, affine or homography)");
+/// `--model`: a fixed model, or `auto`.
+#[derive(Clone, Copy, Debug)]
+pub enum ModelArg {
+    Auto,
+    Fixed(MotionModel),
+}
+
+impl std::str::FromStr for ModelArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s.trim().eq_ignore_ascii_case("auto") {
+            return Ok(ModelArg::Auto);
+        }
+        s.parse::<MotionModel>()
+            .map(ModelArg::Fixed)
+            .map_err(|e| format!("{e} (or auto)"))
     }
+}
+
+pub fn run(a: BuildArgs) -> Result<()> {
+    let (model, auto_model) = match a.model {
+        ModelArg::Auto => (MotionModel::Similarity, true),
+        ModelArg::Fixed(MotionModel::Translation) => {
+            bail!(
+                "--model translation cannot place a mosaic (use auto, similarity, affine or \
+                 homography)"
+            )
+        }
+        ModelArg::Fixed(m) => (m, false),
+    };
     let opts = BuildOptions {
         inputs: a.frames,
         out: a.output.out,
         force: a.output.force,
         mosaic: MosaicConfig {
-            model: a.model,
+            model,
+            auto_model,
             ..MosaicConfig::default()
         },
         calib: a.calib,
@@ -105,6 +133,23 @@ pub fn run(a: BuildArgs) -> Result<()> {
     );
     if let Some(m) = s.metres_per_pixel {
         println!("scale: {m:.6} m per mosaic pixel");
+    }
+    match &s.model_selection {
+        Some(sel) => {
+            let scores: Vec<String> = sel
+                .scores
+                .iter()
+                .map(|c| format!("{} {:.0} ({:.2} px)", c.model, c.gric, c.rms_px))
+                .collect();
+            println!(
+                "model: {} (auto, GRIC over {} pairs at σ {:.2} px: {})",
+                s.model,
+                sel.pairs,
+                sel.sigma_px,
+                scores.join(", ")
+            );
+        }
+        None => println!("model: {}", s.model),
     }
     Ok(())
 }

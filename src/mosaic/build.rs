@@ -197,6 +197,8 @@ pub struct BuildSummary {
     pub height: u32,
     pub metres_per_pixel: Option<f64>,
     pub model: String,
+    /// With `--model auto`: each candidate model's score and the choice.
+    pub model_selection: Option<super::model_choice::ModelSelection>,
     pub blend: String,
     pub bands: u32,
     pub tile_size: u32,
@@ -378,6 +380,7 @@ pub fn map_for(
         },
         frames,
         blend: blend.to_string(),
+        model_selection: geometry.model_selection.clone(),
     }
 }
 
@@ -693,6 +696,7 @@ pub fn build(
         height: canvas.height,
         metres_per_pixel: file.metres_per_pixel,
         model: file.model.clone(),
+        model_selection: file.model_selection.clone(),
         blend: file.blend.clone(),
         bands: rendered.bands,
         tile_size: rendered.tile_size,
@@ -752,6 +756,7 @@ mod tests {
             sequential: vec![Some(h0), Some(h1)],
             components: 1,
             align: None,
+            model_selection: None,
             metric: Some(MetricGeometry {
                 camera: Intrinsics::with_size(100, 80).unwrap(),
                 h_mosaic_to_floor: to_floor,

@@ -144,6 +144,10 @@ pub struct MapFile {
     /// How the mosaic was blended, for the record.
     #[serde(default)]
     pub blend: String,
+    /// With `--model auto`: the candidates' scores and the choice (absent otherwise, and in
+    /// maps written before the choice existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_selection: Option<super::model_choice::ModelSelection>,
 }
 
 /// A loaded map.
@@ -368,6 +372,7 @@ mod tests {
                 residual_px: 0.1,
             }],
             blend: "feather".into(),
+            model_selection: None,
         };
         (file, mosaic, mask)
     }

@@ -23,6 +23,10 @@
 //!    stay apart (nothing joins without a verified registration that agrees with the
 //!    search). Frames that cannot be placed (no texture, no overlap found) are reported with
 //!    the reason.
+//!    Model choice ([`model_choice`], with [`MosaicConfig::auto_model`]): the chain and the
+//!    joins register with the homography, then GRIC over those pairs chooses similarity,
+//!    affine or homography for the rest; a non-similarity choice re-refers the estimate to
+//!    the frame nearest the component's middle.
 //! 2. Topology inference: the current estimate (joined) predicts which non-consecutive frames
 //!    overlap ([`topology`]: the cross-leg pairs of a lawnmower); those pairs are registered with the prior the estimate gives and the
 //!    reliable ones kept.
@@ -50,6 +54,7 @@
 pub mod align;
 pub mod build;
 pub mod map;
+pub mod model_choice;
 pub mod pose;
 pub mod render;
 pub mod search;
@@ -61,7 +66,7 @@ use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
 
 use crate::geometry::camera::{CameraPose, Intrinsics};
-use crate::geometry::{Homography, MotionModel, mean_corner_error, normalize};
+use crate::geometry::{Homography, MotionModel, mean_corner_error, normalize, transfer};
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
 use crate::matching::{MatchError, Registrar, RegistrationConfig};
@@ -100,8 +105,15 @@ pub enum MosaicError {
 /// Tuning of the geometry stage.
 #[derive(Clone, Debug)]
 pub struct MosaicConfig {
-    /// Model of the sequential motion, the extra pairs and the global alignment.
+    /// Model of the sequential motion, the extra pairs and the global alignment (with
+    /// `auto_model`, the model used when nothing can be scored).
     pub model: MotionModel,
+    /// Choose the model from the data ([`model_choice`]): the chain and the join search
+    /// register with the projective model, GRIC over their pairs picks similarity, affine
+    /// or projective for everything after, and a non-similarity choice takes the frame
+    /// nearest the survey's middle as the reference (projective drift grows away from the
+    /// reference both ways instead of one).
+    pub auto_model: bool,
     pub registration: RegistrationConfig,
     /// Non-consecutive pairs are tried when their predicted overlap (fraction of a frame) is
     /// at least this.
@@ -128,6 +140,7 @@ impl Default for MosaicConfig {
     fn default() -> Self {
         Self {
             model: MotionModel::Similarity,
+            auto_model: false,
             // Two resampled passes at full resolution instead of the registrar's three: the
             // global alignment keeps at most `max_matches_per_pair` matches per pair, and the
             // third pass costs about an eighth of the geometry stage for errors that stay
@@ -211,6 +224,8 @@ pub struct MosaicGeometry {
     pub sequential: Vec<Option<Homography>>,
     pub components: usize,
     pub align: Option<AlignReport>,
+    /// With [`MosaicConfig::auto_model`]: what the choice scored and chose.
+    pub model_selection: Option<model_choice::ModelSelection>,
     /// The final stage (camera poses over the floor plane), when it ran: then the mosaic
     /// frame is the floor's, fronto-parallel and metric (see [`MetricGeometry`]).
     pub metric: Option<MetricGeometry>,
@@ -376,6 +391,40 @@ fn keep_pair(
     });
 }
 
+/// The frame of `reference`'s component whose centre lies nearest the middle of the
+/// component's frame centres (under the current estimate): the reference that keeps a
+/// projective cascade's distortion smallest, as a stitcher's central frame does.
+fn central_frame(
+    h_to: &[Option<Homography>],
+    component: &[Option<usize>],
+    reference: usize,
+    w: f64,
+    h: f64,
+) -> usize {
+    let c = nalgebra::Point2::new((w - 1.0) / 2.0, (h - 1.0) / 2.0);
+    let centres: Vec<(usize, nalgebra::Point2<f64>)> = (0..h_to.len())
+        .filter(|&k| component[k].is_some() && component[k] == component[reference])
+        .filter_map(|k| Some((k, transfer(&h_to[k]?, &c)?)))
+        .collect();
+    if centres.is_empty() {
+        return reference;
+    }
+    let n = centres.len() as f64;
+    let mid = centres
+        .iter()
+        .fold(nalgebra::Vector2::zeros(), |s, (_, p)| s + p.coords)
+        / n;
+    centres
+        .iter()
+        .min_by(|a, b| {
+            (a.1.coords - mid)
+                .norm()
+                .total_cmp(&(b.1.coords - mid).norm())
+                .then(a.0.cmp(&b.0))
+        })
+        .map_or(reference, |(k, _)| *k)
+}
+
 fn invert(h: &Homography) -> Option<Homography> {
     h.try_inverse().and_then(|m| normalize(&m))
 }
@@ -435,8 +484,15 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
             Some((*intr, alt))
         }
     };
-    let reg_cfg = RegistrationConfig {
-        model: cfg.model,
+    // With the model chosen from the data, the pairs it is chosen from are registered with
+    // the most general one (see `model_choice`).
+    let mut model = if cfg.auto_model {
+        MotionModel::Projective
+    } else {
+        cfg.model
+    };
+    let mut reg_cfg = RegistrationConfig {
+        model,
         ..cfg.registration.clone()
     };
     let n = frames.len();
@@ -738,10 +794,37 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
         .ok_or_else(|| MosaicError::Inconsistent {
             reason: "no frame could be registered".into(),
         })?;
+    let mut reference = reference;
+    let mut model_selection = None;
+    if cfg.auto_model {
+        let in_ref: Vec<PairMatches> = pairs
+            .iter()
+            .filter(|p| component[p.i] == component[reference])
+            .cloned()
+            .collect();
+        model = match model_choice::choose(&in_ref) {
+            Some((m, sel)) => {
+                model_selection = Some(sel);
+                m
+            }
+            None => cfg.model,
+        };
+        reg_cfg.model = model;
+        if model != MotionModel::Similarity {
+            reference = central_frame(&h_to, &component, reference, w, h);
+            if let Some(inv) = h_to[reference].and_then(|r| invert(&r)) {
+                for hk in h_to.iter_mut().flatten() {
+                    if let Some(n) = normalize(&(inv * *hk)) {
+                        *hk = n;
+                    }
+                }
+            }
+        }
+    }
     let mut known: HashSet<(usize, usize)> =
         pairs.iter().map(|p| (p.i.min(p.j), p.i.max(p.j))).collect();
     let align_cfg = AlignConfig {
-        model: cfg.model,
+        model,
         ..cfg.align.clone()
     };
     let mut report = None;
@@ -932,7 +1015,8 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     Ok(MosaicGeometry {
         width: width0,
         height: height0,
-        model: cfg.model,
+        model,
+        model_selection,
         reference,
         frames: frames_out,
         pairs: verified,

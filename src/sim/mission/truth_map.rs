@@ -119,6 +119,7 @@ pub fn truth_map(
             residual_px: 0.0,
         }],
         blend: "truth (world box-averaged)".into(),
+        model_selection: None,
     };
     Ok(crate::mosaic::map::write_map(
         dir, force, &file, &mosaic, &mask,
