@@ -36,9 +36,7 @@ struct TemplateParams {
 
 struct PointGeom {
     // Rows of H_BA (x, y, z used).
-    h0: vec4<f32>,
-    h1: vec4<f32>,
-    h2: vec4<f32>,
+    h_ba: array<vec4<f32>, 3>,
     // Window centre c_i in B.
     centre: vec2<i32>,
     _pad: vec2<i32>,
@@ -122,7 +120,7 @@ fn sample_templates(@builtin(global_invocation_id) gid: vec3<u32>) {
     let half = i32(t / 2u);
     let g = geoms[i];
     let q = vec3<f32>(f32(g.centre.x + i32(gid.x) - half), f32(g.centre.y + i32(gid.y) - half), 1.0);
-    let a = vec3<f32>(dot(g.h0.xyz, q), dot(g.h1.xyz, q), dot(g.h2.xyz, q));
+    let a = vec3<f32>(dot(g.h_ba[0].xyz, q), dot(g.h_ba[1].xyz, q), dot(g.h_ba[2].xyz, q));
     templates_out[(i * t + gid.y) * t + gid.x] = sample_a(a.x / a.z, a.y / a.z);
 }
 

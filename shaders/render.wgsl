@@ -63,11 +63,7 @@ override NOISE: bool = false;
 const TAU: f32 = 6.2831853;
 const UNDISTORT_ITERATIONS: i32 = 8;
 
-fn pcg(v: u32) -> u32 {
-    let state = v * 747796405u + 2891336453u;
-    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
-    return (word >> 22u) ^ word;
-}
+// #include "shared/pcg.wgsl"
 
 fn texel(l: u32, x: i32, y: i32) -> vec4<f32> {
     let info = levels[l];

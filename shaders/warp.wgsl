@@ -53,14 +53,9 @@ struct Params {
     h2: vec4<f32>,
     // Cells of the band's plane to process: x0, y0, x1, y1 (end exclusive).
     region: vec4<u32>,
-    tile_w: u32,
-    tile_h: u32,
     frame_w: u32,
     frame_h: u32,
     levels: u32,
-    bands: u32,
-    mode: u32,
-    has_reference: u32,
     robust_scale: f32,
     // Frame pixels this close to an edge are not used (video borders are often black).
     border: f32,
@@ -78,6 +73,8 @@ struct Params {
     margin: f32,
     // Multi-band: the plane's band weight is wf^(2^weight_log2).
     weight_log2: u32,
+    // Spelled out so the host struct has it too: level_table is 16-byte aligned.
+    _pad: u32,
     // Level l: texel offset, width, height, 0.
     level_table: array<vec4<u32>, 8>,
 }
@@ -85,10 +82,9 @@ struct Params {
 // The blend rule and whether a robust reference exists are pipeline constants, not
 // parameters: lavapipe executes every side of a branch under a lane mask, so a rule read from
 // the parameter block would cost all the rules' sampling (see gpu::ComputeKernel::
-// specialized; last-in and feather ran 2-3x faster specialised). The parameter block's
-// tile_w, tile_h, bands, mode and has_reference fields are kept for the layout and are not
-// read (the plane's offset and width place the cell; the host turns the band into
-// weight_log2).
+// specialized; last-in and feather ran 2-3x faster specialised). The plane's offset and width
+// place the cell, and the host turns the band into weight_log2, so neither the tile's size
+// nor the band count is a parameter either.
 override MODE: u32 = 0u;
 override HAS_REFERENCE: bool = false;
 // Whether S(max(lod, level)) may be sampled as the level itself: the host checked
@@ -115,15 +111,7 @@ fn to_frame(x: f32, y: f32) -> vec3<f32> {
     return vec3<f32>(dot(p.h0.xyz, q), dot(p.h1.xyz, q), dot(p.h2.xyz, q));
 }
 
-// IEEE half (low 16 bits of h) → f32, by bits: WGSL's unpack2x16float needs a capability
-// wgpu withholds on lavapipe builds without native f16, and the pyramid never holds negative,
-// infinite or NaN values, nor any needing more than a subnormal.
-fn half_to_f32(h: u32) -> f32 {
-    let e = (h >> 10u) & 0x1fu;
-    let m = h & 0x3ffu;
-    let normal = bitcast<f32>(((h & 0x8000u) << 16u) | ((e + 112u) << 23u) | (m << 13u));
-    return select(normal, f32(m) * 5.9604645e-8, e == 0u);
-}
+// #include "shared/half.wgsl"
 
 fn texel(i: u32) -> vec3<f32> {
     let t = pyr[i];

@@ -29,11 +29,7 @@ struct GenParams {
 
 const TAU: f32 = 6.2831853;
 
-fn pcg(v: u32) -> u32 {
-    let state = v * 747796405u + 2891336453u;
-    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
-    return (word >> 22u) ^ word;
-}
+// #include "shared/pcg.wgsl"
 
 fn hash3(ix: i32, iy: i32, salt: u32) -> u32 {
     return pcg(bitcast<u32>(ix) + pcg(bitcast<u32>(iy) + pcg(salt + g.seed)));

@@ -1,8 +1,12 @@
-//! Every file in `shaders/` parses and validates with naga, and every entry point stays within
-//! the portable limits: ≤ 256 invocations per workgroup, ≤ 16 KiB of workgroup memory (which
-//! wgpu itself does not check at pipeline creation on every backend).
+//! Every file in `shaders/` parses and validates with naga as the loader composes it (shared
+//! includes pasted in), and every entry point stays within the portable limits: ≤ 256
+//! invocations per workgroup, ≤ 16 KiB of workgroup memory (which wgpu itself does not check
+//! at pipeline creation on every backend). Every Rust parameter block matches its WGSL struct
+//! byte for byte, by naga's layouter.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+use mosaicnav::gpu::shader::{ParamLayout, SHARED, compose};
 
 const MAX_INVOCATIONS: u32 = 256;
 const MAX_WORKGROUP_BYTES: u32 = 16 * 1024;
@@ -21,8 +25,18 @@ fn every_shader_validates_within_portable_limits() {
         "expected the kernel families in {}, found {files:?}",
         dir.display()
     );
+    let mut included = Vec::new();
     for path in files {
-        let src = std::fs::read_to_string(&path).expect("readable shader");
+        let raw = std::fs::read_to_string(&path).expect("readable shader");
+        included.extend(SHARED.iter().filter(|(n, _)| raw.contains(n)).map(|(n, _)| *n));
+        let src = compose(&raw)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .into_owned();
+        assert!(
+            !src.contains("#include"),
+            "{}: an include is left after composing",
+            path.display()
+        );
         let module = naga::front::wgsl::parse_str(&src)
             .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&src)));
         naga::valid::Validator::new(
@@ -79,4 +93,82 @@ fn every_shader_validates_within_portable_limits() {
             );
         }
     }
+    for (name, _) in SHARED {
+        assert!(
+            included.contains(name),
+            "{name} is embedded but no shader includes it"
+        );
+    }
+}
+
+/// The shipped shader file `name`, composed as the loader composes it.
+fn composed_module(name: &str) -> naga::Module {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders").join(name);
+    let raw = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+    let src = compose(&raw).unwrap_or_else(|e| panic!("{name}: {e}"));
+    naga::front::wgsl::parse_str(&src)
+        .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&src)))
+}
+
+/// Every Rust parameter block (uploaded by `params_buffer`, or a per-item table such as
+/// correlation's `PointGeom`) against its WGSL struct, by naga's layouter: the same size, and
+/// every named member at the same offset on both sides. Members named `_…` are padding and
+/// count only through the size. A block mirrored by hand drifts silently (a field added on
+/// one side shifts every later one); this is where it would show.
+#[test]
+fn every_parameter_block_matches_its_wgsl_layout() {
+    let layouts: Vec<ParamLayout> = mosaicnav::gpu::shader::param_layouts()
+        .into_iter()
+        .chain(mosaicnav::sim::param_layouts())
+        .collect();
+    assert!(
+        layouts.len() >= 7,
+        "expected the hand-mirrored blocks, found {}",
+        layouts.len()
+    );
+    let mut checked = Vec::new();
+    for l in &layouts {
+        let what = format!("{} ({}::{})", l.rust_struct, l.shader, l.wgsl_struct);
+        let module = composed_module(l.shader);
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).expect("layout");
+        let (handle, ty) = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some(l.wgsl_struct))
+            .unwrap_or_else(|| panic!("{what}: no such WGSL struct"));
+        let naga::TypeInner::Struct { members, span } = &ty.inner else {
+            panic!("{what}: not a struct");
+        };
+        assert_eq!(
+            layouter[handle].size, *span,
+            "{what}: naga's layout and the struct's span disagree"
+        );
+        assert_eq!(
+            l.size, *span as usize,
+            "{what}: Rust size_of vs WGSL struct size (bytes)"
+        );
+        let named = |n: &str| !n.starts_with('_');
+        for (field, offset) in l.fields.iter().filter(|(f, _)| named(f)) {
+            let m = members
+                .iter()
+                .find(|m| m.name.as_deref() == Some(*field))
+                .unwrap_or_else(|| panic!("{what}: Rust field {field} has no WGSL member"));
+            assert_eq!(
+                *offset, m.offset as usize,
+                "{what}.{field}: Rust offset_of vs WGSL member offset (bytes)"
+            );
+        }
+        for m in members {
+            let name = m.name.as_deref().unwrap_or("");
+            if named(name) {
+                assert!(
+                    l.fields.iter().any(|(f, _)| f == &name),
+                    "{what}: WGSL member {name} has no Rust field"
+                );
+            }
+        }
+        checked.push(what);
+    }
+    eprintln!("parameter layouts checked: {}", checked.join(", "));
 }

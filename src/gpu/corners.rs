@@ -24,6 +24,14 @@ struct Params {
     _pad: u32,
 }
 
+/// The parameter blocks this file uploads, for the layout test (`tests/shaders.rs`).
+pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[crate::param_layout!(
+    Params,
+    "corners.wgsl",
+    "Params",
+    [w, h, radius, cell, cells_x, cells_y, margin, _pad]
+)];
+
 /// The best pixel of one grid cell.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CellMax {

@@ -119,6 +119,31 @@ struct PeakParams {
     _pad: u32,
 }
 
+/// The parameter blocks (and the per-point table) this file uploads, for the layout test
+/// (`tests/shaders.rs`).
+pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
+    crate::param_layout!(PointGeom, "correlation.wgsl", "PointGeom", [h_ba, centre, _pad]),
+    crate::param_layout!(
+        TemplateParams,
+        "correlation.wgsl",
+        "TemplateParams",
+        [src_w, src_h, t, n_points]
+    ),
+    crate::param_layout!(NormParams, "correlation.wgsl", "NormParams", [t, n_points, _pad]),
+    crate::param_layout!(
+        ZnccParams,
+        "correlation.wgsl",
+        "ZnccParams",
+        [img_w, img_h, t, n_pos, n_points, _pad]
+    ),
+    crate::param_layout!(
+        PeakParams,
+        "correlation.wgsl",
+        "PeakParams",
+        [n_pos, n_points, exclusion, _pad]
+    ),
+];
+
 /// The four correlation kernels.
 pub struct CorrelationKernel {
     templates: ComputeKernel,

@@ -40,6 +40,14 @@ struct Params {
     output_sqrt: u32,
 }
 
+/// The parameter blocks this file uploads, for the layout test (`tests/shaders.rs`).
+pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[crate::param_layout!(
+    Params,
+    "distance_transform.wgsl",
+    "Params",
+    [width, height, pass_kind, output_sqrt]
+)];
+
 /// The distance-transform kernel: builds its pipeline once.
 pub struct DistanceKernel {
     kernel: ComputeKernel,

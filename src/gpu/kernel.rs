@@ -1,5 +1,6 @@
 //! [`ComputeKernel`]: a compute pipeline and its bind-group layout, built once from one WGSL
-//! file; calls create only bind groups and record dispatches. [`Specializations`]: one entry
+//! file (its shared includes pasted in by [`super::shader::compose`]); calls create only bind
+//! groups and record dispatches. [`Specializations`]: one entry
 //! point's pipelines per set of override constants, each built on first use.
 
 use std::sync::{Arc, Mutex};
@@ -61,13 +62,17 @@ impl ComputeKernel {
         constants: &[(&str, f64)],
     ) -> Result<Self, GpuError> {
         let t = super::profile::start();
+        let source = super::shader::compose(source).map_err(|message| GpuError::Validation {
+            what: label.to_string(),
+            message,
+        })?;
         let out = ctx
             .scoped(label, || {
                 let module = ctx
                     .device
                     .create_shader_module(wgpu::ShaderModuleDescriptor {
                         label: Some(label),
-                        source: wgpu::ShaderSource::Wgsl(source.into()),
+                        source: wgpu::ShaderSource::Wgsl(source.clone()),
                     });
                 let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
                     .iter()

@@ -17,6 +17,7 @@ pub mod correlation;
 pub mod distance;
 mod kernel;
 pub mod pyramid;
+pub mod shader;
 pub mod warp;
 
 pub use context::{AdapterReport, GpuContext, GpuError, LimitsReport, profile};

@@ -23,6 +23,14 @@ struct Params {
     dst_h: u32,
 }
 
+/// The parameter blocks this file uploads, for the layout test (`tests/shaders.rs`).
+pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[crate::param_layout!(
+    Params,
+    "pyramid.wgsl",
+    "Params",
+    [src_w, src_h, dst_w, dst_h]
+)];
+
 /// The pyramid kernel: builds its pipeline once.
 pub struct PyramidKernel {
     kernel: ComputeKernel,

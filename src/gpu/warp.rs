@@ -244,14 +244,9 @@ struct WarpUniform {
     h1: [f32; 4],
     h2: [f32; 4],
     region: [u32; 4],
-    tile_w: u32,
-    tile_h: u32,
     frame_w: u32,
     frame_h: u32,
     levels: u32,
-    bands: u32,
-    mode: u32,
-    has_reference: u32,
     robust_scale: f32,
     border: f32,
     level: u32,
@@ -260,6 +255,7 @@ struct WarpUniform {
     plane_w: u32,
     margin: f32,
     weight_log2: u32,
+    _pad: u32,
     level_table: [[u32; 4]; MAX_BANDS as usize],
 }
 
@@ -296,6 +292,52 @@ struct CollapseUniform {
     has_coarser: u32,
     _pad: u32,
 }
+
+/// The parameter blocks this file uploads, for the layout test (`tests/shaders.rs`).
+pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
+    crate::param_layout!(
+        WarpUniform,
+        "warp.wgsl",
+        "Params",
+        [
+            h0,
+            h1,
+            h2,
+            region,
+            frame_w,
+            frame_h,
+            levels,
+            robust_scale,
+            border,
+            level,
+            halo,
+            plane_offset,
+            plane_w,
+            margin,
+            weight_log2,
+            _pad,
+            level_table,
+        ]
+    ),
+    crate::param_layout!(
+        DownUniform,
+        "pyramid_rgba.wgsl",
+        "Params",
+        [src_offset, src_w, src_h, dst_offset, dst_w, dst_h, _pad]
+    ),
+    crate::param_layout!(
+        BlendUniform,
+        "blend.wgsl",
+        "Params",
+        [tile_w, tile_h, g1_offset, g1_w]
+    ),
+    crate::param_layout!(
+        CollapseUniform,
+        "blend.wgsl",
+        "CollapseParams",
+        [g_offset, g_w, g_h, h_offset, r_offset, r_w, has_coarser, _pad]
+    ),
+];
 
 /// One pyramid texel as warp.wgsl and pyramid_rgba.wgsl store it: IEEE halves `R | G << 16`
 /// and `B` (rounded to nearest even, as the shaders' own conversion).
@@ -696,14 +738,9 @@ impl WarpKernel {
             h1: [m[1][0], m[1][1], m[1][2], 0.0],
             h2: [m[2][0], m[2][1], m[2][2], 0.0],
             region: params.region,
-            tile_w: params.tile_w,
-            tile_h: params.tile_h,
             frame_w: frame.width,
             frame_h: frame.height,
             levels: frame.levels(),
-            bands,
-            mode: params.rule as u32,
-            has_reference: u32::from(params.has_reference),
             robust_scale: params.robust_scale.max(1e-6),
             border: params
                 .border
@@ -714,6 +751,7 @@ impl WarpKernel {
             plane_w: plane.w,
             margin: coarse_margin(&plane),
             weight_log2: weight_log2(params, &plane),
+            _pad: 0,
             level_table,
         };
         let ubuf = ctx.params_buffer("warp params", &u)?;

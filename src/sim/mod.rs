@@ -184,3 +184,9 @@ pub enum SimError {
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
 }
+
+/// Every parameter block the simulator's kernels upload, for the layout test
+/// (`tests/shaders.rs`; the `gpu` kernels' are [`crate::gpu::shader::param_layouts`]).
+pub fn param_layouts() -> Vec<crate::gpu::shader::ParamLayout> {
+    [render::PARAM_LAYOUTS, world::PARAM_LAYOUTS].concat()
+}

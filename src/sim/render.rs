@@ -183,6 +183,17 @@ pub struct RenderParams {
     pub flags: [u32; 4],
 }
 
+/// The parameter block this file uploads, for the layout test (`tests/shaders.rs`).
+pub(crate) const PARAM_LAYOUTS: &[crate::gpu::shader::ParamLayout] = &[crate::param_layout!(
+    RenderParams,
+    "render.wgsl",
+    "Params",
+    [
+        h0, h_open, h_close, rot, cam_pos, lamp_pos, lamp_axis, atten, haze, intr, dist, sway,
+        size, flags,
+    ]
+)];
+
 fn rows(h: &Homography) -> [[f32; 4]; 3] {
     [0, 1, 2].map(|r| [h[(r, 0)] as f32, h[(r, 1)] as f32, h[(r, 2)] as f32, 0.0])
 }

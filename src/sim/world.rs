@@ -480,6 +480,22 @@ struct MipParams {
     _pad: u32,
 }
 
+/// The parameter blocks this file uploads, for the layout test (`tests/shaders.rs`).
+pub(crate) const PARAM_LAYOUTS: &[crate::gpu::shader::ParamLayout] = &[
+    crate::param_layout!(
+        GenParams,
+        "world.wgsl",
+        "GenParams",
+        [width, height, x0, y0, seed, mpp, _pad]
+    ),
+    crate::param_layout!(
+        MipParams,
+        "world_mip.wgsl",
+        "MipParams",
+        [src_w, src_h, dst_w, dst_h, src_offset, dst_offset, src_in_base, _pad]
+    ),
+];
+
 /// A world resident on the device: level 0 in `base`, coarser levels in `mips`.
 pub struct GpuWorld {
     pub base: wgpu::Buffer,
