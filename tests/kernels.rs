@@ -5,14 +5,14 @@
 
 use mosaicnav::geometry::{Homography, similarity};
 use mosaicnav::gpu::GpuImage;
-use mosaicnav::gpu::corners::{
-    CornerKernel, CornerParams, cell_maxima_reference, response_reference,
+use mosaicnav::gpu::corners::{CornerKernel, CornerParams};
+use mosaicnav::gpu::correlation::{CorrelationKernel, CorrelationShape, PointGeom};
+use mosaicnav::gpu::pyramid::PyramidKernel;
+use mosaicnav::gpu::reference::corners::{cell_maxima_reference, response_reference};
+use mosaicnav::gpu::reference::correlation::{
+    HostImage, peaks_reference, templates_reference, zncc_reference,
 };
-use mosaicnav::gpu::correlation::{
-    CorrelationKernel, CorrelationShape, HostImage, PointGeom, peaks_reference,
-    templates_reference, zncc_reference,
-};
-use mosaicnav::gpu::pyramid::{PyramidKernel, downsample_reference};
+use mosaicnav::gpu::reference::pyramid::downsample_reference;
 
 use crate::common::{Rng, gpu, texture};
 

@@ -8,9 +8,10 @@ use mosaicnav::geometry::{
     Correspondence, Homography, MotionModel, fit_model, image_corners, similarity, transfer,
 };
 use mosaicnav::gpu::encoder;
+use mosaicnav::gpu::reference::pyramid::host_pyramid;
+use mosaicnav::gpu::reference::warp::{resolve_reference, warp_reference};
 use mosaicnav::gpu::warp::{
-    BlendKernel, BlendRule, ResolveLayout, WarpKernel, WarpParams, accumulator_cells, host_pyramid,
-    resolve_reference, warp_reference,
+    BlendKernel, BlendRule, ResolveLayout, WarpKernel, WarpParams, accumulator_cells,
 };
 use mosaicnav::mosaic::MosaicConfig;
 use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build};

@@ -17,6 +17,7 @@ pub mod correlation;
 pub mod distance;
 mod kernel;
 pub mod pyramid;
+pub mod reference;
 pub mod shader;
 pub mod warp;
 

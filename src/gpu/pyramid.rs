@@ -1,4 +1,8 @@
-//! Gaussian image pyramids on the device (`shaders/pyramid.wgsl`) and the CPU twin.
+//! Gaussian pyramids on the device, both kinds side by side because they are one filter
+//! (`shaders/shared/pyramid_filter.wgsl`) on two texel types: the grey f32 pyramid that
+//! registration works on ([`PyramidKernel`], `shaders/pyramid.wgsl`), and the colour pyramid
+//! of half-float RGB texels a frame is warped from ([`RgbaPyramidKernel`],
+//! `shaders/pyramid_rgba.wgsl`). Their CPU twins are in [`super::reference::pyramid`].
 //!
 //! Level `l+1` is level `l` filtered by the separable binomial [1 3 3 1]/8 and decimated by 2,
 //! so a level pixel's centre sits at `x_l = 2 x_{l+1} + 0.5`; overall
@@ -10,6 +14,9 @@ use super::kernel::encoder;
 use super::{Binding, ComputeKernel, GpuContext, GpuError, GpuImage, groups_for};
 
 const SHADER: &str = include_str!("../../shaders/pyramid.wgsl");
+const RGBA_SHADER: &str = include_str!("../../shaders/pyramid_rgba.wgsl");
+/// Pyramid levels stop when the smaller side would drop below this (pixels).
+pub const MIN_LEVEL_SIDE: u32 = 4;
 const TILE: u32 = 16;
 /// Output pixels per invocation along each axis (pyramid.wgsl works in 2 × 2 blocks).
 const BLOCK: u32 = 2;
@@ -24,12 +31,27 @@ struct Params {
 }
 
 /// The parameter blocks this file uploads, for the layout test (`tests/shaders.rs`).
-pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[crate::param_layout!(
-    Params,
-    "pyramid.wgsl",
-    "Params",
-    [src_w, src_h, dst_w, dst_h]
-)];
+pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
+    crate::param_layout!(Params, "pyramid.wgsl", "Params", [src_w, src_h, dst_w, dst_h]),
+    crate::param_layout!(
+        DownUniform,
+        "pyramid_rgba.wgsl",
+        "Params",
+        [src_offset, src_w, src_h, dst_offset, dst_w, dst_h, _pad]
+    ),
+];
+
+#[repr(C)]
+#[derive(Clone, Copy, Pod, Zeroable)]
+struct DownUniform {
+    src_offset: u32,
+    src_w: u32,
+    src_h: u32,
+    dst_offset: u32,
+    dst_w: u32,
+    dst_h: u32,
+    _pad: [u32; 2],
+}
 
 /// The pyramid kernel: builds its pipeline once.
 pub struct PyramidKernel {
@@ -104,26 +126,174 @@ impl PyramidKernel {
     }
 }
 
-/// CPU twin of one pyramid step (reference, slow).
-pub fn downsample_reference(src: &[f32], w: usize, h: usize) -> (Vec<f32>, usize, usize) {
-    let (dw, dh) = (w / 2, h / 2);
-    let taps = [1.0f64, 3.0, 3.0, 1.0];
-    let at = |x: i64, y: i64| -> f64 {
-        let cx = x.clamp(0, w as i64 - 1) as usize;
-        let cy = y.clamp(0, h as i64 - 1) as usize;
-        f64::from(src[cy * w + cx])
-    };
-    let mut out = vec![0.0f32; dw * dh];
-    for y in 0..dh {
-        for x in 0..dw {
-            let mut acc = 0.0;
-            for (j, tj) in taps.iter().enumerate() {
-                for (i, ti) in taps.iter().enumerate() {
-                    acc += tj * ti * at(2 * x as i64 - 1 + i as i64, 2 * y as i64 - 1 + j as i64);
-                }
-            }
-            out[y * dw + x] = (acc / 64.0) as f32;
+/// One pyramid texel as warp.wgsl and pyramid_rgba.wgsl store it: IEEE halves `R | G << 16`
+/// and `B` (rounded to nearest even, as the shaders' own conversion).
+fn pack_texel(c: [f32; 3]) -> [u32; 2] {
+    let h = |v: f32| u32::from(half::f16::from_f32(v).to_bits());
+    [h(c[0]) | (h(c[1]) << 16), h(c[2])]
+}
+
+/// Level table entry: texel offset of the level, width, height, 0.
+pub type LevelEntry = [u32; 4];
+
+/// Pyramid level sizes for a `w × h` frame: halving while the smaller side stays ≥
+/// [`MIN_LEVEL_SIDE`], at most `max_levels` levels (base included).
+pub fn level_sizes(w: u32, h: u32, max_levels: usize) -> Vec<(u32, u32)> {
+    let mut out = vec![(w, h)];
+    while out.len() < max_levels {
+        let (pw, ph) = out[out.len() - 1];
+        let (nw, nh) = (pw / 2, ph / 2);
+        if nw.min(nh) < MIN_LEVEL_SIDE {
+            break;
         }
+        out.push((nw, nh));
     }
-    (out, dw, dh)
+    out
+}
+
+pub(crate) fn level_table(sizes: &[(u32, u32)]) -> Vec<LevelEntry> {
+    let mut off = 0u32;
+    sizes
+        .iter()
+        .map(|&(w, h)| {
+            let e = [off, w, h, 0];
+            off += w * h;
+            e
+        })
+        .collect()
+}
+
+/// Host and device memory that consecutive frame uploads share
+/// ([`RgbaPyramidKernel::upload_reusing`]).
+#[derive(Default)]
+pub struct UploadScratch {
+    texels: Vec<[u32; 2]>,
+    buffer: Option<wgpu::Buffer>,
+}
+
+/// A frame's colour pyramid on the device: one buffer of half-float RGB texels (two words
+/// each, see [`pack_texel`]), level l at texel `table[l][0]`.
+pub struct FramePyramid {
+    pub buffer: wgpu::Buffer,
+    pub table: Vec<LevelEntry>,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl FramePyramid {
+    pub fn levels(&self) -> u32 {
+        self.table.len() as u32
+    }
+}
+
+/// The colour pyramid kernel: a frame's half-float RGB levels, all in one buffer, each level
+/// filtered from the one above it on the device.
+pub struct RgbaPyramidKernel {
+    kernel: ComputeKernel,
+}
+
+impl RgbaPyramidKernel {
+    pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
+        Ok(Self {
+            kernel: ComputeKernel::new(
+                ctx,
+                "pyramid rgba",
+                RGBA_SHADER,
+                "main",
+                &[Binding::Params, Binding::StorageReadWrite],
+            )?,
+        })
+    }
+
+    /// Uploads a planar RGB frame and records its pyramid (at most `max_levels` levels) into
+    /// `enc`, so the pyramid and the warps that read it go in one submission.
+    pub fn upload(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        rgb: &[f32],
+        w: u32,
+        h: u32,
+        max_levels: usize,
+    ) -> Result<FramePyramid, GpuError> {
+        let mut scratch = UploadScratch::default();
+        self.upload_reusing(ctx, enc, rgb, w, h, max_levels, &mut scratch)
+    }
+
+    /// As [`RgbaPyramidKernel::upload`], reusing `scratch`'s packing memory and device buffer
+    /// (the previous frame's pyramid, once its work is done: the caller must have waited
+    /// for it) and keeping them there for the next frame. A streamed 1080p frame otherwise
+    /// costs a fresh 17 MB of packed texels and a fresh 22 MB pyramid, every page of which is
+    /// faulted in and zeroed by the kernel.
+    #[allow(clippy::too_many_arguments)]
+    pub fn upload_reusing(
+        &self,
+        ctx: &GpuContext,
+        enc: &mut wgpu::CommandEncoder,
+        rgb: &[f32],
+        w: u32,
+        h: u32,
+        max_levels: usize,
+        scratch: &mut UploadScratch,
+    ) -> Result<FramePyramid, GpuError> {
+        let n = w as usize * h as usize;
+        if rgb.len() != 3 * n || n == 0 {
+            return Err(GpuError::BadSize {
+                what: "warp frame (planar RGB)".into(),
+                expected: 3 * n,
+                got: rgb.len(),
+            });
+        }
+        let sizes = level_sizes(w, h, max_levels.min(super::warp::MAX_BANDS as usize));
+        let table = level_table(&sizes);
+        let total: usize = sizes.iter().map(|&(a, b)| (a * b) as usize).sum();
+        // Only level 0 is packed and sent: the pyramid kernel writes the others.
+        let texels = &mut scratch.texels;
+        texels.resize(n, [0; 2]);
+        // Half-float packing of a 1080p frame is tens of milliseconds on one core.
+        crate::parallel::par_fill(texels, |start, part| {
+            for (k, t) in part.iter_mut().enumerate() {
+                let i = start + k;
+                *t = pack_texel([rgb[i], rgb[n + i], rgb[2 * n + i]]);
+            }
+        });
+        let bytes = total as u64 * 8;
+        let buffer = match scratch.buffer.take() {
+            Some(b) if b.size() >= bytes => b,
+            _ => ctx.storage_buffer("warp frame pyramid", bytes)?,
+        };
+        ctx.queue
+            .write_buffer(&buffer, 0, bytemuck::cast_slice(texels.as_slice()));
+        scratch.buffer = Some(buffer.clone());
+        for l in 1..table.len() {
+            let (s, d) = (table[l - 1], table[l]);
+            let u = DownUniform {
+                src_offset: s[0],
+                src_w: s[1],
+                src_h: s[2],
+                dst_offset: d[0],
+                dst_w: d[1],
+                dst_h: d[2],
+                _pad: [0; 2],
+            };
+            let ubuf = ctx.params_buffer("pyramid rgba params", &u)?;
+            let bg = self.kernel.bind(ctx, &[&ubuf, &buffer])?;
+            self.kernel.record(
+                enc,
+                &bg,
+                // pyramid_rgba.wgsl makes a 2 × 2 block of texels per invocation.
+                (
+                    groups_for(d[1].div_ceil(2), TILE),
+                    groups_for(d[2].div_ceil(2), TILE),
+                    1,
+                ),
+            );
+        }
+        Ok(FramePyramid {
+            buffer,
+            table,
+            width: w,
+            height: h,
+        })
+    }
 }

@@ -1,33 +1,32 @@
 //! Warping frames into canvas tiles and blending them (`shaders/warp.wgsl`,
-//! `shaders/blend.wgsl`), with their CPU twins.
+//! `shaders/blend.wgsl`).
 //!
-//! A frame goes to the device as a colour Gaussian pyramid of half-float RGB texels ([`FramePyramid`],
-//! `shaders/pyramid_rgba.wgsl`: the grey pyramid's filter per channel), so the warp can
-//! area-filter where
-//! the frame is minified (trilinear between levels) and the multi-band rule can take a
+//! A frame goes to the device as a colour Gaussian pyramid of half-float RGB texels
+//! ([`FramePyramid`], built by [`super::pyramid::RgbaPyramidKernel`]: the grey pyramid's
+//! filter per channel), so the warp can area-filter where the frame is minified (trilinear between levels) and the multi-band rule can take a
 //! Laplacian stack from the same levels. [`WarpKernel`] samples the frame for every pixel of
 //! a tile region and adds it to the tile's accumulator planes by the blend rule;
 //! [`BlendKernel`] turns the accumulators into colour and the valid-region mask. The shader
-//! headers define the arithmetic; the twins ([`warp_reference`], [`resolve_reference`]) do
-//! the same in plain loops.
+//! headers define the arithmetic; the twins
+//! ([`super::reference::warp::warp_reference`], [`super::reference::warp::resolve_reference`])
+//! do the same in plain loops.
 //!
 //! This layer knows tiles, frames and homographies as numbers only; choosing tiles and
 //! streaming frames is `mosaic::render`'s job.
 
 use bytemuck::{Pod, Zeroable};
 
-use super::pyramid::downsample_reference;
+pub use super::pyramid::{
+    FramePyramid, LevelEntry, MIN_LEVEL_SIDE, RgbaPyramidKernel, UploadScratch, level_sizes,
+};
 use super::{Binding, ComputeKernel, GpuContext, GpuError, Specializations, flag, groups_for};
 
 const WARP_SHADER: &str = include_str!("../../shaders/warp.wgsl");
-const PYRAMID_SHADER: &str = include_str!("../../shaders/pyramid_rgba.wgsl");
 const BLEND_SHADER: &str = include_str!("../../shaders/blend.wgsl");
 /// Both shaders use 16 × 16 workgroups.
 const TILE: u32 = 16;
-/// Pyramid levels stop when the smaller side would drop below this (pixels).
-pub const MIN_LEVEL_SIDE: u32 = 4;
 /// The feather weight's floor (as `WF_MIN` in warp.wgsl).
-const WF_MIN: f32 = 0.02;
+pub(crate) const WF_MIN: f32 = 0.02;
 /// The sharpest multi-band weight exponent is 2^this = 16 (as in warp.wgsl).
 const MAX_POWER_LOG2: usize = 4;
 /// At most this many bands: the level table and the exponents assume it.
@@ -261,18 +260,6 @@ struct WarpUniform {
 
 #[repr(C)]
 #[derive(Clone, Copy, Pod, Zeroable)]
-struct DownUniform {
-    src_offset: u32,
-    src_w: u32,
-    src_h: u32,
-    dst_offset: u32,
-    dst_w: u32,
-    dst_h: u32,
-    _pad: [u32; 2],
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, Pod, Zeroable)]
 struct BlendUniform {
     tile_w: u32,
     tile_h: u32,
@@ -320,12 +307,6 @@ pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
         ]
     ),
     crate::param_layout!(
-        DownUniform,
-        "pyramid_rgba.wgsl",
-        "Params",
-        [src_offset, src_w, src_h, dst_offset, dst_w, dst_h, _pad]
-    ),
-    crate::param_layout!(
         BlendUniform,
         "blend.wgsl",
         "Params",
@@ -338,16 +319,6 @@ pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
         [g_offset, g_w, g_h, h_offset, r_offset, r_w, has_coarser, _pad]
     ),
 ];
-
-/// One pyramid texel as warp.wgsl and pyramid_rgba.wgsl store it: IEEE halves `R | G << 16`
-/// and `B` (rounded to nearest even, as the shaders' own conversion).
-fn pack_texel(c: [f32; 3]) -> [u32; 2] {
-    let h = |v: f32| u32::from(half::f16::from_f32(v).to_bits());
-    [h(c[0]) | (h(c[1]) << 16), h(c[2])]
-}
-
-/// Level table entry: texel offset of the level, width, height, 0.
-pub type LevelEntry = [u32; 4];
 
 /// How far (in levels of detail) lod may exceed the bound [`exact_from`] returns: where it
 /// does, level m stands in for a trilinear blend with weight ≤ this on level m + 1.
@@ -433,110 +404,13 @@ pub fn single_band_levels(m: &[[f32; 3]; 3], canvas_box: [f64; 4], max_levels: u
         .min(max_levels)
 }
 
-/// Pyramid level sizes for a `w × h` frame: halving while the smaller side stays ≥
-/// [`MIN_LEVEL_SIDE`], at most `max_levels` levels (base included).
-pub fn level_sizes(w: u32, h: u32, max_levels: usize) -> Vec<(u32, u32)> {
-    let mut out = vec![(w, h)];
-    while out.len() < max_levels {
-        let (pw, ph) = out[out.len() - 1];
-        let (nw, nh) = (pw / 2, ph / 2);
-        if nw.min(nh) < MIN_LEVEL_SIDE {
-            break;
-        }
-        out.push((nw, nh));
-    }
-    out
-}
-
-fn level_table(sizes: &[(u32, u32)]) -> Vec<LevelEntry> {
-    let mut off = 0u32;
-    sizes
-        .iter()
-        .map(|&(w, h)| {
-            let e = [off, w, h, 0];
-            off += w * h;
-            e
-        })
-        .collect()
-}
-
-/// Host and device memory that consecutive frame uploads share
-/// ([`WarpKernel::upload_frame_reusing`]).
-#[derive(Default)]
-pub struct UploadScratch {
-    texels: Vec<[u32; 2]>,
-    buffer: Option<wgpu::Buffer>,
-}
-
-/// A frame's colour pyramid on the device: one buffer of half-float RGB texels (two words
-/// each, see [`pack_texel`]), level l at texel `table[l][0]`.
-pub struct FramePyramid {
-    pub buffer: wgpu::Buffer,
-    pub table: Vec<LevelEntry>,
-    pub width: u32,
-    pub height: u32,
-}
-
-impl FramePyramid {
-    pub fn levels(&self) -> u32 {
-        self.table.len() as u32
-    }
-}
-
-/// The same pyramid on the host (the twin's input): RGBA texels (values rounded to half
-/// floats, as the device holds them) and table.
-pub struct HostPyramid {
-    pub data: Vec<[f32; 4]>,
-    pub table: Vec<LevelEntry>,
-    pub width: u32,
-    pub height: u32,
-}
-
-/// CPU twin of [`WarpKernel::upload_frame`]: the same levels by [`downsample_reference`].
-pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyramid {
-    let sizes = level_sizes(w, h, max_levels);
-    let table = level_table(&sizes);
-    let n = (w * h) as usize;
-    let mut planes: Vec<Vec<f32>> = (0..3).map(|c| rgb[c * n..(c + 1) * n].to_vec()).collect();
-    let mut data = Vec::new();
-    for (l, &(lw, lh)) in sizes.iter().enumerate() {
-        if l > 0 {
-            let (pw, ph) = sizes[l - 1];
-            for p in &mut planes {
-                *p = downsample_reference(p, pw as usize, ph as usize).0;
-            }
-        }
-        debug_assert_eq!(planes[0].len(), (lw * lh) as usize);
-        // Each level as the device stores it (half floats), and the next one filtered from
-        // that, as pyramid_rgba.wgsl does.
-        for p in &mut planes {
-            for v in p.iter_mut() {
-                *v = half::f16::from_f32(*v).to_f32();
-            }
-        }
-        data.extend(
-            planes[0]
-                .iter()
-                .zip(&planes[1])
-                .zip(&planes[2])
-                .map(|((r, g), b)| [*r, *g, *b, 0.0]),
-        );
-    }
-    HostPyramid {
-        data,
-        table,
-        width: w,
-        height: h,
-    }
-}
-
 /// Which specialisation of warp.wgsl a call needs: rule, robust reference present, and
 /// whether the plane's level is sampled exactly ([`exact_from`]).
-type WarpVariant = (BlendRule, bool, bool);
+pub(crate) type WarpVariant = (BlendRule, bool, bool);
 
 /// Margin past the frame's edges, in tile pixels per ρ (warp.wgsl's `margin`): none for a
 /// level-0 plane, [`COARSE_MARGIN_CELLS`] cells for a coarser one.
-fn coarse_margin(plane: &BandPlane) -> f32 {
+pub(crate) fn coarse_margin(plane: &BandPlane) -> f32 {
     if plane.log2 == 0 {
         0.0
     } else {
@@ -546,7 +420,7 @@ fn coarse_margin(plane: &BandPlane) -> f32 {
 
 /// Band k's weight is wf^(2^e_k), e_k = max(min(bands − 1, 4) − k, 0): the coarsest band
 /// feathers smoothly, finer ones ever more sharply.
-fn weight_log2(params: &WarpParams, plane: &BandPlane) -> u32 {
+pub(crate) fn weight_log2(params: &WarpParams, plane: &BandPlane) -> u32 {
     if params.rule != BlendRule::MultiBand {
         return 0;
     }
@@ -555,7 +429,7 @@ fn weight_log2(params: &WarpParams, plane: &BandPlane) -> u32 {
 }
 
 /// The variant of one call.
-fn variant_of(params: &WarpParams) -> WarpVariant {
+pub(crate) fn variant_of(params: &WarpParams) -> WarpVariant {
     let has_reference = params.rule == BlendRule::Robust && params.has_reference;
     (
         params.rule,
@@ -569,7 +443,7 @@ fn variant_of(params: &WarpParams) -> WarpVariant {
 /// two.
 pub struct WarpKernel {
     variants: Specializations<WarpVariant>,
-    pyramid: ComputeKernel,
+    pyramid: RgbaPyramidKernel,
 }
 
 impl WarpKernel {
@@ -586,18 +460,13 @@ impl WarpKernel {
                     Binding::StorageReadWrite,
                 ],
             ),
-            pyramid: ComputeKernel::new(
-                ctx,
-                "pyramid rgba",
-                PYRAMID_SHADER,
-                "main",
-                &[Binding::Params, Binding::StorageReadWrite],
-            )?,
+            pyramid: RgbaPyramidKernel::new(ctx)?,
         })
     }
 
-    /// Uploads a planar RGB frame and records its pyramid (at most `max_levels` levels) into
-    /// `enc`, so the pyramid and the warps that read it go in one submission.
+    /// Uploads a planar RGB frame and records its colour pyramid (at most `max_levels`
+    /// levels) into `enc`, so the pyramid and the warps that read it go in one submission
+    /// ([`RgbaPyramidKernel::upload`]).
     pub fn upload_frame(
         &self,
         ctx: &GpuContext,
@@ -607,15 +476,10 @@ impl WarpKernel {
         h: u32,
         max_levels: usize,
     ) -> Result<FramePyramid, GpuError> {
-        let mut scratch = UploadScratch::default();
-        self.upload_frame_reusing(ctx, enc, rgb, w, h, max_levels, &mut scratch)
+        self.pyramid.upload(ctx, enc, rgb, w, h, max_levels)
     }
 
-    /// As [`WarpKernel::upload_frame`], reusing `scratch`'s packing memory and device buffer
-    /// (the previous frame's pyramid, once its work is done: the caller must have waited
-    /// for it) and keeping them there for the next frame. A streamed 1080p frame otherwise
-    /// costs a fresh 17 MB of packed texels and a fresh 22 MB pyramid, every page of which is
-    /// faulted in and zeroed by the kernel.
+    /// As [`WarpKernel::upload_frame`], reusing `scratch` ([`RgbaPyramidKernel::upload_reusing`]).
     #[allow(clippy::too_many_arguments)]
     pub fn upload_frame_reusing(
         &self,
@@ -627,65 +491,8 @@ impl WarpKernel {
         max_levels: usize,
         scratch: &mut UploadScratch,
     ) -> Result<FramePyramid, GpuError> {
-        let n = w as usize * h as usize;
-        if rgb.len() != 3 * n || n == 0 {
-            return Err(GpuError::BadSize {
-                what: "warp frame (planar RGB)".into(),
-                expected: 3 * n,
-                got: rgb.len(),
-            });
-        }
-        let sizes = level_sizes(w, h, max_levels.min(MAX_BANDS as usize));
-        let table = level_table(&sizes);
-        let total: usize = sizes.iter().map(|&(a, b)| (a * b) as usize).sum();
-        // Only level 0 is packed and sent: the pyramid kernel writes the others.
-        let texels = &mut scratch.texels;
-        texels.resize(n, [0; 2]);
-        // Half-float packing of a 1080p frame is tens of milliseconds on one core.
-        crate::parallel::par_fill(texels, |start, part| {
-            for (k, t) in part.iter_mut().enumerate() {
-                let i = start + k;
-                *t = pack_texel([rgb[i], rgb[n + i], rgb[2 * n + i]]);
-            }
-        });
-        let bytes = total as u64 * 8;
-        let buffer = match scratch.buffer.take() {
-            Some(b) if b.size() >= bytes => b,
-            _ => ctx.storage_buffer("warp frame pyramid", bytes)?,
-        };
-        ctx.queue
-            .write_buffer(&buffer, 0, bytemuck::cast_slice(texels.as_slice()));
-        scratch.buffer = Some(buffer.clone());
-        for l in 1..table.len() {
-            let (s, d) = (table[l - 1], table[l]);
-            let u = DownUniform {
-                src_offset: s[0],
-                src_w: s[1],
-                src_h: s[2],
-                dst_offset: d[0],
-                dst_w: d[1],
-                dst_h: d[2],
-                _pad: [0; 2],
-            };
-            let ubuf = ctx.params_buffer("pyramid rgba params", &u)?;
-            let bg = self.pyramid.bind(ctx, &[&ubuf, &buffer])?;
-            self.pyramid.record(
-                enc,
-                &bg,
-                // pyramid_rgba.wgsl makes a 2 × 2 block of texels per invocation.
-                (
-                    groups_for(d[1].div_ceil(2), TILE),
-                    groups_for(d[2].div_ceil(2), TILE),
-                    1,
-                ),
-            );
-        }
-        Ok(FramePyramid {
-            buffer,
-            table,
-            width: w,
-            height: h,
-        })
+        self.pyramid
+            .upload_reusing(ctx, enc, rgb, w, h, max_levels, scratch)
     }
 
     /// Records one warp of `frame` into the tile accumulator `acc` (values as
@@ -881,243 +688,11 @@ impl BlendKernel {
     }
 }
 
-// ---------------------------------------------------------------------------------------
-// CPU twins (reference, slow): the shaders' arithmetic in plain loops.
-
-fn sample_level_ref(p: &HostPyramid, l: usize, u: f32, v: f32) -> [f32; 4] {
-    let e = p.table[l];
-    let (w, h) = (e[1] as usize, e[2] as usize);
-    let s = 1.0 / (1u32 << l) as f32;
-    let xc = ((u + 0.5) * s - 0.5).clamp(0.0, (w - 1) as f32);
-    let yc = ((v + 0.5) * s - 0.5).clamp(0.0, (h - 1) as f32);
-    let x0 = (xc.floor() as i64).min(w as i64 - 2).max(0) as usize;
-    let y0 = (yc.floor() as i64).min(h as i64 - 2).max(0) as usize;
-    let x1 = (x0 + 1).min(w - 1);
-    let y1 = (y0 + 1).min(h - 1);
-    let fx = (xc - x0 as f32).clamp(0.0, 1.0);
-    let fy = (yc - y0 as f32).clamp(0.0, 1.0);
-    let t = |x: usize, y: usize| p.data[e[0] as usize + y * w + x];
-    std::array::from_fn(|c| {
-        let a = t(x0, y0)[c] + (t(x1, y0)[c] - t(x0, y0)[c]) * fx;
-        let b = t(x0, y1)[c] + (t(x1, y1)[c] - t(x0, y1)[c]) * fx;
-        a + (b - a) * fy
-    })
-}
-
-fn sample_rgb_ref(p: &HostPyramid, lod: f32, u: f32, v: f32) -> [f32; 3] {
-    let levels = p.table.len();
-    let l = lod.clamp(0.0, (levels - 1) as f32);
-    let la = l.floor() as usize;
-    let lb = (la + 1).min(levels - 1);
-    let t = l - la as f32;
-    let a = sample_level_ref(p, la, u, v);
-    if t <= 0.0 || la == lb {
-        return [a[0], a[1], a[2]];
-    }
-    let b = sample_level_ref(p, lb, u, v);
-    std::array::from_fn(|c| a[c] + (b[c] - a[c]) * t)
-}
-
-/// CPU twin of [`WarpKernel::record`]: adds `frame` to `acc` (the tile's cells, vec4s
-/// flattened, laid out by [`band_planes`]) by `params`' rule; `reference` is a vec4 per tile
-/// pixel, flattened.
-pub fn warp_reference(
-    frame: &HostPyramid,
-    params: &WarpParams,
-    reference: &[f32],
-    acc: &mut [f32],
-) {
-    let tw = params.tile_w as usize;
-    let plane = params.target();
-    let m = &params.h_tile_to_frame;
-    let (fw, fh) = (frame.width as f32, frame.height as f32);
-    let [x0, y0, x1, y1] = params.region;
-    let b = params
-        .border
-        .clamp(0.0, 0.25 * frame.width.min(frame.height) as f32);
-    let (_, _, exact) = variant_of(params);
-    let margin = coarse_margin(&plane);
-    let e = weight_log2(params, &plane);
-    for cy in y0..y1.min(plane.h) {
-        for cx in x0..x1.min(plane.w) {
-            let (xf, yf) = plane.tile_xy(cx, cy);
-            let q: [f32; 3] = std::array::from_fn(|r| m[r][0] * xf + m[r][1] * yf + m[r][2]);
-            if q[2] <= 0.0 {
-                continue;
-            }
-            let (u, v) = (q[0] / q[2], q[1] / q[2]);
-            let dx = (
-                (m[0][0] - u * m[2][0]) / q[2],
-                (m[1][0] - v * m[2][0]) / q[2],
-            );
-            let dy = (
-                (m[0][1] - u * m[2][1]) / q[2],
-                (m[1][1] - v * m[2][1]) / q[2],
-            );
-            let rho = (dx.0 * dx.0 + dx.1 * dx.1)
-                .sqrt()
-                .max((dy.0 * dy.0 + dy.1 * dy.1).sqrt());
-            let mg = margin * rho;
-            if u < b - 0.5 - mg
-                || v < b - 0.5 - mg
-                || u > fw - 0.5 - b + mg
-                || v > fh - 0.5 - b + mg
-            {
-                continue;
-            }
-            let lod = rho.max(1e-6).log2().max(0.0);
-            let ex = (u + 0.5 - b).min(fw - 0.5 - b - u) / (0.5 * fw - b);
-            let ey = (v + 0.5 - b).min(fh - 0.5 - b - v) / (0.5 * fh - b);
-            let wf = (ex.clamp(0.0, 1.0) * ey.clamp(0.0, 1.0)).max(WF_MIN);
-            let i = (plane.offset + cy * plane.w + cx) as usize;
-            // S(max(lod, l)) as the shader takes it: level l itself where the call's variant
-            // says it is exact.
-            let sample_at = |l: u32| -> [f32; 3] {
-                if exact {
-                    let s = sample_level_ref(frame, l as usize, u, v);
-                    [s[0], s[1], s[2]]
-                } else {
-                    sample_rgb_ref(frame, lod.max(l as f32), u, v)
-                }
-            };
-            let add = |acc: &mut [f32], c: [f32; 3], w: f32| {
-                for ch in 0..3 {
-                    acc[4 * i + ch] += w * c[ch];
-                }
-                acc[4 * i + 3] += w;
-            };
-            match params.rule {
-                BlendRule::MultiBand => {
-                    // wf^(2^e) by squaring, as the shader does.
-                    let mut w = wf;
-                    for _ in 0..e {
-                        w *= w;
-                    }
-                    add(acc, sample_at(plane.log2), w);
-                }
-                BlendRule::LastIn => {
-                    let c = sample_at(0);
-                    acc[4 * i..4 * i + 4].copy_from_slice(&[c[0], c[1], c[2], 1.0]);
-                }
-                BlendRule::Average => add(acc, sample_at(0), 1.0),
-                BlendRule::Robust if params.has_reference => {
-                    let c = sample_at(0);
-                    let r = 4 * (cy as usize * tw + cx as usize);
-                    let d = (0..3)
-                        .map(|ch| (c[ch] - reference[r + ch]).abs())
-                        .fold(0.0f32, f32::max);
-                    let e = d / params.robust_scale.max(1e-6);
-                    add(acc, c, wf / (1.0 + e * e));
-                }
-                BlendRule::Feather | BlendRule::Robust => add(acc, sample_at(0), wf),
-            }
-        }
-    }
-}
-
-/// CPU twin of [`BlendKernel::record`]: a vec4 (R, G, B, mask) per pixel, flattened.
-pub fn resolve_reference(acc: &[f32], tile_w: u32, tile_h: u32, bands: u32) -> Vec<f32> {
-    let planes = band_planes(tile_w, tile_h, bands);
-    let mut acc = acc.to_vec();
-    let cell = |acc: &[f32], i: u32| -> [f32; 4] {
-        let i = 4 * i as usize;
-        [acc[i], acc[i + 1], acc[i + 2], acc[i + 3]]
-    };
-    let blend_of = |a: [f32; 4]| -> [f32; 3] {
-        if a[3] > 0.0 {
-            [a[0] / a[3], a[1] / a[3], a[2] / a[3]]
-        } else {
-            [0.0; 3]
-        }
-    };
-    // Renormalised bilinear expansion of a collapsed plane at its cell coordinates (gx, gy).
-    let expand = |acc: &[f32], offset: u32, w: u32, gx: f32, gy: f32| -> [f32; 3] {
-        let (ax, ay) = (gx.floor(), gy.floor());
-        let (fx, fy) = (gx - ax, gy - ay);
-        let r0 = offset + ay as u32 * w + ax as u32;
-        let r1 = r0 + w;
-        let mut t = [0.0f32; 4];
-        for (i, wt) in [
-            (r0, (1.0 - fx) * (1.0 - fy)),
-            (r0 + 1, fx * (1.0 - fy)),
-            (r1, (1.0 - fx) * fy),
-            (r1 + 1, fx * fy),
-        ] {
-            let a = cell(acc, i);
-            if a[3] > 0.0 {
-                for ch in 0..3 {
-                    t[ch] += wt * a[ch] / a[3];
-                }
-                t[3] += wt;
-            }
-        }
-        blend_of(t)
-    };
-    for l in (1..bands as usize).rev() {
-        let (g, h) = (planes[2 * l], planes[2 * l - 1]);
-        let coarser = planes.get(2 * l + 2).copied();
-        for b in 0..g.h {
-            for a in 0..g.w {
-                let i = g.offset + b * g.w + a;
-                let gv = cell(&acc, i);
-                let hv = cell(&acc, h.offset + b * g.w + a);
-                let (gb, hb) = (blend_of(gv), blend_of(hv));
-                let mut c: [f32; 3] = std::array::from_fn(|ch| gb[ch] - hb[ch]);
-                if let Some(r) = coarser {
-                    let e = expand(
-                        &acc,
-                        r.offset,
-                        r.w,
-                        a as f32 * 0.5 + 0.25,
-                        b as f32 * 0.5 + 0.25,
-                    );
-                    for ch in 0..3 {
-                        c[ch] += e[ch];
-                    }
-                }
-                let o = 4 * i as usize;
-                let v = if gv[3] > 0.0 {
-                    [c[0], c[1], c[2], 1.0]
-                } else {
-                    [0.0; 4]
-                };
-                acc[o..o + 4].copy_from_slice(&v);
-            }
-        }
-    }
-    let n = (tile_w * tile_h) as usize;
-    let mut out = vec![0.0f32; 4 * n];
-    for y in 0..tile_h {
-        for x in 0..tile_w {
-            let i = y * tile_w + x;
-            let a0 = cell(&acc, i);
-            if a0[3] <= 0.0 {
-                continue;
-            }
-            let mut c = blend_of(a0);
-            if let Some(g1) = planes.get(2) {
-                let e = expand(
-                    &acc,
-                    g1.offset,
-                    g1.w,
-                    (x as f32 + 0.5) * 0.5 + 0.5,
-                    (y as f32 + 0.5) * 0.5 + 0.5,
-                );
-                for ch in 0..3 {
-                    c[ch] += e[ch];
-                }
-            }
-            let o = 4 * i as usize;
-            out[o..o + 3].copy_from_slice(&c);
-            out[o + 3] = 1.0;
-        }
-    }
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gpu::reference::pyramid::host_pyramid;
+    use crate::gpu::reference::warp::warp_reference;
 
     fn params(scale: f32, rule: BlendRule, bands: u32) -> WarpParams {
         WarpParams {
