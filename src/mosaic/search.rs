@@ -25,18 +25,25 @@
 //!    stays bounded for long components), and each patch is rendered from its thumbnails
 //!    with the chain's poses: a small normalised mosaic and its coverage mask.
 //! 3. Every pair of patches of different groups is correlated over all translations (FFT)
-//!    at every rotation in steps of [`ANGLE_STEP_DEG`]: the masked correlation `c(u)` over
-//!    the overlap of `n(u)` pixels scores `z = c / √n`, the overlap's evidence in units of
-//!    chance (unit-variance texture that does not match gives `z` of order 1), for overlaps
-//!    of at least [`MIN_OVERLAP_OF_FRAME`] of a frame. The best few placements per patch
-//!    pair over all rotations (rotations [`ANGLE_STEP_DEG`] × 2 apart) are kept.
+//!    at every rotation: the masked correlation `c(u)` over the overlap of `n(u)` pixels
+//!    scores `z = c / √n`, the overlap's evidence in units of chance (unit-variance texture
+//!    that does not match gives `z` of order 1), for overlaps of at least
+//!    [`MIN_OVERLAP_OF_FRAME`] of a frame. Coarse to fine: a sweep in steps of
+//!    [`COARSE_STEP_DEG`] over the patches at half resolution only ranks the rotations; its
+//!    best [`COARSE_KEPT`] (two coarse steps apart) are searched at full thumbnail
+//!    resolution in steps of [`ANGLE_STEP_DEG`] around each (climbing to a better
+//!    neighbour), then at the vertex of the parabola through the best step and its
+//!    neighbours; the peak's shift is refined the same way, to sub-pixel. The best few
+//!    placements per patch pair (rotations [`ANGLE_STEP_DEG`] × 2 apart) are kept.
 //! 4. Each placement names the frame pairs of the two patches it says overlap most; they are
 //!    the [`Candidate`]s, best `z` first, with the similarity as the registration's prior.
 //!
 //! Scale is not searched: frames of one survey are within a few per cent of one altitude
 //! (the registration's verification takes the rest). Cost: per pair of patches
-//! `360 / ANGLE_STEP_DEG` rotations × two FFTs of about (2 × patch side)² points; quadratic in
-//! patches across groups, linear in frames for a chain with few breaks (BENCHMARKS.md).
+//! `360 / COARSE_STEP_DEG` rotations × two FFTs of about (patch side)² points, and about
+//! `4 × COARSE_KEPT` rotations × two FFTs of about (2 × patch side)² points (the full sweep
+//! at every [`ANGLE_STEP_DEG`] took 72 of those); quadratic in patches across groups
+//! (BENCHMARKS.md, "Join search").
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -65,6 +72,13 @@ pub const PATCH_FRAMES: usize = 8;
 /// pixels from its centre) moves by 4.5 px, about the texture's correlation length at
 /// thumbnail scale, so the peak survives over the overlap's middle.
 const ANGLE_STEP_DEG: f64 = 5.0;
+/// Rotation step of the coarse sweep, on patches at half resolution: there a texture cell
+/// is half as many pixels and the far end half as far, so twice the step costs the peak
+/// about what one step costs at full resolution. Only ranks rotations.
+const COARSE_STEP_DEG: f64 = 10.0;
+/// Rotations of the coarse sweep (at least two coarse steps apart) refined at full
+/// resolution.
+const COARSE_KEPT: usize = 4;
 /// Smallest overlap scored, as a fraction of one frame's thumbnail area: a 30 % side
 /// overlap of one frame pair and more, not the corner-to-corner touches where a handful of
 /// pixels can correlate by chance.
@@ -355,113 +369,294 @@ fn rotated(b: &Patch, theta: f64, side: usize) -> (Vec<f32>, Vec<f32>) {
     (data, mask)
 }
 
-/// The best placements of `b` in `a` over all rotations and translations (module doc, 3).
-fn correlate(a: &Patch, b: &Patch, factor: f64, min_overlap: f64) -> Vec<Placement> {
-    // b turned by any angle fits in a square of its diagonal.
-    let side = ((b.width as f64).hypot(b.height as f64).ceil() as usize + 2) | 1;
-    let (pw, ph) = (smooth_size(a.width + side), smooth_size(a.height + side));
-    let mut planner = FftPlanner::<f32>::new();
-    let fwd = Fft2::new(&mut planner, pw, ph, false);
-    let inv = Fft2::new(&mut planner, pw, ph, true);
-    let mut scratch = Vec::new();
-    // Two real signals in one complex FFT: x + i·y; X_k = (Z_k + conj Z_−k)/2,
-    // Y_k = (Z_k − conj Z_−k)/2i.
-    let pack = |data: &[f32], mask: &[f32], w: usize, h: usize| {
-        let mut buf = vec![Complex::<f32>::default(); pw * ph];
+/// The patch at half resolution for the coarse sweep: 2 × 2 block means where all four
+/// pixels are covered. Only its rotations' scores are used (not its shifts), so its frames
+/// and origin are left empty.
+fn halved(p: &Patch) -> Patch {
+    let (width, height) = ((p.width / 2).max(1), (p.height / 2).max(1));
+    let mut data = vec![0.0f32; width * height];
+    let mut mask = vec![0.0f32; width * height];
+    for y in 0..height {
+        for x in 0..width {
+            let (mut s, mut m) = (0.0f32, 0.0f32);
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                let (xx, yy) = ((2 * x + dx).min(p.width - 1), (2 * y + dy).min(p.height - 1));
+                s += p.data[yy * p.width + xx];
+                m += p.mask[yy * p.width + xx];
+            }
+            if m >= 3.999 {
+                // Sum over four ≈ unit-variance pixels / 2: about unit variance again.
+                data[y * width + x] = s * 0.5;
+                mask[y * width + x] = 1.0;
+            }
+        }
+    }
+    Patch {
+        group: p.group,
+        frames: Vec::new(),
+        data,
+        mask,
+        width,
+        height,
+        origin: [0.0; 2],
+    }
+}
+
+/// The best shift of one rotation: its `z` and the shift in patch pixels (sub-pixel).
+#[derive(Clone, Copy, Debug)]
+struct Peak {
+    z: f64,
+    u: [f64; 2],
+}
+
+/// Patch `b` correlated with patch `a` over all translations at any rotation asked for:
+/// a's transform is taken once (module doc, 3).
+struct Correlator<'p> {
+    b: &'p Patch,
+    side: usize,
+    pw: usize,
+    ph: usize,
+    fwd: Fft2,
+    inv: Fft2,
+    fa: Vec<Complex<f32>>,
+    scratch: Vec<Complex<f32>>,
+    prod: Vec<Complex<f32>>,
+    min_overlap: f64,
+}
+
+impl<'p> Correlator<'p> {
+    fn new(a: &Patch, b: &'p Patch, min_overlap: f64) -> Self {
+        // b turned by any angle fits in a square of its diagonal.
+        let side = ((b.width as f64).hypot(b.height as f64).ceil() as usize + 2) | 1;
+        let (pw, ph) = (smooth_size(a.width + side), smooth_size(a.height + side));
+        let mut planner = FftPlanner::<f32>::new();
+        let fwd = Fft2::new(&mut planner, pw, ph, false);
+        let inv = Fft2::new(&mut planner, pw, ph, true);
+        let mut c = Correlator {
+            b,
+            side,
+            pw,
+            ph,
+            fwd,
+            inv,
+            fa: Vec::new(),
+            scratch: Vec::new(),
+            prod: vec![Complex::default(); pw * ph],
+            min_overlap,
+        };
+        let mut fa = c.pack(&a.data, &a.mask, a.width, a.height);
+        c.fwd.run(&mut fa, &mut c.scratch);
+        c.fa = fa;
+        c
+    }
+
+    /// Two real signals in one complex FFT: x + i·y.
+    fn pack(&self, data: &[f32], mask: &[f32], w: usize, h: usize) -> Vec<Complex<f32>> {
+        let pw = self.pw;
+        let mut buf = vec![Complex::<f32>::default(); pw * self.ph];
         for y in 0..h {
             for x in 0..w {
                 buf[y * pw + x] = Complex::new(data[y * w + x] * mask[y * w + x], mask[y * w + x]);
             }
         }
         buf
-    };
-    let split = |z: &[Complex<f32>], k: usize| {
-        let (x, y) = (k % pw, k / pw);
-        let mk = ((ph - y) % ph) * pw + (pw - x) % pw;
-        let (zk, zm) = (z[k], z[mk].conj());
-        ((zk + zm) * 0.5, (zk - zm) * Complex::new(0.0, -0.5))
-    };
-    let mut fa = pack(&a.data, &a.mask, a.width, a.height);
-    fwd.run(&mut fa, &mut scratch);
-    let steps = (360.0 / ANGLE_STEP_DEG).round() as usize;
-    let scale = 1.0 / (pw * ph) as f32;
-    // Per rotation, its best (z, shift).
-    let mut best: Vec<(f64, i64, i64)> = Vec::with_capacity(steps);
-    let mut prod = vec![Complex::<f32>::default(); pw * ph];
-    for step in 0..steps {
-        let theta = (step as f64 * ANGLE_STEP_DEG).to_radians();
-        let (bd, bm) = rotated(b, theta, side);
-        let mut fb = pack(&bd, &bm, side, side);
-        fwd.run(&mut fb, &mut scratch);
+    }
+
+    /// The best shift of b turned by `theta` (radians); `z` is −∞ where no shift overlaps
+    /// enough.
+    fn at(&mut self, theta: f64) -> Peak {
+        let (pw, ph) = (self.pw, self.ph);
+        let (bd, bm) = rotated(self.b, theta, self.side);
+        let mut fb = self.pack(&bd, &bm, self.side, self.side);
+        self.fwd.run(&mut fb, &mut self.scratch);
+        // X_k = (Z_k + conj Z_−k)/2, Y_k = (Z_k − conj Z_−k)/2i.
+        let split = |z: &[Complex<f32>], k: usize| {
+            let (x, y) = (k % pw, k / pw);
+            let mk = ((ph - y) % ph) * pw + (pw - x) % pw;
+            let (zk, zm) = (z[k], z[mk].conj());
+            ((zk + zm) * 0.5, (zk - zm) * Complex::new(0.0, -0.5))
+        };
         // c = corr(a·m_a, b·m_b), n = corr(m_a, m_b): C + i·N, both real after the inverse.
-        for (k, p) in prod.iter_mut().enumerate() {
-            let (xa, ma) = split(&fa, k);
+        for (k, p) in self.prod.iter_mut().enumerate() {
+            let (xa, ma) = split(&self.fa, k);
             let (xb, mb) = split(&fb, k);
             *p = xa * xb.conj() + Complex::new(0.0, 1.0) * (ma * mb.conj());
         }
-        inv.run(&mut prod, &mut scratch);
-        let mut top = (f64::NEG_INFINITY, 0i64, 0i64);
+        self.inv.run(&mut self.prod, &mut self.scratch);
+        let scale = 1.0 / (pw * ph) as f32;
+        let z_at = |prod: &[Complex<f32>], x: usize, y: usize| {
+            let v = prod[y * pw + x] * scale;
+            let n = f64::from(v.im);
+            (n >= self.min_overlap).then(|| f64::from(v.re) / n.sqrt())
+        };
+        let mut top = (f64::NEG_INFINITY, 0usize, 0usize);
         for y in 0..ph {
             for x in 0..pw {
-                let v = prod[y * pw + x] * scale;
-                let n = f64::from(v.im);
-                if n < min_overlap {
-                    continue;
-                }
-                let z = f64::from(v.re) / n.sqrt();
-                if z > top.0 {
-                    // Shifts past half the buffer are negative (circular correlation).
-                    let ux = if x > pw / 2 {
-                        x as i64 - pw as i64
-                    } else {
-                        x as i64
-                    };
-                    let uy = if y > ph / 2 {
-                        y as i64 - ph as i64
-                    } else {
-                        y as i64
-                    };
-                    top = (z, ux, uy);
+                if let Some(z) = z_at(&self.prod, x, y)
+                    && z > top.0
+                {
+                    top = (z, x, y);
                 }
             }
         }
-        best.push(top);
+        let (z, x, y) = top;
+        if !z.is_finite() {
+            return Peak { z, u: [0.0; 2] };
+        }
+        // Sub-pixel: a parabola through the peak and its neighbours, per axis.
+        let vertex = |m: Option<f64>, p: Option<f64>| match (m, p) {
+            (Some(m), Some(p)) if m - 2.0 * z + p < 0.0 => {
+                (0.5 * (m - p) / (m - 2.0 * z + p)).clamp(-0.5, 0.5)
+            }
+            _ => 0.0,
+        };
+        let dx = vertex(
+            z_at(&self.prod, (x + pw - 1) % pw, y),
+            z_at(&self.prod, (x + 1) % pw, y),
+        );
+        let dy = vertex(
+            z_at(&self.prod, x, (y + ph - 1) % ph),
+            z_at(&self.prod, x, (y + 1) % ph),
+        );
+        // Shifts past half the buffer are negative (circular correlation).
+        let signed = |v: usize, n: usize| if v > n / 2 { v as f64 - n as f64 } else { v as f64 };
+        Peak {
+            z,
+            u: [signed(x, pw) + dx, signed(y, ph) + dy],
+        }
     }
-    // Local maxima over rotation, best first, at least two steps apart.
-    let mut order: Vec<usize> = (0..steps).filter(|&k| best[k].0.is_finite()).collect();
-    order.sort_by(|&x, &y| best[y].0.total_cmp(&best[x].0));
+
+    /// The similarity of b's group pixels → a's that a peak at `theta` says.
+    fn placement(&self, a: &Patch, factor: f64, theta: f64, peak: Peak) -> Placement {
+        let b = self.b;
+        let cb = [(b.width as f64 - 1.0) / 2.0, (b.height as f64 - 1.0) / 2.0];
+        let co = (self.side as f64 - 1.0) / 2.0;
+        // a's patch pixel x_a = y + u, y = R(m_b − c_b) + c_out, m = X/f − origin:
+        // X_a = R·X_b + f·(u + c_out + o_a − R(o_b + c_b)).
+        let (s, c) = theta.sin_cos();
+        let (ox, oy) = (b.origin[0] + cb[0], b.origin[1] + cb[1]);
+        let t = [
+            factor * (peak.u[0] + co + a.origin[0] - (c * ox - s * oy)),
+            factor * (peak.u[1] + co + a.origin[1] - (s * ox + c * oy)),
+        ];
+        Placement {
+            z: peak.z,
+            h_b_to_a: similarity(1.0, theta, t[0], t[1]),
+        }
+    }
+}
+
+/// Indices of the best entries of `z` (circular), best first, each at least `apart` indices
+/// from those before it, at most `count`.
+fn best_apart(z: &[f64], apart: usize, count: usize) -> Vec<usize> {
+    let n = z.len();
+    let mut order: Vec<usize> = (0..n).filter(|&k| z[k].is_finite()).collect();
+    order.sort_by(|&x, &y| z[y].total_cmp(&z[x]).then(x.cmp(&y)));
     let mut kept: Vec<usize> = Vec::new();
     for k in order {
-        let apart = |q: usize| {
+        if kept.iter().all(|&q| {
             let d = k.abs_diff(q);
-            d.min(steps - d) >= 2
-        };
-        if kept.iter().all(|&q| apart(q)) {
+            d.min(n - d) >= apart
+        }) {
             kept.push(k);
+            if kept.len() == count {
+                break;
+            }
+        }
+    }
+    kept
+}
+
+/// The best placements of `b` in `a` over all rotations and translations (module doc, 3):
+/// a sweep in steps of [`COARSE_STEP_DEG`] on the halved patches, then its best
+/// [`COARSE_KEPT`] rotations at full thumbnail resolution, in steps of [`ANGLE_STEP_DEG`]
+/// around each and at the parabola's vertex between the best step and its neighbours.
+fn correlate(
+    (a, a2): (&Patch, &Patch),
+    (b, b2): (&Patch, &Patch),
+    factor: f64,
+    min_overlap: f64,
+) -> Vec<Placement> {
+    let coarse_steps = (360.0 / COARSE_STEP_DEG).round() as usize;
+    let ratio = (COARSE_STEP_DEG / ANGLE_STEP_DEG).round() as usize;
+    let steps = coarse_steps * ratio;
+    let mut coarse = Correlator::new(a2, b2, min_overlap / 4.0);
+    let sweep: Vec<f64> = (0..coarse_steps)
+        .map(|k| coarse.at((k as f64 * COARSE_STEP_DEG).to_radians()).z)
+        .collect();
+    let mut fine = Correlator::new(a, b, min_overlap);
+    let mut at_step: HashMap<usize, Peak> = HashMap::new();
+    let mut step_z = |fine: &mut Correlator, k: usize| {
+        let k = k % steps;
+        *at_step
+            .entry(k)
+            .or_insert_with(|| fine.at((k as f64 * ANGLE_STEP_DEG).to_radians()))
+    };
+    // (angle, peak) per coarse rotation kept.
+    let mut refined: Vec<(f64, Peak)> = Vec::new();
+    for kc in best_apart(&sweep, 2, COARSE_KEPT) {
+        let centre = kc * ratio + steps;
+        let mut k = (centre - ratio / 2..=centre + ratio / 2)
+            .max_by(|&x, &y| {
+                step_z(&mut fine, x)
+                    .z
+                    .total_cmp(&step_z(&mut fine, y).z)
+                    .then(y.cmp(&x))
+            })
+            .unwrap_or(centre);
+        // Climb while a neighbour is better (the coarse step can be half a step off).
+        for _ in 0..ratio {
+            let (zm, z0, zp) = (
+                step_z(&mut fine, k - 1).z,
+                step_z(&mut fine, k).z,
+                step_z(&mut fine, k + 1).z,
+            );
+            if zm > z0 && zm >= zp {
+                k -= 1;
+            } else if zp > z0 {
+                k += 1;
+            } else {
+                break;
+            }
+        }
+        let (zm, p0, zp) = (
+            step_z(&mut fine, k - 1).z,
+            step_z(&mut fine, k),
+            step_z(&mut fine, k + 1).z,
+        );
+        if !p0.z.is_finite() {
+            continue;
+        }
+        let mut best = ((k % steps) as f64 * ANGLE_STEP_DEG, p0);
+        let curve = zm - 2.0 * p0.z + zp;
+        if zm.is_finite() && zp.is_finite() && curve < 0.0 {
+            let d = (0.5 * (zm - zp) / curve).clamp(-0.5, 0.5);
+            if d.abs() > 0.05 {
+                let angle = ((k % steps) as f64 + d) * ANGLE_STEP_DEG;
+                let p = fine.at(angle.to_radians());
+                if p.z >= p0.z {
+                    best = (angle, p);
+                }
+            }
+        }
+        refined.push(best);
+    }
+    // Best first, rotations at least two steps apart.
+    refined.sort_by(|x, y| y.1.z.total_cmp(&x.1.z).then(x.0.total_cmp(&y.0)));
+    let mut kept: Vec<(f64, Peak)> = Vec::new();
+    for r in refined {
+        if kept.iter().all(|q| {
+            let d = (r.0 - q.0).rem_euclid(360.0);
+            d.min(360.0 - d) >= 2.0 * ANGLE_STEP_DEG - 1e-9
+        }) {
+            kept.push(r);
             if kept.len() == PLACEMENTS_PER_PATCH_PAIR {
                 break;
             }
         }
     }
-    let cb = [(b.width as f64 - 1.0) / 2.0, (b.height as f64 - 1.0) / 2.0];
-    let co = (side as f64 - 1.0) / 2.0;
     kept.into_iter()
-        .map(|k| {
-            let (z, ux, uy) = best[k];
-            let theta = (k as f64 * ANGLE_STEP_DEG).to_radians();
-            // a's patch pixel x_a = y + u, y = R(m_b − c_b) + c_out, m = X/f − origin:
-            // X_a = R·X_b + f·(u + c_out + o_a − R(o_b + c_b)).
-            let (s, c) = theta.sin_cos();
-            let (ox, oy) = (b.origin[0] + cb[0], b.origin[1] + cb[1]);
-            let t = [
-                factor * (ux as f64 + co + a.origin[0] - (c * ox - s * oy)),
-                factor * (uy as f64 + co + a.origin[1] - (s * ox + c * oy)),
-            ];
-            Placement {
-                z,
-                h_b_to_a: similarity(1.0, theta, t[0], t[1]),
-            }
-        })
+        .map(|(angle, peak)| fine.placement(a, factor, angle.to_radians(), peak))
         .collect()
 }
 
@@ -529,6 +724,7 @@ pub fn rank(
     .into_iter()
     .flatten()
     .collect();
+    let halves: Vec<Patch> = par_map(&patches, halved);
     let mut jobs: Vec<(usize, usize)> = Vec::new();
     for a in 0..patches.len() {
         for b in a + 1..patches.len() {
@@ -542,7 +738,8 @@ pub fn rank(
     let found = par_map(&jobs, |&(a, b)| {
         let (pa, pb) = (&patches[a], &patches[b]);
         let mut out = Vec::new();
-        for placement in correlate(pa, pb, factor, min_overlap) {
+        let (ha, hb) = (&halves[a], &halves[b]);
+        for placement in correlate((pa, ha), (pb, hb), factor, min_overlap) {
             if placement.z < MIN_Z {
                 continue;
             }
@@ -676,6 +873,93 @@ mod tests {
             unrelated[0].score
         );
         assert!(thumbnail(&GreyImage::filled(w, h, 0.3)).is_none());
+    }
+
+    /// The search before the coarse sweep: every rotation in steps of [`ANGLE_STEP_DEG`] at
+    /// full thumbnail resolution; its best `z`.
+    fn every_rotation_best_z(a: &Patch, b: &Patch, min_overlap: f64) -> f64 {
+        let mut c = Correlator::new(a, b, min_overlap);
+        let steps = (360.0 / ANGLE_STEP_DEG).round() as usize;
+        (0..steps)
+            .map(|k| c.at((k as f64 * ANGLE_STEP_DEG).to_radians()).z)
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// Three legs of 12 frames (headings 0°, 187°, −4°: off the rotation grids), 240×180,
+    /// patches of 6 frames; every pair of patches of different legs scored by the full sweep
+    /// and by the coarse-to-fine search, over one floor and with the middle leg over
+    /// another floor. Prints both `z` per pair; asserts the coarse-to-fine search keeps
+    /// every true overlap the full sweep finds above [`MIN_Z`].
+    #[test]
+    #[ignore = "probe (about a minute): run with --ignored --nocapture"]
+    fn probe_coarse_to_fine_against_every_rotation() {
+        let (w, h) = (240usize, 180usize);
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let headings = [0.0f64, 187.0, -4.0];
+        let poses: Vec<Homography> = (0..36)
+            .map(|k| {
+                let (leg, i) = (k / 12, k % 12);
+                let along = if leg % 2 == 0 { i } else { 11 - i } as f64 * 96.0;
+                similarity(1.0, 0.0, 400.0 + along, 400.0 + leg as f64 * 0.68 * h as f64)
+                    * similarity(1.0, headings[leg].to_radians(), 0.0, 0.0)
+                    * similarity(1.0, 0.0, -cx, -cy)
+            })
+            .collect();
+        let factor = 4.0;
+        let min_overlap = MIN_OVERLAP_OF_FRAME * (w as f64 / factor) * (h as f64 / factor);
+        let mut lost = Vec::new();
+        for (world, middle_seed) in [("one floor", 5u64), ("middle leg elsewhere", 6)] {
+            let thumbs: Vec<Option<Thumb>> = (0..36)
+                .map(|k| {
+                    let seed = if k / 12 == 1 { middle_seed } else { 5 };
+                    thumbnail(&render_view(seed, &poses[k], w, h, 1))
+                })
+                .collect();
+            let patches: Vec<Patch> = (0..6)
+                .map(|q| {
+                    let first = poses[q / 2 * 12];
+                    let frames = (q * 6..q * 6 + 6)
+                        .map(|k| (k, first.try_inverse().unwrap() * poses[k]))
+                        .collect();
+                    render_patch(q / 2, frames, &thumbs, factor).unwrap()
+                })
+                .collect();
+            let halves: Vec<Patch> = patches.iter().map(halved).collect();
+            let mut worst_unrelated = f64::NEG_INFINITY;
+            for a in 0..6 {
+                for b in a + 1..6 {
+                    let (pa, pb) = (&patches[a], &patches[b]);
+                    if pa.group == pb.group {
+                        continue;
+                    }
+                    // True overlap: some frame pair overlaps by the truth, over one floor.
+                    let same_floor = middle_seed == 5 || (pa.group != 1 && pb.group != 1);
+                    let overlaps = same_floor
+                        && pa.frames.iter().any(|&(i, _)| {
+                            pb.frames.iter().any(|&(j, _)| {
+                                let t = poses[i].try_inverse().unwrap() * poses[j];
+                                predicted_overlap(&t, w as f64, h as f64) >= 0.2
+                            })
+                        });
+                    let every = every_rotation_best_z(pa, pb, min_overlap);
+                    let fast = correlate((pa, &halves[a]), (pb, &halves[b]), factor, min_overlap)
+                        .first()
+                        .map_or(f64::NEG_INFINITY, |p| p.z);
+                    println!(
+                        "{world}: patches {a}-{b} {}: every rotation z {every:.1}, coarse-to-fine z {fast:.1}",
+                        if overlaps { "overlap" } else { "no overlap" }
+                    );
+                    if overlaps && every >= MIN_Z && fast < MIN_Z {
+                        lost.push((world, a, b, every, fast));
+                    }
+                    if !overlaps {
+                        worst_unrelated = worst_unrelated.max(every.max(fast));
+                    }
+                }
+            }
+            println!("{world}: best z of patch pairs without overlap {worst_unrelated:.1}");
+        }
+        assert!(lost.is_empty(), "true overlaps lost: {lost:?}");
     }
 
     #[test]
