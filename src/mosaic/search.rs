@@ -90,8 +90,10 @@ const PAIRS_PER_PLACEMENT: usize = 2;
 /// Smallest predicted overlap (fraction of a frame) of a named frame pair.
 const MIN_PAIR_OVERLAP: f64 = 0.1;
 /// A placement below this `z` is not a candidate. Measured on dark lawnmowers (see
-/// tests/mosaic.rs): unrelated patches peak at `z` ≈ 5–9 over all rotations and shifts,
-/// true side overlaps at 15 and more.
+/// tests/mosaic.rs): unrelated patches mostly peak at `z` ≈ 5–9 over all rotations and
+/// shifts, but up to 10.5 on the recall probe (legs two apart over one floor, a leg over
+/// another floor), and true side overlaps at 12 and more: the threshold only saves
+/// registrations; the verification is what keeps a chance placement from joining surveys.
 pub const MIN_Z: f64 = 10.0;
 
 /// What the search keeps of a frame: its normalised thumbnail.
