@@ -26,9 +26,17 @@ fn truth(n: usize) -> Vec<Homography> {
         .map(|k| {
             let (leg, i) = (k / PER_LEG, k % PER_LEG);
             let along = if leg % 2 == 0 { i } else { PER_LEG - 1 - i } as f64 * 0.4 * W as f64;
-            let heading = if leg % 2 == 0 { 0.0 } else { std::f64::consts::PI };
-            similarity(1.0, 0.0, 400.0 + along, 400.0 + leg as f64 * 0.68 * H as f64)
-                * similarity(1.0, heading, 0.0, 0.0)
+            let heading = if leg % 2 == 0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
+            similarity(
+                1.0,
+                0.0,
+                400.0 + along,
+                400.0 + leg as f64 * 0.68 * H as f64,
+            ) * similarity(1.0, heading, 0.0, 0.0)
                 * similarity(1.0, 0.0, -cx, -cy)
         })
         .collect()

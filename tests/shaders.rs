@@ -28,7 +28,12 @@ fn every_shader_validates_within_portable_limits() {
     let mut included = Vec::new();
     for path in files {
         let raw = std::fs::read_to_string(&path).expect("readable shader");
-        included.extend(SHARED.iter().filter(|(n, _)| raw.contains(n)).map(|(n, _)| *n));
+        included.extend(
+            SHARED
+                .iter()
+                .filter(|(n, _)| raw.contains(n))
+                .map(|(n, _)| *n),
+        );
         let src = compose(&raw)
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
             .into_owned();
@@ -103,7 +108,9 @@ fn every_shader_validates_within_portable_limits() {
 
 /// The shipped shader file `name`, composed as the loader composes it.
 fn composed_module(name: &str) -> naga::Module {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders").join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("shaders")
+        .join(name);
     let raw = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
     let src = compose(&raw).unwrap_or_else(|e| panic!("{name}: {e}"));
     naga::front::wgsl::parse_str(&src)

@@ -123,14 +123,24 @@ struct PeakParams {
 /// The parameter blocks (and the per-point table) this file uploads, for the layout test
 /// (`tests/shaders.rs`).
 pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
-    crate::param_layout!(PointGeom, "correlation.wgsl", "PointGeom", [h_ba, centre, _pad]),
+    crate::param_layout!(
+        PointGeom,
+        "correlation.wgsl",
+        "PointGeom",
+        [h_ba, centre, _pad]
+    ),
     crate::param_layout!(
         TemplateParams,
         "correlation.wgsl",
         "TemplateParams",
         [src_w, src_h, t, n_points]
     ),
-    crate::param_layout!(NormParams, "correlation.wgsl", "NormParams", [t, n_points, _pad]),
+    crate::param_layout!(
+        NormParams,
+        "correlation.wgsl",
+        "NormParams",
+        [t, n_points, _pad]
+    ),
     crate::param_layout!(
         ZnccParams,
         "correlation.wgsl",

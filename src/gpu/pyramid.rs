@@ -32,7 +32,12 @@ struct Params {
 
 /// The parameter blocks this file uploads, for the layout test (`tests/shaders.rs`).
 pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
-    crate::param_layout!(Params, "pyramid.wgsl", "Params", [src_w, src_h, dst_w, dst_h]),
+    crate::param_layout!(
+        Params,
+        "pyramid.wgsl",
+        "Params",
+        [src_w, src_h, dst_w, dst_h]
+    ),
     crate::param_layout!(
         DownUniform,
         "pyramid_rgba.wgsl",

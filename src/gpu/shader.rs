@@ -13,8 +13,14 @@ use std::borrow::Cow;
 
 /// The files a shader may include, by the path it names them with.
 pub const SHARED: &[(&str, &str)] = &[
-    ("shared/half.wgsl", include_str!("../../shaders/shared/half.wgsl")),
-    ("shared/pcg.wgsl", include_str!("../../shaders/shared/pcg.wgsl")),
+    (
+        "shared/half.wgsl",
+        include_str!("../../shaders/shared/half.wgsl"),
+    ),
+    (
+        "shared/pcg.wgsl",
+        include_str!("../../shaders/shared/pcg.wgsl"),
+    ),
     (
         "shared/pyramid_filter.wgsl",
         include_str!("../../shaders/shared/pyramid_filter.wgsl"),

@@ -316,7 +316,16 @@ pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[
         CollapseUniform,
         "blend.wgsl",
         "CollapseParams",
-        [g_offset, g_w, g_h, h_offset, r_offset, r_w, has_coarser, _pad]
+        [
+            g_offset,
+            g_w,
+            g_h,
+            h_offset,
+            r_offset,
+            r_w,
+            has_coarser,
+            _pad
+        ]
     ),
 ];
 

@@ -382,7 +382,10 @@ fn halved(p: &Patch) -> Patch {
         for x in 0..width {
             let (mut s, mut m) = (0.0f32, 0.0f32);
             for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                let (xx, yy) = ((2 * x + dx).min(p.width - 1), (2 * y + dy).min(p.height - 1));
+                let (xx, yy) = (
+                    (2 * x + dx).min(p.width - 1),
+                    (2 * y + dy).min(p.height - 1),
+                );
                 s += p.data[yy * p.width + xx];
                 m += p.mask[yy * p.width + xx];
             }
@@ -521,7 +524,13 @@ impl<'p> Correlator<'p> {
             z_at(&self.prod, x, (y + 1) % ph),
         );
         // Shifts past half the buffer are negative (circular correlation).
-        let signed = |v: usize, n: usize| if v > n / 2 { v as f64 - n as f64 } else { v as f64 };
+        let signed = |v: usize, n: usize| {
+            if v > n / 2 {
+                v as f64 - n as f64
+            } else {
+                v as f64
+            }
+        };
         Peak {
             z,
             u: [signed(x, pw) + dx, signed(y, ph) + dy],
@@ -902,8 +911,12 @@ mod tests {
             .map(|k| {
                 let (leg, i) = (k / 12, k % 12);
                 let along = if leg % 2 == 0 { i } else { 11 - i } as f64 * 96.0;
-                similarity(1.0, 0.0, 400.0 + along, 400.0 + leg as f64 * 0.68 * h as f64)
-                    * similarity(1.0, headings[leg].to_radians(), 0.0, 0.0)
+                similarity(
+                    1.0,
+                    0.0,
+                    400.0 + along,
+                    400.0 + leg as f64 * 0.68 * h as f64,
+                ) * similarity(1.0, headings[leg].to_radians(), 0.0, 0.0)
                     * similarity(1.0, 0.0, -cx, -cy)
             })
             .collect();

@@ -492,7 +492,16 @@ pub(crate) const PARAM_LAYOUTS: &[crate::gpu::shader::ParamLayout] = &[
         MipParams,
         "world_mip.wgsl",
         "MipParams",
-        [src_w, src_h, dst_w, dst_h, src_offset, dst_offset, src_in_base, _pad]
+        [
+            src_w,
+            src_h,
+            dst_w,
+            dst_h,
+            src_offset,
+            dst_offset,
+            src_in_base,
+            _pad
+        ]
     ),
 ];
 
