@@ -157,6 +157,7 @@ fn main() {
                 altitude_m: None,
                 render: RenderConfig::default(),
                 illumination: Some(IlluminationConfig::default()),
+                frame_memory: Default::default(),
             };
             let t = Instant::now();
             let ok = build_map(&ctx, &opts, &Quiet).is_ok();

@@ -215,6 +215,7 @@ pub fn run(
             altitude_m: Some(PAPER_ALTITUDE_M),
             render: RenderConfig::default(),
             illumination: Some(IlluminationConfig::default()),
+            frame_memory: Default::default(),
         },
         progress,
     )?;

@@ -34,6 +34,17 @@ pub enum RasterError {
     },
     #[error("cannot write image {path}: {message}")]
     Write { path: PathBuf, message: String },
+    #[error(
+        "image {path} is now {width}×{height}; it was {expected_w}×{expected_h} when the frames \
+         were first read"
+    )]
+    Changed {
+        path: PathBuf,
+        width: usize,
+        height: usize,
+        expected_w: usize,
+        expected_h: usize,
+    },
     #[error("image data of {got} values does not fill {width}×{height}×{channels}")]
     BadSize {
         width: usize,
@@ -97,10 +108,7 @@ impl GreyImage {
                 got: self.data.len(),
             },
         )?;
-        img.save(path).map_err(|e| RasterError::Write {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+        save_8bit_png(&img, path)
     }
 }
 
@@ -140,10 +148,7 @@ impl RgbImage {
                 got: self.data.len(),
             },
         )?;
-        img.save(path).map_err(|e| RasterError::Write {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+        save_8bit_png(&img, path)
     }
 
     /// Luma (Rec. 601).
@@ -166,6 +171,22 @@ impl RgbImage {
 /// (no SSE4.1) that is a libm call per value, and a 9.7 Mpix mosaic has 29 million of them.
 /// Truncation is floor for x ≥ 0, and x − ⌊x⌋ is exact in f32 below 2^23, so comparing it with
 /// ½ rounds half away from zero as `round` does. NaN gives 0, as the `as` cast does.
+/// Writes an 8-bit image (grey or RGB) as PNG: what [`GreyImage::save_png`] and
+/// [`RgbImage::save_png`] write after quantising, for canvases kept as 8 bits.
+pub fn save_8bit_png<P>(
+    img: &image::ImageBuffer<P, Vec<u8>>,
+    path: &Path,
+) -> Result<(), RasterError>
+where
+    P: image::Pixel<Subpixel = u8> + image::PixelWithColorType,
+{
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|e| RasterError::Write {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+}
+
 pub fn unit_to_u8(v: f32) -> u8 {
     let x = v.clamp(0.0, 1.0) * 255.0;
     let i = x as u32;

@@ -57,6 +57,7 @@ fn build_into(
         altitude_m: None,
         render: RenderConfig::default(),
         illumination: illumination.then(IlluminationConfig::default),
+        frame_memory: Default::default(),
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     let _ = std::fs::remove_dir_all(out);

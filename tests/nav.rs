@@ -325,6 +325,7 @@ pub fn built_map(ctx: &GpuContext, dir: &Path, frames: usize) -> (SimRun, BuiltG
         altitude_m: Some(ALTITUDE_M),
         render: RenderConfig::default(),
         illumination: Some(IlluminationConfig::default()),
+        frame_memory: Default::default(),
     };
     build(ctx, &bopts, &Quiet).expect("build");
     let map = Arc::new(Map::load(&map_dir).expect("load built map"));

@@ -406,6 +406,7 @@ fn build_and_compare(
             ..RenderConfig::default()
         },
         illumination: illumination.then(IlluminationConfig::default),
+        frame_memory: Default::default(),
     };
     let summary = build(ctx, &opts, &Quiet).expect("build");
     let map = Map::load(&out).expect("map loads");
@@ -577,6 +578,7 @@ fn real_set_builds(set: &str) {
         altitude_m: None,
         render: RenderConfig::default(),
         illumination: Some(IlluminationConfig::default()),
+        frame_memory: Default::default(),
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     eprintln!(
@@ -759,4 +761,127 @@ fn build_cli_refuses_bad_input_and_loses_nothing() {
         .collect();
     assert!(leftovers.is_empty(), "staging left behind: {leftovers:?}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tiles_are_freed_after_their_last_frame_so_device_memory_follows_the_strip_not_its_length() {
+    let Some(ctx) = gpu() else { return };
+    let (w, h) = (64usize, 48usize);
+    let texture = rgb_texture(w, h, 9);
+    let frame = RgbImage {
+        width: w,
+        height: h,
+        data: texture,
+    };
+    let renderer = Renderer::new(ctx).expect("renderer");
+    // A strip flown left to right, half a frame per step, over canvases cut into 32 px tiles:
+    // a tile is finished once the strip has moved on past it (and past the halo that
+    // multi-band frames reach).
+    let strip = |k: usize, blend: BlendMode, tile_size: u32| {
+        let canvas = Canvas {
+            width: ((k - 1) * w / 2 + w + 8) as u32,
+            height: (h + 8) as u32,
+            h_mosaic_to_canvas: Homography::identity(),
+        };
+        let draw: Vec<RenderFrame> = (0..k)
+            .map(|index| RenderFrame {
+                index,
+                h_frame_to_canvas: similarity(1.0, 0.0, 4.0 + (index * w / 2) as f64, 4.0),
+            })
+            .collect();
+        let cfg = RenderConfig {
+            blend,
+            tile_size,
+            ..RenderConfig::default()
+        };
+        let mut load = |_: usize| Ok(frame.clone());
+        renderer
+            .render(ctx, &canvas, &draw, w, h, &mut load, None, &cfg, &Quiet)
+            .expect("render")
+    };
+    for blend in [BlendMode::Feather, BlendMode::MultiBand] {
+        let (short, long) = (strip(8, blend, 32), strip(32, blend, 32));
+        let bands = long.bands;
+        let per_tile = accumulator_cells(32, 32, bands) * 16;
+        eprintln!(
+            "{blend:?}: peak device bytes {} for 8 frames, {} for 32 ({} tiles used, {per_tile} bytes each)",
+            short.device_bytes, long.device_bytes, long.tiles_used
+        );
+        // Held at once: the tiles around the frame being drawn, the same for any length.
+        assert!(
+            long.device_bytes <= short.device_bytes,
+            "{blend:?}: the peak grows with the strip's length"
+        );
+        assert!(
+            long.device_bytes * 3 < long.tiles_used as u64 * per_tile,
+            "{blend:?}: {} bytes at the peak for {} tiles of {per_tile}: tiles are not freed",
+            long.device_bytes,
+            long.tiles_used
+        );
+        // Freeing tiles early changes nothing drawn: the same as one tile holding it all.
+        let one = strip(32, blend, 2048);
+        assert_eq!(one.tiles_total, 1);
+        let worst = one
+            .mosaic
+            .data
+            .iter()
+            .zip(&long.mosaic.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        // As `a_tiled_canvas_renders_exactly_as_one_tile`: only the f32 rounding of the
+        // tile-shifted homography differs (≪ 1e-3 grey levels).
+        assert!(worst < 1e-4, "{blend:?}: tiled differs by {worst}");
+        assert_eq!(one.mask, long.mask, "{blend:?}: masks differ");
+    }
+}
+
+#[test]
+fn a_build_that_keeps_no_frame_in_memory_writes_the_same_map() {
+    let (Some(ctx), Some(dir)) = (gpu(), data("sparus")) else {
+        return;
+    };
+    let mut frames: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .expect("sparus")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        .collect();
+    frames.sort();
+    frames.truncate(8);
+    assert_eq!(frames.len(), 8, "sparus has at least 8 frames");
+    let run = |name: &str, frame_memory| {
+        let out = scratch(name);
+        let opts = BuildOptions {
+            inputs: frames.clone(),
+            out: out.clone(),
+            force: false,
+            mosaic: MosaicConfig::default(),
+            calib: None,
+            altitude_m: None,
+            render: RenderConfig::default(),
+            illumination: Some(IlluminationConfig::default()),
+            frame_memory,
+        };
+        let s = build(ctx, &opts, &Quiet).expect("build");
+        (s, out)
+    };
+    let (kept, kept_out) = run("memory-all-kept", Default::default());
+    // Nothing kept: every grey frame is read again through a two-frame cache each time a
+    // stage needs it, and every colour frame again for the render.
+    let streamed_memory = mosaicnav::mosaic::build::FrameMemory {
+        keep_grey_bytes: 0,
+        recent_grey_bytes: 0,
+        keep_colour_bytes: 0,
+    };
+    let (streamed, streamed_out) = run("memory-none-kept", streamed_memory);
+    assert_eq!(kept.frames_used, 8, "all 8 frames placed");
+    for file in ["mosaic.png", "mask.png", "map.json"] {
+        let a = std::fs::read(kept_out.join(file)).expect("kept output");
+        let b = std::fs::read(streamed_out.join(file)).expect("streamed output");
+        assert!(a == b, "{file} differs when the frames are read again");
+    }
+    let figures =
+        |s: &BuildSummary| serde_json::json!([s.quality, s.illumination, s.coverage, s.components]);
+    assert_eq!(figures(&kept), figures(&streamed));
+    let _ = std::fs::remove_dir_all(&kept_out);
+    let _ = std::fs::remove_dir_all(&streamed_out);
 }

@@ -93,6 +93,7 @@ pub fn run(a: BuildArgs) -> Result<()> {
             ..RenderConfig::default()
         },
         illumination: (!a.no_illumination).then(IlluminationConfig::default),
+        frame_memory: Default::default(),
     };
     // Bad input is refused before the device is opened.
     mosaicnav::mosaic::build::preflight(&opts).context("building the map")?;

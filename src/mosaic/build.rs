@@ -25,14 +25,16 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::map::{
-    MAP_VERSION, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, to_rows, write_map_into,
+    MAP_VERSION, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, to_rows,
+    write_map_into_8bit,
 };
 use super::render::illumination::Form;
 use super::render::quality::{self, PairQuality};
 use super::render::{
-    self, Canvas, IlluminationConfig, RenderConfig, RenderError, RenderFrame, Rendered, Renderer,
+    self, Canvas, Canvas8, IlluminationConfig, RenderConfig, RenderError, RenderFrame, RenderInfo,
+    Renderer,
 };
-use super::{FrameStatus, MosaicConfig, MosaicError, MosaicGeometry};
+use super::{FrameStatus, FrameStore, MosaicConfig, MosaicError, MosaicGeometry};
 use crate::geometry::camera::{CameraError, Intrinsics};
 use crate::geometry::{Homography, normalize};
 use crate::gpu::GpuContext;
@@ -41,9 +43,32 @@ use crate::output::{OutputError, StagedDir};
 use crate::progress::Progress;
 use crate::raster::{self, GreyImage, RasterError};
 
-/// Colour frames kept in memory from the load stage for the render, at most (bytes of f32
-/// planes): 256 MiB holds 24 sparus frames 8 times over, or ten 1920 × 1080 frames.
-const KEEP_COLOUR_BYTES: usize = 256 << 20;
+/// How much of the frames `build` keeps in memory: the frames decoded in the load stage are
+/// kept while they fit, and read from their files again beyond that, so a build's memory is
+/// bounded by these budgets and the map, not by the length of the dive.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameMemory {
+    /// Grey frames (f32) kept for the geometry, illumination and quality stages, bytes.
+    pub keep_grey_bytes: usize,
+    /// The cache of grey frames read again, bytes.
+    pub recent_grey_bytes: usize,
+    /// Colour frames (f32 planes) kept from the load stage's decode for the render, bytes.
+    pub keep_colour_bytes: usize,
+}
+
+impl Default for FrameMemory {
+    /// Grey: 256 MiB holds all of a short sequence (208 frames of 640 × 480, 32 of
+    /// 1920 × 1080), and the 64 MiB cache about 50 frames of 640 × 480, more than a frame's
+    /// pairs span in the sequential and quality stages. Colour: 256 MiB holds 24 sparus frames
+    /// 8 times over, or ten 1920 × 1080 frames (decoding is a tenth of scene-pair's run).
+    fn default() -> Self {
+        Self {
+            keep_grey_bytes: 256 << 20,
+            recent_grey_bytes: 64 << 20,
+            keep_colour_bytes: 256 << 20,
+        }
+    }
+}
 
 /// File extensions taken from a folder of frames.
 pub const FRAME_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "tif", "tiff", "pgm", "ppm", "pnm"];
@@ -102,6 +127,8 @@ pub struct BuildOptions {
     pub render: RenderConfig,
     /// `None` turns the illumination correction off.
     pub illumination: Option<IlluminationConfig>,
+    /// How much of the frames is kept in memory.
+    pub frame_memory: FrameMemory,
 }
 
 /// One stage's time and the process's peak memory after it.
@@ -469,7 +496,12 @@ pub fn build(
     st.done("frames");
 
     progress.start("load frames", paths.len() as u64);
-    let mut grey: Vec<GreyImage> = Vec::with_capacity(paths.len());
+    // Every frame is decoded here (so a bad file or size is refused before any work); the
+    // grey frames are kept while they fit the budget and read again later beyond it.
+    let budget = opts.frame_memory;
+    let mut grey: Vec<Option<GreyImage>> = Vec::with_capacity(paths.len());
+    let mut grey_bytes = 0usize;
+    let mut size: Option<(usize, usize)> = None;
     // Short sequences keep their colour frames from this one decode for the render stage
     // (decoding is a tenth of scene-pair's run); long ones stream them from disk again.
     let mut colour: Vec<Option<raster::RgbImage>> = Vec::new();
@@ -478,7 +510,7 @@ pub fn build(
     // taken in order (so what is kept, and the first error reported, are as sequential).
     let batch = std::thread::available_parallelism().map_or(1, |n| n.get());
     for (b, chunk) in paths.chunks(batch).enumerate() {
-        let with_colour = colour_bytes < KEEP_COLOUR_BYTES;
+        let with_colour = colour_bytes < budget.keep_colour_bytes;
         let decoded = crate::parallel::par_map(chunk, |p| {
             if with_colour {
                 raster::load_grey_and_rgb(p).map(|(g, rgb)| (g, Some(rgb)))
@@ -491,26 +523,27 @@ pub fn build(
             let (g, rgb) = d?;
             if let Some(rgb) = rgb {
                 colour_bytes += rgb.data.len() * 4;
-                colour.push((colour_bytes <= KEEP_COLOUR_BYTES).then_some(rgb));
+                colour.push((colour_bytes <= budget.keep_colour_bytes).then_some(rgb));
             }
-            if let Some(f) = grey.first()
-                && (g.width, g.height) != (f.width, f.height)
-            {
+            let (width0, height0) = *size.get_or_insert((g.width, g.height));
+            if (g.width, g.height) != (width0, height0) {
                 return Err(BuildError::SizeMismatch {
                     index: k,
                     path: p.clone(),
                     width: g.width,
                     height: g.height,
-                    width0: f.width,
-                    height0: f.height,
+                    width0,
+                    height0,
                 });
             }
-            grey.push(g);
+            grey_bytes += g.data.len() * 4;
+            grey.push((grey_bytes <= budget.keep_grey_bytes).then_some(g));
             progress.step(k as u64 + 1);
         }
     }
     progress.finish();
-    let (fw, fh) = (grey[0].width, grey[0].height);
+    let (fw, fh) = size.ok_or(MosaicError::Empty)?;
+    let grey = FrameStore::new(paths.clone(), grey, fw, fh, budget.recent_grey_bytes);
     st.done("load");
 
     st.announce("geometry");
@@ -525,8 +558,7 @@ pub fn build(
         None => None,
     };
     let registrar = Registrar::new(ctx)?;
-    let geometry =
-        super::estimate_with_progress(ctx, &registrar, grey.as_slice(), &mcfg, progress)?;
+    let geometry = super::estimate_with_progress(ctx, &registrar, &grey, &mcfg, progress)?;
     drop(registrar);
     progress.finish();
     st.done("geometry");
@@ -569,53 +601,57 @@ pub fn build(
         })
         .collect();
     let border = f64::from(opts.render.border_px);
-    let overlap = quality::overlap_quality(&grey, &hs, &drawn_pairs, illumination, border);
-    let report = estimate.as_ref().map(|e| {
-        let chosen = e.chosen();
-        let (gain_min, gain_max) = chosen.gain_range();
-        let candidates = e
-            .candidates
-            .iter()
-            .map(|c| {
-                // The chosen form's figures are the summary's own.
-                let q = if c.form == chosen.form {
-                    (overlap.median_abs_diff, overlap.ghosting, overlap.clipped)
-                } else {
-                    let q = quality::overlap_quality(&grey, &hs, &drawn_pairs, Some(c), border);
-                    (q.median_abs_diff, q.ghosting, q.clipped)
-                };
-                let (gmin, gmax) = c.gain_range();
-                CandidateReport {
-                    form: c.form.name().to_string(),
-                    heldout_residual: c.heldout_residual,
-                    median_abs_diff: q.0,
-                    ghosting: q.1,
-                    overlap_clipped: q.2,
-                    extra_saturated: c.extra_saturated,
-                    extra_crushed: c.extra_crushed,
-                    falloff_min: c.falloff_range.0,
-                    falloff_max: c.falloff_range.1,
-                    gain_min: gmin,
-                    gain_max: gmax,
-                }
+    let overlap = quality::overlap_quality(&grey, &hs, &drawn_pairs, illumination, border)?;
+    let report = estimate
+        .as_ref()
+        .map(|e| -> Result<IlluminationReport, RasterError> {
+            let chosen = e.chosen();
+            let (gain_min, gain_max) = chosen.gain_range();
+            let candidates = e
+                .candidates
+                .iter()
+                .map(|c| -> Result<CandidateReport, RasterError> {
+                    // The chosen form's figures are the summary's own.
+                    let q = if c.form == chosen.form {
+                        (overlap.median_abs_diff, overlap.ghosting, overlap.clipped)
+                    } else {
+                        let q =
+                            quality::overlap_quality(&grey, &hs, &drawn_pairs, Some(c), border)?;
+                        (q.median_abs_diff, q.ghosting, q.clipped)
+                    };
+                    let (gmin, gmax) = c.gain_range();
+                    Ok(CandidateReport {
+                        form: c.form.name().to_string(),
+                        heldout_residual: c.heldout_residual,
+                        median_abs_diff: q.0,
+                        ghosting: q.1,
+                        overlap_clipped: q.2,
+                        extra_saturated: c.extra_saturated,
+                        extra_crushed: c.extra_crushed,
+                        falloff_min: c.falloff_range.0,
+                        falloff_max: c.falloff_range.1,
+                        gain_min: gmin,
+                        gain_max: gmax,
+                    })
+                })
+                .collect::<Result<_, _>>()?;
+            Ok(IlluminationReport {
+                applied: e.chosen.name().to_string(),
+                reason: e.reason.clone(),
+                samples: chosen.samples,
+                pairs: chosen.pairs,
+                falloff_min: chosen.falloff_range.0,
+                falloff_max: chosen.falloff_range.1,
+                gain_min,
+                gain_max,
+                exposure: chosen.exposure,
+                residual_none: e.candidate(Form::None).heldout_residual,
+                residual_gains: e.candidate(Form::Gains).heldout_residual,
+                residual_falloff: e.candidate(Form::FalloffAndGains).heldout_residual,
+                candidates,
             })
-            .collect();
-        IlluminationReport {
-            applied: e.chosen.name().to_string(),
-            reason: e.reason.clone(),
-            samples: chosen.samples,
-            pairs: chosen.pairs,
-            falloff_min: chosen.falloff_range.0,
-            falloff_max: chosen.falloff_range.1,
-            gain_min,
-            gain_max,
-            exposure: chosen.exposure,
-            residual_none: e.candidate(Form::None).heldout_residual,
-            residual_gains: e.candidate(Form::Gains).heldout_residual,
-            residual_falloff: e.candidate(Form::FalloffAndGains).heldout_residual,
-            candidates,
-        }
-    });
+        });
+    let report = report.transpose()?;
     // The grey frames are not needed any more: rendering streams colour frames from disk.
     drop(grey);
     st.done("quality");
@@ -640,7 +676,10 @@ pub fn build(
             None => Ok(raster::load_rgb(&paths[k])?),
         }
     };
-    let rendered: Rendered = renderer.render(
+    // The canvas is kept as 8 bits (what the map holds), filled tile by tile as the renderer
+    // finishes each: a quarter of the f32 canvas's memory.
+    let mut mosaic = Canvas8::new(canvas.width, canvas.height);
+    let rendered: RenderInfo = renderer.render_into(
         ctx,
         &canvas,
         &draw,
@@ -650,6 +689,7 @@ pub fn build(
         illumination,
         &opts.render,
         progress,
+        &mut mosaic,
     )?;
     st.done("render");
 
@@ -662,7 +702,7 @@ pub fn build(
         opts.render.blend.name(),
         opts.altitude_m,
     );
-    write_map_into(staged.path(), &file, &rendered.mosaic, &rendered.mask)?;
+    write_map_into_8bit(staged.path(), &file, &mosaic.rgb, &mosaic.mask)?;
     let out = staged.commit()?;
     progress.finish();
     st.done("write");
@@ -678,9 +718,7 @@ pub fn build(
             reason: f.reason.clone().unwrap_or_default(),
         })
         .collect();
-    let covered = rendered.mask.data.iter().filter(|&&v| v > 0.5).count();
-    let (saturated_fraction, crushed_fraction) =
-        quality::clipped_fractions(&rendered.mosaic, &rendered.mask);
+    let (saturated_fraction, crushed_fraction) = mosaic.clipped_fractions();
     Ok(BuildSummary {
         out,
         frames: paths.len(),
@@ -702,7 +740,7 @@ pub fn build(
         tile_size: rendered.tile_size,
         tiles_used: rendered.tiles_used,
         passes: rendered.passes,
-        coverage: covered as f64 / rendered.mask.data.len().max(1) as f64,
+        coverage: mosaic.coverage(),
         illumination: report,
         quality: QualityReport {
             median_abs_diff: overlap.median_abs_diff,

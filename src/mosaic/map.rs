@@ -307,6 +307,35 @@ pub fn write_map_into(
     mosaic: &RgbImage,
     mask: &GreyImage,
 ) -> Result<(), MapError> {
+    write_map_files(
+        dir,
+        file,
+        || mosaic.save_png(&dir.join(MOSAIC_PNG)),
+        || mask.save_png(&dir.join(MASK_PNG)),
+    )
+}
+
+/// [`write_map_into`] from an 8-bit canvas (what `build` keeps: a quarter of the f32 one).
+pub fn write_map_into_8bit(
+    dir: &Path,
+    file: &MapFile,
+    mosaic: &image::RgbImage,
+    mask: &image::GrayImage,
+) -> Result<(), MapError> {
+    write_map_files(
+        dir,
+        file,
+        || crate::raster::save_8bit_png(mosaic, &dir.join(MOSAIC_PNG)),
+        || crate::raster::save_8bit_png(mask, &dir.join(MASK_PNG)),
+    )
+}
+
+fn write_map_files(
+    dir: &Path,
+    file: &MapFile,
+    save_mosaic: impl FnOnce() -> Result<(), crate::raster::RasterError> + Send,
+    save_mask: impl FnOnce() -> Result<(), crate::raster::RasterError>,
+) -> Result<(), MapError> {
     let io = |e: std::io::Error| {
         MapError::Output(OutputError::Io {
             path: dir.join(MAP_JSON),
@@ -315,8 +344,8 @@ pub fn write_map_into(
     };
     // Two independent PNG encodes (the mosaic's is seconds for a large canvas): one each core.
     let (m, k) = std::thread::scope(|s| {
-        let m = s.spawn(|| mosaic.save_png(&dir.join(MOSAIC_PNG)));
-        let k = mask.save_png(&dir.join(MASK_PNG));
+        let m = s.spawn(save_mosaic);
+        let k = save_mask();
         (m.join().unwrap_or_else(|e| std::panic::resume_unwind(e)), k)
     });
     m?;

@@ -53,6 +53,7 @@
 
 pub mod align;
 pub mod build;
+pub mod frames;
 pub mod map;
 pub mod model_choice;
 pub mod pose;
@@ -61,9 +62,7 @@ pub mod search;
 mod sparse;
 pub mod topology;
 
-use std::borrow::Cow;
 use std::collections::{HashMap, HashSet};
-use std::path::PathBuf;
 
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::geometry::{Homography, MotionModel, mean_corner_error, normalize, transfer};
@@ -74,6 +73,7 @@ use crate::progress::{Progress, Quiet};
 use crate::raster::GreyImage;
 
 pub use align::{AlignConfig, AlignReport, PairMatches};
+pub use frames::{FrameFiles, FrameSource, FrameStore};
 
 /// Errors of the mosaic stage.
 #[derive(Debug, thiserror::Error)]
@@ -243,59 +243,6 @@ pub struct MetricGeometry {
     pub poses: Vec<Option<CameraPose>>,
     /// The camera's altitude over the floor at the reference frame, metres.
     pub reference_altitude_m: f64,
-}
-
-/// Where the geometry stage gets its frames: in memory, or loaded from files on demand so a
-/// survey of thousands of frames is never held in memory at once (the sequential stage loads
-/// each frame once; non-consecutive pairs reload theirs through a bounded device cache).
-pub trait FrameSource {
-    fn len(&self) -> usize;
-    fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-    /// Width and height of frame `index`, without decoding it where the format allows.
-    fn size(&self, index: usize) -> Result<(usize, usize), MosaicError>;
-    fn load(&self, index: usize) -> Result<Cow<'_, GreyImage>, MosaicError>;
-}
-
-impl FrameSource for [GreyImage] {
-    fn len(&self) -> usize {
-        <[GreyImage]>::len(self)
-    }
-    fn size(&self, index: usize) -> Result<(usize, usize), MosaicError> {
-        let f = &self[index];
-        Ok((f.width, f.height))
-    }
-    fn load(&self, index: usize) -> Result<Cow<'_, GreyImage>, MosaicError> {
-        Ok(Cow::Borrowed(&self[index]))
-    }
-}
-
-/// Frames read from image files on demand (as grey, any format `raster` reads).
-#[derive(Clone, Debug)]
-pub struct FrameFiles {
-    pub paths: Vec<PathBuf>,
-}
-
-impl FrameSource for FrameFiles {
-    fn len(&self) -> usize {
-        self.paths.len()
-    }
-    fn size(&self, index: usize) -> Result<(usize, usize), MosaicError> {
-        let path = &self.paths[index];
-        match image::image_dimensions(path) {
-            Ok((w, h)) => Ok((w as usize, h as usize)),
-            // Formats whose header the image crate cannot size without decoding (and
-            // unreadable files, which then report their own error): decode.
-            Err(_) => {
-                let f = crate::raster::load_grey(path)?;
-                Ok((f.width, f.height))
-            }
-        }
-    }
-    fn load(&self, index: usize) -> Result<Cow<'_, GreyImage>, MosaicError> {
-        Ok(Cow::Owned(crate::raster::load_grey(&self.paths[index])?))
-    }
 }
 
 /// Frames uploaded with their pyramids, reused across the pairs that need them. Bounded:

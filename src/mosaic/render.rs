@@ -373,6 +373,116 @@ pub struct Rendered {
     pub device_bytes: u64,
 }
 
+/// What [`Renderer::render_into`] did (the mosaic itself went to the sink).
+#[derive(Clone, Copy, Debug)]
+pub struct RenderInfo {
+    pub tile_size: u32,
+    /// Tiles some frame touched (the others hold nothing and were never allocated).
+    pub tiles_used: usize,
+    pub tiles_total: usize,
+    /// Passes over the frames (robust: 1 + reweighting passes).
+    pub passes: usize,
+    pub bands: u32,
+    /// Device memory held by the tiles' buffers at the peak, bytes.
+    pub device_bytes: u64,
+}
+
+/// Where resolved tiles go: `planes` holds R, G, B and coverage of the `w` × `h` tile at
+/// canvas pixel (`x0`, `y0`), one plane after the other, rows in order. Every canvas pixel
+/// is in exactly one tile, handed over once; pixels of no tile stay uncovered (zero).
+pub trait TileSink {
+    fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, planes: &[f32]);
+}
+
+/// The f32 canvas of [`Renderer::render`].
+struct CanvasF32 {
+    mosaic: RgbImage,
+    mask: GreyImage,
+}
+
+impl TileSink for CanvasF32 {
+    fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, v: &[f32]) {
+        let (cw, n) = (self.mosaic.width, w * h);
+        let plane = cw * self.mosaic.height;
+        // Each tile row is a run of one canvas row, copied straight from the readback.
+        for y in 0..h {
+            let row = (y0 + y) * cw + x0;
+            for c in 0..3 {
+                let src = &v[c * n + y * w..c * n + (y + 1) * w];
+                self.mosaic.data[c * plane + row..c * plane + row + w].copy_from_slice(src);
+            }
+            self.mask.data[row..row + w].copy_from_slice(&v[3 * n + y * w..3 * n + (y + 1) * w]);
+        }
+    }
+}
+
+/// The 8-bit canvas `build` writes: RGB interleaved and the mask, quantised as the PNG writers
+/// of [`RgbImage`] and [`GreyImage`] do (a quarter of the f32 canvas's memory), with the
+/// covered, saturated and crushed pixel counts taken as the tiles arrive (the figures
+/// [`quality::clipped_fractions`] takes from the f32 canvas, pixel for pixel the same).
+pub struct Canvas8 {
+    pub rgb: image::RgbImage,
+    pub mask: image::GrayImage,
+    /// Pixels whose coverage is above ½.
+    pub covered: usize,
+    /// Covered pixels whose brightest channel is at least [`quality::SATURATED`].
+    pub saturated: usize,
+    /// Covered pixels whose brightest channel is at most [`quality::CRUSHED`].
+    pub crushed: usize,
+}
+
+impl Canvas8 {
+    /// An uncovered canvas (its pages are only touched as tiles arrive).
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            rgb: image::RgbImage::new(width, height),
+            mask: image::GrayImage::new(width, height),
+            covered: 0,
+            saturated: 0,
+            crushed: 0,
+        }
+    }
+
+    /// Saturated and crushed fractions of the covered pixels.
+    pub fn clipped_fractions(&self) -> (f64, f64) {
+        let c = self.covered.max(1) as f64;
+        (self.saturated as f64 / c, self.crushed as f64 / c)
+    }
+
+    /// Covered fraction of the canvas.
+    pub fn coverage(&self) -> f64 {
+        let n = (self.mask.width() as usize * self.mask.height() as usize).max(1);
+        self.covered as f64 / n as f64
+    }
+}
+
+impl TileSink for Canvas8 {
+    fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, v: &[f32]) {
+        use crate::raster::unit_to_u8;
+        let (cw, n) = (self.rgb.width() as usize, w * h);
+        let (rgb, mask) = (&mut *self.rgb, &mut *self.mask);
+        for y in 0..h {
+            for x in 0..w {
+                let (p, q) = (y * w + x, (y0 + y) * cw + x0 + x);
+                let px = [
+                    unit_to_u8(v[p]),
+                    unit_to_u8(v[n + p]),
+                    unit_to_u8(v[2 * n + p]),
+                ];
+                rgb[3 * q..3 * q + 3].copy_from_slice(&px);
+                let m = v[3 * n + p];
+                mask[q] = unit_to_u8(m);
+                if m > 0.5 {
+                    self.covered += 1;
+                    let top = f32::from(px[0].max(px[1]).max(px[2]));
+                    self.saturated += usize::from(top >= quality::SATURATED);
+                    self.crushed += usize::from(top <= quality::CRUSHED);
+                }
+            }
+        }
+    }
+}
+
 struct Tile {
     x0: u32,
     y0: u32,
@@ -428,6 +538,48 @@ impl Renderer {
         cfg: &RenderConfig,
         progress: &dyn Progress,
     ) -> Result<Rendered, RenderError> {
+        let (cw, ch) = (canvas.width as usize, canvas.height as usize);
+        let mut out = CanvasF32 {
+            mosaic: RgbImage {
+                width: cw,
+                height: ch,
+                data: vec![0.0; 3 * cw * ch],
+            },
+            mask: GreyImage::filled(cw, ch, 0.0),
+        };
+        let info = self.render_into(
+            ctx, canvas, frames, frame_w, frame_h, load, correction, cfg, progress, &mut out,
+        )?;
+        Ok(Rendered {
+            mosaic: out.mosaic,
+            mask: out.mask,
+            tile_size: info.tile_size,
+            tiles_used: info.tiles_used,
+            tiles_total: info.tiles_total,
+            passes: info.passes,
+            bands: info.bands,
+            device_bytes: info.device_bytes,
+        })
+    }
+
+    /// [`Renderer::render`] into `sink`: each tile is resolved and handed over as soon as the
+    /// last frame that reaches it is drawn, and its device buffers are freed, so device memory
+    /// holds the tiles the survey is still drawing over, not the whole canvas (a lawnmower's
+    /// current lanes, not the dive).
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_into(
+        &self,
+        ctx: &GpuContext,
+        canvas: &Canvas,
+        frames: &[RenderFrame],
+        frame_w: usize,
+        frame_h: usize,
+        load: &mut dyn FnMut(usize) -> Result<RgbImage, RenderError>,
+        correction: Option<&Illumination>,
+        cfg: &RenderConfig,
+        progress: &dyn Progress,
+        sink: &mut dyn TileSink,
+    ) -> Result<RenderInfo, RenderError> {
         cfg.validate()?;
         if frames.is_empty() {
             return Err(RenderError::NoFrames);
@@ -503,7 +655,20 @@ impl Renderer {
         let no_reference = ctx.storage_buffer("render no reference", 16)?;
         // Multi-band frames also feed the halo cells of tiles they come near.
         let reach = WarpParams::halo_reach(bands);
-        let mut device_bytes = 0u64;
+        let near = |bx: &[u32; 4], t: &Tile| {
+            bx[0] < t.x0 + t.w + reach
+                && bx[1] < t.y0 + t.h + reach
+                && bx[2] + reach > t.x0
+                && bx[3] + reach > t.y0
+        };
+        // The last frame (in drawing order) that reaches each tile: after it, in the last
+        // pass, nothing writes the tile again.
+        let last_frame: Vec<Option<usize>> = tiles
+            .iter()
+            .map(|t| placed.iter().rposition(|p| near(&p.2, t)))
+            .collect();
+        let (mut device_bytes, mut live_bytes) = (0u64, 0u64);
+        let mut tiles_used = 0;
         // Each frame's pyramid is done with before the next is uploaded (one submission and
         // wait per frame), so one packing buffer and one device buffer serve them all.
         let mut scratch = UploadScratch::default();
@@ -554,18 +719,15 @@ impl Renderer {
                         bx[2].min(t.x0 + t.w),
                         bx[3].min(t.y0 + t.h),
                     ];
-                    let near = bx[0] < t.x0 + t.w + reach
-                        && bx[1] < t.y0 + t.h + reach
-                        && bx[2] + reach > t.x0
-                        && bx[3] + reach > t.y0;
-                    if !near {
+                    if !near(bx, t) {
                         continue;
                     }
                     if t.acc.is_none() {
                         let bytes = accumulator_cells(t.w, t.h, bands) * 16;
                         let b = ctx.storage_buffer("render tile accumulator", bytes)?;
                         enc.clear_buffer(&b, 0, None);
-                        device_bytes += b.size();
+                        live_bytes += b.size();
+                        device_bytes = device_bytes.max(live_bytes);
                         t.acc = Some(b);
                     }
                     let Some(acc) = t.acc.as_ref() else { continue };
@@ -600,6 +762,14 @@ impl Renderer {
                 }
                 ctx.submit_and_wait("render frame", enc)?;
                 drop(pyramid);
+                if pass + 1 == passes {
+                    for (t, last) in tiles.iter_mut().zip(&last_frame) {
+                        if *last == Some(done) {
+                            live_bytes -= self.retire_tile(ctx, t, bands, sink)?;
+                            tiles_used += 1;
+                        }
+                    }
+                }
                 progress.step(done as u64 + 1);
             }
             progress.finish();
@@ -616,7 +786,8 @@ impl Renderer {
                         Some(r) => r,
                         None => {
                             let r = ctx.storage_buffer("render tile reference", n)?;
-                            device_bytes += r.size();
+                            live_bytes += r.size();
+                            device_bytes = device_bytes.max(live_bytes);
                             r
                         }
                     };
@@ -627,43 +798,7 @@ impl Renderer {
                 ctx.submit_and_wait("render reference", enc)?;
             }
         }
-        // Resolve and read back tile by tile into the host canvas.
-        let (cw, ch) = (canvas.width as usize, canvas.height as usize);
-        let mut mosaic = RgbImage {
-            width: cw,
-            height: ch,
-            data: vec![0.0; 3 * cw * ch],
-        };
-        let mut mask = GreyImage::filled(cw, ch, 0.0);
-        let mut tiles_used = 0;
-        for t in &tiles {
-            let Some(acc) = t.acc.as_ref() else { continue };
-            tiles_used += 1;
-            let n = (t.w * t.h) as usize;
-            let out = ctx.storage_buffer("render tile output", 4 * n as u64 * 4)?;
-            let mut enc = kernel_encoder(ctx, "render resolve");
-            self.blend
-                .record(ctx, &mut enc, acc, &out, t.w, t.h, bands, Planar)?;
-            // Planes R, G, B, mask: each tile row is a run of one canvas row, copied straight
-            // from the mapped readback.
-            let (w, x0) = (t.w as usize, t.x0 as usize);
-            let plane = cw * ch;
-            ctx.submit_and_visit("render resolve", enc, &[&out], |_, v: &[f32]| {
-                let timer = crate::gpu::profile::start();
-                for y in 0..t.h as usize {
-                    let row = (t.y0 as usize + y) * cw + x0;
-                    for c in 0..3 {
-                        let src = &v[c * n + y * w..c * n + (y + 1) * w];
-                        mosaic.data[c * plane + row..c * plane + row + w].copy_from_slice(src);
-                    }
-                    mask.data[row..row + w].copy_from_slice(&v[3 * n + y * w..3 * n + (y + 1) * w]);
-                }
-                crate::gpu::profile::add("cpu render canvas copy", timer);
-            })?;
-        }
-        Ok(Rendered {
-            mosaic,
-            mask,
+        Ok(RenderInfo {
             tile_size: side,
             tiles_used,
             tiles_total: tiles.len(),
@@ -671,6 +806,33 @@ impl Renderer {
             bands,
             device_bytes,
         })
+    }
+
+    /// Resolves tile `t`'s blend, hands it to `sink` and frees its buffers; returns the device
+    /// bytes freed.
+    fn retire_tile(
+        &self,
+        ctx: &GpuContext,
+        t: &mut Tile,
+        bands: u32,
+        sink: &mut dyn TileSink,
+    ) -> Result<u64, RenderError> {
+        let Some(acc) = t.acc.take() else {
+            return Ok(0);
+        };
+        let freed = acc.size() + t.reference.take().map_or(0, |r| r.size());
+        let n = (t.w * t.h) as usize;
+        let out = ctx.storage_buffer("render tile output", 4 * n as u64 * 4)?;
+        let mut enc = kernel_encoder(ctx, "render resolve");
+        self.blend
+            .record(ctx, &mut enc, &acc, &out, t.w, t.h, bands, Planar)?;
+        let (x0, y0, w, h) = (t.x0 as usize, t.y0 as usize, t.w as usize, t.h as usize);
+        ctx.submit_and_visit("render resolve", enc, &[&out], |_, v: &[f32]| {
+            let timer = crate::gpu::profile::start();
+            sink.put(x0, y0, w, h, v);
+            crate::gpu::profile::add("cpu render canvas copy", timer);
+        })?;
+        Ok(freed)
     }
 
     /// The band-0 warp call for `region` (canvas pixels) of tile `t`.

@@ -63,7 +63,8 @@ use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use crate::geometry::{Homography, normalize, transfer};
-use crate::raster::{GreyImage, RgbImage};
+use crate::mosaic::FrameSource;
+use crate::raster::{GreyImage, RasterError, RgbImage};
 
 use super::RenderError;
 
@@ -595,16 +596,16 @@ fn median_abs(mut v: Vec<f64>) -> f64 {
 /// ≥ 250/255 and to ≤ 5/255, against the frames as they are; each frame's pixels weigh its
 /// mosaic area per pixel (`area[k]`), so a zoomed-out frame that makes most of the mosaic
 /// counts for most of it.
-fn extra_clipped(
-    frames: &[GreyImage],
+fn extra_clipped<F: FrameSource + Sync + ?Sized>(
+    frames: &F,
     placed: &[bool],
     area: &[f64],
     c: &Illumination,
-) -> (f64, f64) {
+) -> Result<(f64, f64), RasterError> {
     const HI: f32 = 250.0 / 255.0;
     const LO: f32 = 5.0 / 255.0;
-    let count = |k: &usize| -> (i64, i64, i64) {
-        let img = &frames[*k];
+    let count = |k: &usize| -> Result<(i64, i64, i64), RasterError> {
+        let img = frames.load(*k)?;
         let g = c.gains.get(*k).copied().unwrap_or(1.0);
         let (mut sat, mut crush, mut n) = (0i64, 0i64, 0i64);
         for y in (0..img.height).step_by(2) {
@@ -617,10 +618,13 @@ fn extra_clipped(
                 n += 1;
             }
         }
-        (sat, crush, n)
+        Ok((sat, crush, n))
     };
     let ks: Vec<usize> = (0..frames.len()).filter(|&k| placed[k]).collect();
-    let (s, cr, n) = crate::parallel::par_map(&ks, count)
+    let counts = crate::parallel::par_map(&ks, count)
+        .into_iter()
+        .collect::<Result<Vec<_>, _>>()?;
+    let (s, cr, n) = counts
         .into_iter()
         .zip(&ks)
         .fold((0.0, 0.0, 0.0), |a, (b, &k)| {
@@ -631,20 +635,22 @@ fn extra_clipped(
                 a.2 + w * b.2 as f64,
             )
         });
-    if n > 0.0 { (s / n, cr / n) } else { (0.0, 0.0) }
+    Ok(if n > 0.0 { (s / n, cr / n) } else { (0.0, 0.0) })
 }
 
 /// Estimates the fall-off and gains of `frames` (grey, all the same size) placed by `hs`
 /// (frame → mosaic), from the overlaps of `pairs`, scores the three forms and chooses one
 /// (the module notes give the rule).
-pub fn estimate(
-    frames: &[GreyImage],
+pub fn estimate<F: FrameSource + Sync + ?Sized>(
+    frames: &F,
     hs: &[Option<Homography>],
     pairs: &[(usize, usize)],
     cfg: &IlluminationConfig,
 ) -> Result<Estimate, RenderError> {
-    let first = frames.first().ok_or(RenderError::NoFrames)?;
-    let (w, h) = (first.width, first.height);
+    if frames.is_empty() {
+        return Err(RenderError::NoFrames);
+    }
+    let (w, h) = frames.size(0)?;
     let n = frames.len();
     let none = |why: &str| Estimate {
         candidates: vec![
@@ -665,16 +671,21 @@ pub fn estimate(
     if w / f < 4 || h / f < 4 {
         return Ok(none("the frames are too small to sample"));
     }
-    let placed: Vec<bool> = frames
-        .iter()
+    let placed: Vec<bool> = (0..n)
         .zip(hs)
-        .map(|(img, hk)| hk.is_some() && (img.width, img.height) == (w, h))
-        .collect();
-    let small: Vec<Option<Small>> = frames
-        .iter()
-        .zip(&placed)
-        .map(|(img, &ok)| ok.then(|| reduce(img, f, cfg.min_value, cfg.max_value)))
-        .collect();
+        .map(|(k, hk)| Ok(hk.is_some() && frames.size(k)? == (w, h)))
+        .collect::<Result<_, RasterError>>()?;
+    // One frame at a time per thread: frames may be read from their files here.
+    let indices: Vec<usize> = (0..placed.len()).collect();
+    let small: Vec<Option<Small>> = crate::parallel::par_map(&indices, |&k| {
+        if !placed[k] {
+            return Ok(None);
+        }
+        let img = frames.load(k)?;
+        Ok(Some(reduce(&img, f, cfg.min_value, cfg.max_value)))
+    })
+    .into_iter()
+    .collect::<Result<_, RasterError>>()?;
     let basis = Basis {
         exps: exponents(cfg.degree.max(1)),
         cx: (w as f64 - 1.0) / 2.0,
@@ -812,7 +823,7 @@ pub fn estimate(
         .collect();
     let over = |e: (f64, f64)| e.0 > cfg.clip_margin || e.1 > cfg.clip_margin;
     for c in candidates.iter_mut().skip(1) {
-        let mut e = extra_clipped(frames, &placed, &area, c);
+        let mut e = extra_clipped(frames, &placed, &area, c)?;
         // Clipping at one end only: a common exposure step (darker for highlights, brighter
         // for shadows) may keep it within bounds; it changes no log ratio, so no residual.
         if over(e) && (e.0 <= cfg.clip_margin || e.1 <= cfg.clip_margin) {
@@ -824,7 +835,7 @@ pub fn estimate(
             for &k in steps {
                 let mut trial = c.clone();
                 trial.gains.iter_mut().for_each(|g| *g /= k);
-                let et = extra_clipped(frames, &placed, &area, &trial);
+                let et = extra_clipped(frames, &placed, &area, &trial)?;
                 if !over(et) {
                     trial.exposure = k;
                     *c = trial;
@@ -991,7 +1002,7 @@ mod tests {
                 *l = 0.5;
             }
         }
-        let (sat, crush) = extra_clipped(&frames, &[true, true], &[1.0, 3.0], &c);
+        let (sat, crush) = extra_clipped(&frames, &[true, true], &[1.0, 3.0], &c).unwrap();
         assert!((sat - 0.5).abs() < 1e-9 && crush == 0.0, "{sat} {crush}");
         // The rule: with no clipping allowed at all (a negative margin), neither the fall-off
         // nor the gains of the lamp-lit sequence may be applied, and the reason says so.

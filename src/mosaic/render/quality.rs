@@ -32,7 +32,8 @@
 use serde::Serialize;
 
 use crate::geometry::{Homography, normalize, transfer};
-use crate::raster::{GreyImage, RgbImage};
+use crate::mosaic::FrameSource;
+use crate::raster::{GreyImage, RasterError, RgbImage};
 
 use super::Illumination;
 
@@ -138,27 +139,34 @@ fn weighted_median(mut v: Vec<(f32, usize)>) -> f32 {
 /// Scores the overlaps of `pairs` among `frames` (grey, [0, 1]) placed by `hs` (frame →
 /// mosaic), drawn with `correction`. `border_px`: frame pixels this close to an edge are not
 /// drawn by the renderer and not compared here.
-pub fn overlap_quality(
-    frames: &[GreyImage],
+pub fn overlap_quality<F: FrameSource + Sync + ?Sized>(
+    frames: &F,
     hs: &[Option<Homography>],
     pairs: &[(usize, usize)],
     correction: Option<&Illumination>,
     border_px: f64,
-) -> OverlapQuality {
+) -> Result<OverlapQuality, RasterError> {
     // The gradient needs a neighbour on each side inside the drawn area.
     let margin = border_px.max(0.0) + 1.0;
-    let score = |&(i, j): &(usize, usize)| -> Option<PairQuality> {
-        let (fi, fj) = (frames.get(i)?, frames.get(j)?);
-        let (hi, hj) = ((*hs.get(i)?)?, (*hs.get(j)?)?);
-        let h_ij = normalize(&(hj.try_inverse()? * hi))?;
+    let score = |&(i, j): &(usize, usize)| -> Result<Option<PairQuality>, RasterError> {
+        if i >= frames.len() || j >= frames.len() {
+            return Ok(None);
+        }
+        let Some(h_ij) = (|| {
+            let (hi, hj) = ((*hs.get(i)?)?, (*hs.get(j)?)?);
+            normalize(&(hj.try_inverse()? * hi))
+        })() else {
+            return Ok(None);
+        };
+        let (fi, fj) = (frames.load(i)?, frames.load(j)?);
         let (a, b) = (
             Drawn {
-                img: fi,
+                img: &fi,
                 correction,
                 index: i,
             },
             Drawn {
-                img: fj,
+                img: &fj,
                 correction,
                 index: j,
             },
@@ -206,7 +214,7 @@ pub fn overlap_quality(
             }
         }
         if points < MIN_OVERLAP_PIXELS {
-            return None;
+            return Ok(None);
         }
         let kept = diffs.len();
         let median = if kept > 0 {
@@ -214,7 +222,7 @@ pub fn overlap_quality(
         } else {
             0.0
         };
-        Some(PairQuality {
+        Ok(Some(PairQuality {
             i,
             j,
             pixels: points,
@@ -225,14 +233,16 @@ pub fn overlap_quality(
             } else {
                 0.0
             },
-        })
+        }))
     };
     let scored: Vec<PairQuality> = crate::parallel::par_map(pairs, score)
+        .into_iter()
+        .collect::<Result<Vec<_>, _>>()?
         .into_iter()
         .flatten()
         .collect();
     let total: usize = scored.iter().map(|p| p.pixels).sum();
-    OverlapQuality {
+    Ok(OverlapQuality {
         median_abs_diff: weighted_median(
             scored
                 .iter()
@@ -259,7 +269,7 @@ pub fn overlap_quality(
         },
         pairs_scored: scored.len(),
         pairs: scored,
-    }
+    })
 }
 
 /// Fractions of the covered mosaic pixels (mask > ½) that are saturated (brightest channel
@@ -307,7 +317,7 @@ mod tests {
             Some(Homography::identity()),
             Some(similarity(1.0, 0.0, 30.0, 0.0)),
         ];
-        let q = overlap_quality(&frames, &hs, &[(0, 1)], None, 2.0);
+        let q = overlap_quality(&frames[..], &hs, &[(0, 1)], None, 2.0).unwrap();
         assert_eq!(q.pairs_scored, 1);
         // Same floor, exact placement: only f32 rounding differs.
         assert!(q.median_abs_diff < 0.01, "{q:?}");
@@ -315,7 +325,7 @@ mod tests {
         // Frame 1 a fifth darker: about 0.1 × 255 = 25 grey levels apart, edges weaker.
         let mut dark = frames.clone();
         dark[1].data.iter_mut().for_each(|v| *v *= 0.8);
-        let q2 = overlap_quality(&dark, &hs, &[(0, 1)], None, 2.0);
+        let q2 = overlap_quality(&dark[..], &hs, &[(0, 1)], None, 2.0).unwrap();
         assert!(
             (q2.median_abs_diff - 25.5).abs() < 5.0 && q2.ghosting > 0.01,
             "{q2:?}"
@@ -323,17 +333,19 @@ mod tests {
         // Misplaced by 8 px (a quarter period of the texture's x wave): a double image,
         // ghosting about 1, far above the lighting step's.
         let off = [hs[0], Some(similarity(1.0, 0.0, 38.0, 0.0))];
-        let q3 = overlap_quality(&frames, &off, &[(0, 1)], None, 2.0);
+        let q3 = overlap_quality(&frames[..], &off, &[(0, 1)], None, 2.0).unwrap();
         assert!(q3.ghosting > 0.5, "{q3:?}");
         // Frame 1 burnt white: nothing left to compare, and the figure says so.
         let mut white = frames.clone();
         white[1].data.iter_mut().for_each(|v| *v = 1.0);
-        let q4 = overlap_quality(&white, &hs, &[(0, 1)], None, 2.0);
+        let q4 = overlap_quality(&white[..], &hs, &[(0, 1)], None, 2.0).unwrap();
         assert!(q4.clipped > 0.999 && q4.median_abs_diff == 0.0, "{q4:?}");
         // Not overlapping: not scored.
         let apart = [hs[0], Some(similarity(1.0, 0.0, 500.0, 0.0))];
         assert_eq!(
-            overlap_quality(&frames, &apart, &[(0, 1)], None, 2.0).pairs_scored,
+            overlap_quality(&frames[..], &apart, &[(0, 1)], None, 2.0)
+                .unwrap()
+                .pairs_scored,
             0
         );
     }
