@@ -197,9 +197,13 @@ fn bad_sequences_are_clear_errors() {
     );
 }
 
-fn real_sequence_is_one_component(set: &str, names: &[String]) {
+/// Estimates the geometry of a real sequence, checks it is one component with every frame
+/// placed, and checks a sample of its verified pairs against the peer where it is confident
+/// and, with `photometric`, against the images themselves; returns how many were compared
+/// with a confident peer (`None` where a requirement is missing and skipping is allowed).
+fn real_sequence_is_one_component(set: &str, names: &[String], photometric: bool) -> Option<usize> {
     let (Some(ctx), Some(dir)) = (gpu(), crate::common::data(set)) else {
-        return;
+        return None;
     };
     let frames: Vec<GreyImage> = names
         .iter()
@@ -238,26 +242,40 @@ fn real_sequence_is_one_component(set: &str, names: &[String]) {
     );
     assert_eq!(placed, frames.len());
 
-    // Verified pairs against the peer (SIFT, similarity), where the peer is confident by
-    // OpenCV's own stitcher rule; at most PEER_PAIRS pairs, evenly spread, to keep the run short.
+    // Verified pairs, at most PEER_PAIRS of them, evenly spread, to keep the run short: each
+    // judged by the images themselves (the reference every pair has), and against the peer
+    // (SIFT, similarity) where the peer is confident by OpenCV's own stitcher rule.
+    // Byte-identical frames are left out: their identity pair cannot fail.
     const PEER_PAIRS: usize = 8;
     // The issue's bound for a verified pair: 1.5 px mean corner distance.
     const AGREE_PX: f64 = 1.5;
-    let step = geo.pairs.len().div_ceil(PEER_PAIRS).max(1);
-    let mut compared = 0;
-    for v in geo.pairs.iter().step_by(step) {
+    let distinct: Vec<_> = geo
+        .pairs
+        .iter()
+        .filter(|v| frames[v.i] != frames[v.j])
+        .collect();
+    let step = distinct.len().div_ceil(PEER_PAIRS).max(1);
+    let (mut sampled, mut judged, mut compared) = (0, 0, 0);
+    for v in distinct.iter().step_by(step) {
+        sampled += 1;
+        let (a, b) = (&frames[v.i], &frames[v.j]);
+        if photometric {
+            crate::registration::assert_photometrically_aligned(
+                &format!("{set} pair {}→{}", v.i, v.j),
+                a,
+                b,
+                &v.h_i_to_j,
+            );
+            judged += 1;
+        }
         let (pa, pb) = (dir.join(&names[v.i]), dir.join(&names[v.j]));
-        let Some((Some(peer_h), inl, matches)) =
-            crate::registration::peer_register(&pa, &pb, "similarity")
-        else {
-            continue;
-        };
+        let (peer_h, inl, matches) = crate::registration::peer_register(&pa, &pb, "similarity")?;
         let confident = inl as f64
             > crate::registration::PEER_CONFIDENCE_BASE
                 + crate::registration::PEER_CONFIDENCE_SLOPE * matches as f64;
-        if !confident {
+        let Some(peer_h) = peer_h.filter(|_| confident) else {
             continue;
-        }
+        };
         let d = mean_corner_error(&v.h_i_to_j, &peer_h, geo.width as f64, geo.height as f64);
         eprintln!(
             "{set} pair {}→{}: {d:.2} px from SIFT ({inl} inliers)",
@@ -267,7 +285,6 @@ fn real_sequence_is_one_component(set: &str, names: &[String]) {
             // Beyond the bound: a peer resting on a few dozen features can be the one that is
             // off. Then the images decide, as in the registration tests: ours must align the
             // overlap at least as well (ZNCC of the high-passed overlap).
-            let (a, b) = (&frames[v.i], &frames[v.j]);
             let (ours, theirs) = (
                 crate::registration::overlap_zncc(a, b, &v.h_i_to_j),
                 crate::registration::overlap_zncc(a, b, &peer_h),
@@ -282,19 +299,46 @@ fn real_sequence_is_one_component(set: &str, names: &[String]) {
         }
         compared += 1;
     }
-    eprintln!("{set}: {compared} verified pairs compared with a confident peer");
+    eprintln!(
+        "{set}: {sampled} verified pairs sampled, {judged} judged photometrically, \
+         {compared} compared with a confident peer"
+    );
+    assert_eq!(
+        sampled,
+        distinct.len().min(PEER_PAIRS),
+        "{set}: the sample is not the pairs asked for"
+    );
+    assert_eq!(judged, if photometric { sampled } else { 0 });
+    Some(compared)
 }
 
 #[test]
 fn sparus_aligns_into_one_component() {
     let names: Vec<String> = (1..=24).map(|k| format!("f{k:03}.png")).collect();
-    real_sequence_is_one_component("sparus", &names);
+    let Some(compared) = real_sequence_is_one_component("sparus", &names, true) else {
+        return;
+    };
+    // SIFT finds 9–25 matches on these hazy frames and is confident on 3 of the 8 sampled
+    // pairs (the images judge all 8): the agreement claim must not rest on fewer.
+    assert!(compared >= 3, "sparus: {compared} pairs compared with SIFT");
 }
 
 #[test]
 fn skerki_aligns_into_one_component() {
     let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();
-    real_sequence_is_one_component("skerki6", &names);
+    // One component with every frame placed; the placement itself is judged below.
+    real_sequence_is_one_component("skerki6", &names, false);
+}
+
+#[test]
+#[ignore = "skerki6's mosaic pairs (default configuration) are off the images' \
+            alignment by more than 1.5 px (pair 2→3: overlap ZNCC 0.061 where 2 px / 0.75° \
+            away reaches 0.164): the motion model of issue 19"]
+fn skerki_mosaic_pairs_align_photometrically() {
+    // SIFT is rarely confident here: the photometric check, asserted on every sampled pair,
+    // is this set's reference.
+    let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();
+    real_sequence_is_one_component("skerki6", &names, true);
 }
 
 /// A lawnmower survey: `legs` legs of `per_leg` views of `w × h`, heading alternating along
