@@ -1,6 +1,7 @@
 //! Mosaic rendering and `build` (issue 4): the warp and blend kernels against their CPU twins,
 //! tiling that leaves no trace, a simulated survey mosaicked back into its known world (with
-//! and without lighting to correct), the real sequences, and bad input through the CLI.
+//! and without lighting to correct), the real sequences (held to `build`'s quality figure,
+//! with a misplaced control that must fail it), and bad input through the CLI.
 
 use std::path::{Path, PathBuf};
 
@@ -16,11 +17,12 @@ use mosaicnav::gpu::warp::{
 use mosaicnav::mosaic::MosaicConfig;
 use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build};
 use mosaicnav::mosaic::map::{Map, from_rows};
+use mosaicnav::mosaic::render::quality::overlap_quality;
 use mosaicnav::mosaic::render::{
     BlendMode, Canvas, IlluminationConfig, RenderConfig, RenderFrame, Renderer,
 };
 use mosaicnav::progress::Quiet;
-use mosaicnav::raster::{RgbImage, load_rgb};
+use mosaicnav::raster::{GreyImage, RgbImage, load_grey, load_rgb};
 use mosaicnav::sim::{
     Effects, Flight, Intrinsics, Mount, Pattern, SurveyOptions, SurveySpec, VehicleParams,
     WorldSource, WorldSpec, run_survey,
@@ -563,7 +565,24 @@ fn the_lamp_and_vignetting_fall_off_is_corrected() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-fn real_set_builds(set: &str) {
+/// What a real set's built mosaic must hold, by `build`'s quality figure (see
+/// `mosaic::render::quality`), with the reason for each number at the call.
+struct RealSetBounds {
+    /// The overlaps' median absolute difference as drawn, grey levels.
+    median_abs_diff: f32,
+    /// The overlaps' gradient disagreement (0: edges coincide, 1: unrelated).
+    ghosting: f32,
+}
+
+/// Saturated (burnt white) or crushed (black) share of the covered mosaic a real set may
+/// have: the frames themselves hold well under it (sparus none, skerki6's darkest corners a
+/// fraction of a percent), and the issue's margin for the blend's and 8-bit rounding's moves.
+const CLIPPED_AT_MOST: f64 = 0.01;
+/// A wrong placement for the quality figure's control: every other frame moved this far in
+/// the mosaic, mosaic pixels (a registration error a user would see as a doubled edge).
+const MISPLACED_PX: f64 = 2.0;
+
+fn real_set_builds(set: &str, bounds: RealSetBounds) {
     let (Some(ctx), Some(dir)) = (gpu(), data(set)) else {
         return;
     };
@@ -622,17 +641,112 @@ fn real_set_builds(set: &str) {
         "{set}: coverage {:.3}",
         s.coverage
     );
+
+    // The quality figure, and that it can fail: the same overlaps scored from the map's own
+    // homographies (uncorrected), then with every other frame misplaced by MISPLACED_PX.
+    let q = &s.quality;
+    let grey: Vec<GreyImage> = map
+        .file
+        .frames
+        .iter()
+        .map(|f| load_grey(Path::new(&f.path)).expect("frame"))
+        .collect();
+    let hs: Vec<Option<Homography>> = map
+        .file
+        .frames
+        .iter()
+        .map(|f| f.h_frame_to_mosaic.as_ref().map(from_rows))
+        .collect();
+    let misplaced_hs: Vec<Option<Homography>> = hs
+        .iter()
+        .enumerate()
+        .map(|(k, h)| h.map(|h| similarity(1.0, 0.0, MISPLACED_PX * (k % 2) as f64, 0.0) * h))
+        .collect();
+    let pairs: Vec<(usize, usize)> = q.pairs.iter().map(|p| (p.i, p.j)).collect();
+    let border = f64::from(RenderConfig::default().border_px);
+    let placed = overlap_quality(&grey, &hs, &pairs, None, border);
+    let misplaced = overlap_quality(&grey, &misplaced_hs, &pairs, None, border);
+    eprintln!(
+        "{set}: quality as built: median |Δ| {:.2} grey levels, ghosting {:.3}, overlap clipped \
+         {:.2} %, saturated {:.2} %, crushed {:.2} % over {} pairs; uncorrected {:.2} / {:.3}, \
+         every other frame {MISPLACED_PX} px off {:.2} / {:.3}",
+        q.median_abs_diff,
+        q.ghosting,
+        100.0 * q.overlap_clipped,
+        100.0 * q.saturated_fraction,
+        100.0 * q.crushed_fraction,
+        q.pairs.len(),
+        placed.median_abs_diff,
+        placed.ghosting,
+        misplaced.median_abs_diff,
+        misplaced.ghosting,
+    );
+    // Every overlap the geometry found is scored: the figure is not of a lucky few.
+    assert_eq!(
+        placed.pairs_scored,
+        pairs.len(),
+        "{set}: scored pairs changed"
+    );
+    assert!(
+        pairs.len() + 1 >= s.frames_used,
+        "{set}: {} pairs",
+        pairs.len()
+    );
+    assert!(
+        misplaced.ghosting > bounds.ghosting,
+        "{set}: frames {MISPLACED_PX} px off still pass the ghosting bound ({:.3} ≤ {:.3}): it proves nothing",
+        misplaced.ghosting,
+        bounds.ghosting
+    );
+    assert!(
+        q.ghosting <= bounds.ghosting,
+        "{set}: ghosting {:.3} > {:.3}",
+        q.ghosting,
+        bounds.ghosting
+    );
+    assert!(
+        q.median_abs_diff <= bounds.median_abs_diff,
+        "{set}: overlaps differ by {:.2} grey levels (median) > {:.2}",
+        q.median_abs_diff,
+        bounds.median_abs_diff
+    );
+    assert!(
+        q.saturated_fraction <= CLIPPED_AT_MOST && q.crushed_fraction <= CLIPPED_AT_MOST,
+        "{set}: {:.2} % saturated, {:.2} % crushed",
+        100.0 * q.saturated_fraction,
+        100.0 * q.crushed_fraction
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
 fn sparus_builds_into_one_map() {
-    real_set_builds("sparus");
+    real_set_builds(
+        "sparus",
+        // Measured: 2.55 grey levels and ghosting 0.487 as built; uncorrected 3.95 / 0.471,
+        // every other frame 2 px off 4.30 / 0.695. Both bounds fail the misplaced mosaic, and
+        // the difference bound the uncorrected one too (the correction's gain is held).
+        RealSetBounds {
+            median_abs_diff: 3.0,
+            ghosting: 0.55,
+        },
+    );
 }
 
 #[test]
 fn skerki6_builds_into_one_map() {
-    real_set_builds("skerki6");
+    real_set_builds(
+        "skerki6",
+        // Measured: 5.81 grey levels and ghosting 0.832 as built; uncorrected 11.37 / 0.809,
+        // every other frame 2 px off 11.54 / 0.870. Low texture under a lamp leaves little
+        // gradient agreement even aligned, so the ghosting bound sits between aligned and
+        // misplaced (the control asserts the misplaced side); the difference bound holds the
+        // illumination correction's halving, with 1.2 grey levels of room.
+        RealSetBounds {
+            median_abs_diff: 7.0,
+            ghosting: 0.85,
+        },
+    );
 }
 
 #[test]
