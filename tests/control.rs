@@ -448,7 +448,12 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
         assert!(g.docked, "{g:?}");
         // Docked means the estimate's mean over the settling time was within 0.05 m of the
         // goal; the truth's mean is then within that plus the estimate's largest error over
-        // the same window (triangle inequality), which the drift model keeps under ~7 cm.
+        // the same window (triangle inequality). That error is the run's own, so it is held
+        // to what the drift model is documented to reach between corrections (~7 cm: 1 cm/√s
+        // and 0.5 cm/s over the 8 s from one match's frame to the next match's arrival), and
+        // the truth to the issue's docking tolerance, 0.1 m, whatever the window held.
+        const DRIFT_BETWEEN_MATCHES_M: f64 = 0.07;
+        const DOCKED_M: f64 = 0.1;
         let t = g.t_docked_s.expect("time");
         let settle = spec.mission.controller.route.settle_s;
         let worst = result
@@ -457,7 +462,11 @@ fn a_mission_with_drifting_estimates_and_late_mosaic_matches_still_docks() {
             .filter(|x| x.t >= t - settle - 1e-9 && x.t <= t + 1e-9)
             .map(|x| x.error_m.expect("error"))
             .fold(0.0f64, f64::max);
-        let bound = 0.05 + worst + 1e-6;
+        assert!(
+            worst <= DRIFT_BETWEEN_MATCHES_M,
+            "{g:?}: the estimate was {worst:.3} m off while docking"
+        );
+        let bound = (0.05 + worst).min(DOCKED_M) + 1e-6;
         assert!(g.error_m.expect("error") <= bound, "{g:?} vs bound {bound}");
     }
     // Between matches the error grows; at a match it drops (not to zero: the match is late).
@@ -516,51 +525,109 @@ fn the_vision_localizer_finds_its_start_on_a_truth_map_whose_frames_are_turned()
 }
 
 #[test]
-fn the_demo_flies_on_the_vision_localizer_and_docks_the_goals_it_reaches() {
-    // The loop the issue is about, end to end as `mosaicnav demo` runs it: survey at 4.29 m,
-    // build, tie to the world, clicked-like goals, and the mission on the vision localizer
-    // (tracking every frame at 7 Hz, a mosaic match every 5 s arriving 1 s late) under the
-    // default current and swell; 75 simulated seconds instead of the paper's 420 to keep the
-    // suite short (the full run is in BENCHMARKS.md).
+fn the_demo_flies_on_the_vision_localizer_and_docks_every_goal_it_has_time_for() {
+    // The loop README claims, end to end as `mosaicnav demo` runs it, on its three seeds:
+    // survey at 4.29 m, build, tie to the world, clicked-like goals, and the mission on the
+    // vision localizer (tracking every frame at 7 Hz, a mosaic match every 5 s arriving 1 s
+    // late) under the default current and swell. README: every goal docked within 0.1 m. The
+    // paper's 420 s takes minutes per seed on lavapipe (BENCHMARKS.md has the full runs), so
+    // each mission here is 45 s: every goal it docks must be reached within 0.1 m by the
+    // truth, in order, each within GOAL_WITHIN_S of the one before, and the goal still open
+    // at the end must not have been flown longer than that either: a goal the vehicle
+    // circles without docking fails the run, as it would fail the 420 s one.
+    const MISSION_S: f64 = 45.0;
+    // About 15 s a goal in the full runs (20 docked by 301–307 s), 18–19 s for each of the
+    // first three on every seed here; 35 s leaves room for a long leg, not for circling.
+    const GOAL_WITHIN_S: f64 = 35.0;
     let Some(ctx) = crate::common::gpu_arc() else {
         return;
     };
-    let out = scratch("control-demo");
-    let r = mosaicnav::demo::run(&ctx, &out, 2002, 75.0, &Quiet).expect("demo");
-    let s = &r.mission;
-    eprintln!(
-        "demo mission: {}/{} goals, {:.1} m in {:.1} s, error median {:.4} m p95 {:.4} m, \
-         {} matches, {} lost events (longest {:.1} s), {:.1}x real time",
-        s.goals_reached,
-        s.goals_total,
-        s.distance_m,
-        s.duration_s,
-        s.position_error_m.median,
-        s.position_error_m.p95,
-        s.mosaic_matches,
-        s.lost_events,
-        s.longest_lost_s,
-        s.realtime_factor
-    );
-    // At about 16 s a goal, 75 s dock at least three (the 420 s run docks all 20).
-    let docked: Vec<_> = s.goals.iter().filter(|g| g.docked).collect();
-    assert!(docked.len() >= 3, "{} docked: {:?}", docked.len(), s.goals);
-    for g in &docked {
-        // The issue's tolerance, by the truth.
-        assert!(g.reached && g.error_m.is_some_and(|e| e <= 0.1), "{g:?}");
+    let mut goals_docked = 0;
+    for seed in [2002, 7, 31] {
+        let out = scratch(&format!("control-demo-{seed}"));
+        let r = mosaicnav::demo::run(&ctx, &out, seed, MISSION_S, &Quiet).expect("demo");
+        let s = &r.mission;
+        eprintln!(
+            "demo seed {seed}: {}/{} goals, {:.1} m in {:.1} s, error median {:.4} m p95 {:.4} m, \
+             {} matches, {} lost events (longest {:.1} s), {:.1}x real time; docked at {:?} s",
+            s.goals_reached,
+            s.goals_total,
+            s.distance_m,
+            s.duration_s,
+            s.position_error_m.median,
+            s.position_error_m.p95,
+            s.mosaic_matches,
+            s.lost_events,
+            s.longest_lost_s,
+            s.realtime_factor,
+            s.goals
+                .iter()
+                .filter_map(|g| g.t_docked_s.map(|t| (t * 10.0).round() / 10.0))
+                .collect::<Vec<_>>()
+        );
+        let docked = s.goals.iter().take_while(|g| g.docked).count();
+        assert!(
+            s.goals[docked..].iter().all(|g| !g.docked),
+            "seed {seed}: a goal was docked after one that was not: {:?}",
+            s.goals
+        );
+        let mut since = 0.0;
+        for (k, g) in s.goals[..docked].iter().enumerate() {
+            // The issue's tolerance, by the truth.
+            assert!(
+                g.reached && g.error_m.is_some_and(|e| e <= 0.1),
+                "seed {seed} goal {k}: {g:?}"
+            );
+            let t = g.t_docked_s.expect("docked at");
+            assert!(
+                t - since <= GOAL_WITHIN_S,
+                "seed {seed} goal {k} took {:.1} s",
+                t - since
+            );
+            since = t;
+        }
+        assert!(
+            docked == s.goals.len() || s.duration_s - since <= GOAL_WITHIN_S,
+            "seed {seed}: goal {docked} open for {:.1} s without docking",
+            s.duration_s - since
+        );
+        assert!(
+            (s.duration_s - MISSION_S).abs() < 1.0,
+            "seed {seed}: flew {} s",
+            s.duration_s
+        );
+        goals_docked += docked;
+        assert_eq!(
+            s.frames_outside_valid, 0,
+            "seed {seed}: left the valid region"
+        );
+        // The issue: never lost for more than 5 s.
+        assert!(
+            s.longest_lost_s <= 5.0,
+            "seed {seed}: lost for {} s",
+            s.longest_lost_s
+        );
+        // The estimate is vision's, not the truth, and within a few centimetres of it (the
+        // localizer's own tests hold it to sub-pixel; a mosaic pixel here is about 1 cm).
+        assert!(
+            s.position_error_m.max > 0.0 && s.position_error_m.p95 < 0.05,
+            "seed {seed}: {:?}",
+            s.position_error_m
+        );
+        // A match every 5 s from 0 s: 9 in 45 s (12 in 60 s were measured).
+        assert!(
+            s.mosaic_matches >= 8,
+            "seed {seed}: {} matches",
+            s.mosaic_matches
+        );
+        let _ = std::fs::remove_dir_all(&out);
     }
-    assert_eq!(s.frames_outside_valid, 0, "left the valid region");
-    // The issue: never lost for more than 5 s.
-    assert!(s.longest_lost_s <= 5.0, "lost for {} s", s.longest_lost_s);
-    // The estimate is vision's, not the truth, and within a few centimetres of it (the
-    // localizer's own tests hold it to sub-pixel; a mosaic pixel here is about 1 cm).
+    // The runs got somewhere: two goals a seed in 45 s (docked at 18.8 and 36.7 s on each of
+    // the three seeds when measured; a 60 s run adds a third at 55 s).
     assert!(
-        s.position_error_m.max > 0.0 && s.position_error_m.p95 < 0.05,
-        "{:?}",
-        s.position_error_m
+        goals_docked >= 6,
+        "{goals_docked} goals docked on three seeds"
     );
-    assert!(s.mosaic_matches >= 10, "{} matches", s.mosaic_matches);
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
