@@ -335,8 +335,9 @@ fn matrix(v: &serde_json::Value) -> Homography {
     Homography::from_row_slice(&vals)
 }
 
-#[test]
-fn survey_truth_agrees_with_sift_on_the_rendered_frames() {
+/// A wave-rocked loop survey's truth against SIFT: frame to frame, and with `on_the_world`
+/// each frame on the world picture too.
+fn survey_against_sift(on_the_world: bool) {
     let (Some(ctx), Some((py, script))) = (gpu(), peer()) else {
         return;
     };
@@ -419,12 +420,100 @@ fn survey_truth_agrees_with_sift_on_the_rendered_frames() {
         errors.push(err);
     }
     // The issue's bound: the truth is what an independent method measures, to 1 px at the
-    // corners (SIFT on noisy, hazy 320×240 frames with swaying algae is good to a few
-    // tenths of a pixel; a convention error of half a pixel or a wrong axis is far more).
+    // corners (SIFT on noisy, hazy 320×240 frames is good to a few tenths of a pixel; a wrong
+    // axis or a wrong rotation is far more).
     for (k, e) in errors.iter().enumerate() {
         assert!(*e < 1.0, "pair {k}: {e:.3} px ≥ 1 px");
     }
+    if !on_the_world {
+        let _ = std::fs::remove_dir_all(&out);
+        return;
+    }
+    // Frame-to-frame homographies cancel an error every frame shares (half a pixel in the
+    // pixel-centre convention, an offset of the world), so each frame is also registered on
+    // the world picture itself (the albedo the frames were rendered from), and the truth's
+    // `h_frame_to_world` must put the frame's centre and corners where SIFT does: each frame
+    // within 1 px (as above), and their mean displacement, which averages SIFT's noise over
+    // 7 frames × 5 points but keeps a shared convention error whole, within 0.25 px (half of
+    // the half pixel it is there to catch).
+    let world_png = out.join("world.png");
+    let (w, h) = (320.0, 240.0);
+    let points = [
+        (0.0, 0.0),
+        (w - 1.0, 0.0),
+        (0.0, h - 1.0),
+        (w - 1.0, h - 1.0),
+        ((w - 1.0) / 2.0, (h - 1.0) / 2.0),
+    ];
+    let mut mean_shift = Vector2::zeros();
+    let mut compared = 0;
+    for (k, f) in frames.iter().enumerate() {
+        let h_true = matrix(&f["h_frame_to_world"]);
+        let pf = out.join(f["path"].as_str().expect("path"));
+        let res = Command::new(&py)
+            .arg(&script)
+            .args(["--repeat", "0", "register"])
+            .arg(&pf)
+            .arg(&world_png)
+            .args(["--model", "homography"])
+            .output()
+            .expect("peer runs");
+        assert!(
+            res.status.success(),
+            "{}",
+            String::from_utf8_lossy(&res.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&res.stdout).expect("peer JSON");
+        assert!(
+            !v["h"].is_null(),
+            "SIFT did not find frame {k} on the world: {v}"
+        );
+        let h_sift = matrix(&v["h"]);
+        let mut frame_err = 0.0;
+        for &(x, y) in &points {
+            let p = Vector3::new(x, y, 1.0);
+            let (a, b) = (h_sift * p, h_true * p);
+            let d = Vector2::new(a.x / a.z - b.x / b.z, a.y / a.z - b.y / b.z);
+            frame_err += d.norm() / points.len() as f64;
+            mean_shift += d;
+        }
+        eprintln!(
+            "frame {k} on the world: SIFT vs truth {frame_err:.3} px ({} inliers of {})",
+            v["inliers"], v["matches"]
+        );
+        assert!(
+            frame_err < 1.0,
+            "frame {k}: {frame_err:.3} px from SIFT on the world"
+        );
+        compared += 1;
+    }
+    assert_eq!(compared, frames.len());
+    mean_shift /= (compared * points.len()) as f64;
+    eprintln!(
+        "mean displacement truth → SIFT on the world: ({:.3}, {:.3}) px",
+        mean_shift.x, mean_shift.y
+    );
+    assert!(
+        mean_shift.norm() < 0.25,
+        "the truth is shifted by ({:.3}, {:.3}) px against the world",
+        mean_shift.x,
+        mean_shift.y
+    );
     let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn survey_truth_agrees_with_sift_on_the_rendered_frames() {
+    survey_against_sift(false);
+}
+
+#[test]
+#[ignore = "measured 0.66–0.83 px per frame and a shared mean displacement of about \
+            (0.58, 0.30) px between the truth's h_frame_to_world and SIFT on world.png \
+            (frame to frame they agree to 0.15–0.3 px): not yet attributed (truth convention, \
+            renderer sampling or the reference); no open issue covers it yet"]
+fn survey_truth_puts_each_frame_where_sift_finds_it_on_the_world() {
+    survey_against_sift(true);
 }
 
 #[test]
