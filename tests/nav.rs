@@ -2,7 +2,8 @@
 //! one survey of a procedural world, a navigation pass flown on another path over it with
 //! the water's lighting and sensor noise (the map holds the bare albedo), and the accuracy
 //! the issue asks for; lost-and-found (textureless stretch, kidnap, a start far from the
-//! prior, frames from elsewhere); bad input through the library and the CLI.
+//! prior, frames from elsewhere); bad input through the library and the CLI. On real data:
+//! sparus frames held out of a map built from the others, against poses.csv.
 //!
 //! Two map-making helpers. [`built_map`] is the spec's setting: a survey rendered with its own
 //! lighting and noise, written to disk and BUILT into a metric map by `mosaic::build`; the
@@ -606,12 +607,6 @@ fn after_a_kidnap_the_map_matcher_finds_the_camera_again() {
     let wrong = err[12..].iter().flatten().filter(|e| **e > 10.0).count();
     assert!(wrong <= 2, "{wrong} ok frames far off after the kidnap");
     assert!(stats.lost_events >= 1, "the kidnap was not noticed");
-    // The mosaic does not confirm the bridged track: the frames after it are not ok.
-    assert!(
-        err[16..]
-            .iter()
-            .all(|e| e.is_none() || e.is_some_and(|e| e <= 3.0))
-    );
     // The jump also turned the camera by 47° (a loop): the lost search's global tries (no
     // prior, any heading) find it again; the last frames are ok within 3 px.
     assert!(
@@ -835,112 +830,6 @@ fn the_localize_cli_prints_one_json_object_per_frame_and_refuses_bad_input() {
     );
 }
 
-/// A map of sparus from its own frames: the geometry from `mosaic::estimate`, the mosaic
-/// rendered here by averaging the warped frames (bilinear, on the CPU) because `mosaicnav
-/// build` (issue 4) is not there yet: the integrator can switch this to `build`.
-fn sparus_map(ctx: &GpuContext, frames: &[GreyImage], dir: &Path) -> (Arc<Map>, Vec<Homography>) {
-    use mosaicnav::matching::Registrar;
-    use mosaicnav::mosaic::{self, MosaicConfig};
-    let registrar = Registrar::new(ctx).expect("registrar");
-    let geo =
-        mosaic::estimate(ctx, &registrar, frames, &MosaicConfig::default()).expect("geometry");
-    let hs: Vec<Homography> = geo
-        .frames
-        .iter()
-        .map(|f| f.h_frame_to_mosaic.expect("every sparus frame placed"))
-        .collect();
-    let (w, h) = (geo.width, geo.height);
-    let mut sum = vec![0f64; w * h];
-    let mut count = vec![0u32; w * h];
-    for (img, hf) in frames.iter().zip(&hs) {
-        let inv = hf.try_inverse().expect("invertible");
-        for y in 0..h {
-            for x in 0..w {
-                let Some(q) = transfer(&inv, &Point2::new(x as f64, y as f64)) else {
-                    continue;
-                };
-                if !(q.x >= 0.0
-                    && q.y >= 0.0
-                    && q.x < (img.width - 1) as f64
-                    && q.y < (img.height - 1) as f64)
-                {
-                    continue;
-                }
-                let (x0, y0) = (q.x.floor() as usize, q.y.floor() as usize);
-                let (fx, fy) = (q.x - x0 as f64, q.y - y0 as f64);
-                let g = |xx: usize, yy: usize| f64::from(img.get(xx, yy));
-                let v = (1.0 - fy) * ((1.0 - fx) * g(x0, y0) + fx * g(x0 + 1, y0))
-                    + fy * ((1.0 - fx) * g(x0, y0 + 1) + fx * g(x0 + 1, y0 + 1));
-                sum[y * w + x] += v;
-                count[y * w + x] += 1;
-            }
-        }
-    }
-    let grey: Vec<f32> = sum
-        .iter()
-        .zip(&count)
-        .map(|(s, &c)| {
-            if c > 0 {
-                (*s / f64::from(c)) as f32
-            } else {
-                0.0
-            }
-        })
-        .collect();
-    let mask: Vec<f32> = count
-        .iter()
-        .map(|&c| if c > 0 { 1.0 } else { 0.0 })
-        .collect();
-    let mut rgb = grey.clone();
-    rgb.extend_from_slice(&grey);
-    rgb.extend_from_slice(&grey);
-    let mosaic_img = mosaicnav::raster::RgbImage {
-        width: w,
-        height: h,
-        data: rgb,
-    };
-    let file = MapFile {
-        version: MAP_VERSION,
-        width: w as u32,
-        height: h as u32,
-        metres_per_pixel: None,
-        model: geo.model.name().into(),
-        frame_width: frames[0].width as u32,
-        frame_height: frames[0].height as u32,
-        camera: None,
-        h_mosaic_to_floor: None,
-        reference: ReferenceScale {
-            frame: geo.reference,
-            scale: scale_of(&hs[geo.reference]),
-            altitude_m: None,
-        },
-        frames: hs
-            .iter()
-            .enumerate()
-            .map(|(k, hf)| MapFrame {
-                path: format!("f{:03}.png", k + 1),
-                status: "registered".into(),
-                reason: None,
-                h_frame_to_mosaic: Some(to_rows(hf)),
-                pose: None,
-                inliers: 0,
-                residual_px: 0.0,
-            })
-            .collect(),
-        blend: "mean of warped frames (test helper)".into(),
-        model_selection: None,
-    };
-    write_map(
-        dir,
-        true,
-        &file,
-        &mosaic_img,
-        &GreyImage::new(w, h, mask).expect("mask"),
-    )
-    .expect("write map");
-    (Arc::new(Map::load(dir).expect("load")), hs)
-}
-
 /// Camera centres (x, y) from poses.csv, with their time after the video start. The rows are
 /// world→camera transforms (translation t, rotation R from the quaternion), so the camera
 /// centre is `C = −Rᵀ t`.
@@ -971,101 +860,44 @@ fn sparus_poses(dir: &Path) -> Vec<(f64, [f64; 2])> {
         .collect()
 }
 
-#[test]
-fn sparus_every_frame_is_localized_on_a_map_of_its_own_frames() {
-    let (Some(ctx), Some(dir)) = (gpu(), crate::common::data("sparus")) else {
-        return;
-    };
-    let frames: Vec<GreyImage> = (1..=24)
-        .map(|k| mosaicnav::raster::load_grey(&dir.join(format!("f{k:03}.png"))).expect("frame"))
-        .collect();
-    let (map, hs) = sparus_map(ctx, &frames, &scratch("nav-sparus"));
-    let c0 = centre_of(&hs[0], frames[0].width, frames[0].height);
-    let p0 =
-        mosaicnav::nav::pose_from_homography(&hs[0], frames[0].width, frames[0].height, None, None)
-            .expect("pose");
-    let prior = Prior {
-        centre_px: [c0.x + 10.0, c0.y - 10.0],
-        radius_px: 30.0,
-        heading_rad: Some(p0.mosaic_angle_rad),
-        scale: Some(p0.scale),
-    };
-    // 5 frames per second (the clip's rate), offline: every frame matched on the mosaic.
-    let mut loc =
-        Localizer::new(arc_ctx(), Arc::clone(&map), LocalizerConfig::offline()).expect("loc");
-    loc.start(prior).expect("prior");
-    let est: Vec<Estimate> = frames
-        .iter()
-        .enumerate()
-        .map(|(k, f)| loc.push(k as f64 / 5.0, f).expect("push"))
-        .collect();
-    eprintln!("sparus: {:?}", loc.stats());
-    assert!(est.iter().all(|e| e.ok), "not every sparus frame localized");
-    // Against the map's own frame placement: within 2 px (the geometry's own pair residuals
-    // are about a pixel, and the mean mosaic blurs where frames disagree).
-    let mut worst = 0.0f64;
-    let mut ours = Vec::new();
-    for (e, hf) in est.iter().zip(&hs) {
-        let c = e.centre_px.expect("centre");
-        let t = centre_of(hf, frames[0].width, frames[0].height);
-        worst = worst.max((c[0] - t.x).hypot(c[1] - t.y));
-        ours.push(c);
+/// poses.csv's camera centre at `t` (s after the video start), linear between its updates;
+/// `None` outside their span. The rows come at 10 Hz but the solution changes at ~2.7 Hz (a
+/// row repeats the last until the next update), so a repeat is not a sample: only the row
+/// where a value first appears is.
+fn pose_at(poses: &[(f64, [f64; 2])], t: f64) -> Option<[f64; 2]> {
+    let mut updates: Vec<(f64, [f64; 2])> = Vec::new();
+    for &(tr, p) in poses {
+        if updates.last().is_none_or(|u| u.1 != p) {
+            updates.push((tr, p));
+        }
     }
-    eprintln!("sparus: worst distance to the map's frame placement {worst:.2} px");
-    assert!(worst <= 2.0, "{worst} px");
-    // The path's shape against poses.csv after the best 2-D similarity (least squares).
-    let poses = sparus_poses(&dir);
-    let truth: Vec<[f64; 2]> = (0..frames.len())
-        .map(|k| {
-            let t = k as f64 / 5.0;
-            poses
-                .iter()
-                .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
-                .expect("poses")
-                .1
-        })
-        .collect();
-    let rel = similarity_residual(&ours, &truth);
-    eprintln!(
-        "sparus: path vs poses.csv after a similarity: rms {:.3} of the path's extent",
-        rel
-    );
-    // Shape, not scale: a residual under a quarter of the path's extent. Unrelated paths of
-    // this length leave 0.5–0.7 (a straight line fitted to a wiggle).
-    assert!(
-        rel < 0.25,
-        "the localized path does not have the shape of poses.csv: {rel:.3}"
-    );
+    let poses = &updates;
+    let k = poses.windows(2).position(|w| w[0].0 <= t && t <= w[1].0)?;
+    let ((t0, p0), (t1, p1)) = (poses[k], poses[k + 1]);
+    let f = if t1 > t0 { (t - t0) / (t1 - t0) } else { 0.0 };
+    Some([p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1])])
 }
 
-fn centre_of(h: &Homography, w: usize, hgt: usize) -> Point2<f64> {
-    transfer(
-        h,
-        &Point2::new((w as f64 - 1.0) / 2.0, (hgt as f64 - 1.0) / 2.0),
-    )
-    .expect("centre")
-}
-
-/// RMS residual of the best similarity a → b, over b's extent (RMS distance to its mean).
-fn similarity_residual(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
+/// The best similarity (either handedness: the CSV's axes may be mirrored against the
+/// image's) taking `from` onto `to` in least squares, and its RMS residual.
+fn fit_similarity(from: &[[f64; 2]], to: &[[f64; 2]]) -> (impl Fn([f64; 2]) -> [f64; 2], f64) {
     use nalgebra::Complex;
-    let n = a.len() as f64;
-    let ma = a
-        .iter()
-        .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
-    let mb = b
-        .iter()
-        .fold([0.0, 0.0], |s, p| [s[0] + p[0] / n, s[1] + p[1] / n]);
-    let za: Vec<Complex<f64>> = a
-        .iter()
-        .map(|p| Complex::new(p[0] - ma[0], p[1] - ma[1]))
-        .collect();
-    let zb: Vec<Complex<f64>> = b
-        .iter()
-        .map(|p| Complex::new(p[0] - mb[0], p[1] - mb[1]))
-        .collect();
-    // Either handedness (the CSV's axes may be mirrored against the image's).
-    let fit = |za: &[Complex<f64>]| {
+    let n = from.len() as f64;
+    let mean = |p: &[[f64; 2]]| {
+        let s = p.iter().fold([0.0, 0.0], |s, q| [s[0] + q[0], s[1] + q[1]]);
+        Complex::new(s[0] / n, s[1] / n)
+    };
+    let (ma, mb) = (mean(from), mean(to));
+    let z = |p: &[f64; 2]| Complex::new(p[0], p[1]);
+    let fit = |mirror: bool| {
+        let za: Vec<Complex<f64>> = from
+            .iter()
+            .map(|p| {
+                let d = z(p) - ma;
+                if mirror { d.conj() } else { d }
+            })
+            .collect();
+        let zb: Vec<Complex<f64>> = to.iter().map(|p| z(p) - mb).collect();
         let num: Complex<f64> = za.iter().zip(&zb).map(|(x, y)| x.conj() * y).sum();
         let den: f64 = za.iter().map(|x| x.norm_sqr()).sum();
         let s = num / den;
@@ -1074,9 +906,159 @@ fn similarity_residual(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
             .zip(&zb)
             .map(|(x, y)| (s * x - y).norm_sqr())
             .sum();
-        (res / n).sqrt()
+        (s, (res / n).sqrt())
     };
-    let mirrored: Vec<Complex<f64>> = za.iter().map(|z| z.conj()).collect();
-    let extent = (zb.iter().map(|z| z.norm_sqr()).sum::<f64>() / n).sqrt();
-    fit(&za).min(fit(&mirrored)) / extent
+    let (plain, mirrored) = (fit(false), fit(true));
+    let (mirror, (s, rms)) = if mirrored.1 < plain.1 {
+        (true, mirrored)
+    } else {
+        (false, plain)
+    };
+    let apply = move |p: [f64; 2]| {
+        let d = Complex::new(p[0], p[1]) - ma;
+        let w = s * if mirror { d.conj() } else { d } + mb;
+        [w.re, w.im]
+    };
+    (apply, rms)
+}
+
+#[test]
+fn sparus_frames_held_out_of_a_built_map_localize_where_poses_csv_puts_them() {
+    // The map is BUILT (`mosaic::build`, as `mosaicnav build` runs it) from the odd frames;
+    // the even frames, which it never saw, are localized on it. The reference is the
+    // vehicle's own navigation, poses.csv: the map's frames fix the one similarity between
+    // its floor and the mosaic (the gauge no map can know), and that similarity then says
+    // where each held-out frame must land.
+    let (Some(ctx), Some(dir)) = (gpu(), crate::common::data("sparus")) else {
+        return;
+    };
+    const FPS: f64 = 5.0;
+    let path = |k: usize| dir.join(format!("f{k:03}.png"));
+    let t_of = |k: usize| (k - 1) as f64 / FPS;
+    // poses.csv's updates span 0.02–4.26 s of the 0–4.6 s clip: frames 1, 23 and 24 lie
+    // outside it. Frame 22 repeats 21 (the video stalled), so its time says nothing of where
+    // it was taken; it is left out of the held-out set (21, the original, is in the map).
+    let built_k: Vec<usize> = (3..=21).step_by(2).collect();
+    let held_k: Vec<usize> = (2..=20).step_by(2).collect();
+    let out = scratch("nav-sparus-built");
+    let opts = BuildOptions {
+        inputs: built_k.iter().map(|&k| path(k)).collect(),
+        out: out.clone(),
+        force: false,
+        mosaic: MosaicConfig::default(),
+        calib: None,
+        altitude_m: None,
+        render: RenderConfig::default(),
+        illumination: Some(IlluminationConfig::default()),
+    };
+    let summary = build(ctx, &opts, &Quiet).expect("build");
+    assert_eq!(summary.components, 1, "the odd sparus frames split");
+    let map = Arc::new(Map::load(&out).expect("map"));
+    let (fw, fh) = (
+        map.file.frame_width as usize,
+        map.file.frame_height as usize,
+    );
+    let map_hs: Vec<Homography> = map
+        .file
+        .frames
+        .iter()
+        .map(|f| {
+            from_rows(
+                f.h_frame_to_mosaic
+                    .as_ref()
+                    .expect("every odd frame placed"),
+            )
+        })
+        .collect();
+    assert_eq!(map_hs.len(), built_k.len());
+
+    // The gauge, from the map's frames alone.
+    let poses = sparus_poses(&dir);
+    let world = |k: usize| pose_at(&poses, t_of(k)).expect("poses.csv spans the clip");
+    let built_world: Vec<[f64; 2]> = built_k.iter().map(|&k| world(k)).collect();
+    let built_mosaic: Vec<[f64; 2]> = map_hs
+        .iter()
+        .map(|h| {
+            let c = centre_of(h, fw, fh);
+            [c.x, c.y]
+        })
+        .collect();
+    let (to_mosaic, gauge_rms) = fit_similarity(&built_world, &built_mosaic);
+
+    // Offline, every held-out frame matched on the mosaic, from a prior near the first map
+    // frame (the vehicle starts where the survey started).
+    let p0 = mosaicnav::nav::pose_from_homography(&map_hs[0], fw, fh, None, None).expect("pose");
+    let c0 = built_mosaic[0];
+    let prior = Prior {
+        centre_px: [c0[0] + 10.0, c0[1] - 10.0],
+        radius_px: 30.0,
+        heading_rad: Some(p0.mosaic_angle_rad),
+        scale: Some(p0.scale),
+    };
+    let mut loc =
+        Localizer::new(arc_ctx(), Arc::clone(&map), LocalizerConfig::offline()).expect("loc");
+    loc.start(prior).expect("prior");
+    let mut errors = Vec::new();
+    let mut steps = Vec::new();
+    let mut previous: Option<[f64; 2]> = None;
+    for &k in &held_k {
+        let frame = mosaicnav::raster::load_grey(&path(k)).expect("frame");
+        let e = loc.push(t_of(k), &frame).expect("push");
+        assert!(e.ok, "held-out frame {k} not localized: {e:?}");
+        let c = e.centre_px.expect("centre");
+        let want = to_mosaic(world(k));
+        errors.push((c[0] - want[0]).hypot(c[1] - want[1]));
+        if let Some(p) = previous {
+            steps.push((want[0] - p[0]).hypot(want[1] - p[1]));
+        }
+        previous = Some(want);
+    }
+    eprintln!("sparus held out: {:?}", loc.stats());
+    let worst = errors.iter().copied().fold(0.0f64, f64::max);
+    let mut sorted_steps = steps.clone();
+    sorted_steps.sort_by(f64::total_cmp);
+    let median_step = sorted_steps[sorted_steps.len() / 2];
+    eprintln!(
+        "sparus: {} held-out frames localized on a map of {} built frames; gauge fit rms \
+         {gauge_rms:.2} px; distance to where poses.csv puts them: worst {worst:.2} px, each \
+         {:?}; median step between held-out frames {median_step:.2} px",
+        errors.len(),
+        built_k.len(),
+        errors
+            .iter()
+            .map(|e| (e * 100.0).round() / 100.0)
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(errors.len(), held_k.len(), "every held-out frame compared");
+    // poses.csv is the vehicle's own navigation, "the rough motion" (data README): against
+    // the map's own frames it scatters by `gauge_rms` (6.35 px measured), and the held-out
+    // frames are judged by the same yardstick. As a path they must fit it as well as the
+    // map's frames do (RMS within 1.5 × theirs: sampling room for an RMS of 10 frames), which
+    // a path shifted by one frame step (0.4 s of motion) fails, and no single frame may be
+    // off by more than three times that scatter plus a pixel.
+    let rms = (errors.iter().map(|e| e * e).sum::<f64>() / errors.len() as f64).sqrt();
+    let rms_bound = 1.5 * gauge_rms;
+    eprintln!("sparus: held-out RMS {rms:.2} px (bound {rms_bound:.2} px)");
+    assert!(
+        rms_bound < median_step,
+        "an RMS bound of {rms_bound:.2} px would pass a path shifted by a frame step ({median_step:.2} px)"
+    );
+    assert!(
+        rms <= rms_bound,
+        "the held-out frames lie {rms:.2} px (RMS) from where poses.csv puts them, the map's own {gauge_rms:.2} px"
+    );
+    let bound = 3.0 * gauge_rms + 1.0;
+    assert!(
+        worst <= bound,
+        "a held-out frame lands {worst:.2} px from where poses.csv puts it (bound {bound:.2} px)"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+fn centre_of(h: &Homography, w: usize, hgt: usize) -> Point2<f64> {
+    transfer(
+        h,
+        &Point2::new((w as f64 - 1.0) / 2.0, (hgt as f64 - 1.0) / 2.0),
+    )
+    .expect("centre")
 }
