@@ -3,9 +3,12 @@
 //! - `kernels`: every GPU kernel against its CPU twin.
 //! - `raster`: image formats and depths, the adapter report and the no-adapter message.
 //! - `registration`: accuracy on real data with true homographies, agreement with the peer
-//!   (SIFT + MAGSAC++), real underwater pairs, and bad input through the library and the CLI.
+//!   (SIFT + MAGSAC++), real underwater pairs judged by the images themselves (the high-passed
+//!   overlap's correlation, a reference every pair has), and bad input through the library
+//!   and the CLI.
 //! - `render`: warp and blend kernels against their twins, tiling, simulated surveys
 //!   mosaicked back into their world, real sequences, and `build`'s bad input.
+//! - `map`: the rules a map folder must hold to load (sizes, scales, fields, JSON).
 //! - `safety`: what `--force` and `demo` may replace, one writer per output, decompression
 //!   bombs, truncated files, FIFOs, file outputs, numbers checked up front, and a bounded
 //!   property test of every decoder and parser a user's file reaches.
@@ -17,7 +20,8 @@
 //! - `control`: the servo law's promised decay, auto-altitude, a closed-loop mission with
 //!   perfect localization over a truth map, and bad mission input through the CLI.
 //! - `nav`: localization on the mosaic on simulated runs with truth (accuracy, lost and found,
-//!   bad input, the `localize` CLI).
+//!   bad input, the `localize` CLI), and real sparus frames held out of a built map against
+//!   the vehicle's own navigation (poses.csv).
 //!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
@@ -25,6 +29,7 @@ mod common;
 mod control;
 mod illumination;
 mod kernels;
+mod map;
 mod mosaic;
 mod nav;
 mod plan;

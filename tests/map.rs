@@ -1,0 +1,305 @@
+//! A map folder's rules as `Map::load` holds them: a map a user edited, truncated or
+//! assembled from two builds is refused with the rule it breaks named, never loaded with a
+//! wrong size, scale or homography. Each case starts from a valid map (which must load) and
+//! breaks one thing.
+
+use std::path::Path;
+
+use mosaicnav::geometry::Homography;
+use mosaicnav::mosaic::map::{
+    MAP_VERSION, Map, MapError, MapFile, MapFrame, ReferenceScale, to_rows, write_map,
+};
+use mosaicnav::raster::{GreyImage, RgbImage};
+use mosaicnav::sim::Intrinsics;
+
+use crate::common::scratch;
+
+const W: usize = 40;
+const H: usize = 30;
+
+/// A small metric map of one frame, as `build` would write it.
+fn write_valid(dir: &Path) {
+    let mosaic = RgbImage {
+        width: W,
+        height: H,
+        data: (0..3 * W * H).map(|i| (i % 255) as f32 / 255.0).collect(),
+    };
+    let mask = GreyImage::new(
+        W,
+        H,
+        (0..W * H)
+            .map(|i| if i % W < 20 { 1.0 } else { 0.0 })
+            .collect(),
+    )
+    .expect("mask");
+    let file = MapFile {
+        version: MAP_VERSION,
+        width: W as u32,
+        height: H as u32,
+        metres_per_pixel: Some(0.01),
+        model: "similarity".into(),
+        frame_width: 32,
+        frame_height: 24,
+        camera: Some(Intrinsics::with_size(32, 24).expect("camera")),
+        h_mosaic_to_floor: Some(to_rows(&Homography::new(
+            0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 1.0,
+        ))),
+        reference: ReferenceScale {
+            frame: 0,
+            scale: 1.0,
+            altitude_m: Some(1.5),
+        },
+        frames: vec![MapFrame {
+            path: "a.png".into(),
+            status: "registered".into(),
+            reason: None,
+            h_frame_to_mosaic: Some(to_rows(&Homography::identity())),
+            pose: None,
+            inliers: 10,
+            residual_px: 0.1,
+        }],
+        blend: "test".into(),
+        model_selection: None,
+    };
+    write_map(dir, false, &file, &mosaic, &mask).expect("write map");
+}
+
+fn json(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("map.json")).expect("map.json"))
+        .expect("JSON")
+}
+
+fn set_json(dir: &Path, v: &serde_json::Value) {
+    std::fs::write(dir.join("map.json"), v.to_string()).expect("write map.json");
+}
+
+#[test]
+fn maps_that_break_a_rule_are_refused_by_name() {
+    let root = scratch("map-rules");
+    std::fs::create_dir_all(&root).expect("scratch");
+    let control = root.join("valid");
+    write_valid(&control);
+    let map = Map::load(&control).expect("the valid map loads");
+    assert_eq!((map.mosaic.width, map.mosaic.height), (W, H));
+
+    type Break = Box<dyn Fn(&Path)>;
+    let edit = |f: fn(&mut serde_json::Value)| -> Break {
+        Box::new(move |dir: &Path| {
+            let mut v = json(dir);
+            f(&mut v);
+            set_json(dir, &v);
+        })
+    };
+    let other_png = |name: &'static str, w: usize, h: usize| -> Break {
+        Box::new(move |dir: &Path| {
+            let p = dir.join(name);
+            std::fs::remove_file(&p).expect("remove");
+            if name == "mask.png" {
+                GreyImage::filled(w, h, 1.0).save_png(&p).expect("png");
+            } else {
+                RgbImage {
+                    width: w,
+                    height: h,
+                    data: vec![0.5; 3 * w * h],
+                }
+                .save_png(&p)
+                .expect("png");
+            }
+        })
+    };
+    // (what breaks, how, words the error must hold)
+    let cases: Vec<(&str, Break, &[&str])> = vec![
+        (
+            "map.json declares another size than mosaic.png",
+            edit(|v| v["width"] = (W + 1).into()),
+            &["mosaic", "41×30"],
+        ),
+        (
+            "mosaic.png from another build",
+            other_png("mosaic.png", W, H + 2),
+            &["mosaic", "40×30"],
+        ),
+        (
+            "mask.png from another build",
+            other_png("mask.png", W + 2, H),
+            &["mask", "40×30"],
+        ),
+        (
+            "a zero-sized mosaic",
+            edit(|v| v["height"] = 0.into()),
+            &["40×0"],
+        ),
+        (
+            "negative metres per pixel",
+            edit(|v| v["metres_per_pixel"] = (-0.01).into()),
+            &["metres_per_pixel"],
+        ),
+        (
+            "zero metres per pixel",
+            edit(|v| v["metres_per_pixel"] = 0.0.into()),
+            &["metres_per_pixel"],
+        ),
+        (
+            "a zero reference scale",
+            edit(|v| v["reference"]["scale"] = 0.0.into()),
+            &["reference scale"],
+        ),
+        (
+            "a negative reference scale",
+            edit(|v| v["reference"]["scale"] = (-1.0).into()),
+            &["reference scale"],
+        ),
+        (
+            "a camera with a negative focal length",
+            edit(|v| v["camera"]["fx"] = (-10.0).into()),
+            &["inconsistent", "fx"],
+        ),
+        (
+            "a homography with a string in it",
+            edit(|v| v["frames"][0]["h_frame_to_mosaic"][0][0] = "x".into()),
+            &["map.json"],
+        ),
+        (
+            "a homography with a row missing",
+            edit(|v| {
+                v["frames"][0]["h_frame_to_mosaic"]
+                    .as_array_mut()
+                    .expect("rows")
+                    .pop();
+            }),
+            &["map.json"],
+        ),
+        (
+            "no version",
+            edit(|v| {
+                v.as_object_mut().expect("object").remove("version");
+            }),
+            &["version"],
+        ),
+        (
+            "another version",
+            edit(|v| v["version"] = (MAP_VERSION + 1).into()),
+            &["version"],
+        ),
+        (
+            "no reference (a missing field)",
+            edit(|v| {
+                v.as_object_mut().expect("object").remove("reference");
+            }),
+            &["reference"],
+        ),
+        (
+            "no frames (a missing field)",
+            edit(|v| {
+                v.as_object_mut().expect("object").remove("frames");
+            }),
+            &["frames"],
+        ),
+        (
+            "truncated map.json",
+            Box::new(|dir: &Path| {
+                let text = std::fs::read_to_string(dir.join("map.json")).expect("read");
+                std::fs::write(dir.join("map.json"), &text[..text.len() / 2]).expect("write");
+            }),
+            &["not json"],
+        ),
+        (
+            // JSON holds no NaN or infinity; a literal past f64's range is the nearest a file
+            // comes to a non-finite homography, and must not load as one.
+            "an overflowing number in a homography",
+            Box::new(|dir: &Path| {
+                let text = std::fs::read_to_string(dir.join("map.json")).expect("read");
+                let mut v = json(dir);
+                v["frames"][0]["h_frame_to_mosaic"][0][0] = 12345.678.into();
+                let edited = v.to_string().replace("12345.678", "1e999");
+                assert_ne!(edited, text);
+                std::fs::write(dir.join("map.json"), edited).expect("write");
+            }),
+            &["map.json"],
+        ),
+        (
+            "no mask.png",
+            Box::new(|dir: &Path| std::fs::remove_file(dir.join("mask.png")).expect("rm")),
+            &["mask.png"],
+        ),
+    ];
+    let mut refused = 0;
+    for (k, (what, break_it, words)) in cases.iter().enumerate() {
+        let dir = root.join(format!("case-{k}"));
+        write_valid(&dir);
+        break_it(&dir);
+        match Map::load(&dir) {
+            Ok(_) => panic!("{what}: the map loaded"),
+            Err(e) => {
+                let msg = e.to_string();
+                eprintln!("{what}: {msg}");
+                for w in *words {
+                    assert!(
+                        msg.to_lowercase().contains(&w.to_lowercase()),
+                        "{what}: {w:?} not in {msg:?}"
+                    );
+                }
+                if matches!(e, MapError::Inconsistent { .. } | MapError::NotAMap { .. }) {
+                    assert!(msg.contains(&*dir.to_string_lossy()), "{what}: {msg}");
+                }
+                refused += 1;
+            }
+        }
+    }
+    assert_eq!(refused, cases.len());
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn plan_on_a_map_folder_keeps_to_its_covered_region() {
+    // `plan --map` reads the map's mask (README): the path runs from the start to the goal
+    // through covered pixels only (the mask covers x < 20 of the 40 × 30 mosaic).
+    let root = scratch("map-plan");
+    std::fs::create_dir_all(&root).expect("scratch");
+    let dir = root.join("map");
+    write_valid(&dir);
+    let map = Map::load(&dir).expect("map");
+    let plan = |dir: &Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+            .args(["plan", "--map"])
+            .arg(dir)
+            .args(["--from", "4,4", "--to", "15,25", "--json"])
+            .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+            .output()
+            .expect("the binary runs")
+    };
+    let out = plan(&dir);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "plan --map failed: {stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let path: Vec<[f64; 2]> = serde_json::from_value(v["path"].clone()).expect("path points");
+    assert!(path.len() >= 2, "{v}");
+    // Cell centres of the planning grid: within one cell of the asked-for ends.
+    let cell = v["grid"]["scale"].as_f64().expect("grid scale");
+    let near = |p: [f64; 2], q: [f64; 2]| (p[0] - q[0]).hypot(p[1] - q[1]) <= cell;
+    assert!(near(path[0], [4.0, 4.0]), "starts at {:?}", path[0]);
+    assert!(
+        near(path[path.len() - 1], [15.0, 25.0]),
+        "ends at {:?}",
+        path.last()
+    );
+    for p in &path {
+        assert!(
+            map.covered(p[0], p[1]),
+            "{p:?} is outside the covered region"
+        );
+    }
+    assert!(v["path_cost"].as_f64().is_some_and(|c| c > 0.0), "{v}");
+    // A goal outside the covered region is refused, not planned to.
+    let off = std::process::Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["plan", "--map"])
+        .arg(&dir)
+        .args(["--from", "4,4", "--to", "35,25", "--json"])
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .expect("the binary runs");
+    let stderr = String::from_utf8_lossy(&off.stderr);
+    assert!(!off.status.success() && off.stdout.is_empty(), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&root);
+}
