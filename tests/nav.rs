@@ -951,6 +951,7 @@ fn sparus_frames_held_out_of_a_built_map_localize_where_poses_csv_puts_them() {
         altitude_m: None,
         render: RenderConfig::default(),
         illumination: Some(IlluminationConfig::default()),
+        frame_memory: Default::default(),
     };
     let summary = build(ctx, &opts, &Quiet).expect("build");
     assert_eq!(summary.components, 1, "the odd sparus frames split");
