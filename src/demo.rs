@@ -87,38 +87,59 @@ pub static DEMO_OUTPUT: OutputKind = OutputKind {
     ],
 };
 
+/// Errors of the demo. A stage's error is the source of the variant naming the stage, so the
+/// command line prints the stage first and then the cause, without repeating it.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
-    #[error("survey: {0}")]
+    #[error("survey")]
     Sim(#[from] crate::sim::SimError),
-    #[error("build: {0}")]
+    #[error("build")]
     Build(#[from] crate::mosaic::build::BuildError),
-    #[error("map: {0}")]
+    #[error("map")]
     Map(#[from] MapError),
-    #[error("mission: {0}")]
+    #[error("mission")]
     Mission(#[from] MissionError),
     /// Writing the mission's record.
-    #[error("mission: {0}")]
+    #[error("mission record")]
     Report(#[from] ReportError),
-    #[error("control: {0}")]
+    #[error("control")]
     Control(#[from] crate::control::ControlError),
-    #[error("camera: {0}")]
+    #[error("camera")]
     Camera(#[from] crate::geometry::camera::CameraError),
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
-    #[error("{what} {path}: {message}")]
+    #[error("{what} {path}")]
     Io {
         what: &'static str,
         path: PathBuf,
-        message: String,
+        #[source]
+        source: std::io::Error,
     },
+    #[error("{what} {path}")]
+    Json {
+        what: &'static str,
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The built map has no floor scale, so it cannot be tied to the world.
+    #[error("not metric {path}: no h_mosaic_to_floor")]
+    NotMetric { path: PathBuf },
 }
 
-fn io(what: &'static str, path: &Path, e: impl ToString) -> DemoError {
+fn io(what: &'static str, path: &Path, source: std::io::Error) -> DemoError {
     DemoError::Io {
         what,
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source,
+    }
+}
+
+fn json_err(what: &'static str, path: &Path, source: serde_json::Error) -> DemoError {
+    DemoError::Json {
+        what,
+        path: path.to_path_buf(),
+        source,
     }
 }
 
@@ -198,7 +219,8 @@ pub fn run(
 
     // 3. Build the map with the calibrated camera and the altitude.
     let calib = out.join("camera.json");
-    let text = serde_json::to_string_pretty(&camera).map_err(|e| io("cannot write", &calib, e))?;
+    let text =
+        serde_json::to_string_pretty(&camera).map_err(|e| json_err("cannot write", &calib, e))?;
     write_file(&calib, text.as_bytes(), FileKind::Text, &[])?;
     let frames: Vec<PathBuf> = (0..survey.frames)
         .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
@@ -293,7 +315,8 @@ pub fn run(
         outputs,
     };
     let json = out.join("demo.json");
-    let text = serde_json::to_string_pretty(&report).map_err(|e| io("cannot write", &json, e))?;
+    let text =
+        serde_json::to_string_pretty(&report).map_err(|e| json_err("cannot write", &json, e))?;
     write_file(&json, text.as_bytes(), FileKind::Text, &[])?;
     Ok(report)
 }
@@ -309,19 +332,21 @@ fn tie_to_world(
     let text =
         std::fs::read_to_string(&truth_path).map_err(|e| io("cannot read", &truth_path, e))?;
     let truth: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| io("cannot parse", &truth_path, e))?;
+        serde_json::from_str(&text).map_err(|e| json_err("cannot parse", &truth_path, e))?;
     let mpp_w = truth["world_metres_per_pixel"]
         .as_f64()
         .unwrap_or(WORLD_MPP);
     let json_path = map_dir.join(MAP_JSON);
     let text = std::fs::read_to_string(&json_path).map_err(|e| io("cannot read", &json_path, e))?;
     let mut file: map::MapFile =
-        serde_json::from_str(&text).map_err(|e| io("cannot parse", &json_path, e))?;
+        serde_json::from_str(&text).map_err(|e| json_err("cannot parse", &json_path, e))?;
     let m2f = file
         .h_mosaic_to_floor
         .as_ref()
         .map(from_rows)
-        .ok_or_else(|| io("not metric", &json_path, "no h_mosaic_to_floor"))?;
+        .ok_or_else(|| DemoError::NotMetric {
+            path: json_path.clone(),
+        })?;
     let corners = image_corners(f64::from(camera.width), f64::from(camera.height));
     let (mut floor, mut world) = (Vec::new(), Vec::new());
     let empty = Vec::new();
@@ -355,7 +380,7 @@ fn tie_to_world(
     }
     let g = georeference(&mut file, &floor, &world)?;
     let text =
-        serde_json::to_string_pretty(&file).map_err(|e| io("cannot write", &json_path, e))?;
+        serde_json::to_string_pretty(&file).map_err(|e| json_err("cannot write", &json_path, e))?;
     write_file(&json_path, text.as_bytes(), FileKind::Text, &[])?;
     Ok(g)
 }

@@ -46,6 +46,14 @@ pub enum OutputError {
         #[source]
         source: std::io::Error,
     },
+    /// The folder an output goes into does not let us create anything in it.
+    #[error("output {path} cannot be used: cannot write in {dir}")]
+    NotWritable {
+        path: PathBuf,
+        dir: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> OutputError {
@@ -310,7 +318,11 @@ pub fn preflight(
     let probe = existing.join(format!(".{name}.probe-{}", std::process::id()));
     std::fs::create_dir(&probe)
         .and_then(|()| std::fs::remove_dir(&probe))
-        .map_err(|e| refused(out, format!("cannot write in {}: {e}", existing.display())))
+        .map_err(|source| OutputError::NotWritable {
+            path: out.to_path_buf(),
+            dir: existing.to_path_buf(),
+            source,
+        })
 }
 
 /// `path` made absolute and free of `..` and links as far as it exists (the rest appended),
@@ -396,7 +408,11 @@ impl OutputLock {
                 .create(true)
                 .truncate(false)
                 .open(&path)
-                .map_err(|e| refused(out, format!("cannot write in {}: {e}", parent.display())))?;
+                .map_err(|source| OutputError::NotWritable {
+                    path: out.to_path_buf(),
+                    dir: parent.to_path_buf(),
+                    source,
+                })?;
             match file.try_lock() {
                 Ok(()) => {}
                 Err(std::fs::TryLockError::WouldBlock) => {
@@ -589,8 +605,11 @@ impl StagedDir {
         let pid = std::process::id();
         let tmp = parent.join(format!(".{name}.tmp-{pid}"));
         let old = parent.join(format!(".{name}.old-{pid}"));
-        std::fs::create_dir(&tmp)
-            .map_err(|e| refused(out, format!("cannot write in {}: {e}", parent.display())))?;
+        std::fs::create_dir(&tmp).map_err(|source| OutputError::NotWritable {
+            path: out.to_path_buf(),
+            dir: parent.to_path_buf(),
+            source,
+        })?;
         Ok(Self {
             out: out.to_path_buf(),
             tmp,

@@ -15,10 +15,25 @@ const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
 /// Errors of image I/O.
 #[derive(Debug, thiserror::Error)]
 pub enum RasterError {
-    #[error("cannot read image {path}: {message}")]
-    Read { path: PathBuf, message: String },
-    #[error("cannot decode image {path}: {message}")]
-    Decode { path: PathBuf, message: String },
+    #[error("cannot read image {path}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot decode image {path}")]
+    Decode {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("cannot decode image {path}: the file is empty")]
+    EmptyFile { path: PathBuf },
+    #[error(
+        "cannot decode image {path}: the JPEG is truncated (it does not end with the \
+         end-of-image marker)"
+    )]
+    TruncatedJpeg { path: PathBuf },
     #[error("image {path} is empty ({width}×{height})")]
     Empty {
         path: PathBuf,
@@ -32,8 +47,12 @@ pub enum RasterError {
         height: u32,
         why: String,
     },
-    #[error("cannot write image {path}: {message}")]
-    Write { path: PathBuf, message: String },
+    #[error("cannot write image {path}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
     #[error("image data of {got} values does not fill {width}×{height}×{channels}")]
     BadSize {
         width: usize,
@@ -97,9 +116,9 @@ impl GreyImage {
                 got: self.data.len(),
             },
         )?;
-        img.save(path).map_err(|e| RasterError::Write {
+        img.save(path).map_err(|source| RasterError::Write {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            source,
         })
     }
 }
@@ -140,9 +159,9 @@ impl RgbImage {
                 got: self.data.len(),
             },
         )?;
-        img.save(path).map_err(|e| RasterError::Write {
+        img.save(path).map_err(|source| RasterError::Write {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            source,
         })
     }
 
@@ -250,22 +269,22 @@ impl ImageLimits {
     }
 }
 
-fn decode_err(path: &Path, message: impl Into<String>) -> RasterError {
+fn decode_err(path: &Path, source: image::ImageError) -> RasterError {
     RasterError::Decode {
         path: path.to_path_buf(),
-        message: message.into(),
+        source,
     }
 }
 
-fn read_err(path: &Path, message: impl Into<String>) -> RasterError {
+fn read_err(path: &Path, source: std::io::Error) -> RasterError {
     RasterError::Read {
         path: path.to_path_buf(),
-        message: message.into(),
+        source,
     }
 }
 
 fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64, RasterError> {
-    crate::input::check_regular_file(path, max_bytes).map_err(|e| read_err(path, e.to_string()))
+    crate::input::check_regular_file(path, max_bytes).map_err(|e| read_err(path, e))
 }
 
 /// The width and height a file's header declares, checked against `limits`, without decoding
@@ -273,12 +292,10 @@ fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64, RasterError> {
 pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), RasterError> {
     check_regular_file(path, limits.max_file_bytes)?;
     let reader = image::ImageReader::open(path)
-        .map_err(|e| read_err(path, e.to_string()))?
+        .map_err(|e| read_err(path, e))?
         .with_guessed_format()
-        .map_err(|e| decode_err(path, e.to_string()))?;
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| decode_err(path, e.to_string()))?;
+        .map_err(|e| read_err(path, e))?;
+    let (w, h) = reader.into_dimensions().map_err(|e| decode_err(path, e))?;
     if w == 0 || h == 0 {
         return Err(RasterError::Empty {
             path: path.to_path_buf(),
@@ -296,24 +313,25 @@ pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), Raste
 fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), RasterError> {
     let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
     if end < 2 || bytes[end - 2..end] != [0xFF, 0xD9] {
-        return Err(decode_err(
-            path,
-            "the JPEG is truncated (it does not end with the end-of-image marker)",
-        ));
+        return Err(RasterError::TruncatedJpeg {
+            path: path.to_path_buf(),
+        });
     }
     Ok(())
 }
 
 fn decode(path: &Path, limits: &ImageLimits) -> Result<image::DynamicImage, RasterError> {
     let (w, h) = image_size(path, limits)?;
-    let bytes = crate::input::read_file(path, limits.max_file_bytes)
-        .map_err(|e| read_err(path, e.to_string()))?;
+    let bytes =
+        crate::input::read_file(path, limits.max_file_bytes).map_err(|e| read_err(path, e))?;
     if bytes.is_empty() {
-        return Err(decode_err(path, "the file is empty"));
+        return Err(RasterError::EmptyFile {
+            path: path.to_path_buf(),
+        });
     }
     let mut reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .map_err(|e| decode_err(path, e.to_string()))?;
+        .map_err(|e| read_err(path, e))?;
     if reader.format() == Some(image::ImageFormat::Jpeg) {
         check_jpeg_complete(path, &bytes)?;
     }
@@ -324,9 +342,7 @@ fn decode(path: &Path, limits: &ImageLimits) -> Result<image::DynamicImage, Rast
     l.max_image_height = Some(h);
     l.max_alloc = Some(u64::from(w) * u64::from(h) * 8 + (64 << 20));
     reader.limits(l);
-    let img = reader
-        .decode()
-        .map_err(|e| decode_err(path, e.to_string()))?;
+    let img = reader.decode().map_err(|e| decode_err(path, e))?;
     if img.width() == 0 || img.height() == 0 {
         return Err(RasterError::Empty {
             path: path.to_path_buf(),

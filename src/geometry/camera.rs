@@ -54,6 +54,21 @@ pub enum CameraError {
     NotAPlaneHomography { what: String, why: String },
     #[error("calibration file {path}: {why}")]
     Calibration { path: PathBuf, why: String },
+    #[error("cannot read the calibration file {path}")]
+    CalibrationRead {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(
+        "calibration file {path} is not a calibration (expected {{\"width\", \"height\", \"fx\", \
+         \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"
+    )]
+    CalibrationJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
 }
 
 /// Most iterations of the fixed-point undistortion; converges to < 1e-6 px within a few for
@@ -277,12 +292,17 @@ impl Intrinsics {
             why,
         };
         // A calibration is a few hundred bytes; a megabyte is not one.
-        let text = crate::input::read_text(path, 1 << 20).map_err(|e| err(e.to_string()))?;
-        let intr: Intrinsics = serde_json::from_str(&text).map_err(|e| {
-            err(format!(
-                "{e} (expected {{\"width\", \"height\", \"fx\", \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"
-            ))
+        let text = crate::input::read_text(path, 1 << 20).map_err(|source| {
+            CameraError::CalibrationRead {
+                path: path.to_path_buf(),
+                source,
+            }
         })?;
+        let intr: Intrinsics =
+            serde_json::from_str(&text).map_err(|source| CameraError::CalibrationJson {
+                path: path.to_path_buf(),
+                source,
+            })?;
         intr.validate().map_err(|e| err(e.to_string()))?;
         Ok(intr)
     }

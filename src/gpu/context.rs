@@ -21,24 +21,48 @@ pub enum GpuError {
          `apt-get install mesa-vulkan-drivers` (Debian/Ubuntu); WGPU_BACKEND=gl tries OpenGL"
     )]
     NoAdapter { tried: String },
-    #[error("could not open the device on adapter {adapter}: {source}")]
+    #[error("could not open the device on adapter {adapter}")]
     RequestDevice {
         adapter: String,
         #[source]
         source: wgpu::RequestDeviceError,
     },
-    #[error("GPU validation error in {what}: {message}")]
-    Validation { what: String, message: String },
+    #[error("GPU validation error in {what}")]
+    Validation {
+        what: String,
+        #[source]
+        source: wgpu::Error,
+    },
+    /// A kernel's WGSL could not be assembled from its includes (before the device saw it).
+    #[error("cannot compose the shader of {what}: {message}")]
+    Shader { what: String, message: String },
     #[error("GPU ran out of memory in {what}")]
     OutOfMemory { what: String },
-    #[error("waiting for the GPU timed out or failed after {seconds:.0} s in {what}: {message}")]
+    #[error("waiting for the GPU timed out or failed after {seconds:.0} s in {what}")]
     Hung {
         what: String,
         seconds: f64,
-        message: String,
+        #[source]
+        source: wgpu::PollError,
     },
-    #[error("reading back {what} failed: {message}")]
-    Readback { what: String, message: String },
+    #[error("reading back {what} failed")]
+    Readback {
+        what: String,
+        #[source]
+        source: wgpu::BufferAsyncError,
+    },
+    #[error("reading back {what} failed: map callback never ran")]
+    ReadbackLost {
+        what: String,
+        #[source]
+        source: std::sync::mpsc::RecvTimeoutError,
+    },
+    #[error("reading back {what} failed")]
+    MapRange {
+        what: String,
+        #[source]
+        source: wgpu::MapRangeError,
+    },
     #[error("{what}: expected {expected} values, got {got}")]
     BadSize {
         what: String,
@@ -203,7 +227,7 @@ impl GpuContext {
         if let Some(e) = v {
             return Err(GpuError::Validation {
                 what: what.to_string(),
-                message: e.to_string(),
+                source: e,
             });
         }
         if o.is_some() {
@@ -306,10 +330,10 @@ impl GpuContext {
                 timeout: Some(DEVICE_WAIT_TIMEOUT),
             })
             .map(|_| ())
-            .map_err(|e| GpuError::Hung {
+            .map_err(|source| GpuError::Hung {
                 what: what.to_string(),
                 seconds: DEVICE_WAIT_TIMEOUT.as_secs_f64(),
-                message: e.to_string(),
+                source,
             })
     }
 
@@ -377,23 +401,25 @@ impl GpuContext {
             self.wait(what, None)?;
             match rx.recv_timeout(DEVICE_WAIT_TIMEOUT) {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => {
+                Ok(Err(source)) => {
                     return Err(GpuError::Readback {
                         what: what.to_string(),
-                        message: e.to_string(),
+                        source,
                     });
                 }
-                Err(e) => {
-                    return Err(GpuError::Readback {
+                Err(source) => {
+                    return Err(GpuError::ReadbackLost {
                         what: what.to_string(),
-                        message: format!("map callback never ran: {e}"),
+                        source,
                     });
                 }
             }
-            let view = s.get_mapped_range(..).map_err(|e| GpuError::Readback {
-                what: what.to_string(),
-                message: e.to_string(),
-            })?;
+            let view = s
+                .get_mapped_range(..)
+                .map_err(|source| GpuError::MapRange {
+                    what: what.to_string(),
+                    source,
+                })?;
             let usable = view.len() / std::mem::size_of::<T>() * std::mem::size_of::<T>();
             // Mapped ranges are aligned for any T a kernel writes; copy only if one is not.
             match bytemuck::try_cast_slice::<u8, T>(&view[..usable]) {

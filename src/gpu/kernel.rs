@@ -62,7 +62,7 @@ impl ComputeKernel {
         constants: &[(&str, f64)],
     ) -> Result<Self, GpuError> {
         let t = super::profile::start();
-        let source = super::shader::compose(source).map_err(|message| GpuError::Validation {
+        let source = super::shader::compose(source).map_err(|message| GpuError::Shader {
             what: label.to_string(),
             message,
         })?;

@@ -53,8 +53,14 @@ pub const FRAME_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "tif", "tiff", "pg
 pub enum BuildError {
     #[error("no frames: {why}")]
     NoFrames { why: String },
-    #[error("cannot read {path}: {message}")]
-    Io { path: PathBuf, message: String },
+    #[error("cannot read {path}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot read {path}: no such file or folder")]
+    NotFound { path: PathBuf },
     #[error(
         "frame {index} ({path}) is {width}×{height} but the first frame is {width0}×{height0}: all frames must be the same size"
     )]
@@ -246,9 +252,9 @@ pub fn list_frames(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, BuildError> {
     for p in inputs {
         if p.is_dir() {
             let mut files: Vec<PathBuf> = std::fs::read_dir(p)
-                .map_err(|e| BuildError::Io {
+                .map_err(|source| BuildError::Io {
                     path: p.clone(),
-                    message: e.to_string(),
+                    source,
                 })?
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|f| is_frame_file(f))
@@ -267,10 +273,7 @@ pub fn list_frames(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, BuildError> {
         } else if p.exists() {
             out.push(p.clone());
         } else {
-            return Err(BuildError::Io {
-                path: p.clone(),
-                message: "no such file or folder".into(),
-            });
+            return Err(BuildError::NotFound { path: p.clone() });
         }
     }
     Ok(out)

@@ -38,6 +38,24 @@ pub static MAP_OUTPUT: OutputKind = OutputKind {
 pub enum MapError {
     #[error("{path} is not a map directory: {why}")]
     NotAMap { path: PathBuf, why: String },
+    #[error("{path} is not a map directory: cannot read {MAP_JSON}")]
+    Unreadable {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not a map directory: {MAP_JSON} is not JSON")]
+    NotJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{path} is not a map directory: {MAP_JSON} does not hold a map")]
+    NotAMapFile {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     #[error("{path} is a map of version {found}; this mosaicnav reads version {MAP_VERSION}")]
     Version { path: PathBuf, found: u32 },
     #[error("map {path} is inconsistent: {why}")]
@@ -166,10 +184,17 @@ impl MapFile {
             return Err(not_a_map("it is not a directory".into()));
         }
         let json_path = dir.join(MAP_JSON);
-        let text = crate::input::read_text(&json_path, MAX_MAP_JSON_BYTES)
-            .map_err(|e| not_a_map(format!("cannot read {MAP_JSON}: {e}")))?;
-        let value: serde_json::Value = serde_json::from_str(&text)
-            .map_err(|e| not_a_map(format!("{MAP_JSON} is not JSON: {e}")))?;
+        let text = crate::input::read_text(&json_path, MAX_MAP_JSON_BYTES).map_err(|source| {
+            MapError::Unreadable {
+                path: dir.to_path_buf(),
+                source,
+            }
+        })?;
+        let value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|source| MapError::NotJson {
+                path: dir.to_path_buf(),
+                source,
+            })?;
         let version = value.get("version").and_then(|v| v.as_u64());
         match version {
             Some(v) if v == u64::from(MAP_VERSION) => {}
@@ -182,7 +207,10 @@ impl MapFile {
             None => return Err(not_a_map(format!("{MAP_JSON} has no \"version\""))),
         }
         let file: MapFile =
-            serde_json::from_value(value).map_err(|e| not_a_map(format!("{MAP_JSON}: {e}")))?;
+            serde_json::from_value(value).map_err(|source| MapError::NotAMapFile {
+                path: dir.to_path_buf(),
+                source,
+            })?;
         if file.width == 0 || file.height == 0 {
             return Err(MapError::Inconsistent {
                 path: dir.to_path_buf(),

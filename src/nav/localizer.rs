@@ -278,7 +278,7 @@ impl Localizer {
                             }
                         }
                     })
-                    .map_err(|e| NavError::MatcherThread(e.to_string()))?;
+                    .map_err(NavError::MatcherSpawn)?;
                 Matcher::Thread {
                     tx,
                     rx,

@@ -80,4 +80,6 @@ pub enum NavError {
     Map(String),
     #[error("the map matcher thread stopped: {0}")]
     MatcherThread(String),
+    #[error("cannot start the map matcher thread")]
+    MatcherSpawn(#[source] std::io::Error),
 }

@@ -190,7 +190,7 @@ pub enum PlanError {
     Npy(String),
     #[error("GPU distance transform failed")]
     Gpu(#[from] crate::gpu::GpuError),
-    #[error("i/o error on {path}: {source}")]
+    #[error("i/o error on {path}")]
     Io {
         path: String,
         #[source]

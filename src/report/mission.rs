@@ -122,9 +122,9 @@ pub fn tum(rows: impl Iterator<Item = (f64, [f64; 7])>) -> String {
 }
 
 fn write(path: &Path, text: &str) -> Result<(), ReportError> {
-    std::fs::write(path, text).map_err(|e| ReportError::Io {
+    std::fs::write(path, text).map_err(|source| ReportError::Io {
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source,
     })
 }
 
@@ -139,10 +139,11 @@ pub fn write_outputs(
     let staged = StagedDir::begin(out, force, &MISSION_OUTPUT, &[map.dir.as_path()])?;
     let dir = staged.path();
     write(&dir.join("trajectory.csv"), &trajectory_csv(result))?;
-    let summary = serde_json::to_string_pretty(&result.summary).map_err(|e| ReportError::Io {
-        path: dir.join("summary.json"),
-        message: e.to_string(),
-    })?;
+    let summary =
+        serde_json::to_string_pretty(&result.summary).map_err(|source| ReportError::Json {
+            path: dir.join("summary.json"),
+            source,
+        })?;
     write(&dir.join("summary.json"), &summary)?;
     write(
         &dir.join("estimated.tum"),

@@ -63,12 +63,23 @@ pub enum ReportError {
         gw: usize,
         gh: usize,
     },
-    #[error("cannot write {path}: {message}")]
-    Write { path: String, message: String },
-    #[error("I/O error on {path}: {message}")]
+    #[error("cannot write {path}")]
+    Write {
+        path: std::path::PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("I/O error on {path}")]
     Io {
         path: std::path::PathBuf,
-        message: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write {path}")]
+    Json {
+        path: std::path::PathBuf,
+        #[source]
+        source: serde_json::Error,
     },
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
@@ -302,9 +313,9 @@ pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), ReportError> {
         &mut std::io::Cursor::new(&mut bytes),
         image::ImageFormat::Png,
     )
-    .map_err(|e| ReportError::Write {
-        path: path.display().to_string(),
-        message: e.to_string(),
+    .map_err(|source| ReportError::Write {
+        path: path.to_path_buf(),
+        source,
     })?;
     Ok(crate::output::write_file(
         path,

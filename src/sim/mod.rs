@@ -168,8 +168,24 @@ pub enum SimError {
     },
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
-    #[error("I/O error on {path}: {message}")]
-    Io { path: PathBuf, message: String },
+    #[error("I/O error on {path}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write image {path}")]
+    ImageWrite {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("cannot write {path}")]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     #[error(transparent)]
     Camera(#[from] crate::geometry::camera::CameraError),
     #[error(transparent)]

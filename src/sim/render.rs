@@ -335,9 +335,9 @@ pub fn save_rgba_png(
         height: height as usize,
         why: format!("got {} texels", texels.len()),
     })?;
-    img.save(path).map_err(|e| SimError::Io {
+    img.save(path).map_err(|source| SimError::ImageWrite {
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source,
     })
 }
 
@@ -449,11 +449,7 @@ impl Renderer {
             width: f.grey.width,
             height: f.grey.height,
             rgba,
-            grey: GreyImage::new(n / f.grey.height as usize, f.grey.height as usize, grey)
-                .map_err(|e| SimError::Io {
-                    path: "render readback".into(),
-                    message: e.to_string(),
-                })?,
+            grey: GreyImage::new(n / f.grey.height as usize, f.grey.height as usize, grey)?,
         })
     }
 }

@@ -587,10 +587,10 @@ pub fn preflight(opts: &SurveyOptions) -> Result<(), SimError> {
     Ok(())
 }
 
-fn io_err(path: &Path, e: std::io::Error) -> SimError {
+fn io_err(path: &Path, source: std::io::Error) -> SimError {
     SimError::Io {
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source,
     }
 }
 
@@ -749,9 +749,9 @@ pub fn run_survey(
             "path_length_m": plan.path.length(),
             "frame_interval_s": plan.frame_interval_s,
         });
-        let text = serde_json::to_string_pretty(&truth).map_err(|e| SimError::Io {
+        let text = serde_json::to_string_pretty(&truth).map_err(|source| SimError::Json {
             path: tmp.join("truth.json"),
-            message: e.to_string(),
+            source,
         })?;
         std::fs::write(tmp.join("truth.json"), text).map_err(|e| io_err(&tmp, e))?;
         Ok(seconds_render)
