@@ -178,9 +178,9 @@ pub fn run(
     progress: &dyn Progress,
 ) -> Result<DemoReport, DemoError> {
     if !(mission_s.is_finite() && mission_s > 0.0) {
-        return Err(DemoError::Mission(MissionError::Bad(format!(
-            "the mission duration must be > 0 s, got {mission_s}"
-        ))));
+        return Err(DemoError::Mission(MissionError::BadDuration {
+            seconds: mission_s,
+        }));
     }
     let t0 = Instant::now();
     // An earlier demo is replaced; anything else in `out` is refused before any work.

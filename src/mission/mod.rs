@@ -52,8 +52,36 @@ pub enum MissionError {
     NotMetric { path: PathBuf, why: String },
     #[error("map {path} does not fit this world: {why}")]
     WrongWorld { path: PathBuf, why: String },
-    #[error("bad mission: {0}")]
-    Bad(String),
+    #[error("bad mission: no goals given")]
+    NoGoals,
+    #[error("bad mission: duration {seconds} s must be in (0, 86400]")]
+    BadDuration { seconds: f64 },
+    #[error("bad mission: camera rate {hz} Hz must be in [1, 60]")]
+    BadCameraRate { hz: f64 },
+    #[error("bad mission: no valid region (or no goals asked) to place goals in")]
+    NoGoalRegion,
+    #[error("bad mission: no point of the valid region has {clearance_m} m clearance for a goal")]
+    NoClearGoal { clearance_m: f64 },
+    #[error("bad mission: the reference frame's centre is not on the mosaic")]
+    ReferenceOffMosaic,
+    #[error("bad mission: the map has no reference frame to start from: give a start")]
+    NoStart,
+    #[error(
+        "bad mission: the scene renders {}×{} frames but the map's camera is {}×{}",
+        scene[0], scene[1], camera[0], camera[1]
+    )]
+    SceneSize { scene: [u32; 2], camera: [u32; 2] },
+    #[error(
+        "bad mission: truth map needs downsample ≥ 1, a radius > 0 and an altitude > 0 (got \
+         {downsample}, {radius_m} m, {altitude_m} m)"
+    )]
+    BadTruthMap {
+        downsample: usize,
+        radius_m: f64,
+        altitude_m: f64,
+    },
+    #[error("bad mission: truth map of {width}×{height} px is too small")]
+    TruthMapTooSmall { width: usize, height: usize },
     #[error("the pose source failed at t = {t:.2} s: {why}")]
     Source { t: f64, why: String },
     /// The camera or the thrusters failed (a driver's own error, shown as it is).

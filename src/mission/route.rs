@@ -102,13 +102,9 @@ pub fn prepare_checked(
     let reference_altitude_m = reference_scale * camera.fx * mpp;
     let start_px = match (spec.start_px, reference_h) {
         (Some(p), _) => p,
-        (None, Some(h)) => centre_on_mosaic(&camera, &h).ok_or_else(|| {
-            MissionError::Bad("the reference frame's centre is not on the mosaic".into())
-        })?,
+        (None, Some(h)) => centre_on_mosaic(&camera, &h).ok_or(MissionError::ReferenceOffMosaic)?,
         (None, None) => {
-            return Err(MissionError::Bad(
-                "the map has no reference frame to start from: give a start".into(),
-            ));
+            return Err(MissionError::NoStart);
         }
     };
     let start_heading_rad = match (spec.start_heading_rad, reference_h) {
@@ -162,19 +158,15 @@ pub fn prepare_checked(
 /// The spec's own numbers: goals given, a duration and a camera rate in range.
 fn check_spec(spec: &MissionSpec) -> Result<(), MissionError> {
     if spec.goals.is_empty() {
-        return Err(MissionError::Bad("no goals given".into()));
+        return Err(MissionError::NoGoals);
     }
     if !(spec.duration_s.is_finite() && spec.duration_s > 0.0 && spec.duration_s <= 86_400.0) {
-        return Err(MissionError::Bad(format!(
-            "duration {} s must be in (0, 86400]",
-            spec.duration_s
-        )));
+        return Err(MissionError::BadDuration {
+            seconds: spec.duration_s,
+        });
     }
     if !(spec.camera_hz.is_finite() && spec.camera_hz >= 1.0 && spec.camera_hz <= 60.0) {
-        return Err(MissionError::Bad(format!(
-            "camera rate {} Hz must be in [1, 60]",
-            spec.camera_hz
-        )));
+        return Err(MissionError::BadCameraRate { hz: spec.camera_hz });
     }
     Ok(())
 }
@@ -202,9 +194,7 @@ pub fn clicked_goals(
         }
     }
     if n == 0.0 || per_loop == 0 || loops == 0 {
-        return Err(MissionError::Bad(
-            "no valid region (or no goals asked) to place goals in".into(),
-        ));
+        return Err(MissionError::NoGoalRegion);
     }
     let (cx, cy) = (sx / n, sy / n);
     let mpp = map.file.metres_per_pixel.unwrap_or(1.0);
@@ -236,9 +226,7 @@ pub fn clicked_goals(
         }
     }
     if goals.is_empty() {
-        return Err(MissionError::Bad(format!(
-            "no point of the valid region has {clearance_m} m clearance for a goal"
-        )));
+        return Err(MissionError::NoClearGoal { clearance_m });
     }
     Ok(goals)
 }

@@ -412,10 +412,10 @@ fn world_to_mosaic(
 ) -> Result<Matrix3<f64>, MissionError> {
     if scene.intrinsics.width != prep.camera.width || scene.intrinsics.height != prep.camera.height
     {
-        return Err(MissionError::Bad(format!(
-            "the scene renders {}×{} frames but the map's camera is {}×{}",
-            scene.intrinsics.width, scene.intrinsics.height, prep.camera.width, prep.camera.height
-        )));
+        return Err(MissionError::SceneSize {
+            scene: [scene.intrinsics.width, scene.intrinsics.height],
+            camera: [prep.camera.width, prep.camera.height],
+        });
     }
     let mpp_w = scene.world.metres_per_pixel;
     let s_w = Matrix3::new(mpp_w, 0.0, 0.0, 0.0, mpp_w, 0.0, 0.0, 0.0, 1.0);

@@ -39,10 +39,11 @@ pub fn truth_map(
 ) -> Result<PathBuf, MissionError> {
     let k = spec.downsample;
     if k == 0 || !(spec.radius_m.is_finite() && spec.radius_m > 0.0) || !(spec.altitude_m > 0.0) {
-        return Err(MissionError::Bad(format!(
-            "truth map needs downsample ≥ 1, a radius > 0 and an altitude > 0 (got {k}, {} m, {} m)",
-            spec.radius_m, spec.altitude_m
-        )));
+        return Err(MissionError::BadTruthMap {
+            downsample: k,
+            radius_m: spec.radius_m,
+            altitude_m: spec.altitude_m,
+        });
     }
     spec.camera.validate().map_err(SimError::from)?;
     let (ww, wh) = (world.width() as usize, world.height() as usize);
@@ -50,9 +51,10 @@ pub fn truth_map(
     let full = unpack_rgb(&base, ww, wh);
     let (mw, mh) = (ww / k, wh / k);
     if mw < 8 || mh < 8 {
-        return Err(MissionError::Bad(format!(
-            "truth map of {mw}×{mh} px is too small"
-        )));
+        return Err(MissionError::TruthMapTooSmall {
+            width: mw,
+            height: mh,
+        });
     }
     let (n_full, n) = (ww * wh, mw * mh);
     let mut data = vec![0.0f32; 3 * n];
