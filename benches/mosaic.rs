@@ -12,21 +12,15 @@ use std::time::Instant;
 use mosaicnav::geometry::camera::Intrinsics;
 use mosaicnav::geometry::{Correspondence, Homography, MotionModel, similarity, transfer};
 use mosaicnav::mosaic::{AlignConfig, PairMatches, align::align, pose};
+use mosaicnav::rng::SplitMix64;
 use nalgebra::Point2;
 
-struct Rng(u64);
-impl Rng {
-    fn unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let (u1, u2) = (self.unit().max(1e-12), self.unit());
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
+/// A standard normal deviate by Box–Muller, drawn as this benchmark always drew it (u1
+/// clamped away from 0 rather than [`SplitMix64::gaussian`]'s 1 − u), so its problems stay
+/// the same from run to run and release to release.
+fn gauss(rng: &mut SplitMix64) -> f64 {
+    let (u1, u2) = (rng.next_f64().max(1e-12), rng.next_f64());
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
 const FRAME_W: f64 = 320.0;
@@ -35,7 +29,7 @@ const PER_LEG: usize = 20;
 const MATCHES: usize = 64;
 const NOISE_PX: f64 = 0.3;
 
-fn problem(n: usize, rng: &mut Rng) -> (Vec<Homography>, Vec<PairMatches>) {
+fn problem(n: usize, rng: &mut SplitMix64) -> (Vec<Homography>, Vec<PairMatches>) {
     let (step, spacing) = (0.4 * FRAME_W, 0.7 * FRAME_H);
     let truth: Vec<Homography> = (0..n)
         .map(|k| {
@@ -45,16 +39,16 @@ fn problem(n: usize, rng: &mut Rng) -> (Vec<Homography>, Vec<PairMatches>) {
                 0.0
             } else {
                 std::f64::consts::PI
-            } + 0.05 * (rng.unit() - 0.5);
+            } + 0.05 * (rng.next_f64() - 0.5);
             // Rotation and zoom about the frame centre, placed along the leg.
             let (cx, cy) = (FRAME_W / 2.0, FRAME_H / 2.0);
             similarity(1.0, 0.0, along + cx, leg as f64 * spacing + cy)
-                * similarity(1.0 + 0.04 * (rng.unit() - 0.5), heading, 0.0, 0.0)
+                * similarity(1.0 + 0.04 * (rng.next_f64() - 0.5), heading, 0.0, 0.0)
                 * similarity(1.0, 0.0, -cx, -cy)
         })
         .collect();
     let mut pairs = Vec::new();
-    let mut add = |i: usize, j: usize, rng: &mut Rng| {
+    let mut add = |i: usize, j: usize, rng: &mut SplitMix64| {
         let rel = truth[j].try_inverse().unwrap() * truth[i];
         let mut matches = Vec::with_capacity(MATCHES);
         // Bounded: the pairs are built to overlap by 30 % or more, so this never runs dry.
@@ -62,14 +56,14 @@ fn problem(n: usize, rng: &mut Rng) -> (Vec<Homography>, Vec<PairMatches>) {
             if matches.len() == MATCHES {
                 break;
             }
-            let p = Point2::new(rng.unit() * FRAME_W, rng.unit() * FRAME_H);
+            let p = Point2::new(rng.next_f64() * FRAME_W, rng.next_f64() * FRAME_H);
             let q = transfer(&rel, &p).unwrap();
             if q.x < 0.0 || q.y < 0.0 || q.x > FRAME_W || q.y > FRAME_H {
                 continue;
             }
             matches.push(Correspondence::new(
                 p,
-                Point2::new(q.x + NOISE_PX * rng.gauss(), q.y + NOISE_PX * rng.gauss()),
+                Point2::new(q.x + NOISE_PX * gauss(rng), q.y + NOISE_PX * gauss(rng)),
             ));
         }
         assert_eq!(matches.len(), MATCHES, "pair ({i}, {j}) does not overlap");
@@ -88,7 +82,7 @@ fn problem(n: usize, rng: &mut Rng) -> (Vec<Homography>, Vec<PairMatches>) {
 }
 
 fn main() {
-    let mut rng = Rng(2002);
+    let mut rng = SplitMix64::new(2002);
     println!(
         "date: {}",
         String::from_utf8_lossy(

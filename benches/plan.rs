@@ -17,6 +17,7 @@ use mosaicnav::gpu::distance::DistanceKernel;
 use mosaicnav::plan::dijkstra::shortest_path;
 use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
 use mosaicnav::plan::{Cell, Grid, npy};
+use mosaicnav::rng::SplitMix64;
 
 #[path = "common/mod.rs"]
 mod common;
@@ -52,19 +53,6 @@ fn time<T>(mut f: impl FnMut() -> T) -> (f64, T) {
         })
         .collect();
     (median(times), out)
-}
-
-/// SplitMix64, so every run benchmarks the same grids.
-struct Rng(u64);
-
-impl Rng {
-    fn unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
 }
 
 /// A mosaic-like valid region: an ellipse filling most of the frame, with a few holes.
@@ -128,14 +116,14 @@ fn bench_distance(ctx: &GpuContext) {
 
 fn bench_dijkstra() {
     let dir = root().join("target/bench-data");
-    let mut rng = Rng(2002);
+    let mut rng = SplitMix64::new(2002);
     for n in [500usize, 2000] {
         let mut data: Vec<f64> = (0..n * n)
             .map(|_| {
-                if rng.unit() < FORBIDDEN_SHARE {
+                if rng.next_f64() < FORBIDDEN_SHARE {
                     f64::INFINITY
                 } else {
-                    1.0 + 4.0 * rng.unit()
+                    1.0 + 4.0 * rng.next_f64()
                 }
             })
             .collect();

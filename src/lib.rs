@@ -7,6 +7,8 @@
 //! - [`gpu`]: the one device, buffers, and one struct per compute kernel (`shaders/*.wgsl`).
 //! - [`input`], [`raster`]: reading user files safely (regular files only, bounded); image
 //!   types and file I/O, with sizes checked from headers before decoding.
+//! - [`rng`]: the one seeded generator (SplitMix64) behind every random draw: robust
+//!   sampling, simulated noise, and the tests' and benchmarks' data.
 //! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement, the
 //!   calibrated camera and floor-induced homographies (CPU, f64).
 //! - [`output`], [`progress`], [`parallel`]: outputs written atomically that replace only
@@ -52,4 +54,5 @@ pub mod plan;
 pub mod progress;
 pub mod raster;
 pub mod report;
+pub mod rng;
 pub mod sim;

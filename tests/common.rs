@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 
 use mosaicnav::gpu::GpuContext;
+use mosaicnav::rng::SplitMix64;
 
 fn may_skip() -> bool {
     std::env::var_os("CI").is_none() && std::env::var_os("MOSAICNAV_ALLOW_SKIP").is_some()
@@ -81,31 +82,11 @@ pub fn peer() -> Option<(PathBuf, PathBuf)> {
     }
 }
 
-/// A seeded pseudo-random generator for test data (SplitMix64).
-pub struct Rng(u64);
-
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Self(seed)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 /// A smooth random texture in [0, 1]: white noise blurred by a few box passes, contrast
 /// stretched. Smooth enough that bilinear/cubic sampling is meaningful, rich enough for ZNCC.
 pub fn texture(w: usize, h: usize, seed: u64) -> Vec<f32> {
-    let mut rng = Rng::new(seed);
-    let mut v: Vec<f64> = (0..w * h).map(|_| rng.unit()).collect();
+    let mut rng = SplitMix64::new(seed);
+    let mut v: Vec<f64> = (0..w * h).map(|_| rng.next_f64()).collect();
     for _ in 0..3 {
         let mut out = vec![0.0; w * h];
         for y in 0..h {

@@ -13,8 +13,9 @@ use mosaicnav::gpu::reference::correlation::{
     HostImage, peaks_reference, templates_reference, zncc_reference,
 };
 use mosaicnav::gpu::reference::pyramid::downsample_reference;
+use mosaicnav::rng::SplitMix64;
 
-use crate::common::{Rng, gpu, texture};
+use crate::common::{gpu, texture};
 
 #[test]
 fn pyramid_matches_cpu_twin() {
@@ -82,17 +83,17 @@ fn corner_cell_maxima_match_cpu_twin() {
     }
 }
 
-fn random_geoms(rng: &mut Rng, n: usize, w: f64, h: f64, reach: f64) -> Vec<PointGeom> {
+fn random_geoms(rng: &mut SplitMix64, n: usize, w: f64, h: f64, reach: f64) -> Vec<PointGeom> {
     (0..n)
         .map(|_| {
             let h_ba: Homography = similarity(
-                0.8 + 0.4 * rng.unit(),
-                (rng.unit() - 0.5) * 1.0,
-                (rng.unit() - 0.5) * 6.0,
-                (rng.unit() - 0.5) * 6.0,
+                0.8 + 0.4 * rng.next_f64(),
+                (rng.next_f64() - 0.5) * 1.0,
+                (rng.next_f64() - 0.5) * 6.0,
+                (rng.next_f64() - 0.5) * 6.0,
             );
-            let cx = reach + rng.unit() * (w - 2.0 * reach);
-            let cy = reach + rng.unit() * (h - 2.0 * reach);
+            let cx = reach + rng.next_f64() * (w - 2.0 * reach);
+            let cy = reach + rng.next_f64() * (h - 2.0 * reach);
             PointGeom::new(&h_ba, [cx as i32, cy as i32])
         })
         .collect()
@@ -107,7 +108,7 @@ fn correlation_kernels_match_cpu_twins() {
     let kernel = CorrelationKernel::new(ctx).unwrap();
     let ga = GpuImage::upload(ctx, "a", &a, w as u32, h as u32).unwrap();
     let gb = GpuImage::upload(ctx, "b", &b, w as u32, h as u32).unwrap();
-    let mut rng = Rng::new(5);
+    let mut rng = SplitMix64::new(5);
     // Two shapes: a small registration window and the benchmark's 21-in-61 (two bands).
     for shape in [
         CorrelationShape {

@@ -7,19 +7,20 @@ use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity
 use mosaicnav::matching::Registrar;
 use mosaicnav::mosaic::{self, FrameStatus, MosaicConfig, MosaicError};
 use mosaicnav::raster::GreyImage;
+use mosaicnav::rng::SplitMix64;
 use mosaicnav::sim::procedural::render_view;
 
-use crate::common::{Rng, gpu};
+use crate::common::gpu;
 
 const W: usize = 240;
 const H: usize = 180;
 /// Sensor noise σ as a fraction of full scale (≈ 5 code values of 8 bit).
 const NOISE: f64 = 0.02;
 
-fn noisy(mut img: GreyImage, rng: &mut Rng) -> GreyImage {
+fn noisy(mut img: GreyImage, rng: &mut SplitMix64) -> GreyImage {
     for v in &mut img.data {
         // Box–Muller.
-        let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+        let (u1, u2) = (rng.next_f64().max(1e-12), rng.next_f64());
         let g = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
         *v = (f64::from(*v) + NOISE * g).clamp(0.0, 1.0) as f32;
     }
@@ -29,7 +30,7 @@ fn noisy(mut img: GreyImage, rng: &mut Rng) -> GreyImage {
 /// A loop: `n` views around a circle, heading along the path, altitude jitter (zoom ±4 %).
 /// Returns frames and their true view→world homographies.
 fn loop_survey(n: usize, radius: f64, seed: u64) -> (Vec<GreyImage>, Vec<Homography>) {
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let (cx, cy) = ((W as f64 - 1.0) / 2.0, (H as f64 - 1.0) / 2.0);
     let centre = (600.0, 500.0);
     let mut frames = Vec::new();
@@ -37,7 +38,7 @@ fn loop_survey(n: usize, radius: f64, seed: u64) -> (Vec<GreyImage>, Vec<Homogra
     for k in 0..n {
         let t = 2.0 * std::f64::consts::PI * k as f64 / n as f64;
         let (px, py) = (centre.0 + radius * t.cos(), centre.1 + radius * t.sin());
-        let zoom = 1.0 + 0.04 * (2.0 * rng.unit() - 1.0);
+        let zoom = 1.0 + 0.04 * (2.0 * rng.next_f64() - 1.0);
         let heading = t + std::f64::consts::FRAC_PI_2;
         let h = similarity(1.0, 0.0, px, py)
             * similarity(zoom, heading, 0.0, 0.0)
@@ -310,7 +311,7 @@ fn lawnmower(
     side: f64,
     seed: u64,
 ) -> (Vec<GreyImage>, Vec<Homography>) {
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     let (step, spacing) = ((1.0 - forward) * w as f64, (1.0 - side) * h as f64);
     let mut frames = Vec::new();
@@ -323,8 +324,8 @@ fn lawnmower(
             } else {
                 std::f64::consts::PI
             };
-            let heading = base + (2.0 * rng.unit() - 1.0) * 3f64.to_radians();
-            let zoom = 1.0 + 0.04 * (2.0 * rng.unit() - 1.0);
+            let heading = base + (2.0 * rng.next_f64() - 1.0) * 3f64.to_radians();
+            let zoom = 1.0 + 0.04 * (2.0 * rng.next_f64() - 1.0);
             let hm = similarity(1.0, 0.0, 300.0 + along, 300.0 + leg as f64 * spacing)
                 * similarity(zoom, heading, 0.0, 0.0)
                 * similarity(1.0, 0.0, -cx, -cy);
@@ -409,7 +410,7 @@ fn tilted_lawnmower(
     Intrinsics,
     f64,
 ) {
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let intr = Intrinsics::with_size(W as u32, H as u32).unwrap();
     let altitude = 2.0;
     // World texture at about the frames' ground sample distance (2 m / 226 px ≈ 8.9 mm).
@@ -430,7 +431,7 @@ fn tilted_lawnmower(
             } else {
                 std::f64::consts::PI
             };
-            let jitter = |rng: &mut Rng, a: f64| (2.0 * rng.unit() - 1.0) * a;
+            let jitter = |rng: &mut SplitMix64, a: f64| (2.0 * rng.next_f64() - 1.0) * a;
             let heading = base + jitter(&mut rng, 3f64.to_radians());
             let alt = altitude * (1.0 + jitter(&mut rng, 0.05));
             let mut pose =
@@ -671,7 +672,7 @@ fn dark_lawnmower(
     origin: (f64, f64),
     seed: u64,
 ) -> (Vec<GreyImage>, Vec<Homography>) {
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let (cx, cy) = ((W as f64 - 1.0) / 2.0, (H as f64 - 1.0) / 2.0);
     let (step, spacing) = (0.4 * W as f64, 0.7 * H as f64);
     let mut frames = Vec::new();
@@ -684,8 +685,8 @@ fn dark_lawnmower(
             } else {
                 std::f64::consts::PI
             };
-            let heading = base + (2.0 * rng.unit() - 1.0) * 3f64.to_radians();
-            let zoom = 1.0 + 0.03 * (2.0 * rng.unit() - 1.0);
+            let heading = base + (2.0 * rng.next_f64() - 1.0) * 3f64.to_radians();
+            let zoom = 1.0 + 0.03 * (2.0 * rng.next_f64() - 1.0);
             let hm = similarity(1.0, 0.0, origin.0 + along, origin.1 + leg as f64 * spacing)
                 * similarity(zoom, heading, 0.0, 0.0)
                 * similarity(1.0, 0.0, -cx, -cy);
@@ -698,7 +699,7 @@ fn dark_lawnmower(
                     let rho2 = ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2)) / r2max;
                     let v = &mut img.data[y * W + x];
                     let lit = (0.06 + 0.25 * f64::from(*v)) * (1.0 - 0.55 * rho2);
-                    let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+                    let (u1, u2) = (rng.next_f64().max(1e-12), rng.next_f64());
                     let g = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
                     *v = ((lit + 0.008 * g).clamp(0.0, 1.0) * 255.0).round() as f32 / 255.0;
                 }
@@ -870,7 +871,7 @@ fn lawnmower_out_of_flight_order_is_one_component() {
     let rev: Vec<usize> = (0..frames.len()).rev().collect();
     // Shuffled (seeded): consecutive files rarely overlap at all.
     let mut shuffled: Vec<usize> = (0..frames.len()).collect();
-    let mut rng = Rng::new(5);
+    let mut rng = SplitMix64::new(5);
     for k in (1..shuffled.len()).rev() {
         shuffled.swap(k, (rng.next_u64() % (k as u64 + 1)) as usize);
     }
@@ -957,14 +958,14 @@ fn box3(img: &GreyImage) -> GreyImage {
 /// `tilt_deg` from nadir about its x axis (an oblique, forward-looking view), ±1° of yaw
 /// jitter, sensor noise. Returns frames and their true frame → world-pixel homographies.
 fn oblique_line(n: usize, tilt_deg: f64, seed: u64) -> (Vec<GreyImage>, Vec<Homography>) {
-    let mut rng = Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let intr = Intrinsics::with_size(W as u32, H as u32).unwrap();
     let (altitude, mpp) = (2.0, 0.009);
     let (_, foot_y) = intr.footprint_m(altitude);
     let mut frames = Vec::new();
     let mut truth = Vec::new();
     for k in 0..n {
-        let yaw = (2.0 * rng.unit() - 1.0) * 1f64.to_radians();
+        let yaw = (2.0 * rng.next_f64() - 1.0) * 1f64.to_radians();
         let mut pose = CameraPose::looking_down(2.0 + 0.4 * foot_y * k as f64, 2.0, altitude, yaw);
         pose.rotation *= nalgebra::Rotation3::from_euler_angles(0.0, tilt_deg.to_radians(), 0.0);
         let h = pose.h_frame_to_world(&intr, mpp).unwrap();

@@ -10,8 +10,9 @@ use mosaicnav::plan::cost::{CostConfig, build_cost_map};
 use mosaicnav::plan::dijkstra::{path_cost, shortest_path, step_length};
 use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
 use mosaicnav::plan::{Cell, Grid, PlanError, npy};
+use mosaicnav::rng::SplitMix64;
 
-use crate::common::{Rng, gpu, peer};
+use crate::common::{gpu, peer};
 
 /// GPU vs CPU twin: both take the square root of the same exact integer (f32 squares of
 /// integers are exact below 2²⁴, i.e. on images up to 4096 px a side); WGSL's sqrt may be a
@@ -46,9 +47,9 @@ fn s(p: &Path) -> &str {
 }
 
 /// A random mask (255 = valid) with about `p_zero` zero pixels, and at least one.
-fn random_mask(rng: &mut Rng, w: usize, h: usize, p_zero: f64) -> Vec<u8> {
+fn random_mask(rng: &mut SplitMix64, w: usize, h: usize, p_zero: f64) -> Vec<u8> {
     let mut m: Vec<u8> = (0..w * h)
-        .map(|_| if rng.unit() < p_zero { 0 } else { 255 })
+        .map(|_| if rng.next_f64() < p_zero { 0 } else { 255 })
         .collect();
     m[(rng.next_u64() % (w * h) as u64) as usize] = 0;
     m
@@ -81,7 +82,7 @@ fn run_peer(args: &[&str]) -> serde_json::Value {
 fn distance_gpu_matches_cpu_twin() {
     let Some(ctx) = gpu() else { return };
     let kernel = DistanceKernel::new(ctx).unwrap();
-    let mut rng = Rng::new(61);
+    let mut rng = SplitMix64::new(61);
     // Odd sizes around the 64-wide workgroup, degenerate lines, dense and sparse zeros.
     for &(w, h, p) in &[
         (1, 1, 0.0),
@@ -114,7 +115,7 @@ fn distance_matches_scipy_within_a_thousandth_of_a_pixel() {
     };
     let kernel = DistanceKernel::new(ctx).unwrap();
     let dir = tmp_dir("edt");
-    let mut rng = Rng::new(62);
+    let mut rng = SplitMix64::new(62);
     // (w, h, p_zero): p_zero = 0 leaves the single zero pixel random_mask always sets. The
     // 2k × 2k single-zero case has the largest distances (up to 2896 px), where f32 is
     // tightest.
@@ -179,20 +180,20 @@ fn distance_of_mask_without_zero_is_an_error() {
 }
 
 /// A random cost grid in [0.5, 4.5) with ~12 % forbidden cells (+inf).
-fn random_costs(rng: &mut Rng, w: usize, h: usize) -> Grid<f64> {
+fn random_costs(rng: &mut SplitMix64, w: usize, h: usize) -> Grid<f64> {
     let data = (0..w * h)
         .map(|_| {
-            if rng.unit() < 0.12 {
+            if rng.next_f64() < 0.12 {
                 f64::INFINITY
             } else {
-                0.5 + 4.0 * rng.unit()
+                0.5 + 4.0 * rng.next_f64()
             }
         })
         .collect();
     Grid::new(w, h, data).unwrap()
 }
 
-fn random_open_cell(rng: &mut Rng, cost: &Grid<f64>) -> Cell {
+fn random_open_cell(rng: &mut SplitMix64, cost: &Grid<f64>) -> Cell {
     loop {
         let c = Cell::new(
             (rng.next_u64() % cost.width as u64) as usize,
@@ -227,7 +228,7 @@ fn check_path(cost: &Grid<f64>, cells: &[Cell], start: Cell, goal: Cell, reporte
 fn dijkstra_matches_scikit_image_mcp_geometric() {
     let Some(_) = peer() else { return };
     let dir = tmp_dir("mcp");
-    let mut rng = Rng::new(63);
+    let mut rng = SplitMix64::new(63);
     let mut compared = 0;
     for &(w, h) in &[(2, 1), (17, 33), (64, 64), (150, 90), (300, 300)] {
         for _ in 0..3 {
@@ -274,7 +275,7 @@ fn dijkstra_matches_scikit_image_mcp_geometric() {
 fn cli_plan_on_cost_grid_prints_the_documented_json() {
     let Some(_) = peer() else { return };
     let dir = tmp_dir("cli-cost");
-    let mut rng = Rng::new(64);
+    let mut rng = SplitMix64::new(64);
     let cost = random_costs(&mut rng, 120, 80);
     let (start, goal) = (
         random_open_cell(&mut rng, &cost),
@@ -437,7 +438,7 @@ fn cli_distance_writes_the_transform() {
     let Some(_) = gpu() else { return };
     let dir = tmp_dir("cli-distance");
     let (w, h) = (90, 40);
-    let mut rng = Rng::new(65);
+    let mut rng = SplitMix64::new(65);
     let mask = random_mask(&mut rng, w, h, 0.002);
     let png = dir.join("mask.png");
     save_mask(&png, &mask, w, h);

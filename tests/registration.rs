@@ -8,6 +8,7 @@ use std::process::Command;
 use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
 use mosaicnav::matching::{MatchError, Registrar, Registration, RegistrationConfig};
 use mosaicnav::raster::{self, GreyImage};
+use mosaicnav::rng::SplitMix64;
 
 use crate::common::{data, gpu, peer, texture};
 
@@ -358,7 +359,7 @@ fn skerki_consecutive_frames_agree_with_sift() {
 /// the mean, 35 % exposure, a lamp fall-off exp(−1.5 ρ²) (ρ = distance from the centre over
 /// half the diagonal), sensor noise σ = 0.01 (2.5 code values), 8-bit quantisation.
 fn dark_lamp_lit(img: &GreyImage, contrast: f64, seed: u64) -> GreyImage {
-    let mut rng = crate::common::Rng::new(seed);
+    let mut rng = SplitMix64::new(seed);
     let (w, h) = (img.width, img.height);
     let mean = img.data.iter().map(|&v| f64::from(v)).sum::<f64>() / img.data.len() as f64;
     let half_diag = 0.5 * (w as f64).hypot(h as f64);
@@ -368,7 +369,7 @@ fn dark_lamp_lit(img: &GreyImage, contrast: f64, seed: u64) -> GreyImage {
             let rho2 = ((x as f64 - w as f64 / 2.0).powi(2) + (y as f64 - h as f64 / 2.0).powi(2))
                 / (half_diag * half_diag);
             let v = &mut out.data[y * w + x];
-            let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+            let (u1, u2) = (rng.next_f64().max(1e-12), rng.next_f64());
             let g = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
             let lit = ((f64::from(*v) - mean) * contrast + 0.5) * 0.35 * (-1.5 * rho2).exp();
             *v = ((lit + 0.01 * g).clamp(0.0, 1.0) * 255.0).round() as f32 / 255.0;

@@ -8,8 +8,9 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
 use mosaicnav::raster::RgbImage;
+use mosaicnav::rng::SplitMix64;
 
-use crate::common::{Rng, gpu, mosaicnav_output as cli, scratch};
+use crate::common::{gpu, mosaicnav_output as cli, scratch};
 
 /// Runs the binary with `MOSAICNAV_PROFILE=1` and reads back the peak resident memory it
 /// reports for itself (VmHWM of its own address space; a parent's `wait4` rusage would count
@@ -606,7 +607,7 @@ fn decoders_and_parsers_never_panic_on_mutated_files() {
     let cam = mosaicnav::geometry::camera::Intrinsics::with_size(48, 40).expect("camera");
     seeds.push(("camera.json", serde_json::to_vec(&cam).expect("json")));
 
-    let mut rng = Rng::new(0x5afe_f00d);
+    let mut rng = SplitMix64::new(0x5afe_f00d);
     let mut cases = 0;
     for (ext, seed) in &seeds {
         for k in 0..120 {

@@ -9,12 +9,12 @@
 //!   fitted matrices are returned with `h33 = 1`;
 //! * point sets are Hartley-normalized before every linear solve;
 //! * user data never panics: failures are [`GeometryError`] values;
-//! * randomness comes from the seeded [`rng::SplitMix64`], so results are
+//! * randomness comes from the seeded [`crate::rng::SplitMix64`], so results are
 //!   reproducible.
 //!
 //! Submodules: `model` (motion models, correspondences), `transform`
 //! (transfer, normalization, constructors, checks), `fit` (least squares),
-//! `refine` (LM), `robust` (RANSAC / MSAC / LMedS), `rng`, `error`.
+//! `refine` (LM), `robust` (RANSAC / MSAC / LMedS), `error`.
 
 // `!(x > tol)` is used on purpose throughout: unlike `x <= tol` it is also
 // true for NaN, so non-finite values are rejected by the same test.
@@ -25,7 +25,6 @@ mod error;
 mod fit;
 mod model;
 mod refine;
-pub mod rng;
 mod robust;
 mod transform;
 

@@ -35,9 +35,9 @@ use serde::{Deserialize, Serialize};
 use super::fit::fit_model;
 use super::model::validate_matches;
 use super::refine::refine_lm;
-use super::rng::SplitMix64;
 use super::transform::transfer;
 use super::{Correspondence, GeometryError, Homography, MotionModel};
+use crate::rng::SplitMix64;
 
 /// Maximum least-squares refit / re-classify rounds after sampling.
 pub const POLISH_ROUNDS: usize = 3;

@@ -2,8 +2,8 @@
 
 use nalgebra::{Matrix3, Point2, Vector2};
 
-use super::rng::SplitMix64;
 use super::{Correspondence, Homography, MotionModel, similarity, transfer};
+use crate::rng::SplitMix64;
 
 /// Synthetic image width (px).
 pub(crate) const IMG_W: f64 = 640.0;

@@ -1181,22 +1181,9 @@ mod tests {
     use std::path::PathBuf;
     use std::time::Instant;
 
-    // ---------------------------------------------------------------- helpers
+    use crate::rng::SplitMix64;
 
-    /// SplitMix64: tiny deterministic PRNG so the synthetic scenes are reproducible.
-    struct Rng(u64);
-    impl Rng {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-            lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
-        }
-    }
+    // ---------------------------------------------------------------- helpers
 
     /// Isotropic Gaussian blob of the synthetic scene.
     #[derive(Clone, Copy)]
@@ -1209,7 +1196,7 @@ mod tests {
 
     /// Random blob scene covering `[lo, hi]²` in A's pixel coordinates.
     fn scene(seed: u64, lo: f64, hi: f64) -> Vec<Blob> {
-        let mut rng = Rng(seed);
+        let mut rng = SplitMix64::new(seed);
         let area = (hi - lo) * (hi - lo);
         // About one blob per 40 px²: dense enough that every region has texture.
         let count = (area / 40.0) as usize;
@@ -1459,7 +1446,7 @@ mod tests {
         let img_a = render(&blobs, &ident, SIZE, SIZE);
         let c = image_centre(SIZE, SIZE);
         let cfg = InitializerConfig::default();
-        let mut rng = Rng(99);
+        let mut rng = SplitMix64::new(99);
         let mut failures = Vec::new();
         let mut worst = (0.0f64, 0.0f64, 0.0f64);
         for &rot_deg in &[0.0, 37.0, 90.0, 145.0, -120.0, 180.0] {
@@ -1575,7 +1562,7 @@ mod tests {
         let blobs = scene(21, -400.0, 656.0);
         let c = image_centre(SIZE, SIZE);
         let r_corner = c.norm();
-        let mut rng = Rng(1234);
+        let mut rng = SplitMix64::new(1234);
         let mut degrade = |img: &mut Vec<f32>| {
             for y in 0..SIZE {
                 for x in 0..SIZE {

@@ -426,7 +426,8 @@ pub fn step_length(a: Cell, b: Cell) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::test_util::Rng;
+    use crate::plan::test_util::below;
+    use crate::rng::SplitMix64;
 
     /// Bellman–Ford over the same graph: relax every move until nothing changes.
     fn bellman_ford(cost: &Grid<f64>, start: Cell) -> Vec<f64> {
@@ -464,13 +465,13 @@ mod tests {
         }
     }
 
-    fn random_grid(rng: &mut Rng, w: usize, h: usize, p_forbidden: f64) -> Grid<f64> {
+    fn random_grid(rng: &mut SplitMix64, w: usize, h: usize, p_forbidden: f64) -> Grid<f64> {
         let data = (0..w * h)
             .map(|_| {
-                if rng.unit() < p_forbidden {
+                if rng.next_f64() < p_forbidden {
                     f64::INFINITY
                 } else {
-                    0.1 + 10.0 * rng.unit()
+                    0.1 + 10.0 * rng.next_f64()
                 }
             })
             .collect();
@@ -500,15 +501,15 @@ mod tests {
 
     #[test]
     fn matches_bellman_ford_on_random_grids() {
-        let mut rng = Rng::new(42);
+        let mut rng = SplitMix64::new(42);
         let mut compared = 0;
         for trial in 0..60 {
-            let w = 1 + rng.below(14);
-            let h = 1 + rng.below(14);
+            let w = 1 + below(&mut rng, 14);
+            let h = 1 + below(&mut rng, 14);
             let p = [0.0, 0.15, 0.3][trial % 3];
             let grid = random_grid(&mut rng, w, h, p);
-            let start = Cell::new(rng.below(w), rng.below(h));
-            let goal = Cell::new(rng.below(w), rng.below(h));
+            let start = Cell::new(below(&mut rng, w), below(&mut rng, h));
+            let goal = Cell::new(below(&mut rng, w), below(&mut rng, h));
             let reference = bellman_ford(&grid, start);
             let want = reference[goal.y * w + goal.x];
             match shortest_path(&grid, start, goal) {
@@ -539,20 +540,20 @@ mod tests {
     /// fall back to the heap.
     #[test]
     fn bucket_queue_equals_binary_heap() {
-        let mut rng = Rng::new(77);
+        let mut rng = SplitMix64::new(77);
         for (trial, &(lo, hi)) in [(0.1, 10.0), (1.0, 1.0), (1e-3, 8.0), (0.5, 3000.0)]
             .iter()
             .cycle()
             .take(40)
             .enumerate()
         {
-            let (w, h) = (5 + rng.below(40), 5 + rng.below(40));
+            let (w, h) = (5 + below(&mut rng, 40), 5 + below(&mut rng, 40));
             let data = (0..w * h)
                 .map(|_| {
-                    if rng.unit() < 0.1 {
+                    if rng.next_f64() < 0.1 {
                         f64::INFINITY
                     } else {
-                        lo + (hi - lo) * rng.unit()
+                        lo + (hi - lo) * rng.next_f64()
                     }
                 })
                 .collect();

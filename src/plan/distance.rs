@@ -182,7 +182,8 @@ pub(crate) fn lower_envelope_1d(f: &[f64], out: &mut [f64], v: &mut [usize], z: 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::test_util::Rng;
+    use crate::plan::test_util::below;
+    use crate::rng::SplitMix64;
 
     /// O((w·h)²) brute force: distance to the nearest zero pixel by exhaustive search.
     fn brute_force(mask: &[u8], w: usize, h: usize) -> Vec<f64> {
@@ -228,19 +229,19 @@ mod tests {
         }
     }
 
-    fn random_mask(rng: &mut Rng, w: usize, h: usize, p_zero: f64) -> Vec<u8> {
+    fn random_mask(rng: &mut SplitMix64, w: usize, h: usize, p_zero: f64) -> Vec<u8> {
         let mut m: Vec<u8> = (0..w * h)
-            .map(|_| if rng.unit() < p_zero { 0 } else { 255 })
+            .map(|_| if rng.next_f64() < p_zero { 0 } else { 255 })
             .collect();
         // Guarantee a background pixel so the transform is finite.
-        let i = rng.below(w * h);
+        let i = below(rng, w * h);
         m[i] = 0;
         m
     }
 
     #[test]
     fn matches_brute_force_on_random_masks() {
-        let mut rng = Rng::new(7);
+        let mut rng = SplitMix64::new(7);
         let sizes = [
             (1, 1),
             (1, 17),

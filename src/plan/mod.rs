@@ -225,28 +225,13 @@ pub(crate) fn check_len(width: usize, height: usize, len: usize) -> Result<(), P
 
 #[cfg(test)]
 pub(crate) mod test_util {
-    /// Small deterministic PRNG (SplitMix64) so tests need no extra crate and are reproducible.
-    pub struct Rng(u64);
+    use crate::rng::SplitMix64;
 
-    impl Rng {
-        pub fn new(seed: u64) -> Self {
-            Self(seed)
-        }
-        pub fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        /// Uniform in `[0, 1)`.
-        pub fn unit(&mut self) -> f64 {
-            (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-        }
-        /// Uniform in `0..n` (`n > 0`).
-        pub fn below(&mut self, n: usize) -> usize {
-            (self.next_u64() % n as u64) as usize
-        }
+    /// The next value of `rng` reduced modulo `n` (`n > 0`): slightly biased, unlike
+    /// [`SplitMix64::below`], and kept because the planner's randomised trials were drawn
+    /// this way (another draw would give them other grids).
+    pub fn below(rng: &mut SplitMix64, n: usize) -> usize {
+        (rng.next_u64() % n as u64) as usize
     }
 }
 

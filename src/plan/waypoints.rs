@@ -167,7 +167,8 @@ mod tests {
     use super::*;
     use crate::plan::cost::{CostConfig, build_cost_map};
     use crate::plan::dijkstra::shortest_path;
-    use crate::plan::test_util::Rng;
+    use crate::plan::test_util::below;
+    use crate::rng::SplitMix64;
 
     fn cells(a: Cell, b: Cell) -> Vec<(usize, usize)> {
         let mut v = Vec::new();
@@ -201,10 +202,10 @@ mod tests {
     /// interior a sample lies in (away from boundaries) to be visited.
     #[test]
     fn supercover_covers_dense_samples() {
-        let mut rng = Rng::new(5);
+        let mut rng = SplitMix64::new(5);
         for _ in 0..200 {
-            let a = Cell::new(rng.below(12), rng.below(12));
-            let b = Cell::new(rng.below(12), rng.below(12));
+            let a = Cell::new(below(&mut rng, 12), below(&mut rng, 12));
+            let b = Cell::new(below(&mut rng, 12), below(&mut rng, 12));
             let visited = cells(a, b);
             const SAMPLES: usize = 4000;
             for s in 0..=SAMPLES {
@@ -244,13 +245,17 @@ mod tests {
     fn segments_stay_inside_valid_cells_on_planned_paths() {
         // Random blobby valid regions; plan, simplify, then check every segment against the
         // forbidden cells and the cost rule.
-        let mut rng = Rng::new(11);
+        let mut rng = SplitMix64::new(11);
         let mut checked = 0;
         for _ in 0..20 {
             let (w, h) = (60, 45);
             let mut mask = vec![1u8; w * h];
             for _ in 0..8 {
-                let (cx, cy, r) = (rng.below(w), rng.below(h), 2 + rng.below(7));
+                let (cx, cy, r) = (
+                    below(&mut rng, w),
+                    below(&mut rng, h),
+                    2 + below(&mut rng, 7),
+                );
                 for y in 0..h {
                     for x in 0..w {
                         let (dx, dy) = (x as isize - cx as isize, y as isize - cy as isize);
@@ -271,8 +276,8 @@ mod tests {
             if free.len() < 2 {
                 continue;
             }
-            let s = free[rng.below(free.len())];
-            let g = free[rng.below(free.len())];
+            let s = free[below(&mut rng, free.len())];
+            let g = free[below(&mut rng, free.len())];
             let (s, g) = (Cell::new(s % w, s / w), Cell::new(g % w, g / w));
             let Ok(r) = shortest_path(&map.cost, s, g) else {
                 continue;

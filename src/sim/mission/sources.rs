@@ -175,7 +175,7 @@ pub struct DriftingPoseSource {
     /// Random-walk strength, m/√s, and bias speed, m/s, of the tracking drift.
     pub walk_m_per_sqrt_s: f64,
     pub bias_m_per_s: f64,
-    rng: crate::geometry::rng::SplitMix64,
+    rng: crate::rng::SplitMix64,
     bias_dir: [f64; 2],
     last_t: Option<f64>,
     /// Accumulated drift D(t), mosaic px.
@@ -192,7 +192,7 @@ impl DriftingPoseSource {
     /// (up to about 7 cm between corrections; the paper's tracker drifted by a similar few
     /// centimetres per second over sand, its Fig. 10).
     pub fn new(intrinsics: Intrinsics, mosaic_mpp: f64, seed: u64) -> Self {
-        let mut rng = crate::geometry::rng::SplitMix64::new(seed);
+        let mut rng = crate::rng::SplitMix64::new(seed);
         let a = rng.uniform(0.0, std::f64::consts::TAU);
         Self {
             intrinsics,

@@ -1,8 +1,8 @@
 //! A tiny deterministic pseudo-random number generator (SplitMix64).
 //!
-//! Robust fitting must be reproducible for a given seed across platforms and
-//! crate versions, so the generator is written out here instead of depending
-//! on `rand`. SplitMix64 (Steele, Lea & Flood 2014) passes BigCrush, has a
+//! Robust fitting, the simulator's noise and the tests' and benchmarks' data must be
+//! reproducible for a given seed across platforms and crate versions, so the generator is
+//! written out here, once, instead of depending on `rand`. SplitMix64 (Steele, Lea & Flood 2014) passes BigCrush, has a
 //! 64-bit state and a period of 2^64, which is ample for sampling.
 //!
 //! Recurrence: `s += 0x9E3779B97F4A7C15`, output `z = mix(s)` with
