@@ -125,13 +125,13 @@ impl GreyImage {
 
 /// A colour image, planar f32 RGB in [0, 1] (plane c at c·w·h).
 #[derive(Clone, Debug, PartialEq)]
-pub struct RgbImage {
+pub struct PlanarRgb {
     pub width: usize,
     pub height: usize,
     pub data: Vec<f32>,
 }
 
-impl RgbImage {
+impl PlanarRgb {
     /// Writes an 8-bit RGB PNG (values clamped to [0, 1]).
     pub fn save_png(&self, path: &Path) -> Result<(), RasterError> {
         let n = self.width * self.height;
@@ -388,7 +388,7 @@ pub fn load_grey_within(path: &Path, limits: &ImageLimits) -> Result<GreyImage, 
 
 /// [`load_grey`] and [`load_rgb`] of one file from one decode (the same values as the two
 /// calls give).
-pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterError> {
+pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, PlanarRgb), RasterError> {
     let img = decode(path, &ImageLimits::FRAME)?;
     let rgb = rgb_planes(&img);
     let (w, h) = (img.width() as usize, img.height() as usize);
@@ -405,12 +405,12 @@ pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterErr
 
 /// Loads any supported file as planar RGB f32 (grey files give three equal planes), within
 /// the limits of a frame.
-pub fn load_rgb(path: &Path) -> Result<RgbImage, RasterError> {
+pub fn load_rgb(path: &Path) -> Result<PlanarRgb, RasterError> {
     load_rgb_within(path, &ImageLimits::FRAME)
 }
 
 /// [`load_rgb`] within `limits`.
-pub fn load_rgb_within(path: &Path, limits: &ImageLimits) -> Result<RgbImage, RasterError> {
+pub fn load_rgb_within(path: &Path, limits: &ImageLimits) -> Result<PlanarRgb, RasterError> {
     Ok(rgb_planes(&decode(path, limits)?))
 }
 
@@ -428,7 +428,7 @@ fn grey_unit_table() -> &'static [f32; 256] {
 /// Planar RGB f32 of a decoded file. 8-bit RGB and grey (most survey video) are converted
 /// straight from their bytes, bit for bit as `to_rgb32f` gives them, without its
 /// interleaved f32 copy (a 1080p frame's 25 MB, mostly page faults); the rest go through it.
-fn rgb_planes(img: &image::DynamicImage) -> RgbImage {
+fn rgb_planes(img: &image::DynamicImage) -> PlanarRgb {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let n = w * h;
     let mut data = vec![0.0f32; 3 * n];
@@ -461,7 +461,7 @@ fn rgb_planes(img: &image::DynamicImage) -> RgbImage {
             }
         }
     }
-    RgbImage {
+    PlanarRgb {
         width: w,
         height: h,
         data,

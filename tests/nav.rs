@@ -894,7 +894,7 @@ fn sparus_map(ctx: &GpuContext, frames: &[GreyImage], dir: &Path) -> (Arc<Map>, 
     let mut rgb = grey.clone();
     rgb.extend_from_slice(&grey);
     rgb.extend_from_slice(&grey);
-    let mosaic_img = mosaicnav::raster::RgbImage {
+    let mosaic_img = mosaicnav::raster::PlanarRgb {
         width: w,
         height: h,
         data: rgb,

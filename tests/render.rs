@@ -20,7 +20,7 @@ use mosaicnav::mosaic::render::{
     BlendMode, Canvas, IlluminationConfig, RenderConfig, RenderFrame, Renderer,
 };
 use mosaicnav::progress::Quiet;
-use mosaicnav::raster::{RgbImage, load_rgb};
+use mosaicnav::raster::{PlanarRgb, load_rgb};
 use mosaicnav::sim::{
     Effects, Flight, Intrinsics, Mount, Pattern, SurveyOptions, SurveySpec, VehicleParams,
     WorldSource, WorldSpec, run_survey,
@@ -162,7 +162,7 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
 
 /// Frames of `w × h` cut from one texture by known similarities (steps of 0.4 frame
 /// widths, a slight turn), as an in-memory sequence.
-pub fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<RgbImage>, Vec<Homography>) {
+pub fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<PlanarRgb>, Vec<Homography>) {
     synthetic_sequence_step(k, w, h, 0.4)
 }
 
@@ -171,7 +171,7 @@ fn synthetic_sequence_step(
     w: usize,
     h: usize,
     step: f64,
-) -> (Vec<RgbImage>, Vec<Homography>) {
+) -> (Vec<PlanarRgb>, Vec<Homography>) {
     let (ww, wh) = (w * 25 / 8, h * 10 / 3);
     let world = rgb_texture(ww, wh, 5);
     let step = step * w as f64;
@@ -196,7 +196,7 @@ fn synthetic_sequence_step(
                 }
             }
         }
-        frames.push(RgbImage {
+        frames.push(PlanarRgb {
             width: w,
             height: h,
             data,
@@ -291,7 +291,7 @@ fn the_robust_blend_rejects_a_fish_that_one_frame_saw() {
         })
         .collect();
     let renderer = Renderer::new(ctx).expect("renderer");
-    let render = |blend: BlendMode, src: &[RgbImage]| {
+    let render = |blend: BlendMode, src: &[PlanarRgb]| {
         let cfg = RenderConfig {
             blend,
             ..RenderConfig::default()
@@ -650,7 +650,7 @@ fn build_cli_refuses_bad_input_and_loses_nothing() {
         paths.push(p);
     }
     let black = dir.join("f1b.png");
-    RgbImage {
+    PlanarRgb {
         width: fw,
         height: fh,
         data: vec![0.0; 3 * fw * fh],
@@ -706,7 +706,7 @@ fn build_cli_refuses_bad_input_and_loses_nothing() {
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).expect("dir");
     let small = dir.join("small.png");
-    RgbImage {
+    PlanarRgb {
         width: 32,
         height: 48,
         data: vec![0.5; 3 * 32 * 48],

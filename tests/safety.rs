@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
-use mosaicnav::raster::RgbImage;
+use mosaicnav::raster::PlanarRgb;
 use mosaicnav::rng::SplitMix64;
 
 use crate::common::{gpu, mosaicnav_output as cli, scratch};
@@ -583,7 +583,7 @@ fn decoders_and_parsers_never_panic_on_mutated_files() {
     let dir = scratch("safety-fuzz");
     std::fs::create_dir_all(&dir).expect("dir");
     let (frames, _) = crate::render::synthetic_sequence(1, 48, 40);
-    let f: &RgbImage = &frames[0];
+    let f: &PlanarRgb = &frames[0];
     let png = dir.join("seed.png");
     f.save_png(&png).expect("png");
     let rgb = image::open(&png).expect("open").into_rgb8();

@@ -14,7 +14,7 @@ use mosaicnav::plan::cost::{CostConfig, build_cost_map};
 use mosaicnav::plan::planner::{Plan, plan_on_cost, plan_on_map};
 use mosaicnav::plan::waypoints::WaypointConfig;
 use mosaicnav::plan::{Grid, npy};
-use mosaicnav::raster::{self, RgbImage};
+use mosaicnav::raster::{self, PlanarRgb};
 use mosaicnav::report::{PlanFigure, plan_figure, save_png};
 
 use super::point;
@@ -109,7 +109,7 @@ fn plan_mask(
     req: &PlanRequest,
     waypoint_cfg: &WaypointConfig,
     limits: &raster::ImageLimits,
-) -> Result<(Plan, Grid<f64>, usize, Option<RgbImage>)> {
+) -> Result<(Plan, Grid<f64>, usize, Option<PlanarRgb>)> {
     let (mask, w, h) = load_mask(mask_path, "valid mask", limits)?;
     let avoid = match &req.avoid {
         Some(p) => {
@@ -162,7 +162,7 @@ fn plan(req: &PlanRequest, json: bool) -> Result<()> {
         bail!("--save-cost and --plot name the same file");
     }
     // (plan, cost grid, scale, picture for --plot)
-    let (result, cost, scale, background): (Plan, Grid<f64>, usize, Option<RgbImage>) =
+    let (result, cost, scale, background): (Plan, Grid<f64>, usize, Option<PlanarRgb>) =
         match &req.source {
             Source::Cost(path) => {
                 let cost = npy::read_npy(path)

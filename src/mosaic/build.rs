@@ -475,7 +475,7 @@ pub fn build(
     let mut grey: Vec<GreyImage> = Vec::with_capacity(paths.len());
     // Short sequences keep their colour frames from this one decode for the render stage
     // (decoding is a tenth of scene-pair's run); long ones stream them from disk again.
-    let mut colour: Vec<Option<raster::RgbImage>> = Vec::new();
+    let mut colour: Vec<Option<raster::PlanarRgb>> = Vec::new();
     let mut colour_bytes = 0usize;
     // Decoding is CPU work while the device idles: a batch of frames per core at a time,
     // taken in order (so what is kept, and the first error reported, are as sequential).
@@ -637,7 +637,7 @@ pub fn build(
         .collect();
     let renderer = Renderer::new(ctx)?;
     // A kept frame is handed over once (the robust blend's later passes read the file).
-    let mut load = |k: usize| -> Result<raster::RgbImage, RenderError> {
+    let mut load = |k: usize| -> Result<raster::PlanarRgb, RenderError> {
         match colour.get_mut(k).and_then(Option::take) {
             Some(rgb) => Ok(rgb),
             None => Ok(raster::load_rgb(&paths[k])?),

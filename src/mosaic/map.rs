@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::Homography;
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::output::{OutputError, OutputKind, StagedDir};
-use crate::raster::{GreyImage, ImageLimits, RasterError, RgbImage};
+use crate::raster::{GreyImage, ImageLimits, PlanarRgb, RasterError};
 
 /// The map format this build writes and reads.
 pub const MAP_VERSION: u32 = 1;
@@ -228,7 +228,7 @@ impl MapFile {
 pub struct Map {
     pub dir: PathBuf,
     pub file: MapFile,
-    pub mosaic: RgbImage,
+    pub mosaic: PlanarRgb,
     /// 1.0 where covered, 0.0 elsewhere.
     pub mask: GreyImage,
 }
@@ -320,7 +320,7 @@ pub fn write_map(
     dir: &Path,
     force: bool,
     file: &MapFile,
-    mosaic: &RgbImage,
+    mosaic: &PlanarRgb,
     mask: &GreyImage,
 ) -> Result<PathBuf, MapError> {
     let staged = StagedDir::begin(dir, force, &MAP_OUTPUT, &[])?;
@@ -332,7 +332,7 @@ pub fn write_map(
 pub fn write_map_into(
     dir: &Path,
     file: &MapFile,
-    mosaic: &RgbImage,
+    mosaic: &PlanarRgb,
     mask: &GreyImage,
 ) -> Result<(), MapError> {
     let io = |e: std::io::Error| {
@@ -358,9 +358,9 @@ pub fn write_map_into(
 mod tests {
     use super::*;
 
-    fn sample() -> (MapFile, RgbImage, GreyImage) {
+    fn sample() -> (MapFile, PlanarRgb, GreyImage) {
         let (w, h) = (40usize, 30usize);
-        let mosaic = RgbImage {
+        let mosaic = PlanarRgb {
             width: w,
             height: h,
             data: (0..3 * w * h).map(|i| (i % 255) as f32 / 255.0).collect(),

@@ -45,7 +45,7 @@ use crate::gpu::warp::{
 };
 use crate::gpu::{GpuContext, GpuError, encoder as kernel_encoder};
 use crate::progress::Progress;
-use crate::raster::{GreyImage, RasterError, RgbImage};
+use crate::raster::{GreyImage, PlanarRgb, RasterError};
 
 pub use illumination::{Illumination, IlluminationConfig};
 
@@ -359,7 +359,7 @@ pub struct RenderFrame {
 /// The rendered mosaic.
 #[derive(Clone, Debug)]
 pub struct Rendered {
-    pub mosaic: RgbImage,
+    pub mosaic: PlanarRgb,
     /// 1 where some frame covered the pixel.
     pub mask: GreyImage,
     pub tile_size: u32,
@@ -423,7 +423,7 @@ impl Renderer {
         frames: &[RenderFrame],
         frame_w: usize,
         frame_h: usize,
-        load: &mut dyn FnMut(usize) -> Result<RgbImage, RenderError>,
+        load: &mut dyn FnMut(usize) -> Result<PlanarRgb, RenderError>,
         correction: Option<&Illumination>,
         cfg: &RenderConfig,
         progress: &dyn Progress,
@@ -629,7 +629,7 @@ impl Renderer {
         }
         // Resolve and read back tile by tile into the host canvas.
         let (cw, ch) = (canvas.width as usize, canvas.height as usize);
-        let mut mosaic = RgbImage {
+        let mut mosaic = PlanarRgb {
             width: cw,
             height: ch,
             data: vec![0.0; 3 * cw * ch],

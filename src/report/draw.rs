@@ -3,7 +3,7 @@
 //! and a simple line plot with axes, ticks and numeric tick labels (a built-in 3×5 digit
 //! font, so no font files or plotting crate are needed).
 
-use crate::raster::RgbImage;
+use crate::raster::PlanarRgb;
 
 use super::ReportError;
 
@@ -22,7 +22,7 @@ impl MosaicView {
     /// side is `side` display pixels. Pixels outside the mosaic are white; `dim` < 1 darkens
     /// the mosaic where `mask` (same size, > 0.5 = valid) is not set.
     pub fn new(
-        mosaic: &RgbImage,
+        mosaic: &PlanarRgb,
         mask: Option<&crate::raster::GreyImage>,
         region: Option<[f64; 4]>,
         side: u32,
@@ -354,7 +354,7 @@ mod tests {
 
     #[test]
     fn view_maps_mosaic_pixels_and_draws_where_asked() {
-        let m = RgbImage {
+        let m = PlanarRgb {
             width: 10,
             height: 5,
             data: vec![0.5; 150],

@@ -18,7 +18,7 @@ pub mod mission;
 use std::path::Path;
 
 use crate::plan::Grid;
-use crate::raster::RgbImage;
+use crate::raster::PlanarRgb;
 
 /// Panels are scaled so their longer side is at most this many display pixels…
 const MAX_PANEL_SIDE: f64 = 1024.0;
@@ -90,7 +90,7 @@ pub enum ReportError {
 /// on a cost grid).
 pub struct PlanFigure<'a> {
     /// The mosaic or the valid mask, in input pixels; `None` draws the cost grid's valid cells.
-    pub background: Option<&'a RgbImage>,
+    pub background: Option<&'a PlanarRgb>,
     pub cost: &'a Grid<f64>,
     pub scale: usize,
     pub path: &'a [[f64; 2]],
@@ -465,7 +465,7 @@ mod tests {
     #[test]
     fn background_must_match_the_grid() {
         let cost = Grid::filled(3, 3, 1.0).unwrap();
-        let bg = RgbImage {
+        let bg = PlanarRgb {
             width: 20,
             height: 12,
             data: vec![0.5; 3 * 20 * 12],

@@ -19,7 +19,7 @@ use bytemuck::{Pod, Zeroable};
 use super::SimError;
 use crate::gpu::encoder;
 use crate::gpu::{Binding, ComputeKernel, GpuContext, groups_for};
-use crate::raster::RgbImage;
+use crate::raster::PlanarRgb;
 
 const WORLD_SHADER: &str = include_str!("../../shaders/world.wgsl");
 const MIP_SHADER: &str = include_str!("../../shaders/world_mip.wgsl");
@@ -194,7 +194,7 @@ impl WorldImage {
     }
 
     /// Level 0 as a planar RGB image (alpha dropped).
-    pub fn to_rgb(&self) -> RgbImage {
+    pub fn to_rgb(&self) -> PlanarRgb {
         unpack_rgb(
             &self.texels[0],
             self.width() as usize,
@@ -204,7 +204,7 @@ impl WorldImage {
 }
 
 /// Unpacks RGBA8 texels into a planar f32 RGB image.
-pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> RgbImage {
+pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> PlanarRgb {
     let n = width * height;
     let mut data = vec![0.0f32; 3 * n];
     for (i, t) in texels.iter().enumerate().take(n) {
@@ -212,7 +212,7 @@ pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> RgbImage {
             data[c * n + i] = ((t >> (8 * c)) & 0xff) as f32 / 255.0;
         }
     }
-    RgbImage {
+    PlanarRgb {
         width,
         height,
         data,
@@ -220,7 +220,7 @@ pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> RgbImage {
 }
 
 /// Packs a planar RGB image (values in [0, 1]) as RGBA8 texels with alpha 0 (no algae).
-pub fn pack_rgb(img: &RgbImage) -> Vec<u32> {
+pub fn pack_rgb(img: &PlanarRgb) -> Vec<u32> {
     let n = img.width * img.height;
     (0..n)
         .map(|i| {

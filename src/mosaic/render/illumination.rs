@@ -63,7 +63,7 @@ use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 use crate::geometry::{Homography, normalize, transfer};
-use crate::raster::{GreyImage, RgbImage};
+use crate::raster::{GreyImage, PlanarRgb};
 
 use super::RenderError;
 
@@ -176,7 +176,7 @@ impl Illumination {
     }
 
     /// Divides frame `index` (all channels) by `L · G_index`.
-    pub fn apply(&self, index: usize, rgb: &mut RgbImage) {
+    pub fn apply(&self, index: usize, rgb: &mut PlanarRgb) {
         let n = self.width * self.height;
         if rgb.width * rgb.height != n || rgb.data.len() != 3 * n {
             return;

@@ -32,7 +32,7 @@
 use serde::Serialize;
 
 use crate::geometry::{Homography, normalize, transfer};
-use crate::raster::{GreyImage, RgbImage};
+use crate::raster::{GreyImage, PlanarRgb};
 
 use super::Illumination;
 
@@ -265,7 +265,7 @@ pub fn overlap_quality(
 /// Fractions of the covered mosaic pixels (mask > ½) that are saturated (brightest channel
 /// ≥ [`SATURATED`]) and crushed (brightest channel ≤ [`CRUSHED`]), as the 8-bit mosaic.png
 /// stores them.
-pub fn clipped_fractions(mosaic: &RgbImage, mask: &GreyImage) -> (f64, f64) {
+pub fn clipped_fractions(mosaic: &PlanarRgb, mask: &GreyImage) -> (f64, f64) {
     let n = mosaic.width * mosaic.height;
     let (mut covered, mut sat, mut crushed) = (0usize, 0usize, 0usize);
     for (p, &m) in mask.data.iter().enumerate().take(n) {
@@ -348,7 +348,7 @@ mod tests {
             data[c * w + 1] = 0.0;
             data[c * w + 3] = 1.0;
         }
-        let m = RgbImage {
+        let m = PlanarRgb {
             width: w,
             height: h,
             data,

@@ -10,7 +10,7 @@ use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::gpu::GpuContext;
 use crate::mission::MissionError;
 use crate::mosaic::map::{MAP_VERSION, MapFile, MapFrame, ReferenceScale, to_rows};
-use crate::raster::{GreyImage, RgbImage};
+use crate::raster::{GreyImage, PlanarRgb};
 use crate::sim::SimError;
 use crate::sim::world::{GpuWorld, unpack_rgb};
 
@@ -70,7 +70,7 @@ pub fn truth_map(
             }
         }
     }
-    let mosaic = RgbImage {
+    let mosaic = PlanarRgb {
         width: mw,
         height: mh,
         data,
