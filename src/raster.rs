@@ -1,5 +1,7 @@
-//! Image types and file I/O: f32 grey (for matching) and f32 RGB planar images, decoded from
-//! PNG, JPEG, TIFF and PNM/PGM (8- or 16-bit, grey or colour) through the `image` crate.
+//! Image types and file I/O. [`Image`] (owned) and [`ImageView`] (borrowed) hold one value
+//! per pixel, row-major, for any value type; [`GreyImage`] is the f32 grey image matching
+//! works on and [`PlanarRgb`] the f32 colour image, planar. Files are decoded from PNG,
+//! JPEG, TIFF and PNM/PGM (8- or 16-bit, grey or colour) through the `image` crate.
 //!
 //! Values are linear in the file's code values, scaled to [0, 1] (8-bit: /255, 16-bit:
 //! /65535). Grey from colour uses Rec. 601 luma weights, as OpenCV's `IMREAD_GRAYSCALE` does,
@@ -62,17 +64,78 @@ pub enum RasterError {
     },
 }
 
-/// A grey image, row-major f32 in [0, 1].
-#[derive(Clone, Debug, PartialEq)]
-pub struct GreyImage {
+/// The width and height of an image, pixels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct ImageSize {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
-    pub data: Vec<f32>,
 }
 
-impl GreyImage {
-    pub fn new(width: usize, height: usize, data: Vec<f32>) -> Result<Self, RasterError> {
-        if data.len() != width * height {
+impl ImageSize {
+    pub const fn new(width: usize, height: usize) -> Self {
+        Self { width, height }
+    }
+
+    /// `width · height`, `None` where that overflows `usize`.
+    pub fn pixels(&self) -> Option<usize> {
+        self.width.checked_mul(self.height)
+    }
+}
+
+/// An owned image of one value per pixel, row-major: pixel `(x, y)` is
+/// `data[y * width + x]`. The one image type of the crate, whatever the value: grey levels
+/// ([`GreyImage`]), masks, distances, f64 working planes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image<T> {
+    /// Columns, pixels.
+    pub width: usize,
+    /// Rows, pixels.
+    pub height: usize,
+    /// `width · height` values, row-major.
+    pub data: Vec<T>,
+}
+
+/// A borrowed image, laid out as [`Image`]. Its length is not checked when it is made: the
+/// function it is handed to checks it and returns an error, so a wrong length never panics.
+#[derive(Debug)]
+pub struct ImageView<'a, T> {
+    /// `width · height` values, row-major.
+    pub data: &'a [T],
+    /// Columns, pixels.
+    pub width: usize,
+    /// Rows, pixels.
+    pub height: usize,
+}
+
+// Written out: a derive would ask `T: Copy`, yet a view is a reference whatever `T` is.
+impl<T> Clone for ImageView<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for ImageView<'_, T> {}
+
+impl<'a, T> ImageView<'a, T> {
+    pub fn new(width: usize, height: usize, data: &'a [T]) -> Self {
+        Self {
+            data,
+            width,
+            height,
+        }
+    }
+
+    pub fn size(&self) -> ImageSize {
+        ImageSize::new(self.width, self.height)
+    }
+}
+
+impl<T> Image<T> {
+    /// Wraps `data`, which must hold exactly `width · height` values.
+    pub fn new(width: usize, height: usize, data: Vec<T>) -> Result<Self, RasterError> {
+        if Some(data.len()) != width.checked_mul(height) {
             return Err(RasterError::BadSize {
                 width,
                 height,
@@ -87,18 +150,38 @@ impl GreyImage {
         })
     }
 
-    pub fn filled(width: usize, height: usize, value: f32) -> Self {
+    pub fn size(&self) -> ImageSize {
+        ImageSize::new(self.width, self.height)
+    }
+
+    pub fn view(&self) -> ImageView<'_, T> {
+        ImageView::new(self.width, self.height, &self.data)
+    }
+}
+
+impl<T: Clone> Image<T> {
+    pub fn filled(width: usize, height: usize, value: T) -> Self {
         Self {
             width,
             height,
             data: vec![value; width * height],
         }
     }
+}
 
-    pub fn get(&self, x: usize, y: usize) -> f32 {
+impl<T: Copy> Image<T> {
+    pub fn get(&self, x: usize, y: usize) -> T {
         self.data[y * self.width + x]
     }
+}
 
+/// A grey image, f32 in [0, 1].
+pub type GreyImage = Image<f32>;
+
+/// A borrowed grey image (values in any range; [0, 1] from a file).
+pub type GreyView<'a> = ImageView<'a, f32>;
+
+impl GreyImage {
     /// A binary mask of this image: 1 where the value is non-zero, 0 elsewhere (how mask files
     /// are read: any non-black pixel is set).
     pub fn to_mask(&self) -> Vec<u8> {

@@ -10,9 +10,10 @@ use mosaicnav::gpu::correlation::{CorrelationKernel, CorrelationShape, PointGeom
 use mosaicnav::gpu::pyramid::PyramidKernel;
 use mosaicnav::gpu::reference::corners::{cell_maxima_reference, response_reference};
 use mosaicnav::gpu::reference::correlation::{
-    HostImage, peaks_reference, templates_reference, zncc_reference,
+    peaks_reference, templates_reference, zncc_reference,
 };
 use mosaicnav::gpu::reference::pyramid::downsample_reference;
+use mosaicnav::raster::GreyView;
 use mosaicnav::rng::SplitMix64;
 
 use crate::common::{gpu, texture};
@@ -127,15 +128,7 @@ fn correlation_kernels_match_cpu_twins() {
         let run = kernel.correlate(ctx, &ga, &gb, &geoms, shape).unwrap();
 
         let t_gpu = run.templates(ctx, shape).unwrap();
-        let t_cpu = templates_reference(
-            HostImage {
-                data: &a,
-                width: w,
-                height: h,
-            },
-            &geoms,
-            shape.template,
-        );
+        let t_cpu = templates_reference(GreyView::new(w, h, &a), &geoms, shape.template);
         let worst_t = t_gpu
             .iter()
             .zip(&t_cpu)
@@ -147,16 +140,7 @@ fn correlation_kernels_match_cpu_twins() {
         // Scores from the same (GPU) templates, so only the correlation is compared.
         let centres: Vec<[i32; 2]> = geoms.iter().map(|g| g.centre).collect();
         let s_gpu = run.scores(ctx, shape).unwrap();
-        let s_cpu = zncc_reference(
-            HostImage {
-                data: &b,
-                width: w,
-                height: h,
-            },
-            &t_gpu,
-            &centres,
-            shape,
-        );
+        let s_cpu = zncc_reference(GreyView::new(w, h, &b), &t_gpu, &centres, shape);
         assert_eq!(s_gpu.len(), s_cpu.len());
         let (worst_s, at) = s_gpu
             .iter()

@@ -64,6 +64,7 @@ use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
 use crate::parallel::par_map;
+use crate::raster::{GreyView, Image, ImageView};
 
 /// Smallest accepted image side in pixels: below this the log-polar band and the
 /// translation correlation have too few samples to mean anything.
@@ -138,28 +139,6 @@ const REFINE_MIN_STEPS: [f64; 4] = [0.0003, 0.0003, 0.03, 0.03];
 const DEDUP_CORNER_FRACTION: f64 = 0.03;
 /// Lower bound on the merge distance in pixels.
 const DEDUP_MIN_PX: f64 = 1.0;
-
-/// A borrowed, row-major grey image. Values may be in any range (0..1 typical).
-#[derive(Clone, Copy, Debug)]
-pub struct GreyView<'a> {
-    /// Row-major pixel values, `data[y * width + x]`.
-    pub data: &'a [f32],
-    /// Image width in pixels.
-    pub width: usize,
-    /// Image height in pixels.
-    pub height: usize,
-}
-
-impl<'a> GreyView<'a> {
-    /// Wraps a row-major buffer; the length is checked by [`fourier_mellin`].
-    pub fn new(data: &'a [f32], width: usize, height: usize) -> Self {
-        Self {
-            data,
-            width,
-            height,
-        }
-    }
-}
 
 /// One similarity hypothesis `x_B ≈ h · x_A`.
 #[derive(Clone, Copy, Debug)]
@@ -276,10 +255,10 @@ pub fn fourier_mellin(
     let (img_b, mean_b) = validate_view(&b, "B")?;
 
     let n = img_a
-        .w
-        .max(img_a.h)
-        .max(img_b.w)
-        .max(img_b.h)
+        .width
+        .max(img_a.height)
+        .max(img_b.width)
+        .max(img_b.height)
         .next_power_of_two();
     let mut planner = FftPlanner::<f64>::new();
     let fft_n = Fft2::new(&mut planner, n, n);
@@ -363,14 +342,14 @@ pub fn fourier_mellin(
     let pre_a = tukey_windowed(&img_a, mean_a);
     let pre_b = tukey_windowed(&img_b, mean_b);
     let mut f_b = vec![Complex::new(0.0, 0.0); n * n];
-    for y in 0..pre_b.h {
-        for x in 0..pre_b.w {
-            f_b[y * n + x] = Complex::new(pre_b.px[y * pre_b.w + x], 0.0);
+    for y in 0..pre_b.height {
+        for x in 0..pre_b.width {
+            f_b[y * n + x] = Complex::new(pre_b.data[y * pre_b.width + x], 0.0);
         }
     }
     fft_n.forward(&mut f_b);
-    let c_a = image_centre(img_a.w, img_a.h);
-    let c_b = image_centre(img_b.w, img_b.h);
+    let c_a = image_centre(img_a.width, img_a.height);
+    let c_b = image_centre(img_b.width, img_b.height);
 
     // --- Step 5 inputs: band-passed images for the ZNCC score.
     let hp_a = band_pass(&img_a);
@@ -392,7 +371,7 @@ pub fn fourier_mellin(
         let Some(m_inv) = m.try_inverse() else {
             return candidates;
         };
-        let mut f_w = warp_into_canvas(&pre_a, &m_inv, c_a, c_b, img_b.w, img_b.h, n);
+        let mut f_w = warp_into_canvas(&pre_a, &m_inv, c_a, c_b, img_b.width, img_b.height, n);
         fft_n.forward(&mut f_w);
         let t_surface = phase_correlation_surface(&f_w, &f_b, n, n, TRANSLATION_PEAK_SIGMA, &fft_n);
         let t_peaks = find_peaks(
@@ -425,9 +404,9 @@ pub fn fourier_mellin(
     }
 
     // --- Step 6: rank, merge near-duplicates, refine the best, rank again.
-    let diag = ((img_b.w * img_b.w + img_b.h * img_b.h) as f64).sqrt();
+    let diag = ((img_b.width * img_b.width + img_b.height * img_b.height) as f64).sqrt();
     let merge_px = (DEDUP_CORNER_FRACTION * diag).max(DEDUP_MIN_PX);
-    let mut ranked = rank_and_merge(candidates, usize::MAX, merge_px, img_a.w, img_a.h);
+    let mut ranked = rank_and_merge(candidates, usize::MAX, merge_px, img_a.width, img_a.height);
     let top = ranked.len().min(REFINE_TOP);
     let refined = par_map(&ranked[..top], |cand| refine(cand, &scorer, c_b));
     ranked.splice(..top, refined);
@@ -435,8 +414,8 @@ pub fn fourier_mellin(
         ranked,
         cfg.max_candidates,
         merge_px,
-        img_a.w,
-        img_a.h,
+        img_a.width,
+        img_a.height,
     ))
 }
 
@@ -467,8 +446,8 @@ fn rank_and_merge(
 
 /// Overlap-aware ZNCC score of a hypothesis (see [`SimilarityCandidate::score`]).
 struct Scorer<'p> {
-    a: &'p Plane,
-    b: &'p Plane,
+    a: &'p Image<f64>,
+    b: &'p Image<f64>,
     min_overlap_fraction: f64,
 }
 
@@ -476,8 +455,8 @@ impl Scorer<'_> {
     /// Score of `h` evaluated on every `stride`-th pixel of B in each direction.
     fn score(&self, h: &Matrix3<f64>, stride: usize) -> f64 {
         let scale2 = (h[(0, 0)] * h[(1, 1)] - h[(0, 1)] * h[(1, 0)]).abs();
-        let footprint_a = scale2 * (self.a.w * self.a.h) as f64;
-        let footprint_b = (self.b.w * self.b.h) as f64;
+        let footprint_a = scale2 * (self.a.width * self.a.height) as f64;
+        let footprint_b = (self.b.width * self.b.height) as f64;
         let smaller = footprint_a.min(footprint_b) / (stride * stride) as f64;
         match zncc_overlap(self.a, self.b, h, stride) {
             Some((zncc, count)) if smaller > 0.0 => {
@@ -636,23 +615,10 @@ fn validate_config(cfg: &InitializerConfig) -> Result<(), InitializerError> {
     Ok(())
 }
 
-/// An owned `f64` image.
-struct Plane {
-    w: usize,
-    h: usize,
-    px: Vec<f64>,
-}
-
-impl Plane {
-    /// Bilinear sample at `(x, y)`; `None` outside `[0, w−1] × [0, h−1]`.
-    fn bilinear(&self, x: f64, y: f64) -> Option<f64> {
-        bilinear(&self.px, self.w, self.h, x, y)
-    }
-}
-
-/// Bilinear sample of a row-major `w × h` array (w, h ≥ 2); `None` outside the pixel-centre
+/// Bilinear sample of a `w × h` image (w, h ≥ 2); `None` outside the pixel-centre
 /// hull `[0, w−1] × [0, h−1]`.
-fn bilinear(px: &[f64], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
+fn bilinear(img: ImageView<'_, f64>, x: f64, y: f64) -> Option<f64> {
+    let (px, w, h) = (img.data, img.width, img.height);
     let max_x = w as f64 - 1.0;
     let max_y = h as f64 - 1.0;
     if !(x >= 0.0 && y >= 0.0 && x <= max_x && y <= max_y) || w < 2 || h < 2 {
@@ -670,7 +636,7 @@ fn bilinear(px: &[f64], w: usize, h: usize, x: f64, y: f64) -> Option<f64> {
 }
 
 /// Checks size, finiteness and contrast; returns the image as `f64` and its mean.
-fn validate_view(v: &GreyView, which: &'static str) -> Result<(Plane, f64), InitializerError> {
+fn validate_view(v: &GreyView, which: &'static str) -> Result<(Image<f64>, f64), InitializerError> {
     if v.width < MIN_SIDE || v.height < MIN_SIDE {
         return Err(InitializerError::TooSmall {
             which,
@@ -719,10 +685,10 @@ fn validate_view(v: &GreyView, which: &'static str) -> Result<(Plane, f64), Init
         });
     }
     Ok((
-        Plane {
-            w: v.width,
-            h: v.height,
-            px,
+        Image {
+            width: v.width,
+            height: v.height,
+            data: px,
         },
         mean,
     ))
@@ -825,13 +791,13 @@ fn tukey(n: usize, alpha: f64) -> Vec<f64> {
 }
 
 /// Step 1: fft-shifted, high-pass-emphasised, log-compressed magnitude spectrum (`N × N`).
-fn emphasised_spectrum(img: &Plane, mean: f64, alpha: f64, n: usize, fft: &Fft2) -> Vec<f64> {
-    let wx = tukey(img.w, alpha);
-    let wy = tukey(img.h, alpha);
+fn emphasised_spectrum(img: &Image<f64>, mean: f64, alpha: f64, n: usize, fft: &Fft2) -> Vec<f64> {
+    let wx = tukey(img.width, alpha);
+    let wy = tukey(img.height, alpha);
     let mut buf = vec![Complex::new(0.0, 0.0); n * n];
-    for y in 0..img.h {
-        for x in 0..img.w {
-            let v = (img.px[y * img.w + x] - mean) * wx[x] * wy[y];
+    for y in 0..img.height {
+        for x in 0..img.width {
+            let v = (img.data[y * img.width + x] - mean) * wx[x] * wy[y];
             buf[y * n + x] = Complex::new(v, 0.0);
         }
     }
@@ -894,7 +860,8 @@ impl LogPolarGrid {
             for (ip, &(sn, cs)) in trig.iter().enumerate() {
                 let u = self.centre + r * cs;
                 let v = self.centre + r * sn;
-                out[ir * self.n_phi + ip] = bilinear(spec, n, n, u, v).unwrap_or(0.0);
+                out[ir * self.n_phi + ip] =
+                    bilinear(ImageView::new(n, n, spec), u, v).unwrap_or(0.0);
             }
         }
         let mean = out.iter().sum::<f64>() / out.len() as f64;
@@ -1029,26 +996,26 @@ fn find_peaks(
 }
 
 /// Mean-subtracted image multiplied by a separable Tukey window (translation step).
-fn tukey_windowed(img: &Plane, mean: f64) -> Plane {
-    let wx = tukey(img.w, TRANSLATION_TUKEY_ALPHA);
-    let wy = tukey(img.h, TRANSLATION_TUKEY_ALPHA);
-    let mut px = vec![0.0; img.w * img.h];
-    for y in 0..img.h {
-        for x in 0..img.w {
-            px[y * img.w + x] = (img.px[y * img.w + x] - mean) * wx[x] * wy[y];
+fn tukey_windowed(img: &Image<f64>, mean: f64) -> Image<f64> {
+    let wx = tukey(img.width, TRANSLATION_TUKEY_ALPHA);
+    let wy = tukey(img.height, TRANSLATION_TUKEY_ALPHA);
+    let mut px = vec![0.0; img.width * img.height];
+    for y in 0..img.height {
+        for x in 0..img.width {
+            px[y * img.width + x] = (img.data[y * img.width + x] - mean) * wx[x] * wy[y];
         }
     }
-    Plane {
-        w: img.w,
-        h: img.h,
-        px,
+    Image {
+        width: img.width,
+        height: img.height,
+        data: px,
     }
 }
 
 /// `W(x) = src(M⁻¹(x − c_dst) + c_src)` on a `out_w × out_h` grid at the top-left of an
 /// `n × n` zero canvas (zero outside the source).
 fn warp_into_canvas(
-    src: &Plane,
+    src: &Image<f64>,
     m_inv: &Matrix2<f64>,
     c_src: Vector2<f64>,
     c_dst: Vector2<f64>,
@@ -1060,7 +1027,7 @@ fn warp_into_canvas(
     for y in 0..out_h.min(n) {
         for x in 0..out_w.min(n) {
             let p = m_inv * (Vector2::new(x as f64, y as f64) - c_dst) + c_src;
-            if let Some(v) = src.bilinear(p.x, p.y) {
+            if let Some(v) = bilinear(src.view(), p.x, p.y) {
                 buf[y * n + x] = Complex::new(v, 0.0);
             }
         }
@@ -1069,8 +1036,8 @@ fn warp_into_canvas(
 }
 
 /// Separable box blur with radius `r` (window `2r + 1`, shrunk at the borders).
-fn box_blur(img: &Plane, r: usize) -> Plane {
-    let (w, h) = (img.w, img.h);
+fn box_blur(img: &Image<f64>, r: usize) -> Image<f64> {
+    let (w, h) = (img.width, img.height);
     let blur_line = |line: &[f64], out: &mut Vec<f64>| {
         out.clear();
         let n = line.len();
@@ -1089,7 +1056,7 @@ fn box_blur(img: &Plane, r: usize) -> Plane {
     let mut tmp = vec![0.0; w * h];
     let mut out_line = Vec::new();
     for y in 0..h {
-        blur_line(&img.px[y * w..(y + 1) * w], &mut out_line);
+        blur_line(&img.data[y * w..(y + 1) * w], &mut out_line);
         tmp[y * w..(y + 1) * w].copy_from_slice(&out_line);
     }
     let mut px = vec![0.0; w * h];
@@ -1103,41 +1070,55 @@ fn box_blur(img: &Plane, r: usize) -> Plane {
             px[y * w + x] = out_line[y];
         }
     }
-    Plane { w, h, px }
+    Image {
+        width: w,
+        height: h,
+        data: px,
+    }
 }
 
 /// Band-pass for scoring: small blur (noise) minus large blur (vignetting, illumination).
-fn band_pass(img: &Plane) -> Plane {
-    let big = ((img.w.min(img.h) as f64 * ZNCC_HIGHPASS_RADIUS_FRACTION).round() as usize)
+fn band_pass(img: &Image<f64>) -> Image<f64> {
+    let big = ((img.width.min(img.height) as f64 * ZNCC_HIGHPASS_RADIUS_FRACTION).round() as usize)
         .max(ZNCC_HIGHPASS_MIN_RADIUS);
     let fine = box_blur(img, ZNCC_SMOOTH_RADIUS);
     let coarse = box_blur(img, big);
-    let px = fine.px.iter().zip(&coarse.px).map(|(f, c)| f - c).collect();
-    Plane {
-        w: img.w,
-        h: img.h,
-        px,
+    let px = fine
+        .data
+        .iter()
+        .zip(&coarse.data)
+        .map(|(f, c)| f - c)
+        .collect();
+    Image {
+        width: img.width,
+        height: img.height,
+        data: px,
     }
 }
 
 /// ZNCC of `a` warped by `h` (A → B) against `b` over the pixels of B whose pre-image lies
 /// inside A; returns `(zncc, overlapping pixel count)`, `None` if `h` is singular or the
 /// overlap is too small or textureless.
-fn zncc_overlap(a: &Plane, b: &Plane, h: &Matrix3<f64>, stride: usize) -> Option<(f64, usize)> {
+fn zncc_overlap(
+    a: &Image<f64>,
+    b: &Image<f64>,
+    h: &Matrix3<f64>,
+    stride: usize,
+) -> Option<(f64, usize)> {
     let h_inv = h.try_inverse()?;
     let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let mut count = 0usize;
     let stride = stride.max(1);
-    for y in (0..b.h).step_by(stride) {
-        for x in (0..b.w).step_by(stride) {
+    for y in (0..b.height).step_by(stride) {
+        for x in (0..b.width).step_by(stride) {
             let p = h_inv * Vector3::new(x as f64, y as f64, 1.0);
             if p.z.abs() < f64::EPSILON {
                 continue;
             }
-            let Some(va) = a.bilinear(p.x / p.z, p.y / p.z) else {
+            let Some(va) = bilinear(a.view(), p.x / p.z, p.y / p.z) else {
                 continue;
             };
-            let vb = b.px[y * b.w + x];
+            let vb = b.data[y * b.width + x];
             sa += va;
             sb += vb;
             saa += va * va;
@@ -1238,17 +1219,17 @@ mod tests {
 
     /// Warps `src` by `h` (src → dst) with bilinear sampling, `fill` outside.
     fn warp_image(src: &[f32], w: usize, hgt: usize, h: &Matrix3<f64>, fill: f32) -> Vec<f32> {
-        let plane = Plane {
-            w,
-            h: hgt,
-            px: src.iter().map(|&v| f64::from(v)).collect(),
+        let plane = Image {
+            width: w,
+            height: hgt,
+            data: src.iter().map(|&v| f64::from(v)).collect(),
         };
         let inv = h.try_inverse().expect("test H must be invertible");
         let mut out = vec![fill; w * hgt];
         for y in 0..hgt {
             for x in 0..w {
                 let p = inv * Vector3::new(x as f64, y as f64, 1.0);
-                if let Some(v) = plane.bilinear(p.x / p.z, p.y / p.z) {
+                if let Some(v) = bilinear(plane.view(), p.x / p.z, p.y / p.z) {
                     out[y * w + x] = v as f32;
                 }
             }
@@ -1374,23 +1355,23 @@ mod tests {
     fn bad_input_is_rejected() {
         let cfg = InitializerConfig::default();
         let tex = render(&scene(1, -10.0, 74.0), &Matrix3::identity(), 64, 64);
-        let good = GreyView::new(&tex, 64, 64);
+        let good = GreyView::new(64, 64, &tex);
 
         let flat = vec![0.5f32; 64 * 64];
-        let r = fourier_mellin(GreyView::new(&flat, 64, 64), good, &cfg);
+        let r = fourier_mellin(GreyView::new(64, 64, &flat), good, &cfg);
         assert!(
             matches!(r, Err(InitializerError::Flat { which: "A", .. })),
             "{r:?}"
         );
         let zeros = vec![0.0f32; 64 * 64];
-        let r = fourier_mellin(good, GreyView::new(&zeros, 64, 64), &cfg);
+        let r = fourier_mellin(good, GreyView::new(64, 64, &zeros), &cfg);
         assert!(
             matches!(r, Err(InitializerError::Flat { which: "B", .. })),
             "{r:?}"
         );
 
         let tiny = vec![0.1f32; 8 * 8];
-        let r = fourier_mellin(GreyView::new(&tiny, 8, 8), good, &cfg);
+        let r = fourier_mellin(GreyView::new(8, 8, &tiny), good, &cfg);
         assert!(
             matches!(
                 r,
@@ -1405,7 +1386,7 @@ mod tests {
 
         let mut nan = tex.clone();
         nan[3 * 64 + 5] = f32::NAN;
-        let r = fourier_mellin(good, GreyView::new(&nan, 64, 64), &cfg);
+        let r = fourier_mellin(good, GreyView::new(64, 64, &nan), &cfg);
         match r {
             Err(e @ InitializerError::NonFinite { x: 5, y: 3, .. }) => {
                 assert!(e.to_string().contains("NaN"), "message: {e}");
@@ -1413,7 +1394,7 @@ mod tests {
             other => panic!("expected NonFinite at (5, 3), got {other:?}"),
         }
 
-        let r = fourier_mellin(GreyView::new(&tex[..100], 64, 64), good, &cfg);
+        let r = fourier_mellin(GreyView::new(64, 64, &tex[..100]), good, &cfg);
         assert!(
             matches!(r, Err(InitializerError::SizeMismatch { len: 100, .. })),
             "{r:?}"
@@ -1456,8 +1437,8 @@ mod tests {
                 let img_b = render(&blobs, &truth, SIZE, SIZE);
                 let start = Instant::now();
                 let cands = fourier_mellin(
-                    GreyView::new(&img_a, SIZE, SIZE),
-                    GreyView::new(&img_b, SIZE, SIZE),
+                    GreyView::new(SIZE, SIZE, &img_a),
+                    GreyView::new(SIZE, SIZE, &img_b),
                     &cfg,
                 )
                 .expect("initializer must succeed on textured input");
@@ -1506,8 +1487,8 @@ mod tests {
                 compose_similarity(scale, f64::to_radians(rot_deg), c, c, Vector2::new(tx, ty));
             let img_b = warp_image(&img_a, SIZE, SIZE, &truth, mean);
             let cands = fourier_mellin(
-                GreyView::new(&img_a, SIZE, SIZE),
-                GreyView::new(&img_b, SIZE, SIZE),
+                GreyView::new(SIZE, SIZE, &img_a),
+                GreyView::new(SIZE, SIZE, &img_b),
                 &cfg,
             )
             .expect("initializer must succeed");
@@ -1536,8 +1517,8 @@ mod tests {
         );
         let img_b = render(&blobs, &truth, wb, hb);
         let cands = fourier_mellin(
-            GreyView::new(&img_a, wa, ha),
-            GreyView::new(&img_b, wb, hb),
+            GreyView::new(wa, ha, &img_a),
+            GreyView::new(wb, hb, &img_b),
             &InitializerConfig::default(),
         )
         .expect("initializer must succeed");
@@ -1590,8 +1571,8 @@ mod tests {
             let mut img_b = render(&blobs, &truth, SIZE, SIZE);
             degrade(&mut img_b);
             let cands = fourier_mellin(
-                GreyView::new(&img_a, SIZE, SIZE),
-                GreyView::new(&img_b, SIZE, SIZE),
+                GreyView::new(SIZE, SIZE, &img_a),
+                GreyView::new(SIZE, SIZE, &img_b),
                 &cfg,
             )
             .expect("initializer must succeed");
@@ -1621,8 +1602,8 @@ mod tests {
         const RUNS: u32 = 3;
         for _ in 0..RUNS {
             let r = fourier_mellin(
-                GreyView::new(&img_a, 256, 256),
-                GreyView::new(&img_b, 256, 256),
+                GreyView::new(256, 256, &img_a),
+                GreyView::new(256, 256, &img_b),
                 &cfg,
             );
             let cands = r.expect("initializer must succeed");
@@ -1664,7 +1645,7 @@ mod tests {
                 }
             };
             let start = Instant::now();
-            let cands = fourier_mellin(GreyView::new(&a, wa, ha), GreyView::new(&b, wb, hb), &cfg);
+            let cands = fourier_mellin(GreyView::new(wa, ha, &a), GreyView::new(wb, hb, &b), &cfg);
             let ms = start.elapsed().as_secs_f64() * 1e3;
             let cands = match cands {
                 Ok(c) => c,
@@ -1725,7 +1706,7 @@ mod tests {
             let (a, wa, ha) = &frames[i];
             let (b, wb, hb) = &frames[i + 1];
             let cands =
-                fourier_mellin(GreyView::new(a, *wa, *ha), GreyView::new(b, *wb, *hb), &cfg)
+                fourier_mellin(GreyView::new(*wa, *ha, a), GreyView::new(*wb, *hb, b), &cfg)
                     .unwrap_or_else(|e| panic!("skerki {}->{}: {e}", i + 1, i + 2));
             println!("skerki {}->{}:", i + 1, i + 2);
             for (j, c) in cands.iter().enumerate() {

@@ -20,7 +20,7 @@ use nalgebra::Point2;
 use serde::Serialize;
 
 use super::MatchError;
-use super::initializer::{self, GreyView, InitializerConfig};
+use super::initializer::{self, InitializerConfig};
 use super::points::{PointConfig, select_points};
 use crate::geometry::{
     self, Correspondence, Homography, MotionModel, Reliability, RobustConfig, RobustFit,
@@ -30,7 +30,7 @@ use crate::gpu::corners::CornerKernel;
 use crate::gpu::correlation::{CorrelationKernel, CorrelationShape, PointGeom};
 use crate::gpu::pyramid::{GpuPyramid, PyramidKernel};
 use crate::gpu::{GpuContext, GpuImage};
-use crate::raster::GreyImage;
+use crate::raster::{GreyImage, GreyView};
 
 /// Tuning of pairwise registration. `Default` is what `mosaicnav register` uses.
 #[derive(Clone, Debug)]

@@ -3,48 +3,40 @@
 //! formulas read rather than as the register-blocked shader runs them.
 
 use crate::gpu::correlation::{CorrelationShape, FLAT_SCORE, Peak, PointGeom};
+use crate::raster::GreyView;
 
-/// A host image view for the CPU twins.
-#[derive(Clone, Copy)]
-pub struct HostImage<'a> {
-    pub data: &'a [f32],
-    pub width: usize,
-    pub height: usize,
+/// The value at `(x, y)`, coordinates clamped to the image (as the shader's loads are).
+fn at(img: &GreyView, x: i64, y: i64) -> f64 {
+    let cx = x.clamp(0, img.width as i64 - 1) as usize;
+    let cy = y.clamp(0, img.height as i64 - 1) as usize;
+    f64::from(img.data[cy * img.width + cx])
 }
 
-impl HostImage<'_> {
-    fn at(&self, x: i64, y: i64) -> f64 {
-        let cx = x.clamp(0, self.width as i64 - 1) as usize;
-        let cy = y.clamp(0, self.height as i64 - 1) as usize;
-        f64::from(self.data[cy * self.width + cx])
-    }
-
-    /// Keys' cubic convolution (a = −0.5), as the shader samples templates.
-    fn cubic(&self, x: f64, y: f64) -> f64 {
-        let weights = |f: f64| {
-            let (f2, f3) = (f * f, f * f * f);
-            [
-                -0.5 * f3 + f2 - 0.5 * f,
-                1.5 * f3 - 2.5 * f2 + 1.0,
-                -1.5 * f3 + 2.0 * f2 + 0.5 * f,
-                0.5 * f3 - 0.5 * f2,
-            ]
-        };
-        let (fx, fy) = (x.floor(), y.floor());
-        let (wx, wy) = (weights(x - fx), weights(y - fy));
-        let (x0, y0) = (fx as i64 - 1, fy as i64 - 1);
-        let mut acc = 0.0;
-        for (j, wyj) in wy.iter().enumerate() {
-            for (i, wxi) in wx.iter().enumerate() {
-                acc += wyj * wxi * self.at(x0 + i as i64, y0 + j as i64);
-            }
+/// Keys' cubic convolution (a = −0.5), as the shader samples templates.
+fn cubic(img: &GreyView, x: f64, y: f64) -> f64 {
+    let weights = |f: f64| {
+        let (f2, f3) = (f * f, f * f * f);
+        [
+            -0.5 * f3 + f2 - 0.5 * f,
+            1.5 * f3 - 2.5 * f2 + 1.0,
+            -1.5 * f3 + 2.0 * f2 + 0.5 * f,
+            0.5 * f3 - 0.5 * f2,
+        ]
+    };
+    let (fx, fy) = (x.floor(), y.floor());
+    let (wx, wy) = (weights(x - fx), weights(y - fy));
+    let (x0, y0) = (fx as i64 - 1, fy as i64 - 1);
+    let mut acc = 0.0;
+    for (j, wyj) in wy.iter().enumerate() {
+        for (i, wxi) in wx.iter().enumerate() {
+            acc += wyj * wxi * at(img, x0 + i as i64, y0 + j as i64);
         }
-        acc
     }
+    acc
 }
 
 /// CPU twin of `sample_templates` (reference, slow): n_points × T² values.
-pub fn templates_reference(a: HostImage, geoms: &[PointGeom], t: u32) -> Vec<f32> {
+pub fn templates_reference(a: GreyView, geoms: &[PointGeom], t: u32) -> Vec<f32> {
     let t = t as i64;
     let half = t / 2;
     let mut out = Vec::with_capacity(geoms.len() * (t * t) as usize);
@@ -64,7 +56,7 @@ pub fn templates_reference(a: HostImage, geoms: &[PointGeom], t: u32) -> Vec<f32
                 let z = h2[0] * qx + h2[1] * qy + h2[2];
                 let x = (h0[0] * qx + h0[1] * qy + h0[2]) / z;
                 let y = (h1[0] * qx + h1[1] * qy + h1[2]) / z;
-                out.push(a.cubic(x, y) as f32);
+                out.push(cubic(&a, x, y) as f32);
             }
         }
     }
@@ -73,7 +65,7 @@ pub fn templates_reference(a: HostImage, geoms: &[PointGeom], t: u32) -> Vec<f32
 
 /// CPU twin of `zncc` (reference, slow, f64): n_points × P² scores.
 pub fn zncc_reference(
-    b: HostImage,
+    b: GreyView,
     templates: &[f32],
     centres: &[[i32; 2]],
     shape: CorrelationShape,
@@ -100,7 +92,7 @@ pub fn zncc_reference(
                 let (mut cross, mut s, mut q) = (0.0, 0.0, 0.0);
                 for ty in 0..t {
                     for tx in 0..t {
-                        let w = b.at(ox + (px + tx) as i64, oy + (py + ty) as i64) - mean;
+                        let w = at(&b, ox + (px + tx) as i64, oy + (py + ty) as i64) - mean;
                         cross += (f64::from(tpl[ty * t + tx]) - mean) * w;
                         s += w;
                         q += w * w;
