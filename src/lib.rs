@@ -4,16 +4,17 @@
 //! wgpu compute shaders.
 //!
 //! Stages, in the direction data flows (later modules use earlier ones, never the reverse):
-//! - [`gpu`]: the one device, buffers, and one struct per compute kernel (`shaders/*.wgsl`).
-//! - [`input`], [`raster`]: reading user files safely (regular files only, bounded); image
-//!   types and file I/O, with sizes checked from headers before decoding.
+//! - [`input`], [`raster`]: reading user files safely (regular files only, bounded); the
+//!   image family ([`raster::Image`], [`raster::ImageView`]) and image file I/O, with sizes
+//!   checked from headers before decoding.
 //! - [`rng`]: the one seeded generator (SplitMix64) behind every random draw: robust
 //!   sampling, simulated noise, and the tests' and benchmarks' data.
-//! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement, the
-//!   calibrated camera and floor-induced homographies (CPU, f64).
 //! - [`output`], [`progress`], [`parallel`]: outputs written atomically that replace only
 //!   what the program wrote (README's "Safety"); progress reporting of long stages; CPU work
 //!   over the cores.
+//! - [`gpu`]: the one device, buffers, and one struct per compute kernel (`shaders/*.wgsl`).
+//! - [`geometry`]: motion models, normalized DLT, robust estimation, refinement, the
+//!   calibrated camera and floor-induced homographies (CPU, f64).
 //! - [`matching`]: point selection, GPU area correlation, coarse-to-fine pairwise registration.
 //! - [`mosaic`]: sequential motion, topology inference, global alignment, camera poses over
 //!   the floor plane (paper section II), and the map format.
