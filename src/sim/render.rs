@@ -45,6 +45,7 @@ pub struct Effects {
     /// Lamp position in the vehicle frame (m) and beam: intensity ∝ cos^n of the angle off
     /// the axis (n = 3: about 75° full width at half maximum, a wide-flood ROV lamp).
     pub lamp_offset: [f64; 3],
+    /// Exponent n of the lamp's cos^n beam.
     pub lamp_exponent: f64,
     /// Vignetting: brightness × (1 − vignetting·ρ²), ρ = 1 at the image corners.
     pub vignetting: f64,
@@ -52,13 +53,17 @@ pub struct Effects {
     pub exposure: f64,
     /// Sensor noise: σ² = shot²·v + read² (v in [0, 1]); off when both are 0.
     pub shot_noise: f64,
+    /// Read noise σ, in output units (1 = saturation).
     pub read_noise: f64,
     /// Motion blur: samples over the exposure time (1 = off) and the exposure, seconds.
     pub blur_samples: u32,
+    /// Exposure time, s (the span the blur samples cover).
     pub exposure_time_s: f64,
     /// Algae sway: amplitude (m), period (s) and wavelength along the floor (m).
     pub sway_amplitude_m: f64,
+    /// Algae sway period, s.
     pub sway_period_s: f64,
+    /// Algae sway wavelength along the floor, m.
     pub sway_wavelength_m: f64,
 }
 
@@ -149,6 +154,7 @@ impl Effects {
 /// One frame to render.
 #[derive(Clone, Copy, Debug)]
 pub struct FrameRequest<'a> {
+    /// The camera's intrinsics (the frame's size and projection).
     pub intrinsics: &'a Intrinsics,
     /// The camera at the middle of the exposure.
     pub pose: CameraPose,
@@ -160,6 +166,7 @@ pub struct FrameRequest<'a> {
     pub t: f64,
     /// Seed of this frame's sensor noise.
     pub noise_seed: u32,
+    /// The optics and sensor to render with.
     pub effects: &'a Effects,
 }
 
@@ -305,9 +312,13 @@ impl RenderParams {
 /// A rendered frame on the host: packed RGBA8 (R in the low byte) and its grey (luma).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Frame {
+    /// Columns, pixels.
     pub width: u32,
+    /// Rows, pixels.
     pub height: u32,
+    /// Packed RGBA8, one u32 per pixel, R in the low byte, row-major.
     pub rgba: Vec<u32>,
+    /// The frame's luma.
     pub grey: GreyImage,
 }
 
@@ -350,7 +361,9 @@ pub struct Renderer {
 
 /// A frame resident on the device (what the navigation stages consume without readback).
 pub struct GpuFrame {
+    /// Packed RGBA8 pixels, one u32 each, R in the low byte, row-major.
     pub rgba: wgpu::Buffer,
+    /// The frame's luma, as the matching kernels read it.
     pub grey: GpuImage,
 }
 

@@ -87,7 +87,10 @@ impl std::str::FromStr for Flight {
 /// What to survey and how.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct SurveySpec {
+    /// The path's shape: lawnmower lanes or a loop.
     pub pattern: Pattern,
+    /// How the path is flown: exactly (kinematic) or by the simulated vehicle under line-of-sight
+    /// guidance.
     pub flight: Flight,
     /// Camera altitude above the floor, m.
     pub altitude: f64,
@@ -243,6 +246,7 @@ impl SurveyPath {
 /// A planned survey: the path, where the world must be covered, and the camera rate.
 #[derive(Clone, Debug)]
 pub struct SurveyPlan {
+    /// The path the camera follows over the world.
     pub path: SurveyPath,
     /// Seconds between frames.
     pub frame_interval_s: f64,
@@ -333,12 +337,17 @@ pub fn plan(
 /// One frame of a flown survey: when, where the vehicle and camera were, and the truth.
 #[derive(Clone, Debug)]
 pub struct SurveyFrame {
+    /// Frame number, from 0.
     pub index: usize,
+    /// Time since the survey started, s.
     pub t: f64,
+    /// The vehicle's true state when the frame was taken.
     pub vehicle: VehicleState,
     /// Body velocity over ground (u, v, w, p, q, r).
     pub velocity: [f64; 6],
+    /// The camera's true pose over the floor.
     pub camera: CameraPose,
+    /// The true frame → world homography (frame pixels to world pixels).
     pub h_frame_to_world: Homography,
     /// Camera at shutter open and close (for motion blur), when the exposure is > 0.
     pub shutter: Option<(CameraPose, CameraPose)>,
@@ -492,14 +501,21 @@ pub enum WorldSource {
 /// Everything `mosaicnav survey` needs.
 #[derive(Clone, Debug)]
 pub struct SurveyOptions {
+    /// The seafloor flown over: procedural or a photograph.
     pub world: WorldSource,
+    /// What to survey and how.
     pub spec: SurveySpec,
+    /// The camera the frames are taken with.
     pub intrinsics: Intrinsics,
+    /// Where and how the camera sits on the vehicle.
     pub mount: Mount,
+    /// The underwater optics and sensor the frames are rendered with.
     pub effects: Effects,
+    /// The vehicle, with the current and waves that disturb it.
     pub vehicle: VehicleParams,
     /// Seed of the sensor noise (frame k uses a hash of it and k).
     pub noise_seed: u64,
+    /// The folder the survey is written into (frames, truth.json, world.png).
     pub out: PathBuf,
     /// Replace an existing non-empty `out`.
     pub force: bool,
@@ -508,15 +524,25 @@ pub struct SurveyOptions {
 /// What a survey run reports.
 #[derive(Clone, Debug, Serialize)]
 pub struct SurveySummary {
+    /// The folder the survey was written into.
     pub out: PathBuf,
+    /// Frames written.
     pub frames: usize,
+    /// The world's width and height, pixels.
     pub world_size_px: [u32; 2],
+    /// The world's scale, m per pixel.
     pub world_metres_per_pixel: f64,
+    /// Length of the flown path, m.
     pub path_length_m: f64,
+    /// Number of lanes (lawnmower) or 1 (loop).
     pub lanes: usize,
+    /// Seconds between frames.
     pub frame_interval_s: f64,
+    /// Wall-clock time to make or load the world, s.
     pub seconds_world: f64,
+    /// Wall-clock time to render and write the frames, s.
     pub seconds_render: f64,
+    /// Wall-clock time of the whole survey, s.
     pub seconds_total: f64,
 }
 

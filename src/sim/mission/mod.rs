@@ -56,11 +56,16 @@ impl From<SimError> for MissionError {
 /// A mission in simulation: the mission itself and what the simulator needs beside it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimSpec {
+    /// The mission the vehicle flies: goals, duration, camera rate, controller and localizer
+    /// settings.
     pub mission: MissionSpec,
     /// The vehicle, with the current and waves that disturb it.
     pub vehicle: VehicleParams,
+    /// Where and how the camera sits on the vehicle.
     pub mount: Mount,
+    /// The underwater optics and sensor the simulated camera renders.
     pub effects: Effects,
+    /// Seed of the camera's sensor noise (frame by frame, as a survey's).
     pub noise_seed: u64,
     /// A goal counts as reached when docked with the true image centre's mean over the
     /// settling time within this distance of it, m.
@@ -125,9 +130,12 @@ impl EstimateSource {
 /// One frame of the run.
 #[derive(Clone, Debug, Serialize)]
 pub struct Sample {
+    /// Time since the mission started, s.
     pub t: f64,
     /// The vehicle's true position (m), attitude (rad) and body velocity over ground.
     pub vehicle: VehicleState,
+    /// The vehicle's body velocity over ground (u, v, w in m/s; p, q, r in rad/s): its velocity
+    /// through the water plus the current.
     pub velocity: [f64; 6],
     /// True camera pose: centre (m) and orientation camera → world as a quaternion (x, y, z, w).
     pub true_camera: [f64; 7],
@@ -135,30 +143,46 @@ pub struct Sample {
     pub est_camera: Option<[f64; 7]>,
     /// Heading of the image's top on the floor (rad from +X towards +Y): truth, estimate.
     pub true_heading: f64,
+    /// The estimate's heading, rad (when the estimate is ok and decomposes).
     pub est_heading: Option<f64>,
     /// The image centre on the mosaic: truth and estimate, px.
     pub true_centre_px: [f64; 2],
+    /// The estimated image centre on the mosaic, px (when there is an estimate).
     pub est_centre_px: Option<[f64; 2]>,
     /// Horizontal distance between the two on the floor, m.
     pub error_m: Option<f64>,
+    /// Whether the localizer had a usable estimate for this frame.
     pub ok: bool,
+    /// What the estimate came from: a mosaic match, tracking, or the truth (a perfect pose source).
     pub source: EstimateSource,
+    /// Whether a mosaic match landed at this frame.
     pub mosaic_match: bool,
+    /// Index of the goal being flown to, if any.
     pub goal: Option<usize>,
+    /// Index of the waypoint being flown to within the goal's leg, if any.
     pub waypoint: Option<usize>,
+    /// The point being servoed to, mosaic px.
     pub target_px: Option<[f64; 2]>,
+    /// The thruster command sent after this frame.
     pub command: crate::control::ThrusterCommand,
+    /// The wanted surge (m/s), yaw rate (rad/s) and heave (m/s, + down).
     pub want: [f64; 3],
+    /// Whether the true image centre lay inside the map's valid region.
     pub inside_valid: bool,
+    /// What the route did at this frame (planned a leg, passed a waypoint, docked a goal).
     pub event: RouteEvent,
 }
 
 /// One goal's outcome.
 #[derive(Clone, Debug, Serialize)]
 pub struct GoalRecord {
+    /// The goal, mosaic px.
     pub goal_px: [f64; 2],
+    /// Whether the controller docked at the goal (by its own estimate).
     pub docked: bool,
+    /// Whether the docking was within the spec's goal tolerance by the truth (`error_m`).
     pub reached: bool,
+    /// When the controller docked, s since the start.
     pub t_docked_s: Option<f64>,
     /// The true image centre's mean position over the settling time that docked the goal
     /// (the controller's own docking test, by the truth), its distance from the goal, m:
@@ -172,17 +196,25 @@ pub struct GoalRecord {
 /// A leg planned during the run.
 #[derive(Clone, Debug, Serialize)]
 pub struct LegRecord {
+    /// Index of the goal the leg leads to.
     pub goal: usize,
+    /// When the leg was planned, s since the start.
     pub t_s: f64,
+    /// Where the leg starts: the estimated image centre (the true one when there was no estimate),
+    /// mosaic px.
     pub from_px: [f64; 2],
+    /// The leg's waypoints, mosaic px, in flying order.
     pub waypoints_px: Vec<[f64; 2]>,
 }
 
 /// Median, 95th percentile and largest value.
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct Stats {
+    /// Median.
     pub median: f64,
+    /// 95th percentile (nearest rank).
     pub p95: f64,
+    /// Largest value.
     pub max: f64,
 }
 
@@ -205,25 +237,41 @@ impl Stats {
 /// `summary.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct MissionSummary {
+    /// Name of the pose source the mission flew on.
     pub source: String,
+    /// Horizontal distance the vehicle travelled, m.
     pub distance_m: f64,
+    /// Simulated length of the run, s.
     pub duration_s: f64,
+    /// Goals the mission had.
     pub goals_total: usize,
+    /// Goals reached within the tolerance, by the truth.
     pub goals_reached: usize,
+    /// Each goal's outcome, in flying order.
     pub goals: Vec<GoalRecord>,
+    /// Horizontal error of the image-centre estimate over the frames that had one, m.
     pub position_error_m: Stats,
+    /// How many times the localizer lost its estimate.
     pub lost_events: usize,
+    /// The longest time without an estimate, s.
     pub longest_lost_s: f64,
+    /// Frames at which a mosaic match landed.
     pub mosaic_matches: usize,
+    /// Frames the camera took.
     pub frames: usize,
+    /// Camera rate, Hz.
     pub camera_hz: f64,
     /// Frames whose true image centre lay outside the map's valid region.
     pub frames_outside_valid: usize,
+    /// Whether any frame's true image centre left the valid region.
     pub left_valid_region: bool,
+    /// Wall-clock time of the run, s.
     pub wall_s: f64,
     /// Simulated seconds per wall-clock second.
     pub realtime_factor: f64,
+    /// Where the vehicle started: its image centre on the mosaic, px.
     pub start_px: [f64; 2],
+    /// The altitude the map's reference frame was taken from, m (what the altitude law holds).
     pub reference_altitude_m: f64,
 }
 
@@ -267,8 +315,11 @@ impl std::fmt::Display for MissionSummary {
 /// A finished run.
 #[derive(Clone, Debug, Serialize)]
 pub struct MissionResult {
+    /// What `summary.json` holds.
     pub summary: MissionSummary,
+    /// One record per frame, in time order (`trajectory.csv`).
     pub samples: Vec<Sample>,
+    /// The legs planned during the run, in planning order.
     pub legs: Vec<LegRecord>,
 }
 
@@ -324,8 +375,11 @@ pub fn fly<'a>(
 /// The truth of the frame the simulated camera rendered last.
 #[derive(Clone, Copy, Debug)]
 pub struct TrueFrame {
+    /// The vehicle's true state when the frame was taken.
     pub state: VehicleState,
+    /// The camera's true pose over the floor.
     pub camera: CameraPose,
+    /// The true frame → mosaic homography (pixels to pixels).
     pub h_frame_to_mosaic: Homography,
     /// The image centre on the mosaic, px.
     pub centre_px: [f64; 2],
