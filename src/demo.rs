@@ -146,26 +146,41 @@ fn json_err(what: &'static str, path: &Path, source: serde_json::Error) -> DemoE
 /// What the demo did and measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoReport {
+    /// Name of the GPU adapter the demo ran on.
     pub adapter: String,
+    /// Seed of the procedural world and of the camera noise.
     pub seed: u64,
+    /// Frames the survey took.
     pub survey_frames: usize,
+    /// Length of the survey's path, m.
     pub survey_path_m: f64,
+    /// What building the map from the survey's frames reported.
     pub build: BuildSummary,
     /// Area the mosaic covers, m².
     pub mosaic_area_m2: f64,
+    /// How well the built map was tied to the simulator's world.
     pub georeference: Georeference,
+    /// The mission's goals, mosaic px, in flying order.
     pub goals: Vec<[f64; 2]>,
+    /// What the closed-loop mission measured.
     pub mission: MissionSummary,
+    /// Wall-clock time of each stage.
     pub seconds: DemoTimes,
+    /// The process's peak resident memory (VmHWM), MiB; `None` without /proc.
     pub peak_memory_mib: Option<f64>,
+    /// What the demo wrote: the survey folder, the mosaic, map.json and the mission's files.
     pub outputs: Vec<PathBuf>,
 }
 
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoTimes {
+    /// Survey (world and frames), s.
     pub survey: f64,
+    /// Building the map, s.
     pub build: f64,
+    /// The mission, s.
     pub mission: f64,
+    /// The whole demo, s.
     pub total: f64,
 }
 

@@ -209,8 +209,11 @@ impl GreyImage {
 /// A colour image, planar f32 RGB in [0, 1] (plane c at c·w·h).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlanarRgb {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
+    /// `3 · width · height` values: the R plane, then G, then B, each row-major.
     pub data: Vec<f32>,
 }
 
@@ -281,11 +284,15 @@ pub fn unit_to_u8(v: f32) -> u8 {
 pub struct ImageLimits {
     /// What the image is, for messages ("frame", "mask").
     pub what: &'static str,
+    /// Widest image accepted, pixels.
     pub max_width: u32,
+    /// Tallest image accepted, pixels.
     pub max_height: u32,
+    /// Most pixels accepted (width × height).
     pub max_pixels: u64,
     /// Exactly this size, when the size is known beforehand (a map's rasters).
     pub exact: Option<(u32, u32)>,
+    /// Largest file accepted, bytes.
     pub max_file_bytes: u64,
 }
 

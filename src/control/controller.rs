@@ -18,7 +18,9 @@ use crate::geometry::Homography;
 /// Everything the controller is tuned by.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ControllerConfig {
+    /// The visual servo laws' gains and limits.
     pub servo: ServoConfig,
+    /// How legs are planned and followed.
     pub route: RouteConfig,
     /// Time constant of the velocity tracking through the vehicle model, s (0.5 s with
     /// λ = 0.6/s damps the outer loop `τs² + s + λ` to ζ = 1/(2√(λτ)) ≈ 0.9).
@@ -38,27 +40,36 @@ impl Default for ControllerConfig {
 /// One update's result.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct ControlStep {
+    /// The thruster commands to send.
     pub command: ThrusterCommand,
     /// The wanted surge (m/s), yaw rate (rad/s), heave (m/s, + down).
     pub want: [f64; 3],
+    /// The point being servoed to, if any.
     pub target: Option<Target>,
+    /// What the route did at this update.
     pub event: RouteEvent,
+    /// The horizontal law's output, when it ran.
     pub horizontal: Option<HorizontalCommand>,
     /// `s − s_d` of the altitude law.
     pub scale_error: Option<f64>,
     /// The image centre on the mosaic by this estimate, px.
     pub centre_px: Option<[f64; 2]>,
+    /// How the wanted wrench was turned into thruster commands.
     pub allocation: Allocation,
 }
 
 /// The controller (see the module docs).
 #[derive(Clone, Debug)]
 pub struct Controller {
+    /// The camera and the map's metric scale.
     pub geometry: ServoGeometry,
+    /// What the controller is tuned by.
     pub config: ControllerConfig,
     /// The map's reference scale `s_d` of frame → mosaic homographies.
     pub reference_scale: f64,
+    /// Plans legs on the map's cost grid.
     pub planner: RoutePlanner,
+    /// Walks the goals and their legs' waypoints.
     pub sequencer: Sequencer,
     tracker: VelocityTracker,
 }

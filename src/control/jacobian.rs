@@ -55,7 +55,9 @@ pub fn image_jacobian(x: f64, y: f64, z: f64) -> SMatrix<f64, 2, 6> {
 /// vehicle's calibration would too.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Mounting {
+    /// The camera centre in the body frame, m.
     pub offset_m: [f64; 3],
+    /// Rotation camera axes → body axes.
     pub cam_to_body: Rotation3<f64>,
 }
 

@@ -30,7 +30,9 @@ pub struct RouteConfig {
     pub hold_radius_m: f64,
     /// …held for this long, s.
     pub settle_s: f64,
+    /// How the cost grid is made from the map's valid region.
     pub cost: CostConfig,
+    /// How waypoints are picked along a planned path.
     pub waypoints: WaypointConfig,
 }
 
@@ -81,7 +83,9 @@ impl RouteConfig {
 /// The planner over one mosaic's valid region.
 #[derive(Clone, Debug)]
 pub struct RoutePlanner {
+    /// The cost grid over the map's valid region.
     pub cost: CostMap,
+    /// How waypoints are picked along a planned path.
     pub waypoints: WaypointConfig,
 }
 
@@ -173,8 +177,11 @@ pub enum RouteEvent {
 /// Where to go now.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Target {
+    /// The point to servo to, mosaic px.
     pub point_px: [f64; 2],
+    /// Index of the goal it leads to.
     pub goal: usize,
+    /// Index of the waypoint within the goal's leg.
     pub waypoint: usize,
     /// The target is the goal itself (docking) rather than an intermediate waypoint.
     pub docking: bool,

@@ -138,7 +138,9 @@ impl ServoConfig {
 /// The camera and the map's metric scale: what the laws need besides the homography.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ServoGeometry {
+    /// The camera's intrinsics.
     pub intrinsics: Intrinsics,
+    /// Where and how the camera sits on the vehicle.
     pub mounting: Mounting,
     /// Metres per mosaic pixel.
     pub mosaic_mpp: f64,
@@ -149,6 +151,7 @@ pub struct ServoGeometry {
 pub struct HorizontalCommand {
     /// Wanted surge (m/s) and yaw rate (rad/s), after the limits.
     pub surge: f64,
+    /// Wanted yaw rate, rad/s.
     pub yaw_rate: f64,
     /// Factor the law's raw command was scaled by to fit the limits (1: within them).
     pub scale: f64,

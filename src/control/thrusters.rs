@@ -29,8 +29,11 @@ use serde::Serialize;
 /// Positive port/starboard push forward; positive vertical pushes down (+z).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct ThrusterCommand {
+    /// Port horizontal thruster, [−1, 1] (+ forward).
     pub port: f64,
+    /// Starboard horizontal thruster, [−1, 1] (+ forward).
     pub starboard: f64,
+    /// Vertical thruster, [−1, 1] (+ down).
     pub vertical: f64,
 }
 
@@ -39,6 +42,7 @@ pub struct ThrusterCommand {
 pub struct ThrusterLayout {
     /// Horizontal thrusters: most forward and most reverse thrust, N.
     pub horizontal_max_forward: f64,
+    /// Most reverse thrust of a horizontal thruster, N.
     pub horizontal_max_reverse: f64,
     /// Half the lateral distance between the horizontal thrusters, m.
     pub thruster_arm: f64,
@@ -49,6 +53,7 @@ pub struct ThrusterLayout {
 /// What [`ThrusterLayout::allocate`] did.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Allocation {
+    /// The normalized thruster commands.
     pub command: ThrusterCommand,
     /// Factor the horizontal thrusts were scaled by (1: no saturation).
     pub horizontal_scale: f64,
@@ -95,8 +100,11 @@ impl ThrusterLayout {
 /// mass; drag linear and quadratic).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct AxisModel {
+    /// Inertia including added mass: kg (surge, heave) or kg·m² (yaw).
     pub inertia: f64,
+    /// Linear drag `d_l`: N per m/s (surge, heave) or N·m per rad/s (yaw).
     pub linear_drag: f64,
+    /// Quadratic drag `d_q`: N per (m/s)² (surge, heave) or N·m per (rad/s)² (yaw).
     pub quadratic_drag: f64,
 }
 
@@ -113,15 +121,20 @@ impl AxisModel {
 /// The vehicle as the controller models it: the three actuated axes and the thrusters.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct VehicleModel {
+    /// Forward motion.
     pub surge: AxisModel,
+    /// Turning about the vertical.
     pub yaw: AxisModel,
+    /// Vertical motion (+ down).
     pub heave: AxisModel,
+    /// The thrusters' limits and placement.
     pub thrusters: ThrusterLayout,
 }
 
 /// Wanted velocities → thruster commands through the vehicle model (see the module docs).
 #[derive(Clone, Debug)]
 pub struct VelocityTracker {
+    /// The vehicle model the commands are computed through.
     pub model: VehicleModel,
     /// Time constant the model's velocity is brought to the wanted one with, s.
     pub tau_s: f64,

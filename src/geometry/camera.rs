@@ -79,14 +79,22 @@ pub const UNDISTORT_ITERATIONS: usize = 8;
 /// distortion `x_d = x_u (1 + k1 r² + k2 r⁴)` on normalized coordinates.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Intrinsics {
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
+    /// Focal length along x, pixels.
     pub fx: f64,
+    /// Focal length along y, pixels.
     pub fy: f64,
+    /// Principal point x, pixels.
     pub cx: f64,
+    /// Principal point y, pixels.
     pub cy: f64,
+    /// Radial distortion coefficient of r² (0: none).
     #[serde(default)]
     pub k1: f64,
+    /// Radial distortion coefficient of r⁴ (0: none).
     #[serde(default)]
     pub k2: f64,
 }
@@ -208,7 +216,9 @@ pub fn check_frame_size(width: u32, height: u32) -> Result<(), CameraError> {
 /// A camera pose in the world frame: centre (metres) and orientation camera → world.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CameraPose {
+    /// Camera centre in the world frame, m.
     pub position: Vector3<f64>,
+    /// Orientation: camera axes → world axes.
     pub rotation: Rotation3<f64>,
 }
 

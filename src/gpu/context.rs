@@ -80,33 +80,52 @@ pub enum GpuError {
 /// What `mosaicnav info` prints about the adapter.
 #[derive(Clone, Debug, Serialize)]
 pub struct AdapterReport {
+    /// The adapter's name, as the driver gives it.
     pub name: String,
+    /// The graphics API in use (Vulkan, Gl, ...).
     pub backend: String,
+    /// Discrete, integrated, virtual GPU or CPU (lavapipe is a CPU).
     pub device_type: String,
+    /// The driver's name.
     pub driver: String,
+    /// The driver's version and build, free text.
     pub driver_info: String,
+    /// PCI vendor id (0 where the backend has none).
     pub vendor_id: u32,
+    /// PCI device id (0 where the backend has none).
     pub device_id: u32,
+    /// The limits the device was opened with.
     pub limits: LimitsReport,
 }
 
 /// The limits the device was opened with (the ones the kernels may rely on).
 #[derive(Clone, Debug, Serialize)]
 pub struct LimitsReport {
+    /// Largest storage buffer one binding may view, bytes.
     pub max_storage_buffer_binding_size: u64,
+    /// Largest buffer, bytes.
     pub max_buffer_size: u64,
+    /// Workgroup shared memory, bytes.
     pub max_compute_workgroup_storage_size: u32,
+    /// Most invocations in one workgroup.
     pub max_compute_invocations_per_workgroup: u32,
+    /// Most workgroups along one dispatch dimension.
     pub max_compute_workgroups_per_dimension: u32,
+    /// Most storage buffers one kernel may bind.
     pub max_storage_buffers_per_shader_stage: u32,
+    /// Largest 2-D texture side, texels.
     pub max_texture_dimension_2d: u32,
 }
 
 /// The process's one GPU device. Made once, passed by reference to every kernel.
 pub struct GpuContext {
+    /// The adapter the device was opened on.
     pub adapter: wgpu::Adapter,
+    /// The device every kernel and buffer is made on.
     pub device: wgpu::Device,
+    /// The device's one queue: uploads and submissions.
     pub queue: wgpu::Queue,
+    /// The limits the device was opened with (what the kernels may rely on).
     pub limits: wgpu::Limits,
     info: wgpu::AdapterInfo,
 }

@@ -35,9 +35,11 @@ use crate::raster::{GreyImage, GreyView};
 /// Tuning of pairwise registration. `Default` is what `mosaicnav register` uses.
 #[derive(Clone, Debug)]
 pub struct RegistrationConfig {
+    /// The motion model fitted at the finest level.
     pub model: MotionModel,
     /// Points per level (the finest level uses `fine_points`).
     pub points: usize,
+    /// Points at the finest level.
     pub fine_points: usize,
     /// Template size T (odd) at every level.
     pub template: u32,
@@ -94,27 +96,38 @@ impl Default for RegistrationConfig {
 /// What happened at one level.
 #[derive(Clone, Debug, Serialize)]
 pub struct LevelReport {
+    /// Pyramid level of B (0 = full resolution).
     pub level: usize,
+    /// Pyramid level of A the templates were taken from (chosen to match B's scale).
     pub a_level: usize,
+    /// Points selected in A.
     pub points: usize,
+    /// Correlation matches accepted (score, distinctiveness, not at the border).
     pub matches: usize,
+    /// Inliers of the robust fit.
     pub inliers: usize,
+    /// RMS transfer error of the inliers, full-resolution B pixels.
     pub rms_px: f64,
 }
 
 /// A registered pair: `h` maps A's pixels to B's (x_B ~ h x_A), `h[2][2] = 1`.
 #[derive(Clone, Debug)]
 pub struct Registration {
+    /// A → B homography, pixels to pixels, `h[2][2] = 1`.
     pub h: Homography,
+    /// The motion model `h` was fitted with.
     pub model: MotionModel,
     /// Accepted correlation matches at the finest level.
     pub matches: usize,
+    /// Inliers of the robust fit at the finest level.
     pub inliers: usize,
     /// RMS transfer error of the inliers in B pixels.
     pub rms_px: f64,
+    /// The robust fit's verdict: reliable, or why not.
     pub reliability: Reliability,
     /// The inlier correspondences, full-resolution pixels.
     pub correspondences: Vec<Correspondence>,
+    /// What happened at each level it was registered at.
     pub levels: Vec<LevelReport>,
     /// How the starting estimate was found.
     pub start: StartKind,
@@ -131,8 +144,11 @@ pub enum StartKind {
 /// An image on the device with its pyramid, ready to be registered many times (a mosaic
 /// registers each frame against several others).
 pub struct PreparedImage {
+    /// The image's grey pyramid on the device.
     pub pyramid: GpuPyramid,
+    /// Full-resolution width, pixels.
     pub width: usize,
+    /// Full-resolution height, pixels.
     pub height: usize,
     /// Selected points per selection setting, kept for every registration this image takes
     /// part in as A: a mosaic registers each frame against several partners, and the corner

@@ -18,15 +18,24 @@ use crate::nav::Prior;
 /// What [`prepare`] found: the checked map geometry and the planner.
 #[derive(Clone, Debug)]
 pub struct Prepared {
+    /// The map's camera.
     pub camera: Intrinsics,
+    /// Metres per mosaic pixel.
     pub mosaic_mpp: f64,
+    /// Mosaic pixels → floor metres (X, Y, 1).
     pub h_mosaic_to_floor: Homography,
+    /// Floor metres → mosaic pixels, the inverse of `h_mosaic_to_floor`.
     pub h_floor_to_mosaic: Homography,
+    /// The map's reference scale (mosaic px per frame px at the image centre), what the altitude
+    /// law holds.
     pub reference_scale: f64,
     /// Camera altitude the reference scale stands for, m.
     pub reference_altitude_m: f64,
+    /// Where the vehicle starts: its image centre on the mosaic, px.
     pub start_px: [f64; 2],
+    /// Its starting heading: the image's up direction on the floor, rad from +X towards +Y.
     pub start_heading_rad: f64,
+    /// The planner over the map's valid region.
     pub planner: RoutePlanner,
     /// The legs planned from the start through every goal (the check that all are reachable).
     pub preview: Vec<Vec<[f64; 2]>>,

@@ -121,11 +121,16 @@ pub struct MapFrame {
     /// Why a frame was left out, when it was.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// The frame → mosaic homography (frame pixels to mosaic pixels), row-major; null unless
+    /// registered.
     pub h_frame_to_mosaic: Option<Rows>,
+    /// The camera's pose over the floor, when the map is metric.
     #[serde(default)]
     pub pose: Option<PoseRecord>,
+    /// Inliers of the verified pairs the frame takes part in.
     #[serde(default)]
     pub inliers: usize,
+    /// RMS alignment residual over its pairs, frame pixels.
     #[serde(default)]
     pub residual_px: f64,
 }
@@ -134,7 +139,9 @@ pub struct MapFrame {
 /// and the scale `√|det A|` of its homography to the mosaic (A its upper-left 2×2).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReferenceScale {
+    /// Index of the reference frame.
     pub frame: usize,
+    /// `√|det A|` of its homography to the mosaic: mosaic px per frame px.
     pub scale: f64,
     /// The camera's altitude over the floor at that frame, metres, when known.
     pub altitude_m: Option<f64>,
@@ -143,8 +150,11 @@ pub struct ReferenceScale {
 /// `map.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MapFile {
+    /// Format version (this mosaicnav reads and writes `MAP_VERSION`).
     pub version: u32,
+    /// Mosaic width, pixels (that of mosaic.png and mask.png).
     pub width: u32,
+    /// Mosaic height, pixels.
     pub height: u32,
     /// Metres per mosaic pixel, when the scale is known (calibrated camera + altitude).
     pub metres_per_pixel: Option<f64>,
@@ -152,12 +162,15 @@ pub struct MapFile {
     pub model: String,
     /// Size of the frames the map was built from.
     pub frame_width: u32,
+    /// Height of the frames, pixels.
     pub frame_height: u32,
     /// The camera, when calibrated (or the documented default was used for a metric map).
     pub camera: Option<Intrinsics>,
     /// Mosaic pixels → floor metres (X, Y, 1), when metric.
     pub h_mosaic_to_floor: Option<Rows>,
+    /// The scale navigation holds, and the frame it was taken from.
     pub reference: ReferenceScale,
+    /// Every frame given to `build`, in order, with its status and geometry.
     pub frames: Vec<MapFrame>,
     /// How the mosaic was blended, for the record.
     #[serde(default)]
@@ -226,8 +239,11 @@ impl MapFile {
 
 #[derive(Clone, Debug)]
 pub struct Map {
+    /// The map's directory.
     pub dir: PathBuf,
+    /// What map.json says.
     pub file: MapFile,
+    /// mosaic.png, f32 in [0, 1].
     pub mosaic: PlanarRgb,
     /// 1.0 where covered, 0.0 elsewhere.
     pub mask: GreyImage,

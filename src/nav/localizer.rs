@@ -44,15 +44,20 @@ pub enum MatchScheduling {
 
 #[derive(Clone, Debug)]
 pub struct LocalizerConfig {
+    /// How consecutive frames are registered to each other.
     pub tracker: TrackerConfig,
+    /// How a frame is registered to the mosaic.
     pub matcher: MapMatcherConfig,
     /// Seconds between mosaic-match requests while tracking (the starting value when
     /// `adaptive`).
     pub match_every_s: f64,
     /// Adapt the interval to the accumulated error measured at each match.
     pub adaptive: bool,
+    /// How the interval adapts (when `adaptive`).
     pub adaptive_cfg: AdaptiveConfig,
+    /// The spiral search around the prior when a match fails.
     pub spiral: SpiralConfig,
+    /// Where mosaic matches run: on their own thread, or delivered after a simulated latency.
     pub scheduling: MatchScheduling,
     /// Frames kept for re-cascading late matches.
     pub max_history: usize,
@@ -97,9 +102,13 @@ impl LocalizerConfig {
 /// scale when known (mosaic px per frame px; default the map's reference scale).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Prior {
+    /// Where the frame's centre is thought to be, mosaic px.
     pub centre_px: [f64; 2],
+    /// How far from `centre_px` it may be, mosaic px.
     pub radius_px: f64,
+    /// The frame's rotation in the mosaic, rad, when known.
     pub heading_rad: Option<f64>,
+    /// Mosaic px per frame px, when known (default: the map's reference scale).
     pub scale: Option<f64>,
 }
 
@@ -114,12 +123,17 @@ pub enum Source {
 /// The localizer's answer for one frame.
 #[derive(Clone, Debug)]
 pub struct Estimate {
+    /// The frame's time, s.
     pub t: f64,
     /// Frame index since the localizer was made.
     pub index: usize,
+    /// Whether the frame has a usable estimate.
     pub ok: bool,
+    /// The frame → mosaic homography (pixels to pixels), when known.
     pub h_frame_to_mosaic: Option<Homography>,
+    /// The frame's centre on the mosaic, px, when known.
     pub centre_px: Option<[f64; 2]>,
+    /// Whether the estimate is this frame's own mosaic match or tracking from an earlier one.
     pub source: Source,
     /// Camera centre in floor metres (map camera + `h_mosaic_to_floor`).
     pub position_m: Option<[f64; 3]>,
@@ -134,13 +148,23 @@ pub struct Estimate {
 
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LocalizerStats {
+    /// Frames pushed.
     pub frames: usize,
+    /// Mosaic matches asked for.
     pub matches_requested: usize,
+    /// Mosaic matches that landed and were folded in.
     pub matches_done: usize,
+    /// Mosaic matches that found nothing, or came back older than the kept history.
     pub matches_failed: usize,
+    /// Positions tried by the spiral searches, all matches together.
     pub spiral_tries: usize,
+    /// Times the chain to the last match broke (or a match contradicted it) and the search went
+    /// wide.
     pub lost_events: usize,
+    /// Frames whose measurement was unreliable or failed, given the last reliable motion instead.
     pub tracker_reused: usize,
+    /// Frames the tracker could say nothing about (no reliable motion to reuse, or reused too
+    /// long).
     pub tracker_lost: usize,
     /// The current interval between mosaic-match requests while tracking, s.
     pub match_interval_s: f64,

@@ -98,6 +98,7 @@ pub fn spiral_offsets(radius_px: f64, step_px: f64) -> Vec<[f64; 2]> {
 /// Tuning of the map matcher.
 #[derive(Clone, Debug)]
 pub struct MapMatcherConfig {
+    /// How the frame is registered to the mosaic cut-out.
     pub registration: RegistrationConfig,
     /// Margin around the predicted footprint, fraction of its smaller side (the registrar
     /// needs the true footprint inside the cut-out to find it).
@@ -106,7 +107,9 @@ pub struct MapMatcherConfig {
     /// frame to the cut-out with no prior (the registrar's Fourier–Mellin start, any
     /// rotation), so it finds the frame anywhere inside the cut-out.
     pub global_margin_fraction: f64,
+    /// Fewest inliers a match must have.
     pub min_inliers: usize,
+    /// Smallest share of the matches a match's inliers must be, 0..1.
     pub min_inlier_share: f64,
     /// Largest ratio between the found and the predicted scale.
     pub max_scale_ratio: f64,
@@ -143,9 +146,13 @@ impl Default for MapMatcherConfig {
 /// A successful map match.
 #[derive(Clone, Debug)]
 pub struct MapMatch {
+    /// The frame → mosaic homography found (pixels to pixels).
     pub h_frame_to_mosaic: Homography,
+    /// Inliers of the registration.
     pub inliers: usize,
+    /// Correlation matches the registration accepted.
     pub matches: usize,
+    /// RMS transfer error of the inliers, mosaic pixels.
     pub rms_px: f64,
     /// Offset of the successful try from the prediction (mosaic px).
     pub offset_px: [f64; 2],
@@ -154,7 +161,9 @@ pub struct MapMatch {
 /// What to search for.
 #[derive(Clone, Debug)]
 pub struct Search {
+    /// Where the frame is thought to be: the predicted frame → mosaic homography.
     pub prediction: Homography,
+    /// How far from the prediction the spiral searches, mosaic px.
     pub radius_px: f64,
     /// Rotations (rad, about the frame centre) tried at each spiral position: `[0.0]` when
     /// the heading is known, a fan of headings when it is not.
@@ -169,6 +178,7 @@ pub struct Search {
 /// The result of a search.
 #[derive(Clone, Debug)]
 pub struct SearchResult {
+    /// The match, if a try succeeded.
     pub found: Option<MapMatch>,
     /// Registrations run.
     pub tries: usize,

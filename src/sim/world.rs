@@ -50,9 +50,13 @@ pub const DEFAULT_METRES_PER_PIXEL: f64 = 0.005;
 /// What a procedural world is made from.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WorldSpec {
+    /// Seed of the procedural texture (equal seeds, equal worlds).
     pub seed: u64,
+    /// World width, pixels.
     pub width: u32,
+    /// World height, pixels.
     pub height: u32,
+    /// World scale, m per pixel.
     pub metres_per_pixel: f64,
 }
 
@@ -114,9 +118,13 @@ pub(crate) fn check_mpp(mpp: f64) -> Result<(), SimError> {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
 pub struct LevelInfo {
+    /// Level width, texels.
     pub width: u32,
+    /// Level height, texels.
     pub height: u32,
+    /// First texel of the level in its buffer.
     pub offset: u32,
+    /// 1 when the level lives in `base` (level 0), 0 when in `mips`.
     pub in_base: u32,
 }
 
@@ -149,7 +157,9 @@ pub fn level_table(width: u32, height: u32) -> Vec<LevelInfo> {
 /// A world on the host: the pyramid as packed RGBA8 texels (level 0 first).
 #[derive(Clone, Debug, PartialEq)]
 pub struct WorldImage {
+    /// Level 0's scale, m per pixel.
     pub metres_per_pixel: f64,
+    /// Size and place of each level, level 0 first.
     pub levels: Vec<LevelInfo>,
     /// `texels[l]` holds level l, row-major.
     pub texels: Vec<Vec<u32>>,
@@ -507,11 +517,15 @@ pub(crate) const PARAM_LAYOUTS: &[crate::gpu::shader::ParamLayout] = &[
 
 /// A world resident on the device: level 0 in `base`, coarser levels in `mips`.
 pub struct GpuWorld {
+    /// Level 0, packed RGBA8 texels, row-major.
     pub base: wgpu::Buffer,
+    /// The coarser levels, packed RGBA8, one after the other.
     pub mips: wgpu::Buffer,
+    /// Size and place of each level, level 0 first.
     pub levels: Vec<LevelInfo>,
     /// The level table as a storage buffer (what the render kernel binds).
     pub level_table: wgpu::Buffer,
+    /// Level 0's scale, m per pixel.
     pub metres_per_pixel: f64,
 }
 
