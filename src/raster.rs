@@ -74,6 +74,7 @@ pub struct ImageSize {
 }
 
 impl ImageSize {
+    /// A `width × height` size, pixels.
     pub const fn new(width: usize, height: usize) -> Self {
         Self { width, height }
     }
@@ -119,6 +120,7 @@ impl<T> Clone for ImageView<'_, T> {
 impl<T> Copy for ImageView<'_, T> {}
 
 impl<'a, T> ImageView<'a, T> {
+    /// Views `data` as a `width × height` image (its length is checked where it is used).
     pub fn new(width: usize, height: usize, data: &'a [T]) -> Self {
         Self {
             data,
@@ -127,6 +129,7 @@ impl<'a, T> ImageView<'a, T> {
         }
     }
 
+    /// Its width and height.
     pub fn size(&self) -> ImageSize {
         ImageSize::new(self.width, self.height)
     }
@@ -150,16 +153,19 @@ impl<T> Image<T> {
         })
     }
 
+    /// Its width and height.
     pub fn size(&self) -> ImageSize {
         ImageSize::new(self.width, self.height)
     }
 
+    /// The whole image, borrowed.
     pub fn view(&self) -> ImageView<'_, T> {
         ImageView::new(self.width, self.height, &self.data)
     }
 }
 
 impl<T: Clone> Image<T> {
+    /// A `width × height` image with every pixel `value`.
     pub fn filled(width: usize, height: usize, value: T) -> Self {
         Self {
             width,
@@ -170,6 +176,7 @@ impl<T: Clone> Image<T> {
 }
 
 impl<T: Copy> Image<T> {
+    /// The value at `(x, y)`; panics outside the image (callers index within their bounds).
     pub fn get(&self, x: usize, y: usize) -> T {
         self.data[y * self.width + x]
     }
