@@ -108,6 +108,7 @@ pub enum DemoError {
     Camera(#[from] crate::geometry::camera::CameraError),
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
+    /// A file or folder of the demo could not be read or made.
     #[error("{what} {path}")]
     Io {
         what: &'static str,
@@ -115,6 +116,7 @@ pub enum DemoError {
         #[source]
         source: std::io::Error,
     },
+    /// A JSON file of the demo could not be parsed or encoded.
     #[error("{what} {path}")]
     Json {
         what: &'static str,

@@ -17,20 +17,24 @@ const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
 /// Errors of image I/O.
 #[derive(Debug, thiserror::Error)]
 pub enum RasterError {
+    /// The file could not be read (missing, not a regular file, too large, an I/O error).
     #[error("cannot read image {path}")]
     Read {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
+    /// The file's bytes are not an image the decoder reads.
     #[error("cannot decode image {path}")]
     Decode {
         path: PathBuf,
         #[source]
         source: image::ImageError,
     },
+    /// The file holds no bytes.
     #[error("cannot decode image {path}: the file is empty")]
     EmptyFile { path: PathBuf },
+    /// A JPEG cut short (it would otherwise decode with its missing part grey).
     #[error(
         "cannot decode image {path}: the JPEG is truncated (it does not end with the \
          end-of-image marker)"
@@ -49,6 +53,7 @@ pub enum RasterError {
         height: u32,
         why: String,
     },
+    /// The image could not be encoded or written.
     #[error("cannot write image {path}")]
     Write {
         path: PathBuf,

@@ -54,12 +54,14 @@ pub enum CameraError {
     NotAPlaneHomography { what: String, why: String },
     #[error("calibration file {path}: {why}")]
     Calibration { path: PathBuf, why: String },
+    /// The calibration file could not be read.
     #[error("cannot read the calibration file {path}")]
     CalibrationRead {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
+    /// The calibration file is not a calibration's JSON.
     #[error(
         "calibration file {path} is not a calibration (expected {{\"width\", \"height\", \"fx\", \
          \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"

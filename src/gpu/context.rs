@@ -27,6 +27,7 @@ pub enum GpuError {
         #[source]
         source: wgpu::RequestDeviceError,
     },
+    /// The device refused a call (a bug: a kernel's or buffer's use does not validate).
     #[error("GPU validation error in {what}")]
     Validation {
         what: String,
@@ -38,6 +39,7 @@ pub enum GpuError {
     Shader { what: String, message: String },
     #[error("GPU ran out of memory in {what}")]
     OutOfMemory { what: String },
+    /// Waiting for submitted work failed or took longer than the device-wait timeout.
     #[error("waiting for the GPU timed out or failed after {seconds:.0} s in {what}")]
     Hung {
         what: String,
@@ -45,18 +47,21 @@ pub enum GpuError {
         #[source]
         source: wgpu::PollError,
     },
+    /// Mapping a staging buffer for reading failed.
     #[error("reading back {what} failed")]
     Readback {
         what: String,
         #[source]
         source: wgpu::BufferAsyncError,
     },
+    /// The map callback never reported within the timeout.
     #[error("reading back {what} failed: map callback never ran")]
     ReadbackLost {
         what: String,
         #[source]
         source: std::sync::mpsc::RecvTimeoutError,
     },
+    /// The mapped range of a staging buffer could not be viewed.
     #[error("reading back {what} failed")]
     MapRange {
         what: String,

@@ -52,25 +52,34 @@ pub enum MissionError {
     NotMetric { path: PathBuf, why: String },
     #[error("map {path} does not fit this world: {why}")]
     WrongWorld { path: PathBuf, why: String },
+    /// The spec names no goal.
     #[error("bad mission: no goals given")]
     NoGoals,
+    /// The duration is not in (0, 86400] s.
     #[error("bad mission: duration {seconds} s must be in (0, 86400]")]
     BadDuration { seconds: f64 },
+    /// The camera rate is not in [1, 60] Hz.
     #[error("bad mission: camera rate {hz} Hz must be in [1, 60]")]
     BadCameraRate { hz: f64 },
+    /// Goals were asked of an empty valid region, or none were asked.
     #[error("bad mission: no valid region (or no goals asked) to place goals in")]
     NoGoalRegion,
+    /// No point of the valid region keeps the asked clearance from its border.
     #[error("bad mission: no point of the valid region has {clearance_m} m clearance for a goal")]
     NoClearGoal { clearance_m: f64 },
+    /// The map's reference frame centre falls outside the mosaic, so there is no start.
     #[error("bad mission: the reference frame's centre is not on the mosaic")]
     ReferenceOffMosaic,
+    /// The map has no reference frame and the spec gives no start.
     #[error("bad mission: the map has no reference frame to start from: give a start")]
     NoStart,
+    /// The simulated camera renders frames of another size than the map's camera.
     #[error(
         "bad mission: the scene renders {}×{} frames but the map's camera is {}×{}",
         scene[0], scene[1], camera[0], camera[1]
     )]
     SceneSize { scene: [u32; 2], camera: [u32; 2] },
+    /// A truth map's downsampling, radius or altitude is out of range.
     #[error(
         "bad mission: truth map needs downsample ≥ 1, a radius > 0 and an altitude > 0 (got \
          {downsample}, {radius_m} m, {altitude_m} m)"
@@ -80,6 +89,7 @@ pub enum MissionError {
         radius_m: f64,
         altitude_m: f64,
     },
+    /// A truth map would be under 8 px a side.
     #[error("bad mission: truth map of {width}×{height} px is too small")]
     TruthMapTooSmall { width: usize, height: usize },
     #[error("the pose source failed at t = {t:.2} s: {why}")]

@@ -53,12 +53,14 @@ pub const FRAME_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "tif", "tiff", "pg
 pub enum BuildError {
     #[error("no frames: {why}")]
     NoFrames { why: String },
+    /// A folder of frames could not be listed.
     #[error("cannot read {path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
+    /// A named frame file or folder does not exist.
     #[error("cannot read {path}: no such file or folder")]
     NotFound { path: PathBuf },
     #[error(

@@ -38,18 +38,21 @@ pub static MAP_OUTPUT: OutputKind = OutputKind {
 pub enum MapError {
     #[error("{path} is not a map directory: {why}")]
     NotAMap { path: PathBuf, why: String },
+    /// map.json could not be read.
     #[error("{path} is not a map directory: cannot read {MAP_JSON}")]
     Unreadable {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
+    /// map.json is not JSON.
     #[error("{path} is not a map directory: {MAP_JSON} is not JSON")]
     NotJson {
         path: PathBuf,
         #[source]
         source: serde_json::Error,
     },
+    /// map.json is JSON but does not hold a map's fields.
     #[error("{path} is not a map directory: {MAP_JSON} does not hold a map")]
     NotAMapFile {
         path: PathBuf,

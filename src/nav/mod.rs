@@ -80,6 +80,7 @@ pub enum NavError {
     Map(String),
     #[error("the map matcher thread stopped: {0}")]
     MatcherThread(String),
+    /// The map matcher's thread could not be started.
     #[error("cannot start the map matcher thread")]
     MatcherSpawn(#[source] std::io::Error),
 }

@@ -63,18 +63,21 @@ pub enum ReportError {
         gw: usize,
         gh: usize,
     },
+    /// A figure could not be encoded as PNG.
     #[error("cannot write {path}")]
     Write {
         path: std::path::PathBuf,
         #[source]
         source: image::ImageError,
     },
+    /// A record file could not be written.
     #[error("I/O error on {path}")]
     Io {
         path: std::path::PathBuf,
         #[source]
         source: std::io::Error,
     },
+    /// A record could not be encoded as JSON.
     #[error("cannot write {path}")]
     Json {
         path: std::path::PathBuf,

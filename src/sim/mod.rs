@@ -168,18 +168,21 @@ pub enum SimError {
     },
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
+    /// A file of the survey could not be written.
     #[error("I/O error on {path}")]
     Io {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
+    /// A rendered image could not be encoded or written.
     #[error("cannot write image {path}")]
     ImageWrite {
         path: PathBuf,
         #[source]
         source: image::ImageError,
     },
+    /// The survey's truth could not be encoded as JSON.
     #[error("cannot write {path}")]
     Json {
         path: PathBuf,
