@@ -87,64 +87,102 @@ pub static DEMO_OUTPUT: OutputKind = OutputKind {
     ],
 };
 
+/// Errors of the demo. A stage's error is the source of the variant naming the stage, so the
+/// command line prints the stage first and then the cause, without repeating it.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
-    #[error("survey: {0}")]
+    #[error("survey")]
     Sim(#[from] crate::sim::SimError),
-    #[error("build: {0}")]
+    #[error("build")]
     Build(#[from] crate::mosaic::build::BuildError),
-    #[error("map: {0}")]
+    #[error("map")]
     Map(#[from] MapError),
-    #[error("mission: {0}")]
+    #[error("mission")]
     Mission(#[from] MissionError),
     /// Writing the mission's record.
-    #[error("mission: {0}")]
+    #[error("mission record")]
     Report(#[from] ReportError),
-    #[error("control: {0}")]
+    #[error("control")]
     Control(#[from] crate::control::ControlError),
-    #[error("camera: {0}")]
+    #[error("camera")]
     Camera(#[from] crate::geometry::camera::CameraError),
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
-    #[error("{what} {path}: {message}")]
+    /// A file or folder of the demo could not be read or made.
+    #[error("{what} {path}")]
     Io {
         what: &'static str,
         path: PathBuf,
-        message: String,
+        #[source]
+        source: std::io::Error,
     },
+    /// A JSON file of the demo could not be parsed or encoded.
+    #[error("{what} {path}")]
+    Json {
+        what: &'static str,
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The built map has no floor scale, so it cannot be tied to the world.
+    #[error("not metric {path}: no h_mosaic_to_floor")]
+    NotMetric { path: PathBuf },
 }
 
-fn io(what: &'static str, path: &Path, e: impl ToString) -> DemoError {
+fn io(what: &'static str, path: &Path, source: std::io::Error) -> DemoError {
     DemoError::Io {
         what,
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source,
+    }
+}
+
+fn json_err(what: &'static str, path: &Path, source: serde_json::Error) -> DemoError {
+    DemoError::Json {
+        what,
+        path: path.to_path_buf(),
+        source,
     }
 }
 
 /// What the demo did and measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoReport {
+    /// Name of the GPU adapter the demo ran on.
     pub adapter: String,
+    /// Seed of the procedural world and of the camera noise.
     pub seed: u64,
+    /// Frames the survey took.
     pub survey_frames: usize,
+    /// Length of the survey's path, m.
     pub survey_path_m: f64,
+    /// What building the map from the survey's frames reported.
     pub build: BuildSummary,
     /// Area the mosaic covers, m².
     pub mosaic_area_m2: f64,
+    /// How well the built map was tied to the simulator's world.
     pub georeference: Georeference,
+    /// The mission's goals, mosaic px, in flying order.
     pub goals: Vec<[f64; 2]>,
+    /// What the closed-loop mission measured.
     pub mission: MissionSummary,
+    /// Wall-clock time of each stage.
     pub seconds: DemoTimes,
+    /// The process's peak resident memory (VmHWM), MiB; `None` without /proc.
     pub peak_memory_mib: Option<f64>,
+    /// What the demo wrote: the survey folder, the mosaic, map.json and the mission's files.
     pub outputs: Vec<PathBuf>,
 }
 
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoTimes {
+    /// Survey (world and frames), s.
     pub survey: f64,
+    /// Building the map, s.
     pub build: f64,
+    /// The mission, s.
     pub mission: f64,
+    /// The whole demo, s.
     pub total: f64,
 }
 
@@ -157,9 +195,9 @@ pub fn run(
     progress: &dyn Progress,
 ) -> Result<DemoReport, DemoError> {
     if !(mission_s.is_finite() && mission_s > 0.0) {
-        return Err(DemoError::Mission(MissionError::Bad(format!(
-            "the mission duration must be > 0 s, got {mission_s}"
-        ))));
+        return Err(DemoError::Mission(MissionError::BadDuration {
+            seconds: mission_s,
+        }));
     }
     let t0 = Instant::now();
     // An earlier demo is replaced; anything else in `out` is refused before any work.
@@ -198,7 +236,8 @@ pub fn run(
 
     // 3. Build the map with the calibrated camera and the altitude.
     let calib = out.join("camera.json");
-    let text = serde_json::to_string_pretty(&camera).map_err(|e| io("cannot write", &calib, e))?;
+    let text =
+        serde_json::to_string_pretty(&camera).map_err(|e| json_err("cannot write", &calib, e))?;
     write_file(&calib, text.as_bytes(), FileKind::Text, &[])?;
     let frames: Vec<PathBuf> = (0..survey.frames)
         .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
@@ -294,7 +333,8 @@ pub fn run(
         outputs,
     };
     let json = out.join("demo.json");
-    let text = serde_json::to_string_pretty(&report).map_err(|e| io("cannot write", &json, e))?;
+    let text =
+        serde_json::to_string_pretty(&report).map_err(|e| json_err("cannot write", &json, e))?;
     write_file(&json, text.as_bytes(), FileKind::Text, &[])?;
     Ok(report)
 }
@@ -310,19 +350,21 @@ fn tie_to_world(
     let text =
         std::fs::read_to_string(&truth_path).map_err(|e| io("cannot read", &truth_path, e))?;
     let truth: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| io("cannot parse", &truth_path, e))?;
+        serde_json::from_str(&text).map_err(|e| json_err("cannot parse", &truth_path, e))?;
     let mpp_w = truth["world_metres_per_pixel"]
         .as_f64()
         .unwrap_or(WORLD_MPP);
     let json_path = map_dir.join(MAP_JSON);
     let text = std::fs::read_to_string(&json_path).map_err(|e| io("cannot read", &json_path, e))?;
     let mut file: map::MapFile =
-        serde_json::from_str(&text).map_err(|e| io("cannot parse", &json_path, e))?;
+        serde_json::from_str(&text).map_err(|e| json_err("cannot parse", &json_path, e))?;
     let m2f = file
         .h_mosaic_to_floor
         .as_ref()
         .map(from_rows)
-        .ok_or_else(|| io("not metric", &json_path, "no h_mosaic_to_floor"))?;
+        .ok_or_else(|| DemoError::NotMetric {
+            path: json_path.clone(),
+        })?;
     let corners = image_corners(f64::from(camera.width), f64::from(camera.height));
     let (mut floor, mut world) = (Vec::new(), Vec::new());
     let empty = Vec::new();
@@ -356,7 +398,7 @@ fn tie_to_world(
     }
     let g = georeference(&mut file, &floor, &world)?;
     let text =
-        serde_json::to_string_pretty(&file).map_err(|e| io("cannot write", &json_path, e))?;
+        serde_json::to_string_pretty(&file).map_err(|e| json_err("cannot write", &json_path, e))?;
     write_file(&json_path, text.as_bytes(), FileKind::Text, &[])?;
     Ok(g)
 }

@@ -1,5 +1,7 @@
-//! Image types and file I/O: f32 grey (for matching) and f32 RGB planar images, decoded from
-//! PNG, JPEG, TIFF and PNM/PGM (8- or 16-bit, grey or colour) through the `image` crate.
+//! Image types and file I/O. [`Image`] (owned) and [`ImageView`] (borrowed) hold one value
+//! per pixel, row-major, for any value type; [`GreyImage`] is the f32 grey image matching
+//! works on and [`PlanarRgb`] the f32 colour image, planar. Files are decoded from PNG,
+//! JPEG, TIFF and PNM/PGM (8- or 16-bit, grey or colour) through the `image` crate.
 //!
 //! Values are linear in the file's code values, scaled to [0, 1] (8-bit: /255, 16-bit:
 //! /65535). Grey from colour uses Rec. 601 luma weights, as OpenCV's `IMREAD_GRAYSCALE` does,
@@ -15,10 +17,29 @@ const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
 /// Errors of image I/O.
 #[derive(Debug, thiserror::Error)]
 pub enum RasterError {
-    #[error("cannot read image {path}: {message}")]
-    Read { path: PathBuf, message: String },
-    #[error("cannot decode image {path}: {message}")]
-    Decode { path: PathBuf, message: String },
+    /// The file could not be read (missing, not a regular file, too large, an I/O error).
+    #[error("cannot read image {path}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file's bytes are not an image the decoder reads.
+    #[error("cannot decode image {path}")]
+    Decode {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    /// The file holds no bytes.
+    #[error("cannot decode image {path}: the file is empty")]
+    EmptyFile { path: PathBuf },
+    /// A JPEG cut short (it would otherwise decode with its missing part grey).
+    #[error(
+        "cannot decode image {path}: the JPEG is truncated (it does not end with the \
+         end-of-image marker)"
+    )]
+    TruncatedJpeg { path: PathBuf },
     #[error("image {path} is empty ({width}×{height})")]
     Empty {
         path: PathBuf,
@@ -32,8 +53,14 @@ pub enum RasterError {
         height: u32,
         why: String,
     },
-    #[error("cannot write image {path}: {message}")]
-    Write { path: PathBuf, message: String },
+    /// The image could not be encoded or written.
+    #[error("cannot write image {path}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    /// A frame's file changed size between two reads of one build.
     #[error(
         "image {path} is now {width}×{height}; it was {expected_w}×{expected_h} when the frames \
          were first read"
@@ -54,17 +81,81 @@ pub enum RasterError {
     },
 }
 
-/// A grey image, row-major f32 in [0, 1].
-#[derive(Clone, Debug, PartialEq)]
-pub struct GreyImage {
+/// The width and height of an image, pixels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct ImageSize {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
-    pub data: Vec<f32>,
 }
 
-impl GreyImage {
-    pub fn new(width: usize, height: usize, data: Vec<f32>) -> Result<Self, RasterError> {
-        if data.len() != width * height {
+impl ImageSize {
+    /// A `width × height` size, pixels.
+    pub const fn new(width: usize, height: usize) -> Self {
+        Self { width, height }
+    }
+
+    /// `width · height`, `None` where that overflows `usize`.
+    pub fn pixels(&self) -> Option<usize> {
+        self.width.checked_mul(self.height)
+    }
+}
+
+/// An owned image of one value per pixel, row-major: pixel `(x, y)` is
+/// `data[y * width + x]`. The one image type of the crate, whatever the value: grey levels
+/// ([`GreyImage`]), masks, distances, f64 working planes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Image<T> {
+    /// Columns, pixels.
+    pub width: usize,
+    /// Rows, pixels.
+    pub height: usize,
+    /// `width · height` values, row-major.
+    pub data: Vec<T>,
+}
+
+/// A borrowed image, laid out as [`Image`]. Its length is not checked when it is made: the
+/// function it is handed to checks it and returns an error, so a wrong length never panics.
+#[derive(Debug)]
+pub struct ImageView<'a, T> {
+    /// `width · height` values, row-major.
+    pub data: &'a [T],
+    /// Columns, pixels.
+    pub width: usize,
+    /// Rows, pixels.
+    pub height: usize,
+}
+
+// Written out: a derive would ask `T: Copy`, yet a view is a reference whatever `T` is.
+impl<T> Clone for ImageView<'_, T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T> Copy for ImageView<'_, T> {}
+
+impl<'a, T> ImageView<'a, T> {
+    /// Views `data` as a `width × height` image (its length is checked where it is used).
+    pub fn new(width: usize, height: usize, data: &'a [T]) -> Self {
+        Self {
+            data,
+            width,
+            height,
+        }
+    }
+
+    /// Its width and height.
+    pub fn size(&self) -> ImageSize {
+        ImageSize::new(self.width, self.height)
+    }
+}
+
+impl<T> Image<T> {
+    /// Wraps `data`, which must hold exactly `width · height` values.
+    pub fn new(width: usize, height: usize, data: Vec<T>) -> Result<Self, RasterError> {
+        if Some(data.len()) != width.checked_mul(height) {
             return Err(RasterError::BadSize {
                 width,
                 height,
@@ -79,18 +170,42 @@ impl GreyImage {
         })
     }
 
-    pub fn filled(width: usize, height: usize, value: f32) -> Self {
+    /// Its width and height.
+    pub fn size(&self) -> ImageSize {
+        ImageSize::new(self.width, self.height)
+    }
+
+    /// The whole image, borrowed.
+    pub fn view(&self) -> ImageView<'_, T> {
+        ImageView::new(self.width, self.height, &self.data)
+    }
+}
+
+impl<T: Clone> Image<T> {
+    /// A `width × height` image with every pixel `value`.
+    pub fn filled(width: usize, height: usize, value: T) -> Self {
         Self {
             width,
             height,
             data: vec![value; width * height],
         }
     }
+}
 
-    pub fn get(&self, x: usize, y: usize) -> f32 {
+impl<T: Copy> Image<T> {
+    /// The value at `(x, y)`; panics outside the image (callers index within their bounds).
+    pub fn get(&self, x: usize, y: usize) -> T {
         self.data[y * self.width + x]
     }
+}
 
+/// A grey image, f32 in [0, 1].
+pub type GreyImage = Image<f32>;
+
+/// A borrowed grey image (values in any range; [0, 1] from a file).
+pub type GreyView<'a> = ImageView<'a, f32>;
+
+impl GreyImage {
     /// A binary mask of this image: 1 where the value is non-zero, 0 elsewhere (how mask files
     /// are read: any non-black pixel is set).
     pub fn to_mask(&self) -> Vec<u8> {
@@ -114,13 +229,16 @@ impl GreyImage {
 
 /// A colour image, planar f32 RGB in [0, 1] (plane c at c·w·h).
 #[derive(Clone, Debug, PartialEq)]
-pub struct RgbImage {
+pub struct PlanarRgb {
+    /// Columns, pixels.
     pub width: usize,
+    /// Rows, pixels.
     pub height: usize,
+    /// `3 · width · height` values: the R plane, then G, then B, each row-major.
     pub data: Vec<f32>,
 }
 
-impl RgbImage {
+impl PlanarRgb {
     /// Writes an 8-bit RGB PNG (values clamped to [0, 1]).
     pub fn save_png(&self, path: &Path) -> Result<(), RasterError> {
         let n = self.width * self.height;
@@ -172,7 +290,7 @@ impl RgbImage {
 /// Truncation is floor for x ≥ 0, and x − ⌊x⌋ is exact in f32 below 2^23, so comparing it with
 /// ½ rounds half away from zero as `round` does. NaN gives 0, as the `as` cast does.
 /// Writes an 8-bit image (grey or RGB) as PNG: what [`GreyImage::save_png`] and
-/// [`RgbImage::save_png`] write after quantising, for canvases kept as 8 bits.
+/// [`PlanarRgb::save_png`] write after quantising, for canvases kept as 8 bits.
 pub fn save_8bit_png<P>(
     img: &image::ImageBuffer<P, Vec<u8>>,
     path: &Path,
@@ -181,9 +299,9 @@ where
     P: image::Pixel<Subpixel = u8> + image::PixelWithColorType,
 {
     img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| RasterError::Write {
+        .map_err(|source| RasterError::Write {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            source,
         })
 }
 
@@ -200,11 +318,15 @@ pub fn unit_to_u8(v: f32) -> u8 {
 pub struct ImageLimits {
     /// What the image is, for messages ("frame", "mask").
     pub what: &'static str,
+    /// Widest image accepted, pixels.
     pub max_width: u32,
+    /// Tallest image accepted, pixels.
     pub max_height: u32,
+    /// Most pixels accepted (width × height).
     pub max_pixels: u64,
     /// Exactly this size, when the size is known beforehand (a map's rasters).
     pub exact: Option<(u32, u32)>,
+    /// Largest file accepted, bytes.
     pub max_file_bytes: u64,
 }
 
@@ -271,22 +393,22 @@ impl ImageLimits {
     }
 }
 
-fn decode_err(path: &Path, message: impl Into<String>) -> RasterError {
+fn decode_err(path: &Path, source: image::ImageError) -> RasterError {
     RasterError::Decode {
         path: path.to_path_buf(),
-        message: message.into(),
+        source,
     }
 }
 
-fn read_err(path: &Path, message: impl Into<String>) -> RasterError {
+fn read_err(path: &Path, source: std::io::Error) -> RasterError {
     RasterError::Read {
         path: path.to_path_buf(),
-        message: message.into(),
+        source,
     }
 }
 
 fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64, RasterError> {
-    crate::input::check_regular_file(path, max_bytes).map_err(|e| read_err(path, e.to_string()))
+    crate::input::check_regular_file(path, max_bytes).map_err(|e| read_err(path, e))
 }
 
 /// The width and height a file's header declares, checked against `limits`, without decoding
@@ -294,12 +416,10 @@ fn check_regular_file(path: &Path, max_bytes: u64) -> Result<u64, RasterError> {
 pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), RasterError> {
     check_regular_file(path, limits.max_file_bytes)?;
     let reader = image::ImageReader::open(path)
-        .map_err(|e| read_err(path, e.to_string()))?
+        .map_err(|e| read_err(path, e))?
         .with_guessed_format()
-        .map_err(|e| decode_err(path, e.to_string()))?;
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| decode_err(path, e.to_string()))?;
+        .map_err(|e| read_err(path, e))?;
+    let (w, h) = reader.into_dimensions().map_err(|e| decode_err(path, e))?;
     if w == 0 || h == 0 {
         return Err(RasterError::Empty {
             path: path.to_path_buf(),
@@ -317,24 +437,25 @@ pub fn image_size(path: &Path, limits: &ImageLimits) -> Result<(u32, u32), Raste
 fn check_jpeg_complete(path: &Path, bytes: &[u8]) -> Result<(), RasterError> {
     let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
     if end < 2 || bytes[end - 2..end] != [0xFF, 0xD9] {
-        return Err(decode_err(
-            path,
-            "the JPEG is truncated (it does not end with the end-of-image marker)",
-        ));
+        return Err(RasterError::TruncatedJpeg {
+            path: path.to_path_buf(),
+        });
     }
     Ok(())
 }
 
 fn decode(path: &Path, limits: &ImageLimits) -> Result<image::DynamicImage, RasterError> {
     let (w, h) = image_size(path, limits)?;
-    let bytes = crate::input::read_file(path, limits.max_file_bytes)
-        .map_err(|e| read_err(path, e.to_string()))?;
+    let bytes =
+        crate::input::read_file(path, limits.max_file_bytes).map_err(|e| read_err(path, e))?;
     if bytes.is_empty() {
-        return Err(decode_err(path, "the file is empty"));
+        return Err(RasterError::EmptyFile {
+            path: path.to_path_buf(),
+        });
     }
     let mut reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .map_err(|e| decode_err(path, e.to_string()))?;
+        .map_err(|e| read_err(path, e))?;
     if reader.format() == Some(image::ImageFormat::Jpeg) {
         check_jpeg_complete(path, &bytes)?;
     }
@@ -345,9 +466,7 @@ fn decode(path: &Path, limits: &ImageLimits) -> Result<image::DynamicImage, Rast
     l.max_image_height = Some(h);
     l.max_alloc = Some(u64::from(w) * u64::from(h) * 8 + (64 << 20));
     reader.limits(l);
-    let img = reader
-        .decode()
-        .map_err(|e| decode_err(path, e.to_string()))?;
+    let img = reader.decode().map_err(|e| decode_err(path, e))?;
     if img.width() == 0 || img.height() == 0 {
         return Err(RasterError::Empty {
             path: path.to_path_buf(),
@@ -393,7 +512,7 @@ pub fn load_grey_within(path: &Path, limits: &ImageLimits) -> Result<GreyImage, 
 
 /// [`load_grey`] and [`load_rgb`] of one file from one decode (the same values as the two
 /// calls give).
-pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterError> {
+pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, PlanarRgb), RasterError> {
     let img = decode(path, &ImageLimits::FRAME)?;
     let rgb = rgb_planes(&img);
     let (w, h) = (img.width() as usize, img.height() as usize);
@@ -410,12 +529,12 @@ pub fn load_grey_and_rgb(path: &Path) -> Result<(GreyImage, RgbImage), RasterErr
 
 /// Loads any supported file as planar RGB f32 (grey files give three equal planes), within
 /// the limits of a frame.
-pub fn load_rgb(path: &Path) -> Result<RgbImage, RasterError> {
+pub fn load_rgb(path: &Path) -> Result<PlanarRgb, RasterError> {
     load_rgb_within(path, &ImageLimits::FRAME)
 }
 
 /// [`load_rgb`] within `limits`.
-pub fn load_rgb_within(path: &Path, limits: &ImageLimits) -> Result<RgbImage, RasterError> {
+pub fn load_rgb_within(path: &Path, limits: &ImageLimits) -> Result<PlanarRgb, RasterError> {
     Ok(rgb_planes(&decode(path, limits)?))
 }
 
@@ -433,7 +552,7 @@ fn grey_unit_table() -> &'static [f32; 256] {
 /// Planar RGB f32 of a decoded file. 8-bit RGB and grey (most survey video) are converted
 /// straight from their bytes, bit for bit as `to_rgb32f` gives them, without its
 /// interleaved f32 copy (a 1080p frame's 25 MB, mostly page faults); the rest go through it.
-fn rgb_planes(img: &image::DynamicImage) -> RgbImage {
+fn rgb_planes(img: &image::DynamicImage) -> PlanarRgb {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let n = w * h;
     let mut data = vec![0.0f32; 3 * n];
@@ -466,7 +585,7 @@ fn rgb_planes(img: &image::DynamicImage) -> RgbImage {
             }
         }
     }
-    RgbImage {
+    PlanarRgb {
         width: w,
         height: h,
         data,

@@ -10,11 +10,13 @@ use mosaicnav::gpu::correlation::{CorrelationKernel, CorrelationShape, PointGeom
 use mosaicnav::gpu::pyramid::PyramidKernel;
 use mosaicnav::gpu::reference::corners::{cell_maxima_reference, response_reference};
 use mosaicnav::gpu::reference::correlation::{
-    HostImage, peaks_reference, templates_reference, zncc_reference,
+    peaks_reference, templates_reference, zncc_reference,
 };
 use mosaicnav::gpu::reference::pyramid::downsample_reference;
+use mosaicnav::raster::GreyView;
+use mosaicnav::rng::SplitMix64;
 
-use crate::common::{Rng, gpu, texture};
+use crate::common::{gpu, texture};
 
 #[test]
 fn pyramid_matches_cpu_twin() {
@@ -82,17 +84,17 @@ fn corner_cell_maxima_match_cpu_twin() {
     }
 }
 
-fn random_geoms(rng: &mut Rng, n: usize, w: f64, h: f64, reach: f64) -> Vec<PointGeom> {
+fn random_geoms(rng: &mut SplitMix64, n: usize, w: f64, h: f64, reach: f64) -> Vec<PointGeom> {
     (0..n)
         .map(|_| {
             let h_ba: Homography = similarity(
-                0.8 + 0.4 * rng.unit(),
-                (rng.unit() - 0.5) * 1.0,
-                (rng.unit() - 0.5) * 6.0,
-                (rng.unit() - 0.5) * 6.0,
+                0.8 + 0.4 * rng.next_f64(),
+                (rng.next_f64() - 0.5) * 1.0,
+                (rng.next_f64() - 0.5) * 6.0,
+                (rng.next_f64() - 0.5) * 6.0,
             );
-            let cx = reach + rng.unit() * (w - 2.0 * reach);
-            let cy = reach + rng.unit() * (h - 2.0 * reach);
+            let cx = reach + rng.next_f64() * (w - 2.0 * reach);
+            let cy = reach + rng.next_f64() * (h - 2.0 * reach);
             PointGeom::new(&h_ba, [cx as i32, cy as i32])
         })
         .collect()
@@ -107,7 +109,7 @@ fn correlation_kernels_match_cpu_twins() {
     let kernel = CorrelationKernel::new(ctx).unwrap();
     let ga = GpuImage::upload(ctx, "a", &a, w as u32, h as u32).unwrap();
     let gb = GpuImage::upload(ctx, "b", &b, w as u32, h as u32).unwrap();
-    let mut rng = Rng::new(5);
+    let mut rng = SplitMix64::new(5);
     // Two shapes: a small registration window and the benchmark's 21-in-61 (two bands).
     for shape in [
         CorrelationShape {
@@ -126,15 +128,7 @@ fn correlation_kernels_match_cpu_twins() {
         let run = kernel.correlate(ctx, &ga, &gb, &geoms, shape).unwrap();
 
         let t_gpu = run.templates(ctx, shape).unwrap();
-        let t_cpu = templates_reference(
-            HostImage {
-                data: &a,
-                width: w,
-                height: h,
-            },
-            &geoms,
-            shape.template,
-        );
+        let t_cpu = templates_reference(GreyView::new(w, h, &a), &geoms, shape.template);
         let worst_t = t_gpu
             .iter()
             .zip(&t_cpu)
@@ -146,16 +140,7 @@ fn correlation_kernels_match_cpu_twins() {
         // Scores from the same (GPU) templates, so only the correlation is compared.
         let centres: Vec<[i32; 2]> = geoms.iter().map(|g| g.centre).collect();
         let s_gpu = run.scores(ctx, shape).unwrap();
-        let s_cpu = zncc_reference(
-            HostImage {
-                data: &b,
-                width: w,
-                height: h,
-            },
-            &t_gpu,
-            &centres,
-            shape,
-        );
+        let s_cpu = zncc_reference(GreyView::new(w, h, &b), &t_gpu, &centres, shape);
         assert_eq!(s_gpu.len(), s_cpu.len());
         let (worst_s, at) = s_gpu
             .iter()

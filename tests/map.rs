@@ -9,7 +9,7 @@ use mosaicnav::geometry::Homography;
 use mosaicnav::mosaic::map::{
     MAP_VERSION, Map, MapError, MapFile, MapFrame, ReferenceScale, to_rows, write_map,
 };
-use mosaicnav::raster::{GreyImage, RgbImage};
+use mosaicnav::raster::{GreyImage, PlanarRgb};
 use mosaicnav::sim::Intrinsics;
 
 use crate::common::scratch;
@@ -19,7 +19,7 @@ const H: usize = 30;
 
 /// A small metric map of one frame, as `build` would write it.
 fn write_valid(dir: &Path) {
-    let mosaic = RgbImage {
+    let mosaic = PlanarRgb {
         width: W,
         height: H,
         data: (0..3 * W * H).map(|i| (i % 255) as f32 / 255.0).collect(),
@@ -97,7 +97,7 @@ fn maps_that_break_a_rule_are_refused_by_name() {
             if name == "mask.png" {
                 GreyImage::filled(w, h, 1.0).save_png(&p).expect("png");
             } else {
-                RgbImage {
+                PlanarRgb {
                     width: w,
                     height: h,
                     data: vec![0.5; 3 * w * h],

@@ -22,7 +22,7 @@ use mosaicnav::mosaic::render::{
     BlendMode, Canvas, IlluminationConfig, RenderConfig, RenderFrame, Renderer,
 };
 use mosaicnav::progress::Quiet;
-use mosaicnav::raster::{GreyImage, RgbImage, load_grey, load_rgb};
+use mosaicnav::raster::{GreyImage, PlanarRgb, load_grey, load_rgb};
 use mosaicnav::sim::{
     Effects, Flight, Intrinsics, Mount, Pattern, SurveyOptions, SurveySpec, VehicleParams,
     WorldSource, WorldSpec, run_survey,
@@ -164,7 +164,7 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
 
 /// Frames of `w × h` cut from one texture by known similarities (steps of 0.4 frame
 /// widths, a slight turn), as an in-memory sequence.
-pub fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<RgbImage>, Vec<Homography>) {
+pub fn synthetic_sequence(k: usize, w: usize, h: usize) -> (Vec<PlanarRgb>, Vec<Homography>) {
     synthetic_sequence_step(k, w, h, 0.4)
 }
 
@@ -173,7 +173,7 @@ fn synthetic_sequence_step(
     w: usize,
     h: usize,
     step: f64,
-) -> (Vec<RgbImage>, Vec<Homography>) {
+) -> (Vec<PlanarRgb>, Vec<Homography>) {
     let (ww, wh) = (w * 25 / 8, h * 10 / 3);
     let world = rgb_texture(ww, wh, 5);
     let step = step * w as f64;
@@ -198,7 +198,7 @@ fn synthetic_sequence_step(
                 }
             }
         }
-        frames.push(RgbImage {
+        frames.push(PlanarRgb {
             width: w,
             height: h,
             data,
@@ -293,7 +293,7 @@ fn the_robust_blend_rejects_a_fish_that_one_frame_saw() {
         })
         .collect();
     let renderer = Renderer::new(ctx).expect("renderer");
-    let render = |blend: BlendMode, src: &[RgbImage]| {
+    let render = |blend: BlendMode, src: &[PlanarRgb]| {
         let cfg = RenderConfig {
             blend,
             ..RenderConfig::default()
@@ -666,8 +666,8 @@ fn real_set_builds(set: &str, bounds: RealSetBounds) {
         .collect();
     let pairs: Vec<(usize, usize)> = q.pairs.iter().map(|p| (p.i, p.j)).collect();
     let border = f64::from(RenderConfig::default().border_px);
-    let placed = overlap_quality(&grey, &hs, &pairs, None, border);
-    let misplaced = overlap_quality(&grey, &misplaced_hs, &pairs, None, border);
+    let placed = overlap_quality(&grey, &hs, &pairs, None, border).expect("quality");
+    let misplaced = overlap_quality(&grey, &misplaced_hs, &pairs, None, border).expect("quality");
     eprintln!(
         "{set}: quality as built: median |Δ| {:.2} grey levels, ghosting {:.3}, overlap clipped \
          {:.2} %, saturated {:.2} %, crushed {:.2} % over {} pairs; uncorrected {:.2} / {:.3}, \
@@ -766,7 +766,7 @@ fn build_cli_refuses_bad_input_and_loses_nothing() {
         paths.push(p);
     }
     let black = dir.join("f1b.png");
-    RgbImage {
+    PlanarRgb {
         width: fw,
         height: fh,
         data: vec![0.0; 3 * fw * fh],
@@ -822,7 +822,7 @@ fn build_cli_refuses_bad_input_and_loses_nothing() {
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).expect("dir");
     let small = dir.join("small.png");
-    RgbImage {
+    PlanarRgb {
         width: 32,
         height: 48,
         data: vec![0.5; 3 * 32 * 48],
@@ -882,7 +882,7 @@ fn tiles_are_freed_after_their_last_frame_so_device_memory_follows_the_strip_not
     let Some(ctx) = gpu() else { return };
     let (w, h) = (64usize, 48usize);
     let texture = rgb_texture(w, h, 9);
-    let frame = RgbImage {
+    let frame = PlanarRgb {
         width: w,
         height: h,
         data: texture,

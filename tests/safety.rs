@@ -7,9 +7,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
-use mosaicnav::raster::RgbImage;
+use mosaicnav::raster::PlanarRgb;
+use mosaicnav::rng::SplitMix64;
 
-use crate::common::{Rng, gpu, mosaicnav_output as cli, scratch};
+use crate::common::{gpu, mosaicnav_output as cli, scratch};
 
 /// Runs the binary with `MOSAICNAV_PROFILE=1` and reads back the peak resident memory it
 /// reports for itself (VmHWM of its own address space; a parent's `wait4` rusage would count
@@ -582,7 +583,7 @@ fn decoders_and_parsers_never_panic_on_mutated_files() {
     let dir = scratch("safety-fuzz");
     std::fs::create_dir_all(&dir).expect("dir");
     let (frames, _) = crate::render::synthetic_sequence(1, 48, 40);
-    let f: &RgbImage = &frames[0];
+    let f: &PlanarRgb = &frames[0];
     let png = dir.join("seed.png");
     f.save_png(&png).expect("png");
     let rgb = image::open(&png).expect("open").into_rgb8();
@@ -606,7 +607,7 @@ fn decoders_and_parsers_never_panic_on_mutated_files() {
     let cam = mosaicnav::geometry::camera::Intrinsics::with_size(48, 40).expect("camera");
     seeds.push(("camera.json", serde_json::to_vec(&cam).expect("json")));
 
-    let mut rng = Rng::new(0x5afe_f00d);
+    let mut rng = SplitMix64::new(0x5afe_f00d);
     let mut cases = 0;
     for (ext, seed) in &seeds {
         for k in 0..120 {

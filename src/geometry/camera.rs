@@ -54,6 +54,23 @@ pub enum CameraError {
     NotAPlaneHomography { what: String, why: String },
     #[error("calibration file {path}: {why}")]
     Calibration { path: PathBuf, why: String },
+    /// The calibration file could not be read.
+    #[error("cannot read the calibration file {path}")]
+    CalibrationRead {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The calibration file is not a calibration's JSON.
+    #[error(
+        "calibration file {path} is not a calibration (expected {{\"width\", \"height\", \"fx\", \
+         \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"
+    )]
+    CalibrationJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
 }
 
 /// Most iterations of the fixed-point undistortion; converges to < 1e-6 px within a few for
@@ -64,14 +81,22 @@ pub const UNDISTORT_ITERATIONS: usize = 8;
 /// distortion `x_d = x_u (1 + k1 r² + k2 r⁴)` on normalized coordinates.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Intrinsics {
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
+    /// Focal length along x, pixels.
     pub fx: f64,
+    /// Focal length along y, pixels.
     pub fy: f64,
+    /// Principal point x, pixels.
     pub cx: f64,
+    /// Principal point y, pixels.
     pub cy: f64,
+    /// Radial distortion coefficient of r² (0: none).
     #[serde(default)]
     pub k1: f64,
+    /// Radial distortion coefficient of r⁴ (0: none).
     #[serde(default)]
     pub k2: f64,
 }
@@ -193,7 +218,9 @@ pub fn check_frame_size(width: u32, height: u32) -> Result<(), CameraError> {
 /// A camera pose in the world frame: centre (metres) and orientation camera → world.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CameraPose {
+    /// Camera centre in the world frame, m.
     pub position: Vector3<f64>,
+    /// Orientation: camera axes → world axes.
     pub rotation: Rotation3<f64>,
 }
 
@@ -277,12 +304,17 @@ impl Intrinsics {
             why,
         };
         // A calibration is a few hundred bytes; a megabyte is not one.
-        let text = crate::input::read_text(path, 1 << 20).map_err(|e| err(e.to_string()))?;
-        let intr: Intrinsics = serde_json::from_str(&text).map_err(|e| {
-            err(format!(
-                "{e} (expected {{\"width\", \"height\", \"fx\", \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"
-            ))
+        let text = crate::input::read_text(path, 1 << 20).map_err(|source| {
+            CameraError::CalibrationRead {
+                path: path.to_path_buf(),
+                source,
+            }
         })?;
+        let intr: Intrinsics =
+            serde_json::from_str(&text).map_err(|source| CameraError::CalibrationJson {
+                path: path.to_path_buf(),
+                source,
+            })?;
         intr.validate().map_err(|e| err(e.to_string()))?;
         Ok(intr)
     }

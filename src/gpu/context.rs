@@ -21,24 +21,53 @@ pub enum GpuError {
          `apt-get install mesa-vulkan-drivers` (Debian/Ubuntu); WGPU_BACKEND=gl tries OpenGL"
     )]
     NoAdapter { tried: String },
-    #[error("could not open the device on adapter {adapter}: {source}")]
+    #[error("could not open the device on adapter {adapter}")]
     RequestDevice {
         adapter: String,
         #[source]
         source: wgpu::RequestDeviceError,
     },
-    #[error("GPU validation error in {what}: {message}")]
-    Validation { what: String, message: String },
+    /// The device refused a call (a bug: a kernel's or buffer's use does not validate).
+    #[error("GPU validation error in {what}")]
+    Validation {
+        what: String,
+        #[source]
+        source: wgpu::Error,
+    },
+    /// A kernel's WGSL could not be assembled from its includes (before the device saw it).
+    #[error("cannot compose the shader of {what}: {message}")]
+    Shader { what: String, message: String },
     #[error("GPU ran out of memory in {what}")]
     OutOfMemory { what: String },
-    #[error("waiting for the GPU timed out or failed after {seconds:.0} s in {what}: {message}")]
+    /// Waiting for submitted work failed or took longer than the device-wait timeout.
+    #[error("waiting for the GPU timed out or failed after {seconds:.0} s in {what}")]
     Hung {
         what: String,
         seconds: f64,
-        message: String,
+        #[source]
+        source: wgpu::PollError,
     },
-    #[error("reading back {what} failed: {message}")]
-    Readback { what: String, message: String },
+    /// Mapping a staging buffer for reading failed.
+    #[error("reading back {what} failed")]
+    Readback {
+        what: String,
+        #[source]
+        source: wgpu::BufferAsyncError,
+    },
+    /// The map callback never reported within the timeout.
+    #[error("reading back {what} failed: map callback never ran")]
+    ReadbackLost {
+        what: String,
+        #[source]
+        source: std::sync::mpsc::RecvTimeoutError,
+    },
+    /// The mapped range of a staging buffer could not be viewed.
+    #[error("reading back {what} failed")]
+    MapRange {
+        what: String,
+        #[source]
+        source: wgpu::MapRangeError,
+    },
     #[error("{what}: expected {expected} values, got {got}")]
     BadSize {
         what: String,
@@ -56,33 +85,52 @@ pub enum GpuError {
 /// What `mosaicnav info` prints about the adapter.
 #[derive(Clone, Debug, Serialize)]
 pub struct AdapterReport {
+    /// The adapter's name, as the driver gives it.
     pub name: String,
+    /// The graphics API in use (Vulkan, Gl, ...).
     pub backend: String,
+    /// Discrete, integrated, virtual GPU or CPU (lavapipe is a CPU).
     pub device_type: String,
+    /// The driver's name.
     pub driver: String,
+    /// The driver's version and build, free text.
     pub driver_info: String,
+    /// PCI vendor id (0 where the backend has none).
     pub vendor_id: u32,
+    /// PCI device id (0 where the backend has none).
     pub device_id: u32,
+    /// The limits the device was opened with.
     pub limits: LimitsReport,
 }
 
 /// The limits the device was opened with (the ones the kernels may rely on).
 #[derive(Clone, Debug, Serialize)]
 pub struct LimitsReport {
+    /// Largest storage buffer one binding may view, bytes.
     pub max_storage_buffer_binding_size: u64,
+    /// Largest buffer, bytes.
     pub max_buffer_size: u64,
+    /// Workgroup shared memory, bytes.
     pub max_compute_workgroup_storage_size: u32,
+    /// Most invocations in one workgroup.
     pub max_compute_invocations_per_workgroup: u32,
+    /// Most workgroups along one dispatch dimension.
     pub max_compute_workgroups_per_dimension: u32,
+    /// Most storage buffers one kernel may bind.
     pub max_storage_buffers_per_shader_stage: u32,
+    /// Largest 2-D texture side, texels.
     pub max_texture_dimension_2d: u32,
 }
 
 /// The process's one GPU device. Made once, passed by reference to every kernel.
 pub struct GpuContext {
+    /// The adapter the device was opened on.
     pub adapter: wgpu::Adapter,
+    /// The device every kernel and buffer is made on.
     pub device: wgpu::Device,
+    /// The device's one queue: uploads and submissions.
     pub queue: wgpu::Queue,
+    /// The limits the device was opened with (what the kernels may rely on).
     pub limits: wgpu::Limits,
     info: wgpu::AdapterInfo,
 }
@@ -203,7 +251,7 @@ impl GpuContext {
         if let Some(e) = v {
             return Err(GpuError::Validation {
                 what: what.to_string(),
-                message: e.to_string(),
+                source: e,
             });
         }
         if o.is_some() {
@@ -306,10 +354,10 @@ impl GpuContext {
                 timeout: Some(DEVICE_WAIT_TIMEOUT),
             })
             .map(|_| ())
-            .map_err(|e| GpuError::Hung {
+            .map_err(|source| GpuError::Hung {
                 what: what.to_string(),
                 seconds: DEVICE_WAIT_TIMEOUT.as_secs_f64(),
-                message: e.to_string(),
+                source,
             })
     }
 
@@ -377,23 +425,25 @@ impl GpuContext {
             self.wait(what, None)?;
             match rx.recv_timeout(DEVICE_WAIT_TIMEOUT) {
                 Ok(Ok(())) => {}
-                Ok(Err(e)) => {
+                Ok(Err(source)) => {
                     return Err(GpuError::Readback {
                         what: what.to_string(),
-                        message: e.to_string(),
+                        source,
                     });
                 }
-                Err(e) => {
-                    return Err(GpuError::Readback {
+                Err(source) => {
+                    return Err(GpuError::ReadbackLost {
                         what: what.to_string(),
-                        message: format!("map callback never ran: {e}"),
+                        source,
                     });
                 }
             }
-            let view = s.get_mapped_range(..).map_err(|e| GpuError::Readback {
-                what: what.to_string(),
-                message: e.to_string(),
-            })?;
+            let view = s
+                .get_mapped_range(..)
+                .map_err(|source| GpuError::MapRange {
+                    what: what.to_string(),
+                    source,
+                })?;
             let usable = view.len() / std::mem::size_of::<T>() * std::mem::size_of::<T>();
             // Mapped ranges are aligned for any T a kernel writes; copy only if one is not.
             match bytemuck::try_cast_slice::<u8, T>(&view[..usable]) {

@@ -78,8 +78,16 @@ pub const FRAME_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "tif", "tiff", "pg
 pub enum BuildError {
     #[error("no frames: {why}")]
     NoFrames { why: String },
-    #[error("cannot read {path}: {message}")]
-    Io { path: PathBuf, message: String },
+    /// A folder of frames could not be listed.
+    #[error("cannot read {path}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A named frame file or folder does not exist.
+    #[error("cannot read {path}: no such file or folder")]
+    NotFound { path: PathBuf },
     #[error(
         "frame {index} ({path}) is {width}×{height} but the first frame is {width0}×{height0}: all frames must be the same size"
     )]
@@ -273,9 +281,9 @@ pub fn list_frames(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, BuildError> {
     for p in inputs {
         if p.is_dir() {
             let mut files: Vec<PathBuf> = std::fs::read_dir(p)
-                .map_err(|e| BuildError::Io {
+                .map_err(|source| BuildError::Io {
                     path: p.clone(),
-                    message: e.to_string(),
+                    source,
                 })?
                 .filter_map(|e| e.ok().map(|e| e.path()))
                 .filter(|f| is_frame_file(f))
@@ -294,10 +302,7 @@ pub fn list_frames(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, BuildError> {
         } else if p.exists() {
             out.push(p.clone());
         } else {
-            return Err(BuildError::Io {
-                path: p.clone(),
-                message: "no such file or folder".into(),
-            });
+            return Err(BuildError::NotFound { path: p.clone() });
         }
     }
     Ok(out)
@@ -504,7 +509,7 @@ pub fn build(
     let mut size: Option<(usize, usize)> = None;
     // Short sequences keep their colour frames from this one decode for the render stage
     // (decoding is a tenth of scene-pair's run); long ones stream them from disk again.
-    let mut colour: Vec<Option<raster::RgbImage>> = Vec::new();
+    let mut colour: Vec<Option<raster::PlanarRgb>> = Vec::new();
     let mut colour_bytes = 0usize;
     // Decoding is CPU work while the device idles: a batch of frames per core at a time,
     // taken in order (so what is kept, and the first error reported, are as sequential).
@@ -670,7 +675,7 @@ pub fn build(
         .collect();
     let renderer = Renderer::new(ctx)?;
     // A kept frame is handed over once (the robust blend's later passes read the file).
-    let mut load = |k: usize| -> Result<raster::RgbImage, RenderError> {
+    let mut load = |k: usize| -> Result<raster::PlanarRgb, RenderError> {
         match colour.get_mut(k).and_then(Option::take) {
             Some(rgb) => Ok(rgb),
             None => Ok(raster::load_rgb(&paths[k])?),

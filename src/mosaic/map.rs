@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::Homography;
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::output::{OutputError, OutputKind, StagedDir};
-use crate::raster::{GreyImage, ImageLimits, RasterError, RgbImage};
+use crate::raster::{GreyImage, ImageLimits, PlanarRgb, RasterError};
 
 /// The map format this build writes and reads.
 pub const MAP_VERSION: u32 = 1;
@@ -38,6 +38,27 @@ pub static MAP_OUTPUT: OutputKind = OutputKind {
 pub enum MapError {
     #[error("{path} is not a map directory: {why}")]
     NotAMap { path: PathBuf, why: String },
+    /// map.json could not be read.
+    #[error("{path} is not a map directory: cannot read {MAP_JSON}")]
+    Unreadable {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// map.json is not JSON.
+    #[error("{path} is not a map directory: {MAP_JSON} is not JSON")]
+    NotJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// map.json is JSON but does not hold a map's fields.
+    #[error("{path} is not a map directory: {MAP_JSON} does not hold a map")]
+    NotAMapFile {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     #[error("{path} is a map of version {found}; this mosaicnav reads version {MAP_VERSION}")]
     Version { path: PathBuf, found: u32 },
     #[error("map {path} is inconsistent: {why}")]
@@ -103,11 +124,16 @@ pub struct MapFrame {
     /// Why a frame was left out, when it was.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reason: Option<String>,
+    /// The frame → mosaic homography (frame pixels to mosaic pixels), row-major; null unless
+    /// registered.
     pub h_frame_to_mosaic: Option<Rows>,
+    /// The camera's pose over the floor, when the map is metric.
     #[serde(default)]
     pub pose: Option<PoseRecord>,
+    /// Inliers of the verified pairs the frame takes part in.
     #[serde(default)]
     pub inliers: usize,
+    /// RMS alignment residual over its pairs, frame pixels.
     #[serde(default)]
     pub residual_px: f64,
 }
@@ -116,7 +142,9 @@ pub struct MapFrame {
 /// and the scale `√|det A|` of its homography to the mosaic (A its upper-left 2×2).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReferenceScale {
+    /// Index of the reference frame.
     pub frame: usize,
+    /// `√|det A|` of its homography to the mosaic: mosaic px per frame px.
     pub scale: f64,
     /// The camera's altitude over the floor at that frame, metres, when known.
     pub altitude_m: Option<f64>,
@@ -125,8 +153,11 @@ pub struct ReferenceScale {
 /// `map.json`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MapFile {
+    /// Format version (this mosaicnav reads and writes `MAP_VERSION`).
     pub version: u32,
+    /// Mosaic width, pixels (that of mosaic.png and mask.png).
     pub width: u32,
+    /// Mosaic height, pixels.
     pub height: u32,
     /// Metres per mosaic pixel, when the scale is known (calibrated camera + altitude).
     pub metres_per_pixel: Option<f64>,
@@ -134,12 +165,15 @@ pub struct MapFile {
     pub model: String,
     /// Size of the frames the map was built from.
     pub frame_width: u32,
+    /// Height of the frames, pixels.
     pub frame_height: u32,
     /// The camera, when calibrated (or the documented default was used for a metric map).
     pub camera: Option<Intrinsics>,
     /// Mosaic pixels → floor metres (X, Y, 1), when metric.
     pub h_mosaic_to_floor: Option<Rows>,
+    /// The scale navigation holds, and the frame it was taken from.
     pub reference: ReferenceScale,
+    /// Every frame given to `build`, in order, with its status and geometry.
     pub frames: Vec<MapFrame>,
     /// How the mosaic was blended, for the record.
     #[serde(default)]
@@ -166,10 +200,17 @@ impl MapFile {
             return Err(not_a_map("it is not a directory".into()));
         }
         let json_path = dir.join(MAP_JSON);
-        let text = crate::input::read_text(&json_path, MAX_MAP_JSON_BYTES)
-            .map_err(|e| not_a_map(format!("cannot read {MAP_JSON}: {e}")))?;
-        let value: serde_json::Value = serde_json::from_str(&text)
-            .map_err(|e| not_a_map(format!("{MAP_JSON} is not JSON: {e}")))?;
+        let text = crate::input::read_text(&json_path, MAX_MAP_JSON_BYTES).map_err(|source| {
+            MapError::Unreadable {
+                path: dir.to_path_buf(),
+                source,
+            }
+        })?;
+        let value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|source| MapError::NotJson {
+                path: dir.to_path_buf(),
+                source,
+            })?;
         let version = value.get("version").and_then(|v| v.as_u64());
         match version {
             Some(v) if v == u64::from(MAP_VERSION) => {}
@@ -182,7 +223,10 @@ impl MapFile {
             None => return Err(not_a_map(format!("{MAP_JSON} has no \"version\""))),
         }
         let file: MapFile =
-            serde_json::from_value(value).map_err(|e| not_a_map(format!("{MAP_JSON}: {e}")))?;
+            serde_json::from_value(value).map_err(|source| MapError::NotAMapFile {
+                path: dir.to_path_buf(),
+                source,
+            })?;
         if file.width == 0 || file.height == 0 {
             return Err(MapError::Inconsistent {
                 path: dir.to_path_buf(),
@@ -198,9 +242,12 @@ impl MapFile {
 
 #[derive(Clone, Debug)]
 pub struct Map {
+    /// The map's directory.
     pub dir: PathBuf,
+    /// What map.json says.
     pub file: MapFile,
-    pub mosaic: RgbImage,
+    /// mosaic.png, f32 in [0, 1].
+    pub mosaic: PlanarRgb,
     /// 1.0 where covered, 0.0 elsewhere.
     pub mask: GreyImage,
 }
@@ -292,7 +339,7 @@ pub fn write_map(
     dir: &Path,
     force: bool,
     file: &MapFile,
-    mosaic: &RgbImage,
+    mosaic: &PlanarRgb,
     mask: &GreyImage,
 ) -> Result<PathBuf, MapError> {
     let staged = StagedDir::begin(dir, force, &MAP_OUTPUT, &[])?;
@@ -304,7 +351,7 @@ pub fn write_map(
 pub fn write_map_into(
     dir: &Path,
     file: &MapFile,
-    mosaic: &RgbImage,
+    mosaic: &PlanarRgb,
     mask: &GreyImage,
 ) -> Result<(), MapError> {
     write_map_files(
@@ -359,9 +406,9 @@ fn write_map_files(
 mod tests {
     use super::*;
 
-    fn sample() -> (MapFile, RgbImage, GreyImage) {
+    fn sample() -> (MapFile, PlanarRgb, GreyImage) {
         let (w, h) = (40usize, 30usize);
-        let mosaic = RgbImage {
+        let mosaic = PlanarRgb {
             width: w,
             height: h,
             data: (0..3 * w * h).map(|i| (i % 255) as f32 / 255.0).collect(),

@@ -45,7 +45,7 @@ use crate::gpu::warp::{
 };
 use crate::gpu::{GpuContext, GpuError, encoder as kernel_encoder};
 use crate::progress::Progress;
-use crate::raster::{GreyImage, RasterError, RgbImage};
+use crate::raster::{GreyImage, PlanarRgb, RasterError};
 
 pub use illumination::{Illumination, IlluminationConfig};
 
@@ -359,7 +359,7 @@ pub struct RenderFrame {
 /// The rendered mosaic.
 #[derive(Clone, Debug)]
 pub struct Rendered {
-    pub mosaic: RgbImage,
+    pub mosaic: PlanarRgb,
     /// 1 where some frame covered the pixel.
     pub mask: GreyImage,
     pub tile_size: u32,
@@ -396,7 +396,7 @@ pub trait TileSink {
 
 /// The f32 canvas of [`Renderer::render`].
 struct CanvasF32 {
-    mosaic: RgbImage,
+    mosaic: PlanarRgb,
     mask: GreyImage,
 }
 
@@ -417,7 +417,7 @@ impl TileSink for CanvasF32 {
 }
 
 /// The 8-bit canvas `build` writes: RGB interleaved and the mask, quantised as the PNG writers
-/// of [`RgbImage`] and [`GreyImage`] do (a quarter of the f32 canvas's memory), with the
+/// of [`PlanarRgb`] and [`GreyImage`] do (a quarter of the f32 canvas's memory), with the
 /// covered, saturated and crushed pixel counts taken as the tiles arrive (the figures
 /// [`quality::clipped_fractions`] takes from the f32 canvas, pixel for pixel the same).
 pub struct Canvas8 {
@@ -533,14 +533,14 @@ impl Renderer {
         frames: &[RenderFrame],
         frame_w: usize,
         frame_h: usize,
-        load: &mut dyn FnMut(usize) -> Result<RgbImage, RenderError>,
+        load: &mut dyn FnMut(usize) -> Result<PlanarRgb, RenderError>,
         correction: Option<&Illumination>,
         cfg: &RenderConfig,
         progress: &dyn Progress,
     ) -> Result<Rendered, RenderError> {
         let (cw, ch) = (canvas.width as usize, canvas.height as usize);
         let mut out = CanvasF32 {
-            mosaic: RgbImage {
+            mosaic: PlanarRgb {
                 width: cw,
                 height: ch,
                 data: vec![0.0; 3 * cw * ch],
@@ -574,7 +574,7 @@ impl Renderer {
         frames: &[RenderFrame],
         frame_w: usize,
         frame_h: usize,
-        load: &mut dyn FnMut(usize) -> Result<RgbImage, RenderError>,
+        load: &mut dyn FnMut(usize) -> Result<PlanarRgb, RenderError>,
         correction: Option<&Illumination>,
         cfg: &RenderConfig,
         progress: &dyn Progress,

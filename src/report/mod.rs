@@ -18,7 +18,7 @@ pub mod mission;
 use std::path::Path;
 
 use crate::plan::Grid;
-use crate::raster::RgbImage;
+use crate::raster::PlanarRgb;
 
 /// Panels are scaled so their longer side is at most this many display pixels…
 const MAX_PANEL_SIDE: f64 = 1024.0;
@@ -63,12 +63,26 @@ pub enum ReportError {
         gw: usize,
         gh: usize,
     },
-    #[error("cannot write {path}: {message}")]
-    Write { path: String, message: String },
-    #[error("I/O error on {path}: {message}")]
+    /// A figure could not be encoded as PNG.
+    #[error("cannot write {path}")]
+    Write {
+        path: std::path::PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    /// A record file could not be written.
+    #[error("I/O error on {path}")]
     Io {
         path: std::path::PathBuf,
-        message: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A record could not be encoded as JSON.
+    #[error("cannot write {path}")]
+    Json {
+        path: std::path::PathBuf,
+        #[source]
+        source: serde_json::Error,
     },
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
@@ -79,7 +93,7 @@ pub enum ReportError {
 /// on a cost grid).
 pub struct PlanFigure<'a> {
     /// The mosaic or the valid mask, in input pixels; `None` draws the cost grid's valid cells.
-    pub background: Option<&'a RgbImage>,
+    pub background: Option<&'a PlanarRgb>,
     pub cost: &'a Grid<f64>,
     pub scale: usize,
     pub path: &'a [[f64; 2]],
@@ -302,9 +316,9 @@ pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), ReportError> {
         &mut std::io::Cursor::new(&mut bytes),
         image::ImageFormat::Png,
     )
-    .map_err(|e| ReportError::Write {
-        path: path.display().to_string(),
-        message: e.to_string(),
+    .map_err(|source| ReportError::Write {
+        path: path.to_path_buf(),
+        source,
     })?;
     Ok(crate::output::write_file(
         path,
@@ -454,7 +468,7 @@ mod tests {
     #[test]
     fn background_must_match_the_grid() {
         let cost = Grid::filled(3, 3, 1.0).unwrap();
-        let bg = RgbImage {
+        let bg = PlanarRgb {
             width: 20,
             height: 12,
             data: vec![0.5; 3 * 20 * 12],

@@ -19,7 +19,7 @@ use bytemuck::{Pod, Zeroable};
 use super::SimError;
 use crate::gpu::encoder;
 use crate::gpu::{Binding, ComputeKernel, GpuContext, groups_for};
-use crate::raster::RgbImage;
+use crate::raster::PlanarRgb;
 
 const WORLD_SHADER: &str = include_str!("../../shaders/world.wgsl");
 const MIP_SHADER: &str = include_str!("../../shaders/world_mip.wgsl");
@@ -50,9 +50,13 @@ pub const DEFAULT_METRES_PER_PIXEL: f64 = 0.005;
 /// What a procedural world is made from.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WorldSpec {
+    /// Seed of the procedural texture (equal seeds, equal worlds).
     pub seed: u64,
+    /// World width, pixels.
     pub width: u32,
+    /// World height, pixels.
     pub height: u32,
+    /// World scale, m per pixel.
     pub metres_per_pixel: f64,
 }
 
@@ -114,9 +118,13 @@ pub(crate) fn check_mpp(mpp: f64) -> Result<(), SimError> {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
 pub struct LevelInfo {
+    /// Level width, texels.
     pub width: u32,
+    /// Level height, texels.
     pub height: u32,
+    /// First texel of the level in its buffer.
     pub offset: u32,
+    /// 1 when the level lives in `base` (level 0), 0 when in `mips`.
     pub in_base: u32,
 }
 
@@ -149,7 +157,9 @@ pub fn level_table(width: u32, height: u32) -> Vec<LevelInfo> {
 /// A world on the host: the pyramid as packed RGBA8 texels (level 0 first).
 #[derive(Clone, Debug, PartialEq)]
 pub struct WorldImage {
+    /// Level 0's scale, m per pixel.
     pub metres_per_pixel: f64,
+    /// Size and place of each level, level 0 first.
     pub levels: Vec<LevelInfo>,
     /// `texels[l]` holds level l, row-major.
     pub texels: Vec<Vec<u32>>,
@@ -194,7 +204,7 @@ impl WorldImage {
     }
 
     /// Level 0 as a planar RGB image (alpha dropped).
-    pub fn to_rgb(&self) -> RgbImage {
+    pub fn to_rgb(&self) -> PlanarRgb {
         unpack_rgb(
             &self.texels[0],
             self.width() as usize,
@@ -204,7 +214,7 @@ impl WorldImage {
 }
 
 /// Unpacks RGBA8 texels into a planar f32 RGB image.
-pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> RgbImage {
+pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> PlanarRgb {
     let n = width * height;
     let mut data = vec![0.0f32; 3 * n];
     for (i, t) in texels.iter().enumerate().take(n) {
@@ -212,7 +222,7 @@ pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> RgbImage {
             data[c * n + i] = ((t >> (8 * c)) & 0xff) as f32 / 255.0;
         }
     }
-    RgbImage {
+    PlanarRgb {
         width,
         height,
         data,
@@ -220,7 +230,7 @@ pub fn unpack_rgb(texels: &[u32], width: usize, height: usize) -> RgbImage {
 }
 
 /// Packs a planar RGB image (values in [0, 1]) as RGBA8 texels with alpha 0 (no algae).
-pub fn pack_rgb(img: &RgbImage) -> Vec<u32> {
+pub fn pack_rgb(img: &PlanarRgb) -> Vec<u32> {
     let n = img.width * img.height;
     (0..n)
         .map(|i| {
@@ -507,11 +517,15 @@ pub(crate) const PARAM_LAYOUTS: &[crate::gpu::shader::ParamLayout] = &[
 
 /// A world resident on the device: level 0 in `base`, coarser levels in `mips`.
 pub struct GpuWorld {
+    /// Level 0, packed RGBA8 texels, row-major.
     pub base: wgpu::Buffer,
+    /// The coarser levels, packed RGBA8, one after the other.
     pub mips: wgpu::Buffer,
+    /// Size and place of each level, level 0 first.
     pub levels: Vec<LevelInfo>,
     /// The level table as a storage buffer (what the render kernel binds).
     pub level_table: wgpu::Buffer,
+    /// Level 0's scale, m per pixel.
     pub metres_per_pixel: f64,
 }
 

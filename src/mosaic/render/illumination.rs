@@ -64,7 +64,7 @@ use serde::Serialize;
 
 use crate::geometry::{Homography, normalize, transfer};
 use crate::mosaic::FrameSource;
-use crate::raster::{GreyImage, RasterError, RgbImage};
+use crate::raster::{GreyImage, PlanarRgb, RasterError};
 
 use super::RenderError;
 
@@ -177,7 +177,7 @@ impl Illumination {
     }
 
     /// Divides frame `index` (all channels) by `L · G_index`.
-    pub fn apply(&self, index: usize, rgb: &mut RgbImage) {
+    pub fn apply(&self, index: usize, rgb: &mut PlanarRgb) {
         let n = self.width * self.height;
         if rgb.width * rgb.height != n || rgb.data.len() != 3 * n {
             return;
