@@ -12,21 +12,22 @@
 //! Each frame's H is parameterised by its motion model (translation 2, similarity 4, affine
 //! 6, projective 8 parameters, `h33 = 1`); the reference frame is fixed (the gauge).
 //!
-//! Levenberg–Marquardt on this cost: the normal equations JᵀW J are block-sparse (a block
-//! per frame on the diagonal, one per verified pair off it), so they are kept as blocks and
-//! solved by conjugate gradients with a block-Jacobi preconditioner: memory grows with the
-//! number of pairs, never with frames², and each CG step is one pass over the pair blocks.
-//! Huber weights (IRLS) make the cost robust to the matches that slipped past the pairwise
-//! robust fits.
+//! Levenberg–Marquardt on this cost by the solver the pose stage shares ([`super::lm`]):
+//! block-sparse normal equations (a block per frame on the diagonal, one per verified pair
+//! off it), each step solved exactly or by preconditioned conjugate gradients; Huber weights
+//! (IRLS) make the cost robust to the matches that slipped past the pairwise robust fits.
 
 use std::collections::HashMap;
 
-use nalgebra::{DMatrix, DVector, Point2, Vector3};
+use nalgebra::{DVector, Point2, Vector3};
 
 use super::MosaicError;
+use super::lm::{self, LmProblem, NormalBuilder, huber_weight, subsample};
 use crate::geometry::{
     Correspondence, Homography, MotionModel, h_to_params, normalize, params_to_h,
 };
+
+pub use super::lm::MAX_ENVELOPE_ENTRIES;
 
 /// A verified pair and its inlier matches: `src` in frame `i`, `dst` in frame `j`.
 #[derive(Clone, Debug)]
@@ -36,7 +37,7 @@ pub struct PairMatches {
     pub matches: Vec<Correspondence>,
 }
 
-/// Tuning of the global solve.
+/// Tuning of the global solve (and of the pose stage's, which shares it).
 #[derive(Clone, Debug)]
 pub struct AlignConfig {
     pub model: MotionModel,
@@ -165,112 +166,79 @@ fn transfer_residual(
     Some((r, ji, jj))
 }
 
-/// The block-sparse normal equations: diagonal blocks per free frame, one block per pair.
-pub(super) struct Normal {
-    pub(super) k: usize,
-    pub(super) diag: Vec<DMatrix<f64>>,
-    /// (a, b, block) with a < b free-frame indices: block = J_aᵀ W J_b.
-    pub(super) off: Vec<(usize, usize, DMatrix<f64>)>,
-    pub(super) rhs: Vec<DVector<f64>>,
+/// The global alignment as a problem of the shared solver ([`super::lm`]): one parameter
+/// block per free frame (present, not the reference, in at least one pair), the state every
+/// frame's model parameters (empty for frames without an estimate).
+struct HomographyProblem<'a> {
+    model: MotionModel,
+    huber_px: f64,
+    pairs: &'a [PairMatches],
+    subsampled: Vec<Vec<Correspondence>>,
+    free_index: HashMap<usize, usize>,
+    free_frames: Vec<usize>,
 }
 
-impl Normal {
-    fn apply(&self, x: &[DVector<f64>], lambda: f64, out: &mut [DVector<f64>]) {
-        for (o, (d, xi)) in out.iter_mut().zip(self.diag.iter().zip(x)) {
-            *o = d * xi;
-            for r in 0..self.k {
-                o[r] += lambda * d[(r, r)] * xi[r];
+impl LmProblem for HomographyProblem<'_> {
+    type State = Vec<Vec<f64>>;
+    /// H_i and H_j⁻¹.
+    type PairMap = (Homography, Homography);
+
+    fn block_size(&self) -> usize {
+        param_count(self.model)
+    }
+
+    fn free_frames(&self) -> usize {
+        self.free_frames.len()
+    }
+
+    fn pairs(&self) -> &[PairMatches] {
+        self.pairs
+    }
+
+    fn matches(&self) -> &[Vec<Correspondence>] {
+        &self.subsampled
+    }
+
+    fn pair_map(&self, params: &Self::State, p: &PairMatches) -> Option<Self::PairMap> {
+        let hi = h_of(self.model, &params[p.i]);
+        let hj_inv = h_of(self.model, &params[p.j]).try_inverse()?;
+        Some((hi, hj_inv))
+    }
+
+    fn residual(&self, (hi, hj_inv): &Self::PairMap, m: &Correspondence) -> Option<[f64; 2]> {
+        transfer_residual(self.model, hi, hj_inv, &m.src, &m.dst).map(|(r, _, _)| r)
+    }
+
+    fn linearize(&self, params: &Self::State, normal: &mut NormalBuilder) {
+        let k = self.block_size();
+        for (p, ms) in self.pairs.iter().zip(&self.subsampled) {
+            let Some((hi, hj_inv)) = self.pair_map(params, p) else {
+                continue;
+            };
+            let fi = self.free_index.get(&p.i).copied();
+            let fj = self.free_index.get(&p.j).copied();
+            for m in ms {
+                let Some((r, ja, jb)) = transfer_residual(self.model, &hi, &hj_inv, &m.src, &m.dst)
+                else {
+                    continue;
+                };
+                let w = huber_weight((r[0] * r[0] + r[1] * r[1]).sqrt(), self.huber_px);
+                for row in 0..2 {
+                    normal.add(fi, fj, &ja[row][..k], &jb[row][..k], r[row], w);
+                }
             }
         }
-        for (a, b, m) in &self.off {
-            out[*a] += m * &x[*b];
-            out[*b] += m.transpose() * &x[*a];
-        }
     }
-}
 
-fn dot(a: &[DVector<f64>], b: &[DVector<f64>]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x.dot(y)).sum()
-}
-
-/// Most entries of the envelope factorisation (`mosaic::sparse`) before the solve falls back
-/// to conjugate gradients: 64 Mi doubles = 512 MiB.
-pub const MAX_ENVELOPE_ENTRIES: usize = 64 << 20;
-
-/// The LM step: the exact envelope factorisation when it fits, otherwise PCG.
-pub(super) fn solve_step(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVector<f64>> {
-    let direct = if cfg.direct_solve {
-        super::sparse::solve_direct(n, lambda, MAX_ENVELOPE_ENTRIES)
-    } else {
-        None
-    };
-    direct.unwrap_or_else(|| solve_cg(n, lambda, cfg))
-}
-
-/// Preconditioned conjugate gradients on (A + λ diag A) x = rhs.
-pub(super) fn solve_cg(n: &Normal, lambda: f64, cfg: &AlignConfig) -> Vec<DVector<f64>> {
-    let k = n.k;
-    let precond: Vec<DMatrix<f64>> = n
-        .diag
-        .iter()
-        .map(|d| {
-            let mut m = d.clone();
-            for r in 0..k {
-                m[(r, r)] += lambda * d[(r, r)] + 1e-12;
+    fn apply(&self, params: &Self::State, step: &[DVector<f64>]) -> Self::State {
+        let mut trial = params.clone();
+        for (fi, f) in self.free_frames.iter().enumerate() {
+            for c in 0..self.block_size() {
+                trial[*f][c] += step[fi][c];
             }
-            m.try_inverse().unwrap_or_else(|| DMatrix::identity(k, k))
-        })
-        .collect();
-    let m = n.diag.len();
-    let mut x = vec![DVector::zeros(k); m];
-    let mut r = n.rhs.clone();
-    let mut z: Vec<DVector<f64>> = precond.iter().zip(&r).map(|(p, ri)| p * ri).collect();
-    let mut p = z.clone();
-    let mut rz = dot(&r, &z);
-    let r0 = dot(&r, &r).sqrt().max(1e-300);
-    let mut ap = vec![DVector::zeros(k); m];
-    for _ in 0..cfg.cg_iterations {
-        n.apply(&p, lambda, &mut ap);
-        let pap = dot(&p, &ap);
-        if pap <= 0.0 || !pap.is_finite() {
-            break;
         }
-        let alpha = rz / pap;
-        for i in 0..m {
-            x[i] += alpha * &p[i];
-            r[i] -= alpha * &ap[i];
-        }
-        if dot(&r, &r).sqrt() / r0 < cfg.cg_tolerance {
-            break;
-        }
-        for i in 0..m {
-            z[i] = &precond[i] * &r[i];
-        }
-        let rz_new = dot(&r, &z);
-        let beta = rz_new / rz;
-        rz = rz_new;
-        for i in 0..m {
-            p[i] = &z[i] + beta * &p[i];
-        }
+        trial
     }
-    x
-}
-
-/// A point that maps to infinity costs this much (a large, finite penalty keeps LM's
-/// comparison meaningful).
-pub(super) const INFINITE_RESIDUAL_PX: f64 = 1e6;
-
-/// Huber's cost of a residual of length `e`: quadratic up to `k`, linear beyond.
-pub(super) fn huber_cost(e: f64, k: f64) -> f64 {
-    if e <= k { e * e } else { 2.0 * k * e - k * k }
-}
-
-/// Evenly spaced subset of at most `max` matches.
-pub(super) fn subsample(m: &[Correspondence], max: usize) -> Vec<Correspondence> {
-    if m.len() <= max {
-        return m.to_vec();
-    }
-    (0..max).map(|t| m[t * m.len() / max]).collect()
 }
 
 /// Refines `h_to_mosaic` (one per frame; `None` for frames not in the solve) in place, with
@@ -282,7 +250,6 @@ pub fn align(
     cfg: &AlignConfig,
 ) -> Result<AlignReport, MosaicError> {
     let model = cfg.model;
-    let k = param_count(model);
     // Free frames: present, not the reference, and in at least one pair.
     let mut free_index: HashMap<usize, usize> = HashMap::new();
     let mut free_frames = Vec::new();
@@ -302,10 +269,17 @@ pub fn align(
             }
         }
     }
-    let subsampled: Vec<Vec<Correspondence>> = pairs
-        .iter()
-        .map(|p| subsample(&p.matches, cfg.max_matches_per_pair))
-        .collect();
+    let problem = HomographyProblem {
+        model,
+        huber_px: cfg.huber_px,
+        pairs,
+        subsampled: pairs
+            .iter()
+            .map(|p| subsample(&p.matches, cfg.max_matches_per_pair))
+            .collect(),
+        free_index,
+        free_frames,
+    };
     let mut params: Vec<Vec<f64>> = h_to_mosaic
         .iter()
         .map(|h| {
@@ -314,146 +288,14 @@ pub fn align(
                 .unwrap_or_default()
         })
         .collect();
-
-    let eval = |params: &[Vec<f64>], huber: f64| -> (f64, f64, Vec<f64>) {
-        let mut cost = 0.0;
-        let mut sq = 0.0;
-        let mut count = 0usize;
-        let mut per_pair = Vec::with_capacity(pairs.len());
-        for (p, ms) in pairs.iter().zip(&subsampled) {
-            let hi = h_of(model, &params[p.i]);
-            let Some(hj_inv) = h_of(model, &params[p.j]).try_inverse() else {
-                return (f64::INFINITY, f64::INFINITY, Vec::new());
-            };
-            let mut pair_sq = 0.0;
-            for m in ms {
-                let e = transfer_residual(model, &hi, &hj_inv, &m.src, &m.dst)
-                    .map_or(INFINITE_RESIDUAL_PX, |(r, _, _)| r[0].hypot(r[1]));
-                pair_sq += e * e;
-                cost += huber_cost(e, huber);
-            }
-            sq += pair_sq;
-            count += ms.len();
-            per_pair.push((pair_sq / ms.len().max(1) as f64).sqrt());
-        }
-        (cost, (sq / count.max(1) as f64).sqrt(), per_pair)
-    };
-
-    let (mut cost, initial_rms, _) = eval(&params, cfg.huber_px);
-    if !cost.is_finite() {
-        return Err(MosaicError::Inconsistent {
+    let report =
+        lm::minimise(&problem, &mut params, cfg).ok_or_else(|| MosaicError::Inconsistent {
             reason: "the initial estimate maps matches to infinity".into(),
-        });
-    }
-    let mut lambda = 1e-4;
-    let mut iterations = 0;
-    for _ in 0..cfg.max_iterations {
-        iterations += 1;
-        // Normal equations at the current estimate (IRLS weights from current residuals).
-        let mut normal = Normal {
-            k,
-            diag: vec![DMatrix::zeros(k, k); free_frames.len()],
-            off: Vec::new(),
-            rhs: vec![DVector::zeros(k); free_frames.len()],
-        };
-        let mut off_blocks: HashMap<(usize, usize), DMatrix<f64>> = HashMap::new();
-        for (p, ms) in pairs.iter().zip(&subsampled) {
-            let hi = h_of(model, &params[p.i]);
-            let Some(hj_inv) = h_of(model, &params[p.j]).try_inverse() else {
-                continue;
-            };
-            let (fi, fj) = (free_index.get(&p.i).copied(), free_index.get(&p.j).copied());
-            for m in ms {
-                let Some((r, ja, jb)) = transfer_residual(model, &hi, &hj_inv, &m.src, &m.dst)
-                else {
-                    continue;
-                };
-                let e = (r[0] * r[0] + r[1] * r[1]).sqrt();
-                let w = if e <= cfg.huber_px {
-                    1.0
-                } else {
-                    cfg.huber_px / e
-                };
-                for row in 0..2 {
-                    let ga: Vec<f64> = (0..k).map(|c| ja[row][c]).collect();
-                    let gb: Vec<f64> = (0..k).map(|c| jb[row][c]).collect();
-                    if let Some(a_idx) = fi {
-                        for c1 in 0..k {
-                            normal.rhs[a_idx][c1] -= w * ga[c1] * r[row];
-                            for c2 in 0..k {
-                                normal.diag[a_idx][(c1, c2)] += w * ga[c1] * ga[c2];
-                            }
-                        }
-                    }
-                    if let Some(b_idx) = fj {
-                        for c1 in 0..k {
-                            normal.rhs[b_idx][c1] -= w * gb[c1] * r[row];
-                            for c2 in 0..k {
-                                normal.diag[b_idx][(c1, c2)] += w * gb[c1] * gb[c2];
-                            }
-                        }
-                    }
-                    if let (Some(a_idx), Some(b_idx)) = (fi, fj) {
-                        let (lo, hi_idx, g_lo, g_hi) = if a_idx < b_idx {
-                            (a_idx, b_idx, &ga, &gb)
-                        } else {
-                            (b_idx, a_idx, &gb, &ga)
-                        };
-                        let blk = off_blocks
-                            .entry((lo, hi_idx))
-                            .or_insert_with(|| DMatrix::zeros(k, k));
-                        for c1 in 0..k {
-                            for c2 in 0..k {
-                                blk[(c1, c2)] += w * g_lo[c1] * g_hi[c2];
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        normal.off = off_blocks
-            .into_iter()
-            .map(|((a, b), m)| (a, b, m))
-            .collect();
-        normal.off.sort_by_key(|(a, b, _)| (*a, *b));
-
-        let mut improved = false;
-        for _ in 0..8 {
-            let step = solve_step(&normal, lambda, cfg);
-            let mut trial = params.clone();
-            for (fi, f) in free_frames.iter().enumerate() {
-                for c in 0..k {
-                    trial[*f][c] += step[fi][c];
-                }
-            }
-            let (trial_cost, _, _) = eval(&trial, cfg.huber_px);
-            if trial_cost.is_finite() && trial_cost < cost {
-                let gain = (cost - trial_cost) / cost.max(1e-300);
-                params = trial;
-                cost = trial_cost;
-                lambda = (lambda / 10.0).max(1e-12);
-                improved = true;
-                if gain < cfg.tolerance {
-                    improved = false;
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
+        })?;
     for (f, h) in h_to_mosaic.iter_mut().enumerate() {
         if h.is_some() && !params[f].is_empty() {
             *h = Some(h_of(model, &params[f]));
         }
     }
-    let (_, final_rms, pair_rms) = eval(&params, cfg.huber_px);
-    Ok(AlignReport {
-        iterations,
-        initial_rms_px: initial_rms,
-        final_rms_px: final_rms,
-        pair_rms_px: pair_rms,
-    })
+    Ok(report)
 }

@@ -53,6 +53,7 @@
 
 pub mod align;
 pub mod build;
+mod lm;
 pub mod map;
 pub mod model_choice;
 pub mod pose;

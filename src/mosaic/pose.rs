@@ -20,9 +20,10 @@
 //! Initialisation: the reference camera looks straight down (R = I: camera x, y along world
 //! X, Y), so floor → reference pixels is `K [e1 e2 (0, 0, alt)ᵀ]`, and every other frame's
 //! floor homography is its aligned homography composed with that; each is decomposed into a
-//! pose ([`CameraPose::from_floor_homography`]) and then all are refined together by
-//! Levenberg–Marquardt with the same block-sparse normal equations and preconditioned CG as
-//! [`super::align`] (6 × 6 blocks).
+//! pose ([`CameraPose::from_floor_homography`]) and then all are refined together by the
+//! Levenberg–Marquardt solver [`super::align`] uses ([`super::lm`]: block-sparse normal
+//! equations, here of 6 × 6 blocks, solved exactly or by preconditioned CG), the gauge held
+//! by its constraint hook.
 //!
 //! Jacobians are central differences of the residual (steps of 1e-6 rad and 1e-6 m): the
 //! chain through K, the rotation exponential and the inverse of G_i is long, and a
@@ -31,13 +32,11 @@
 
 use std::collections::HashMap;
 
-use nalgebra::{DMatrix, DVector, Point2, Rotation3, Vector3};
+use nalgebra::{DVector, Point2, Rotation3, Vector3};
 
 use super::MosaicError;
-use super::align::{
-    AlignConfig, AlignReport, INFINITE_RESIDUAL_PX, Normal, PairMatches, huber_cost, solve_step,
-    subsample,
-};
+use super::align::{AlignConfig, AlignReport, PairMatches};
+use super::lm::{self, LmProblem, NormalBuilder, huber_weight, subsample};
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::geometry::{Correspondence, Homography};
 
@@ -117,6 +116,180 @@ pub fn undistort_pairs(intr: &Intrinsics, pairs: &[PairMatches]) -> Vec<PairMatc
         .collect()
 }
 
+/// The pose stage as a problem of the shared solver ([`super::lm`]): one block of [`K`]
+/// parameters per frame in a pair (the reference included, its gauge held by
+/// [`LmProblem::constrain`]), the state every frame's pose.
+struct PoseProblem<'a> {
+    intr: &'a Intrinsics,
+    huber_px: f64,
+    pairs: &'a [PairMatches],
+    subsampled: Vec<Vec<Correspondence>>,
+    index: HashMap<usize, usize>,
+    frames: Vec<usize>,
+    reference: usize,
+}
+
+impl PoseProblem<'_> {
+    /// The pair's map with each of frame i's then frame j's parameters moved by ± [`STEP`]:
+    /// the central differences of every match's Jacobian. `None` where one does not exist.
+    fn perturbed_maps(
+        &self,
+        pi: &CameraPose,
+        pj: &CameraPose,
+    ) -> Option<Vec<(Homography, Homography)>> {
+        let intr = self.intr;
+        let mut hs: Vec<(Homography, Homography)> = Vec::with_capacity(2 * K);
+        let mut ok = true;
+        for side in 0..2 {
+            for c in 0..K {
+                let mut d = [0.0; K];
+                d[c] = STEP;
+                let m = d.map(|v| -v);
+                let (plus, minus) = if side == 0 {
+                    (
+                        induced(intr, &perturbed(pi, &d), pj),
+                        induced(intr, &perturbed(pi, &m), pj),
+                    )
+                } else {
+                    (
+                        induced(intr, pi, &perturbed(pj, &d)),
+                        induced(intr, pi, &perturbed(pj, &m)),
+                    )
+                };
+                match (plus, minus) {
+                    (Some(a), Some(b)) => hs.push((a, b)),
+                    _ => ok = false,
+                }
+            }
+        }
+        ok.then_some(hs)
+    }
+}
+
+/// A match's residual Jacobian (2 × 2K: frame i's parameters, then frame j's) by central
+/// differences over the perturbed maps; `None` where one maps the point to infinity.
+fn central_jacobian(
+    hs: &[(Homography, Homography)],
+    m: &Correspondence,
+) -> Option<[[f64; 2 * K]; 2]> {
+    let mut jac = [[0.0; 2 * K]; 2];
+    let mut finite = true;
+    for (c, (hp, hm)) in hs.iter().enumerate() {
+        match (
+            transfer_residual(hp, &m.src, &m.dst),
+            transfer_residual(hm, &m.src, &m.dst),
+        ) {
+            (Some(rp), Some(rm)) => {
+                jac[0][c] = (rp[0] - rm[0]) / (2.0 * STEP);
+                jac[1][c] = (rp[1] - rm[1]) / (2.0 * STEP);
+            }
+            _ => finite = false,
+        }
+    }
+    finite.then_some(jac)
+}
+
+impl LmProblem for PoseProblem<'_> {
+    type State = Vec<Option<CameraPose>>;
+    /// Frame i's pixels → frame j's, induced by the floor.
+    type PairMap = Homography;
+
+    fn block_size(&self) -> usize {
+        K
+    }
+
+    fn free_frames(&self) -> usize {
+        self.frames.len()
+    }
+
+    fn pairs(&self) -> &[PairMatches] {
+        self.pairs
+    }
+
+    fn matches(&self) -> &[Vec<Correspondence>] {
+        &self.subsampled
+    }
+
+    fn pair_map(&self, poses: &Self::State, p: &PairMatches) -> Option<Homography> {
+        let (Some(pi), Some(pj)) = (&poses[p.i], &poses[p.j]) else {
+            return None;
+        };
+        induced(self.intr, pi, pj)
+    }
+
+    fn residual(&self, h: &Homography, m: &Correspondence) -> Option<[f64; 2]> {
+        transfer_residual(h, &m.src, &m.dst)
+    }
+
+    fn linearize(&self, poses: &Self::State, normal: &mut NormalBuilder) {
+        for (p, ms) in self.pairs.iter().zip(&self.subsampled) {
+            let Some(h0) = self.pair_map(poses, p) else {
+                continue;
+            };
+            let (Some(pi), Some(pj)) = (&poses[p.i], &poses[p.j]) else {
+                continue;
+            };
+            let Some(hs) = self.perturbed_maps(pi, pj) else {
+                continue;
+            };
+            let (a_idx, b_idx) = (self.index[&p.i], self.index[&p.j]);
+            for m in ms {
+                let Some(r) = transfer_residual(&h0, &m.src, &m.dst) else {
+                    continue;
+                };
+                let Some(jac) = central_jacobian(&hs, m) else {
+                    continue;
+                };
+                let w = huber_weight(r[0].hypot(r[1]), self.huber_px);
+                for row in 0..2 {
+                    let (ga, gb) = jac[row].split_at(K);
+                    normal.add(Some(a_idx), Some(b_idx), ga, gb, r[row], w);
+                }
+            }
+        }
+    }
+
+    /// The gauge: the reference's held parameters get a unit diagonal and nothing else, so
+    /// their step is exactly zero.
+    fn constrain(&self, normal: &mut NormalBuilder) {
+        let Some(&r) = self.index.get(&self.reference) else {
+            return;
+        };
+        let n = &mut normal.normal;
+        for &c in &REFERENCE_FIXED {
+            n.rhs[r][c] = 0.0;
+            for t in 0..K {
+                n.diag[r][(c, t)] = 0.0;
+                n.diag[r][(t, c)] = 0.0;
+            }
+            n.diag[r][(c, c)] = 1.0;
+        }
+        for ((a, b), blk) in normal.off_blocks.iter_mut() {
+            for &c in &REFERENCE_FIXED {
+                for t in 0..K {
+                    if *a == r {
+                        blk[(c, t)] = 0.0;
+                    }
+                    if *b == r {
+                        blk[(t, c)] = 0.0;
+                    }
+                }
+            }
+        }
+    }
+
+    fn apply(&self, poses: &Self::State, step: &[DVector<f64>]) -> Self::State {
+        let mut trial = poses.to_vec();
+        for (fi, &f) in self.frames.iter().enumerate() {
+            if let Some(p) = &poses[f] {
+                let d: [f64; K] = std::array::from_fn(|c| step[fi][c]);
+                trial[f] = Some(perturbed(p, &d));
+            }
+        }
+        trial
+    }
+}
+
 /// Refines `poses` in place (frames with `None` stay out) over `pairs` (undistorted), the
 /// reference frame's gauge held as the module describes.
 pub fn refine_poses(
@@ -141,200 +314,25 @@ pub fn refine_poses(
             }
         }
     }
-    let subsampled: Vec<Vec<Correspondence>> = pairs
-        .iter()
-        .map(|p| subsample(&p.matches, cfg.max_matches_per_pair))
-        .collect();
-    let huber = cfg.huber_px;
-    let eval = |poses: &[Option<CameraPose>]| -> (f64, f64, Vec<f64>) {
-        let (mut cost, mut sq, mut count) = (0.0, 0.0, 0usize);
-        let mut per_pair = Vec::with_capacity(pairs.len());
-        for (p, ms) in pairs.iter().zip(&subsampled) {
-            let (Some(pi), Some(pj)) = (&poses[p.i], &poses[p.j]) else {
-                return (f64::INFINITY, f64::INFINITY, Vec::new());
-            };
-            let Some(h) = induced(intr, pi, pj) else {
-                return (f64::INFINITY, f64::INFINITY, Vec::new());
-            };
-            let mut pair_sq = 0.0;
-            for m in ms {
-                let e = transfer_residual(&h, &m.src, &m.dst)
-                    .map_or(INFINITE_RESIDUAL_PX, |r| r[0].hypot(r[1]));
-                pair_sq += e * e;
-                cost += huber_cost(e, huber);
-            }
-            sq += pair_sq;
-            count += ms.len();
-            per_pair.push((pair_sq / ms.len().max(1) as f64).sqrt());
-        }
-        (cost, (sq / count.max(1) as f64).sqrt(), per_pair)
+    let problem = PoseProblem {
+        intr,
+        huber_px: cfg.huber_px,
+        pairs,
+        subsampled: pairs
+            .iter()
+            .map(|p| subsample(&p.matches, cfg.max_matches_per_pair))
+            .collect(),
+        index,
+        frames,
+        reference,
     };
-    let (mut cost, initial_rms, _) = eval(poses);
-    if !cost.is_finite() {
-        return Err(MosaicError::Inconsistent {
+    let mut state = poses.to_vec();
+    let report =
+        lm::minimise(&problem, &mut state, cfg).ok_or_else(|| MosaicError::Inconsistent {
             reason: "the initial poses map matches to infinity (a camera sees the horizon?)".into(),
-        });
-    }
-    let mut lambda = 1e-4;
-    let mut iterations = 0;
-    for _ in 0..cfg.max_iterations {
-        iterations += 1;
-        let mut normal = Normal {
-            k: K,
-            diag: vec![DMatrix::zeros(K, K); frames.len()],
-            off: Vec::new(),
-            rhs: vec![DVector::zeros(K); frames.len()],
-        };
-        let mut off_blocks: HashMap<(usize, usize), DMatrix<f64>> = HashMap::new();
-        for (p, ms) in pairs.iter().zip(&subsampled) {
-            let (Some(pi), Some(pj)) = (poses[p.i], poses[p.j]) else {
-                continue;
-            };
-            let Some(h0) = induced(intr, &pi, &pj) else {
-                continue;
-            };
-            // The 24 perturbed homographies: ± each of frame i's then frame j's parameters.
-            let mut hs: Vec<(Homography, Homography)> = Vec::with_capacity(2 * K);
-            let mut ok = true;
-            for side in 0..2 {
-                for c in 0..K {
-                    let mut d = [0.0; K];
-                    d[c] = STEP;
-                    let (plus, minus) = if side == 0 {
-                        let m = d.map(|v| -v);
-                        (
-                            induced(intr, &perturbed(&pi, &d), &pj),
-                            induced(intr, &perturbed(&pi, &m), &pj),
-                        )
-                    } else {
-                        let m = d.map(|v| -v);
-                        (
-                            induced(intr, &pi, &perturbed(&pj, &d)),
-                            induced(intr, &pi, &perturbed(&pj, &m)),
-                        )
-                    };
-                    match (plus, minus) {
-                        (Some(a), Some(b)) => hs.push((a, b)),
-                        _ => ok = false,
-                    }
-                }
-            }
-            if !ok {
-                continue;
-            }
-            let (a_idx, b_idx) = (index[&p.i], index[&p.j]);
-            for m in ms {
-                let Some(r) = transfer_residual(&h0, &m.src, &m.dst) else {
-                    continue;
-                };
-                let mut jac = [[0.0; 2 * K]; 2];
-                let mut finite = true;
-                for (c, (hp, hm)) in hs.iter().enumerate() {
-                    match (
-                        transfer_residual(hp, &m.src, &m.dst),
-                        transfer_residual(hm, &m.src, &m.dst),
-                    ) {
-                        (Some(rp), Some(rm)) => {
-                            jac[0][c] = (rp[0] - rm[0]) / (2.0 * STEP);
-                            jac[1][c] = (rp[1] - rm[1]) / (2.0 * STEP);
-                        }
-                        _ => finite = false,
-                    }
-                }
-                if !finite {
-                    continue;
-                }
-                let e = r[0].hypot(r[1]);
-                let w = if e <= huber { 1.0 } else { huber / e };
-                for row in 0..2 {
-                    let ga = &jac[row][..K];
-                    let gb = &jac[row][K..];
-                    for c1 in 0..K {
-                        normal.rhs[a_idx][c1] -= w * ga[c1] * r[row];
-                        normal.rhs[b_idx][c1] -= w * gb[c1] * r[row];
-                        for c2 in 0..K {
-                            normal.diag[a_idx][(c1, c2)] += w * ga[c1] * ga[c2];
-                            normal.diag[b_idx][(c1, c2)] += w * gb[c1] * gb[c2];
-                        }
-                    }
-                    let (lo, hi, g_lo, g_hi) = if a_idx < b_idx {
-                        (a_idx, b_idx, ga, gb)
-                    } else {
-                        (b_idx, a_idx, gb, ga)
-                    };
-                    let blk = off_blocks
-                        .entry((lo, hi))
-                        .or_insert_with(|| DMatrix::zeros(K, K));
-                    for c1 in 0..K {
-                        for c2 in 0..K {
-                            blk[(c1, c2)] += w * g_lo[c1] * g_hi[c2];
-                        }
-                    }
-                }
-            }
-        }
-        // The gauge: the reference's held parameters get a unit diagonal and nothing else,
-        // so their step is exactly zero.
-        if let Some(&r) = index.get(&reference) {
-            for &c in &REFERENCE_FIXED {
-                normal.rhs[r][c] = 0.0;
-                for t in 0..K {
-                    normal.diag[r][(c, t)] = 0.0;
-                    normal.diag[r][(t, c)] = 0.0;
-                }
-                normal.diag[r][(c, c)] = 1.0;
-            }
-            for ((a, b), blk) in off_blocks.iter_mut() {
-                for &c in &REFERENCE_FIXED {
-                    for t in 0..K {
-                        if *a == r {
-                            blk[(c, t)] = 0.0;
-                        }
-                        if *b == r {
-                            blk[(t, c)] = 0.0;
-                        }
-                    }
-                }
-            }
-        }
-        normal.off = off_blocks
-            .into_iter()
-            .map(|((a, b), m)| (a, b, m))
-            .collect();
-        normal.off.sort_by_key(|(a, b, _)| (*a, *b));
-
-        let mut improved = false;
-        for _ in 0..8 {
-            let step = solve_step(&normal, lambda, cfg);
-            let mut trial = poses.to_vec();
-            for (fi, &f) in frames.iter().enumerate() {
-                if let Some(p) = &poses[f] {
-                    let d: [f64; K] = std::array::from_fn(|c| step[fi][c]);
-                    trial[f] = Some(perturbed(p, &d));
-                }
-            }
-            let (trial_cost, _, _) = eval(&trial);
-            if trial_cost.is_finite() && trial_cost < cost {
-                let gain = (cost - trial_cost) / cost.max(1e-300);
-                poses.copy_from_slice(&trial);
-                cost = trial_cost;
-                lambda = (lambda / 10.0).max(1e-12);
-                improved = gain >= cfg.tolerance;
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
-    let (_, final_rms, pair_rms) = eval(poses);
-    Ok(AlignReport {
-        iterations,
-        initial_rms_px: initial_rms,
-        final_rms_px: final_rms,
-        pair_rms_px: pair_rms,
-    })
+        })?;
+    poses.copy_from_slice(&state);
+    Ok(report)
 }
 
 /// Frame pixels → mosaic pixels of a frame at `pose`, the mosaic being the floor at

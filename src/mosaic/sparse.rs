@@ -1,6 +1,6 @@
-//! Direct solution of the block-sparse normal equations of [`super::align`] and
-//! [`super::pose`]: reverse Cuthill–McKee ordering of the frame graph, then an envelope
-//! (skyline) Cholesky factorisation.
+//! Direct solution of the block-sparse normal equations of [`super::lm`] (the solver of
+//! [`super::align`] and [`super::pose`]): reverse Cuthill–McKee ordering of the frame graph,
+//! then an envelope (skyline) Cholesky factorisation.
 //!
 //! Why: a survey's frame graph is a long chain with cross-links (lawnmower legs, loops), so
 //! after RCM its matrix is banded with a bandwidth of about one leg, and a banded factorisation
@@ -15,7 +15,7 @@ use std::collections::VecDeque;
 
 use nalgebra::DVector;
 
-use super::align::Normal;
+use super::lm::Normal;
 
 /// Reverse Cuthill–McKee order of the block graph (nodes = frames, edges = pair blocks),
 /// component by component, each started from a node of least degree.
