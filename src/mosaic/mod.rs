@@ -1,47 +1,57 @@
 //! Mosaic geometry (paper section II): from an image sequence, one globally consistent set of
 //! frame-to-mosaic homographies.
 //!
-//! 1. Sequential stage: each frame is registered to the anchor (the last registered frame)
-//!    with a reduced model, the prior predicted from the previous motion, and the motions are
-//!    cascaded into frame-to-mosaic homographies (the approximate topology of the camera
-//!    path). Identical frames are reported as duplicates. A frame that will not register to
-//!    the anchor is registered to the frame that failed just before it, if any: a turn, a
-//!    blurred or blank frame breaks the chain, and the frames after the break link to each
-//!    other and start a new component (the failed frame with them), instead of being tried
-//!    against an anchor they do not overlap. The anchor is kept for up to `max_skip` failures
-//!    in a row, so a few bad frames are bridged; never a corrupted chain.
+//! [`estimate_with_progress`] runs these steps in this order, one function each, and the
+//! code lists them in the same order (methods of the `Estimate` they build, or of the
+//! `Stage` that registers frames):
 //!
-//!    Join search ([`search`]): when that leaves several components (and frames that linked
-//!    to nothing), each component is rendered, in pieces of a few frames, as a small
-//!    contrast-normalised mosaic from thumbnails and the chain's poses, and every pair of
-//!    pieces of different components is correlated over all rotations and translations,
-//!    with no prior and no regard to time (a lawnmower's neighbouring legs share a strip
-//!    along their whole length, which one frame pair's thin overlap cannot show). Each
-//!    placement the pixels support names the frame pairs it says overlap most; the best are
-//!    verified by full registration with that placement as the prior, a few per pair of
-//!    components, and each verified pair merges two components. Surveys that do not overlap
-//!    stay apart (nothing joins without a verified registration that agrees with the
-//!    search). Frames that cannot be placed (no texture, no overlap found) are reported with
-//!    the reason.
-//!    Model choice ([`model_choice`], with [`MosaicConfig::auto_model`]): the chain and the
-//!    joins register with the homography, then GRIC over those pairs chooses similarity,
-//!    affine or homography for the rest; a non-similarity choice re-refers the estimate to
-//!    the frame nearest the component's middle.
-//! 2. Topology inference: the current estimate (joined) predicts which non-consecutive frames
-//!    overlap ([`topology`]: the cross-leg pairs of a lawnmower); those pairs are registered with the prior the estimate gives and the
+//! 1. Sequential stage (`Stage::sequential`): each frame is registered to the anchor (the
+//!    last registered frame) with a reduced model, the prior predicted from the previous
+//!    motion, and the motions are cascaded into frame-to-mosaic homographies (the
+//!    approximate topology of the camera path). Identical frames are reported as
+//!    duplicates. A frame that will not register to the anchor is registered to the frame
+//!    that failed just before it, if any: a turn, a blurred or blank frame breaks the chain,
+//!    and the frames after the break link to each other and start a new component (the
+//!    failed frame with them), instead of being tried against an anchor they do not overlap.
+//!    The anchor is kept for up to `max_skip` failures in a row, so a few bad frames are
+//!    bridged; never a corrupted chain.
+//!
+//!    Join search (`Stage::join`, candidates from [`search`]): when that leaves several
+//!    components (and frames that linked to nothing), each component is rendered, in pieces
+//!    of a few frames, as a small contrast-normalised mosaic from thumbnails and the chain's
+//!    poses, and every pair of pieces of different components is correlated over all
+//!    rotations and translations, with no prior and no regard to time (a lawnmower's
+//!    neighbouring legs share a strip along their whole length, which one frame pair's thin
+//!    overlap cannot show). Each placement the pixels support names the frame pairs it says
+//!    overlap most; the best are verified by full registration with that placement as the
+//!    prior, a few per pair of components, and each verified pair merges two components.
+//!    Surveys that do not overlap stay apart (nothing joins without a verified registration
+//!    that agrees with the search). Frames that cannot be placed (no texture, no overlap
+//!    found) are reported with the reason.
+//!
+//!    The reference (`Estimate::reference`): the first frame of the largest component.
+//!    Model choice (`Estimate::choose_model`, by [`model_choice`], with
+//!    [`MosaicConfig::auto_model`]): the chain and the joins register with the homography,
+//!    then GRIC over those pairs chooses similarity, affine or homography for the rest; a
+//!    non-similarity choice re-refers the estimate to the frame nearest the component's
+//!    middle.
+//! 2. Topology inference (`Stage::topology_round`): the current estimate (joined) predicts
+//!    which non-consecutive frames overlap ([`topology`]: the cross-leg pairs of a
+//!    lawnmower); those pairs are registered with the prior the estimate gives and the
 //!    reliable ones kept.
-//! 3. Global alignment ([`align`]): all frames' homographies refined together over the matches
-//!    of every verified pair, gauge fixed on the reference frame. Steps 2 and 3 alternate until
-//!    no new pair is found.
+//! 3. Global alignment ([`align`]): all frames' homographies refined together over the
+//!    matches of every verified pair, gauge fixed on the reference frame. Steps 2 and 3
+//!    alternate until no new pair is found (`Stage::topology_and_alignment`).
+//! 4. The final stage (`Estimate::metric_stage`, by [`pose`]), when a camera is given
+//!    ([`MosaicConfig::camera`]): a 6-DOF pose per frame over one floor plane, refined by the
+//!    same block-sparse solver; the mosaic becomes the fronto-parallel floor at metres per
+//!    pixel fixed by the reference frame's altitude ([`MetricGeometry`]).
+//! 5. Per-frame summaries (`Estimate::frame_summaries`): placement, partners, residuals.
 //!
-//! 4. The final stage ([`pose`]), when a camera is given ([`MosaicConfig::camera`]): a 6-DOF
-//!    pose per frame over one floor plane, refined by the same block-sparse solver; the
-//!    mosaic becomes the fronto-parallel floor at metres per pixel fixed by the reference
-//!    frame's altitude ([`MetricGeometry`]).
-//!
-//! Each LM step of 3 and 4 is solved exactly (envelope Cholesky after RCM) or by
-//! PCG where the envelope would be too large (`sparse`). Frames come from a [`FrameSource`]: in memory
-//! or read from files on demand, so thousands of frames are never all in memory.
+//! Steps 3 and 4 share one Levenberg–Marquardt solver (`lm`), each of its steps solved
+//! exactly (envelope Cholesky after RCM) or by PCG where the envelope would be too large
+//! (`sparse`). Frames come from a [`FrameSource`]: in memory or read from files on demand,
+//! so thousands of frames are never all in memory.
 //!
 //! The mosaic frame is the reference frame's pixel grid (the first frame of the largest
 //! component; only that component is placed), or with the final stage the floor's (world X,
@@ -320,7 +330,7 @@ const JOIN_FAILURE_BUDGET_PER_GROUP: usize = 4;
 const JOIN_AGREEMENT_OF_DIAGONAL: f64 = 0.05;
 
 /// Topology: predicted overlap (fraction of a frame) down to which pairs across components
-/// that the join search joined are tried (see `estimate_with_progress`).
+/// that the join search joined are tried (see `Stage::topology_round`).
 const JOINED_MIN_OVERLAP: f64 = 0.15;
 
 /// Frames kept on the device by [`PreparedCache`].
@@ -365,31 +375,6 @@ impl PreparedCache {
                 reason: format!("frame {k} was not prepared"),
             })
     }
-}
-
-/// Records a verified registration of `i` to `j`: its pair for topology and the report, its
-/// matches for the global alignment.
-fn keep_pair(
-    verified: &mut Vec<VerifiedPair>,
-    pairs: &mut Vec<PairMatches>,
-    i: usize,
-    j: usize,
-    r: crate::matching::register::Registration,
-    consecutive: bool,
-) {
-    verified.push(VerifiedPair {
-        i,
-        j,
-        h_i_to_j: r.h,
-        inliers: r.inliers,
-        rms_px: r.rms_px,
-        consecutive,
-    });
-    pairs.push(PairMatches {
-        i,
-        j,
-        matches: r.correspondences,
-    });
 }
 
 /// The frame of `reference`'s component whose centre lies nearest the middle of the
@@ -440,7 +425,8 @@ pub fn estimate(
     estimate_with_progress(ctx, registrar, frames, cfg, &Quiet)
 }
 
-/// [`estimate`] from any [`FrameSource`], reporting each stage's progress.
+/// [`estimate`] from any [`FrameSource`], reporting each stage's progress. The stages run
+/// in the module's order, one function each.
 pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     ctx: &GpuContext,
     registrar: &Registrar,
@@ -448,6 +434,93 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     cfg: &MosaicConfig,
     progress: &dyn Progress,
 ) -> Result<MosaicGeometry, MosaicError> {
+    let (width0, height0) = frame_size(frames)?;
+    let metric_setup = metric_setup(cfg, width0, height0)?;
+    let stage = Stage {
+        ctx,
+        registrar,
+        frames,
+        progress,
+        w: width0 as f64,
+        h: height0 as f64,
+    };
+    // With the model chosen from the data, the pairs it is chosen from are registered with
+    // the most general one (see `model_choice`).
+    let mut reg_cfg = RegistrationConfig {
+        model: if cfg.auto_model {
+            MotionModel::Projective
+        } else {
+            cfg.model
+        },
+        ..cfg.registration.clone()
+    };
+    let mut est = Estimate::new(frames.len());
+    // Non-consecutive pairs revisit the same frames many times: keep their pyramids (the
+    // sequential stage hands over the frames it is done with).
+    let mut prepared = PreparedCache::default();
+
+    // 1. Sequential stage, then the join search and the model choice.
+    let chain = stage.sequential(&mut est, &mut prepared, cfg, &reg_cfg)?;
+    let sequential = est.h_to.clone();
+    let seq_group = stage.join(&mut est, &mut prepared, &chain.thumbs, &reg_cfg)?;
+    est.place_duplicates();
+    let reference = est.reference(chain.first_frame)?;
+    let (model, reference, model_selection) = est.choose_model(cfg, reference, stage.w, stage.h);
+    reg_cfg.model = model;
+
+    // 2 ⇄ 3. Topology and global alignment.
+    let align_cfg = AlignConfig {
+        model,
+        ..cfg.align.clone()
+    };
+    let mut report = stage.topology_and_alignment(
+        &mut est,
+        &mut prepared,
+        cfg,
+        &reg_cfg,
+        &align_cfg,
+        &seq_group,
+        reference,
+    )?;
+    // Duplicates take the aligned estimate of the frame they copy (they are in no pair).
+    for k in 0..est.status.len() {
+        if let FrameStatus::Duplicate { of } = est.status[k] {
+            est.h_to[k] = est.h_to[of];
+        }
+    }
+
+    // 4. The final stage: poses over the floor plane; the mosaic becomes the floor.
+    let metric = match metric_setup {
+        Some((intr, altitude)) => {
+            let (metric, pose_report) =
+                est.metric_stage(intr, altitude, reference, &align_cfg, progress)?;
+            if let Some(r) = pose_report {
+                report = Some(r);
+            }
+            Some(metric)
+        }
+        None => None,
+    };
+
+    let frames_out = est.frame_summaries(reference, report.as_ref(), metric.as_ref());
+    let distinct: HashSet<usize> = est.component.iter().flatten().copied().collect();
+    Ok(MosaicGeometry {
+        width: width0,
+        height: height0,
+        model,
+        model_selection,
+        reference,
+        frames: frames_out,
+        pairs: est.verified,
+        sequential,
+        components: distinct.len(),
+        align: report,
+        metric,
+    })
+}
+
+/// The frames' common size; an error when there are none or they differ.
+fn frame_size<F: FrameSource + ?Sized>(frames: &F) -> Result<(usize, usize), MosaicError> {
     if frames.is_empty() {
         return Err(MosaicError::Empty);
     }
@@ -464,16 +537,22 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
             });
         }
     }
-    let (w, h) = (width0 as f64, height0 as f64);
-    let metric_setup = match (&cfg.camera, cfg.altitude_m) {
-        (None, _) => None,
-        (Some(_), None) => {
-            return Err(MosaicError::Config {
-                reason: "the pose + plane stage needs the camera's altitude over the floor at \
-                         the reference frame (--altitude METRES) for its metric scale"
-                    .into(),
-            });
-        }
+    Ok((width0, height0))
+}
+
+/// The final stage's camera and altitude, checked before any work; `None` without a camera.
+fn metric_setup(
+    cfg: &MosaicConfig,
+    width0: usize,
+    height0: usize,
+) -> Result<Option<(Intrinsics, f64)>, MosaicError> {
+    match (&cfg.camera, cfg.altitude_m) {
+        (None, _) => Ok(None),
+        (Some(_), None) => Err(MosaicError::Config {
+            reason: "the pose + plane stage needs the camera's altitude over the floor at \
+                     the reference frame (--altitude METRES) for its metric scale"
+                .into(),
+        }),
         (Some(intr), Some(alt)) => {
             intr.validate()?;
             intr.check_frames(width0, height0)?;
@@ -482,436 +561,593 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                     reason: format!("the altitude must be finite and > 0 m, got {alt}"),
                 });
             }
-            Some((*intr, alt))
+            Ok(Some((*intr, alt)))
         }
-    };
-    // With the model chosen from the data, the pairs it is chosen from are registered with
-    // the most general one (see `model_choice`).
-    let mut model = if cfg.auto_model {
-        MotionModel::Projective
-    } else {
-        cfg.model
-    };
-    let mut reg_cfg = RegistrationConfig {
-        model,
-        ..cfg.registration.clone()
-    };
-    let n = frames.len();
-    let mut status = vec![FrameStatus::Registered; n];
-    let mut h_to: Vec<Option<Homography>> = vec![None; n];
-    let mut component: Vec<Option<usize>> = vec![None; n];
-    let mut pairs: Vec<PairMatches> = Vec::new();
-    let mut verified: Vec<VerifiedPair> = Vec::new();
+    }
+}
 
-    // 1. Sequential stage.
-    let mut components = 0usize;
-    // The anchor: the last registered frame of the current chain, what the next frame is
-    // registered to (bridging over up to `max_skip` failures).
-    let mut last: Option<(usize, PreparedImage)> = None;
-    // The anchor's pixels, for duplicate detection without keeping them all.
-    let mut last_pixels: Option<Vec<f32>> = None;
-    let mut last_motion: Option<Homography> = None;
-    let mut failures = 0usize;
-    // The last frame that failed to link, kept prepared: when the next frame does not link
-    // to the anchor either, it is registered to this one, and the two start a component (the
-    // frames after a turn link to each other instead of being lost for want of the anchor).
-    let mut pending: Option<(usize, PreparedImage)> = None;
-    // Per frame, what the join search compares (made while the frame is loaded anyway).
-    let mut thumbs: Vec<Option<search::Thumb>> = vec![None; n];
-    let mut first_frame: Option<usize> = None;
-    // Non-consecutive pairs revisit the same frames many times: keep their pyramids (the
-    // sequential stage hands over the frames it is done with).
-    let mut prepared = PreparedCache::default();
-    // Constant-velocity prior first (the camera's motion in its own frame survives a turn,
-    // so it serves the pair after one too); without one, or if it fails, the registrar's own
-    // start (identity, then the global initializer).
-    let link = |prev: &PreparedImage, cur: &PreparedImage, prior: Option<&Homography>| {
-        let mut result = registrar.register_prepared(ctx, prev, cur, prior, &reg_cfg);
-        if result.is_err() && prior.is_some() {
-            result = registrar.register_prepared(ctx, prev, cur, None, &reg_cfg);
+/// What every stage that registers frames works with.
+struct Stage<'a, F: ?Sized> {
+    ctx: &'a GpuContext,
+    registrar: &'a Registrar,
+    frames: &'a F,
+    progress: &'a dyn Progress,
+    /// The frames' width and height, pixels.
+    w: f64,
+    h: f64,
+}
+
+/// The estimate as the stages build it: per frame its status, frame → mosaic homography and
+/// component; the verified pairs (for topology and the report) and their matches (for the
+/// global alignment).
+struct Estimate {
+    status: Vec<FrameStatus>,
+    h_to: Vec<Option<Homography>>,
+    component: Vec<Option<usize>>,
+    pairs: Vec<PairMatches>,
+    verified: Vec<VerifiedPair>,
+    /// Components numbered so far (the next new one's number).
+    components: usize,
+}
+
+/// What the sequential stage leaves for the join search.
+struct Chain {
+    /// Per frame, what the join search compares (made while the frame is loaded anyway).
+    thumbs: Vec<Option<search::Thumb>>,
+    /// The first frame that could be prepared: the mosaic when nothing else registers.
+    first_frame: Option<usize>,
+}
+
+impl Estimate {
+    fn new(n: usize) -> Self {
+        Self {
+            status: vec![FrameStatus::Registered; n],
+            h_to: vec![None; n],
+            component: vec![None; n],
+            pairs: Vec::new(),
+            verified: Vec::new(),
+            components: 0,
         }
-        result
-    };
-    progress.start("sequential", n as u64);
-    for i in 0..n {
-        progress.step(i as u64);
-        let image = match frames.load(i) {
-            Ok(img) => img,
-            Err(e) => {
-                // An unreadable frame in a long survey is reported, not fatal.
-                status[i] = FrameStatus::Unregistered {
-                    reason: e.to_string(),
-                };
+    }
+
+    /// Records a verified registration of `i` to `j`: its pair for topology and the
+    /// report, its matches for the global alignment.
+    fn keep_pair(
+        &mut self,
+        i: usize,
+        j: usize,
+        r: crate::matching::register::Registration,
+        consecutive: bool,
+    ) {
+        self.verified.push(VerifiedPair {
+            i,
+            j,
+            h_i_to_j: r.h,
+            inliers: r.inliers,
+            rms_px: r.rms_px,
+            consecutive,
+        });
+        self.pairs.push(PairMatches {
+            i,
+            j,
+            matches: r.correspondences,
+        });
+    }
+
+    /// Frame `k` starts a component of its own at the identity.
+    fn new_component(&mut self, k: usize) -> usize {
+        self.status[k] = FrameStatus::Registered;
+        self.h_to[k] = Some(Homography::identity());
+        self.component[k] = Some(self.components);
+        self.components += 1;
+        self.components - 1
+    }
+
+    /// The pairs within `reference`'s component.
+    fn pairs_in(&self, reference: usize) -> Vec<PairMatches> {
+        self.pairs
+            .iter()
+            .filter(|p| self.component[p.i] == self.component[reference])
+            .cloned()
+            .collect()
+    }
+}
+
+impl<F: FrameSource + ?Sized> Stage<'_, F> {
+    /// The sequential stage (step 1 of the module): each frame registered to the anchor,
+    /// else to the frame that failed just before it, and cascaded; duplicates found; frames
+    /// handed to `prepared` once the chain is done with them. A component of one frame is
+    /// dropped at the end (the join search may still place it).
+    fn sequential(
+        &self,
+        est: &mut Estimate,
+        prepared: &mut PreparedCache,
+        cfg: &MosaicConfig,
+        reg_cfg: &RegistrationConfig,
+    ) -> Result<Chain, MosaicError> {
+        let (ctx, registrar, frames, progress) =
+            (self.ctx, self.registrar, self.frames, self.progress);
+        let n = frames.len();
+        // The anchor: the last registered frame of the current chain, what the next frame
+        // is registered to (bridging over up to `max_skip` failures).
+        let mut last: Option<(usize, PreparedImage)> = None;
+        // The anchor's pixels, for duplicate detection without keeping them all.
+        let mut last_pixels: Option<Vec<f32>> = None;
+        let mut last_motion: Option<Homography> = None;
+        let mut failures = 0usize;
+        // The last frame that failed to link, kept prepared: when the next frame does not
+        // link to the anchor either, it is registered to this one, and the two start a
+        // component (the frames after a turn link to each other instead of being lost for
+        // want of the anchor).
+        let mut pending: Option<(usize, PreparedImage)> = None;
+        let mut chain = Chain {
+            thumbs: vec![None; n],
+            first_frame: None,
+        };
+        // Constant-velocity prior first (the camera's motion in its own frame survives a
+        // turn, so it serves the pair after one too); without one, or if it fails, the
+        // registrar's own start (identity, then the global initializer).
+        let link = |prev: &PreparedImage, cur: &PreparedImage, prior: Option<&Homography>| {
+            let mut result = registrar.register_prepared(ctx, prev, cur, prior, reg_cfg);
+            if result.is_err() && prior.is_some() {
+                result = registrar.register_prepared(ctx, prev, cur, None, reg_cfg);
+            }
+            result
+        };
+        progress.start("sequential", n as u64);
+        for i in 0..n {
+            progress.step(i as u64);
+            let image = match frames.load(i) {
+                Ok(img) => img,
+                Err(e) => {
+                    // An unreadable frame in a long survey is reported, not fatal.
+                    est.status[i] = FrameStatus::Unregistered {
+                        reason: e.to_string(),
+                    };
+                    continue;
+                }
+            };
+            if let (Some((p, _)), Some(prev)) = (&last, &last_pixels)
+                && image.data == *prev
+            {
+                est.status[i] = FrameStatus::Duplicate { of: *p };
+                est.h_to[i] = est.h_to[*p];
+                est.component[i] = est.component[*p];
                 continue;
             }
-        };
-        if let (Some((p, _)), Some(prev)) = (&last, &last_pixels)
-            && image.data == *prev
-        {
-            status[i] = FrameStatus::Duplicate { of: *p };
-            h_to[i] = h_to[*p];
-            component[i] = component[*p];
-            continue;
-        }
-        let cur = match registrar.prepare(ctx, &image, &reg_cfg) {
-            Ok(c) => c,
-            Err(e) => {
-                status[i] = FrameStatus::Unregistered {
-                    reason: e.to_string(),
-                };
-                continue;
-            }
-        };
-        thumbs[i] = search::thumbnail(&image);
-        if last.is_none() && pending.is_none() {
-            // The first frame: a component of its own until something links to it.
-            first_frame.get_or_insert(i);
-            h_to[i] = Some(Homography::identity());
-            component[i] = Some(components);
-            components += 1;
-            last = Some((i, cur));
-            last_pixels = Some(image.into_owned().data);
-            continue;
-        }
-        let mut why = Vec::new();
-        // To the anchor (bridging), then to the frame that failed just before.
-        let mut linked = None;
-        if let Some((p, prev)) = &last {
-            match link(prev, &cur, last_motion.as_ref()) {
-                Ok(r) => linked = Some((*p, r)),
-                Err(e) => why.push(format!("to frame {p}: {e}")),
-            }
-        }
-        if linked.is_none()
-            && let Some((q, prev)) = &pending
-        {
-            match link(prev, &cur, last_motion.as_ref()) {
-                Ok(r) => {
-                    // A new component starts at the failed frame.
-                    let q = *q;
-                    status[q] = FrameStatus::Registered;
-                    h_to[q] = Some(Homography::identity());
-                    component[q] = Some(components);
-                    components += 1;
-                    linked = Some((q, r));
+            let cur = match registrar.prepare(ctx, &image, reg_cfg) {
+                Ok(c) => c,
+                Err(e) => {
+                    est.status[i] = FrameStatus::Unregistered {
+                        reason: e.to_string(),
+                    };
+                    continue;
                 }
-                Err(e) => why.push(format!("to frame {q}: {e}")),
-            }
-        }
-        match linked {
-            Some((p, r)) => {
-                let h_p = h_to[p].ok_or_else(|| MosaicError::Inconsistent {
-                    reason: format!("frame {p} lost its estimate"),
-                })?;
-                let inv = invert(&r.h).ok_or_else(|| MosaicError::Inconsistent {
-                    reason: format!("registration {p}→{i} is singular"),
-                })?;
-                h_to[i] = normalize(&(h_p * inv));
-                component[i] = component[p];
-                last_motion = Some(r.h);
-                keep_pair(&mut verified, &mut pairs, p, i, r, true);
-                failures = 0;
-                for (k, img) in [last.replace((i, cur)), pending.take()]
-                    .into_iter()
-                    .flatten()
-                {
-                    prepared.offer(k, img);
-                }
+            };
+            chain.thumbs[i] = search::thumbnail(&image);
+            if last.is_none() && pending.is_none() {
+                // The first frame: a component of its own until something links to it.
+                chain.first_frame.get_or_insert(i);
+                est.new_component(i);
+                last = Some((i, cur));
                 last_pixels = Some(image.into_owned().data);
+                continue;
             }
-            None => {
-                status[i] = FrameStatus::Unregistered {
-                    reason: why.join("; "),
-                };
-                failures += 1;
-                if let Some((k, img)) = pending.replace((i, cur)) {
-                    prepared.offer(k, img);
+            let mut why = Vec::new();
+            // To the anchor (bridging), then to the frame that failed just before.
+            let mut linked = None;
+            if let Some((p, prev)) = &last {
+                match link(prev, &cur, last_motion.as_ref()) {
+                    Ok(r) => linked = Some((*p, r)),
+                    Err(e) => why.push(format!("to frame {p}: {e}")),
                 }
-                if failures > cfg.max_skip {
-                    // Too long a gap to bridge: from now on only the failed frames link.
-                    if let Some((p, img)) = last.take() {
-                        prepared.offer(p, img);
+            }
+            if linked.is_none()
+                && let Some((q, prev)) = &pending
+            {
+                match link(prev, &cur, last_motion.as_ref()) {
+                    Ok(r) => {
+                        // A new component starts at the failed frame.
+                        est.new_component(*q);
+                        linked = Some((*q, r));
                     }
-                    last_pixels = None;
+                    Err(e) => why.push(format!("to frame {q}: {e}")),
+                }
+            }
+            match linked {
+                Some((p, r)) => {
+                    let h_p = est.h_to[p].ok_or_else(|| MosaicError::Inconsistent {
+                        reason: format!("frame {p} lost its estimate"),
+                    })?;
+                    let inv = invert(&r.h).ok_or_else(|| MosaicError::Inconsistent {
+                        reason: format!("registration {p}→{i} is singular"),
+                    })?;
+                    est.h_to[i] = normalize(&(h_p * inv));
+                    est.component[i] = est.component[p];
+                    last_motion = Some(r.h);
+                    est.keep_pair(p, i, r, true);
+                    failures = 0;
+                    for (k, img) in [last.replace((i, cur)), pending.take()]
+                        .into_iter()
+                        .flatten()
+                    {
+                        prepared.offer(k, img);
+                    }
+                    last_pixels = Some(image.into_owned().data);
+                }
+                None => {
+                    est.status[i] = FrameStatus::Unregistered {
+                        reason: why.join("; "),
+                    };
+                    failures += 1;
+                    if let Some((k, img)) = pending.replace((i, cur)) {
+                        prepared.offer(k, img);
+                    }
+                    if failures > cfg.max_skip {
+                        // Too long a gap to bridge: from now on only the failed frames link.
+                        if let Some((p, img)) = last.take() {
+                            prepared.offer(p, img);
+                        }
+                        last_pixels = None;
+                    }
                 }
             }
         }
+        progress.finish();
+        for (k, img) in [last.take(), pending.take()].into_iter().flatten() {
+            prepared.offer(k, img);
+        }
+        est.drop_lone_frames();
+        Ok(chain)
     }
-    progress.finish();
-    for (k, img) in [last.take(), pending.take()].into_iter().flatten() {
-        prepared.offer(k, img);
-    }
-    // A component of one frame is a frame nothing linked to (the first frame of a sequence
-    // whose second did not register): not placed by itself; the join search may place it.
-    if n > 1 {
+}
+
+impl Estimate {
+    /// A component of one frame is a frame nothing linked to (the first frame of a sequence
+    /// whose second did not register): not placed by itself; the join search may place it.
+    fn drop_lone_frames(&mut self) {
+        let n = self.status.len();
+        if n <= 1 {
+            return;
+        }
         let mut size: HashMap<usize, usize> = HashMap::new();
-        for c in component.iter().flatten() {
+        for c in self.component.iter().flatten() {
             *size.entry(*c).or_default() += 1;
         }
         for k in 0..n {
-            if status[k] == FrameStatus::Registered
-                && component[k].is_some_and(|c| size.get(&c) == Some(&1))
+            if self.status[k] == FrameStatus::Registered
+                && self.component[k].is_some_and(|c| size.get(&c) == Some(&1))
             {
-                status[k] = FrameStatus::Unregistered {
+                self.status[k] = FrameStatus::Unregistered {
                     reason: "no registration to its neighbours in time".into(),
                 };
-                h_to[k] = None;
-                component[k] = None;
+                self.h_to[k] = None;
+                self.component[k] = None;
             }
         }
     }
-    let sequential = h_to.clone();
+}
 
-    // Join search: the components, and the frames left out (unregistered but with texture,
-    // each a group of its own), joined where frames of two groups overlap, found by the
-    // search's placements and verified by full registration.
-    let mut group: Vec<Option<usize>> = component.clone();
-    let mut next_group = components;
-    for k in 0..n {
-        if matches!(status[k], FrameStatus::Unregistered { .. }) && thumbs[k].is_some() {
-            group[k] = Some(next_group);
-            next_group += 1;
+impl<F: FrameSource + ?Sized> Stage<'_, F> {
+    /// The join search: the components, and the frames left out (unregistered but with
+    /// texture, each a group of its own), joined where frames of two groups overlap, found
+    /// by the search's placements and verified by full registration. Unregistered frames'
+    /// reasons say why the search could not place them. Returns each frame's group before
+    /// the joins (what topology tells cross-component pairs by).
+    fn join(
+        &self,
+        est: &mut Estimate,
+        prepared: &mut PreparedCache,
+        thumbs: &[Option<search::Thumb>],
+        reg_cfg: &RegistrationConfig,
+    ) -> Result<Vec<Option<usize>>, MosaicError> {
+        let (ctx, registrar, frames, progress) =
+            (self.ctx, self.registrar, self.frames, self.progress);
+        let (w, h) = (self.w, self.h);
+        let n = est.status.len();
+        let mut group: Vec<Option<usize>> = est.component.clone();
+        let mut next_group = est.components;
+        for k in 0..n {
+            if matches!(est.status[k], FrameStatus::Unregistered { .. }) && thumbs[k].is_some() {
+                group[k] = Some(next_group);
+                next_group += 1;
+            }
         }
-    }
-    let seq_group = group.clone();
-    let distinct_groups: HashSet<usize> = group.iter().flatten().copied().collect();
-    if distinct_groups.len() > 1 {
-        let candidates = search::rank(&thumbs, &group, &h_to, (w, h));
-        progress.start("join search", candidates.len() as u64);
-        let mut groups = search::Groups::default();
-        let mut tries: HashMap<(usize, usize), usize> = HashMap::new();
-        let mut failed = 0usize;
-        let max_failed = JOIN_FAILURE_BUDGET_PER_GROUP * distinct_groups.len();
-        for (done, cand) in candidates.iter().enumerate() {
-            progress.step(done as u64);
-            let (Some(gi), Some(gj)) = (group[cand.i], group[cand.j]) else {
-                continue;
-            };
-            let (ri, rj) = (groups.find(gi), groups.find(gj));
-            if ri == rj || failed >= max_failed {
-                continue;
-            }
-            let key = (ri.min(rj), ri.max(rj));
-            if tries.get(&key).copied().unwrap_or(0) >= JOIN_TRIES_PER_GROUP_PAIR {
-                continue;
-            }
-            let (i, j) = (cand.i, cand.j);
-            prepared.ensure(ctx, registrar, frames, &[i, j], &reg_cfg)?;
-            let (a, b) = (prepared.get(i)?, prepared.get(j)?);
-            let r = registrar
-                .register_prepared(ctx, a, b, Some(&cand.h_i_to_j), &reg_cfg)
-                .ok()
-                .filter(|r| {
-                    // Two independent findings must agree: a registration far from what the
-                    // search said is not trusted to join surveys.
-                    mean_corner_error(&r.h, &cand.h_i_to_j, w, h)
-                        <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h)
-                });
-            let Some(r) = r else {
-                *tries.entry(key).or_default() += 1;
-                failed += 1;
-                continue;
-            };
-            // The group of the later root moves into the other's frame: the moved frame's
-            // new pose from the pair, and the same change for its whole group. A lone frame
-            // sits in its own pixel grid (identity).
-            let (stay, moved, step, g_stay, g_moved) = if ri <= rj {
-                (i, j, invert(&r.h), ri, rj)
-            } else {
-                (j, i, Some(r.h), rj, ri)
-            };
-            let stay_h = h_to[stay].unwrap_or_else(Homography::identity);
-            let old = h_to[moved].unwrap_or_else(Homography::identity);
-            let Some(fix) = step
-                .and_then(|s| normalize(&(stay_h * s)))
-                .and_then(|t| invert(&old).map(|oi| t * oi))
-            else {
-                continue;
-            };
-            let to = match component[stay] {
-                Some(c) => c,
-                None => {
-                    status[stay] = FrameStatus::Registered;
-                    h_to[stay] = Some(stay_h);
-                    component[stay] = Some(components);
-                    components += 1;
-                    components - 1
+        let seq_group = group.clone();
+        let distinct_groups: HashSet<usize> = group.iter().flatten().copied().collect();
+        if distinct_groups.len() > 1 {
+            let candidates = search::rank(thumbs, &group, &est.h_to, (w, h));
+            progress.start("join search", candidates.len() as u64);
+            let mut groups = search::Groups::default();
+            let mut tries: HashMap<(usize, usize), usize> = HashMap::new();
+            let mut failed = 0usize;
+            let max_failed = JOIN_FAILURE_BUDGET_PER_GROUP * distinct_groups.len();
+            for (done, cand) in candidates.iter().enumerate() {
+                progress.step(done as u64);
+                let (Some(gi), Some(gj)) = (group[cand.i], group[cand.j]) else {
+                    continue;
+                };
+                let (ri, rj) = (groups.find(gi), groups.find(gj));
+                if ri == rj || failed >= max_failed {
+                    continue;
                 }
-            };
-            for m in 0..n {
-                if group[m].is_some_and(|g| groups.find(g) == g_moved) {
-                    let hm = h_to[m].unwrap_or_else(Homography::identity);
-                    h_to[m] = normalize(&(fix * hm));
-                    component[m] = Some(to);
-                    if matches!(status[m], FrameStatus::Unregistered { .. }) {
-                        status[m] = FrameStatus::Registered;
+                let key = (ri.min(rj), ri.max(rj));
+                if tries.get(&key).copied().unwrap_or(0) >= JOIN_TRIES_PER_GROUP_PAIR {
+                    continue;
+                }
+                let (i, j) = (cand.i, cand.j);
+                prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
+                let (a, b) = (prepared.get(i)?, prepared.get(j)?);
+                let r = registrar
+                    .register_prepared(ctx, a, b, Some(&cand.h_i_to_j), reg_cfg)
+                    .ok()
+                    .filter(|r| {
+                        // Two independent findings must agree: a registration far from what
+                        // the search said is not trusted to join surveys.
+                        mean_corner_error(&r.h, &cand.h_i_to_j, w, h)
+                            <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h)
+                    });
+                let Some(r) = r else {
+                    *tries.entry(key).or_default() += 1;
+                    failed += 1;
+                    continue;
+                };
+                // The group of the later root moves into the other's frame: the moved
+                // frame's new pose from the pair, and the same change for its whole group.
+                // A lone frame sits in its own pixel grid (identity).
+                let (stay, moved, step, g_stay, g_moved) = if ri <= rj {
+                    (i, j, invert(&r.h), ri, rj)
+                } else {
+                    (j, i, Some(r.h), rj, ri)
+                };
+                let stay_h = est.h_to[stay].unwrap_or_else(Homography::identity);
+                let old = est.h_to[moved].unwrap_or_else(Homography::identity);
+                let Some(fix) = step
+                    .and_then(|s| normalize(&(stay_h * s)))
+                    .and_then(|t| invert(&old).map(|oi| t * oi))
+                else {
+                    continue;
+                };
+                let to = match est.component[stay] {
+                    Some(c) => c,
+                    None => {
+                        est.status[stay] = FrameStatus::Registered;
+                        est.h_to[stay] = Some(stay_h);
+                        est.component[stay] = Some(est.components);
+                        est.components += 1;
+                        est.components - 1
+                    }
+                };
+                for (m, gm) in group.iter().enumerate() {
+                    if gm.is_some_and(|g| groups.find(g) == g_moved) {
+                        let hm = est.h_to[m].unwrap_or_else(Homography::identity);
+                        est.h_to[m] = normalize(&(fix * hm));
+                        est.component[m] = Some(to);
+                        if matches!(est.status[m], FrameStatus::Unregistered { .. }) {
+                            est.status[m] = FrameStatus::Registered;
+                        }
                     }
                 }
+                groups.union(g_moved, g_stay);
+                est.keep_pair(i, j, r, false);
             }
-            groups.union(g_moved, g_stay);
-            keep_pair(&mut verified, &mut pairs, i, j, r, false);
+            progress.finish();
         }
-        progress.finish();
+        for (thumb, status) in thumbs.iter().zip(est.status.iter_mut()) {
+            if thumb.is_none()
+                && let FrameStatus::Unregistered { reason } = status
+            {
+                reason.push_str("; too little texture to search for an overlapping frame");
+            } else if let FrameStatus::Unregistered { reason } = status {
+                reason.push_str("; the join search found no overlapping frame");
+            }
+        }
+        Ok(seq_group)
     }
-    for k in 0..n {
-        if thumbs[k].is_none()
-            && let FrameStatus::Unregistered { reason } = &mut status[k]
+}
+
+impl Estimate {
+    /// Duplicates follow the frame they copy (which the joins may have placed or moved).
+    fn place_duplicates(&mut self) {
+        for k in 0..self.status.len() {
+            if let FrameStatus::Duplicate { of } = self.status[k] {
+                self.h_to[k] = self.h_to[of];
+                self.component[k] = self.component[of];
+            }
+        }
+    }
+
+    /// The reference: the first frame of the largest component (the one that is placed).
+    /// Nothing registered to anything: the first frame alone is the mosaic, as a one-frame
+    /// sequence is.
+    fn reference(&mut self, first_frame: Option<usize>) -> Result<usize, MosaicError> {
+        if self.component.iter().all(Option::is_none)
+            && let Some(k) = first_frame
         {
-            reason.push_str("; too little texture to search for an overlapping frame");
-        } else if let FrameStatus::Unregistered { reason } = &mut status[k] {
-            reason.push_str("; the join search found no overlapping frame");
+            self.status[k] = FrameStatus::Registered;
+            self.h_to[k] = Some(Homography::identity());
+            self.component[k] = Some(self.components);
         }
-    }
-    // 2 ⇄ 3. Topology and global alignment.
-    // Duplicates follow the frame they copy (which the joins may have placed or moved).
-    for k in 0..n {
-        if let FrameStatus::Duplicate { of } = status[k] {
-            h_to[k] = h_to[of];
-            component[k] = component[of];
+        let mut size: HashMap<usize, usize> = HashMap::new();
+        for c in self.component.iter().flatten() {
+            *size.entry(*c).or_default() += 1;
         }
+        (0..self.status.len())
+            .filter(|&k| self.h_to[k].is_some() && self.component[k].is_some())
+            .max_by_key(|&k| {
+                (
+                    self.component[k].and_then(|c| size.get(&c)).copied(),
+                    std::cmp::Reverse(k),
+                )
+            })
+            .ok_or_else(|| MosaicError::Inconsistent {
+                reason: "no frame could be registered".into(),
+            })
     }
-    // Nothing registered to anything: the first frame alone is the mosaic, as a one-frame
-    // sequence is.
-    if component.iter().all(Option::is_none)
-        && let Some(k) = first_frame
-    {
-        status[k] = FrameStatus::Registered;
-        h_to[k] = Some(Homography::identity());
-        component[k] = Some(components);
-    }
-    // The reference: the first frame of the largest component (the one that is placed).
-    let mut size: HashMap<usize, usize> = HashMap::new();
-    for c in component.iter().flatten() {
-        *size.entry(*c).or_default() += 1;
-    }
-    let reference = (0..n)
-        .filter(|&k| h_to[k].is_some() && component[k].is_some())
-        .max_by_key(|&k| {
-            (
-                component[k].and_then(|c| size.get(&c)).copied(),
-                std::cmp::Reverse(k),
-            )
-        })
-        .ok_or_else(|| MosaicError::Inconsistent {
-            reason: "no frame could be registered".into(),
-        })?;
-    let mut reference = reference;
-    let mut model_selection = None;
-    if cfg.auto_model {
-        let in_ref: Vec<PairMatches> = pairs
-            .iter()
-            .filter(|p| component[p.i] == component[reference])
-            .cloned()
-            .collect();
-        model = match model_choice::choose(&in_ref) {
+
+    /// The motion model for everything after the joins, the reference it implies, and what
+    /// the choice scored: with [`MosaicConfig::auto_model`], GRIC over the reference
+    /// component's pairs, and a non-similarity choice re-refers the estimate to the central
+    /// frame; otherwise the configured model and `reference` as they are.
+    fn choose_model(
+        &mut self,
+        cfg: &MosaicConfig,
+        reference: usize,
+        w: f64,
+        h: f64,
+    ) -> (MotionModel, usize, Option<model_choice::ModelSelection>) {
+        if !cfg.auto_model {
+            return (cfg.model, reference, None);
+        }
+        let mut reference = reference;
+        let mut model_selection = None;
+        let model = match model_choice::choose(&self.pairs_in(reference)) {
             Some((m, sel)) => {
                 model_selection = Some(sel);
                 m
             }
             None => cfg.model,
         };
-        reg_cfg.model = model;
         if model != MotionModel::Similarity {
-            reference = central_frame(&h_to, &component, reference, w, h);
-            if let Some(inv) = h_to[reference].and_then(|r| invert(&r)) {
-                for hk in h_to.iter_mut().flatten() {
+            reference = central_frame(&self.h_to, &self.component, reference, w, h);
+            if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
+                for hk in self.h_to.iter_mut().flatten() {
                     if let Some(n) = normalize(&(inv * *hk)) {
                         *hk = n;
                     }
                 }
             }
         }
+        (model, reference, model_selection)
     }
-    let mut known: HashSet<(usize, usize)> =
-        pairs.iter().map(|p| (p.i.min(p.j), p.i.max(p.j))).collect();
-    let align_cfg = AlignConfig {
-        model,
-        ..cfg.align.clone()
-    };
-    let mut report = None;
-    for _round in 0..cfg.max_rounds {
+}
+
+impl<F: FrameSource + ?Sized> Stage<'_, F> {
+    /// Steps 2 ⇄ 3: rounds of topology (pairs the estimate predicts, registered with its
+    /// prior) each followed by the global alignment of the reference's component (others
+    /// keep their own frames), until a round adds no pair. Returns the last alignment's
+    /// report.
+    #[allow(clippy::too_many_arguments)]
+    fn topology_and_alignment(
+        &self,
+        est: &mut Estimate,
+        prepared: &mut PreparedCache,
+        cfg: &MosaicConfig,
+        reg_cfg: &RegistrationConfig,
+        align_cfg: &AlignConfig,
+        seq_group: &[Option<usize>],
+        reference: usize,
+    ) -> Result<Option<AlignReport>, MosaicError> {
+        let mut known: HashSet<(usize, usize)> = est
+            .pairs
+            .iter()
+            .map(|p| (p.i.min(p.j), p.i.max(p.j)))
+            .collect();
+        let mut report = None;
+        for round in 0..cfg.max_rounds {
+            let added =
+                self.topology_round(est, prepared, cfg, reg_cfg, seq_group, &mut known, round)?;
+            let in_ref = est.pairs_in(reference);
+            self.progress.finish();
+            if !in_ref.is_empty() {
+                report = Some(align::align(&mut est.h_to, reference, &in_ref, align_cfg)?);
+            }
+            if added == 0 {
+                break;
+            }
+        }
+        Ok(report)
+    }
+
+    /// One topology round: the pairs the current estimate predicts to overlap and that are
+    /// not `known` yet, registered with its prior; returns how many were kept. Leaves the
+    /// round's progress open (the alignment that follows closes it).
+    #[allow(clippy::too_many_arguments)]
+    fn topology_round(
+        &self,
+        est: &mut Estimate,
+        prepared: &mut PreparedCache,
+        cfg: &MosaicConfig,
+        reg_cfg: &RegistrationConfig,
+        seq_group: &[Option<usize>],
+        known: &mut HashSet<(usize, usize)>,
+        round: usize,
+    ) -> Result<usize, MosaicError> {
+        let (ctx, registrar, frames, progress) =
+            (self.ctx, self.registrar, self.frames, self.progress);
+        let (w, h) = (self.w, self.h);
+        let n = est.status.len();
         let footprints: Vec<_> = (0..n)
-            .map(|k| match (&status[k], h_to[k]) {
+            .map(|k| match (&est.status[k], est.h_to[k]) {
                 (FrameStatus::Registered, Some(hk)) => topology::footprint(&hk, w, h),
                 _ => None,
             })
             .collect();
         // Pairs across the components the search joined (a lawnmower's neighbouring legs)
-        // are taken down to a smaller overlap: each join is one pair, and legs that meet with
-        // 30 % side overlap, yawed and zoomed a little, are predicted a little under 30 %.
+        // are taken down to a smaller overlap: each join is one pair, and legs that meet
+        // with 30 % side overlap, yawed and zoomed a little, are predicted a little under
+        // 30 %.
         let candidates: Vec<_> =
-            topology::predicted_pairs(&footprints, cfg.min_overlap.min(JOINED_MIN_OVERLAP), &known)
+            topology::predicted_pairs(&footprints, cfg.min_overlap.min(JOINED_MIN_OVERLAP), known)
                 .into_iter()
                 .filter(|&(i, j, o)| o >= cfg.min_overlap || seq_group[i] != seq_group[j])
                 .collect();
         progress.start(
-            &format!("topology round {}", _round + 1),
+            &format!("topology round {}", round + 1),
             candidates.len() as u64,
         );
         let mut added = 0;
         let mut degree = vec![0usize; n];
-        for p in &pairs {
+        for p in &est.pairs {
             degree[p.i] += 1;
             degree[p.j] += 1;
         }
         for (done, (i, j, _)) in candidates.into_iter().enumerate() {
             progress.step(done as u64);
-            if component[i] != component[j]
+            if est.component[i] != est.component[j]
                 || degree[i] >= cfg.max_partners
                 || degree[j] >= cfg.max_partners
             {
                 continue;
             }
             known.insert((i, j));
-            let (Some(hi), Some(hj)) = (h_to[i], h_to[j]) else {
+            let (Some(hi), Some(hj)) = (est.h_to[i], est.h_to[j]) else {
                 continue;
             };
             let Some(prior) = invert(&hj).map(|hji| hji * hi) else {
                 continue;
             };
-            prepared.ensure(ctx, registrar, frames, &[i, j], &reg_cfg)?;
+            prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
             let (a, b) = (prepared.get(i)?, prepared.get(j)?);
-            if let Ok(r) = registrar.register_prepared(ctx, a, b, Some(&prior), &reg_cfg) {
-                keep_pair(&mut verified, &mut pairs, i, j, r, false);
+            if let Ok(r) = registrar.register_prepared(ctx, a, b, Some(&prior), reg_cfg) {
+                est.keep_pair(i, j, r, false);
                 degree[i] += 1;
                 degree[j] += 1;
                 added += 1;
             }
         }
-        // Align the reference's component (others keep their own frames).
-        let in_ref: Vec<PairMatches> = pairs
-            .iter()
-            .filter(|p| component[p.i] == component[reference])
-            .cloned()
-            .collect();
-        progress.finish();
-        if !in_ref.is_empty() {
-            report = Some(align::align(&mut h_to, reference, &in_ref, &align_cfg)?);
-        }
-        if added == 0 {
-            break;
-        }
+        Ok(added)
     }
+}
 
-    // Duplicates take the aligned estimate of the frame they copy (they are in no pair).
-    for k in 0..n {
-        if let FrameStatus::Duplicate { of } = status[k] {
-            h_to[k] = h_to[of];
-        }
-    }
-
-    // 4. The final stage: poses over the floor plane; the mosaic becomes the floor.
-    let mut metric = None;
-    if let Some((intr, altitude)) = metric_setup {
-        let in_ref: Vec<PairMatches> = pairs
-            .iter()
-            .filter(|p| component[p.i] == component[reference])
-            .cloned()
-            .collect();
+impl Estimate {
+    /// The final stage: a pose per frame of the reference's component over the floor, the
+    /// homographies replaced by the floor mosaic's; returns the metric geometry and the
+    /// pose solve's report (none when the component has no pair).
+    fn metric_stage(
+        &mut self,
+        intr: Intrinsics,
+        altitude: f64,
+        reference: usize,
+        align_cfg: &AlignConfig,
+        progress: &dyn Progress,
+    ) -> Result<(MetricGeometry, Option<AlignReport>), MosaicError> {
+        let n = self.status.len();
+        let in_ref = self.pairs_in(reference);
         let ref_h: Vec<Option<Homography>> = (0..n)
             .map(|k| {
-                if component[k] == component[reference] {
-                    h_to[k]
+                if self.component[k] == self.component[reference] {
+                    self.h_to[k]
                 } else {
                     None
                 }
@@ -936,7 +1172,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
                 &mut poses,
                 reference,
                 &undistorted,
-                &align_cfg,
+                align_cfg,
             )?)
         };
         progress.finish();
@@ -944,17 +1180,14 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
         // reference's resolution.
         let metres_per_pixel = altitude / intr.fx.max(intr.fy);
         for k in 0..n {
-            if let FrameStatus::Duplicate { of } = status[k] {
+            if let FrameStatus::Duplicate { of } = self.status[k] {
                 poses[k] = poses[of];
             }
             if let Some(p) = &poses[k] {
-                h_to[k] = pose::h_frame_to_floor_mosaic(&intr, p, metres_per_pixel);
+                self.h_to[k] = pose::h_frame_to_floor_mosaic(&intr, p, metres_per_pixel);
             }
         }
-        if let Some(r) = pose_report {
-            report = Some(r);
-        }
-        metric = Some(MetricGeometry {
+        let metric = MetricGeometry {
             camera: intr,
             h_mosaic_to_floor: Homography::new(
                 metres_per_pixel,
@@ -970,60 +1203,58 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
             metres_per_pixel,
             poses,
             reference_altitude_m: altitude,
-        });
+        };
+        Ok((metric, pose_report))
     }
 
-    // Per-frame summaries.
-    let mut frames_out: Vec<FrameGeometry> = (0..n)
-        .map(|k| FrameGeometry {
-            status: status[k].clone(),
-            h_frame_to_mosaic: if component[k] == component[reference] {
-                h_to[k]
-            } else {
-                None
-            },
-            component: component[k],
-            partners: Vec::new(),
-            inliers: 0,
-            residual_px: 0.0,
-            pose: metric.as_ref().and_then(|m| m.poses[k]),
-        })
-        .collect();
-    let pair_rms = report.as_ref().map(|r| r.pair_rms_px.clone());
-    let mut sq: Vec<(f64, usize)> = vec![(0.0, 0); n];
-    let mut ref_pair = 0usize;
-    for v in &verified {
-        for (a, b) in [(v.i, v.j), (v.j, v.i)] {
-            frames_out[a].partners.push(b);
-            frames_out[a].inliers += v.inliers;
-        }
-        if component[v.i] == component[reference] {
-            if let Some(r) = pair_rms.as_ref().and_then(|r| r.get(ref_pair)) {
-                for f in [v.i, v.j] {
-                    sq[f].0 += r * r;
-                    sq[f].1 += 1;
-                }
+    /// Per-frame summaries: placement (the reference's component only), partners, inliers
+    /// and the RMS of the aligned residuals over the frame's pairs.
+    fn frame_summaries(
+        &self,
+        reference: usize,
+        report: Option<&AlignReport>,
+        metric: Option<&MetricGeometry>,
+    ) -> Vec<FrameGeometry> {
+        let n = self.status.len();
+        let component = &self.component;
+        let mut frames_out: Vec<FrameGeometry> = (0..n)
+            .map(|k| FrameGeometry {
+                status: self.status[k].clone(),
+                h_frame_to_mosaic: if component[k] == component[reference] {
+                    self.h_to[k]
+                } else {
+                    None
+                },
+                component: component[k],
+                partners: Vec::new(),
+                inliers: 0,
+                residual_px: 0.0,
+                pose: metric.and_then(|m| m.poses[k]),
+            })
+            .collect();
+        let pair_rms = report.map(|r| &r.pair_rms_px);
+        let mut sq: Vec<(f64, usize)> = vec![(0.0, 0); n];
+        let mut ref_pair = 0usize;
+        for v in &self.verified {
+            for (a, b) in [(v.i, v.j), (v.j, v.i)] {
+                frames_out[a].partners.push(b);
+                frames_out[a].inliers += v.inliers;
             }
-            ref_pair += 1;
+            if component[v.i] == component[reference] {
+                if let Some(r) = pair_rms.and_then(|r| r.get(ref_pair)) {
+                    for f in [v.i, v.j] {
+                        sq[f].0 += r * r;
+                        sq[f].1 += 1;
+                    }
+                }
+                ref_pair += 1;
+            }
         }
-    }
-    for (f, (s, c)) in frames_out.iter_mut().zip(sq) {
-        if c > 0 {
-            f.residual_px = (s / c as f64).sqrt();
+        for (f, (s, c)) in frames_out.iter_mut().zip(sq) {
+            if c > 0 {
+                f.residual_px = (s / c as f64).sqrt();
+            }
         }
+        frames_out
     }
-    let distinct: HashSet<usize> = component.iter().flatten().copied().collect();
-    Ok(MosaicGeometry {
-        width: width0,
-        height: height0,
-        model,
-        model_selection,
-        reference,
-        frames: frames_out,
-        pairs: verified,
-        sequential,
-        components: distinct.len(),
-        align: report,
-        metric,
-    })
 }
