@@ -3,15 +3,17 @@
 //!
 //! - [`canvas_for`]: the canvas is the bounding box of all frame footprints in the geometry's
 //!   mosaic frame; `h_mosaic_to_canvas` is the translation that puts its corner at (0, 0).
-//! - Tiles: the canvas is cut into square tiles small enough that one tile's accumulators fit
-//!   a storage binding of `Limits::default()` (128 MiB), so neither a texture nor a binding
-//!   limit caps the mosaic. A tile's accumulators are allocated when a frame first touches it
-//!   and live until the end: device memory is bounded by the covered canvas, not by the
-//!   number of frames.
-//! - Streaming: frames are loaded one at a time through the caller's loader, corrected
-//!   ([`illumination`]), uploaded with their pyramid, warped into the tiles their footprint
-//!   touches (one submission per frame), and dropped. The correction is whichever form
-//!   [`illumination::estimate`] chose (none, gains alone, fall-off and gains).
+//! - Tiles (`tiles_of`, each frame's place by `place_frames`): the canvas is cut into square
+//!   tiles small enough that one tile's accumulators fit a storage binding of
+//!   `Limits::default()` (128 MiB), so neither a texture nor a binding limit caps the
+//!   mosaic. A tile's accumulators are allocated when a frame first touches it and live
+//!   until the end: device memory is bounded by the covered canvas, not by the number of
+//!   frames.
+//! - Streaming ([`Renderer::render`]'s passes, `Renderer::draw_frame` per frame, the tiles
+//!   read back by `Renderer::resolve`): frames are loaded one at a time through the caller's
+//!   loader, corrected ([`illumination`]), uploaded with their pyramid, warped into the tiles
+//!   their footprint touches (one submission per frame), and dropped. The correction is
+//!   whichever form [`illumination::estimate`] chose (none, gains alone, fall-off and gains).
 //! - [`quality`]: the figures `build` reports and tests hold: overlapping frames' agreement
 //!   as drawn, and the rendered mosaic's saturated and crushed fractions.
 //! - Blend modes ([`BlendMode`]): last-in, average, robust (iteratively reweighted mean:
@@ -398,6 +400,104 @@ fn tile_side(ctx: &GpuContext, wanted: u32, bands: u32) -> u32 {
     t.max(16)
 }
 
+/// What the passes over the frames share: the stand-in reference, the halo reach, the
+/// bands, the device memory held so far and the upload scratch.
+struct PassState {
+    no_reference: wgpu::Buffer,
+    reach: u32,
+    bands: u32,
+    device_bytes: u64,
+    scratch: UploadScratch,
+}
+
+/// Where one frame lands: its canvas box (clipped, pixels `[x0, x1) × [y0, y1)`), its
+/// footprint's corners, the canvas → frame homography the kernel takes, and the pyramid
+/// levels it needs.
+struct PlacedFrame {
+    index: usize,
+    h_canvas_to_frame: Homography,
+    canvas_box: [u32; 4],
+    quad: [(f64, f64); 4],
+    levels: usize,
+}
+
+/// Runs `f`, adding its time to the profile's `label`.
+fn timed<T>(label: &'static str, f: impl FnOnce() -> T) -> T {
+    let timer = crate::gpu::profile::start();
+    let out = f();
+    crate::gpu::profile::add(label, timer);
+    out
+}
+
+/// The canvas cut into tiles of `side` (the last row and column cut to the canvas), row by
+/// row, none allocated yet.
+fn tiles_of(canvas: &Canvas, side: u32) -> Vec<Tile> {
+    let (nx, ny) = (canvas.width.div_ceil(side), canvas.height.div_ceil(side));
+    (0..ny)
+        .flat_map(|ty| (0..nx).map(move |tx| (tx, ty)))
+        .map(|(tx, ty)| {
+            let (x0, y0) = (tx * side, ty * side);
+            Tile {
+                x0,
+                y0,
+                w: side.min(canvas.width - x0),
+                h: side.min(canvas.height - y0),
+                acc: None,
+                reference: None,
+            }
+        })
+        .collect()
+}
+
+/// Where each frame lands ([`PlacedFrame`]); an error names a frame whose homography does
+/// not map it in front of the camera or is singular.
+fn place_frames(
+    frames: &[RenderFrame],
+    canvas: &Canvas,
+    frame_w: usize,
+    frame_h: usize,
+    levels: usize,
+    cfg: &RenderConfig,
+) -> Result<Vec<PlacedFrame>, RenderError> {
+    let mut placed = Vec::with_capacity(frames.len());
+    for f in frames {
+        let b = footprint_box(f.index, &f.h_frame_to_canvas, frame_w, frame_h)?;
+        let inv = f
+            .h_frame_to_canvas
+            .try_inverse()
+            .and_then(|m| normalize(&m))
+            .ok_or_else(|| RenderError::BadHomography {
+                index: f.index,
+                why: "it is singular".into(),
+            })?;
+        let clip = |v: f64, hi: u32| v.clamp(0.0, f64::from(hi));
+        let bx = [
+            clip((b[0] + 0.5).floor(), canvas.width) as u32,
+            clip((b[1] + 0.5).floor(), canvas.height) as u32,
+            clip((b[2] - 0.5).ceil() + 1.0, canvas.width) as u32,
+            clip((b[3] - 0.5).ceil() + 1.0, canvas.height) as u32,
+        ];
+        let quad = footprint_quad(&f.h_frame_to_canvas, frame_w, frame_h);
+        // Multi-band reads every band's level; the other rules only the levels the frame's
+        // minification reaches.
+        let frame_levels = if cfg.blend == BlendMode::MultiBand || bx[2] <= bx[0] || bx[3] <= bx[1]
+        {
+            levels
+        } else {
+            let b = [bx[0], bx[1], bx[2] - 1, bx[3] - 1].map(f64::from);
+            single_band_levels(&rows_f32(&inv), b, levels)
+        };
+        placed.push(PlacedFrame {
+            index: f.index,
+            h_canvas_to_frame: inv,
+            canvas_box: bx,
+            quad,
+            levels: frame_levels,
+        });
+    }
+    Ok(placed)
+}
+
 /// The rendering kernels, built once.
 pub struct Renderer {
     warp: WarpKernel,
@@ -414,7 +514,10 @@ impl Renderer {
 
     /// Renders `frames` (in drawing order) onto `canvas`. `load(index)` returns frame
     /// `index` as planar RGB (called once per frame and pass: frames stream); `correction`,
-    /// when given, divides each frame by the fall-off and its gain first.
+    /// when given, divides each frame by the fall-off and its gain first. The steps, in
+    /// order: the plan (levels, bands, tiles, each frame's place), every pass over the
+    /// frames ([`Renderer::draw_frame`], and between passes the robust blend's reference),
+    /// then the tiles resolved into the host canvas.
     #[allow(clippy::too_many_arguments)]
     pub fn render(
         &self,
@@ -448,65 +551,25 @@ impl Renderer {
             1
         };
         let side = tile_side(ctx, cfg.tile_size, bands);
-        let (nx, ny) = (canvas.width.div_ceil(side), canvas.height.div_ceil(side));
-        let mut tiles: Vec<Tile> = (0..ny)
-            .flat_map(|ty| (0..nx).map(move |tx| (tx, ty)))
-            .map(|(tx, ty)| {
-                let (x0, y0) = (tx * side, ty * side);
-                Tile {
-                    x0,
-                    y0,
-                    w: side.min(canvas.width - x0),
-                    h: side.min(canvas.height - y0),
-                    acc: None,
-                    reference: None,
-                }
-            })
-            .collect();
-        // Where each frame lands: its canvas box, clipped, and its inverse for the kernel.
-        let mut placed = Vec::with_capacity(frames.len());
-        for f in frames {
-            let b = footprint_box(f.index, &f.h_frame_to_canvas, frame_w, frame_h)?;
-            let inv = f
-                .h_frame_to_canvas
-                .try_inverse()
-                .and_then(|m| normalize(&m))
-                .ok_or_else(|| RenderError::BadHomography {
-                    index: f.index,
-                    why: "it is singular".into(),
-                })?;
-            let clip = |v: f64, hi: u32| v.clamp(0.0, f64::from(hi));
-            let bx = [
-                clip((b[0] + 0.5).floor(), canvas.width) as u32,
-                clip((b[1] + 0.5).floor(), canvas.height) as u32,
-                clip((b[2] - 0.5).ceil() + 1.0, canvas.width) as u32,
-                clip((b[3] - 0.5).ceil() + 1.0, canvas.height) as u32,
-            ];
-            let quad = footprint_quad(&f.h_frame_to_canvas, frame_w, frame_h);
-            // Multi-band reads every band's level; the other rules only the levels the
-            // frame's minification reaches.
-            let frame_levels =
-                if cfg.blend == BlendMode::MultiBand || bx[2] <= bx[0] || bx[3] <= bx[1] {
-                    levels.len()
-                } else {
-                    let b = [bx[0], bx[1], bx[2] - 1, bx[3] - 1].map(f64::from);
-                    single_band_levels(&rows_f32(&inv), b, levels.len())
-                };
-            placed.push((f.index, inv, bx, quad, frame_levels));
-        }
+        let mut tiles = tiles_of(canvas, side);
+        let placed = place_frames(frames, canvas, frame_w, frame_h, levels.len(), cfg)?;
         let passes = if cfg.blend == BlendMode::Robust {
             1 + cfg.robust_passes
         } else {
             1
         };
-        // Stands in for the reference buffer where the rule reads none.
-        let no_reference = ctx.storage_buffer("render no reference", 16)?;
-        // Multi-band frames also feed the halo cells of tiles they come near.
-        let reach = WarpParams::halo_reach(bands);
-        let mut device_bytes = 0u64;
-        // Each frame's pyramid is done with before the next is uploaded (one submission and
-        // wait per frame), so one packing buffer and one device buffer serve them all.
-        let mut scratch = UploadScratch::default();
+        let mut pass_state = PassState {
+            // Stands in for the reference buffer where the rule reads none.
+            no_reference: ctx.storage_buffer("render no reference", 16)?,
+            // Multi-band frames also feed the halo cells of tiles they come near.
+            reach: WarpParams::halo_reach(bands),
+            bands,
+            device_bytes: 0,
+            // Each frame's pyramid is done with before the next is uploaded (one submission
+            // and wait per frame), so one packing buffer and one device buffer serve them
+            // all.
+            scratch: UploadScratch::default(),
+        };
         for pass in 0..passes {
             progress.start(
                 &if passes > 1 {
@@ -516,118 +579,177 @@ impl Renderer {
                 },
                 placed.len() as u64,
             );
-            for (done, (index, inv, bx, quad, frame_levels)) in placed.iter().enumerate() {
-                let timer = crate::gpu::profile::start();
-                let mut rgb = load(*index)?;
-                crate::gpu::profile::add("cpu render load", timer);
+            for (done, frame) in placed.iter().enumerate() {
+                let mut rgb = timed("cpu render load", || load(frame.index))?;
                 if (rgb.width, rgb.height) != (frame_w, frame_h) {
                     return Err(RenderError::SizeMismatch {
-                        index: *index,
+                        index: frame.index,
                         width: rgb.width,
                         height: rgb.height,
                         expected_w: frame_w,
                         expected_h: frame_h,
                     });
                 }
-                let timer = crate::gpu::profile::start();
-                if let Some(c) = correction {
-                    c.apply(*index, &mut rgb);
-                }
-                crate::gpu::profile::add("cpu render illumination", timer);
-                let timer = crate::gpu::profile::start();
-                let mut enc = kernel_encoder(ctx, "render frame");
-                let pyramid = self.warp.upload_frame_reusing(
+                timed("cpu render illumination", || {
+                    if let Some(c) = correction {
+                        c.apply(frame.index, &mut rgb);
+                    }
+                });
+                self.draw_frame(
                     ctx,
-                    &mut enc,
-                    &rgb.data,
-                    frame_w as u32,
-                    frame_h as u32,
-                    *frame_levels,
-                    &mut scratch,
+                    canvas,
+                    &mut tiles,
+                    frame,
+                    rgb,
+                    cfg,
+                    pass,
+                    &mut pass_state,
                 )?;
-                drop(rgb);
-                crate::gpu::profile::add("cpu render upload", timer);
-                for t in tiles.iter_mut() {
-                    let region = [
-                        bx[0].max(t.x0),
-                        bx[1].max(t.y0),
-                        bx[2].min(t.x0 + t.w),
-                        bx[3].min(t.y0 + t.h),
-                    ];
-                    let near = bx[0] < t.x0 + t.w + reach
-                        && bx[1] < t.y0 + t.h + reach
-                        && bx[2] + reach > t.x0
-                        && bx[3] + reach > t.y0;
-                    if !near {
-                        continue;
-                    }
-                    if t.acc.is_none() {
-                        let bytes = accumulator_cells(t.w, t.h, bands) * 16;
-                        let b = ctx.storage_buffer("render tile accumulator", bytes)?;
-                        enc.clear_buffer(&b, 0, None);
-                        device_bytes += b.size();
-                        t.acc = Some(b);
-                    }
-                    let Some(acc) = t.acc.as_ref() else { continue };
-                    // Band 0 (every rule's only band) in slabs of rows cut to the footprint
-                    // (none when the footprint only comes near the tile: the region is empty).
-                    for ya in (region[1]..region[3]).step_by(WARP_BAND_ROWS as usize) {
-                        let yb = (ya + WARP_BAND_ROWS).min(region[3]);
-                        let Some((xa, xb)) = slab_columns(quad, ya, yb, canvas.width) else {
-                            continue;
-                        };
-                        let (xa, xb) = (xa.max(region[0]), xb.min(region[2]));
-                        if xb <= xa {
-                            continue;
-                        }
-                        let params = self.tile_params(inv, t, [xa, ya, xb, yb], bands, cfg, pass);
-                        self.record_call(ctx, &mut enc, &pyramid, t, &params, acc, &no_reference)?;
-                    }
-                    // Multi-band's other planes: one call each over the footprint's box
-                    // (their cells are few, and calls on one plane must not overlap).
-                    let whole =
-                        self.tile_params(inv, t, [t.x0, t.y0, t.x0, t.y0], bands, cfg, pass);
-                    let tile_box = [
-                        f64::from(bx[0]) - f64::from(t.x0),
-                        f64::from(bx[1]) - f64::from(t.y0),
-                        f64::from(bx[2]) - f64::from(t.x0),
-                        f64::from(bx[3]) - f64::from(t.y0),
-                    ];
-                    for j in 1..whole.planes() {
-                        let params = whole.for_plane(j, tile_box);
-                        self.record_call(ctx, &mut enc, &pyramid, t, &params, acc, &no_reference)?;
-                    }
-                }
-                ctx.submit_and_wait("render frame", enc)?;
-                drop(pyramid);
                 progress.step(done as u64 + 1);
             }
             progress.finish();
             if pass + 1 < passes {
-                // The blend so far becomes the reference of the next pass.
-                let mut enc = kernel_encoder(ctx, "render reference");
-                for t in tiles.iter_mut() {
-                    let Some(acc) = t.acc.as_ref() else { continue };
-                    let n = u64::from(t.w * t.h) * 16;
-                    let out = ctx.storage_buffer("render tile resolve", n)?;
-                    self.blend
-                        .record(ctx, &mut enc, acc, &out, t.w, t.h, bands, Interleaved)?;
-                    let r = match t.reference.take() {
-                        Some(r) => r,
-                        None => {
-                            let r = ctx.storage_buffer("render tile reference", n)?;
-                            device_bytes += r.size();
-                            r
-                        }
-                    };
-                    enc.copy_buffer_to_buffer(&out, 0, &r, 0, n);
-                    enc.clear_buffer(acc, 0, None);
-                    t.reference = Some(r);
-                }
-                ctx.submit_and_wait("render reference", enc)?;
+                self.keep_as_reference(ctx, &mut tiles, &mut pass_state)?;
             }
         }
-        // Resolve and read back tile by tile into the host canvas.
+        let (mosaic, mask, tiles_used) = self.resolve(ctx, canvas, &tiles, bands)?;
+        Ok(Rendered {
+            mosaic,
+            mask,
+            tile_size: side,
+            tiles_used,
+            tiles_total: tiles.len(),
+            passes,
+            bands,
+            device_bytes: pass_state.device_bytes,
+        })
+    }
+
+    /// Uploads one (corrected) frame with its pyramid and warps it into every tile its
+    /// footprint touches or comes near (multi-band's halo), allocating a tile's
+    /// accumulators when a frame first touches it: one submission per frame.
+    #[allow(clippy::too_many_arguments)]
+    fn draw_frame(
+        &self,
+        ctx: &GpuContext,
+        canvas: &Canvas,
+        tiles: &mut [Tile],
+        frame: &PlacedFrame,
+        rgb: RgbImage,
+        cfg: &RenderConfig,
+        pass: usize,
+        st: &mut PassState,
+    ) -> Result<(), RenderError> {
+        let (inv, bx, quad) = (&frame.h_canvas_to_frame, frame.canvas_box, &frame.quad);
+        let (bands, reach) = (st.bands, st.reach);
+        let timer = crate::gpu::profile::start();
+        let mut enc = kernel_encoder(ctx, "render frame");
+        let pyramid = self.warp.upload_frame_reusing(
+            ctx,
+            &mut enc,
+            &rgb.data,
+            rgb.width as u32,
+            rgb.height as u32,
+            frame.levels,
+            &mut st.scratch,
+        )?;
+        drop(rgb);
+        crate::gpu::profile::add("cpu render upload", timer);
+        for t in tiles.iter_mut() {
+            let region = [
+                bx[0].max(t.x0),
+                bx[1].max(t.y0),
+                bx[2].min(t.x0 + t.w),
+                bx[3].min(t.y0 + t.h),
+            ];
+            let near = bx[0] < t.x0 + t.w + reach
+                && bx[1] < t.y0 + t.h + reach
+                && bx[2] + reach > t.x0
+                && bx[3] + reach > t.y0;
+            if !near {
+                continue;
+            }
+            if t.acc.is_none() {
+                let bytes = accumulator_cells(t.w, t.h, bands) * 16;
+                let b = ctx.storage_buffer("render tile accumulator", bytes)?;
+                enc.clear_buffer(&b, 0, None);
+                st.device_bytes += b.size();
+                t.acc = Some(b);
+            }
+            let Some(acc) = t.acc.as_ref() else { continue };
+            // Band 0 (every rule's only band) in slabs of rows cut to the footprint (none
+            // when the footprint only comes near the tile: the region is empty).
+            for ya in (region[1]..region[3]).step_by(WARP_BAND_ROWS as usize) {
+                let yb = (ya + WARP_BAND_ROWS).min(region[3]);
+                let Some((xa, xb)) = slab_columns(quad, ya, yb, canvas.width) else {
+                    continue;
+                };
+                let (xa, xb) = (xa.max(region[0]), xb.min(region[2]));
+                if xb <= xa {
+                    continue;
+                }
+                let params = self.tile_params(inv, t, [xa, ya, xb, yb], bands, cfg, pass);
+                self.record_call(ctx, &mut enc, &pyramid, t, &params, acc, &st.no_reference)?;
+            }
+            // Multi-band's other planes: one call each over the footprint's box (their cells
+            // are few, and calls on one plane must not overlap).
+            let whole = self.tile_params(inv, t, [t.x0, t.y0, t.x0, t.y0], bands, cfg, pass);
+            let tile_box = [
+                f64::from(bx[0]) - f64::from(t.x0),
+                f64::from(bx[1]) - f64::from(t.y0),
+                f64::from(bx[2]) - f64::from(t.x0),
+                f64::from(bx[3]) - f64::from(t.y0),
+            ];
+            for j in 1..whole.planes() {
+                let params = whole.for_plane(j, tile_box);
+                self.record_call(ctx, &mut enc, &pyramid, t, &params, acc, &st.no_reference)?;
+            }
+        }
+        ctx.submit_and_wait("render frame", enc)?;
+        drop(pyramid);
+        Ok(())
+    }
+
+    /// Between the robust blend's passes: each tile's blend so far becomes the reference of
+    /// the next pass, and its accumulators start over.
+    fn keep_as_reference(
+        &self,
+        ctx: &GpuContext,
+        tiles: &mut [Tile],
+        st: &mut PassState,
+    ) -> Result<(), RenderError> {
+        let mut enc = kernel_encoder(ctx, "render reference");
+        for t in tiles.iter_mut() {
+            let Some(acc) = t.acc.as_ref() else { continue };
+            let n = u64::from(t.w * t.h) * 16;
+            let out = ctx.storage_buffer("render tile resolve", n)?;
+            self.blend
+                .record(ctx, &mut enc, acc, &out, t.w, t.h, st.bands, Interleaved)?;
+            let r = match t.reference.take() {
+                Some(r) => r,
+                None => {
+                    let r = ctx.storage_buffer("render tile reference", n)?;
+                    st.device_bytes += r.size();
+                    r
+                }
+            };
+            enc.copy_buffer_to_buffer(&out, 0, &r, 0, n);
+            enc.clear_buffer(acc, 0, None);
+            t.reference = Some(r);
+        }
+        ctx.submit_and_wait("render reference", enc)?;
+        Ok(())
+    }
+
+    /// Resolves and reads back the touched tiles one by one into the host canvas: the
+    /// mosaic, its mask, and how many tiles were touched.
+    fn resolve(
+        &self,
+        ctx: &GpuContext,
+        canvas: &Canvas,
+        tiles: &[Tile],
+        bands: u32,
+    ) -> Result<(RgbImage, GreyImage, usize), RenderError> {
         let (cw, ch) = (canvas.width as usize, canvas.height as usize);
         let mut mosaic = RgbImage {
             width: cw,
@@ -636,7 +758,7 @@ impl Renderer {
         };
         let mut mask = GreyImage::filled(cw, ch, 0.0);
         let mut tiles_used = 0;
-        for t in &tiles {
+        for t in tiles {
             let Some(acc) = t.acc.as_ref() else { continue };
             tiles_used += 1;
             let n = (t.w * t.h) as usize;
@@ -661,16 +783,7 @@ impl Renderer {
                 crate::gpu::profile::add("cpu render canvas copy", timer);
             })?;
         }
-        Ok(Rendered {
-            mosaic,
-            mask,
-            tile_size: side,
-            tiles_used,
-            tiles_total: tiles.len(),
-            passes,
-            bands,
-            device_bytes,
-        })
+        Ok((mosaic, mask, tiles_used))
     }
 
     /// The band-0 warp call for `region` (canvas pixels) of tile `t`.
