@@ -636,7 +636,10 @@ fn extra_clipped(
 
 /// Estimates the fall-off and gains of `frames` (grey, all the same size) placed by `hs`
 /// (frame → mosaic), from the overlaps of `pairs`, scores the three forms and chooses one
-/// (the module notes give the rule).
+/// (the module notes give the rule). The steps, in order: the overlaps sampled
+/// ([`overlap_samples`]), each form fitted and scored held out ([`fit_forms`]), each
+/// candidate's clipping measured and bounded by an exposure step ([`bound_clipping`]), the
+/// choice ([`choose`]).
 pub fn estimate(
     frames: &[GreyImage],
     hs: &[Option<Homography>],
@@ -682,6 +685,30 @@ pub fn estimate(
         sx: w as f64 / 2.0,
         sy: h as f64 / 2.0,
     };
+    let (samples, pairs_used) = overlap_samples(&small, hs, pairs, &basis);
+    if samples.is_empty() {
+        return Ok(none("the overlaps gave no usable samples"));
+    }
+    let (mut candidates, scores) = fit_forms(&samples, pairs_used, &basis, (w, h, n), cfg);
+    let area = mosaic_areas(hs, &basis);
+    bound_clipping(frames, &placed, &area, &mut candidates, cfg);
+    let (chosen, reason) = choose(&candidates, scores, cfg);
+    Ok(Estimate {
+        candidates,
+        chosen,
+        reason,
+    })
+}
+
+/// The overlaps' samples: for each pair, points of frame i's reduced image (every
+/// `stride`-th, at most about [`MAX_SAMPLES_PER_PAIR`], the outer ring left out) that land
+/// on frame j's, with their log ratio and basis difference; and how many pairs gave any.
+fn overlap_samples(
+    small: &[Option<Small>],
+    hs: &[Option<Homography>],
+    pairs: &[(usize, usize)],
+    basis: &Basis,
+) -> (Vec<Sample>, usize) {
     let p = basis.exps.len();
     let mut phi_a = vec![0.0; p];
     let mut phi_b = vec![0.0; p];
@@ -736,11 +763,21 @@ pub fn estimate(
             pairs_used += 1;
         }
     }
-    if samples.is_empty() {
-        return Ok(none("the overlaps gave no usable samples"));
-    }
+    (samples, pairs_used)
+}
+
+/// The three candidates (none, gains alone, fall-off and gains: each fitted to all samples)
+/// and their held-out scores in that order (`dims`: frame width, height and count). A form
+/// whose fit fails is the identity with a NaN score.
+fn fit_forms(
+    samples: &[Sample],
+    pairs_used: usize,
+    basis: &Basis,
+    (w, h, n): (usize, usize, usize),
+    cfg: &IlluminationConfig,
+) -> (Vec<Illumination>, [f64; 3]) {
     let mut with_data = vec![false; n];
-    for s in &samples {
+    for s in samples {
         with_data[s.i] = true;
         with_data[s.j] = true;
     }
@@ -748,10 +785,10 @@ pub fn estimate(
     let heldout = |falloff: bool| -> f64 {
         let mut res = Vec::with_capacity(samples.len());
         for fold in 0..2u8 {
-            let Some(sol) = fit(&samples, &|s| s.fold != fold, &basis, n, falloff, cfg) else {
+            let Some(sol) = fit(samples, &|s| s.fold != fold, basis, n, falloff, cfg) else {
                 continue;
             };
-            let r = Realised::new(&basis, &sol, &with_data, w, h, cfg);
+            let r = Realised::new(basis, &sol, &with_data, w, h, cfg);
             res.extend(
                 samples
                     .iter()
@@ -766,8 +803,8 @@ pub fn estimate(
     let score_full = heldout(true);
     let all = |_: &Sample| true;
     let realise = |falloff: bool, form: Form, score: f64| -> Option<Illumination> {
-        let sol = fit(&samples, &all, &basis, n, falloff, cfg)?;
-        let mut ill = Realised::new(&basis, &sol, &with_data, w, h, cfg).into_illumination(
+        let sol = fit(samples, &all, basis, n, falloff, cfg)?;
+        let mut ill = Realised::new(basis, &sol, &with_data, w, h, cfg).into_illumination(
             form,
             w,
             h,
@@ -791,11 +828,13 @@ pub fn estimate(
         heldout_residual: f64::NAN,
         ..id.clone()
     });
-    let mut candidates = vec![id, gains, full];
-    // Each frame's mosaic area per frame pixel: |det| of its homography's Jacobian at the
-    // frame centre.
-    let area: Vec<f64> = hs
-        .iter()
+    (vec![id, gains, full], [score_none, score_gains, score_full])
+}
+
+/// Each frame's mosaic area per frame pixel: |det| of its homography's Jacobian at the
+/// frame centre (0 for a frame not placed).
+fn mosaic_areas(hs: &[Option<Homography>], basis: &Basis) -> Vec<f64> {
+    hs.iter()
         .map(|hk| {
             let Some(hk) = hk else { return 0.0 };
             let (cx, cy) = (basis.cx, basis.cy);
@@ -809,10 +848,21 @@ pub fn estimate(
                 _ => 0.0,
             }
         })
-        .collect();
+        .collect()
+}
+
+/// Each correcting candidate's extra clipped fractions, after the first common exposure
+/// step (if any) that brings a candidate clipping at one end only within the margin.
+fn bound_clipping(
+    frames: &[GreyImage],
+    placed: &[bool],
+    area: &[f64],
+    candidates: &mut [Illumination],
+    cfg: &IlluminationConfig,
+) {
     let over = |e: (f64, f64)| e.0 > cfg.clip_margin || e.1 > cfg.clip_margin;
     for c in candidates.iter_mut().skip(1) {
-        let mut e = extra_clipped(frames, &placed, &area, c);
+        let mut e = extra_clipped(frames, placed, area, c);
         // Clipping at one end only: a common exposure step (darker for highlights, brighter
         // for shadows) may keep it within bounds; it changes no log ratio, so no residual.
         if over(e) && (e.0 <= cfg.clip_margin || e.1 <= cfg.clip_margin) {
@@ -824,7 +874,7 @@ pub fn estimate(
             for &k in steps {
                 let mut trial = c.clone();
                 trial.gains.iter_mut().for_each(|g| *g /= k);
-                let et = extra_clipped(frames, &placed, &area, &trial);
+                let et = extra_clipped(frames, placed, area, &trial);
                 if !over(et) {
                     trial.exposure = k;
                     *c = trial;
@@ -835,7 +885,16 @@ pub fn estimate(
         }
         (c.extra_saturated, c.extra_crushed) = (e.0, e.1);
     }
-    // The rule: a form must beat every weaker one by the margin, held out, and not clip.
+}
+
+/// The rule: a form must beat every weaker one by the margin, held out, and not clip.
+/// Returns the form and the reason ([`Estimate::reason`]); `scores` are none's, gains
+/// alone's and fall-off and gains' held-out residuals.
+fn choose(
+    candidates: &[Illumination],
+    [score_none, score_gains, score_full]: [f64; 3],
+    cfg: &IlluminationConfig,
+) -> (Form, String) {
     let keep = 1.0 - cfg.margin;
     let beats = |a: f64, b: f64| a.is_finite() && b.is_finite() && a < keep * b;
     let clips =
@@ -896,11 +955,7 @@ pub fn estimate(
         ),
         Form::None => format!("no correction: {}", why.join("; ")),
     };
-    Ok(Estimate {
-        candidates,
-        chosen,
-        reason,
-    })
+    (chosen, reason)
 }
 
 #[cfg(test)]
