@@ -444,30 +444,13 @@ pub fn preflight(opts: &BuildOptions) -> Result<(Vec<PathBuf>, Option<Intrinsics
     Ok((paths, calib))
 }
 
-/// Runs the whole pipeline and writes the map.
-pub fn build(
-    ctx: &GpuContext,
-    opts: &BuildOptions,
+/// The load stage: every frame as grey for the geometry, and for short sequences (up to
+/// [`KEEP_COLOUR_BYTES`]) its colour too, from one decode; a frame whose size differs from
+/// the first's is refused.
+fn load_frames(
+    paths: &[PathBuf],
     progress: &dyn Progress,
-) -> Result<BuildSummary, BuildError> {
-    let t0 = Instant::now();
-    let mut st = Stages {
-        t: t0,
-        t0,
-        list: Vec::new(),
-        progress,
-    };
-    let (paths, calib) = preflight(opts)?;
-    let inputs = run_inputs(opts, &paths);
-    // The staging directory is made (and the output locked) before any work.
-    let staged = StagedDir::begin(
-        &opts.out,
-        opts.force,
-        &crate::mosaic::map::MAP_OUTPUT,
-        &inputs,
-    )?;
-    st.done("frames");
-
+) -> Result<(Vec<GreyImage>, Vec<Option<raster::RgbImage>>), BuildError> {
     progress.start("load frames", paths.len() as u64);
     let mut grey: Vec<GreyImage> = Vec::with_capacity(paths.len());
     // Short sequences keep their colour frames from this one decode for the render stage
@@ -510,10 +493,18 @@ pub fn build(
         }
     }
     progress.finish();
-    let (fw, fh) = (grey[0].width, grey[0].height);
-    st.done("load");
+    Ok((grey, colour))
+}
 
-    st.announce("geometry");
+/// The geometry stage's settings: the options', with the altitude and the camera (the
+/// calibration given, checked against the frames, or the default one when only an altitude
+/// is).
+fn geometry_config(
+    opts: &BuildOptions,
+    calib: Option<Intrinsics>,
+    fw: usize,
+    fh: usize,
+) -> Result<MosaicConfig, BuildError> {
     let mut mcfg = opts.mosaic.clone();
     mcfg.altitude_m = opts.altitude_m;
     mcfg.camera = match calib {
@@ -524,6 +515,157 @@ pub fn build(
         None if opts.altitude_m.is_some() => Some(Intrinsics::with_size(fw as u32, fh as u32)?),
         None => None,
     };
+    Ok(mcfg)
+}
+
+/// The verified pairs both of whose frames are drawn.
+fn drawn_pairs(geometry: &MosaicGeometry) -> Vec<(usize, usize)> {
+    geometry
+        .pairs
+        .iter()
+        .map(|p| (p.i, p.j))
+        .filter(|&(i, j)| {
+            [i, j].iter().all(|&k| {
+                geometry
+                    .frames
+                    .get(k)
+                    .is_some_and(|f| f.status == FrameStatus::Registered)
+            })
+        })
+        .collect()
+}
+
+/// The summary's illumination record: the form applied and why, and every candidate's
+/// figures (the chosen one's overlap figures are `overlap`, the others' are measured here).
+fn illumination_report(
+    e: &render::illumination::Estimate,
+    overlap: &quality::OverlapQuality,
+    grey: &[GreyImage],
+    hs: &[Option<Homography>],
+    drawn_pairs: &[(usize, usize)],
+    border: f64,
+) -> IlluminationReport {
+    let chosen = e.chosen();
+    let (gain_min, gain_max) = chosen.gain_range();
+    let candidates = e
+        .candidates
+        .iter()
+        .map(|c| {
+            // The chosen form's figures are the summary's own.
+            let q = if c.form == chosen.form {
+                (overlap.median_abs_diff, overlap.ghosting, overlap.clipped)
+            } else {
+                let q = quality::overlap_quality(grey, hs, drawn_pairs, Some(c), border);
+                (q.median_abs_diff, q.ghosting, q.clipped)
+            };
+            let (gmin, gmax) = c.gain_range();
+            CandidateReport {
+                form: c.form.name().to_string(),
+                heldout_residual: c.heldout_residual,
+                median_abs_diff: q.0,
+                ghosting: q.1,
+                overlap_clipped: q.2,
+                extra_saturated: c.extra_saturated,
+                extra_crushed: c.extra_crushed,
+                falloff_min: c.falloff_range.0,
+                falloff_max: c.falloff_range.1,
+                gain_min: gmin,
+                gain_max: gmax,
+            }
+        })
+        .collect();
+    IlluminationReport {
+        applied: e.chosen.name().to_string(),
+        reason: e.reason.clone(),
+        samples: chosen.samples,
+        pairs: chosen.pairs,
+        falloff_min: chosen.falloff_range.0,
+        falloff_max: chosen.falloff_range.1,
+        gain_min,
+        gain_max,
+        exposure: chosen.exposure,
+        residual_none: e.candidate(Form::None).heldout_residual,
+        residual_gains: e.candidate(Form::Gains).heldout_residual,
+        residual_falloff: e.candidate(Form::FalloffAndGains).heldout_residual,
+        candidates,
+    }
+}
+
+/// The frames to draw, in order: the registered ones with a place, put on the canvas.
+fn draw_list(geometry: &MosaicGeometry, canvas: &Canvas) -> Vec<RenderFrame> {
+    geometry
+        .frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.status == FrameStatus::Registered)
+        .filter_map(|(k, f)| {
+            f.h_frame_to_mosaic.map(|h| RenderFrame {
+                index: k,
+                h_frame_to_canvas: canvas.h_mosaic_to_canvas * h,
+            })
+        })
+        .collect()
+}
+
+/// The frames the map leaves out, with why.
+fn dropped_frames(file: &MapFile) -> Vec<DroppedFrame> {
+    file.frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.status == "unregistered")
+        .map(|(k, f)| DroppedFrame {
+            index: k,
+            path: f.path.clone(),
+            reason: f.reason.clone().unwrap_or_default(),
+        })
+        .collect()
+}
+
+/// The summary's quality record: the overlaps' agreement as drawn and the rendered mosaic's
+/// clipped fractions.
+fn quality_report(overlap: quality::OverlapQuality, rendered: &Rendered) -> QualityReport {
+    let (saturated_fraction, crushed_fraction) =
+        quality::clipped_fractions(&rendered.mosaic, &rendered.mask);
+    QualityReport {
+        median_abs_diff: overlap.median_abs_diff,
+        ghosting: overlap.ghosting,
+        overlap_clipped: overlap.clipped,
+        saturated_fraction,
+        crushed_fraction,
+        pairs: overlap.pairs,
+    }
+}
+
+/// Runs the whole pipeline and writes the map, in the stages the module lists.
+pub fn build(
+    ctx: &GpuContext,
+    opts: &BuildOptions,
+    progress: &dyn Progress,
+) -> Result<BuildSummary, BuildError> {
+    let t0 = Instant::now();
+    let mut st = Stages {
+        t: t0,
+        t0,
+        list: Vec::new(),
+        progress,
+    };
+    let (paths, calib) = preflight(opts)?;
+    let inputs = run_inputs(opts, &paths);
+    // The staging directory is made (and the output locked) before any work.
+    let staged = StagedDir::begin(
+        &opts.out,
+        opts.force,
+        &crate::mosaic::map::MAP_OUTPUT,
+        &inputs,
+    )?;
+    st.done("frames");
+
+    let (grey, mut colour) = load_frames(&paths, progress)?;
+    let (fw, fh) = (grey[0].width, grey[0].height);
+    st.done("load");
+
+    st.announce("geometry");
+    let mcfg = geometry_config(opts, calib, fw, fh)?;
     let registrar = Registrar::new(ctx)?;
     let geometry =
         super::estimate_with_progress(ctx, &registrar, grey.as_slice(), &mcfg, progress)?;
@@ -555,83 +697,17 @@ pub fn build(
     st.done("illumination");
     // The overlaps' agreement as the frames will be drawn (drawn frames only: a duplicate
     // would agree with its original trivially).
-    let drawn_pairs: Vec<(usize, usize)> = geometry
-        .pairs
-        .iter()
-        .map(|p| (p.i, p.j))
-        .filter(|&(i, j)| {
-            [i, j].iter().all(|&k| {
-                geometry
-                    .frames
-                    .get(k)
-                    .is_some_and(|f| f.status == FrameStatus::Registered)
-            })
-        })
-        .collect();
+    let drawn_pairs = drawn_pairs(&geometry);
     let border = f64::from(opts.render.border_px);
     let overlap = quality::overlap_quality(&grey, &hs, &drawn_pairs, illumination, border);
-    let report = estimate.as_ref().map(|e| {
-        let chosen = e.chosen();
-        let (gain_min, gain_max) = chosen.gain_range();
-        let candidates = e
-            .candidates
-            .iter()
-            .map(|c| {
-                // The chosen form's figures are the summary's own.
-                let q = if c.form == chosen.form {
-                    (overlap.median_abs_diff, overlap.ghosting, overlap.clipped)
-                } else {
-                    let q = quality::overlap_quality(&grey, &hs, &drawn_pairs, Some(c), border);
-                    (q.median_abs_diff, q.ghosting, q.clipped)
-                };
-                let (gmin, gmax) = c.gain_range();
-                CandidateReport {
-                    form: c.form.name().to_string(),
-                    heldout_residual: c.heldout_residual,
-                    median_abs_diff: q.0,
-                    ghosting: q.1,
-                    overlap_clipped: q.2,
-                    extra_saturated: c.extra_saturated,
-                    extra_crushed: c.extra_crushed,
-                    falloff_min: c.falloff_range.0,
-                    falloff_max: c.falloff_range.1,
-                    gain_min: gmin,
-                    gain_max: gmax,
-                }
-            })
-            .collect();
-        IlluminationReport {
-            applied: e.chosen.name().to_string(),
-            reason: e.reason.clone(),
-            samples: chosen.samples,
-            pairs: chosen.pairs,
-            falloff_min: chosen.falloff_range.0,
-            falloff_max: chosen.falloff_range.1,
-            gain_min,
-            gain_max,
-            exposure: chosen.exposure,
-            residual_none: e.candidate(Form::None).heldout_residual,
-            residual_gains: e.candidate(Form::Gains).heldout_residual,
-            residual_falloff: e.candidate(Form::FalloffAndGains).heldout_residual,
-            candidates,
-        }
-    });
+    let report = estimate
+        .as_ref()
+        .map(|e| illumination_report(e, &overlap, &grey, &hs, &drawn_pairs, border));
     // The grey frames are not needed any more: rendering streams colour frames from disk.
     drop(grey);
     st.done("quality");
 
-    let draw: Vec<RenderFrame> = geometry
-        .frames
-        .iter()
-        .enumerate()
-        .filter(|(_, f)| f.status == FrameStatus::Registered)
-        .filter_map(|(k, f)| {
-            f.h_frame_to_mosaic.map(|h| RenderFrame {
-                index: k,
-                h_frame_to_canvas: canvas.h_mosaic_to_canvas * h,
-            })
-        })
-        .collect();
+    let draw = draw_list(&geometry, &canvas);
     let renderer = Renderer::new(ctx)?;
     // A kept frame is handed over once (the robust blend's later passes read the file).
     let mut load = |k: usize| -> Result<raster::RgbImage, RenderError> {
@@ -667,20 +743,7 @@ pub fn build(
     progress.finish();
     st.done("write");
 
-    let dropped: Vec<DroppedFrame> = file
-        .frames
-        .iter()
-        .enumerate()
-        .filter(|(_, f)| f.status == "unregistered")
-        .map(|(k, f)| DroppedFrame {
-            index: k,
-            path: f.path.clone(),
-            reason: f.reason.clone().unwrap_or_default(),
-        })
-        .collect();
     let covered = rendered.mask.data.iter().filter(|&&v| v > 0.5).count();
-    let (saturated_fraction, crushed_fraction) =
-        quality::clipped_fractions(&rendered.mosaic, &rendered.mask);
     Ok(BuildSummary {
         out,
         frames: paths.len(),
@@ -690,7 +753,7 @@ pub fn build(
             .iter()
             .filter(|f| f.status == "duplicate")
             .count(),
-        dropped,
+        dropped: dropped_frames(&file),
         components: geometry.components,
         width: canvas.width,
         height: canvas.height,
@@ -704,14 +767,7 @@ pub fn build(
         passes: rendered.passes,
         coverage: covered as f64 / rendered.mask.data.len().max(1) as f64,
         illumination: report,
-        quality: QualityReport {
-            median_abs_diff: overlap.median_abs_diff,
-            ghosting: overlap.ghosting,
-            overlap_clipped: overlap.clipped,
-            saturated_fraction,
-            crushed_fraction,
-            pairs: overlap.pairs,
-        },
+        quality: quality_report(overlap, &rendered),
         stages: st.list,
         seconds_total: st.t0.elapsed().as_secs_f64(),
         peak_memory_mib: peak_memory_bytes().map(mib),
