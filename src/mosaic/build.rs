@@ -3,7 +3,9 @@
 //!
 //! Stages, each timed (seconds and the process's peak resident memory after it):
 //! 1. frames: the files given, or the image files of a folder sorted by name;
-//! 2. load: every frame as grey for the geometry (the geometry stage needs them all);
+//! 2. load: every frame decoded once (a bad file or size is refused before any work), the
+//!    grey frames kept within [`FrameMemory`]'s budget and read from their files again beyond
+//!    it ([`FrameStore`]), so memory does not grow with the number of frames;
 //! 3. geometry: [`crate::mosaic::estimate`] (sequential chain, topology, global alignment,
 //!    and the metric final stage when a camera is given);
 //! 4. illumination: the fall-off and gains from the overlaps, and which of no correction,
@@ -11,7 +13,8 @@
 //! 5. quality: the frames' agreement in their overlaps as they will be drawn
 //!    ([`render::quality`]; the summary's `quality`, with the rendered mosaic's clipped
 //!    fractions added after the render);
-//! 6. render: frames streamed from disk again in colour, warped, blended ([`render`]);
+//! 6. render: frames streamed from disk again in colour, warped, blended ([`render`]) into
+//!    the 8-bit canvas the map holds ([`render::Canvas8`]), tile by tile as each is finished;
 //! 7. write: the map, through a staging directory made *before* any work, so an unwritable
 //!    folder or an existing map fails at once and a failure at any stage leaves nothing.
 //!
