@@ -666,8 +666,8 @@ fn real_set_builds(set: &str, bounds: RealSetBounds) {
         .collect();
     let pairs: Vec<(usize, usize)> = q.pairs.iter().map(|p| (p.i, p.j)).collect();
     let border = f64::from(RenderConfig::default().border_px);
-    let placed = overlap_quality(&grey, &hs, &pairs, None, border);
-    let misplaced = overlap_quality(&grey, &misplaced_hs, &pairs, None, border);
+    let placed = overlap_quality(&grey, &hs, &pairs, None, border).expect("quality");
+    let misplaced = overlap_quality(&grey, &misplaced_hs, &pairs, None, border).expect("quality");
     eprintln!(
         "{set}: quality as built: median |Δ| {:.2} grey levels, ghosting {:.3}, overlap clipped \
          {:.2} %, saturated {:.2} %, crushed {:.2} % over {} pairs; uncorrected {:.2} / {:.3}, \
