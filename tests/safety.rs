@@ -271,6 +271,71 @@ fn a_build_into_a_folder_another_run_is_writing_fails_clearly() {
     assert_eq!(names(&dir), ["frames"], "no staging or lock left behind");
 }
 
+/// Every file of `dir` with its bytes, sorted by name.
+fn contents(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    names(dir)
+        .into_iter()
+        .map(|n| {
+            let bytes = std::fs::read(dir.join(&n)).expect("read");
+            (n, bytes)
+        })
+        .collect()
+}
+
+#[test]
+fn a_commit_that_fails_keeps_the_old_output_and_leaves_no_staging_behind() {
+    // Failures a commit meets as root too (no permission to take away): the staging folder
+    // removed during the run (a clean-up of hidden folders), with and without an old output
+    // to replace, and the old output replaced by a user's file during the run.
+    use mosaicnav::mosaic::map::MAP_OUTPUT;
+    use mosaicnav::output::StagedDir;
+    let Some(_) = gpu() else { return };
+    let dir = scratch("safety-rollback");
+    let out = dir.join("map");
+    copy_dir(built_map(), &out);
+    let before = contents(&out);
+
+    // With an old output: the exchange fails (nothing to exchange with), the fallback moves
+    // the old output aside and then has nothing to move in; it must put the old one back.
+    let staged = StagedDir::begin(&out, true, &MAP_OUTPUT, &[]).expect("begin");
+    std::fs::write(staged.path().join("map.json"), "{}").expect("write");
+    std::fs::remove_dir_all(staged.path()).expect("the staging folder goes");
+    assert!(staged.commit().is_err(), "a commit of nothing succeeded");
+    assert_eq!(
+        contents(&out),
+        before,
+        "the old output was not put back whole"
+    );
+    assert_eq!(
+        names(&dir),
+        ["map"],
+        "staging, old output or lock left behind"
+    );
+
+    // Without one: nothing appears where the output was to go.
+    let fresh = dir.join("fresh");
+    let staged = StagedDir::begin(&fresh, false, &MAP_OUTPUT, &[]).expect("begin");
+    std::fs::remove_dir_all(staged.path()).expect("the staging folder goes");
+    assert!(staged.commit().is_err(), "a commit of nothing succeeded");
+    assert!(!fresh.exists());
+    assert_eq!(names(&dir), ["map"], "staging or lock left behind");
+
+    // The old output replaced by a user's file during the run: refused at the commit, the
+    // file untouched, the new output's staging removed.
+    let staged = StagedDir::begin(&out, true, &MAP_OUTPUT, &[]).expect("begin");
+    copy_dir(built_map(), staged.path());
+    std::fs::remove_dir_all(&out).expect("rm");
+    std::fs::write(&out, "the user's notes").expect("write");
+    let err = staged.commit().expect_err("a user's file was replaced");
+    assert!(err.to_string().contains("not a directory"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(&out).expect("read"),
+        "the user's notes"
+    );
+    assert_eq!(names(&dir), ["map"], "staging or lock left behind");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A PNG file whose header declares `w × h` pixels and which holds almost nothing: what a
 /// decompression bomb looks like to a reader that trusts headers.
 fn png_claiming(path: &Path, w: u32, h: u32) {
