@@ -24,6 +24,7 @@ use mosaicnav::mosaic::MosaicConfig;
 use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build, list_frames};
 use mosaicnav::mosaic::render::{IlluminationConfig, RenderConfig};
 use mosaicnav::progress::Quiet;
+use mosaicnav::raster::GreyImage;
 use mosaicnav::sim::{
     Effects, Flight, Intrinsics, Mount, Pattern, SurveyOptions, SurveySpec, VehicleParams,
     WorldSource, WorldSpec, run_survey,
@@ -325,4 +326,124 @@ fn boat_is_no_worse_with_the_correction() {
 #[test]
 fn scene_pair_is_no_worse_with_the_correction() {
     real_set("scene-pair");
+}
+
+/// Six 160 × 120 frames of a smooth floor, the camera sliding 30 px along x under a lamp
+/// whose hot spot is the frame's centre, with per-frame gains, `exposure` times brighter,
+/// as an 8-bit camera records them (rounded to 1/255, clipped at 255).
+fn lamp_lit(exposure: f64) -> IllumSequence {
+    let (w, h) = (160usize, 120usize);
+    let floor = |x: f64, y: f64| {
+        0.45 + 0.15 * (x * 0.05).sin() * (y * 0.07).cos() + 0.1 * (x * 0.013 + y * 0.021).sin()
+    };
+    let gains = [1.0, 1.05, 0.95, 1.0, 1.1, 0.9];
+    let mut frames = Vec::new();
+    let mut hs = Vec::new();
+    for (k, gain) in gains.iter().enumerate() {
+        let ox = 30.0 * k as f64;
+        let data = (0..w * h)
+            .map(|p| {
+                let (x, y) = ((p % w) as f64, (p / w) as f64);
+                let v = floor(x + ox, y) * lamp(x, y) * gain * exposure;
+                ((v.min(1.0) * 255.0).round() / 255.0) as f32
+            })
+            .collect();
+        frames.push(GreyImage::new(w, h, data).expect("frame"));
+        hs.push(Some(mosaicnav::geometry::similarity(1.0, 0.0, ox, 0.0)));
+    }
+    let pairs = (0..gains.len() - 1).map(|k| (k, k + 1)).collect();
+    (frames, hs, pairs)
+}
+
+type IllumSequence = (
+    Vec<GreyImage>,
+    Vec<Option<mosaicnav::geometry::Homography>>,
+    Vec<(usize, usize)>,
+);
+
+/// The lamp: brightest at the frame's centre, a third of that in the corners.
+fn lamp(x: f64, y: f64) -> f64 {
+    let (u, v) = ((x - 79.5) / 160.0, (y - 59.5) / 120.0);
+    1.0 / (1.0 + 4.0 * (u * u + v * v))
+}
+
+#[test]
+fn a_saturated_hot_spot_does_not_bias_the_falloff_or_the_gains() {
+    // The same lamp-lit sequence exposed so that nothing clips, and 2.2 times brighter so
+    // that the bright floor under the lamp's hot spot saturates (255: 6 % of the pixels,
+    // all within the hot spot). Clipped
+    // pixels say nothing about the light (their ratio is 1 whatever the fall-off), so the
+    // fit leaves them out (`IlluminationConfig::max_value`); were they in, the hot spot
+    // would look flat and the fall-off shallower. What the clipped sequence's fit must
+    // still see: the fall-off's shape and the gains of the unclipped one, up to a common
+    // factor, where there are samples (the corners and edges, outside the hot spot).
+    use mosaicnav::mosaic::render::illumination::{Form, estimate};
+    let cfg = IlluminationConfig::default();
+    let (clean, hs, pairs) = lamp_lit(1.0);
+    let (clipped, _, _) = lamp_lit(2.2);
+    let saturated = clipped
+        .iter()
+        .flat_map(|f| &f.data)
+        .filter(|&&v| v >= 1.0)
+        .count() as f64
+        / (clipped.len() * 160 * 120) as f64;
+    let never = clean
+        .iter()
+        .flat_map(|f| &f.data)
+        .all(|&v| v < 250.0 / 255.0);
+    assert!(never, "the clean sequence clips");
+    let a = estimate(&clean, &hs, &pairs, &cfg).expect("estimate");
+    let b = estimate(&clipped, &hs, &pairs, &cfg).expect("estimate");
+    let (fa, fb) = (
+        a.candidate(Form::FalloffAndGains),
+        b.candidate(Form::FalloffAndGains),
+    );
+    // Fall-off: L_b / L_a over the pixels outside the hot spot (where the lamp is below 0.7
+    // of its peak: no pixel of any frame clips there), against its median.
+    let ratios: Vec<f64> = (0..160 * 120)
+        .filter(|&p| lamp((p % 160) as f64, (p / 160) as f64) < 0.7)
+        .map(|p| f64::from(fb.falloff[p] / fa.falloff[p]))
+        .collect();
+    let mut sorted = ratios.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let falloff_dev = ratios
+        .iter()
+        .map(|r| (r / median - 1.0).abs())
+        .fold(0.0, f64::max);
+    // Gains: g_b / g_a, against its geometric mean (the common factor is the exposure).
+    let g: Vec<f64> = fa
+        .gains
+        .iter()
+        .zip(&fb.gains)
+        .map(|(ga, gb)| f64::from(gb / ga).ln())
+        .collect();
+    let mean = g.iter().sum::<f64>() / g.len() as f64;
+    let gain_dev = g
+        .iter()
+        .map(|l| (l - mean).exp() - 1.0)
+        .fold(0.0f64, |m, d| m.max(d.abs()));
+    // How far off the fit would be if the hot spot counted: the fall-off's range itself.
+    eprintln!(
+        "saturated {:.1} % of the pixels; fall-off outside the hot spot within {:.2} % of the \
+         clean fit's shape, gains within {:.2} %; fall-off range clean {:?}, clipped {:?}; {} \
+         against {} samples; chosen {:?} / {:?}",
+        100.0 * saturated,
+        100.0 * falloff_dev,
+        100.0 * gain_dev,
+        fa.falloff_range,
+        fb.falloff_range,
+        fb.samples,
+        fa.samples,
+        a.chosen,
+        b.chosen
+    );
+    assert!(saturated > 0.05, "the hot spot must clip: {saturated}");
+    assert!(
+        falloff_dev < 0.05,
+        "fall-off bent by {:.2} %",
+        100.0 * falloff_dev
+    );
+    assert!(gain_dev < 0.01, "gains off by {:.2} %", 100.0 * gain_dev);
+    assert_eq!(b.chosen, Form::FalloffAndGains, "{}", b.reason);
 }
