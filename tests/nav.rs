@@ -728,13 +728,41 @@ fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
     loc.start(prior_at(&truth[0], [5.0, 5.0], 20.0))
         .expect("prior");
     let mut est = Vec::new();
+    let mut push_s = Vec::new();
     for (t, img, _) in frames {
+        let t0 = std::time::Instant::now();
         est.push(loc.push(*t, img).expect("push"));
+        push_s.push(t0.elapsed().as_secs_f64());
         // Give the matcher thread the time a real camera interval would.
         std::thread::sleep(std::time::Duration::from_millis(150));
     }
     let err = per_frame(&est, &truth);
-    eprintln!("threaded: {err:?}\n{:?}", loc.stats());
+    let mut sorted = push_s.clone();
+    sorted.sort_by(f64::total_cmp);
+    let (median, longest) = (sorted[sorted.len() / 2], sorted[sorted.len() - 1]);
+    eprintln!(
+        "threaded: {err:?}\n{:?}\npush took median {:.1} ms, longest {:.1} ms: {:?}",
+        loc.stats(),
+        1e3 * median,
+        1e3 * longest,
+        push_s
+            .iter()
+            .map(|s| (s * 1e4).round() / 10.0)
+            .collect::<Vec<_>>()
+    );
+    // Never waits: a push tracks the frame and returns, whatever the matcher thread is
+    // doing; a push that queued behind the matches or a stalled matcher would hold the frame
+    // for seconds. Measured here on lavapipe with another test running: median 91 ms,
+    // longest 490 ms (the first push, which builds the tracker's pipelines), against 233 ms
+    // for a push that waits for its own match (offline). PUSH_BOUND_S, twice the longest,
+    // leaves room for a loaded 2-core CI machine; on lavapipe the GPU's work is CPU time,
+    // so a tighter bound would measure the machine's load rather than the localizer.
+    const PUSH_BOUND_S: f64 = 1.0;
+    assert!(
+        longest < PUSH_BOUND_S,
+        "a push took {:.0} ms: {push_s:?}",
+        1e3 * longest
+    );
     assert!(loc.stats().matches_done >= 1, "no match came back");
     assert!(err.iter().flatten().all(|e| *e <= 3.0), "{err:?}");
     assert!(est.last().is_some_and(|x| x.ok));

@@ -749,15 +749,28 @@ fn cli_register_prints_the_documented_json() {
         err <= 0.3,
         "the printed homography is {err:.3} px from truth"
     );
-    // Counts and residual as the documented fields say: inliers among the matches, enough for
-    // the model many times over (8 dof), and an RMS that a sub-pixel fit has.
+    // Counts and residual as the documented fields say: the final fit's, i.e. the last
+    // record of `levels` (the full-resolution pass); enough inliers for the model many times
+    // over (8 dof), most of the matches on this pair of one planar scene (466 of 533, 87 %,
+    // when measured: 70 % fails a matcher or an inlier count gone wrong), and an RMS that a
+    // sub-pixel fit has.
     let (inliers, matches) = (
         v["inliers"].as_u64().unwrap(),
         v["matches"].as_u64().unwrap(),
     );
-    assert!(inliers <= matches && inliers >= 10 * 8, "{v}");
+    assert!(inliers >= 10 * 8 && inliers * 10 >= matches * 7, "{v}");
     let rms = v["rms_px"].as_f64().unwrap();
-    assert!(rms > 0.0 && rms < 1.0, "rms {rms} px: {v}");
+    assert!(rms < 1.0, "rms {rms} px: {v}");
+    let last = v["levels"]
+        .as_array()
+        .and_then(|l| l.last())
+        .expect("a level");
+    assert_eq!(
+        (last["inliers"].as_u64(), last["matches"].as_u64()),
+        (Some(inliers), Some(matches)),
+        "{v}"
+    );
+    assert_eq!(last["rms_px"].as_f64(), Some(rms), "{v}");
     // The rest of README's fields: no prior was given, so the start is not "prior"; one
     // record per pyramid level used; the timings are seconds.
     assert!(

@@ -152,10 +152,13 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
             worst.0 * 255.0
         );
         assert!(covered > n / 3, "{rule:?}: only {covered} pixels covered");
-        // The bound: GPU and twin within 1 grey level (f32 evaluation order and the
-        // GPU's fused multiply-adds differ by far less).
+        // The same f32 formulas: only evaluation order and the GPU's fused multiply-adds
+        // differ, a few ulps of each of the 16 bicubic taps and the blend weights. Measured on
+        // lavapipe: 7.6e-5 grey levels (3e-7 of full scale); 1e-3 grey levels (4e-6, about 30
+        // ulps at 1.0) leaves room for GPUs whose division and exp are the 2.5-ulp WGSL
+        // allows, and still fails a wrong tap, weight or rounding (each is ≥ 1e-2 levels).
         assert!(
-            worst.0 * 255.0 <= 1.0,
+            worst.0 * 255.0 <= 1e-3,
             "{rule:?}: GPU and CPU twin differ by {:.3} grey levels at ({x}, {y})",
             worst.0 * 255.0
         );

@@ -310,9 +310,25 @@ fn rendering_matches_its_cpu_twin_with_every_effect() {
     // The frame is neither black nor saturated (auto-exposure works with every effect on).
     let mean = g.grey.data.iter().sum::<f32>() / g.grey.data.len() as f32;
     assert!((0.15..0.85).contains(&mean), "mean grey {mean}");
-    // A pixel of the frame shows what floor_point says it sees (within the blur).
-    let p = mosaicnav::sim::render::floor_point(&intr, &pose, Vector2::new(64.0, 48.0));
-    assert!(p.is_some_and(|p| p.z.abs() < 1e-9));
+    // floor_point is the inverse of the camera's projection: the floor point a pixel sees
+    // (the centre, and a corner where the lens distortion moves it by pixels) projects back
+    // through the pose, the pinhole and the distortion onto that pixel. Within 1e-4 px: the
+    // undistortion's 8 fixed-point steps each cut the error about tenfold at this corner
+    // (k1·r² ≈ 0.05), ~1e-6 px; a wrong rotation, sign or distortion term misses by pixels.
+    for px in [Vector2::new(64.0, 48.0), Vector2::new(4.0, 90.0)] {
+        let p = mosaicnav::sim::render::floor_point(&intr, &pose, px).expect("on the floor");
+        let c = pose.rotation.inverse() * (p - pose.position);
+        assert!(
+            c.z > 1.0,
+            "{px:?}: the floor point is {c:?} in the camera frame"
+        );
+        let u = Vector2::new(intr.fx * c.x / c.z + intr.cx, intr.fy * c.y / c.z + intr.cy);
+        let back = intr.distort(u);
+        assert!(
+            (back - px).norm() < 1e-4,
+            "{px:?} sees {p:?}, which projects to {back:?}"
+        );
+    }
 }
 
 fn read_truth(dir: &Path) -> serde_json::Value {
