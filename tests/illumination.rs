@@ -369,9 +369,8 @@ fn lamp(x: f64, y: f64) -> f64 {
 
 #[test]
 fn a_saturated_hot_spot_does_not_bias_the_falloff_or_the_gains() {
-    // The same lamp-lit sequence exposed so that nothing clips, and 2.2 times brighter so
-    // that the bright floor under the lamp's hot spot saturates (255: 6 % of the pixels,
-    // all within the hot spot). Clipped
+    // The same lamp-lit sequence exposed so that nothing clips, and 3 times brighter so that
+    // the lamp's hot spot saturates (255: 29 % of the pixels, all within the hot spot). Clipped
     // pixels say nothing about the light (their ratio is 1 whatever the fall-off), so the
     // fit leaves them out (`IlluminationConfig::max_value`); were they in, the hot spot
     // would look flat and the fall-off shallower. What the clipped sequence's fit must
@@ -380,7 +379,7 @@ fn a_saturated_hot_spot_does_not_bias_the_falloff_or_the_gains() {
     use mosaicnav::mosaic::render::illumination::{Form, estimate};
     let cfg = IlluminationConfig::default();
     let (clean, hs, pairs) = lamp_lit(1.0);
-    let (clipped, _, _) = lamp_lit(2.2);
+    let (clipped, _, _) = lamp_lit(3.0);
     let saturated = clipped
         .iter()
         .flat_map(|f| &f.data)
@@ -423,7 +422,6 @@ fn a_saturated_hot_spot_does_not_bias_the_falloff_or_the_gains() {
         .iter()
         .map(|l| (l - mean).exp() - 1.0)
         .fold(0.0f64, |m, d| m.max(d.abs()));
-    // How far off the fit would be if the hot spot counted: the fall-off's range itself.
     eprintln!(
         "saturated {:.1} % of the pixels; fall-off outside the hot spot within {:.2} % of the \
          clean fit's shape, gains within {:.2} %; fall-off range clean {:?}, clipped {:?}; {} \
@@ -438,12 +436,15 @@ fn a_saturated_hot_spot_does_not_bias_the_falloff_or_the_gains() {
         a.chosen,
         b.chosen
     );
-    assert!(saturated > 0.05, "the hot spot must clip: {saturated}");
+    assert!(saturated > 0.2, "the hot spot must clip: {saturated}");
+    // Measured: 3.5 % and 0.04 % (the fit has 970 samples instead of 2100, and this lamp is
+    // no polynomial, so its shape moves a little with where the samples are); with the
+    // clipped pixels let into the fit (max_value = ∞) 26 % and 2.1 %.
     assert!(
-        falloff_dev < 0.05,
+        falloff_dev < 0.08,
         "fall-off bent by {:.2} %",
         100.0 * falloff_dev
     );
-    assert!(gain_dev < 0.01, "gains off by {:.2} %", 100.0 * gain_dev);
+    assert!(gain_dev < 0.005, "gains off by {:.2} %", 100.0 * gain_dev);
     assert_eq!(b.chosen, Form::FalloffAndGains, "{}", b.reason);
 }
