@@ -301,6 +301,11 @@ fn a_commit_that_fails_keeps_the_old_output_and_leaves_no_staging_behind() {
     std::fs::write(staged.path().join("map.json"), "{}").expect("write");
     std::fs::remove_dir_all(staged.path()).expect("the staging folder goes");
     assert!(staged.commit().is_err(), "a commit of nothing succeeded");
+    assert!(
+        out.is_dir(),
+        "the old output was not put back: {:?}",
+        names(&dir)
+    );
     assert_eq!(
         contents(&out),
         before,
