@@ -737,11 +737,15 @@ fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
         std::thread::sleep(std::time::Duration::from_millis(150));
     }
     let err = per_frame(&est, &truth);
-    let mut sorted = push_s.clone();
+    // The first two pushes start the search and build the tracker's pipelines (a second on
+    // a loaded machine: lavapipe compiles shaders on the CPU); from the third on, a push is
+    // the steady state a camera sees.
+    let steady = &push_s[2..];
+    let mut sorted = steady.to_vec();
     sorted.sort_by(f64::total_cmp);
     let (median, longest) = (sorted[sorted.len() / 2], sorted[sorted.len() - 1]);
     eprintln!(
-        "threaded: {err:?}\n{:?}\npush took median {:.1} ms, longest {:.1} ms: {:?}",
+        "threaded: {err:?}\n{:?}\npush took median {:.1} ms, longest {:.1} ms after the first two: {:?}",
         loc.stats(),
         1e3 * median,
         1e3 * longest,
@@ -752,11 +756,11 @@ fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
     );
     // Never waits: a push tracks the frame and returns, whatever the matcher thread is
     // doing; a push that queued behind the matches or a stalled matcher would hold the frame
-    // for seconds. Measured here on lavapipe with another test running: median 91 ms,
-    // longest 490 ms (the first push, which builds the tracker's pipelines), against 233 ms
-    // for a push that waits for its own match (offline). PUSH_BOUND_S, twice the longest,
-    // leaves room for a loaded 2-core CI machine; on lavapipe the GPU's work is CPU time,
-    // so a tighter bound would measure the machine's load rather than the localizer.
+    // for seconds. Measured on lavapipe with another test running: median 91–93 ms, longest
+    // 154–330 ms, against 233 ms for a push that waits for its own match (offline).
+    // PUSH_BOUND_S, three times the longest, leaves room for a loaded 2-core CI machine; on
+    // lavapipe the GPU's work is CPU time, so a tighter bound would measure the machine's
+    // load rather than the localizer.
     const PUSH_BOUND_S: f64 = 1.0;
     assert!(
         longest < PUSH_BOUND_S,
