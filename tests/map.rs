@@ -231,7 +231,13 @@ fn maps_that_break_a_rule_are_refused_by_name() {
         match Map::load(&dir) {
             Ok(_) => panic!("{what}: the map loaded"),
             Err(e) => {
-                let msg = e.to_string();
+                // The whole chain, as the CLI prints it: a parse error's detail is the cause.
+                let mut msg = e.to_string();
+                let mut cause = std::error::Error::source(&e);
+                while let Some(c) = cause {
+                    msg.push_str(&format!(": {c}"));
+                    cause = std::error::Error::source(c);
+                }
                 eprintln!("{what}: {msg}");
                 for w in *words {
                     assert!(
