@@ -19,12 +19,16 @@
 //!    Join search (`Stage::join`, candidates from [`search`]): when that leaves several
 //!    components (and frames that linked to nothing), each component is rendered, in pieces
 //!    of a few frames, as a small contrast-normalised mosaic from thumbnails and the chain's
-//!    poses, and every pair of pieces of different components is correlated over all
-//!    rotations and translations, with no prior and no regard to time (a lawnmower's
-//!    neighbouring legs share a strip along their whole length, which one frame pair's thin
-//!    overlap cannot show). Each placement the pixels support names the frame pairs it says
-//!    overlap most; the best are verified by full registration with that placement as the
-//!    prior, a few per pair of components, and each verified pair merges two components.
+//!    poses, and pairs of pieces of different components are correlated over all rotations
+//!    and translations, with no prior (a lawnmower's neighbouring legs share a strip along
+//!    their whole length, which one frame pair's thin overlap cannot show). Each placement
+//!    the pixels support names the frame pairs it says overlap most; they are verified by
+//!    full registration with that placement as the prior as they are found, a few per pair
+//!    of components, and each verified pair merges two components. Time only orders the
+//!    work: first the pieces either side of each break (where a broken chain goes on), then,
+//!    rendered again with the poses those joins gave, a sweep over the components still
+//!    apart; pieces already joined are never correlated, so a dive's breaks cost a few
+//!    correlations each, not the square of its length.
 //!    Surveys that do not overlap stay apart (nothing joins without a verified registration
 //!    that agrees with the search). Frames that cannot be placed (no texture, no overlap
 //!    found) are reported with the reason.
@@ -275,6 +279,61 @@ const JOIN_FAILURE_BUDGET_PER_GROUP: usize = 4;
 /// The search's placements are good to several pixels; a registration elsewhere is a
 /// different answer.
 const JOIN_AGREEMENT_OF_DIAGONAL: f64 = 0.05;
+
+/// What came of one join-search candidate.
+enum JoinOutcome {
+    /// Registered, agreed with the search, and its groups joined.
+    Joined,
+    /// Not tried: its groups were given up on, or the join's pose was degenerate.
+    Skipped,
+    /// Registration failed or disagreed with the search: counts against the failure budget.
+    Failed,
+}
+
+/// The join search's verification state across its rounds: the union–find of the groups
+/// joined, the tries per pair of groups, the failure budget, and the first error.
+struct Joiner {
+    groups: search::Groups,
+    tries: HashMap<(usize, usize), usize>,
+    failed: usize,
+    max_failed: usize,
+    error: Option<MosaicError>,
+}
+
+impl Joiner {
+    /// One candidate verified (see `Stage::try_join`); whether the search goes on: not once
+    /// the failure budget is spent or an error happened.
+    #[allow(clippy::too_many_arguments)]
+    fn verify<F: FrameSource + ?Sized>(
+        &mut self,
+        stage: &Stage<'_, F>,
+        est: &mut Estimate,
+        prepared: &mut PreparedCache,
+        reg_cfg: &RegistrationConfig,
+        group: &[Option<usize>],
+        cand: &search::Candidate,
+        groups: &mut search::Groups,
+    ) -> bool {
+        if self.error.is_some() || self.failed >= self.max_failed {
+            return false;
+        }
+        match stage.try_join(est, prepared, reg_cfg, group, cand, groups, &mut self.tries) {
+            Ok(JoinOutcome::Joined | JoinOutcome::Skipped) => true,
+            Ok(JoinOutcome::Failed) => {
+                self.failed += 1;
+                self.failed < self.max_failed
+            }
+            Err(e) => {
+                self.error = Some(e);
+                false
+            }
+        }
+    }
+
+    fn error_or_ok(&mut self) -> Result<(), MosaicError> {
+        self.error.take().map_or(Ok(()), Err)
+    }
+}
 
 /// Topology: predicted overlap (fraction of a frame) down to which pairs across components
 /// that the join search joined are tried (see `Stage::topology_round`).
@@ -788,8 +847,6 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         thumbs: &[Option<search::Thumb>],
         reg_cfg: &RegistrationConfig,
     ) -> Result<Vec<Option<usize>>, MosaicError> {
-        let (ctx, registrar, frames, progress) =
-            (self.ctx, self.registrar, self.frames, self.progress);
         let (w, h) = (self.w, self.h);
         let n = est.status.len();
         let mut group: Vec<Option<usize>> = est.component.clone();
@@ -803,82 +860,32 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         let seq_group = group.clone();
         let distinct_groups: HashSet<usize> = group.iter().flatten().copied().collect();
         if distinct_groups.len() > 1 {
-            let candidates = search::rank(thumbs, &group, &est.h_to, (w, h));
-            progress.start("join search", candidates.len() as u64);
-            let mut groups = search::Groups::default();
-            let mut tries: HashMap<(usize, usize), usize> = HashMap::new();
-            let mut failed = 0usize;
-            let max_failed = JOIN_FAILURE_BUDGET_PER_GROUP * distinct_groups.len();
-            for (done, cand) in candidates.iter().enumerate() {
-                progress.step(done as u64);
-                let (Some(gi), Some(gj)) = (group[cand.i], group[cand.j]) else {
-                    continue;
-                };
-                let (ri, rj) = (groups.find(gi), groups.find(gj));
-                if ri == rj || failed >= max_failed {
-                    continue;
-                }
-                let key = (ri.min(rj), ri.max(rj));
-                if tries.get(&key).copied().unwrap_or(0) >= JOIN_TRIES_PER_GROUP_PAIR {
-                    continue;
-                }
-                let (i, j) = (cand.i, cand.j);
-                prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
-                let (a, b) = (prepared.get(i)?, prepared.get(j)?);
-                let r = registrar
-                    .register_prepared(ctx, a, b, Some(&cand.h_i_to_j), reg_cfg)
-                    .ok()
-                    .filter(|r| {
-                        // Two independent findings must agree: a registration far from what
-                        // the search said is not trusted to join surveys.
-                        mean_corner_error(&r.h, &cand.h_i_to_j, w, h)
-                            <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h)
-                    });
-                let Some(r) = r else {
-                    *tries.entry(key).or_default() += 1;
-                    failed += 1;
-                    continue;
-                };
-                // The group of the later root moves into the other's frame: the moved
-                // frame's new pose from the pair, and the same change for its whole group.
-                // A lone frame sits in its own pixel grid (identity).
-                let (stay, moved, step, g_stay, g_moved) = if ri <= rj {
-                    (i, j, invert(&r.h), ri, rj)
-                } else {
-                    (j, i, Some(r.h), rj, ri)
-                };
-                let stay_h = est.h_to[stay].unwrap_or_else(Homography::identity);
-                let old = est.h_to[moved].unwrap_or_else(Homography::identity);
-                let Some(fix) = step
-                    .and_then(|s| normalize(&(stay_h * s)))
-                    .and_then(|t| invert(&old).map(|oi| t * oi))
-                else {
-                    continue;
-                };
-                let to = match est.component[stay] {
-                    Some(c) => c,
-                    None => {
-                        est.status[stay] = FrameStatus::Registered;
-                        est.h_to[stay] = Some(stay_h);
-                        est.component[stay] = Some(est.components);
-                        est.components += 1;
-                        est.components - 1
-                    }
-                };
-                for (m, gm) in group.iter().enumerate() {
-                    if gm.is_some_and(|g| groups.find(g) == g_moved) {
-                        let hm = est.h_to[m].unwrap_or_else(Homography::identity);
-                        est.h_to[m] = normalize(&(fix * hm));
-                        est.component[m] = Some(to);
-                        if matches!(est.status[m], FrameStatus::Unregistered { .. }) {
-                            est.status[m] = FrameStatus::Registered;
-                        }
-                    }
-                }
-                groups.union(g_moved, g_stay);
-                est.keep_pair(i, j, r, false);
+            let mut joiner = Joiner {
+                groups: search::Groups::default(),
+                tries: HashMap::new(),
+                failed: 0,
+                max_failed: JOIN_FAILURE_BUDGET_PER_GROUP * distinct_groups.len(),
+                error: None,
+            };
+            // Where the groups meet in time, then, with the poses those joins gave, a sweep
+            // over the joined groups' patches (search.rs's module doc, 5).
+            if let Some(search) = search::Search::new(thumbs, &group, &est.h_to, (w, h)) {
+                let mut groups = std::mem::take(&mut joiner.groups);
+                search.join_where_groups_meet_in_time(&mut groups, |cand, groups| {
+                    joiner.verify(self, est, prepared, reg_cfg, &group, cand, groups)
+                });
+                joiner.groups = groups;
             }
-            progress.finish();
+            joiner.error_or_ok()?;
+            let mut groups = std::mem::take(&mut joiner.groups);
+            let joined: Vec<Option<usize>> =
+                group.iter().map(|g| g.map(|g| groups.find(g))).collect();
+            if let Some(search) = search::Search::new(thumbs, &joined, &est.h_to, (w, h)) {
+                search.join_by_sweep(&mut groups, self.progress, |cand, groups| {
+                    joiner.verify(self, est, prepared, reg_cfg, &group, cand, groups)
+                });
+            }
+            joiner.error_or_ok()?;
         }
         for (thumb, status) in thumbs.iter().zip(est.status.iter_mut()) {
             if thumb.is_none()
@@ -890,6 +897,87 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             }
         }
         Ok(seq_group)
+    }
+
+    /// One candidate of the join search verified by full registration and, where the
+    /// registration holds and agrees with the search, its two groups joined: the later
+    /// root's group moves into the other's frame.
+    #[allow(clippy::too_many_arguments)]
+    fn try_join(
+        &self,
+        est: &mut Estimate,
+        prepared: &mut PreparedCache,
+        reg_cfg: &RegistrationConfig,
+        group: &[Option<usize>],
+        cand: &search::Candidate,
+        groups: &mut search::Groups,
+        tries: &mut HashMap<(usize, usize), usize>,
+    ) -> Result<JoinOutcome, MosaicError> {
+        let (ctx, registrar, frames) = (self.ctx, self.registrar, self.frames);
+        let (w, h) = (self.w, self.h);
+        let (Some(gi), Some(gj)) = (group[cand.i], group[cand.j]) else {
+            return Ok(JoinOutcome::Skipped);
+        };
+        let (ri, rj) = (groups.find(gi), groups.find(gj));
+        let key = (ri.min(rj), ri.max(rj));
+        if tries.get(&key).copied().unwrap_or(0) >= JOIN_TRIES_PER_GROUP_PAIR {
+            return Ok(JoinOutcome::Skipped);
+        }
+        let (i, j) = (cand.i, cand.j);
+        prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
+        let (a, b) = (prepared.get(i)?, prepared.get(j)?);
+        let r = registrar
+            .register_prepared(ctx, a, b, Some(&cand.h_i_to_j), reg_cfg)
+            .ok()
+            .filter(|r| {
+                // Two independent findings must agree: a registration far from what
+                // the search said is not trusted to join surveys.
+                mean_corner_error(&r.h, &cand.h_i_to_j, w, h)
+                    <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h)
+            });
+        let Some(r) = r else {
+            *tries.entry(key).or_default() += 1;
+            return Ok(JoinOutcome::Failed);
+        };
+        // The group of the later root moves into the other's frame: the moved
+        // frame's new pose from the pair, and the same change for its whole group.
+        // A lone frame sits in its own pixel grid (identity).
+        let (stay, moved, step, g_stay, g_moved) = if ri <= rj {
+            (i, j, invert(&r.h), ri, rj)
+        } else {
+            (j, i, Some(r.h), rj, ri)
+        };
+        let stay_h = est.h_to[stay].unwrap_or_else(Homography::identity);
+        let old = est.h_to[moved].unwrap_or_else(Homography::identity);
+        let Some(fix) = step
+            .and_then(|s| normalize(&(stay_h * s)))
+            .and_then(|t| invert(&old).map(|oi| t * oi))
+        else {
+            return Ok(JoinOutcome::Skipped);
+        };
+        let to = match est.component[stay] {
+            Some(c) => c,
+            None => {
+                est.status[stay] = FrameStatus::Registered;
+                est.h_to[stay] = Some(stay_h);
+                est.component[stay] = Some(est.components);
+                est.components += 1;
+                est.components - 1
+            }
+        };
+        for (m, gm) in group.iter().enumerate() {
+            if gm.is_some_and(|g| groups.find(g) == g_moved) {
+                let hm = est.h_to[m].unwrap_or_else(Homography::identity);
+                est.h_to[m] = normalize(&(fix * hm));
+                est.component[m] = Some(to);
+                if matches!(est.status[m], FrameStatus::Unregistered { .. }) {
+                    est.status[m] = FrameStatus::Registered;
+                }
+            }
+        }
+        groups.union(g_moved, g_stay);
+        est.keep_pair(i, j, r, false);
+        Ok(JoinOutcome::Joined)
     }
 }
 

@@ -21,11 +21,12 @@
 //!    high-passed deviation (the floor keeps flat regions from amplifying noise). A thumbnail
 //!    whose σ_g is below [`MIN_TEXTURE`] has none: nothing to search with.
 //! 2. Each group (component, or lone frame) is cut into patches of at most [`PATCH_FRAMES`]
-//!    frames consecutive in the group (so a patch is a compact piece of floor, and the work
-//!    stays bounded for long components), and each patch is rendered from its thumbnails
-//!    with the chain's poses: a small normalised mosaic and its coverage mask.
-//! 3. Every pair of patches of different groups is correlated over all translations (FFT)
-//!    at every rotation: the masked correlation `c(u)` over the overlap of `n(u)` pixels
+//!    frames consecutive in the group, as even in size as the count allows (so a patch is a
+//!    compact piece of floor, and the work stays bounded for long components), and each
+//!    patch is rendered from its thumbnails with the chain's poses: a small normalised
+//!    mosaic and its coverage mask.
+//! 3. Pairs of patches of different groups are correlated over all translations (FFT) at
+//!    every rotation: the masked correlation `c(u)` over the overlap of `n(u)` pixels
 //!    scores `z = c / √n`, the overlap's evidence in units of chance (unit-variance texture
 //!    that does not match gives `z` of order 1), for overlaps of at least
 //!    [`MIN_OVERLAP_OF_FRAME`] of a frame. Coarse to fine: a sweep in steps of
@@ -37,13 +38,21 @@
 //!    placements per patch pair (rotations [`ANGLE_STEP_DEG`] × 2 apart) are kept.
 //! 4. Each placement names the frame pairs of the two patches it says overlap most; they are
 //!    the [`Candidate`]s, best `z` first, with the similarity as the registration's prior.
+//! 5. The joins hand the candidates to the caller's verification as they are found and
+//!    never correlate two patches whose groups are already joined. They start where the
+//!    groups meet in time ([`Search::join_where_groups_meet_in_time`]: the patches around
+//!    each break, since a chain broken by a turn, blur or a blank frame goes on next to where
+//!    it stopped); then the caller searches again over the joined groups' patches
+//!    ([`Search::join_by_sweep`], patch by patch, over the groups still apart). A survey whose breaks rejoin near where they happened costs a few
+//!    patch pairs per break, linear in the dive; groups that truly stay apart (two disjoint
+//!    patches of floor, a shuffled folder) cost the full sweep between them.
 //!
 //! Scale is not searched: frames of one survey are within a few per cent of one altitude
 //! (the registration's verification takes the rest). Cost: per pair of patches
 //! `360 / COARSE_STEP_DEG` rotations × two FFTs of about (patch side)² points, and about
 //! `4 × COARSE_KEPT` rotations × two FFTs of about (2 × patch side)² points (the full sweep
-//! at every [`ANGLE_STEP_DEG`] took 72 of those); quadratic in patches across groups
-//! (BENCHMARKS.md, "Join search").
+//! at every [`ANGLE_STEP_DEG`] took 72 of those); BENCHMARKS.md, "Join search", gives the
+//! patch pairs and seconds at 100, 500 and 2,000 frames.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -692,21 +701,14 @@ fn predicted_overlap(h_b_to_a: &Homography, w: f64, h: f64) -> f64 {
     inside as f64 / (N * N) as f64
 }
 
-/// Every group's patches correlated with every other group's, and the frame pairs their
-/// placements say overlap, best first (module doc). `group[k]` is frame k's group (`None`:
-/// takes no part), `h_in_group[k]` its pose in the group (frame → the group's pixels, from
-/// the chain; `None` for a lone frame, its own), `(w, h)` the frame size. Ties are broken by
-/// frame order, so the result does not depend on threads.
-pub fn rank(
+/// Groups' frames in order (frames without a thumbnail or a group take no part), each group
+/// cut into patches of at most [`PATCH_FRAMES`] frames, sizes as even as the count allows (a
+/// tail of one or two frames is too little floor to place).
+fn pieces(
     thumbs: &[Option<Thumb>],
     group: &[Option<usize>],
     h_in_group: &[Option<Homography>],
-    (w, h): (f64, f64),
-) -> Vec<Candidate> {
-    let Some(factor) = thumbs.iter().flatten().map(|t| t.factor).next() else {
-        return Vec::new();
-    };
-    // Groups' frames in order, cut into patches.
+) -> Vec<(usize, Vec<(usize, Homography)>)> {
     let mut members: Vec<(usize, Vec<(usize, Homography)>)> = Vec::new();
     let mut index: HashMap<usize, usize> = HashMap::new();
     for k in 0..thumbs.len() {
@@ -720,37 +722,157 @@ pub fn rank(
         let pose = h_in_group[k].unwrap_or_else(Homography::identity);
         members[slot].1.push((k, pose));
     }
-    if members.len() < 2 {
-        return Vec::new();
-    }
-    let mut pieces: Vec<(usize, Vec<(usize, Homography)>)> = Vec::new();
+    let mut out = Vec::new();
     for (g, list) in members {
-        for chunk in list.chunks(PATCH_FRAMES) {
-            pieces.push((g, chunk.to_vec()));
+        let count = list.len().div_ceil(PATCH_FRAMES);
+        let mut start = 0;
+        for c in 0..count {
+            let end = (c + 1) * list.len() / count;
+            out.push((g, list[start..end].to_vec()));
+            start = end;
         }
     }
-    let patches: Vec<Patch> = par_map(&pieces, |(g, list)| {
-        render_patch(*g, list.clone(), thumbs, factor)
-    })
-    .into_iter()
-    .flatten()
-    .collect();
-    let halves: Vec<Patch> = par_map(&patches, halved);
-    let mut jobs: Vec<(usize, usize)> = Vec::new();
-    for a in 0..patches.len() {
-        for b in a + 1..patches.len() {
-            if patches[a].group != patches[b].group {
-                jobs.push((a, b));
+    out
+}
+
+/// The patches of a survey's groups, rendered once, and the correlations between them.
+pub struct Search {
+    patches: Vec<Patch>,
+    halves: Vec<Patch>,
+    factor: f64,
+    frame_size: (f64, f64),
+    min_overlap: f64,
+    /// Each frame's group, for the frames of the patches.
+    frame_group: HashMap<usize, usize>,
+}
+
+/// What a join search did: its size and its cost, in patch pairs correlated.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SearchCost {
+    /// Patches rendered.
+    pub patches: usize,
+    /// Patch pairs of different groups: what a full sweep would correlate.
+    pub patch_pairs: usize,
+    /// Patch pairs correlated, in the time-neighbour round and in the sweep.
+    pub correlated: usize,
+    /// Candidates offered to the verification.
+    pub candidates: usize,
+}
+
+impl Search {
+    /// The search over frames `group[k]` (`None`: takes no part) posed by `h_in_group[k]`
+    /// (frame → the group's pixels, from the chain; `None` for a lone frame, its own), frames
+    /// of `w × h` pixels; `None` when fewer than two groups have a thumbnail.
+    pub fn new(
+        thumbs: &[Option<Thumb>],
+        group: &[Option<usize>],
+        h_in_group: &[Option<Homography>],
+        (w, h): (f64, f64),
+    ) -> Option<Self> {
+        let factor = thumbs.iter().flatten().map(|t| t.factor).next()?;
+        let pieces = pieces(thumbs, group, h_in_group);
+        let patches: Vec<Patch> = par_map(&pieces, |(g, list)| {
+            render_patch(*g, list.clone(), thumbs, factor)
+        })
+        .into_iter()
+        .flatten()
+        .collect();
+        let first = patches.first()?.group;
+        if patches.iter().all(|p| p.group == first) {
+            return None;
+        }
+        let halves: Vec<Patch> = par_map(&patches, halved);
+        let thumb_area = (w / factor) * (h / factor);
+        let frame_group = patches
+            .iter()
+            .flat_map(|p| p.frames.iter().map(|&(k, _)| (k, p.group)))
+            .collect();
+        Some(Search {
+            frame_group,
+            patches,
+            halves,
+            factor,
+            frame_size: (w, h),
+            min_overlap: MIN_OVERLAP_OF_FRAME * thumb_area,
+        })
+    }
+
+    /// Patches.
+    pub fn len(&self) -> usize {
+        self.patches.len()
+    }
+
+    /// Whether there is no patch (never, for a search that [`Search::new`] returned).
+    pub fn is_empty(&self) -> bool {
+        self.patches.is_empty()
+    }
+
+    /// Patch pairs of different groups.
+    pub fn cross_pairs(&self) -> usize {
+        let mut per_group: HashMap<usize, usize> = HashMap::new();
+        for p in &self.patches {
+            *per_group.entry(p.group).or_default() += 1;
+        }
+        let n = self.patches.len();
+        n * (n - 1) / 2 - per_group.values().map(|c| c * (c - 1) / 2).sum::<usize>()
+    }
+
+    /// The patch pairs where the groups meet in time: wherever the next frame (in index
+    /// order) is of another group, the patch holding each of the two frames and its
+    /// neighbours in its group. A chain broken by a turn, a blurred or a blank frame goes on
+    /// near where it stopped, so these pairs join most surveys at a cost linear in the
+    /// breaks.
+    fn time_neighbours(&self) -> Vec<(usize, usize)> {
+        let mut of_frame: Vec<(usize, usize)> = Vec::new();
+        for (p, patch) in self.patches.iter().enumerate() {
+            of_frame.extend(patch.frames.iter().map(|&(k, _)| (k, p)));
+        }
+        of_frame.sort_unstable();
+        let around = |p: usize| {
+            let g = self.patches[p].group;
+            [p.checked_sub(1), Some(p), Some(p + 1)]
+                .into_iter()
+                .flatten()
+                .filter(move |&q| q < self.patches.len() && self.patches[q].group == g)
+        };
+        let mut pairs: Vec<(usize, usize)> = Vec::new();
+        for w in of_frame.windows(2) {
+            let (pa, pb) = (w[0].1, w[1].1);
+            if self.patches[pa].group == self.patches[pb].group {
+                continue;
+            }
+            for a in around(pa) {
+                for b in around(pb) {
+                    pairs.push((a.min(b), a.max(b)));
+                }
             }
         }
+        pairs.sort_unstable();
+        pairs.dedup();
+        pairs
     }
-    let thumb_area = (w / factor) * (h / factor);
-    let min_overlap = MIN_OVERLAP_OF_FRAME * thumb_area;
-    let found = par_map(&jobs, |&(a, b)| {
-        let (pa, pb) = (&patches[a], &patches[b]);
+
+    /// The candidates of these patch pairs (each of two groups), best `z` first; ties are
+    /// broken by frame order, so the result does not depend on threads.
+    fn candidates(&self, pairs: &[(usize, usize)]) -> Vec<Candidate> {
+        let found = par_map(pairs, |&(a, b)| self.pair_candidates(a, b));
+        let mut all: Vec<Candidate> = found.into_iter().flatten().collect();
+        all.sort_by(|a, b| {
+            b.score
+                .total_cmp(&a.score)
+                .then((a.i, a.j).cmp(&(b.i, b.j)))
+        });
+        all
+    }
+
+    /// Patches `a` and `b` correlated, and the frame pairs each placement above [`MIN_Z`]
+    /// says overlap most.
+    fn pair_candidates(&self, a: usize, b: usize) -> Vec<Candidate> {
+        let (w, h) = self.frame_size;
+        let (pa, pb) = (&self.patches[a], &self.patches[b]);
+        let (ha, hb) = (&self.halves[a], &self.halves[b]);
         let mut out = Vec::new();
-        let (ha, hb) = (&halves[a], &halves[b]);
-        for placement in correlate((pa, ha), (pb, hb), factor, min_overlap) {
+        for placement in correlate((pa, ha), (pb, hb), self.factor, self.min_overlap) {
             if placement.z < MIN_Z {
                 continue;
             }
@@ -780,24 +902,115 @@ pub fn rank(
             }
         }
         out
-    });
-    let mut all: Vec<Candidate> = found.into_iter().flatten().collect();
-    all.sort_by(|a, b| {
-        b.score
-            .total_cmp(&a.score)
-            .then((a.i, a.j).cmp(&(b.i, b.j)))
-    });
-    all
+    }
+
+    /// Every patch pair of different groups, correlated at once: the full sweep's ranking.
+    pub fn rank_all(&self) -> Vec<Candidate> {
+        let mut pairs = Vec::new();
+        for a in 0..self.patches.len() {
+            for b in a + 1..self.patches.len() {
+                if self.patches[a].group != self.patches[b].group {
+                    pairs.push((a, b));
+                }
+            }
+        }
+        self.candidates(&pairs)
+    }
+
+    /// The first round of the joins (module doc, 5): the candidates of the patch pairs
+    /// where the groups meet in time go to `verify` in rank order, which registers the pair
+    /// and, where it holds, joins the two groups in `groups` (and answers whether to go on).
+    /// A candidate whose groups an earlier one joined is not offered.
+    pub fn join_where_groups_meet_in_time(
+        &self,
+        groups: &mut Groups,
+        mut verify: impl FnMut(&Candidate, &mut Groups) -> bool,
+    ) -> SearchCost {
+        let mut cost = self.cost();
+        let pairs = self.time_neighbours();
+        self.offer(&pairs, groups, &mut cost, &mut verify);
+        cost
+    }
+
+    /// The sweep (module doc, 5): patch by patch, its pairs with every patch of a group it is
+    /// not yet joined to, correlated and offered to `verify` as for
+    /// [`Search::join_where_groups_meet_in_time`]. Patches whose groups are one by the time
+    /// their turn comes are never correlated.
+    pub fn join_by_sweep(
+        &self,
+        groups: &mut Groups,
+        progress: &dyn crate::progress::Progress,
+        mut verify: impl FnMut(&Candidate, &mut Groups) -> bool,
+    ) -> SearchCost {
+        let mut cost = self.cost();
+        progress.start("join search", self.patches.len() as u64);
+        for a in 0..self.patches.len() {
+            progress.step(a as u64);
+            let ra = groups.find(self.patches[a].group);
+            let pairs: Vec<(usize, usize)> = (a + 1..self.patches.len())
+                .filter(|&b| groups.find(self.patches[b].group) != ra)
+                .map(|b| (a, b))
+                .collect();
+            if !pairs.is_empty() && !self.offer(&pairs, groups, &mut cost, &mut verify) {
+                break;
+            }
+        }
+        progress.finish();
+        cost
+    }
+
+    fn cost(&self) -> SearchCost {
+        SearchCost {
+            patches: self.patches.len(),
+            patch_pairs: self.cross_pairs(),
+            ..SearchCost::default()
+        }
+    }
+
+    /// Offers the candidates of `pairs` to `verify` in rank order, skipping those whose
+    /// groups an earlier one joined; false once `verify` says stop.
+    fn offer(
+        &self,
+        pairs: &[(usize, usize)],
+        groups: &mut Groups,
+        cost: &mut SearchCost,
+        verify: &mut impl FnMut(&Candidate, &mut Groups) -> bool,
+    ) -> bool {
+        cost.correlated += pairs.len();
+        for cand in self.candidates(pairs) {
+            let (gi, gj) = (self.frame_group[&cand.i], self.frame_group[&cand.j]);
+            if groups.find(gi) == groups.find(gj) {
+                continue;
+            }
+            cost.candidates += 1;
+            if !verify(&cand, groups) {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+/// Every group's patches correlated with every other group's, and the frame pairs their
+/// placements say overlap, best first (module doc): the full sweep, with no joining between
+/// (see [`Search::join_by_sweep`] for the search a build runs). Arguments as [`Search::new`].
+pub fn rank(
+    thumbs: &[Option<Thumb>],
+    group: &[Option<usize>],
+    h_in_group: &[Option<Homography>],
+    frame_size: (f64, f64),
+) -> Vec<Candidate> {
+    Search::new(thumbs, group, h_in_group, frame_size).map_or_else(Vec::new, |s| s.rank_all())
 }
 
 /// Union–find over group labels, for the joins.
 #[derive(Default)]
-pub(crate) struct Groups {
+pub struct Groups {
     parent: HashMap<usize, usize>,
 }
 
 impl Groups {
-    pub(crate) fn find(&mut self, g: usize) -> usize {
+    pub fn find(&mut self, g: usize) -> usize {
         let mut r = g;
         while let Some(&p) = self.parent.get(&r) {
             if p == r {
@@ -815,7 +1028,7 @@ impl Groups {
         r
     }
     /// `moved`'s group becomes part of `into`'s.
-    pub(crate) fn union(&mut self, moved: usize, into: usize) {
+    pub fn union(&mut self, moved: usize, into: usize) {
         let (a, b) = (self.find(moved), self.find(into));
         if a != b {
             self.parent.insert(a, b);
@@ -825,6 +1038,8 @@ impl Groups {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::HashSet;
+
     use super::*;
     use crate::geometry::{mean_corner_error, similarity};
     use crate::sim::procedural::render_view;
@@ -884,6 +1099,86 @@ mod tests {
             unrelated[0].score
         );
         assert!(thumbnail(&GreyImage::filled(w, h, 0.3)).is_none());
+    }
+
+    /// A lawnmower of four legs of ten frames (60 % along, 32 % side overlap, every other leg
+    /// turned 180°), broken at every turn, and a stray piece of five frames over another
+    /// floor: the joins as a build runs them, with the truth as the verification.
+    #[test]
+    fn joins_cost_a_few_patch_pairs_per_break_and_a_stray_group_only_its_own() {
+        let (w, h) = (240usize, 180usize);
+        let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+        let centre = |x: f64, y: f64, a: f64| {
+            similarity(1.0, 0.0, x, y)
+                * similarity(1.0, a, 0.0, 0.0)
+                * similarity(1.0, 0.0, -cx, -cy)
+        };
+        let mut poses = Vec::new();
+        let mut thumbs = Vec::new();
+        let mut group = Vec::new();
+        for leg in 0..4 {
+            for i in 0..10 {
+                let along = if leg % 2 == 0 { i } else { 9 - i } as f64 * 0.4 * w as f64;
+                let turn = if leg % 2 == 0 {
+                    0.0
+                } else {
+                    std::f64::consts::PI
+                };
+                let p = centre(400.0 + along, 400.0 + leg as f64 * 0.68 * h as f64, turn);
+                thumbs.push(thumbnail(&render_view(5, &p, w, h, 1)));
+                poses.push(p);
+                group.push(Some(leg));
+            }
+        }
+        for i in 0..5 {
+            let p = centre(400.0 + 96.0 * i as f64, 3000.0, 0.3);
+            thumbs.push(thumbnail(&render_view(6, &p, w, h, 1)));
+            poses.push(p);
+            group.push(Some(4));
+        }
+        let n = poses.len();
+        let in_group = |labels: &[Option<usize>]| -> Vec<Option<Homography>> {
+            let mut anchor: Vec<Option<usize>> = vec![None; n];
+            (0..n)
+                .map(|k| {
+                    let a = *anchor[labels[k]?].get_or_insert(k);
+                    Some(poses[a].try_inverse()? * poses[k])
+                })
+                .collect()
+        };
+        let size = (w as f64, h as f64);
+        let mut verify = |c: &Candidate, groups: &mut Groups| {
+            let truth = poses[c.j].try_inverse().unwrap() * poses[c.i];
+            // The join's agreement rule: 5 % of the diagonal (mean corner distance).
+            if mean_corner_error(&c.h_i_to_j, &truth, size.0, size.1) <= 0.05 * size.0.hypot(size.1)
+            {
+                let (a, b) = (
+                    groups.find(group[c.i].unwrap()),
+                    groups.find(group[c.j].unwrap()),
+                );
+                groups.union(a.max(b), a.min(b));
+            }
+            true
+        };
+        let mut groups = Groups::default();
+        let first = Search::new(&thumbs, &group, &in_group(&group), size).unwrap();
+        let met = first.join_where_groups_meet_in_time(&mut groups, &mut verify);
+        // Four breaks (three turns and the stray), each the two patches either side of it
+        // times the two on the other side: at most 4 pairs a break.
+        assert!(met.correlated <= 4 * 4, "{met:?}");
+        let joined: Vec<Option<usize>> = group.iter().map(|g| g.map(|g| groups.find(g))).collect();
+        let legs: HashSet<usize> = joined[..40].iter().flatten().copied().collect();
+        assert_eq!(legs.len(), 1, "the legs are not joined by their turns");
+        let second = Search::new(&thumbs, &joined, &in_group(&joined), size).unwrap();
+        let swept = second.join_by_sweep(&mut groups, &crate::progress::Quiet, &mut verify);
+        // The survey's 5 patches against the stray's one, and nothing else.
+        assert_eq!(swept.correlated, 5, "{swept:?}");
+        assert_eq!(swept.patch_pairs, 5);
+        let stray = groups.find(4);
+        assert!(
+            (0..4).all(|g| groups.find(g) != stray),
+            "the stray piece over another floor was joined"
+        );
     }
 
     /// The search before the coarse sweep: every rotation in steps of [`ANGLE_STEP_DEG`] at
