@@ -1096,3 +1096,107 @@ fn centre_of(h: &Homography, w: usize, hgt: usize) -> Point2<f64> {
     )
     .expect("centre")
 }
+
+/// `frame` moved `dx` pixels to the right (edge columns repeated).
+fn shifted(frame: &GreyImage, dx: usize) -> GreyImage {
+    let mut out = frame.clone();
+    for y in 0..frame.height {
+        for x in 0..frame.width {
+            out.data[y * frame.width + x] = frame.data[y * frame.width + x.saturating_sub(dx)];
+        }
+    }
+    out
+}
+
+/// The failure: a tracking step that fits well but jumps (a registration on the
+/// wrong peak, a frame that is not where the others are) was fused as if nothing happened.
+/// Here the navigation pass (lighting and noise of its own) has one frame moved 20 px: its
+/// step in and its step out each move the frame centre about 20 px from where the
+/// constant-velocity prediction puts it, five times the 4 px floor (1 % of the 400 px
+/// diagonal) and far over six times the sub-pixel change of the steady steps.
+#[test]
+fn a_tracking_step_that_jumps_from_the_predicted_motion_is_not_believed() {
+    use mosaicnav::nav::{TrackStep, Tracker, TrackerConfig};
+    let Some(run) = run() else { return };
+    let ctx = gpu().expect("GPU");
+    let mut frames: Vec<GreyImage> = run.frames[..16].iter().map(|f| f.1.clone()).collect();
+    frames[10] = shifted(&frames[10], 20);
+    let steps = |cfg: TrackerConfig| -> Vec<TrackStep> {
+        let mut tracker = Tracker::new(ctx, cfg).expect("tracker");
+        frames
+            .iter()
+            .map(|f| tracker.track(ctx, f).expect("track"))
+            .collect()
+    };
+    let judged = steps(TrackerConfig::default());
+    for (k, s) in judged.iter().enumerate() {
+        match (k, s) {
+            (0, TrackStep::First) => {}
+            (10 | 11, TrackStep::Reused { reason, .. }) => {
+                assert!(
+                    reason.contains("constant-velocity prediction"),
+                    "{k}: {reason}"
+                );
+            }
+            (1..=9 | 12.., TrackStep::Measured { .. }) => {}
+            _ => panic!("step {k}: {s:?}"),
+        }
+    }
+    // The same frames with the history rules off: the jump is measured and believed, so
+    // the rule above is what made the difference.
+    let believed = steps(TrackerConfig {
+        disagreement_floor: f64::INFINITY,
+        ..TrackerConfig::default()
+    });
+    let jump = match &believed[10] {
+        TrackStep::Measured { h_cur_to_prev, .. } => {
+            let reused = judged[10].motion().expect("reused motion");
+            (h_cur_to_prev[(0, 2)] - reused[(0, 2)]).abs()
+        }
+        s => panic!("without the rule step 10 is {s:?}"),
+    };
+    // 20 px moved, within 2 px (the registration's own error is a fraction of a pixel).
+    assert!(
+        (jump - 20.0).abs() < 2.0,
+        "the moved frame's step is {jump:.1} px off"
+    );
+}
+
+/// On a map whose build chose a homography (a tilted camera), the tracker fits a homography
+/// too, and localizes the navigation pass as well as the similarity tracker does on the
+/// same frames: within the 3 px p95 bound on every frame after the first match.
+#[test]
+fn the_tracker_fits_the_maps_motion_model() {
+    let Some(run) = run() else { return };
+    let mut map = (*run.map).clone();
+    map.file.model = "homography".into();
+    let projective = SimRun {
+        dir: run.dir.clone(),
+        map: Arc::new(map),
+        frames: Vec::new(),
+    };
+    let loc =
+        Localizer::new(arc_ctx(), Arc::clone(&projective.map), simulated(0.3)).expect("localizer");
+    assert_eq!(
+        loc.config().tracker.registration.model,
+        MotionModel::Projective
+    );
+    let frames = &run.frames[..20];
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let prior = prior_at(&truth[0], [0.0, 0.0], 30.0);
+    let (est, stats) = localize(&projective, simulated(0.3), prior, frames);
+    let err = per_frame(&est, &truth);
+    eprintln!("homography tracker: {err:?}\n{stats:?}");
+    assert_eq!(stats.tracker_reused + stats.tracker_lost, 0, "{stats:?}");
+    assert!(
+        err[4..].iter().all(|e| e.is_some_and(|e| e <= 3.0)),
+        "{err:?}"
+    );
+    // The map's own model (similarity) leaves the tracker as it is.
+    let loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), simulated(0.3)).expect("loc");
+    assert_eq!(run.map.file.model, "similarity");
+    assert_eq!(
+        loc.config().tracker.registration.model,
+        MotionModel::Similarity
+    );
+}

@@ -19,7 +19,7 @@
 use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 
-use crate::geometry::Homography;
+use crate::geometry::{Homography, MotionModel};
 use crate::gpu::GpuContext;
 use crate::mosaic::map::Map;
 use crate::raster::GreyImage;
@@ -273,6 +273,15 @@ impl Localizer {
         }
         let mosaic = Arc::new(map.mosaic.to_grey());
         let mask = Arc::new(map.mask.clone());
+        // The tracker fits at least the map's motion model: a tilted or oblique camera,
+        // for which the build chose an affinity or a homography, moves between frames by
+        // more than a similarity too, and a 4-DOF fit drifts on it.
+        let mut cfg = cfg;
+        if let Ok(model) = map.file.model.parse::<MotionModel>()
+            && model.dof() > cfg.tracker.registration.model.dof()
+        {
+            cfg.tracker.registration.model = model;
+        }
         let tracker = Tracker::new(&ctx, cfg.tracker.clone())?;
         let matcher = MapMatcher::new(&ctx, mosaic, mask, cfg.matcher.clone(), cfg.spiral)?;
         let matcher = match cfg.scheduling {

@@ -2,9 +2,11 @@
 //!
 //! Two visual processes run at very different rates and are fused:
 //! - [`tracker`]: image-to-image tracking, every frame against the previous one with the
-//!   4-parameter similarity (translation, rotation about the vertical, scale). Fast, but it
-//!   drifts. An unreliable step (inlier share close to the minimum) is discarded and the last
-//!   reliable motion reused, as the paper does.
+//!   4-parameter similarity (translation, rotation about the vertical, scale), or the map's
+//!   model where the build chose more (a tilted camera). Fast, but it drifts. An unreliable
+//!   step (inlier share close to the minimum, inliers collapsed against the recent steps', or
+//!   a motion far from the constant-velocity prediction) is discarded and the last reliable
+//!   motion reused, as the paper does, and the localizer asks the mosaic at once.
 //! - [`map_matcher`]: image-to-mosaic matching. The mosaic region around the predicted
 //!   footprint is cut out and registered against the frame with the prediction as the prior
 //!   (templates sampled through it, robust fit); on failure a spiral of further tries around

@@ -1,6 +1,8 @@
 //! Image-to-image tracking: each new frame registered to the previous one with the
 //! 4-parameter similarity (translation, rotation about the vertical, scale), the paper's
-//! trade-off between modelling the motion and not accumulating estimation noise.
+//! trade-off between modelling the motion and not accumulating estimation noise. The
+//! localizer raises the model to the map's where the build chose more (an affinity or a
+//! homography for a tilted camera, whose frame-to-frame motion a similarity cannot absorb).
 //!
 //! The previous frame stays on the device (its pyramid); the starting estimate is the last
 //! reliable motion (constant velocity), with the identity/global initializer as the fallback.
@@ -9,11 +11,21 @@
 //! motion reused, as the paper does; after `max_reused` such steps in a row the tracker says
 //! it is lost instead of inventing motion.
 //!
+//! A step that fits well can still be wrong (a repeated texture, a fish, a registration that
+//! locked on the wrong peak): the motion of a vehicle changes little from one frame to the
+//! next, so a measured motion far from the constant-velocity prediction, or an inlier count
+//! that collapses against the recent steps', is not believed either. Both are judged
+//! against the tracker's own recent history (how much the motion has been changing, how many
+//! inliers steps have had), so a shaky hand-held camera is not held to a steady vehicle's
+//! bound. The localizer answers a discarded step with a mosaic match at once.
+//!
 //! Frames larger than `max_side` are tracked at a coarser pyramid level (2×2 box averages on
 //! the CPU, the registrar's level convention): the tracker only has to be good to a fraction
 //! of a pixel between two mosaic matches, and 4× fewer pixels is what makes it fast.
 
-use crate::geometry::{Homography, MotionModel, RobustConfig, level_change};
+use nalgebra::Point2;
+
+use crate::geometry::{Homography, MotionModel, RobustConfig, level_change, transfer};
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
 use crate::matching::{MatchError, Registrar, RegistrationConfig};
@@ -34,6 +46,20 @@ pub struct TrackerConfig {
     /// enough to bridge a blurred or washed-out frame, few enough that a kidnap (which looks
     /// the same to the tracker) is reported with at most two extrapolated positions.
     pub max_reused: usize,
+    /// A measured motion that puts the frame's centre farther from where the
+    /// constant-velocity prediction puts it than `max(disagreement_floor × frame diagonal,
+    /// disagreement_factor × recent change)` is discarded; "recent change" is the running
+    /// mean of that distance over the steps kept. Judged only once `history_steps` steps
+    /// have been kept since a reset.
+    pub disagreement_floor: f64,
+    /// See `disagreement_floor`.
+    pub disagreement_factor: f64,
+    /// A step with fewer inliers than this share of the running mean of the kept steps'
+    /// inliers is discarded (the overlap or the texture collapsed: the fit is no longer
+    /// over-determined the way the recent ones were).
+    pub inlier_collapse_share: f64,
+    /// Steps kept before the two history rules judge.
+    pub history_steps: usize,
 }
 
 impl Default for TrackerConfig {
@@ -59,7 +85,41 @@ impl Default for TrackerConfig {
             min_inliers: 24,
             min_inlier_share: 0.3,
             max_reused: 2,
+            // 1 % of the diagonal is 4 px at 320×240 and 11 px at 968×608: several times
+            // what a vehicle's acceleration changes the motion by in one frame, well under a
+            // wrong peak's jump (a texture period, tens of pixels). 6× the running mean lets
+            // a manoeuvre through.
+            disagreement_floor: 0.01,
+            disagreement_factor: 6.0,
+            inlier_collapse_share: 0.3,
+            history_steps: 3,
         }
+    }
+}
+
+/// Running means of what the kept steps looked like (the history rules' reference).
+#[derive(Clone, Copy, Debug, Default)]
+struct History {
+    /// Steps kept, and the running mean of their inliers.
+    kept: usize,
+    mean_inliers: f64,
+    /// Steps kept that had a prediction, and the running mean of their distance from it (px).
+    changes: usize,
+    mean_change_px: f64,
+}
+
+impl History {
+    /// Weight of a new step in the running means: about the last eight steps.
+    const WEIGHT: f64 = 0.125;
+
+    fn keep(&mut self, change_px: Option<f64>, inliers: usize) {
+        let weight = |n: usize| if n == 0 { 1.0 } else { Self::WEIGHT };
+        if let Some(c) = change_px {
+            self.mean_change_px += weight(self.changes) * (c - self.mean_change_px);
+            self.changes += 1;
+        }
+        self.mean_inliers += weight(self.kept) * (inliers as f64 - self.mean_inliers);
+        self.kept += 1;
     }
 }
 
@@ -100,6 +160,18 @@ pub struct Tracker {
     prev: Option<PreparedImage>,
     last_reliable: Option<Homography>,
     reused_in_row: usize,
+    history: History,
+}
+
+/// How far apart `a` and `b` put the centre of a `w × h` frame (pixels). The centre, not the
+/// corners: a vehicle turning or changing height changes its rotation and scale between
+/// frames quickly (a yaw rate picked up in a few frames moves a 160-px frame's corners by
+/// pixels a frame), but its camera's centre moves smoothly; a registration on the wrong peak
+/// shifts all of the frame.
+fn centre_distance(a: &Homography, b: &Homography, w: f64, h: f64) -> Option<f64> {
+    let c = Point2::new((w - 1.0) / 2.0, (h - 1.0) / 2.0);
+    let (p, q) = (transfer(a, &c)?, transfer(b, &c)?);
+    Some((p - q).norm())
 }
 
 /// 2×2 box average (odd last row/column dropped): pyramid level `l + 1` of level `l`.
@@ -134,6 +206,7 @@ impl Tracker {
             prev: None,
             last_reliable: None,
             reused_in_row: 0,
+            history: History::default(),
         })
     }
 
@@ -146,6 +219,7 @@ impl Tracker {
         self.prev = None;
         self.last_reliable = None;
         self.reused_in_row = 0;
+        self.history = History::default();
     }
 
     /// The pyramid factor frames are tracked at (1, 2, 4, …).
@@ -155,6 +229,43 @@ impl Tracker {
             f *= 2;
         }
         f
+    }
+
+    /// Why a fitted step is not believed (`None`: it is): too few inliers for the fit, or,
+    /// once the history has enough steps, a motion far from the prediction (`change`, the
+    /// frame centre's distance in pixels, over a frame of `diagonal` pixels) or collapsed
+    /// inliers.
+    fn judge(
+        &self,
+        inliers: usize,
+        points: usize,
+        change: Option<f64>,
+        diagonal: f64,
+    ) -> Option<String> {
+        let share = inliers as f64 / points.max(1) as f64;
+        if inliers < self.cfg.min_inliers || share < self.cfg.min_inlier_share {
+            return Some(format!(
+                "{inliers} inliers ({:.0} % of {points} points): close to the minimum",
+                100.0 * share
+            ));
+        }
+        let h = &self.history;
+        if h.kept >= self.cfg.history_steps
+            && (inliers as f64) < self.cfg.inlier_collapse_share * h.mean_inliers
+        {
+            return Some(format!(
+                "{inliers} inliers against {:.0} on recent steps: the fit collapsed",
+                h.mean_inliers
+            ));
+        }
+        let limit = (self.cfg.disagreement_floor * diagonal)
+            .max(self.cfg.disagreement_factor * h.mean_change_px);
+        match change {
+            Some(c) if h.changes >= self.cfg.history_steps && !(c <= limit) => Some(format!(
+                "the motion is {c:.1} px from the constant-velocity prediction (limit {limit:.1} px)"
+            )),
+            _ => None,
+        }
     }
 
     /// Tracks `frame` against the previous one and keeps it as the next previous.
@@ -190,21 +301,24 @@ impl Tracker {
             Ok(reg) => {
                 let points = reg.levels.last().map_or(0, |l| l.points).max(1);
                 let share = reg.inliers as f64 / points as f64;
-                if reg.inliers >= self.cfg.min_inliers && share >= self.cfg.min_inlier_share {
-                    let h = level_change(&reg.h, 1.0 / ff, 1.0 / ff);
-                    self.last_reliable = Some(h);
-                    self.reused_in_row = 0;
-                    return Ok(TrackStep::Measured {
-                        h_cur_to_prev: h,
-                        inliers: reg.inliers,
-                        share,
-                    });
+                let h = level_change(&reg.h, 1.0 / ff, 1.0 / ff);
+                let (w, hgt) = (frame.width as f64, frame.height as f64);
+                let change = self
+                    .last_reliable
+                    .and_then(|p| centre_distance(&h, &p, w, hgt));
+                match self.judge(reg.inliers, points, change, w.hypot(hgt)) {
+                    None => {
+                        self.last_reliable = Some(h);
+                        self.reused_in_row = 0;
+                        self.history.keep(change, reg.inliers);
+                        return Ok(TrackStep::Measured {
+                            h_cur_to_prev: h,
+                            inliers: reg.inliers,
+                            share,
+                        });
+                    }
+                    Some(why) => why,
                 }
-                format!(
-                    "{} inliers ({:.0} % of {points} points): close to the minimum",
-                    reg.inliers,
-                    100.0 * share
-                )
             }
             Err(MatchError::NotRegistered { reason }) => reason,
             Err(e) => return Err(e.into()),
