@@ -213,49 +213,18 @@ pub fn run(
 
     // 1–2. World and survey.
     let survey_dir = out.join("survey");
-    let opts = SurveyOptions {
-        world: WorldSource::Procedural(world),
-        spec: SurveySpec {
-            altitude: PAPER_ALTITUDE_M,
-            forward_overlap: FORWARD_OVERLAP,
-            side_overlap: SIDE_OVERLAP,
-            ..SurveySpec::default()
-        },
-        intrinsics: camera,
-        mount: Mount::default(),
-        effects: Effects::default(),
-        vehicle: VehicleParams::default(),
-        noise_seed: seed,
-        out: survey_dir.clone(),
-        force: true,
-    };
-    progress.start("survey", 1);
-    let survey = crate::sim::run_survey(ctx, &opts, |_, _| {})?;
-    progress.finish();
+    let survey = fly_survey(ctx, &survey_dir, world, camera, seed, progress)?;
     let t_survey = t0.elapsed().as_secs_f64();
 
     // 3. Build the map with the calibrated camera and the altitude.
-    let calib = out.join("camera.json");
-    let text =
-        serde_json::to_string_pretty(&camera).map_err(|e| json_err("cannot write", &calib, e))?;
-    write_file(&calib, text.as_bytes(), FileKind::Text, &[])?;
-    let frames: Vec<PathBuf> = (0..survey.frames)
-        .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
-        .collect();
     let map_dir = out.join("map");
-    let summary = build(
+    let summary = build_map(
         ctx,
-        &BuildOptions {
-            inputs: frames,
-            out: map_dir.clone(),
-            force: true,
-            mosaic: MosaicConfig::default(),
-            calib: Some(calib.clone()),
-            altitude_m: Some(PAPER_ALTITUDE_M),
-            render: RenderConfig::default(),
-            illumination: Some(IlluminationConfig::default()),
-            frame_memory: Default::default(),
-        },
+        out,
+        &survey_dir,
+        survey.frames,
+        camera,
+        &map_dir,
         progress,
     )?;
     let t_build = t0.elapsed().as_secs_f64() - t_survey;
@@ -337,6 +306,73 @@ pub fn run(
         serde_json::to_string_pretty(&report).map_err(|e| json_err("cannot write", &json, e))?;
     write_file(&json, text.as_bytes(), FileKind::Text, &[])?;
     Ok(report)
+}
+
+/// Steps 1–2 of [`run`]: the paper's lawnmower survey of the procedural `world` at
+/// [`PAPER_ALTITUDE_M`], frames written into `survey_dir` (replaced), noise seed `seed`.
+fn fly_survey(
+    ctx: &Arc<GpuContext>,
+    survey_dir: &Path,
+    world: WorldSpec,
+    camera: Intrinsics,
+    seed: u64,
+    progress: &dyn Progress,
+) -> Result<crate::sim::SurveySummary, DemoError> {
+    let opts = SurveyOptions {
+        world: WorldSource::Procedural(world),
+        spec: SurveySpec {
+            altitude: PAPER_ALTITUDE_M,
+            forward_overlap: FORWARD_OVERLAP,
+            side_overlap: SIDE_OVERLAP,
+            ..SurveySpec::default()
+        },
+        intrinsics: camera,
+        mount: Mount::default(),
+        effects: Effects::default(),
+        vehicle: VehicleParams::default(),
+        noise_seed: seed,
+        out: survey_dir.to_path_buf(),
+        force: true,
+    };
+    progress.start("survey", 1);
+    let survey = crate::sim::run_survey(ctx, &opts, |_, _| {})?;
+    progress.finish();
+    Ok(survey)
+}
+
+/// Step 3 of [`run`]: `camera` written to `out/camera.json`, then the map built from the
+/// survey's `frames` frames into `map_dir` (replaced) with that calibration and the altitude.
+fn build_map(
+    ctx: &Arc<GpuContext>,
+    out: &Path,
+    survey_dir: &Path,
+    frames: usize,
+    camera: Intrinsics,
+    map_dir: &Path,
+    progress: &dyn Progress,
+) -> Result<BuildSummary, DemoError> {
+    let calib = out.join("camera.json");
+    let text =
+        serde_json::to_string_pretty(&camera).map_err(|e| json_err("cannot write", &calib, e))?;
+    write_file(&calib, text.as_bytes(), FileKind::Text, &[])?;
+    let frames: Vec<PathBuf> = (0..frames)
+        .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
+        .collect();
+    Ok(build(
+        ctx,
+        &BuildOptions {
+            inputs: frames,
+            out: map_dir.to_path_buf(),
+            force: true,
+            mosaic: MosaicConfig::default(),
+            calib: Some(calib.clone()),
+            altitude_m: Some(PAPER_ALTITUDE_M),
+            render: RenderConfig::default(),
+            illumination: Some(IlluminationConfig::default()),
+            frame_memory: Default::default(),
+        },
+        progress,
+    )?)
 }
 
 /// Ties the built map to the simulator's world: every registered frame's corners, placed on

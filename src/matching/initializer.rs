@@ -244,7 +244,8 @@ pub enum InitializerError {
 /// Ranked similarity hypotheses mapping A's pixels to B's pixels (best first).
 ///
 /// See the module documentation for the method. At most `cfg.max_candidates` are returned;
-/// the list is never empty on `Ok`.
+/// the list is never empty on `Ok`. The steps are named functions: [`rotation_scale_hypotheses`]
+/// (steps 1–3), [`translation_candidates`] (steps 4–5) and [`rank_and_refine`] (step 6).
 pub fn fourier_mellin(
     a: GreyView,
     b: GreyView,
@@ -263,9 +264,49 @@ pub fn fourier_mellin(
     let mut planner = FftPlanner::<f64>::new();
     let fft_n = Fft2::new(&mut planner, n, n);
 
-    // --- Steps 1–3: rotation and scale from the log-polar magnitude spectra.
+    let hypotheses = rotation_scale_hypotheses(
+        (&img_a, mean_a),
+        (&img_b, mean_b),
+        n,
+        &fft_n,
+        &mut planner,
+        cfg,
+    )?;
+
+    // --- Step 5 inputs: band-passed images for the ZNCC score.
+    let hp_a = band_pass(&img_a);
+    let hp_b = band_pass(&img_b);
+    let scorer = Scorer {
+        a: &hp_a,
+        b: &hp_b,
+        min_overlap_fraction: cfg.min_overlap_fraction,
+    };
+    let candidates = translation_candidates(
+        (&img_a, mean_a),
+        (&img_b, mean_b),
+        &hypotheses,
+        n,
+        &fft_n,
+        &scorer,
+        cfg,
+    )?;
+    Ok(rank_and_refine(candidates, &img_a, &img_b, &scorer, cfg))
+}
+
+/// Steps 1–3 of [`fourier_mellin`]: `(θ, s)` hypotheses (radians, B size / A size) from the
+/// log-polar magnitude spectra of both windows, inside the configured scale range, plus the
+/// pure translation `(0, 1)` when no peak is it. Each image comes with its mean; `n` is the
+/// padded FFT side and `fft_n` its transform.
+fn rotation_scale_hypotheses(
+    (img_a, mean_a): (&Image<f64>, f64),
+    (img_b, mean_b): (&Image<f64>, f64),
+    n: usize,
+    fft_n: &Fft2,
+    planner: &mut FftPlanner<f64>,
+    cfg: &InitializerConfig,
+) -> Result<Vec<(f64, f64)>, InitializerError> {
     let lp = LogPolarGrid::new(n);
-    let fft_lp = Fft2::new(&mut planner, lp.n_phi, lp.n_r);
+    let fft_lp = Fft2::new(planner, lp.n_phi, lp.n_r);
     // Radial shift d_r = −ln(s)/Δ; accept one bin of slack so the sub-bin refinement decides.
     let dr_range = (
         -cfg.max_scale.ln() / lp.log_step - 1.0,
@@ -274,8 +315,8 @@ pub fn fourier_mellin(
     // One peak list per spectrum window, interleaved best-first so each window contributes
     // its strongest peaks (see SPECTRUM_WINDOW_ALPHAS), then merged by non-maximum suppression.
     let per_window: Vec<Vec<Peak>> = par_map(&SPECTRUM_WINDOW_ALPHAS, |&alpha| {
-        let spec_a = emphasised_spectrum(&img_a, mean_a, alpha, n, &fft_n);
-        let spec_b = emphasised_spectrum(&img_b, mean_b, alpha, n, &fft_n);
+        let spec_a = emphasised_spectrum(img_a, mean_a, alpha, n, fft_n);
+        let spec_b = emphasised_spectrum(img_b, mean_b, alpha, n, fft_n);
         let mut f_lpa = to_complex(&lp.sample(&spec_a, n));
         let mut f_lpb = to_complex(&lp.sample(&spec_b, n));
         fft_lp.forward(&mut f_lpa);
@@ -337,10 +378,25 @@ pub fn fourier_mellin(
     {
         hypotheses.push((0.0, 1.0));
     }
+    Ok(hypotheses)
+}
 
+/// Steps 4–5 of [`fourier_mellin`]: for θ and θ + π of every `(θ, s)` hypothesis, A rotated
+/// and scaled onto B's canvas and phase-correlated with B for the translation peaks; each
+/// peak becomes a candidate scored by `scorer`. In the order of a sequential loop over the
+/// tries, whatever the threads. Errors when no candidate came out.
+fn translation_candidates(
+    (img_a, mean_a): (&Image<f64>, f64),
+    (img_b, mean_b): (&Image<f64>, f64),
+    hypotheses: &[(f64, f64)],
+    n: usize,
+    fft_n: &Fft2,
+    scorer: &Scorer,
+    cfg: &InitializerConfig,
+) -> Result<Vec<SimilarityCandidate>, InitializerError> {
     // --- Step 4: translation for θ and θ + π of every hypothesis.
-    let pre_a = tukey_windowed(&img_a, mean_a);
-    let pre_b = tukey_windowed(&img_b, mean_b);
+    let pre_a = tukey_windowed(img_a, mean_a);
+    let pre_b = tukey_windowed(img_b, mean_b);
     let mut f_b = vec![Complex::new(0.0, 0.0); n * n];
     for y in 0..pre_b.height {
         for x in 0..pre_b.width {
@@ -350,15 +406,6 @@ pub fn fourier_mellin(
     fft_n.forward(&mut f_b);
     let c_a = image_centre(img_a.width, img_a.height);
     let c_b = image_centre(img_b.width, img_b.height);
-
-    // --- Step 5 inputs: band-passed images for the ZNCC score.
-    let hp_a = band_pass(&img_a);
-    let hp_b = band_pass(&img_b);
-    let scorer = Scorer {
-        a: &hp_a,
-        b: &hp_b,
-        min_overlap_fraction: cfg.min_overlap_fraction,
-    };
 
     let tries: Vec<(f64, f64)> = hypotheses
         .iter()
@@ -373,7 +420,7 @@ pub fn fourier_mellin(
         };
         let mut f_w = warp_into_canvas(&pre_a, &m_inv, c_a, c_b, img_b.width, img_b.height, n);
         fft_n.forward(&mut f_w);
-        let t_surface = phase_correlation_surface(&f_w, &f_b, n, n, TRANSLATION_PEAK_SIGMA, &fft_n);
+        let t_surface = phase_correlation_surface(&f_w, &f_b, n, n, TRANSLATION_PEAK_SIGMA, fft_n);
         let t_peaks = find_peaks(
             &t_surface,
             n,
@@ -402,21 +449,33 @@ pub fn fourier_mellin(
             max_scale: cfg.max_scale,
         });
     }
+    Ok(candidates)
+}
 
-    // --- Step 6: rank, merge near-duplicates, refine the best, rank again.
+/// Step 6 of [`fourier_mellin`]: rank, merge near-duplicates (closer than ~3 % of B's
+/// diagonal), refine the best [`REFINE_TOP`] by pattern search, rank and merge again down to
+/// `cfg.max_candidates`.
+fn rank_and_refine(
+    candidates: Vec<SimilarityCandidate>,
+    img_a: &Image<f64>,
+    img_b: &Image<f64>,
+    scorer: &Scorer,
+    cfg: &InitializerConfig,
+) -> Vec<SimilarityCandidate> {
+    let c_b = image_centre(img_b.width, img_b.height);
     let diag = ((img_b.width * img_b.width + img_b.height * img_b.height) as f64).sqrt();
     let merge_px = (DEDUP_CORNER_FRACTION * diag).max(DEDUP_MIN_PX);
     let mut ranked = rank_and_merge(candidates, usize::MAX, merge_px, img_a.width, img_a.height);
     let top = ranked.len().min(REFINE_TOP);
-    let refined = par_map(&ranked[..top], |cand| refine(cand, &scorer, c_b));
+    let refined = par_map(&ranked[..top], |cand| refine(cand, scorer, c_b));
     ranked.splice(..top, refined);
-    Ok(rank_and_merge(
+    rank_and_merge(
         ranked,
         cfg.max_candidates,
         merge_px,
         img_a.width,
         img_a.height,
-    ))
+    )
 }
 
 /// Sorts by descending score and drops candidates within `merge_px` (mean corner distance)

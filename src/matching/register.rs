@@ -682,6 +682,10 @@ impl Registrar {
 
     /// Matches at one B level for each hypothesis (one batched correlation), fits `model`
     /// robustly per hypothesis. `None` where a hypothesis had no usable points.
+    ///
+    /// Three steps: [`Self::plan_points`] (template centres per hypothesis, batched by the A
+    /// level they sample), [`Self::correlate_batches`] (one correlation per A level, peaks
+    /// kept as full-resolution correspondences) and [`fit_hypotheses`] (a robust fit each).
     #[allow(clippy::too_many_arguments)]
     fn match_level(
         &self,
@@ -695,23 +699,43 @@ impl Registrar {
         cfg: &RegistrationConfig,
         finest: bool,
     ) -> Result<Vec<Option<LevelFit>>, MatchError> {
-        let shape = CorrelationShape {
-            template: cfg.template,
-            window: cfg.template + 2 * radius,
-            exclusion: PEAK_EXCLUSION,
-        };
+        let (batches, point_counts) =
+            self.plan_points(ctx, a, b, level, hypotheses, radius, cfg, finest)?;
+        let (corr, a_levels) =
+            self.correlate_batches(ctx, a, b, level, &batches, radius, cfg, hypotheses.len())?;
+        Ok(fit_hypotheses(
+            level,
+            model,
+            cfg,
+            finest,
+            corr,
+            &a_levels,
+            &point_counts,
+        ))
+    }
+
+    /// Step 1 of [`Self::match_level`]: for each hypothesis, the A level its templates come
+    /// from (coarser when B is zoomed out), A's points there, and those whose template and
+    /// search window land inside both images, batched per A level. Also the number of points
+    /// placed per hypothesis.
+    #[allow(clippy::too_many_arguments)]
+    fn plan_points(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        level: usize,
+        hypotheses: &[&Homography],
+        radius: u32,
+        cfg: &RegistrationConfig,
+        finest: bool,
+    ) -> Result<(Vec<PointBatch>, Vec<usize>), MatchError> {
         let img_b = &b.pyramid.levels[level];
         let fb = f64::from(1u32 << level);
         let half = f64::from(cfg.template / 2);
         let reach = f64::from(radius) + half;
-
-        struct Pending {
-            hyp: usize,
-            a_pt: Point2<f64>,
-            centre: [i32; 2],
-        }
         // Hypotheses may want different A levels; batch per A level.
-        let mut by_a_level: Vec<(usize, Vec<PointGeom>, Vec<Pending>)> = Vec::new();
+        let mut by_a_level: Vec<PointBatch> = Vec::new();
         let mut point_counts = vec![0usize; hypotheses.len()];
         for (hi, h_full) in hypotheses.iter().enumerate() {
             // B zoomed out relative to A ⇒ sample templates from a coarser A level.
@@ -728,56 +752,17 @@ impl Registrar {
             let Some(h_ba) = h_l.try_inverse().and_then(|m| normalize(&m)) else {
                 continue;
             };
-            let count = if finest { cfg.fine_points } else { cfg.points };
-            let spacing_for = |count: usize| {
-                ((f64::from(img_a.width) * f64::from(img_a.height) / (2.0 * count as f64))
-                    .sqrt()
-                    .floor() as u32)
-                    .clamp(4, 64)
-            };
-            let config_for = |count: usize| PointConfig {
-                count,
-                spacing: spacing_for(count),
-                ..PointConfig::default()
-            };
-            let pcfg = config_for(count);
-            let margin = (half as u32) + 1;
-            let key_for = |c: &PointConfig| (a_level, c.count, c.spacing, margin, c.radius);
-            let key = key_for(&pcfg);
-            let cached = a.points.lock().ok().and_then(|m| m.get(&key).cloned());
-            let pts = match cached {
-                Some(p) => p,
-                None => {
-                    // Level 0's earlier passes take `points`, its last `fine_points`: select
-                    // both from one corner response (the response is most of the cost).
-                    let mut wanted = vec![pcfg];
-                    if level == 0 && !finest && cfg.fine_passes > 1 {
-                        let fine = config_for(cfg.fine_points);
-                        if key_for(&fine) != key {
-                            wanted.push(fine);
-                        }
-                    }
-                    let cells: Vec<u32> = wanted.iter().map(|c| c.spacing).collect();
-                    let maxima =
-                        self.corners
-                            .cell_maxima_for(ctx, img_a, pcfg.radius, margin, &cells)?;
-                    let mut first = None;
-                    for (c, (cells, cx, _)) in wanted.iter().zip(&maxima) {
-                        let p = select_points(cells, *cx, c);
-                        if let Ok(mut m) = a.points.lock() {
-                            m.insert(key_for(c), p.clone());
-                        }
-                        first.get_or_insert(p);
-                    }
-                    first.unwrap_or_default()
-                }
-            };
+            let pts = self.level_points(ctx, a, level, a_level, half, cfg, finest)?;
             let (wa, ha) = (f64::from(img_a.width), f64::from(img_a.height));
             let (wb, hb) = (f64::from(img_b.width), f64::from(img_b.height));
-            let slot = match by_a_level.iter().position(|(l, _, _)| *l == a_level) {
+            let slot = match by_a_level.iter().position(|batch| batch.a_level == a_level) {
                 Some(s) => s,
                 None => {
-                    by_a_level.push((a_level, Vec::new(), Vec::new()));
+                    by_a_level.push(PointBatch {
+                        a_level,
+                        geoms: Vec::new(),
+                        pending: Vec::new(),
+                    });
                     by_a_level.len() - 1
                 }
             };
@@ -811,8 +796,8 @@ impl Registrar {
                     continue;
                 };
                 let centre = [cx as i32, cy as i32];
-                by_a_level[slot].1.push(PointGeom::new(&h_ba, centre));
-                by_a_level[slot].2.push(Pending {
+                by_a_level[slot].geoms.push(PointGeom::new(&h_ba, centre));
+                by_a_level[slot].pending.push(PendingPoint {
                     hyp: hi,
                     a_pt: Point2::new((a_pt.x + 0.5) * fa - 0.5, (a_pt.y + 0.5) * fa - 0.5),
                     centre,
@@ -820,19 +805,105 @@ impl Registrar {
                 point_counts[hi] += 1;
             }
         }
-        // Correspondences per hypothesis, in full-resolution pixels.
-        let mut corr: Vec<Vec<Correspondence>> = vec![Vec::new(); hypotheses.len()];
-        let mut a_levels = vec![level; hypotheses.len()];
-        for (a_level, geoms, pending) in &by_a_level {
+        Ok((by_a_level, point_counts))
+    }
+
+    /// A's points at `a_level` for one pass at B level `level` (`fine_points` on the finest
+    /// pass, `points` otherwise), from `a`'s cache or selected from one corner response.
+    /// `half` is half the template side, level pixels: points keep that far from the border.
+    #[allow(clippy::too_many_arguments)]
+    fn level_points(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        level: usize,
+        a_level: usize,
+        half: f64,
+        cfg: &RegistrationConfig,
+        finest: bool,
+    ) -> Result<Vec<Point2<f64>>, MatchError> {
+        let img_a = &a.pyramid.levels[a_level];
+        let count = if finest { cfg.fine_points } else { cfg.points };
+        let spacing_for = |count: usize| {
+            ((f64::from(img_a.width) * f64::from(img_a.height) / (2.0 * count as f64))
+                .sqrt()
+                .floor() as u32)
+                .clamp(4, 64)
+        };
+        let config_for = |count: usize| PointConfig {
+            count,
+            spacing: spacing_for(count),
+            ..PointConfig::default()
+        };
+        let pcfg = config_for(count);
+        let margin = (half as u32) + 1;
+        let key_for = |c: &PointConfig| (a_level, c.count, c.spacing, margin, c.radius);
+        let key = key_for(&pcfg);
+        let cached = a.points.lock().ok().and_then(|m| m.get(&key).cloned());
+        Ok(match cached {
+            Some(p) => p,
+            None => {
+                // Level 0's earlier passes take `points`, its last `fine_points`: select
+                // both from one corner response (the response is most of the cost).
+                let mut wanted = vec![pcfg];
+                if level == 0 && !finest && cfg.fine_passes > 1 {
+                    let fine = config_for(cfg.fine_points);
+                    if key_for(&fine) != key {
+                        wanted.push(fine);
+                    }
+                }
+                let cells: Vec<u32> = wanted.iter().map(|c| c.spacing).collect();
+                let maxima =
+                    self.corners
+                        .cell_maxima_for(ctx, img_a, pcfg.radius, margin, &cells)?;
+                let mut first = None;
+                for (c, (cells, cx, _)) in wanted.iter().zip(&maxima) {
+                    let p = select_points(cells, *cx, c);
+                    if let Ok(mut m) = a.points.lock() {
+                        m.insert(key_for(c), p.clone());
+                    }
+                    first.get_or_insert(p);
+                }
+                first.unwrap_or_default()
+            }
+        })
+    }
+
+    /// Step 2 of [`Self::match_level`]: one batched correlation per A level; the peaks that
+    /// are sharp, inside the window, score at least `min_score` and are distinct become
+    /// correspondences in full-resolution pixels, per hypothesis. Also the A level each
+    /// hypothesis sampled (`level` where it placed no point).
+    #[allow(clippy::too_many_arguments)]
+    fn correlate_batches(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        level: usize,
+        batches: &[PointBatch],
+        radius: u32,
+        cfg: &RegistrationConfig,
+        n_hypotheses: usize,
+    ) -> Result<(Vec<Vec<Correspondence>>, Vec<usize>), MatchError> {
+        let shape = CorrelationShape {
+            template: cfg.template,
+            window: cfg.template + 2 * radius,
+            exclusion: PEAK_EXCLUSION,
+        };
+        let img_b = &b.pyramid.levels[level];
+        let fb = f64::from(1u32 << level);
+        let mut corr: Vec<Vec<Correspondence>> = vec![Vec::new(); n_hypotheses];
+        let mut a_levels = vec![level; n_hypotheses];
+        for batch in batches {
             let run = self.correlation.correlate(
                 ctx,
-                &a.pyramid.levels[*a_level],
+                &a.pyramid.levels[batch.a_level],
                 img_b,
-                geoms,
+                &batch.geoms,
                 shape,
             )?;
-            for (p, pk) in pending.iter().zip(&run.peaks) {
-                a_levels[p.hyp] = *a_level;
+            for (p, pk) in batch.pending.iter().zip(&run.peaks) {
+                a_levels[p.hyp] = batch.a_level;
                 let distinct = pk.second < -0.5 || pk.score - pk.second >= cfg.min_distinctiveness;
                 if pk.flat || pk.at_border || pk.score < cfg.min_score || !distinct {
                     continue;
@@ -845,42 +916,78 @@ impl Registrar {
                 ));
             }
         }
-        let mut out = Vec::with_capacity(hypotheses.len());
-        let mut robust = cfg.robust.clone();
-        // The threshold is in level pixels; correspondences are at full resolution.
-        robust.threshold_px = cfg.robust.threshold_px * fb;
-        robust.refine = robust.refine && finest;
-        for (hi, c) in corr.into_iter().enumerate() {
-            if c.len() < model.min_samples() {
+        Ok((corr, a_levels))
+    }
+}
+
+/// The template centres one A level contributes to a level's batched correlation.
+struct PointBatch {
+    /// The A pyramid level the templates are sampled from.
+    a_level: usize,
+    /// Each template's geometry for the correlation kernel (B centre, B→A mapping).
+    geoms: Vec<PointGeom>,
+    /// Where each template came from, in the same order as `geoms`.
+    pending: Vec<PendingPoint>,
+}
+
+/// One template waiting for its correlation peak.
+struct PendingPoint {
+    /// Index of the hypothesis that placed it.
+    hyp: usize,
+    /// The template's centre in A, full-resolution pixels.
+    a_pt: Point2<f64>,
+    /// The search window's centre in B, level pixels.
+    centre: [i32; 2],
+}
+
+/// Step 3 of [`Registrar::match_level`]: `model` fitted robustly to each hypothesis's
+/// correspondences (the threshold scaled from level pixels to full resolution; LM refinement
+/// only on the finest pass). `None` where too few correspondences or the fit failed.
+fn fit_hypotheses(
+    level: usize,
+    model: MotionModel,
+    cfg: &RegistrationConfig,
+    finest: bool,
+    corr: Vec<Vec<Correspondence>>,
+    a_levels: &[usize],
+    point_counts: &[usize],
+) -> Vec<Option<LevelFit>> {
+    let fb = f64::from(1u32 << level);
+    let mut out = Vec::with_capacity(corr.len());
+    let mut robust = cfg.robust.clone();
+    // The threshold is in level pixels; correspondences are at full resolution.
+    robust.threshold_px = cfg.robust.threshold_px * fb;
+    robust.refine = robust.refine && finest;
+    for (hi, c) in corr.into_iter().enumerate() {
+        if c.len() < model.min_samples() {
+            out.push(None);
+            continue;
+        }
+        let t = crate::gpu::profile::start();
+        let fit = fit_robust(model, &c, &robust);
+        crate::gpu::profile::add("cpu robust fit", t);
+        let fit = match fit {
+            Ok(f) => f,
+            Err(_) => {
                 out.push(None);
                 continue;
             }
-            let t = crate::gpu::profile::start();
-            let fit = fit_robust(model, &c, &robust);
-            crate::gpu::profile::add("cpu robust fit", t);
-            let fit = match fit {
-                Ok(f) => f,
-                Err(_) => {
-                    out.push(None);
-                    continue;
-                }
-            };
-            let report = LevelReport {
-                level,
-                a_level: a_levels[hi],
-                points: point_counts[hi],
-                matches: c.len(),
-                inliers: fit.num_inliers,
-                rms_px: fit.rms_px,
-            };
-            out.push(Some(LevelFit {
-                fit,
-                correspondences: c,
-                report,
-            }));
-        }
-        Ok(out)
+        };
+        let report = LevelReport {
+            level,
+            a_level: a_levels[hi],
+            points: point_counts[hi],
+            matches: c.len(),
+            inliers: fit.num_inliers,
+            rms_px: fit.rms_px,
+        };
+        out.push(Some(LevelFit {
+            fit,
+            correspondences: c,
+            report,
+        }));
     }
+    out
 }
 
 /// How many levels finer than the coarsest a registration may start when nothing registers
