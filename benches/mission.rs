@@ -14,6 +14,7 @@ use mosaicnav::gpu::GpuContext;
 use mosaicnav::mission::{MissionSpec, clicked_goals};
 use mosaicnav::mosaic::map::Map;
 use mosaicnav::progress::Quiet;
+use mosaicnav::raster::ImageView;
 use mosaicnav::sim::mission::{self, SimSpec, TruthMapSpec, TruthPoseSource};
 use mosaicnav::sim::{Intrinsics, Renderer, Scene, WorldKernels, WorldSpec};
 
@@ -56,9 +57,7 @@ fn main() {
         let map = Map::load(&dir).expect("map");
         let mspec = SimSpec::default();
         let planner = RoutePlanner::new(
-            &map.mask.to_mask(),
-            map.mask.width,
-            map.mask.height,
+            ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
             &mspec.mission.controller.route,
         )
         .expect("planner");

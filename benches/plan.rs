@@ -17,6 +17,7 @@ use mosaicnav::gpu::distance::DistanceKernel;
 use mosaicnav::plan::dijkstra::shortest_path;
 use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
 use mosaicnav::plan::{Cell, Grid, npy};
+use mosaicnav::raster::ImageView;
 use mosaicnav::rng::SplitMix64;
 
 #[path = "common/mod.rs"]
@@ -82,8 +83,9 @@ fn bench_distance(ctx: &GpuContext) {
             .unwrap()
             .save(&png)
             .unwrap();
-        let (gpu_ms, dt) = time(|| distance_transform_gpu(ctx, &kernel, &mask, w, h).unwrap());
-        let (cpu_ms, _) = time(|| distance_transform(&mask, w, h).unwrap());
+        let (gpu_ms, dt) =
+            time(|| distance_transform_gpu(ctx, &kernel, ImageView::new(w, h, &mask)).unwrap());
+        let (cpu_ms, _) = time(|| distance_transform(ImageView::new(w, h, &mask)).unwrap());
         let out = dir.join("dt.npy");
         let p = peer(&[
             "edt",

@@ -34,6 +34,7 @@ use crate::mosaic::render::{IlluminationConfig, RenderConfig};
 use crate::mosaic::{MosaicConfig, map};
 use crate::output::{FileKind, OutputKind, write_file};
 use crate::progress::Progress;
+use crate::raster::ImageView;
 use crate::report::ReportError;
 use crate::sim::mission::{MissionSummary, SimSpec};
 use crate::sim::{
@@ -237,9 +238,7 @@ pub fn run(
 
     // 5. Goals and the mission.
     let planner = RoutePlanner::new(
-        &map.mask.to_mask(),
-        map.mask.width,
-        map.mask.height,
+        ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
         &RouteConfig::default(),
     )?;
     let goals = mission::clicked_goals(&map, &planner, LOOPS, PER_LOOP, GOAL_CLEARANCE_M)?;

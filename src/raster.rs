@@ -179,6 +179,16 @@ impl<T> Image<T> {
     pub fn view(&self) -> ImageView<'_, T> {
         ImageView::new(self.width, self.height, &self.data)
     }
+
+    /// Number of pixels (`data.len()`, `width · height` for a well-made image).
+    pub fn len(&self) -> usize {
+        self.data.len()
+    }
+
+    /// True when the image has no pixel.
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
 }
 
 impl<T: Clone> Image<T> {

@@ -16,6 +16,7 @@ use mosaicnav::geometry::camera::{CameraPose, Intrinsics};
 use mosaicnav::mission::{MissionSpec, VisionPoseSource, clicked_goals};
 use mosaicnav::mosaic::map::{Map, write_map};
 use mosaicnav::progress::Quiet;
+use mosaicnav::raster::ImageView;
 use mosaicnav::report::mission::{OUTPUT_FILES, write_outputs};
 use mosaicnav::sim::mission::{self, SimSpec, TruthMapSpec, TruthPoseSource, truth_map};
 use mosaicnav::sim::{
@@ -389,9 +390,7 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
     }
     // Clicked-like goals for demos: all plannable, 0.5 m from the border, distinct.
     let planner = mosaicnav::control::RoutePlanner::new(
-        &map.mask.to_mask(),
-        map.mask.width,
-        map.mask.height,
+        ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
         &spec.mission.controller.route,
     )
     .expect("planner");

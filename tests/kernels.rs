@@ -13,7 +13,7 @@ use mosaicnav::gpu::reference::correlation::{
     peaks_reference, templates_reference, zncc_reference,
 };
 use mosaicnav::gpu::reference::pyramid::downsample_reference;
-use mosaicnav::raster::GreyView;
+use mosaicnav::raster::{GreyImage, GreyView};
 use mosaicnav::rng::SplitMix64;
 
 use crate::common::{gpu, texture};
@@ -27,14 +27,15 @@ fn pyramid_matches_cpu_twin() {
     let base = GpuImage::upload(ctx, "test", &img, w as u32, h as u32).unwrap();
     let pyr = kernel.build(ctx, base, 3, 8).unwrap();
     assert_eq!(pyr.levels.len(), 3);
-    let (mut want, mut ww, mut wh) = (img.clone(), w, h);
+    let mut want = GreyImage::new(w, h, img.clone()).unwrap();
     for level in &pyr.levels[1..] {
-        (want, ww, wh) = downsample_reference(&want, ww, wh);
+        want = downsample_reference(want.view());
+        let (ww, wh) = (want.width, want.height);
         assert_eq!((level.width as usize, level.height as usize), (ww, wh));
         let got = level.download(ctx).unwrap();
         let worst = got
             .iter()
-            .zip(&want)
+            .zip(&want.data)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0f32, f32::max);
         // Sixteen products summed in f32 per pixel: ≤ ~1e-6 expected.
@@ -61,8 +62,8 @@ fn corner_cell_maxima_match_cpu_twin() {
         };
         let (cells, cx, cy) = kernel.cell_maxima(ctx, &gimg, params).unwrap();
         assert_eq!((cx, cy), (8, 6));
-        let response = response_reference(&img, w, h, radius as usize);
-        let want = cell_maxima_reference(&response, w, h, params);
+        let response = response_reference(GreyView::new(w, h, &img), radius as usize);
+        let want = cell_maxima_reference(response.view(), params);
         assert_eq!(cells.len(), want.len());
         for (i, (g, c)) in cells.iter().zip(&want).enumerate() {
             // λmin of sums of (2r+1)² squared f32 gradients: relative 1e-4 covers the f32
@@ -74,7 +75,7 @@ fn corner_cell_maxima_match_cpu_twin() {
             );
             if (g.x, g.y) != (c.x, c.y) {
                 // Only a near-tie may move the argmax.
-                let alt = response[g.y as usize * w + g.x as usize];
+                let alt = response.data[g.y as usize * w + g.x as usize];
                 assert!(
                     (alt - c.response).abs() <= tol,
                     "radius {radius}, cell {i}: argmax moved without a tie: {g:?} vs {c:?}"

@@ -10,6 +10,7 @@ use mosaicnav::plan::cost::{CostConfig, build_cost_map};
 use mosaicnav::plan::dijkstra::{path_cost, shortest_path, step_length};
 use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
 use mosaicnav::plan::{Cell, Grid, PlanError, npy};
+use mosaicnav::raster::ImageView;
 use mosaicnav::rng::SplitMix64;
 
 use crate::common::{gpu, peer};
@@ -94,8 +95,8 @@ fn distance_gpu_matches_cpu_twin() {
         (257, 300, 0.0),
     ] {
         let mask = random_mask(&mut rng, w, h, p);
-        let cpu = distance_transform(&mask, w, h).unwrap();
-        let gpu = distance_transform_gpu(ctx, &kernel, &mask, w, h).unwrap();
+        let cpu = distance_transform(ImageView::new(w, h, &mask)).unwrap();
+        let gpu = distance_transform_gpu(ctx, &kernel, ImageView::new(w, h, &mask)).unwrap();
         assert_eq!((gpu.width, gpu.height), (w, h));
         for (i, (g, c)) in gpu.data.iter().zip(&cpu.data).enumerate() {
             assert!(
@@ -136,7 +137,7 @@ fn distance_matches_scipy_within_a_thousandth_of_a_pixel() {
         let opencv = npy::read_npy(&out).unwrap().into_f32();
         assert_eq!((opencv.width, opencv.height), (w, h));
         let opencv_vs_scipy = peer["max_abs_diff_opencv_vs_scipy"].as_f64().unwrap();
-        let ours = distance_transform_gpu(ctx, &kernel, &mask, w, h).unwrap();
+        let ours = distance_transform_gpu(ctx, &kernel, ImageView::new(w, h, &mask)).unwrap();
         let (mut worst, mut at) = (0.0f64, 0usize);
         for (i, (a, b)) in ours.data.iter().zip(&opencv.data).enumerate() {
             let d = f64::from((a - b).abs());
@@ -167,14 +168,14 @@ fn distance_of_mask_without_zero_is_an_error() {
     let kernel = DistanceKernel::new(ctx).unwrap();
     let mask = vec![255u8; 12];
     assert!(matches!(
-        distance_transform_gpu(ctx, &kernel, &mask, 4, 3),
+        distance_transform_gpu(ctx, &kernel, ImageView::new(4, 3, &mask)),
         Err(PlanError::NoBackground {
             width: 4,
             height: 3
         })
     ));
     assert!(matches!(
-        distance_transform(&mask, 4, 3),
+        distance_transform(ImageView::new(4, 3, &mask)),
         Err(PlanError::NoBackground { .. })
     ));
 }
@@ -199,7 +200,7 @@ fn random_open_cell(rng: &mut SplitMix64, cost: &Grid<f64>) -> Cell {
             (rng.next_u64() % cost.width as u64) as usize,
             (rng.next_u64() % cost.height as u64) as usize,
         );
-        if cost.get(c).is_some_and(|v| v.is_finite()) {
+        if cost.at(c).is_some_and(|v| v.is_finite()) {
             return c;
         }
     }
@@ -216,7 +217,7 @@ fn check_path(cost: &Grid<f64>, cells: &[Cell], start: Cell, goal: Cell, reporte
             "{pair:?} not adjacent"
         );
     }
-    assert!(cells.iter().all(|c| cost.get(*c).unwrap().is_finite()));
+    assert!(cells.iter().all(|c| cost.at(*c).unwrap().is_finite()));
     let again = path_cost(cost, cells).unwrap();
     assert!(
         (again - reported).abs() <= 1e-9 * reported.max(1.0),
@@ -373,7 +374,12 @@ fn cli_plan_on_mask_stays_in_the_valid_region_and_avoids() {
         scale,
         ..CostConfig::default()
     };
-    let map = build_cost_map(&mask, w, h, Some(&avoid), &cfg).unwrap();
+    let map = build_cost_map(
+        ImageView::new(w, h, &mask),
+        Some(ImageView::new(w, h, &avoid)),
+        &cfg,
+    )
+    .unwrap();
     let out = cli(&[
         "plan",
         "--mask",
@@ -406,7 +412,7 @@ fn cli_plan_on_mask_stays_in_the_valid_region_and_avoids() {
         // valid, non-avoided one (finite cost) …
         let c = map.full_to_cell(p[0], p[1]).unwrap();
         assert!(
-            map.cost.get(c).unwrap().is_finite(),
+            map.cost.at(c).unwrap().is_finite(),
             "path point {p:?} on forbidden cell {c}"
         );
         // … and every mosaic pixel of that cell is valid (cells are valid only if all are).
@@ -442,7 +448,7 @@ fn cli_distance_writes_the_transform() {
     let mask = random_mask(&mut rng, w, h, 0.002);
     let png = dir.join("mask.png");
     save_mask(&png, &mask, w, h);
-    let cpu = distance_transform(&mask, w, h).unwrap();
+    let cpu = distance_transform(ImageView::new(w, h, &mask)).unwrap();
     for extra in [None, Some("--cpu")] {
         let out_npy = dir.join("dt.npy");
         let mut args = vec!["distance", s(&png), "--out", s(&out_npy), "--json"];

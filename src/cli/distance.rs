@@ -13,6 +13,7 @@ use mosaicnav::output::{FileKind, check_file_replaceable};
 use mosaicnav::plan::distance::{distance_transform, distance_transform_gpu};
 use mosaicnav::plan::npy;
 use mosaicnav::raster;
+use mosaicnav::raster::ImageView;
 
 #[derive(clap::Args)]
 pub struct DistanceArgs {
@@ -35,15 +36,16 @@ pub fn run(a: DistanceArgs) -> Result<()> {
     let img = raster::load_grey_within(mask_path, &raster::ImageLimits::MASK)?;
     let mask = img.to_mask();
     let (dt, device) = if a.cpu {
-        let dt = distance_transform(&mask, img.width, img.height)
+        let dt = distance_transform(ImageView::new(img.width, img.height, &mask))
             .with_context(|| format!("distance transform of {}", mask_path.display()))?;
         (dt, "cpu".to_string())
     } else {
         let ctx =
             GpuContext::new().context("the GPU distance transform (--cpu runs the CPU twin)")?;
         let kernel = DistanceKernel::new(&ctx)?;
-        let dt = distance_transform_gpu(&ctx, &kernel, &mask, img.width, img.height)
-            .with_context(|| format!("distance transform of {}", mask_path.display()))?;
+        let dt =
+            distance_transform_gpu(&ctx, &kernel, ImageView::new(img.width, img.height, &mask))
+                .with_context(|| format!("distance transform of {}", mask_path.display()))?;
         (dt, ctx.describe())
     };
     npy::write_npy_f32(out, &dt)?;

@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 use mosaicnav::gpu::GpuContext;
 use mosaicnav::mission::{MissionSpec, VisionPoseSource, clicked_goals};
 use mosaicnav::mosaic::map::Map;
+use mosaicnav::raster::ImageView;
 use mosaicnav::report::mission::{MISSION_OUTPUT, OUTPUT_FILES, write_outputs};
 use mosaicnav::sim::Effects;
 use mosaicnav::sim::mission::{DriftingPoseSource, Localization, SimSpec, TruthPoseSource};
@@ -96,9 +97,7 @@ fn spec(a: &MissionArgs, map: &Map) -> Result<SimSpec> {
             // Clicked-like goals: 3 loops of 5 points, 1 m from the border.
             let route = mosaicnav::control::RouteConfig::default();
             let planner = mosaicnav::control::RoutePlanner::new(
-                &map.mask.to_mask(),
-                map.mask.width,
-                map.mask.height,
+                ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
                 &route,
             )?;
             clicked_goals(map, &planner, 3, 5, 1.0)?

@@ -14,6 +14,7 @@ use mosaicnav::plan::cost::{CostConfig, build_cost_map};
 use mosaicnav::plan::planner::{Plan, plan_on_cost, plan_on_map};
 use mosaicnav::plan::waypoints::WaypointConfig;
 use mosaicnav::plan::{Grid, npy};
+use mosaicnav::raster::ImageView;
 use mosaicnav::raster::{self, PlanarRgb};
 use mosaicnav::report::{PlanFigure, plan_figure, save_png};
 
@@ -129,8 +130,12 @@ fn plan_mask(
         scale: req.scale.unwrap_or(CostConfig::default().scale),
         ..CostConfig::default()
     };
-    let map = build_cost_map(&mask, w, h, avoid.as_deref(), &config)
-        .with_context(|| format!("cost map of {}", mask_path.display()))?;
+    let map = build_cost_map(
+        ImageView::new(w, h, &mask),
+        avoid.as_deref().map(|a| ImageView::new(w, h, a)),
+        &config,
+    )
+    .with_context(|| format!("cost map of {}", mask_path.display()))?;
     let p = plan_on_map(&map, req.from, req.to, waypoint_cfg)?;
     let background = if req.plot.is_some() {
         let pic = mosaic_path

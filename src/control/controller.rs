@@ -173,6 +173,7 @@ mod tests {
     use crate::control::route::RoutePlanner;
     use crate::control::thrusters::{AxisModel, ThrusterLayout};
     use crate::geometry::camera::{CameraPose, Intrinsics, down_looking_base};
+    use crate::raster::ImageView;
 
     fn controller(goals: Vec<[f64; 2]>) -> Controller {
         let intr = Intrinsics::with_size(160, 120).unwrap();
@@ -201,7 +202,11 @@ mod tests {
             },
         };
         let cfg = ControllerConfig::default();
-        let planner = RoutePlanner::new(&vec![255u8; 200 * 200], 200, 200, &cfg.route).unwrap();
+        let planner = RoutePlanner::new(
+            ImageView::new(200, 200, &vec![255u8; 200 * 200]),
+            &cfg.route,
+        )
+        .unwrap();
         let h = CameraPose::looking_down(2.0, 2.0, 2.0, 0.0)
             .h_frame_to_world(&intr, 0.02)
             .unwrap();

@@ -17,6 +17,7 @@ use crate::plan::PlanError;
 use crate::plan::cost::{CostConfig, CostMap, build_cost_map};
 use crate::plan::planner::plan_on_map;
 use crate::plan::waypoints::WaypointConfig;
+use crate::raster::ImageView;
 
 /// Radii and planning parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -90,15 +91,10 @@ pub struct RoutePlanner {
 }
 
 impl RoutePlanner {
-    /// Builds the cost map from the valid mask (non-zero = covered), `width × height`.
-    pub fn new(
-        mask: &[u8],
-        width: usize,
-        height: usize,
-        cfg: &RouteConfig,
-    ) -> Result<Self, ControlError> {
+    /// Builds the cost map from the map's valid mask (non-zero = covered), mosaic pixels.
+    pub fn new(mask: ImageView<'_, u8>, cfg: &RouteConfig) -> Result<Self, ControlError> {
         Ok(Self {
-            cost: build_cost_map(mask, width, height, None, &cfg.cost)?,
+            cost: build_cost_map(mask, None, &cfg.cost)?,
             waypoints: cfg.waypoints,
         })
     }
@@ -117,7 +113,7 @@ impl RoutePlanner {
                 self.cost.full_width, self.cost.full_height
             ))
         })?;
-        let valid = self.cost.valid.get(cell).copied().unwrap_or(0);
+        let valid = self.cost.valid.at(cell).copied().unwrap_or(0);
         if valid == 0 {
             return Err(outside(format!(
                 "it is outside the mosaic's valid region (planning cell {cell} at {} px per cell is not fully covered)",
@@ -358,7 +354,10 @@ mod tests {
             switch_radius_m: 0.04,
             ..RouteConfig::default()
         };
-        (RoutePlanner::new(&mask, w, h, &cfg).unwrap(), cfg)
+        (
+            RoutePlanner::new(ImageView::new(w, h, &mask), &cfg).unwrap(),
+            cfg,
+        )
     }
 
     #[test]

@@ -14,6 +14,7 @@ use crate::geometry::Homography;
 use crate::geometry::camera::Intrinsics;
 use crate::mosaic::map::Map;
 use crate::nav::Prior;
+use crate::raster::ImageView;
 
 /// What [`prepare`] found: the checked map geometry and the planner.
 #[derive(Clone, Debug)]
@@ -135,9 +136,7 @@ pub fn prepare_checked(
     };
     let mask = map.mask.to_mask();
     let planner = RoutePlanner::new(
-        &mask,
-        map.mask.width,
-        map.mask.height,
+        ImageView::new(map.mask.width, map.mask.height, &mask),
         &spec.controller.route,
     )?;
     planner.check("start", start_px)?;
@@ -214,7 +213,7 @@ pub fn clicked_goals(
                 .cost
                 .full_to_cell(p[0], p[1])
                 .ok()
-                .and_then(|c| planner.cost.clearance.get(c).copied())
+                .and_then(|c| planner.cost.clearance.at(c).copied())
                 .is_some_and(|d| f64::from(d) >= clear_cells)
     };
     let mut goals = Vec::new();

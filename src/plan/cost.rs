@@ -33,6 +33,7 @@
 
 use super::distance::distance_transform;
 use super::{Cell, Grid, PlanError, cell_count, check_len};
+use crate::raster::ImageView;
 
 /// Cost of a cell the vehicle must never enter (outside the valid region, or avoided with
 /// the default infinite penalty). Dijkstra treats every `+∞` cell as impassable.
@@ -195,12 +196,11 @@ pub fn reduced_size(width: usize, height: usize, scale: usize) -> (usize, usize)
 /// Reduces a mask by `scale`, `all = true`: a cell is 1 iff all its pixels exist and are
 /// non-zero; `all = false`: a cell is 1 iff any of its pixels is non-zero.
 pub fn reduce_mask(
-    mask: &[u8],
-    width: usize,
-    height: usize,
+    mask: ImageView<'_, u8>,
     scale: usize,
     all: bool,
 ) -> Result<Grid<u8>, PlanError> {
+    let (width, height, mask) = (mask.width, mask.height, mask.data);
     check_len(width, height, mask.len())?;
     if scale == 0 {
         return Err(PlanError::InvalidConfig {
@@ -229,7 +229,7 @@ pub fn reduce_mask(
             out[cy * rw + cx] = u8::from(v);
         }
     }
-    Grid::new(rw, rh, out)
+    Grid::from_cells(rw, rh, out)
 }
 
 /// Builds the cost map from the full-resolution valid mask (non-zero = valid) and an optional
@@ -238,18 +238,17 @@ pub fn reduce_mask(
 /// Errors: mask/size mismatch, empty mask, no valid cell after the reduction, invalid
 /// [`CostConfig`].
 pub fn build_cost_map(
-    valid_mask: &[u8],
-    width: usize,
-    height: usize,
-    avoid_mask: Option<&[u8]>,
+    valid: ImageView<'_, u8>,
+    avoid: Option<ImageView<'_, u8>>,
     config: &CostConfig,
 ) -> Result<CostMap, PlanError> {
+    let (width, height, valid_mask) = (valid.width, valid.height, valid.data);
     config.validate()?;
     check_len(width, height, valid_mask.len())?;
     if valid_mask.is_empty() {
         return Err(PlanError::EmptyGrid { width, height });
     }
-    let valid = reduce_mask(valid_mask, width, height, config.scale, true)?;
+    let valid = reduce_mask(valid, config.scale, true)?;
     if !valid.data.contains(&1) {
         return Err(PlanError::NoValidRegion {
             width,
@@ -257,17 +256,19 @@ pub fn build_cost_map(
             scale: config.scale,
         });
     }
-    let avoid = match avoid_mask {
+    let avoid = match avoid {
         Some(a) => {
-            if a.len() != valid_mask.len() {
+            // Both masks cover the same mosaic pixels: the avoid mask must be the valid
+            // mask's size (a wrong length or a transposed shape alike).
+            if a.data.len() != valid_mask.len() || a.width != width || a.height != height {
                 return Err(PlanError::DimensionMismatch {
                     width,
                     height,
                     expected: valid_mask.len(),
-                    actual: a.len(),
+                    actual: a.data.len(),
                 });
             }
-            Some(reduce_mask(a, width, height, config.scale, false)?)
+            Some(reduce_mask(a, config.scale, false)?)
         }
         None => None,
     };
@@ -281,7 +282,7 @@ pub fn build_cost_map(
         padded[(y + 1) * pw + 1..(y + 1) * pw + 1 + rw]
             .copy_from_slice(&valid.data[y * rw..(y + 1) * rw]);
     }
-    let dist = distance_transform(&padded, pw, ph)?;
+    let dist = distance_transform(ImageView::new(pw, ph, &padded))?;
 
     let mut clearance = Vec::with_capacity(rw * rh);
     let mut cost = Vec::with_capacity(rw * rh);
@@ -302,8 +303,8 @@ pub fn build_cost_map(
         }
     }
     Ok(CostMap {
-        cost: Grid::new(rw, rh, cost)?,
-        clearance: Grid::new(rw, rh, clearance)?,
+        cost: Grid::from_cells(rw, rh, cost)?,
+        clearance: Grid::from_cells(rw, rh, clearance)?,
         valid,
         scale: config.scale,
         full_width: width,
@@ -324,11 +325,11 @@ mod tests {
             1, 1, 1, 1, 1,
             1, 1, 1, 1, 1,
         ];
-        let all = reduce_mask(&m, 5, 3, 2, true).unwrap();
+        let all = reduce_mask(ImageView::new(5, 3, &m), 2, true).unwrap();
         assert_eq!((all.width, all.height), (3, 2));
         // Cell (1,0) holds the invalid pixel; column 2 and row 1 are partial → invalid.
         assert_eq!(all.data, vec![1, 0, 0, 0, 0, 0]);
-        let any = reduce_mask(&m, 5, 3, 2, false).unwrap();
+        let any = reduce_mask(ImageView::new(5, 3, &m), 2, false).unwrap();
         assert_eq!(any.data, vec![1, 1, 1, 1, 1, 1]);
     }
 
@@ -343,7 +344,7 @@ mod tests {
             }
         }
         let cfg = CostConfig::default();
-        let map = build_cost_map(&m, w, h, None, &cfg).unwrap();
+        let map = build_cost_map(ImageView::new(w, h, &m), None, &cfg).unwrap();
         assert_eq!((map.cost.width, map.cost.height), (10, 6));
         let row = 3;
         let c: Vec<f64> = (0..10).map(|x| map.cost.data[row * 10 + x]).collect();
@@ -360,9 +361,7 @@ mod tests {
     #[test]
     fn fully_valid_mask_counts_grid_edge_as_border() {
         let map = build_cost_map(
-            &[1u8; 64],
-            8,
-            8,
+            ImageView::new(8, 8, &[1u8; 64]),
             None,
             &CostConfig {
                 scale: 1,
@@ -384,16 +383,30 @@ mod tests {
             scale: 2,
             ..CostConfig::default()
         };
-        let map = build_cost_map(&valid, w, h, Some(&avoid), &cfg).unwrap();
+        let map = build_cost_map(
+            ImageView::new(w, h, &valid),
+            Some(ImageView::new(w, h, &avoid)),
+            &cfg,
+        )
+        .unwrap();
         assert_eq!(map.cost.data[2 * 4 + 2], FORBIDDEN_COST);
         let cfg_pen = CostConfig {
             avoid_penalty: 100.0,
             ..cfg
         };
-        let map2 = build_cost_map(&valid, w, h, Some(&avoid), &cfg_pen).unwrap();
+        let map2 = build_cost_map(
+            ImageView::new(w, h, &valid),
+            Some(ImageView::new(w, h, &avoid)),
+            &cfg_pen,
+        )
+        .unwrap();
         assert!((map2.cost.data[2 * 4 + 2] - map.cost.data[4 + 1] - 100.0).abs() < 1e-9);
         assert!(matches!(
-            build_cost_map(&valid, w, h, Some(&avoid[..10]), &cfg),
+            build_cost_map(
+                ImageView::new(w, h, &valid),
+                Some(ImageView::new(w, h, &avoid[..10])),
+                &cfg
+            ),
             Err(PlanError::DimensionMismatch { .. })
         ));
     }
@@ -420,7 +433,7 @@ mod tests {
             },
         ] {
             assert!(matches!(
-                build_cost_map(&m, 2, 2, None, &cfg),
+                build_cost_map(ImageView::new(2, 2, &m), None, &cfg),
                 Err(PlanError::InvalidConfig { .. })
             ));
         }

@@ -106,7 +106,7 @@ pub fn validate_costs(cost: &Grid<f64>) -> Result<(), PlanError> {
 }
 
 fn check_endpoint(cost: &Grid<f64>, cell: Cell, what: &'static str) -> Result<(), PlanError> {
-    match cost.get(cell) {
+    match cost.at(cell) {
         None => Err(PlanError::OutOfGrid {
             what,
             cell,
@@ -386,7 +386,7 @@ pub fn path_cost(cost: &Grid<f64>, cells: &[Cell]) -> Result<f64, PlanError> {
     let Some(&first) = cells.first() else {
         return Err(PlanError::EmptyPath);
     };
-    let mut prev_cost = *cost.get(first).ok_or(PlanError::OutOfGrid {
+    let mut prev_cost = *cost.at(first).ok_or(PlanError::OutOfGrid {
         what: "path",
         cell: first,
         width: cost.width,
@@ -395,7 +395,7 @@ pub fn path_cost(cost: &Grid<f64>, cells: &[Cell]) -> Result<f64, PlanError> {
     let mut total = 0.0;
     for (k, pair) in cells.windows(2).enumerate() {
         let (a, b) = (pair[0], pair[1]);
-        let cb = *cost.get(b).ok_or(PlanError::OutOfGrid {
+        let cb = *cost.at(b).ok_or(PlanError::OutOfGrid {
             what: "path",
             cell: b,
             width: cost.width,
@@ -487,7 +487,7 @@ mod tests {
         assert_eq!(r.cells.last(), Some(&goal));
         for p in &r.cells {
             assert!(
-                grid.get(*p).unwrap().is_finite(),
+                grid.at(*p).unwrap().is_finite(),
                 "forbidden cell {p} on path"
             );
         }
@@ -524,8 +524,8 @@ mod tests {
                 }
                 Err(PlanError::ForbiddenEndpoint { .. }) => {
                     assert!(
-                        grid.get(start).unwrap().is_infinite()
-                            || grid.get(goal).unwrap().is_infinite()
+                        grid.at(start).unwrap().is_infinite()
+                            || grid.at(goal).unwrap().is_infinite()
                     );
                 }
                 Err(PlanError::Unreachable { .. }) => assert!(want.is_infinite()),

@@ -34,6 +34,7 @@
 use super::{Grid, PlanError, check_len};
 use crate::gpu::GpuContext;
 use crate::gpu::distance::DistanceKernel;
+use crate::raster::ImageView;
 
 /// Value that marks "no background seen yet" in the 1-D passes. Any sample at or above
 /// [`INFINITE_THRESHOLD`] is treated as `+∞`. Same value as the GPU kernel's sentinel.
@@ -46,17 +47,14 @@ pub const INFINITE_THRESHOLD: f64 = 0.5 * INFINITE_SENTINEL;
 /// Euclidean distance (pixels) from every non-zero pixel of `mask` to the nearest zero pixel;
 /// 0 on zero pixels.
 ///
-/// Errors: [`PlanError::DimensionMismatch`] when `mask.len() != width · height`,
+/// Errors: [`PlanError::DimensionMismatch`] when `mask.data.len() != width · height`,
 /// [`PlanError::EmptyGrid`] for a 0-sized mask, [`PlanError::NoBackground`] when no pixel is
 /// zero (every distance would be infinite).
-pub fn distance_transform(
-    mask: &[u8],
-    width: usize,
-    height: usize,
-) -> Result<Grid<f32>, PlanError> {
-    let squared = squared_distance_transform(mask, width, height)?;
+pub fn distance_transform(mask: ImageView<'_, u8>) -> Result<Grid<f32>, PlanError> {
+    let (width, height) = (mask.width, mask.height);
+    let squared = squared_distance_transform(mask)?;
     let data = squared.data.iter().map(|&d2| d2.sqrt() as f32).collect();
-    Grid::new(width, height, data)
+    Grid::from_cells(width, height, data)
 }
 
 /// [`distance_transform`] on the device ([`DistanceKernel`]), with the same checks and errors
@@ -64,11 +62,10 @@ pub fn distance_transform(
 pub fn distance_transform_gpu(
     ctx: &GpuContext,
     kernel: &DistanceKernel,
-    mask: &[u8],
-    width: usize,
-    height: usize,
+    mask: ImageView<'_, u8>,
 ) -> Result<Grid<f32>, PlanError> {
-    check_mask(mask, width, height)?;
+    let (width, height) = (mask.width, mask.height);
+    check_mask(mask.data, width, height)?;
     let too_large = || PlanError::TooLarge {
         width,
         height,
@@ -76,8 +73,8 @@ pub fn distance_transform_gpu(
     };
     let w = u32::try_from(width).map_err(|_| too_large())?;
     let h = u32::try_from(height).map_err(|_| too_large())?;
-    let data = kernel.transform(ctx, mask, w, h)?;
-    Grid::new(width, height, data)
+    let data = kernel.transform(ctx, mask.data, w, h)?;
+    Grid::from_cells(width, height, data)
 }
 
 /// The checks every transform makes: size, non-empty, at least one zero pixel.
@@ -94,11 +91,9 @@ fn check_mask(mask: &[u8], width: usize, height: usize) -> Result<(), PlanError>
 
 /// Squared Euclidean distance transform in `f64` (exact integers); see
 /// [`distance_transform`] for semantics and errors.
-pub fn squared_distance_transform(
-    mask: &[u8],
-    width: usize,
-    height: usize,
-) -> Result<Grid<f64>, PlanError> {
+pub fn squared_distance_transform(mask: ImageView<'_, u8>) -> Result<Grid<f64>, PlanError> {
+    let (width, height) = (mask.width, mask.height);
+    let mask = mask.data;
     check_mask(mask, width, height)?;
 
     let mut f: Vec<f64> = mask
@@ -128,7 +123,7 @@ pub fn squared_distance_transform(
         line[..width].copy_from_slice(row);
         lower_envelope_1d(&line[..width], row, &mut v, &mut z);
     }
-    Grid::new(width, height, f)
+    Grid::from_cells(width, height, f)
 }
 
 /// 1-D squared distance transform `out(q) = min_p [(q − p)² + f(p)]` over one line.
@@ -215,7 +210,7 @@ mod tests {
     const EDT_TOL_PX: f64 = 1e-4;
 
     fn check(mask: &[u8], w: usize, h: usize) {
-        let got = distance_transform(mask, w, h).unwrap();
+        let got = distance_transform(ImageView::new(w, h, mask)).unwrap();
         assert_eq!((got.width, got.height), (w, h));
         let want = brute_force(mask, w, h);
         for (i, (&g, &want)) in got.data.iter().zip(&want).enumerate() {
@@ -266,7 +261,7 @@ mod tests {
         let mut m = vec![1u8; w * h];
         m[11 * w + 30] = 0;
         check(&m, w, h);
-        let d = distance_transform(&m, w, h).unwrap();
+        let d = distance_transform(ImageView::new(w, h, &m)).unwrap();
         // Corner (0, 28) is at (−30, 17) from the zero pixel.
         let want = (30.0f64 * 30.0 + 17.0 * 17.0).sqrt();
         assert!((d.data[28 * w] as f64 - want).abs() <= EDT_TOL_PX);
@@ -274,7 +269,7 @@ mod tests {
 
     #[test]
     fn all_zero_mask_is_all_zero() {
-        let d = distance_transform(&[0u8; 12], 4, 3).unwrap();
+        let d = distance_transform(ImageView::new(4, 3, &[0u8; 12])).unwrap();
         assert!(d.data.iter().all(|&v| v == 0.0));
     }
 
@@ -282,14 +277,14 @@ mod tests {
     fn border_is_not_background() {
         // 1×5 line with a zero at the left end only: distances grow to the right edge, the
         // image edge itself does not count as background.
-        let d = distance_transform(&[0, 1, 1, 1, 1], 5, 1).unwrap();
+        let d = distance_transform(ImageView::new(5, 1, &[0, 1, 1, 1, 1])).unwrap();
         assert_eq!(d.data, vec![0.0, 1.0, 2.0, 3.0, 4.0]);
     }
 
     #[test]
     fn no_background_is_an_error() {
         assert!(matches!(
-            distance_transform(&[1u8; 6], 3, 2),
+            distance_transform(ImageView::new(3, 2, &[1u8; 6])),
             Err(PlanError::NoBackground {
                 width: 3,
                 height: 2
@@ -300,11 +295,11 @@ mod tests {
     #[test]
     fn bad_dimensions_are_errors() {
         assert!(matches!(
-            distance_transform(&[0u8; 5], 3, 2),
+            distance_transform(ImageView::new(3, 2, &[0u8; 5])),
             Err(PlanError::DimensionMismatch { .. })
         ));
         assert!(matches!(
-            distance_transform(&[], 0, 4),
+            distance_transform(ImageView::new(0, 4, &[])),
             Err(PlanError::EmptyGrid { .. })
         ));
     }

@@ -32,17 +32,19 @@ pub mod waypoints;
 
 use thiserror::Error;
 
-/// A row-major 2-D grid: the value of cell `(x, y)` is `data[y * width + x]`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Grid<T> {
-    pub width: usize,
-    pub height: usize,
-    pub data: Vec<T>,
-}
+use crate::raster::Image;
 
-impl<T> Grid<T> {
-    /// Wraps `data`, checking that it holds exactly `width · height` values.
-    pub fn new(width: usize, height: usize, data: Vec<T>) -> Result<Self, PlanError> {
+/// A row-major 2-D grid of cells, on the crate's one image type: the value of cell `(x, y)`
+/// is `data[y * width + x]`. Planning's own constructors ([`Image::from_cells`],
+/// [`Image::filled_cells`]) report a wrong size as a [`PlanError`], the error `mosaicnav plan`
+/// prints; its accessors ([`Image::contains`], [`Image::at`]) take a [`Cell`].
+pub type Grid<T> = Image<T>;
+
+/// Planning's side of [`Image`]: constructors with [`PlanError`]s and [`Cell`] accessors.
+impl<T> Image<T> {
+    /// Wraps `data` as a grid, checking that it holds exactly `width · height` values
+    /// ([`PlanError::DimensionMismatch`] otherwise, [`PlanError::TooLarge`] on overflow).
+    pub fn from_cells(width: usize, height: usize, data: Vec<T>) -> Result<Self, PlanError> {
         check_len(width, height, data.len())?;
         Ok(Self {
             width,
@@ -51,23 +53,13 @@ impl<T> Grid<T> {
         })
     }
 
-    /// Number of cells (`width · height`).
-    pub fn len(&self) -> usize {
-        self.data.len()
-    }
-
-    /// True when the grid has no cell.
-    pub fn is_empty(&self) -> bool {
-        self.data.is_empty()
-    }
-
     /// Whether `cell` lies inside the grid.
     pub fn contains(&self, cell: Cell) -> bool {
         cell.x < self.width && cell.y < self.height
     }
 
     /// The value at `cell`, `None` outside the grid.
-    pub fn get(&self, cell: Cell) -> Option<&T> {
+    pub fn at(&self, cell: Cell) -> Option<&T> {
         if self.contains(cell) {
             self.data.get(cell.y * self.width + cell.x)
         } else {
@@ -76,9 +68,10 @@ impl<T> Grid<T> {
     }
 }
 
-impl<T: Clone> Grid<T> {
-    /// A `width × height` grid with every cell set to `value`.
-    pub fn filled(width: usize, height: usize, value: T) -> Result<Self, PlanError> {
+impl<T: Clone> Image<T> {
+    /// A `width × height` grid with every cell set to `value`; [`PlanError::TooLarge`] where
+    /// the cell count overflows.
+    pub fn filled_cells(width: usize, height: usize, value: T) -> Result<Self, PlanError> {
         let n = cell_count(width, height)?;
         Ok(Self {
             width,
@@ -241,8 +234,8 @@ mod tests {
 
     #[test]
     fn grid_new_checks_length() {
-        assert!(Grid::new(3, 2, vec![0u8; 6]).is_ok());
-        let err = Grid::new(3, 2, vec![0u8; 5]);
+        assert!(Grid::from_cells(3, 2, vec![0u8; 6]).is_ok());
+        let err = Grid::from_cells(3, 2, vec![0u8; 5]);
         assert!(matches!(
             err,
             Err(PlanError::DimensionMismatch {
@@ -252,7 +245,7 @@ mod tests {
             })
         ));
         assert!(matches!(
-            Grid::<u8>::filled(usize::MAX, 2, 0),
+            Grid::<u8>::filled_cells(usize::MAX, 2, 0),
             Err(PlanError::TooLarge { .. })
         ));
     }
@@ -260,8 +253,8 @@ mod tests {
     #[test]
     fn grid_get_is_row_major() {
         let g = Grid::new(3, 2, vec![0, 1, 2, 3, 4, 5]).unwrap();
-        assert_eq!(g.get(Cell::new(2, 1)), Some(&5));
-        assert_eq!(g.get(Cell::new(0, 1)), Some(&3));
-        assert_eq!(g.get(Cell::new(3, 0)), None);
+        assert_eq!(g.at(Cell::new(2, 1)), Some(&5));
+        assert_eq!(g.at(Cell::new(0, 1)), Some(&3));
+        assert_eq!(g.at(Cell::new(3, 0)), None);
     }
 }

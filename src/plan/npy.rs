@@ -217,13 +217,13 @@ pub fn decode_npy(bytes: &[u8]) -> Result<NpyArray, PlanError> {
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
             .collect();
-        NpyArray::F32(Grid::new(cols, rows, data)?)
+        NpyArray::F32(Grid::from_cells(cols, rows, data)?)
     } else {
         let data = body
             .chunks_exact(8)
             .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
             .collect();
-        NpyArray::F64(Grid::new(cols, rows, data)?)
+        NpyArray::F64(Grid::from_cells(cols, rows, data)?)
     })
 }
 

@@ -105,6 +105,7 @@ fn plan_cells(
 mod tests {
     use super::*;
     use crate::plan::cost::{CostConfig, build_cost_map};
+    use crate::raster::ImageView;
 
     #[test]
     fn mask_plan_maps_cells_back_to_pixels_and_stays_valid() {
@@ -120,7 +121,7 @@ mod tests {
             scale: 2,
             ..CostConfig::default()
         };
-        let map = build_cost_map(&mask, w, h, None, &cfg).unwrap();
+        let map = build_cost_map(ImageView::new(w, h, &mask), None, &cfg).unwrap();
         let plan = plan_on_map(&map, (5.0, 5.0), (58.0, 5.0), &WaypointConfig::default()).unwrap();
         // Pixel 5 is in cell 2, whose centre is pixel (2 + 0.5)·2 − 0.5 = 4.5.
         assert_eq!(plan.path[0], [4.5, 4.5]);
@@ -136,7 +137,7 @@ mod tests {
 
     #[test]
     fn cost_plan_rejects_endpoints_off_the_grid() {
-        let cost = Grid::filled(4, 3, 1.0).unwrap();
+        let cost = Grid::filled_cells(4, 3, 1.0).unwrap();
         let wp = WaypointConfig::default();
         let p = plan_on_cost(&cost, (0.0, 0.0), (3.0, 2.0), &wp).unwrap();
         assert_eq!(p.path.last(), Some(&[3.0, 2.0]));

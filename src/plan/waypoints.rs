@@ -70,7 +70,7 @@ pub fn simplify_path(
         return Err(PlanError::EmptyPath);
     }
     for (k, &p) in path.iter().enumerate() {
-        let c = *cost.get(p).ok_or(PlanError::OutOfGrid {
+        let c = *cost.at(p).ok_or(PlanError::OutOfGrid {
             what: "path",
             cell: p,
             width: cost.width,
@@ -121,7 +121,7 @@ fn to_waypoint(c: Cell) -> Waypoint {
 pub fn segment_ok(cost: &Grid<f64>, a: Cell, b: Cell, bound: f64) -> bool {
     let mut ok = true;
     for_each_segment_cell(a, b, |x, y| {
-        let c = cost.get(Cell::new(x, y)).copied().unwrap_or(f64::INFINITY);
+        let c = cost.at(Cell::new(x, y)).copied().unwrap_or(f64::INFINITY);
         if !(c.is_finite() && c <= bound) {
             ok = false;
         }
@@ -168,6 +168,7 @@ mod tests {
     use crate::plan::cost::{CostConfig, build_cost_map};
     use crate::plan::dijkstra::shortest_path;
     use crate::plan::test_util::below;
+    use crate::raster::ImageView;
     use crate::rng::SplitMix64;
 
     fn cells(a: Cell, b: Cell) -> Vec<(usize, usize)> {
@@ -269,7 +270,7 @@ mod tests {
                 scale: 1,
                 ..CostConfig::default()
             };
-            let map = build_cost_map(&mask, w, h, None, &cfg).unwrap();
+            let map = build_cost_map(ImageView::new(w, h, &mask), None, &cfg).unwrap();
             let free: Vec<usize> = (0..w * h)
                 .filter(|&i| map.cost.data[i].is_finite())
                 .collect();

@@ -467,7 +467,7 @@ mod tests {
 
     #[test]
     fn background_must_match_the_grid() {
-        let cost = Grid::filled(3, 3, 1.0).unwrap();
+        let cost = Grid::filled_cells(3, 3, 1.0).unwrap();
         let bg = PlanarRgb {
             width: 20,
             height: 12,

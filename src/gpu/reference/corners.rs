@@ -3,10 +3,13 @@
 //! to the arithmetic it must keep.
 
 use crate::gpu::corners::{CellMax, CornerParams};
+use crate::raster::{GreyImage, GreyView};
 
 /// CPU twin of the corner response (reference, slow): λmin of the box-summed structure
-/// tensor of central-difference gradients; 0 within `radius + 1` of the border.
-pub fn response_reference(img: &[f32], w: usize, h: usize, radius: usize) -> Vec<f32> {
+/// tensor of central-difference gradients; 0 within `radius + 1` of the border. `radius` is
+/// the box half-side, pixels; the response has `img`'s size.
+pub fn response_reference(img: GreyView, radius: usize) -> GreyImage {
+    let (w, h, img) = (img.width, img.height, img.data);
     let px = |x: usize, y: usize| f64::from(img[y * w + x]);
     let grad = |x: usize, y: usize| -> (f64, f64) {
         if x == 0 || y == 0 || x + 1 >= w || y + 1 >= h {
@@ -36,16 +39,16 @@ pub fn response_reference(img: &[f32], w: usize, h: usize, radius: usize) -> Vec
             out[y * w + x] = (0.5 * (a + c) - (hd * hd + b * b).sqrt()) as f32;
         }
     }
-    out
+    GreyImage {
+        width: w,
+        height: h,
+        data: out,
+    }
 }
 
 /// CPU twin of the cell maxima (reference): same cells, margin and tie rule as the shader.
-pub fn cell_maxima_reference(
-    response: &[f32],
-    w: usize,
-    h: usize,
-    params: CornerParams,
-) -> Vec<CellMax> {
+pub fn cell_maxima_reference(response: GreyView, params: CornerParams) -> Vec<CellMax> {
+    let (w, h, response) = (response.width, response.height, response.data);
     let cell = params.cell.max(1) as usize;
     let margin = params.margin as usize;
     let (cx, cy) = (w.div_ceil(cell), h.div_ceil(cell));

@@ -3,9 +3,11 @@
 //! device's half-float rounding applied level by level, so GPU and CPU see the same inputs.
 
 use crate::gpu::pyramid::{LevelEntry, level_sizes, level_table};
+use crate::raster::{GreyImage, GreyView};
 
-/// CPU twin of one pyramid step (reference, slow).
-pub fn downsample_reference(src: &[f32], w: usize, h: usize) -> (Vec<f32>, usize, usize) {
+/// CPU twin of one pyramid step (reference, slow): `⌊w/2⌋ × ⌊h/2⌋`, edges clamped.
+pub fn downsample_reference(src: GreyView) -> GreyImage {
+    let (w, h, src) = (src.width, src.height, src.data);
     let (dw, dh) = (w / 2, h / 2);
     let taps = [1.0f64, 3.0, 3.0, 1.0];
     let at = |x: i64, y: i64| -> f64 {
@@ -25,7 +27,11 @@ pub fn downsample_reference(src: &[f32], w: usize, h: usize) -> (Vec<f32>, usize
             out[y * dw + x] = (acc / 64.0) as f32;
         }
     }
-    (out, dw, dh)
+    GreyImage {
+        width: dw,
+        height: dh,
+        data: out,
+    }
 }
 
 /// The same pyramid on the host (the twin's input): RGBA texels (values rounded to half
@@ -48,7 +54,7 @@ pub fn host_pyramid(rgb: &[f32], w: u32, h: u32, max_levels: usize) -> HostPyram
         if l > 0 {
             let (pw, ph) = sizes[l - 1];
             for p in &mut planes {
-                *p = downsample_reference(p, pw as usize, ph as usize).0;
+                *p = downsample_reference(GreyView::new(pw as usize, ph as usize, p)).data;
             }
         }
         debug_assert_eq!(planes[0].len(), (lw * lh) as usize);
