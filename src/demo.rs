@@ -57,6 +57,7 @@ const SIDE_OVERLAP: f64 = 0.3;
 /// The mission: the paper's seven minutes, its 7 Hz tracking, a mosaic match every 5 s that
 /// takes 1 s (the paper's took about 3 s; ours take 0.1–0.2 s on lavapipe).
 pub const PAPER_MISSION_S: f64 = 420.0;
+/// Mission length `mosaicnav demo` flies without `--mission-seconds`, seconds: the paper's.
 pub const DEFAULT_MISSION_S: f64 = PAPER_MISSION_S;
 const CAMERA_HZ: f64 = 7.0;
 const MATCH_LATENCY_S: f64 = 1.0;
@@ -92,42 +93,58 @@ pub static DEMO_OUTPUT: OutputKind = OutputKind {
 /// command line prints the stage first and then the cause, without repeating it.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
+    /// The survey failed.
     #[error("survey")]
     Sim(#[from] crate::sim::SimError),
+    /// Building the map failed.
     #[error("build")]
     Build(#[from] crate::mosaic::build::BuildError),
+    /// Reading the map back failed.
     #[error("map")]
     Map(#[from] MapError),
+    /// The mission failed.
     #[error("mission")]
     Mission(#[from] MissionError),
     /// Writing the mission's record.
     #[error("mission record")]
     Report(#[from] ReportError),
+    /// Placing the goals failed.
     #[error("control")]
     Control(#[from] crate::control::ControlError),
+    /// The demo's camera is unusable.
     #[error("camera")]
     Camera(#[from] crate::geometry::camera::CameraError),
+    /// Writing an output refused or failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
     /// A file or folder of the demo could not be read or made.
     #[error("{what} {path}")]
     Io {
+        /// What was being done ("cannot create", "cannot read", …).
         what: &'static str,
+        /// The file or folder.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// A JSON file of the demo could not be parsed or encoded.
     #[error("{what} {path}")]
     Json {
+        /// What was being done ("cannot write", "cannot parse").
         what: &'static str,
+        /// The file.
         path: PathBuf,
+        /// The JSON error.
         #[source]
         source: serde_json::Error,
     },
     /// The built map has no floor scale, so it cannot be tied to the world.
     #[error("not metric {path}: no h_mosaic_to_floor")]
-    NotMetric { path: PathBuf },
+    NotMetric {
+        /// The map folder.
+        path: PathBuf,
+    },
 }
 
 fn io(what: &'static str, path: &Path, source: std::io::Error) -> DemoError {
@@ -175,6 +192,7 @@ pub struct DemoReport {
     pub outputs: Vec<PathBuf>,
 }
 
+/// Wall time of the demo's stages, seconds.
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoTimes {
     /// Survey (world and frames), s.

@@ -34,23 +34,41 @@ use std::path::{Path, PathBuf};
 /// Errors of preparing or committing an output.
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {
+    /// The output cannot be used as asked (it holds something else, or `--force` is missing).
     #[error("output {path} cannot be used: {why}")]
-    Refused { path: PathBuf, why: String },
+    Refused {
+        /// The output.
+        path: PathBuf,
+        /// Why, in words.
+        why: String,
+    },
+    /// Another run holds the output's lock.
     #[error(
         "output {path} is busy: another mosaicnav run (pid {holder}) is writing it; wait for it to finish or choose another output"
     )]
-    Busy { path: PathBuf, holder: String },
+    Busy {
+        /// The output.
+        path: PathBuf,
+        /// The holder's pid, as its lock file says.
+        holder: String,
+    },
+    /// Preparing or committing the output failed.
     #[error("I/O error on {path}")]
     Io {
+        /// The file or folder.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// The folder an output goes into does not let us create anything in it.
     #[error("output {path} cannot be used: cannot write in {dir}")]
     NotWritable {
+        /// The output.
         path: PathBuf,
+        /// The folder it goes into.
         dir: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
@@ -800,7 +818,9 @@ fn rename_noreplace(from: &Path, to: &Path) -> std::io::Result<()> {
 /// would write there (a `.npy` grid, a PNG picture, our text formats).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FileKind {
+    /// A `.npy` grid (its magic is checked).
     Npy,
+    /// A PNG picture (its signature is checked).
     Png,
     /// A text file we write (TUM trajectory, CSV, JSON): replaced when it is valid UTF-8.
     Text,

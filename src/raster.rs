@@ -20,43 +20,64 @@ pub enum RasterError {
     /// The file could not be read (missing, not a regular file, too large, an I/O error).
     #[error("cannot read image {path}")]
     Read {
+        /// The file.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// The file's bytes are not an image the decoder reads.
     #[error("cannot decode image {path}")]
     Decode {
+        /// The file.
         path: PathBuf,
+        /// The decoder's error.
         #[source]
         source: image::ImageError,
     },
     /// The file holds no bytes.
     #[error("cannot decode image {path}: the file is empty")]
-    EmptyFile { path: PathBuf },
+    EmptyFile {
+        /// The file.
+        path: PathBuf,
+    },
     /// A JPEG cut short (it would otherwise decode with its missing part grey).
     #[error(
         "cannot decode image {path}: the JPEG is truncated (it does not end with the \
          end-of-image marker)"
     )]
-    TruncatedJpeg { path: PathBuf },
+    TruncatedJpeg {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The image decodes to no pixel.
     #[error("image {path} is empty ({width}×{height})")]
     Empty {
+        /// The file.
         path: PathBuf,
+        /// Its width, pixels.
         width: u32,
+        /// Its height, pixels.
         height: u32,
     },
+    /// The image is larger than [`ImageLimits`] allow for what it is read as.
     #[error("image {path} is {width}×{height}: {why}")]
     TooLarge {
+        /// The file.
         path: PathBuf,
+        /// Its width, pixels.
         width: u32,
+        /// Its height, pixels.
         height: u32,
+        /// Which limit it passes, in words.
         why: String,
     },
     /// The image could not be encoded or written.
     #[error("cannot write image {path}")]
     Write {
+        /// The file.
         path: PathBuf,
+        /// The encoder's error.
         #[source]
         source: image::ImageError,
     },
@@ -66,17 +87,27 @@ pub enum RasterError {
          were first read"
     )]
     Changed {
+        /// The file.
         path: PathBuf,
+        /// Its width now, pixels.
         width: usize,
+        /// Its height now, pixels.
         height: usize,
+        /// Its width at the first read, pixels.
         expected_w: usize,
+        /// Its height at the first read, pixels.
         expected_h: usize,
     },
+    /// A buffer whose length is not `width · height · channels`.
     #[error("image data of {got} values does not fill {width}×{height}×{channels}")]
     BadSize {
+        /// Width, pixels.
         width: usize,
+        /// Height, pixels.
         height: usize,
+        /// Values per pixel.
         channels: usize,
+        /// Values given.
         got: usize,
     },
 }
@@ -315,6 +346,7 @@ where
         })
 }
 
+/// A value in [0, 1] as an 8-bit code: clamped, ×255, rounded half up (as `f32::round` on the non-negative range, without its cost).
 pub fn unit_to_u8(v: f32) -> u8 {
     let x = v.clamp(0.0, 1.0) * 255.0;
     let i = x as u32;

@@ -33,27 +33,47 @@ pub use thrusters::{AxisModel, ThrusterCommand, ThrusterLayout, VehicleModel, Ve
 /// Errors of the control layer.
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
+    /// A controller or route setting out of its range.
     #[error("bad {name} = {value}: {why}")]
     BadParameter {
+        /// The setting's name.
         name: String,
+        /// Its value.
         value: f64,
+        /// Why it is refused.
         why: String,
     },
+    /// A point (start, goal, estimate) that is off the map's valid region.
     #[error("{what} at mosaic pixel ({x}, {y}) cannot be used: {why}")]
     OutsideMap {
+        /// What the point is.
         what: String,
+        /// Its x, mosaic pixels.
         x: f64,
+        /// Its y, mosaic pixels.
         y: f64,
+        /// Why it cannot be used.
         why: String,
     },
+    /// No route joins the two points over the valid region.
     #[error("no path from mosaic pixel ({}, {}) to ({}, {}) over the valid region: {why}", from[0], from[1], to[0], to[1])]
     Unreachable {
+        /// Start `[x, y]`, mosaic pixels.
         from: [f64; 2],
+        /// Goal `[x, y]`, mosaic pixels.
         to: [f64; 2],
+        /// Why, in words.
         why: String,
     },
+    /// A homography (an estimate, the map's mosaic → floor) that cannot drive the vehicle.
     #[error("homography {what} cannot drive the vehicle: {why}")]
-    BadHomography { what: String, why: String },
+    BadHomography {
+        /// Which homography.
+        what: String,
+        /// Why, in words.
+        why: String,
+    },
+    /// Planning the route failed.
     #[error(transparent)]
     Plan(#[from] crate::plan::PlanError),
 }

@@ -31,33 +31,63 @@ use super::Homography;
 /// Errors of the camera model.
 #[derive(Debug, thiserror::Error)]
 pub enum CameraError {
+    /// A frame size the camera model refuses.
     #[error("bad {what} size {width}×{height}: {why}")]
     BadSize {
+        /// What the size is of.
         what: String,
+        /// Width, pixels.
         width: usize,
+        /// Height, pixels.
         height: usize,
+        /// Why it is refused.
         why: String,
     },
+    /// An intrinsic parameter out of its range.
     #[error("bad {name} = {value}: {why}")]
     BadParameter {
+        /// The parameter's name ("fx", "hfov", …).
         name: String,
+        /// Its value.
         value: f64,
+        /// Why it is refused.
         why: String,
     },
     #[error("altitude must be finite and above the floor (> 0 m), got {altitude} m")]
-    BadAltitude { altitude: f64 },
+    BadAltitude {
+        /// The altitude given, metres.
+        altitude: f64,
+    },
+    /// A tilted camera whose frame reaches above the horizon, so part of it sees no floor.
     #[error(
         "the camera (altitude {altitude} m) sees the horizon: part of the frame misses the floor"
     )]
-    HorizonInView { altitude: f64 },
+    HorizonInView {
+        /// The camera's altitude over the floor, metres.
+        altitude: f64,
+    },
+    /// A homography that no camera over a plane produces (decomposition failed).
     #[error("the homography {what} does not come from a camera over a plane: {why}")]
-    NotAPlaneHomography { what: String, why: String },
+    NotAPlaneHomography {
+        /// Which homography.
+        what: String,
+        /// Why, in words.
+        why: String,
+    },
+    /// A calibration file whose values are unusable.
     #[error("calibration file {path}: {why}")]
-    Calibration { path: PathBuf, why: String },
+    Calibration {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, in words.
+        why: String,
+    },
     /// The calibration file could not be read.
     #[error("cannot read the calibration file {path}")]
     CalibrationRead {
+        /// The file.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
@@ -67,7 +97,9 @@ pub enum CameraError {
          \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"
     )]
     CalibrationJson {
+        /// The file.
         path: PathBuf,
+        /// The JSON error.
         #[source]
         source: serde_json::Error,
     },
@@ -112,6 +144,7 @@ impl Intrinsics {
         Self::with_fov(width, height, DEFAULT_HFOV_DEG)
     }
 
+    /// Square pixels, the principal point at the image centre and `fx` from the horizontal field of view `hfov_deg` (degrees, in (1, 170)); no distortion.
     pub fn with_fov(width: u32, height: u32, hfov_deg: f64) -> Result<Self, CameraError> {
         check_frame_size(width, height)?;
         if !(hfov_deg.is_finite() && hfov_deg > 1.0 && hfov_deg < 170.0) {
@@ -134,6 +167,7 @@ impl Intrinsics {
         })
     }
 
+    /// Checks the frame size, positive finite focal lengths, a finite principal point and finite distortion.
     pub fn validate(&self) -> Result<(), CameraError> {
         check_frame_size(self.width, self.height)?;
         for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
@@ -162,10 +196,12 @@ impl Intrinsics {
         Ok(())
     }
 
+    /// The 3 × 3 intrinsic matrix `[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`, pixels.
     pub fn k(&self) -> Matrix3<f64> {
         Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }
 
+    /// Whether `k1` or `k2` is non-zero.
     pub fn has_distortion(&self) -> bool {
         self.k1 != 0.0 || self.k2 != 0.0
     }
@@ -201,6 +237,7 @@ impl Intrinsics {
     }
 }
 
+/// Refuses frame sides outside [16, 8192] pixels (`CameraError::BadSize`).
 pub fn check_frame_size(width: u32, height: u32) -> Result<(), CameraError> {
     const MIN: u32 = 16;
     const MAX: u32 = 8192;
@@ -235,6 +272,7 @@ impl CameraPose {
         }
     }
 
+    /// Height of the camera centre over the floor, metres (`−z`: the world's Z points down, floor at Z = 0).
     pub fn altitude(&self) -> f64 {
         -self.position.z
     }

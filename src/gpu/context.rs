@@ -16,68 +16,103 @@ const DEVICE_WAIT_TIMEOUT: Duration = Duration::from_secs(120);
 /// Errors of the GPU layer.
 #[derive(Debug, thiserror::Error)]
 pub enum GpuError {
+    /// No adapter of the backends tried could be opened.
     #[error(
         "no GPU adapter found (backends tried: {tried}). For software Vulkan install Mesa's lavapipe: \
          `apt-get install mesa-vulkan-drivers` (Debian/Ubuntu); WGPU_BACKEND=gl tries OpenGL"
     )]
-    NoAdapter { tried: String },
+    NoAdapter {
+        /// The backends tried.
+        tried: String,
+    },
+    /// The adapter would not open a device with the limits the kernels need.
     #[error("could not open the device on adapter {adapter}")]
     RequestDevice {
+        /// The adapter's name.
         adapter: String,
+        /// wgpu's error.
         #[source]
         source: wgpu::RequestDeviceError,
     },
     /// The device refused a call (a bug: a kernel's or buffer's use does not validate).
     #[error("GPU validation error in {what}")]
     Validation {
+        /// The kernel or buffer, in words.
         what: String,
+        /// wgpu's error.
         #[source]
         source: wgpu::Error,
     },
     /// A kernel's WGSL could not be assembled from its includes (before the device saw it).
     #[error("cannot compose the shader of {what}: {message}")]
-    Shader { what: String, message: String },
+    Shader {
+        /// The kernel.
+        what: String,
+        /// The composer's message.
+        message: String,
+    },
+    /// The device could not allocate a buffer.
     #[error("GPU ran out of memory in {what}")]
-    OutOfMemory { what: String },
+    OutOfMemory {
+        /// What was being allocated.
+        what: String,
+    },
     /// Waiting for submitted work failed or took longer than the device-wait timeout.
     #[error("waiting for the GPU timed out or failed after {seconds:.0} s in {what}")]
     Hung {
+        /// What was waited for.
         what: String,
+        /// The device-wait timeout, seconds.
         seconds: f64,
+        /// wgpu's error.
         #[source]
         source: wgpu::PollError,
     },
     /// Mapping a staging buffer for reading failed.
     #[error("reading back {what} failed")]
     Readback {
+        /// What was read back.
         what: String,
+        /// wgpu's error.
         #[source]
         source: wgpu::BufferAsyncError,
     },
     /// The map callback never reported within the timeout.
     #[error("reading back {what} failed: map callback never ran")]
     ReadbackLost {
+        /// What was read back.
         what: String,
+        /// The channel's timeout.
         #[source]
         source: std::sync::mpsc::RecvTimeoutError,
     },
     /// The mapped range of a staging buffer could not be viewed.
     #[error("reading back {what} failed")]
     MapRange {
+        /// What was read back.
         what: String,
+        /// wgpu's error.
         #[source]
         source: wgpu::MapRangeError,
     },
+    /// A host buffer of the wrong length for an upload or readback.
     #[error("{what}: expected {expected} values, got {got}")]
     BadSize {
+        /// The buffer, in words.
         what: String,
+        /// Values expected.
         expected: usize,
+        /// Values given.
         got: usize,
     },
+    /// A buffer larger than the device allows per binding.
     #[error("{what} needs {needed} bytes but the device allows {limit} bytes per binding")]
     TooLarge {
+        /// The buffer, in words.
         what: String,
+        /// Bytes it needs.
         needed: u64,
+        /// Bytes the device allows per binding.
         limit: u64,
     },
 }

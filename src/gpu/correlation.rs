@@ -29,10 +29,12 @@ pub struct PointGeom {
     pub h_ba: [[f32; 4]; 3],
     /// Window centre in B (integer pixel): the predicted position of the point.
     pub centre: [i32; 2],
+    /// Padding to the WGSL struct's 16-byte alignment (zero).
     pub _pad: [i32; 2],
 }
 
 impl PointGeom {
+    /// `h_ba` rounded to f32 rows, window centred on `centre` (B pixel).
     pub fn new(h_ba: &nalgebra::Matrix3<f64>, centre: [i32; 2]) -> Self {
         let r = |i: usize| {
             [
@@ -53,16 +55,20 @@ impl PointGeom {
 /// Template size T and window size W (both odd, W − T even): search radius (W − T)/2.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CorrelationShape {
+    /// Template side T, pixels (odd).
     pub template: u32,
+    /// Window side W, pixels (odd, W ≥ T).
     pub window: u32,
     /// Second-best peaks must lie farther than this (positions, Chebyshev) from the best.
     pub exclusion: u32,
 }
 
 impl CorrelationShape {
+    /// Candidate positions per axis, `W − T + 1`.
     pub fn positions(&self) -> u32 {
         self.window - self.template + 1
     }
+    /// Search radius `(W − T)/2`, pixels.
     pub fn radius(&self) -> u32 {
         (self.window - self.template) / 2
     }
@@ -73,7 +79,9 @@ impl CorrelationShape {
 pub struct Peak {
     /// Sub-pixel displacement from the window centre, B pixels.
     pub dx: f32,
+    /// Sub-pixel displacement in y, B pixels.
     pub dy: f32,
+    /// ZNCC score of the best position, in [−1, 1] (`FLAT_SCORE` for a flat template).
     pub score: f32,
     /// Best local maximum outside the exclusion zone (−1 when none).
     pub second: f32,
@@ -165,12 +173,14 @@ pub struct CorrelationKernel {
 
 /// Device buffers of one correlation call, kept when a caller wants the score surfaces.
 pub struct CorrelationRun {
+    /// Per point, in the order of its geometry.
     pub peaks: Vec<Peak>,
     scores: wgpu::Buffer,
     templates: wgpu::Buffer,
 }
 
 impl CorrelationKernel {
+    /// Builds the template, score and peak pipelines.
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         use Binding::*;
         Ok(Self {

@@ -35,10 +35,15 @@ pub const MAX_BANDS: u32 = 8;
 /// The accumulation rule, as warp.wgsl numbers it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BlendRule {
+    /// The last frame drawn wins.
     LastIn = 0,
+    /// Plain mean.
     Average = 1,
+    /// Mean with weights falling to the frame edges.
     Feather = 2,
+    /// Cauchy-reweighted mean against a reference.
     Robust = 3,
+    /// Multi-band: one plane per band and level.
     MultiBand = 4,
 }
 
@@ -61,8 +66,11 @@ pub enum BlendRule {
 pub struct BandPlane {
     /// First cell (vec4 index) of the plane in the tile's accumulator.
     pub offset: u32,
+    /// Cells across, halo included.
     pub w: u32,
+    /// Cells down, halo included.
     pub h: u32,
+    /// Halo cells on every side (0 for level 0).
     pub halo: u32,
     /// Grid spacing 2^log2 and the Gaussian level sampled.
     pub log2: u32,
@@ -127,8 +135,11 @@ pub struct WarpParams {
     /// Cells of plane `plane` to process: x0, y0, x1, y1 (end exclusive); for plane 0 these
     /// are tile pixels. [`WarpParams::for_plane`] maps a box of tile pixels to another plane.
     pub region: [u32; 4],
+    /// Tile width, pixels.
     pub tile_w: u32,
+    /// Tile height, pixels.
     pub tile_h: u32,
+    /// The accumulation rule.
     pub rule: BlendRule,
     /// Bands of the multi-band rule (1 for the others); at most the frame's levels.
     pub bands: u32,
@@ -137,6 +148,7 @@ pub struct WarpParams {
     pub plane: u32,
     /// Robust rule: the Cauchy scale (colour units, 0..1) and whether a reference exists.
     pub robust_scale: f32,
+    /// Whether a reference (the previous pass's mean) is bound.
     pub has_reference: bool,
     /// Frame pixels within this many pixels of an edge are not drawn.
     pub border: f32,
@@ -456,6 +468,7 @@ pub struct WarpKernel {
 }
 
 impl WarpKernel {
+    /// Builds the warp pipelines and the colour pyramid kernel.
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
             variants: Specializations::new(
@@ -609,6 +622,7 @@ pub struct BlendKernel {
 }
 
 impl BlendKernel {
+    /// Builds the resolve and collapse pipelines.
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
             resolve: Specializations::new(

@@ -196,41 +196,61 @@ pub enum InitializerError {
     /// An image side is below [`MIN_SIDE`].
     #[error("image {which} is {width}x{height} px; both sides must be at least {min} px")]
     TooSmall {
+        /// Which image ("A" or "B").
         which: &'static str,
+        /// Its width, pixels.
         width: usize,
+        /// Its height, pixels.
         height: usize,
+        /// The smallest side accepted, pixels.
         min: usize,
     },
     /// An image side is above [`MAX_SIDE`] (use a coarser pyramid level).
     #[error("image {which} is {width}x{height} px; sides above {max} px are not accepted")]
     TooLarge {
+        /// Which image ("A" or "B").
         which: &'static str,
+        /// Its width, pixels.
         width: usize,
+        /// Its height, pixels.
         height: usize,
+        /// The largest side accepted, pixels.
         max: usize,
     },
     /// `data.len() != width * height`.
     #[error("image {which}: buffer has {len} values but {width}x{height} needs {expected}")]
     SizeMismatch {
+        /// Which image ("A" or "B").
         which: &'static str,
+        /// Values in the buffer.
         len: usize,
+        /// Width given, pixels.
         width: usize,
+        /// Height given, pixels.
         height: usize,
+        /// `width · height`.
         expected: usize,
     },
     /// A NaN or infinite pixel value.
     #[error("image {which}: non-finite value {value} at pixel ({x}, {y})")]
     NonFinite {
+        /// Which image ("A" or "B").
         which: &'static str,
+        /// The pixel's column.
         x: usize,
+        /// The pixel's row.
         y: usize,
+        /// The value found.
         value: f32,
     },
     /// The image has (numerically) no contrast.
     #[error("image {which} is flat: std {std:e} vs mean |value| {mean_abs:e}")]
     Flat {
+        /// Which image ("A" or "B").
         which: &'static str,
+        /// Standard deviation of its values.
         std: f64,
+        /// Mean absolute value of its values.
         mean_abs: f64,
     },
     /// Invalid configuration.
@@ -238,7 +258,12 @@ pub enum InitializerError {
     InvalidConfig(String),
     /// No rotation/scale peak was found inside the configured scale range.
     #[error("no rotation/scale hypothesis with scale in [{min_scale}, {max_scale}]")]
-    NoCandidates { min_scale: f64, max_scale: f64 },
+    NoCandidates {
+        /// Smallest scale accepted (B size / A size).
+        min_scale: f64,
+        /// Largest scale accepted.
+        max_scale: f64,
+    },
 }
 
 /// Ranked similarity hypotheses mapping A's pixels to B's pixels (best first).

@@ -21,21 +21,36 @@ pub use register::{LevelReport, Registrar, Registration, RegistrationConfig};
 /// images, no overlap, too few consistent matches): never a made-up homography.
 #[derive(Debug, thiserror::Error)]
 pub enum MatchError {
+    /// A device error.
     #[error(transparent)]
     Gpu(#[from] GpuError),
+    /// A fit or a homography check failed.
     #[error(transparent)]
     Geometry(#[from] GeometryError),
+    /// An image below the registration's smallest size.
     #[error(
         "image {which} is {width}×{height}: too small, registration needs at least {min}×{min} pixels"
     )]
     ImageTooSmall {
+        /// Which image ("A" or "B").
         which: &'static str,
+        /// Its width, pixels.
         width: usize,
+        /// Its height, pixels.
         height: usize,
+        /// The smallest side accepted, pixels.
         min: usize,
     },
+    /// The prior homography is not finite or not invertible.
     #[error("bad prior homography: {reason}")]
-    BadPrior { reason: String },
+    BadPrior {
+        /// What is wrong, in words.
+        reason: String,
+    },
+    /// No answer: no overlap, too little texture or too few consistent matches.
     #[error("not registered: {reason}")]
-    NotRegistered { reason: String },
+    NotRegistered {
+        /// Why, in words with the figures.
+        reason: String,
+    },
 }

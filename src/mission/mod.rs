@@ -44,29 +44,50 @@ use crate::raster::GreyImage;
 /// Errors of a mission.
 #[derive(Debug, thiserror::Error)]
 pub enum MissionError {
+    /// The map has no metric description (camera, metres per pixel, mosaic → floor).
     #[error(
         "map {path} is not metric: {why}. A mission flies in metres over the world the map was \
          made from, so the map needs its camera, metres per pixel and mosaic → floor homography \
          (`mosaicnav build` with a calibrated camera and altitude writes them)"
     )]
-    NotMetric { path: PathBuf, why: String },
+    NotMetric {
+        /// The map folder.
+        path: PathBuf,
+        /// What is missing, in words.
+        why: String,
+    },
+    /// The map does not fit the world the mission flies over.
     #[error("map {path} does not fit this world: {why}")]
-    WrongWorld { path: PathBuf, why: String },
+    WrongWorld {
+        /// The map folder.
+        path: PathBuf,
+        /// Why, in words.
+        why: String,
+    },
     /// The spec names no goal.
     #[error("bad mission: no goals given")]
     NoGoals,
     /// The duration is not in (0, 86400] s.
     #[error("bad mission: duration {seconds} s must be in (0, 86400]")]
-    BadDuration { seconds: f64 },
+    BadDuration {
+        /// The duration given, seconds.
+        seconds: f64,
+    },
     /// The camera rate is not in [1, 60] Hz.
     #[error("bad mission: camera rate {hz} Hz must be in [1, 60]")]
-    BadCameraRate { hz: f64 },
+    BadCameraRate {
+        /// The rate given, Hz.
+        hz: f64,
+    },
     /// Goals were asked of an empty valid region, or none were asked.
     #[error("bad mission: no valid region (or no goals asked) to place goals in")]
     NoGoalRegion,
     /// No point of the valid region keeps the asked clearance from its border.
     #[error("bad mission: no point of the valid region has {clearance_m} m clearance for a goal")]
-    NoClearGoal { clearance_m: f64 },
+    NoClearGoal {
+        /// The clearance asked, metres.
+        clearance_m: f64,
+    },
     /// The map's reference frame centre falls outside the mosaic, so there is no start.
     #[error("bad mission: the reference frame's centre is not on the mosaic")]
     ReferenceOffMosaic,
@@ -78,27 +99,48 @@ pub enum MissionError {
         "bad mission: the scene renders {}×{} frames but the map's camera is {}×{}",
         scene[0], scene[1], camera[0], camera[1]
     )]
-    SceneSize { scene: [u32; 2], camera: [u32; 2] },
+    SceneSize {
+        /// The scene's frame size `[width, height]`, pixels.
+        scene: [u32; 2],
+        /// The map camera's frame size `[width, height]`, pixels.
+        camera: [u32; 2],
+    },
     /// A truth map's downsampling, radius or altitude is out of range.
     #[error(
         "bad mission: truth map needs downsample ≥ 1, a radius > 0 and an altitude > 0 (got \
          {downsample}, {radius_m} m, {altitude_m} m)"
     )]
     BadTruthMap {
+        /// Downsampling factor given.
         downsample: usize,
+        /// Radius given, metres.
         radius_m: f64,
+        /// Altitude given, metres.
         altitude_m: f64,
     },
     /// A truth map would be under 8 px a side.
     #[error("bad mission: truth map of {width}×{height} px is too small")]
-    TruthMapTooSmall { width: usize, height: usize },
+    TruthMapTooSmall {
+        /// Its width, pixels.
+        width: usize,
+        /// Its height, pixels.
+        height: usize,
+    },
+    /// The pose source failed.
     #[error("the pose source failed at t = {t:.2} s: {why}")]
-    Source { t: f64, why: String },
+    Source {
+        /// Mission time of the failure, seconds.
+        t: f64,
+        /// Why, in words.
+        why: String,
+    },
     /// The camera or the thrusters failed (a driver's own error, shown as it is).
     #[error(transparent)]
     Device(Box<dyn std::error::Error + Send + Sync>),
+    /// The controller refused (a route, a goal).
     #[error(transparent)]
     Control(#[from] ControlError),
+    /// The map could not be read.
     #[error(transparent)]
     Map(#[from] MapError),
 }
@@ -106,7 +148,9 @@ pub enum MissionError {
 /// A frame and the time it was taken, seconds since the mission started.
 #[derive(Clone, Debug)]
 pub struct Frame {
+    /// Time it was taken, seconds since the mission started.
     pub t: f64,
+    /// The frame, grey in [0, 1].
     pub image: GreyImage,
 }
 
@@ -120,6 +164,7 @@ pub trait Camera {
 
 /// Where commands go.
 pub trait Thrusters {
+    /// Sends `command` to the thrusters.
     fn apply(&mut self, command: &ThrusterCommand) -> Result<(), MissionError>;
 }
 

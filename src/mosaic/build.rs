@@ -79,43 +79,67 @@ pub const FRAME_EXTENSIONS: &[&str] = &["png", "jpg", "jpeg", "tif", "tiff", "pg
 /// Errors of the build pipeline.
 #[derive(Debug, thiserror::Error)]
 pub enum BuildError {
+    /// No frame to build from: none named, or a folder holding no image file.
     #[error("no frames: {why}")]
-    NoFrames { why: String },
+    NoFrames {
+        /// What was given, in words.
+        why: String,
+    },
     /// A folder of frames could not be listed.
     #[error("cannot read {path}")]
     Io {
+        /// The path that failed.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// A named frame file or folder does not exist.
     #[error("cannot read {path}: no such file or folder")]
-    NotFound { path: PathBuf },
+    NotFound {
+        /// The missing path.
+        path: PathBuf,
+    },
+    /// A frame's size differs from the first frame's (a mosaic's frames share one camera).
     #[error(
         "frame {index} ({path}) is {width}×{height} but the first frame is {width0}×{height0}: all frames must be the same size"
     )]
     SizeMismatch {
+        /// The frame's index in input order (0-based).
         index: usize,
+        /// The frame's file.
         path: PathBuf,
+        /// Its width, pixels.
         width: usize,
+        /// Its height, pixels.
         height: usize,
+        /// The first frame's width, pixels.
         width0: usize,
+        /// The first frame's height, pixels.
         height0: usize,
     },
+    /// `--altitude` is not finite or not positive (metres).
     #[error("bad altitude {0} m: it must be finite and > 0")]
     BadAltitude(f64),
+    /// Writing the outputs failed.
     #[error(transparent)]
     Output(#[from] OutputError),
+    /// A frame could not be read or decoded.
     #[error(transparent)]
     Raster(#[from] RasterError),
+    /// The calibration file is unusable.
     #[error(transparent)]
     Camera(#[from] CameraError),
+    /// The geometry stage failed (no frame registered, a bad configuration).
     #[error(transparent)]
     Mosaic(#[from] MosaicError),
+    /// A registration failed outright.
     #[error(transparent)]
     Match(#[from] MatchError),
+    /// Rendering the mosaic failed.
     #[error(transparent)]
     Render(#[from] RenderError),
+    /// Writing the map failed.
     #[error(transparent)]
     Map(#[from] MapError),
 }
@@ -125,6 +149,7 @@ pub enum BuildError {
 pub struct BuildOptions {
     /// Frame files, or folders of them (their image files sorted by name), in order.
     pub inputs: Vec<PathBuf>,
+    /// Folder the map is written into (`mosaic.png`, `mask.png`, `map.json`).
     pub out: PathBuf,
     /// Replace an existing non-empty `out`.
     pub force: bool,
@@ -135,6 +160,7 @@ pub struct BuildOptions {
     pub calib: Option<PathBuf>,
     /// Camera altitude at the reference frame, metres (alone: the default camera).
     pub altitude_m: Option<f64>,
+    /// Rendering: tile size, blend, bands.
     pub render: RenderConfig,
     /// `None` turns the illumination correction off.
     pub illumination: Option<IlluminationConfig>,
@@ -145,7 +171,9 @@ pub struct BuildOptions {
 /// One stage's time and the process's peak memory after it.
 #[derive(Clone, Debug, Serialize)]
 pub struct StageReport {
+    /// Stage name ("frames", "load", "geometry", "illumination", "quality", "render", "write").
     pub stage: String,
+    /// Wall time of the stage, seconds.
     pub seconds: f64,
     /// VmHWM (peak resident set) so far, MiB; null where /proc is not available.
     pub peak_memory_mib: Option<f64>,
@@ -154,8 +182,11 @@ pub struct StageReport {
 /// A frame that is not in the mosaic, and why.
 #[derive(Clone, Debug, Serialize)]
 pub struct DroppedFrame {
+    /// Index of the frame in input order (0-based).
     pub index: usize,
+    /// Its file, as given.
     pub path: String,
+    /// Why it was left out, in words.
     pub reason: String,
 }
 
@@ -166,18 +197,25 @@ pub struct IlluminationReport {
     pub applied: String,
     /// Why that form, with the figures.
     pub reason: String,
+    /// Overlap samples the fit used.
     pub samples: usize,
+    /// Frame pairs the samples came from.
     pub pairs: usize,
     /// Range of the applied fall-off (mean 1) and gains.
     pub falloff_min: f32,
+    /// Largest applied fall-off value (mean 1).
     pub falloff_max: f32,
+    /// Smallest applied per-frame gain.
     pub gain_min: f32,
+    /// Largest applied per-frame gain.
     pub gain_max: f32,
     /// Common exposure step folded into the gains against clipping (1: none).
     pub exposure: f32,
     /// Held-out median absolute log-ratio residual over the overlaps of each form.
     pub residual_none: f64,
+    /// Held-out residual of the gains-only form (see `residual_none`).
     pub residual_gains: f64,
+    /// Held-out residual of the fall-off-plus-gains form (see `residual_none`).
     pub residual_falloff: f64,
     /// Every form scored, the applied one included.
     pub candidates: Vec<CandidateReport>,
@@ -186,18 +224,27 @@ pub struct IlluminationReport {
 /// One form of the correction as the build scored it.
 #[derive(Clone, Debug, Serialize)]
 pub struct CandidateReport {
+    /// The form: "none", "gains" or "falloff+gains".
     pub form: String,
+    /// Held-out median absolute log-ratio residual over the overlaps.
     pub heldout_residual: f64,
     /// The overlaps' agreement had this form been drawn ([`QualityReport`]'s figures).
     pub median_abs_diff: f32,
+    /// Overlap-weighted gradient disagreement (0: edges coincide, 1: unrelated).
     pub ghosting: f32,
+    /// Fraction of the overlaps' points clipped in either frame as drawn.
     pub overlap_clipped: f32,
     /// Extra fraction of the frames' pixels it pushes to ≥ 250 and to ≤ 5 (of 255).
     pub extra_saturated: f64,
+    /// Extra fraction it pushes to ≤ 5 (of 255).
     pub extra_crushed: f64,
+    /// Smallest fall-off value of the form (mean 1).
     pub falloff_min: f32,
+    /// Largest fall-off value of the form (mean 1).
     pub falloff_max: f32,
+    /// Smallest per-frame gain of the form.
     pub gain_min: f32,
+    /// Largest per-frame gain of the form.
     pub gain_max: f32,
 }
 
@@ -223,31 +270,49 @@ pub struct QualityReport {
 /// What `build --json` prints.
 #[derive(Clone, Debug, Serialize)]
 pub struct BuildSummary {
+    /// Folder the map was written into.
     pub out: PathBuf,
+    /// Frames given.
     pub frames: usize,
     /// Frames drawn into the mosaic.
     pub frames_used: usize,
     /// Byte-identical to an earlier frame: placed in the map, not drawn twice.
     pub duplicates: usize,
+    /// Frames left out of the mosaic, with the reason.
     pub dropped: Vec<DroppedFrame>,
+    /// Connected groups of registered frames (1: one map).
     pub components: usize,
+    /// Mosaic width, pixels.
     pub width: u32,
+    /// Mosaic height, pixels.
     pub height: u32,
+    /// Floor size of one mosaic pixel, metres (with a calibration and an altitude).
     pub metres_per_pixel: Option<f64>,
+    /// The motion model the mosaic was built with.
     pub model: String,
     /// With `--model auto`: each candidate model's score and the choice.
     pub model_selection: Option<super::model_choice::ModelSelection>,
+    /// The blend used ("multiband", "feather", …).
     pub blend: String,
+    /// Multi-band levels (blend "multiband").
     pub bands: u32,
+    /// Render tile side, pixels.
     pub tile_size: u32,
+    /// Tiles some frame touched.
     pub tiles_used: usize,
+    /// Passes over the frames (robust blend: 1 + reweighting passes).
     pub passes: usize,
     /// Fraction of the canvas covered by some frame.
     pub coverage: f64,
+    /// The illumination decision; `None` with the correction off.
     pub illumination: Option<IlluminationReport>,
+    /// How well the mosaic holds together.
     pub quality: QualityReport,
+    /// Per stage: time and peak memory.
     pub stages: Vec<StageReport>,
+    /// Wall time of the whole build, seconds.
     pub seconds_total: f64,
+    /// VmHWM (peak resident set) at the end, MiB; null where /proc is not available.
     pub peak_memory_mib: Option<f64>,
     /// Device memory held by the canvas tiles, MiB.
     pub device_memory_mib: f64,

@@ -19,8 +19,11 @@ use crate::raster::{GreyImage, ImageLimits, PlanarRgb, RasterError};
 
 /// The map format this build writes and reads.
 pub const MAP_VERSION: u32 = 1;
+/// Name of the map's description in a map folder.
 pub const MAP_JSON: &str = "map.json";
+/// Name of the map's mosaic image (8-bit RGB PNG).
 pub const MOSAIC_PNG: &str = "mosaic.png";
+/// Name of the map's coverage mask (8-bit grey PNG, 255: covered).
 pub const MASK_PNG: &str = "mask.png";
 
 /// A map directory as `--force` recognises it: our `map.json` (with its `version`, size and
@@ -36,35 +39,61 @@ pub static MAP_OUTPUT: OutputKind = OutputKind {
 /// Errors of reading or writing a map.
 #[derive(Debug, thiserror::Error)]
 pub enum MapError {
+    /// The folder is not a map (missing files, wrong kinds).
     #[error("{path} is not a map directory: {why}")]
-    NotAMap { path: PathBuf, why: String },
+    NotAMap {
+        /// The folder.
+        path: PathBuf,
+        /// Why, in words.
+        why: String,
+    },
     /// map.json could not be read.
     #[error("{path} is not a map directory: cannot read {MAP_JSON}")]
     Unreadable {
+        /// The map folder.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// map.json is not JSON.
     #[error("{path} is not a map directory: {MAP_JSON} is not JSON")]
     NotJson {
+        /// The map folder.
         path: PathBuf,
+        /// The JSON error.
         #[source]
         source: serde_json::Error,
     },
     /// map.json is JSON but does not hold a map's fields.
     #[error("{path} is not a map directory: {MAP_JSON} does not hold a map")]
     NotAMapFile {
+        /// The map folder.
         path: PathBuf,
+        /// The JSON error.
         #[source]
         source: serde_json::Error,
     },
+    /// A map of another format version.
     #[error("{path} is a map of version {found}; this mosaicnav reads version {MAP_VERSION}")]
-    Version { path: PathBuf, found: u32 },
+    Version {
+        /// The map folder.
+        path: PathBuf,
+        /// The version its map.json states.
+        found: u32,
+    },
+    /// The files disagree (sizes, frame count, poses).
     #[error("map {path} is inconsistent: {why}")]
-    Inconsistent { path: PathBuf, why: String },
+    Inconsistent {
+        /// The map folder.
+        path: PathBuf,
+        /// What disagrees, in words.
+        why: String,
+    },
+    /// Writing the map refused or failed.
     #[error(transparent)]
     Output(#[from] OutputError),
+    /// An image of the map could not be read or written.
     #[error(transparent)]
     Raster(#[from] RasterError),
 }
@@ -72,6 +101,7 @@ pub enum MapError {
 /// A row-major 3×3 matrix as JSON holds it.
 pub type Rows = [[f64; 3]; 3];
 
+/// The homography's entries, row by row.
 pub fn to_rows(h: &Homography) -> Rows {
     let mut r = [[0.0; 3]; 3];
     for (i, row) in r.iter_mut().enumerate() {
@@ -82,6 +112,7 @@ pub fn to_rows(h: &Homography) -> Rows {
     r
 }
 
+/// The homography with entries `r`, row by row.
 pub fn from_rows(r: &Rows) -> Homography {
     Homography::from_fn(|i, j| r[i][j])
 }
@@ -105,6 +136,7 @@ impl From<&CameraPose> for PoseRecord {
 }
 
 impl PoseRecord {
+    /// The pose it records.
     pub fn to_pose(&self) -> CameraPose {
         let r = from_rows(&self.camera_to_world);
         CameraPose {
@@ -240,6 +272,7 @@ impl MapFile {
     }
 }
 
+/// A map loaded from its folder: the description, the mosaic and its coverage mask.
 #[derive(Clone, Debug)]
 pub struct Map {
     /// The map's directory.
@@ -328,6 +361,7 @@ impl Map {
         xi < self.mask.width && yi < self.mask.height && self.mask.get(xi, yi) > 0.5
     }
 
+    /// Mosaic pixels → floor metres (X, Y, 1), when the map is metric.
     pub fn h_mosaic_to_floor(&self) -> Option<Homography> {
         self.file.h_mosaic_to_floor.as_ref().map(from_rows)
     }
@@ -533,6 +567,7 @@ pub struct Georeference {
     pub rms_m: f64,
     /// Scale of the best similarity between the two (1 = the map's metric scale is exact).
     pub scale: f64,
+    /// Tie points used.
     pub points: usize,
 }
 

@@ -89,26 +89,44 @@ pub use frames::{FrameFiles, FrameSource, FrameStore};
 /// Errors of the mosaic stage.
 #[derive(Debug, thiserror::Error)]
 pub enum MosaicError {
+    /// No frame given.
     #[error("no frames given")]
     Empty,
+    /// A frame's size differs from frame 0's.
     #[error(
         "frame {index} is {width}×{height} but frame 0 is {width0}×{height0}: all frames must be the same size"
     )]
     SizeMismatch {
+        /// The frame's index (0-based).
         index: usize,
+        /// Its width, pixels.
         width: usize,
+        /// Its height, pixels.
         height: usize,
+        /// Frame 0's width, pixels.
         width0: usize,
+        /// Frame 0's height, pixels.
         height0: usize,
     },
+    /// A configuration value out of its range.
     #[error("bad configuration: {reason}")]
-    Config { reason: String },
+    Config {
+        /// Which value, and why, in words.
+        reason: String,
+    },
+    /// The camera of the final stage is unusable.
     #[error(transparent)]
     Camera(#[from] crate::geometry::camera::CameraError),
+    /// The estimates contradict each other (a bug or degenerate input).
     #[error("inconsistent geometry: {reason}")]
-    Inconsistent { reason: String },
+    Inconsistent {
+        /// What disagrees, in words.
+        reason: String,
+    },
+    /// A registration failed outright.
     #[error(transparent)]
     Match(#[from] MatchError),
+    /// A frame could not be read.
     #[error(transparent)]
     Raster(#[from] crate::raster::RasterError),
 }
@@ -125,6 +143,7 @@ pub struct MosaicConfig {
     /// nearest the survey's middle as the reference (projective drift grows away from the
     /// reference both ways instead of one).
     pub auto_model: bool,
+    /// Pairwise registration of the chain, the extra pairs and the join search.
     pub registration: RegistrationConfig,
     /// Non-consecutive pairs are tried when their predicted overlap (fraction of a frame) is
     /// at least this.
@@ -137,6 +156,7 @@ pub struct MosaicConfig {
     /// pairs: slow video overlaps everything with everything, and a frame's pose is pinned
     /// long before it has dozens of partners.
     pub max_partners: usize,
+    /// The global alignment (bundle adjustment of the homographies).
     pub align: AlignConfig,
     /// The final stage: with a camera (a calibration, or the documented default
     /// [`Intrinsics::with_size`]) the frames get 6-DOF poses over one floor plane and the
@@ -181,13 +201,16 @@ impl Default for MosaicConfig {
 /// What became of one frame.
 #[derive(Clone, Debug, PartialEq)]
 pub enum FrameStatus {
+    /// Registered and placed in the mosaic (or in another component).
     Registered,
     /// Identical to frame `of` (as video often has): same pose, no information.
     Duplicate {
+        /// The earlier frame's index.
         of: usize,
     },
     /// Could not be registered to its neighbours; why.
     Unregistered {
+        /// Why, in words.
         reason: String,
     },
 }
@@ -195,6 +218,7 @@ pub enum FrameStatus {
 /// One frame's result.
 #[derive(Clone, Debug)]
 pub struct FrameGeometry {
+    /// Registered, duplicate or unregistered.
     pub status: FrameStatus,
     /// Frame pixels → mosaic pixels; `None` for unregistered frames and for frames of a
     /// component that could not be joined to the reference's.
@@ -203,6 +227,7 @@ pub struct FrameGeometry {
     pub component: Option<usize>,
     /// Frames it shares verified pairs with, and the inliers those pairs hold.
     pub partners: Vec<usize>,
+    /// Inliers summed over those pairs.
     pub inliers: usize,
     /// RMS alignment residual over its pairs, frame pixels.
     pub residual_px: f64,
@@ -213,27 +238,41 @@ pub struct FrameGeometry {
 /// A verified pair.
 #[derive(Clone, Debug)]
 pub struct VerifiedPair {
+    /// Index of the first frame.
     pub i: usize,
+    /// Index of the second frame.
     pub j: usize,
     /// The pairwise registration: frame i's pixels → frame j's.
     pub h_i_to_j: Homography,
+    /// Inliers of the pair's robust fit.
     pub inliers: usize,
+    /// RMS residual of its inliers, frame j pixels.
     pub rms_px: f64,
+    /// Registered by the sequential chain (neighbours in the sequence) rather than as an
+    /// extra non-consecutive pair.
     pub consecutive: bool,
 }
 
 /// The geometry of a whole sequence.
 #[derive(Clone, Debug)]
 pub struct MosaicGeometry {
+    /// Frame width (all frames share it), pixels.
     pub width: usize,
+    /// Frame height, pixels.
     pub height: usize,
+    /// The motion model of the pairs and the alignment.
     pub model: MotionModel,
+    /// Index of the reference frame (its grid is the mosaic's unless the final stage ran).
     pub reference: usize,
+    /// Per frame, in input order.
     pub frames: Vec<FrameGeometry>,
+    /// Every verified pair, consecutive and extra.
     pub pairs: Vec<VerifiedPair>,
     /// The cascaded sequential estimate, before any non-consecutive pair or alignment.
     pub sequential: Vec<Option<Homography>>,
+    /// Connected components of the match graph (1: one map).
     pub components: usize,
+    /// The global alignment's figures, when it ran.
     pub align: Option<AlignReport>,
     /// With [`MosaicConfig::auto_model`]: what the choice scored and chose.
     pub model_selection: Option<model_choice::ModelSelection>,
@@ -246,9 +285,11 @@ pub struct MosaicGeometry {
 /// (world frame of [`crate::geometry::camera`]: floor Z = 0, Z down, metres).
 #[derive(Clone, Debug)]
 pub struct MetricGeometry {
+    /// The calibrated camera the poses use.
     pub camera: Intrinsics,
     /// Mosaic pixels → floor metres (X, Y, 1): a similarity (the mosaic is fronto-parallel).
     pub h_mosaic_to_floor: Homography,
+    /// Floor size of one mosaic pixel, metres.
     pub metres_per_pixel: f64,
     /// Per frame, the camera's pose (None where the frame has no homography).
     pub poses: Vec<Option<CameraPose>>,

@@ -54,35 +54,66 @@ pub use illumination::{Illumination, IlluminationConfig};
 /// Errors of rendering.
 #[derive(Debug, thiserror::Error)]
 pub enum RenderError {
+    /// No frame has a homography to draw it with.
     #[error("no frame has a place in the mosaic")]
     NoFrames,
+    /// The canvas the frames span exceeds [`RenderConfig::max_canvas_pixels`].
     #[error(
         "the mosaic canvas would be {width}×{height} pixels, more than the limit of {limit} \
          pixels: a frame's homography is probably wrong (or raise the limit)"
     )]
-    CanvasTooLarge { width: f64, height: f64, limit: u64 },
+    CanvasTooLarge {
+        /// Canvas width it would need, pixels.
+        width: f64,
+        /// Canvas height it would need, pixels.
+        height: f64,
+        /// The limit, pixels.
+        limit: u64,
+    },
+    /// A frame's homography does not map it in front of the camera (a corner at or behind the horizon).
     #[error("frame {index}'s homography does not map the frame in front of the camera: {why}")]
-    BadHomography { index: usize, why: String },
+    BadHomography {
+        /// The frame's index.
+        index: usize,
+        /// What is wrong, in words.
+        why: String,
+    },
+    /// A frame's size differs from the mosaic's frames.
     #[error(
         "frame {index} is {width}×{height} but the frames of this mosaic are {expected_w}×{expected_h}"
     )]
     SizeMismatch {
+        /// The frame's index.
         index: usize,
+        /// Its width, pixels.
         width: usize,
+        /// Its height, pixels.
         height: usize,
+        /// The mosaic's frame width, pixels.
         expected_w: usize,
+        /// The mosaic's frame height, pixels.
         expected_h: usize,
     },
+    /// A blend name `--blend` does not know.
     #[error("unknown blend mode {given:?}; valid: last-in, average, robust, feather, multiband")]
-    UnknownBlend { given: String },
+    UnknownBlend {
+        /// The name given.
+        given: String,
+    },
+    /// A render setting out of its range.
     #[error("bad render setting {name} = {value}: {why}")]
     BadConfig {
+        /// The setting's name.
         name: &'static str,
+        /// Its value.
         value: f64,
+        /// Why it is refused.
         why: &'static str,
     },
+    /// A device error.
     #[error(transparent)]
     Gpu(#[from] GpuError),
+    /// A frame could not be read.
     #[error(transparent)]
     Raster(#[from] RasterError),
 }
@@ -104,6 +135,7 @@ pub enum BlendMode {
 }
 
 impl BlendMode {
+    /// The name `--blend` takes for it ("last-in", "average", "robust", "feather", "multiband").
     pub fn name(self) -> &'static str {
         match self {
             BlendMode::LastIn => "last-in",
@@ -144,6 +176,7 @@ impl FromStr for BlendMode {
 /// Tuning of the renderer.
 #[derive(Clone, Debug)]
 pub struct RenderConfig {
+    /// How overlapping frames combine.
     pub blend: BlendMode,
     /// Bands of the multi-band blend (at most 8 and the frame's pyramid levels). Five bands
     /// reach 16-pixel structures: low frequencies blend over the whole overlap.
@@ -153,6 +186,7 @@ pub struct RenderConfig {
     /// Robust blend: Cauchy scale, colour units (0.06 ≈ 15 grey levels: sensor noise and
     /// residual lighting pass, a fish does not) and reweighting passes after the first.
     pub robust_scale: f32,
+    /// Robust blend: reweighting passes after the first.
     pub robust_passes: usize,
     /// A canvas bigger than this is refused (a wrong homography, not a real survey).
     pub max_canvas_pixels: u64,
@@ -204,7 +238,9 @@ impl RenderConfig {
 /// The canvas: its size and where the geometry's mosaic frame sits in it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Canvas {
+    /// Canvas width, pixels.
     pub width: u32,
+    /// Canvas height, pixels.
     pub height: u32,
     /// Geometry's mosaic pixels → canvas pixels (a translation).
     pub h_mosaic_to_canvas: Homography,
@@ -354,22 +390,28 @@ pub fn canvas_for(
 /// One frame to draw: its index (what the loader is asked for) and its place on the canvas.
 #[derive(Clone, Debug)]
 pub struct RenderFrame {
+    /// The frame's index in the sequence (what the loader is asked for).
     pub index: usize,
+    /// Frame pixels → canvas pixels.
     pub h_frame_to_canvas: Homography,
 }
 
 /// The rendered mosaic.
 #[derive(Clone, Debug)]
 pub struct Rendered {
+    /// The mosaic, planar RGB in [0, 1], canvas size.
     pub mosaic: PlanarRgb,
     /// 1 where some frame covered the pixel.
     pub mask: GreyImage,
+    /// Tile side used, pixels.
     pub tile_size: u32,
     /// Tiles some frame touched (the others hold nothing and were never allocated).
     pub tiles_used: usize,
+    /// Tiles of the canvas in all.
     pub tiles_total: usize,
     /// Passes over the frames (robust: 1 + reweighting passes).
     pub passes: usize,
+    /// Multi-band levels used (1 for the other blends).
     pub bands: u32,
     /// Device memory held by the tiles' buffers at the peak, bytes.
     pub device_bytes: u64,
@@ -378,12 +420,15 @@ pub struct Rendered {
 /// What [`Renderer::render_into`] did (the mosaic itself went to the sink).
 #[derive(Clone, Copy, Debug)]
 pub struct RenderInfo {
+    /// Tile side used, pixels.
     pub tile_size: u32,
     /// Tiles some frame touched (the others hold nothing and were never allocated).
     pub tiles_used: usize,
+    /// Tiles of the canvas in all.
     pub tiles_total: usize,
     /// Passes over the frames (robust: 1 + reweighting passes).
     pub passes: usize,
+    /// Multi-band levels used (1 for the other blends).
     pub bands: u32,
     /// Device memory held by the tiles' buffers at the peak, bytes.
     pub device_bytes: u64,
@@ -393,6 +438,7 @@ pub struct RenderInfo {
 /// canvas pixel (`x0`, `y0`), one plane after the other, rows in order. Every canvas pixel
 /// is in exactly one tile, handed over once; pixels of no tile stay uncovered (zero).
 pub trait TileSink {
+    /// Takes the resolved tile at canvas pixel (`x0`, `y0`), `w` × `h`, `planes` as above.
     fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, planes: &[f32]);
 }
 
@@ -423,7 +469,9 @@ impl TileSink for CanvasF32 {
 /// covered, saturated and crushed pixel counts taken as the tiles arrive (the figures
 /// [`quality::clipped_fractions`] takes from the f32 canvas, pixel for pixel the same).
 pub struct Canvas8 {
+    /// The mosaic, 8-bit RGB interleaved, canvas size.
     pub rgb: image::RgbImage,
+    /// The coverage, 8-bit (0: uncovered, 255: covered), canvas size.
     pub mask: image::GrayImage,
     /// Pixels whose coverage is above ½.
     pub covered: usize,
@@ -633,6 +681,7 @@ pub struct Renderer {
 }
 
 impl Renderer {
+    /// Builds the warp and blend kernels (compiles their pipelines).
     pub fn new(ctx: &GpuContext) -> Result<Self, RenderError> {
         Ok(Self {
             warp: WarpKernel::new(ctx)?,

@@ -46,38 +46,61 @@ use crate::matching::MatchError;
 /// [`Estimate`] with `ok: false`.
 #[derive(Debug, thiserror::Error)]
 pub enum NavError {
+    /// A device error.
     #[error(transparent)]
     Gpu(#[from] GpuError),
+    /// A registration failed outright.
     #[error(transparent)]
     Match(#[from] MatchError),
+    /// A frame's size differs from the map camera's.
     #[error(
         "frame is {width}×{height} but the map's camera took {expected_width}×{expected_height} frames"
     )]
     FrameSize {
+        /// Its width, pixels.
         width: usize,
+        /// Its height, pixels.
         height: usize,
+        /// The map camera's frame width, pixels.
         expected_width: usize,
+        /// The map camera's frame height, pixels.
         expected_height: usize,
     },
+    /// The prior's search circle misses the mosaic's covered region.
     #[error(
         "the prior position ({x:.1}, {y:.1}) px (radius {radius:.1} px) lies outside the mosaic \
          ({width}×{height} px, covered region only)"
     )]
     PriorOutside {
+        /// Prior x, mosaic pixels.
         x: f64,
+        /// Prior y, mosaic pixels.
         y: f64,
+        /// Search radius, mosaic pixels.
         radius: f64,
+        /// Mosaic width, pixels.
         width: usize,
+        /// Mosaic height, pixels.
         height: usize,
     },
+    /// A prior that cannot be used (non-finite, negative radius), in words.
     #[error("bad prior: {0}")]
     BadPrior(String),
+    /// A localizer setting out of its range, in words.
     #[error("bad localizer configuration: {0}")]
     Config(String),
+    /// Frame times must increase.
     #[error("frame time {t} s is not after the previous frame's {previous} s")]
-    TimeOrder { t: f64, previous: f64 },
+    TimeOrder {
+        /// The frame's time, seconds.
+        t: f64,
+        /// The previous frame's time, seconds.
+        previous: f64,
+    },
+    /// The map lacks what navigation needs, in words.
     #[error("the map cannot be used for navigation: {0}")]
     Map(String),
+    /// The map matcher's thread stopped (panicked or hung up), in words.
     #[error("the map matcher thread stopped: {0}")]
     MatcherThread(String),
     /// The map matcher's thread could not be started.

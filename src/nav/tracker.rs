@@ -21,8 +21,10 @@ use crate::raster::GreyImage;
 
 use super::NavError;
 
+/// Tuning of the frame-to-frame tracker.
 #[derive(Clone, Debug)]
 pub struct TrackerConfig {
+    /// Registration of consecutive frames (at the tracking level).
     pub registration: RegistrationConfig,
     /// Track at the finest pyramid level whose larger side is at most this (pixels).
     pub max_side: usize,
@@ -70,20 +72,29 @@ pub enum TrackStep {
     First,
     /// A reliable measurement `h_cur→prev` (full-resolution pixels).
     Measured {
+        /// Current frame pixels → previous frame pixels, full resolution.
         h_cur_to_prev: Homography,
+        /// Inliers of the fit.
         inliers: usize,
+        /// Inliers over correlated points, in [0, 1].
         share: f64,
     },
     /// The measurement was unreliable or failed; the last reliable motion is reused.
     Reused {
+        /// The last reliable motion, current → previous, full-resolution pixels.
         h_cur_to_prev: Homography,
+        /// Why the measurement was not used, in words.
         reason: String,
     },
     /// No reliable motion to reuse (or reused too long): the tracker cannot say.
-    Lost { reason: String },
+    Lost {
+        /// Why, in words.
+        reason: String,
+    },
 }
 
 impl TrackStep {
+    /// The motion current → previous (full-resolution pixels), `None` when there is none.
     pub fn motion(&self) -> Option<Homography> {
         match self {
             TrackStep::Measured { h_cur_to_prev, .. } | TrackStep::Reused { h_cur_to_prev, .. } => {
@@ -94,6 +105,7 @@ impl TrackStep {
     }
 }
 
+/// Frame-to-frame motion of the camera, by registration of each frame to the previous at a coarse level; reuses the last reliable motion for a few unreliable steps.
 pub struct Tracker {
     registrar: Registrar,
     cfg: TrackerConfig,
@@ -121,6 +133,7 @@ pub fn halve(img: &GreyImage) -> GreyImage {
 }
 
 impl Tracker {
+    /// A tracker with no previous frame; refuses a `min_inlier_share` outside [0, 1].
     pub fn new(ctx: &GpuContext, cfg: TrackerConfig) -> Result<Self, NavError> {
         if !(cfg.min_inlier_share >= 0.0 && cfg.min_inlier_share <= 1.0) {
             return Err(NavError::Config(format!(
@@ -137,6 +150,7 @@ impl Tracker {
         })
     }
 
+    /// Its configuration.
     pub fn config(&self) -> &TrackerConfig {
         &self.cfg
     }

@@ -121,8 +121,9 @@ pub struct CostMap {
     pub valid: Grid<u8>,
     /// Reduction factor used.
     pub scale: usize,
-    /// Size of the full-resolution mosaic.
+    /// Width of the full-resolution mosaic, pixels.
     pub full_width: usize,
+    /// Height of the full-resolution mosaic, pixels (`full_width` its width).
     pub full_height: usize,
 }
 

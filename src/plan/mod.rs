@@ -84,11 +84,14 @@ impl<T: Clone> Image<T> {
 /// An integer cell position: `x` is the column, `y` the row.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Cell {
+    /// Column, cells (0 at the left).
     pub x: usize,
+    /// Row, cells (0 at the top).
     pub y: usize,
 }
 
 impl Cell {
+    /// The cell at column `x`, row `y`.
     pub const fn new(x: usize, y: usize) -> Self {
         Self { x, y }
     }
@@ -103,92 +106,169 @@ impl std::fmt::Display for Cell {
 /// Everything that can go wrong in the planning stage; messages carry the offending values.
 #[derive(Debug, Error)]
 pub enum PlanError {
+    /// A buffer's length does not match the grid's `width × height`.
     #[error("grid {width}x{height} needs {expected} values but {actual} were given")]
     DimensionMismatch {
+        /// Grid columns.
         width: usize,
+        /// Grid rows.
         height: usize,
+        /// Values a `width × height` grid needs.
         expected: usize,
+        /// Values given.
         actual: usize,
     },
+    /// `width × height` overflows the index type `limit`.
     #[error("grid {width}x{height} is too large: its cell count overflows {limit}")]
     TooLarge {
+        /// Grid columns.
         width: usize,
+        /// Grid rows.
         height: usize,
+        /// The type it overflows ("usize", or "u32 (GPU image side)").
         limit: &'static str,
     },
+    /// A grid or mask with no cell.
     #[error("grid {width}x{height} is empty")]
-    EmptyGrid { width: usize, height: usize },
+    EmptyGrid {
+        /// Columns.
+        width: usize,
+        /// Rows.
+        height: usize,
+    },
+    /// A mask with no zero (background) pixel: every distance would be infinite.
     #[error(
         "mask {width}x{height} has no zero (background) pixel, so no pixel has a finite distance to the background"
     )]
-    NoBackground { width: usize, height: usize },
+    NoBackground {
+        /// Columns, pixels.
+        width: usize,
+        /// Rows, pixels.
+        height: usize,
+    },
+    /// No reduced cell is valid: the mask has no `scale × scale` block entirely valid.
     #[error(
         "mask {width}x{height} has no valid cell at scale {scale} (a cell is valid only if all its pixels are non-zero)"
     )]
     NoValidRegion {
+        /// Full-resolution mask width, pixels.
         width: usize,
+        /// Full-resolution mask height, pixels.
         height: usize,
+        /// The reduction factor, pixels per cell side.
         scale: usize,
     },
+    /// A configuration value out of its range.
     #[error("invalid configuration: {name} = {value} ({reason})")]
     InvalidConfig {
+        /// The setting's name.
         name: &'static str,
+        /// Its value.
         value: f64,
+        /// Why it is refused.
         reason: &'static str,
     },
+    /// A cell endpoint lies outside the grid.
     #[error("{what} cell {cell} lies outside the {width}x{height} grid")]
     OutOfGrid {
+        /// Which cell ("start", "goal", or "path" for a path step).
         what: &'static str,
+        /// The cell.
         cell: Cell,
+        /// Grid columns.
         width: usize,
+        /// Grid rows.
         height: usize,
     },
+    /// A point endpoint (mosaic pixels) falls on no cell of the grid.
     #[error("{what} point ({x}, {y}) maps to no cell of the {width}x{height} grid")]
     PointOutOfGrid {
+        /// Which endpoint ("start", "goal").
         what: &'static str,
+        /// Its x, full-resolution mosaic pixels.
         x: f64,
+        /// Its y, full-resolution mosaic pixels.
         y: f64,
+        /// Full-resolution width, pixels.
         width: usize,
+        /// Full-resolution height, pixels.
         height: usize,
     },
+    /// An endpoint sits on a forbidden (infinite-cost) cell.
     #[error("{what} cell {cell} is forbidden (cost {cost})")]
     ForbiddenEndpoint {
+        /// Which endpoint ("start", "goal").
         what: &'static str,
+        /// The cell.
         cell: Cell,
+        /// Its cost.
         cost: f64,
     },
+    /// A cost that is NaN, zero or negative.
     #[error(
         "cost at cell {cell} is {value}: costs must be positive (or +inf for forbidden), not NaN, zero or negative"
     )]
-    InvalidCost { cell: Cell, value: f64 },
+    InvalidCost {
+        /// The cell.
+        cell: Cell,
+        /// Its value.
+        value: f64,
+    },
+    /// The finite costs span more than the planner's exact arithmetic holds.
     #[error(
         "finite costs range over [{min:e}, {max:e}], which the planner cannot represent exactly: \
          each must be ≥ {min_allowed:e} and ≤ {max_allowed:e}, and the largest at most \
          {max_ratio:e} times the smallest (rescale the costs)"
     )]
     CostRange {
+        /// Smallest finite cost.
         min: f64,
+        /// Largest finite cost.
         max: f64,
+        /// Smallest cost accepted.
         min_allowed: f64,
+        /// Largest cost accepted.
         max_allowed: f64,
+        /// Largest accepted ratio of the largest to the smallest cost.
         max_ratio: f64,
     },
+    /// Forbidden cells separate the endpoints.
     #[error("goal {goal} cannot be reached from start {start}: forbidden cells separate them")]
-    Unreachable { start: Cell, goal: Cell },
+    Unreachable {
+        /// Start cell.
+        start: Cell,
+        /// Goal cell.
+        goal: Cell,
+    },
+    /// A path with no cell.
     #[error("path is empty")]
     EmptyPath,
+    /// Two consecutive path cells are not 8-neighbours.
     #[error("path step {index}: cells {from} and {to} are not 8-neighbours")]
-    NotAdjacent { index: usize, from: Cell, to: Cell },
+    NotAdjacent {
+        /// Index of the step (the later cell) in the path.
+        index: usize,
+        /// The earlier cell.
+        from: Cell,
+        /// The later cell.
+        to: Cell,
+    },
+    /// A malformed or unsupported `.npy` file, in words.
     #[error("invalid .npy: {0}")]
     Npy(String),
+    /// The device distance transform failed.
     #[error("GPU distance transform failed")]
     Gpu(#[from] crate::gpu::GpuError),
+    /// A file could not be read or written.
     #[error("i/o error on {path}")]
     Io {
+        /// The file.
         path: String,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// Writing an output refused or failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
 }

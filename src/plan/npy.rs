@@ -32,7 +32,9 @@ const ALIGN: usize = 64;
 /// A 2-D array read from a `.npy` file, in its stored precision.
 #[derive(Debug, Clone, PartialEq)]
 pub enum NpyArray {
+    /// A `<f4` array.
     F32(Grid<f32>),
+    /// A `<f8` array.
     F64(Grid<f64>),
 }
 

@@ -29,7 +29,9 @@ pub const DEFAULT_TOLERANCE: f64 = 0.1;
 /// A waypoint in cell coordinates (cell centres at integers).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Waypoint {
+    /// Column, cells (cell centres at integers).
     pub x: f64,
+    /// Row, cells (cell centres at integers).
     pub y: f64,
 }
 

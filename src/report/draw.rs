@@ -7,13 +7,16 @@ use crate::raster::PlanarRgb;
 
 use super::ReportError;
 
+/// An 8-bit sRGB colour `[r, g, b]`.
 pub type Colour = [u8; 3];
 
 /// A display picture of a mosaic region, and the map from mosaic pixels to its pixels.
 pub struct MosaicView {
+    /// The picture, display pixels.
     pub img: image::RgbImage,
-    /// Mosaic pixel of the view's top-left corner, and display pixels per mosaic pixel.
+    /// Mosaic pixel of the view's top-left corner.
     pub origin: [f64; 2],
+    /// Display pixels per mosaic pixel.
     pub zoom: f64,
 }
 
@@ -71,18 +74,22 @@ impl MosaicView {
         ]
     }
 
+    /// A line through mosaic pixels `pts`, `width` display pixels wide.
     pub fn polyline(&mut self, pts: &[[f64; 2]], width: f64, colour: Colour) {
         let d: Vec<[f64; 2]> = pts.iter().map(|&p| self.to_display(p)).collect();
         polyline(&mut self.img, &d, width, colour, None);
     }
+    /// A dashed line through mosaic pixels `pts` (8 display pixels on, 6 off).
     pub fn dashed(&mut self, pts: &[[f64; 2]], width: f64, colour: Colour) {
         let d: Vec<[f64; 2]> = pts.iter().map(|&p| self.to_display(p)).collect();
         polyline(&mut self.img, &d, width, colour, Some((8.0, 6.0)));
     }
+    /// A cross centred on mosaic pixel `p`, arms `half` display pixels long.
     pub fn cross(&mut self, p: [f64; 2], half: f64, colour: Colour) {
         let c = self.to_display(p);
         cross(&mut self.img, c, half, colour);
     }
+    /// A circle of radius `r` display pixels around mosaic pixel `p`.
     pub fn circle(&mut self, p: [f64; 2], r: f64, colour: Colour) {
         let c = self.to_display(p);
         circle(&mut self.img, c, r, colour);
@@ -142,6 +149,7 @@ pub fn polyline(
     }
 }
 
+/// A cross centred on display pixel `c`, arms `half` pixels long, 3 pixels wide.
 pub fn cross(img: &mut image::RgbImage, c: [f64; 2], half: f64, colour: Colour) {
     for (dx, dy) in [(1.0, 1.0), (1.0, -1.0)] {
         polyline(
@@ -157,6 +165,7 @@ pub fn cross(img: &mut image::RgbImage, c: [f64; 2], half: f64, colour: Colour) 
     }
 }
 
+/// A 1-pixel circle of radius `r` pixels around display pixel `c`.
 pub fn circle(img: &mut image::RgbImage, c: [f64; 2], r: f64, colour: Colour) {
     let n = ((r * 8.0).ceil() as usize).max(12);
     let pts: Vec<[f64; 2]> = (0..=n)
@@ -168,6 +177,7 @@ pub fn circle(img: &mut image::RgbImage, c: [f64; 2], r: f64, colour: Colour) {
     polyline(img, &pts, 1.0, colour, None);
 }
 
+/// A 1-pixel arrow from display pixel `a` to `b`, its head at `b`.
 pub fn arrow(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], colour: Colour) {
     polyline(img, &[a, b], 1.0, colour, None);
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
@@ -235,7 +245,9 @@ pub fn text(img: &mut image::RgbImage, x: i64, y: i64, s: &str, colour: Colour) 
 
 /// One curve of a [`LinePlot`].
 pub struct Series<'a> {
+    /// The curve's `[x, y]` points, data units.
     pub points: &'a [[f64; 2]],
+    /// Its colour.
     pub colour: Colour,
     /// Draw as circles at each point instead of a line.
     pub markers: bool,
@@ -243,11 +255,15 @@ pub struct Series<'a> {
 
 /// A plot of curves over x with axes and labelled ticks.
 pub struct LinePlot<'a> {
+    /// Picture width, pixels.
     pub width: u32,
+    /// Picture height, pixels.
     pub height: u32,
+    /// The curves, drawn in order.
     pub series: Vec<Series<'a>>,
-    /// Axis ranges; `None`: from the data (y from 0).
+    /// The x axis's `[min, max]`; `None`: from the data.
     pub x_range: Option<[f64; 2]>,
+    /// The y axis's `[min, max]`; `None`: from 0 to the data's largest y.
     pub y_range: Option<[f64; 2]>,
 }
 
@@ -275,6 +291,7 @@ fn label(v: f64, step: f64) -> String {
     format!("{v:.decimals$}")
 }
 
+/// Draws `p` with axes and labelled ticks; errors when no series has a finite point.
 pub fn line_plot(p: &LinePlot) -> Result<image::RgbImage, ReportError> {
     let all: Vec<[f64; 2]> = p
         .series

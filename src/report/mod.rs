@@ -54,36 +54,49 @@ const COLOUR_MAP: [[f64; 3]; 5] = [
 /// Errors of the report layer.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
+    /// The figure would be empty; what is missing, in words.
     #[error("the figure has nothing to draw: {0}")]
     Empty(String),
+    /// The background's size does not match the planning grid's.
     #[error("background image is {bw}×{bh} but the planning grid covers {gw}×{gh} pixels")]
     SizeMismatch {
+        /// Background width, pixels.
         bw: usize,
+        /// Background height, pixels.
         bh: usize,
+        /// Width the grid covers (`width · scale`), pixels.
         gw: usize,
+        /// Height the grid covers (`height · scale`), pixels.
         gh: usize,
     },
     /// A figure could not be encoded as PNG.
     #[error("cannot write {path}")]
     Write {
+        /// The file.
         path: std::path::PathBuf,
+        /// The encoder's error.
         #[source]
         source: image::ImageError,
     },
     /// A record file could not be written.
     #[error("I/O error on {path}")]
     Io {
+        /// The file.
         path: std::path::PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// A record could not be encoded as JSON.
     #[error("cannot write {path}")]
     Json {
+        /// The file.
         path: std::path::PathBuf,
+        /// The JSON error.
         #[source]
         source: serde_json::Error,
     },
+    /// Writing an output refused or failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
 }
@@ -94,9 +107,13 @@ pub enum ReportError {
 pub struct PlanFigure<'a> {
     /// The mosaic or the valid mask, in input pixels; `None` draws the cost grid's valid cells.
     pub background: Option<&'a PlanarRgb>,
+    /// The planning cost grid, one value per cell (+∞ forbidden).
     pub cost: &'a Grid<f64>,
+    /// Input pixels per cost cell side.
     pub scale: usize,
+    /// The planned path, `(x, y)` input pixels.
     pub path: &'a [[f64; 2]],
+    /// The waypoints, `(x, y)` input pixels.
     pub waypoints: &'a [[f64; 2]],
 }
 
@@ -196,17 +213,22 @@ pub fn plan_figure(fig: &PlanFigure) -> Result<image::RgbImage, ReportError> {
 /// `marks` (times) as small circles on it: the paper's Fig. 10 (online vs offline distance,
 /// mosaic-match instants marked).
 pub struct LinePlot<'a> {
+    /// `(time s, value)` samples; a `None` value breaks the line.
     pub points: &'a [(f64, Option<f64>)],
+    /// Times to mark with a circle, seconds.
     pub marks: &'a [f64],
 }
 
 /// The scales of a [`line_plot`] (the picture has no text; the caller prints these).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PlotScales {
+    /// The time axis's range `(first, last)`, seconds.
     pub t_range: (f64, f64),
+    /// The value at the top of the plot (the bottom is 0), value units.
     pub y_max: f64,
-    /// Spacing of the grid lines: seconds, and value units.
+    /// Spacing of the time grid lines, seconds.
     pub t_grid: f64,
+    /// Spacing of the value grid lines, value units.
     pub y_grid: f64,
 }
 

@@ -52,10 +52,15 @@ pub use world::{GpuWorld, WorldImage, WorldKernels, WorldSpec};
 /// A world on the device, a camera on the vehicle, and the optics: what a survey or mission
 /// runner renders frames from, one vehicle state at a time.
 pub struct Scene {
+    /// The world texture and its pyramid on the device.
     pub world: GpuWorld,
+    /// The frame renderer (its pipelines).
     pub renderer: Renderer,
+    /// The camera's intrinsics, pixels.
     pub intrinsics: Intrinsics,
+    /// Where and how the camera sits on the vehicle.
     pub mount: Mount,
+    /// The optics each frame is rendered with (lamp, attenuation, haze, noise).
     pub effects: Effects,
     /// Seed of the sensor noise; frame `index` uses [`survey::noise_seed`]`(seed, index)`.
     pub noise_seed: u64,
@@ -136,70 +141,102 @@ impl Scene {
 /// Errors of the simulator.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// A size (world, frame, survey) that cannot be used.
     #[error("bad {what} size {width}×{height}: {why}")]
     BadSize {
+        /// What the size is of.
         what: String,
+        /// Width, pixels.
         width: usize,
+        /// Height, pixels.
         height: usize,
+        /// Why it is refused.
         why: String,
     },
+    /// A parameter out of its range.
     #[error("bad {name} = {value}: {why}")]
     BadParameter {
+        /// The parameter's name.
         name: String,
+        /// Its value.
         value: f64,
+        /// Why it is refused.
         why: String,
     },
+    /// A name (pattern, world source) the simulator does not know.
     #[error("unknown {what} '{got}' (valid: {valid})")]
     BadChoice {
+        /// What was being named.
         what: String,
+        /// The name given.
         got: String,
+        /// The valid names.
         valid: String,
     },
     #[error("altitude must be finite and above the floor (> 0 m), got {altitude} m")]
-    BadAltitude { altitude: f64 },
+    BadAltitude {
+        /// The altitude given, metres.
+        altitude: f64,
+    },
+    /// The world is smaller than the survey's footprint at this altitude.
     #[error(
         "the world ({:.2} m × {:.2} m) is too small for this survey at {altitude} m altitude: \
          it needs at least {needed_m:.2} m across", world_m[0], world_m[1]
     )]
     WorldTooSmall {
+        /// The world's width and height, metres.
         world_m: [f64; 2],
+        /// The extent the survey needs, metres.
         needed_m: f64,
+        /// The survey altitude, metres.
         altitude: f64,
     },
+    /// Writing an output refused or failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
     /// A file of the survey could not be written.
     #[error("I/O error on {path}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// A rendered image could not be encoded or written.
     #[error("cannot write image {path}")]
     ImageWrite {
+        /// The file.
         path: PathBuf,
+        /// The encoder's error.
         #[source]
         source: image::ImageError,
     },
     /// The survey's truth could not be encoded as JSON.
     #[error("cannot write {path}")]
     Json {
+        /// The file.
         path: PathBuf,
+        /// The JSON error.
         #[source]
         source: serde_json::Error,
     },
+    /// The camera is unusable.
     #[error(transparent)]
     Camera(#[from] crate::geometry::camera::CameraError),
+    /// An image could not be read or written.
     #[error(transparent)]
     Raster(#[from] crate::raster::RasterError),
     /// A world photograph that cannot be used (checked before any device work).
     #[error("reading the world image {}", path.display())]
     WorldImage {
+        /// The world image file.
         path: PathBuf,
+        /// Why it cannot be used.
         #[source]
         source: crate::raster::RasterError,
     },
+    /// A device error.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
 }

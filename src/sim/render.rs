@@ -103,6 +103,7 @@ impl Effects {
         }
     }
 
+    /// Checks every effect is finite and in its range (`SimError::BadParameter` otherwise).
     pub fn validate(&self) -> Result<(), SimError> {
         let finite_nonneg = [
             ("attenuation R", self.attenuation[0]),
@@ -174,19 +175,33 @@ pub struct FrameRequest<'a> {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct RenderParams {
+    /// Frame pixels → world-texture pixels at the pose (rows of H, 4th column unused).
     pub h0: [[f32; 4]; 3],
+    /// The same at the shutter's opening (motion blur; `h0` without blur).
     pub h_open: [[f32; 4]; 3],
+    /// The same at the shutter's closing.
     pub h_close: [[f32; 4]; 3],
+    /// Camera → world rotation, rows (4th column unused).
     pub rot: [[f32; 4]; 3],
+    /// Camera centre in the world, metres (w unused).
     pub cam_pos: [f32; 4],
+    /// Lamp position in the world, metres (w unused).
     pub lamp_pos: [f32; 4],
+    /// Lamp axis in the world (xyz, unit) and the beam's cos^n exponent (w).
     pub lamp_axis: [f32; 4],
+    /// Attenuation β per channel, 1/m (xyz) and the exposure gain (w).
     pub atten: [f32; 4],
+    /// Backscatter radiance per channel (xyz) and the vignetting strength (w).
     pub haze: [f32; 4],
+    /// `fx`, `fy`, `cx`, `cy` of the camera, pixels.
     pub intr: [f32; 4],
+    /// Distortion `k1`, `k2`, then the shot and read noise levels.
     pub dist: [f32; 4],
+    /// Floor sway: amplitude (world pixels), phase (radians), x and y wavenumbers (radians per world pixel).
     pub sway: [f32; 4],
+    /// Frame width and height (pixels), world pyramid levels, blur samples.
     pub size: [u32; 4],
+    /// Optics on, noise on, noise seed, distortion on (0/1 but the seed).
     pub flags: [u32; 4],
 }
 
@@ -380,6 +395,7 @@ impl RenderParams {
 }
 
 impl Renderer {
+    /// The renderer with its kernel variants (compiled on first use).
     pub fn new(_ctx: &GpuContext) -> Result<Self, SimError> {
         Ok(Self {
             variants: Specializations::new(

@@ -47,8 +47,11 @@ const MAX_PITCH_RAD: f64 = 1.5;
 /// Wave-induced roll and pitch moments: `K = A_roll sin(ωt)`, `M = A_pitch sin(ωt + 1.3)`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct Waves {
+    /// Amplitude of the roll moment `A_roll`, N·m.
     pub roll_moment_nm: f64,
+    /// Amplitude of the pitch moment `A_pitch`, N·m.
     pub pitch_moment_nm: f64,
+    /// Wave period `2π/ω`, seconds.
     pub period_s: f64,
 }
 
@@ -69,10 +72,12 @@ pub struct VehicleParams {
     pub bg: f64,
     /// Net buoyancy B − W, N (0: neutral; > 0 floats up).
     pub net_buoyancy: f64,
-    /// Horizontal thrusters: most forward and reverse thrust each, N (propellers are less
-    /// efficient in reverse), and half the lateral distance between them, m.
+    /// Most forward thrust of each horizontal thruster, N (propellers are less efficient in
+    /// reverse: see `horizontal_max_reverse`).
     pub horizontal_max_forward: f64,
+    /// Most reverse thrust of each horizontal thruster, N.
     pub horizontal_max_reverse: f64,
+    /// Half the lateral distance between the horizontal thrusters, m.
     pub thruster_arm: f64,
     /// Vertical thruster: most thrust either way, N (positive pushes down, +z).
     pub vertical_max: f64,
@@ -80,6 +85,7 @@ pub struct VehicleParams {
     pub thruster_time_constant: f64,
     /// Water current in the world frame, m/s (constant).
     pub current: [f64; 3],
+    /// Wave-induced roll and pitch moments; `None`: calm.
     pub waves: Option<Waves>,
     /// Integration step, s (RK4).
     pub dt: f64,
@@ -113,6 +119,7 @@ impl Default for VehicleParams {
 }
 
 impl VehicleParams {
+    /// Checks every parameter is finite and in its range (`SimError::BadParameter` otherwise).
     pub fn validate(&self) -> Result<(), SimError> {
         let bad = |name: &str, value: f64, why: &str| {
             Err(SimError::BadParameter {
@@ -268,6 +275,7 @@ pub struct VehicleState {
 }
 
 impl VehicleState {
+    /// At `position` (world, metres), level, heading `yaw` (radians), not moving, thrusters idle.
     pub fn at_rest(position: [f64; 3], yaw: f64) -> Self {
         Self {
             position,
@@ -277,6 +285,7 @@ impl VehicleState {
         }
     }
 
+    /// Body axes → world axes, from roll, pitch and yaw.
     pub fn body_to_world(&self) -> Rotation3<f64> {
         body_to_world(self.attitude[0], self.attitude[1], self.attitude[2])
     }
@@ -303,6 +312,7 @@ impl VehicleState {
 /// The simulated vehicle: parameters, state, time and the current thruster command.
 #[derive(Clone, Debug)]
 pub struct Vehicle {
+    /// The vehicle's parameters.
     pub params: VehicleParams,
     state: VehicleState,
     t: f64,
@@ -310,6 +320,7 @@ pub struct Vehicle {
 }
 
 impl Vehicle {
+    /// A vehicle in state `initial` at time 0 with no command; refuses invalid `params`.
     pub fn new(params: VehicleParams, initial: VehicleState) -> Result<Self, SimError> {
         params.validate()?;
         Ok(Self {
@@ -320,15 +331,19 @@ impl Vehicle {
         })
     }
 
+    /// The current state.
     pub fn state(&self) -> &VehicleState {
         &self.state
     }
+    /// Simulated time, seconds since the start.
     pub fn time(&self) -> f64 {
         self.t
     }
+    /// The thruster command in force.
     pub fn command(&self) -> ThrusterCommand {
         self.command
     }
+    /// Replaces the thruster command (applied from the next step, through the thrusters' lag).
     pub fn set_command(&mut self, cmd: ThrusterCommand) {
         self.command = cmd;
     }

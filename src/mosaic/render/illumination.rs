@@ -118,12 +118,16 @@ impl Default for IlluminationConfig {
 /// Which correction: the weaker forms are the fallbacks of the stronger.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
 pub enum Form {
+    /// No correction.
     None,
+    /// One gain per frame.
     Gains,
+    /// A fall-off over the frame (shared by all frames) and a gain per frame.
     FalloffAndGains,
 }
 
 impl Form {
+    /// Its name in reports: "none", "gains" or "falloff+gains".
     pub fn name(self) -> &'static str {
         match self {
             Form::None => "none",
@@ -136,8 +140,11 @@ impl Form {
 /// One form of the correction, realised.
 #[derive(Clone, Debug)]
 pub struct Illumination {
+    /// Which form this is.
     pub form: Form,
+    /// Frame width, pixels (the fall-off's width).
     pub width: usize,
+    /// Frame height, pixels.
     pub height: usize,
     /// L at every frame pixel, row-major, mean 1.
     pub falloff: Vec<f32>,
@@ -145,6 +152,7 @@ pub struct Illumination {
     pub gains: Vec<f32>,
     /// Overlap samples and frame pairs used.
     pub samples: usize,
+    /// Frame pairs the samples came from.
     pub pairs: usize,
     /// Smallest and largest L (how strong the fall-off is).
     pub falloff_range: (f32, f32),
@@ -152,6 +160,7 @@ pub struct Illumination {
     pub heldout_residual: f64,
     /// Extra fraction of the frames' pixels this form pushes to ≥ 250/255 and to ≤ 5/255.
     pub extra_saturated: f64,
+    /// Extra fraction pushed to ≤ 5/255.
     pub extra_crushed: f64,
     /// Common exposure step folded into the gains to keep clipping within bounds (1: none).
     pub exposure: f32,
@@ -203,6 +212,7 @@ impl Illumination {
 pub struct Estimate {
     /// None, gains alone, fall-off and gains, in that order.
     pub candidates: Vec<Illumination>,
+    /// The form to apply.
     pub chosen: Form,
     /// Why the chosen form, in words with the numbers.
     pub reason: String,
@@ -214,6 +224,7 @@ impl Estimate {
         self.candidate(self.chosen)
     }
 
+    /// The scored correction of `form`.
     pub fn candidate(&self, form: Form) -> &Illumination {
         &self.candidates[form as usize]
     }
