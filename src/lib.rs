@@ -38,6 +38,11 @@
 //!   the localization plot, and a simulated mission's trajectories and Figs. 8–10.
 //! - [`demo`]: the paper's whole system on built-in data, from nothing to results
 //!   (`mosaicnav demo`).
+//!
+//! Every public item carries a doc saying what it is, with units and frames; the lint below
+//! keeps it so (`clippy -D warnings` turns it into an error).
+
+#![warn(missing_docs)]
 
 pub mod control;
 pub mod demo;

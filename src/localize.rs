@@ -11,19 +11,25 @@ use crate::mosaic::map::{Map, from_rows};
 use crate::nav::{Estimate, Localizer, LocalizerConfig, NavError, Prior, pose_from_homography};
 use crate::raster::GreyImage;
 
+/// Errors of `mosaicnav localize` over a frame sequence.
 #[derive(Debug, thiserror::Error)]
 pub enum LocalizeError {
+    /// The map has no registered frame to start from, and no prior was given.
     #[error("the map has no registered frame: give --prior X,Y")]
     NoRegisteredFrame,
+    /// The map's first frame's homography does not map its centre.
     #[error("the map's first frame has a degenerate homography")]
     DegenerateFirstFrame,
     /// Frame `index` (of the sequence given) could not be pushed.
     #[error("frame {index}")]
     Frame {
+        /// The frame's index in the sequence.
         index: usize,
+        /// The localizer's error.
         #[source]
         source: NavError,
     },
+    /// The localizer could not be set up.
     #[error(transparent)]
     Nav(#[from] NavError),
 }

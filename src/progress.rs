@@ -5,8 +5,11 @@
 /// Receives the progress of a long stage: `start` names it and its number of steps, `step`
 /// moves it, `finish` ends it. Calls from one thread at a time.
 pub trait Progress {
+    /// A stage named `stage` begins, with `total` steps.
     fn start(&self, stage: &str, total: u64);
+    /// `done` steps of the stage are done.
     fn step(&self, done: u64);
+    /// The stage ended.
     fn finish(&self);
 }
 
@@ -27,6 +30,7 @@ pub struct Terminal {
 }
 
 impl Terminal {
+    /// A progress bar on standard error, drawn only when it is a terminal.
     pub fn new() -> Self {
         Self::default()
     }

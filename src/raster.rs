@@ -346,7 +346,8 @@ where
         })
 }
 
-/// A value in [0, 1] as an 8-bit code: clamped, ×255, rounded half up (as `f32::round` on the non-negative range, without its cost).
+/// A value in [0, 1] as an 8-bit code: clamped, ×255, rounded half up (as `f32::round` on the
+/// non-negative range, without its cost).
 pub fn unit_to_u8(v: f32) -> u8 {
     let x = v.clamp(0.0, 1.0) * 255.0;
     let i = x as u32;

@@ -75,6 +75,9 @@ pub struct Controller {
 }
 
 impl Controller {
+    /// A controller servoing with `geometry` through `model`, flying `goals` (mosaic pixels) in
+    /// order over `planner`'s grid; `reference_scale` is the map reference frame's mosaic pixels
+    /// per frame pixel. Refuses invalid settings.
     pub fn new(
         geometry: ServoGeometry,
         config: ControllerConfig,

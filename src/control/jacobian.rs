@@ -26,8 +26,11 @@ use nalgebra::{Matrix2, Matrix3, Matrix6, Rotation3, SMatrix, Vector3, Vector6};
 
 /// Index of each body degree of freedom in the velocity screw (u, v, w, p, q, r).
 pub const SURGE: usize = 0;
+/// Index of sway (v, lateral) in the velocity screw.
 pub const SWAY: usize = 1;
+/// Index of heave (w, vertical) in the velocity screw.
 pub const HEAVE: usize = 2;
+/// Index of yaw rate (r) in the velocity screw.
 pub const YAW: usize = 5;
 
 /// The image Jacobian (interaction matrix) of a point, eq. (2). `x`, `y` are normalized

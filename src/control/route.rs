@@ -55,6 +55,7 @@ impl Default for RouteConfig {
 }
 
 impl RouteConfig {
+    /// Checks every setting is finite and in its range (`ControlError::BadParameter` otherwise).
     pub fn validate(&self) -> Result<(), ControlError> {
         for (name, v) in [
             ("switch radius (m)", self.switch_radius_m),
@@ -153,19 +154,25 @@ impl RoutePlanner {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum RouteEvent {
+    /// Nothing happened this step.
     None,
     /// A leg to goal `goal` was planned from the current position.
     Planned {
+        /// Index of the goal.
         goal: usize,
+        /// Waypoints of the planned leg.
         waypoints: usize,
     },
     /// Waypoint `waypoint` of goal `goal`'s leg was passed.
     Switched {
+        /// Index of the goal.
         goal: usize,
+        /// Index of the waypoint within the goal's leg.
         waypoint: usize,
     },
     /// Goal `goal` was docked.
     Docked {
+        /// Index of the goal.
         goal: usize,
     },
 }
@@ -198,6 +205,7 @@ pub struct Sequencer {
 }
 
 impl Sequencer {
+    /// A sequencer at the first of `goals` (mosaic pixels), no leg planned yet.
     pub fn new(goals: Vec<[f64; 2]>) -> Self {
         Self {
             goals,
@@ -227,6 +235,7 @@ impl Sequencer {
         self.holding_since = None;
     }
 
+    /// The goals, mosaic pixels, in flying order.
     pub fn goals(&self) -> &[[f64; 2]] {
         &self.goals
     }

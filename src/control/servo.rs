@@ -113,6 +113,8 @@ impl Default for ServoConfig {
 }
 
 impl ServoConfig {
+    /// Checks every gain and limit is finite and in its range (`ControlError::BadParameter`
+    /// otherwise).
     pub fn validate(&self) -> Result<(), ControlError> {
         for (name, v) in [
             ("lambda", self.lambda),

@@ -143,6 +143,7 @@ pub struct VelocityTracker {
 }
 
 impl VelocityTracker {
+    /// A tracker through `model` with time constant `tau_s` seconds, predicting rest.
     pub fn new(model: VehicleModel, tau_s: f64) -> Self {
         Self {
             model,
@@ -151,6 +152,7 @@ impl VelocityTracker {
         }
     }
 
+    /// Predicted velocity through the water: surge (m/s), yaw rate (rad/s), heave (m/s).
     pub fn predicted(&self) -> [f64; 3] {
         self.predicted
     }

@@ -53,6 +53,7 @@ pub enum CameraError {
         /// Why it is refused.
         why: String,
     },
+    /// An altitude that is not finite or not above the floor.
     #[error("altitude must be finite and above the floor (> 0 m), got {altitude} m")]
     BadAltitude {
         /// The altitude given, metres.
@@ -144,7 +145,8 @@ impl Intrinsics {
         Self::with_fov(width, height, DEFAULT_HFOV_DEG)
     }
 
-    /// Square pixels, the principal point at the image centre and `fx` from the horizontal field of view `hfov_deg` (degrees, in (1, 170)); no distortion.
+    /// Square pixels, the principal point at the image centre and `fx` from the horizontal field of
+    /// view `hfov_deg` (degrees, in (1, 170)); no distortion.
     pub fn with_fov(width: u32, height: u32, hfov_deg: f64) -> Result<Self, CameraError> {
         check_frame_size(width, height)?;
         if !(hfov_deg.is_finite() && hfov_deg > 1.0 && hfov_deg < 170.0) {
@@ -167,7 +169,8 @@ impl Intrinsics {
         })
     }
 
-    /// Checks the frame size, positive finite focal lengths, a finite principal point and finite distortion.
+    /// Checks the frame size, positive finite focal lengths, a finite principal point and finite
+    /// distortion.
     pub fn validate(&self) -> Result<(), CameraError> {
         check_frame_size(self.width, self.height)?;
         for (name, v) in [("fx", self.fx), ("fy", self.fy)] {
@@ -272,7 +275,8 @@ impl CameraPose {
         }
     }
 
-    /// Height of the camera centre over the floor, metres (`−z`: the world's Z points down, floor at Z = 0).
+    /// Height of the camera centre over the floor, metres (`−z`: the world's Z points down, floor
+    /// at Z = 0).
     pub fn altitude(&self) -> f64 {
         -self.position.z
     }

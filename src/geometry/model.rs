@@ -106,8 +106,11 @@ impl FromStr for MotionModel {
 /// A zero-weight match is ignored: never sampled, scored or counted as inlier.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Correspondence {
+    /// The point in the source image, pixels.
     pub src: Point2<f64>,
+    /// Its match in the destination image, pixels.
     pub dst: Point2<f64>,
+    /// Its weight (≥ 0; 0 ignores it).
     pub weight: f64,
 }
 

@@ -35,7 +35,9 @@ pub(crate) const PARAM_LAYOUTS: &[super::shader::ParamLayout] = &[crate::param_l
 /// The best pixel of one grid cell.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CellMax {
+    /// Column of the pixel, level pixels.
     pub x: u32,
+    /// Row of the pixel, level pixels.
     pub y: u32,
     /// Minimum eigenvalue of the structure tensor there; −1 when the cell had no admissible
     /// pixel.
@@ -46,8 +48,11 @@ pub struct CellMax {
 /// margin (pixels) inside which no point may be chosen.
 #[derive(Clone, Copy, Debug)]
 pub struct CornerParams {
+    /// Half-side of the structure tensor's box, pixels.
     pub radius: u32,
+    /// Side of a grid cell, pixels.
     pub cell: u32,
+    /// Border band with no point, pixels.
     pub margin: u32,
 }
 
@@ -71,6 +76,7 @@ const STRIP_ROWS: u32 = 16;
 const FUSED_MAX_RADIUS: u32 = 4;
 
 impl CornerKernel {
+    /// Builds the corner response and cell-maximum pipelines.
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         let b = [
             Binding::Params,

@@ -54,6 +54,7 @@ pub struct DistanceKernel {
 }
 
 impl DistanceKernel {
+    /// Builds the distance-transform pipelines.
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
             kernel: ComputeKernel::new(

@@ -18,12 +18,15 @@ pub enum Binding {
     /// with it warm, and the cache grew by thousands of entries an hour). Storage buffers are
     /// never inlined; on a hardware GPU the difference is nil for a few dozen bytes.
     Params,
+    /// A read-only storage buffer.
     StorageRead,
+    /// A read-write storage buffer.
     StorageReadWrite,
 }
 
 /// One WGSL entry point, compiled once.
 pub struct ComputeKernel {
+    /// The kernel's name, for messages and profiles.
     pub label: &'static str,
     pipeline: wgpu::ComputePipeline,
     layout: wgpu::BindGroupLayout,
@@ -192,6 +195,8 @@ pub struct Specializations<K> {
 }
 
 impl<K: PartialEq + Copy> Specializations<K> {
+    /// Variants of entry point `entry` of WGSL `source` with `bindings`, each compiled when its key
+    /// is first asked for.
     pub fn new(
         label: &'static str,
         source: &'static str,

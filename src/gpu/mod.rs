@@ -26,8 +26,11 @@ pub use kernel::{Binding, ComputeKernel, Specializations, encoder, flag};
 
 /// An `f32` grey image resident on the device: `width × height` values, row-major.
 pub struct GpuImage {
+    /// The values, `f32`, row-major.
     pub buffer: wgpu::Buffer,
+    /// Columns, pixels.
     pub width: u32,
+    /// Rows, pixels.
     pub height: u32,
 }
 

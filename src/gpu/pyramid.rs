@@ -65,10 +65,12 @@ pub struct PyramidKernel {
 
 /// A pyramid of device images, level 0 = full resolution.
 pub struct GpuPyramid {
+    /// The levels, finest first; each half the size of the one before (rounded down).
     pub levels: Vec<GpuImage>,
 }
 
 impl PyramidKernel {
+    /// Builds the downsampling pipeline.
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
             kernel: ComputeKernel::new(
@@ -179,13 +181,18 @@ pub struct UploadScratch {
 /// A frame's colour pyramid on the device: one buffer of half-float RGB texels (two words
 /// each, see [`pack_texel`]), level l at texel `table[l][0]`.
 pub struct FramePyramid {
+    /// The packed texels of every level.
     pub buffer: wgpu::Buffer,
+    /// Per level: first texel, width and height.
     pub table: Vec<LevelEntry>,
+    /// Level 0 width, pixels.
     pub width: u32,
+    /// Level 0 height, pixels.
     pub height: u32,
 }
 
 impl FramePyramid {
+    /// Number of levels.
     pub fn levels(&self) -> u32 {
         self.table.len() as u32
     }
@@ -198,6 +205,7 @@ pub struct RgbaPyramidKernel {
 }
 
 impl RgbaPyramidKernel {
+    /// Builds the upload and downsampling pipelines.
     pub fn new(ctx: &GpuContext) -> Result<Self, GpuError> {
         Ok(Self {
             kernel: ComputeKernel::new(

@@ -64,10 +64,15 @@ pub fn compose(source: &str) -> Result<Cow<'_, str>, String> {
 /// compile when a Rust field is left out.
 #[derive(Clone, Copy, Debug)]
 pub struct ParamLayout {
+    /// The WGSL file that declares the struct.
     pub shader: &'static str,
+    /// The struct's name in WGSL.
     pub wgsl_struct: &'static str,
+    /// The struct's name in Rust.
     pub rust_struct: &'static str,
+    /// The Rust struct's size, bytes.
     pub size: usize,
+    /// Each field's name and byte offset in the Rust struct.
     pub fields: &'static [(&'static str, usize)],
 }
 

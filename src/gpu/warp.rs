@@ -518,7 +518,7 @@ impl WarpKernel {
     }
 
     /// Records one warp of `frame` into the tile accumulator `acc` (values as
-    /// [`accumulator_planes`]); `reference` holds the previous pass's colour (a vec4 per
+    /// [`band_planes`]); `reference` holds the previous pass's colour (a vec4 per
     /// tile pixel) for the robust rule (any small buffer otherwise).
     pub fn record(
         &self,

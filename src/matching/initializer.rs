@@ -269,8 +269,8 @@ pub enum InitializerError {
 /// Ranked similarity hypotheses mapping A's pixels to B's pixels (best first).
 ///
 /// See the module documentation for the method. At most `cfg.max_candidates` are returned;
-/// the list is never empty on `Ok`. The steps are named functions: [`rotation_scale_hypotheses`]
-/// (steps 1–3), [`translation_candidates`] (steps 4–5) and [`rank_and_refine`] (step 6).
+/// the list is never empty on `Ok`. The steps are named functions: `rotation_scale_hypotheses`
+/// (steps 1–3), `translation_candidates` (steps 4–5) and `rank_and_refine` (step 6).
 pub fn fourier_mellin(
     a: GreyView,
     b: GreyView,

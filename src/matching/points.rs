@@ -14,6 +14,7 @@ use crate::gpu::corners::CellMax;
 /// How many points, how far apart, and how textured they must be.
 #[derive(Clone, Copy, Debug)]
 pub struct PointConfig {
+    /// How many points to select at most.
     pub count: usize,
     /// Cell size in pixels; chosen points are at least `spacing / 2` apart.
     pub spacing: u32,

@@ -133,11 +133,15 @@ pub struct Registration {
     pub start: StartKind,
 }
 
+/// Where the winning starting hypothesis of a registration came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StartKind {
+    /// The caller's prior homography.
     Prior,
+    /// A Fourier–Mellin candidate.
     Initializer,
+    /// The identity (no motion).
     Identity,
 }
 
@@ -190,6 +194,7 @@ struct LevelFit {
 }
 
 impl Registrar {
+    /// Builds the pyramid, corner and correlation kernels (compiles their pipelines).
     pub fn new(ctx: &GpuContext) -> Result<Self, MatchError> {
         // Pipeline creation is CPU work (WGSL to SPIR-V, then the driver's compile or cache
         // lookup: about 45 ms for these eleven pipelines on lavapipe), done before anything

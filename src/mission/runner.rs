@@ -17,8 +17,9 @@ pub fn frame_count(duration_s: f64, period_s: f64) -> usize {
 /// What one step did.
 #[derive(Clone, Debug)]
 pub struct Step {
-    /// The frame's index since the mission started, and its time, s.
+    /// The frame's index since the mission started.
     pub index: usize,
+    /// Its time, seconds since the mission started.
     pub t: f64,
     /// The pose source's answer.
     pub estimate: Estimate,

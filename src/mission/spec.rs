@@ -19,7 +19,9 @@ pub struct MissionSpec {
     /// Start: the image centre's mosaic pixel and the heading (rad, floor frame); default
     /// the map's reference frame.
     pub start_px: Option<[f64; 2]>,
+    /// Start heading, radians in the floor frame; `None`: the reference frame's.
     pub start_heading_rad: Option<f64>,
+    /// The controller's tuning.
     pub controller: ControllerConfig,
 }
 

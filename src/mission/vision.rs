@@ -20,6 +20,7 @@ pub struct VisionPoseSource {
 }
 
 impl VisionPoseSource {
+    /// A pose source localizing on `map` with settings `cfg`.
     pub fn new(
         ctx: Arc<GpuContext>,
         map: Arc<Map>,
@@ -46,6 +47,7 @@ impl VisionPoseSource {
         }
     }
 
+    /// The localizer's counters so far.
     pub fn stats(&self) -> LocalizerStats {
         self.localizer.stats()
     }

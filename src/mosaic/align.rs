@@ -32,22 +32,28 @@ pub use super::lm::MAX_ENVELOPE_ENTRIES;
 /// A verified pair and its inlier matches: `src` in frame `i`, `dst` in frame `j`.
 #[derive(Clone, Debug)]
 pub struct PairMatches {
+    /// Index of the first frame (the matches' `src`).
     pub i: usize,
+    /// Index of the second frame (the matches' `dst`).
     pub j: usize,
+    /// Inlier matches, frame i pixels → frame j pixels.
     pub matches: Vec<Correspondence>,
 }
 
 /// Tuning of the global solve (and of the pose stage's, which shares it).
 #[derive(Clone, Debug)]
 pub struct AlignConfig {
+    /// The motion model each frame's homography to the mosaic is parametrised by.
     pub model: MotionModel,
     /// Huber threshold in frame pixels: residuals beyond it count linearly.
     pub huber_px: f64,
+    /// Levenberg–Marquardt iterations at most.
     pub max_iterations: usize,
     /// Stop when the cost improves by less than this fraction.
     pub tolerance: f64,
-    /// Conjugate-gradient iterations per LM step, and their relative residual target.
+    /// Conjugate-gradient iterations per LM step at most.
     pub cg_iterations: usize,
+    /// Relative residual at which the conjugate gradients stop.
     pub cg_tolerance: f64,
     /// At most this many matches per pair enter the solve (evenly subsampled): a pair's
     /// geometry is pinned by a few dozen well-spread points, and the solve stays linear in
@@ -76,8 +82,11 @@ impl Default for AlignConfig {
 /// What the solve did.
 #[derive(Clone, Debug)]
 pub struct AlignReport {
+    /// Levenberg–Marquardt iterations run.
     pub iterations: usize,
+    /// RMS residual over all matches before the solve, frame pixels.
     pub initial_rms_px: f64,
+    /// RMS residual over all matches after the solve, frame pixels.
     pub final_rms_px: f64,
     /// RMS residual per pair, frame pixels (same order as the input pairs).
     pub pair_rms_px: Vec<f64>,

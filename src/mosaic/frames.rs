@@ -16,12 +16,15 @@ use crate::raster::{GreyImage, RasterError};
 /// (the sequential stage loads each frame once; non-consecutive pairs reload theirs through a
 /// bounded device cache).
 pub trait FrameSource {
+    /// Number of frames.
     fn len(&self) -> usize;
+    /// True when there is no frame.
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
     /// Width and height of frame `index`, without decoding it where the format allows.
     fn size(&self, index: usize) -> Result<(usize, usize), RasterError>;
+    /// Frame `index` as grey in [0, 1] (borrowed where it is held, read otherwise).
     fn load(&self, index: usize) -> Result<Cow<'_, GreyImage>, RasterError>;
 }
 
@@ -53,6 +56,7 @@ impl FrameSource for Vec<GreyImage> {
 /// Frames read from image files on demand (as grey, any format `raster` reads).
 #[derive(Clone, Debug)]
 pub struct FrameFiles {
+    /// The frame files, in sequence order.
     pub paths: Vec<PathBuf>,
 }
 

@@ -42,6 +42,7 @@ pub const MIN_SIGMA_PX: f64 = 0.1;
 /// One candidate's score.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelScore {
+    /// The model's name ("similarity", "affine", "homography").
     pub model: String,
     /// Summed over the pairs; lower is better.
     pub gric: f64,
@@ -52,12 +53,15 @@ pub struct ModelScore {
 /// What the choice saw and decided.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelSelection {
+    /// The model chosen (the name of one of `scores`).
     pub chosen: String,
     /// The match noise σ used, pixels.
     pub sigma_px: f64,
-    /// Pairs and matches scored.
+    /// Pairs scored.
     pub pairs: usize,
+    /// Matches scored, over all pairs.
     pub matches: usize,
+    /// Each candidate's score.
     pub scores: Vec<ModelScore>,
 }
 

@@ -70,7 +70,8 @@ pub enum RenderError {
         /// The limit, pixels.
         limit: u64,
     },
-    /// A frame's homography does not map it in front of the camera (a corner at or behind the horizon).
+    /// A frame's homography does not map it in front of the camera (a corner at or behind the
+    /// horizon).
     #[error("frame {index}'s homography does not map the frame in front of the camera: {why}")]
     BadHomography {
         /// The frame's index.

@@ -21,7 +21,9 @@ use crate::geometry::{Homography, mean_corner_error, normalize};
 /// One frame of the fused history.
 #[derive(Clone, Debug)]
 pub struct FrameRecord {
+    /// The frame's index since the localizer started.
     pub index: usize,
+    /// Its time, seconds.
     pub t: f64,
     /// Tracker motion `h_k→k−1` (measured or the reused last reliable one); `None` when the
     /// tracker had nothing (first frame, lost).
@@ -146,10 +148,12 @@ impl Fusion {
         }
     }
 
+    /// The newest frame's record.
     pub fn current(&self) -> Option<&FrameRecord> {
         self.records.back()
     }
 
+    /// The record of frame `index`, `None` when it is not (or no longer) kept.
     pub fn get(&self, index: usize) -> Option<&FrameRecord> {
         let first = self.records.front()?.index;
         self.records.get(index.checked_sub(first)?)
@@ -161,7 +165,9 @@ impl Fusion {
 pub struct AdaptiveConfig {
     /// Accumulated error (mosaic px, mean corner distance) to allow between matches.
     pub target_error_px: f64,
+    /// Shortest interval between mosaic matches, seconds.
     pub min_interval_s: f64,
+    /// Longest interval between mosaic matches, seconds.
     pub max_interval_s: f64,
     /// Largest change per match (factor), so one noisy measurement cannot swing it.
     pub max_step: f64,

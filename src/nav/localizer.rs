@@ -39,9 +39,13 @@ pub enum MatchScheduling {
     Threaded,
     /// Deterministic: a match requested for the frame at `t` is delivered at the first push
     /// with a time ≥ `t + latency_s`.
-    Simulated { latency_s: f64 },
+    Simulated {
+        /// Delivery delay of a match, seconds.
+        latency_s: f64,
+    },
 }
 
+/// Tuning of the localizer: tracking, mosaic matching and their schedule.
 #[derive(Clone, Debug)]
 pub struct LocalizerConfig {
     /// How consecutive frames are registered to each other.
@@ -112,6 +116,7 @@ pub struct Prior {
     pub scale: Option<f64>,
 }
 
+/// Where a frame's position came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Source {
     /// This frame's own mosaic match.
@@ -146,6 +151,7 @@ pub struct Estimate {
     pub mosaic_match: bool,
 }
 
+/// Counters of a localizer's work so far.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct LocalizerStats {
     /// Frames pushed.
@@ -218,6 +224,8 @@ enum Matcher {
     },
 }
 
+/// Localizes a frame sequence on a map: frame-to-frame tracking, corrected by mosaic matches run on
+/// a schedule (on a thread, or simulated with a latency).
 pub struct Localizer {
     ctx: Arc<GpuContext>,
     map: Arc<Map>,
@@ -241,6 +249,8 @@ pub struct Localizer {
 }
 
 impl Localizer {
+    /// A localizer on `map` with settings `cfg`; refuses invalid settings and a map that
+    /// records neither a camera nor the frame size.
     pub fn new(
         ctx: Arc<GpuContext>,
         map: Arc<Map>,
@@ -415,10 +425,12 @@ impl Localizer {
         Ok(())
     }
 
+    /// Its counters so far.
     pub fn stats(&self) -> LocalizerStats {
         self.stats.clone()
     }
 
+    /// Its configuration.
     pub fn config(&self) -> &LocalizerConfig {
         &self.cfg
     }

@@ -205,6 +205,8 @@ fn translation(dx: f64, dy: f64) -> Homography {
 }
 
 impl MapMatcher {
+    /// A matcher on the grey `mosaic` and its coverage `mask` (same size), with registration `cfg`
+    /// and the search pattern `spiral`.
     pub fn new(
         ctx: &GpuContext,
         mosaic: Arc<GreyImage>,
@@ -233,10 +235,12 @@ impl MapMatcher {
         })
     }
 
+    /// The search pattern around a prior.
     pub fn spiral(&self) -> &SpiralConfig {
         &self.spiral
     }
 
+    /// Whether mosaic pixel (`x`, `y`), rounded, is covered.
     pub fn covered(&self, x: f64, y: f64) -> bool {
         let (xi, yi) = (x.round(), y.round());
         if !(xi >= 0.0 && yi >= 0.0) {

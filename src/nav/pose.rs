@@ -23,8 +23,11 @@ use crate::geometry::{Homography, normalize, transfer};
 /// Where a frame is, on the mosaic and (when metric) in the world.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NavPose {
+    /// The frame centre on the mosaic, mosaic pixels.
     pub centre_px: [f64; 2],
+    /// The frame's rotation on the mosaic (its x axis from the mosaic's +x towards +y), radians.
     pub mosaic_angle_rad: f64,
+    /// Mosaic pixels per frame pixel.
     pub scale: f64,
     /// Camera centre in floor metres (X, Y, Z; Z < 0 above the floor).
     pub position_m: Option<[f64; 3]>,

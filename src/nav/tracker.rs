@@ -105,7 +105,8 @@ impl TrackStep {
     }
 }
 
-/// Frame-to-frame motion of the camera, by registration of each frame to the previous at a coarse level; reuses the last reliable motion for a few unreliable steps.
+/// Frame-to-frame motion of the camera, by registration of each frame to the previous at a coarse
+/// level; reuses the last reliable motion for a few unreliable steps.
 pub struct Tracker {
     registrar: Registrar,
     cfg: TrackerConfig,

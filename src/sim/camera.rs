@@ -86,6 +86,7 @@ impl Default for Mount {
 }
 
 impl Mount {
+    /// Camera axes → vehicle body axes: the down-looking base turned by `tilt`, then `pan`.
     pub fn cam_to_body(&self) -> Rotation3<f64> {
         Rotation3::from_euler_angles(0.0, 0.0, self.pan)
             * Rotation3::from_euler_angles(0.0, self.tilt, 0.0)

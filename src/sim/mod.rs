@@ -173,6 +173,7 @@ pub enum SimError {
         /// The valid names.
         valid: String,
     },
+    /// An altitude that is not finite or not above the floor.
     #[error("altitude must be finite and above the floor (> 0 m), got {altitude} m")]
     BadAltitude {
         /// The altitude given, metres.

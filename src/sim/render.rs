@@ -197,7 +197,8 @@ pub struct RenderParams {
     pub intr: [f32; 4],
     /// Distortion `k1`, `k2`, then the shot and read noise levels.
     pub dist: [f32; 4],
-    /// Floor sway: amplitude (world pixels), phase (radians), x and y wavenumbers (radians per world pixel).
+    /// Floor sway: amplitude (world pixels), phase (radians), x and y wavenumbers (radians per
+    /// world pixel).
     pub sway: [f32; 4],
     /// Frame width and height (pixels), world pyramid levels, blur samples.
     pub size: [u32; 4],

@@ -40,7 +40,9 @@ const FLIGHT_TIMEOUT_FACTOR: f64 = 3.0;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Pattern {
+    /// Parallel tracks joined by turns.
     Lawnmower,
+    /// A closed loop.
     Loop,
 }
 
@@ -122,6 +124,7 @@ impl Default for SurveySpec {
 }
 
 impl SurveySpec {
+    /// Checks the altitude, overlaps and speeds are finite and in range (`SimError` otherwise).
     pub fn validate(&self) -> Result<(), SimError> {
         if !(self.altitude.is_finite() && self.altitude > 0.0) {
             return Err(SimError::BadAltitude {
@@ -227,6 +230,7 @@ impl SurveyPath {
         Self { segments, ends }
     }
 
+    /// Total length of the path, metres.
     pub fn length(&self) -> f64 {
         self.ends.last().copied().unwrap_or(0.0)
     }
@@ -491,9 +495,13 @@ pub fn fly(
 /// Where the world comes from.
 #[derive(Clone, Debug, PartialEq)]
 pub enum WorldSource {
+    /// A procedural world generated on the device.
     Procedural(WorldSpec),
+    /// A photograph of a floor.
     Image {
+        /// The image file.
         path: PathBuf,
+        /// Floor size of one image pixel, metres.
         metres_per_pixel: f64,
     },
 }

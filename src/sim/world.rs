@@ -45,6 +45,7 @@ pub const WORLD_IMAGE_LIMITS: crate::raster::ImageLimits = crate::raster::ImageL
 
 /// Default procedural world: 4096 × 4096 px at 5 mm/px, i.e. 20.48 m × 20.48 m.
 pub const DEFAULT_WORLD_SIDE: u32 = 4096;
+/// Default floor size of one world pixel, metres (5 mm).
 pub const DEFAULT_METRES_PER_PIXEL: f64 = 0.005;
 
 /// What a procedural world is made from.
@@ -72,6 +73,7 @@ impl Default for WorldSpec {
 }
 
 impl WorldSpec {
+    /// Checks the size and the metres per pixel (`SimError` otherwise).
     pub fn validate(&self) -> Result<(), SimError> {
         check_world_size(self.width, self.height)?;
         check_mpp(self.metres_per_pixel)
@@ -166,9 +168,11 @@ pub struct WorldImage {
 }
 
 impl WorldImage {
+    /// Level 0 width, pixels.
     pub fn width(&self) -> u32 {
         self.levels[0].width
     }
+    /// Level 0 height, pixels.
     pub fn height(&self) -> u32 {
         self.levels[0].height
     }
@@ -245,10 +249,12 @@ pub fn quantize(v: f32) -> u32 {
     (0.5 + 255.0 * v.clamp(0.0, 1.0)).floor() as u32
 }
 
+/// Four values in [0, 1] packed as `pack4x8unorm` does (first value in the low byte).
 pub fn pack4(v: [f32; 4]) -> u32 {
     quantize(v[0]) | (quantize(v[1]) << 8) | (quantize(v[2]) << 16) | (quantize(v[3]) << 24)
 }
 
+/// The inverse of [`pack4`] (to 1/255).
 pub fn unpack4(t: u32) -> [f32; 4] {
     [0, 1, 2, 3].map(|c| ((t >> (8 * c)) & 0xff) as f32 / 255.0)
 }
@@ -530,9 +536,11 @@ pub struct GpuWorld {
 }
 
 impl GpuWorld {
+    /// Level 0 width, pixels.
     pub fn width(&self) -> u32 {
         self.levels[0].width
     }
+    /// Level 0 height, pixels.
     pub fn height(&self) -> u32 {
         self.levels[0].height
     }
@@ -576,6 +584,7 @@ pub struct WorldKernels {
 }
 
 impl WorldKernels {
+    /// Builds the world generation and pyramid pipelines.
     pub fn new(ctx: &GpuContext) -> Result<Self, SimError> {
         Ok(Self {
             generate: ComputeKernel::new(

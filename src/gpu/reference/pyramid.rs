@@ -37,9 +37,13 @@ pub fn downsample_reference(src: GreyView) -> GreyImage {
 /// The same pyramid on the host (the twin's input): RGBA texels (values rounded to half
 /// floats, as the device holds them) and table.
 pub struct HostPyramid {
+    /// The texels of every level, RGBA (A unused), as the device's table lays them out.
     pub data: Vec<[f32; 4]>,
+    /// Per level: first texel, width and height.
     pub table: Vec<LevelEntry>,
+    /// Level 0 width, pixels.
     pub width: u32,
+    /// Level 0 height, pixels.
     pub height: u32,
 }
 

@@ -53,7 +53,9 @@ const MAX_POINTS_PER_PAIR: usize = 40_000;
 /// One frame pair's agreement in its overlap.
 #[derive(Clone, Debug, Serialize)]
 pub struct PairQuality {
+    /// Index of the first frame.
     pub i: usize,
+    /// Index of the second frame.
     pub j: usize,
     /// Grid points in the overlap (frame i pixels every `stride`).
     pub pixels: usize,
@@ -76,6 +78,7 @@ pub struct OverlapQuality {
     pub clipped: f32,
     /// Pairs scored.
     pub pairs_scored: usize,
+    /// Per scored pair.
     pub pairs: Vec<PairQuality>,
 }
 

@@ -112,12 +112,16 @@ pub fn prepare(map: &Map, spec: &SimSpec) -> Result<Prepared, MissionError> {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EstimateSource {
+    /// The frame's own mosaic match.
     Mosaic,
+    /// Tracking cascaded over an earlier match.
     Tracking,
+    /// The simulator's truth (the truth pose source).
     Truth,
 }
 
 impl EstimateSource {
+    /// Its name in the record: "mosaic", "tracking" or "truth".
     pub fn name(&self) -> &'static str {
         match self {
             Self::Mosaic => "mosaic",
@@ -219,6 +223,7 @@ pub struct Stats {
 }
 
 impl Stats {
+    /// The statistics of the finite `values` (all 0 when there is none).
     pub fn of(values: &[f64]) -> Self {
         let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
         if v.is_empty() {

@@ -18,6 +18,7 @@ use crate::raster::GreyImage;
 /// The simulator's truth for a frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameTruth {
+    /// The true frame pixels → mosaic pixels.
     pub h_frame_to_mosaic: Homography,
 }
 
@@ -132,6 +133,7 @@ pub struct TruthPoseSource {
 }
 
 impl TruthPoseSource {
+    /// Truth for frames of camera `intrinsics`.
     pub fn new(intrinsics: Intrinsics) -> Self {
         Self {
             intrinsics: Some(intrinsics),
@@ -170,10 +172,13 @@ pub struct DriftingPoseSource {
     intrinsics: Intrinsics,
     /// Metres per mosaic pixel (the drift is specified in metres).
     mosaic_mpp: f64,
+    /// Interval between the simulated mosaic matches, seconds.
     pub match_every_s: f64,
+    /// Delay from a frame to its match's arrival, seconds.
     pub latency_s: f64,
-    /// Random-walk strength, m/√s, and bias speed, m/s, of the tracking drift.
+    /// Random-walk strength of the tracking drift, m/√s.
     pub walk_m_per_sqrt_s: f64,
+    /// Bias speed of the tracking drift, m/s.
     pub bias_m_per_s: f64,
     rng: crate::rng::SplitMix64,
     bias_dir: [f64; 2],

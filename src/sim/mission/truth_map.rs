@@ -22,9 +22,11 @@ pub struct TruthMapSpec {
     pub downsample: usize,
     /// The valid region: a disc (centre and radius in floor metres).
     pub centre_m: [f64; 2],
+    /// Radius of the valid disc, floor metres.
     pub radius_m: f64,
-    /// The camera the mission will fly, and the reference altitude of the camera, m.
+    /// The camera the mission will fly.
     pub camera: Intrinsics,
+    /// Reference altitude of the camera, metres.
     pub altitude_m: f64,
 }
 
