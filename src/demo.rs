@@ -34,6 +34,7 @@ use crate::mosaic::render::{IlluminationConfig, RenderConfig};
 use crate::mosaic::{MosaicConfig, map};
 use crate::output::{FileKind, OutputKind, write_file};
 use crate::progress::Progress;
+use crate::raster::ImageView;
 use crate::report::ReportError;
 use crate::sim::mission::{MissionSummary, SimSpec};
 use crate::sim::{
@@ -56,6 +57,7 @@ const SIDE_OVERLAP: f64 = 0.3;
 /// The mission: the paper's seven minutes, its 7 Hz tracking, a mosaic match every 5 s that
 /// takes 1 s (the paper's took about 3 s; ours take 0.1–0.2 s on lavapipe).
 pub const PAPER_MISSION_S: f64 = 420.0;
+/// Mission length `mosaicnav demo` flies without `--mission-seconds`, seconds: the paper's.
 pub const DEFAULT_MISSION_S: f64 = PAPER_MISSION_S;
 const CAMERA_HZ: f64 = 7.0;
 const MATCH_LATENCY_S: f64 = 1.0;
@@ -91,42 +93,58 @@ pub static DEMO_OUTPUT: OutputKind = OutputKind {
 /// command line prints the stage first and then the cause, without repeating it.
 #[derive(Debug, thiserror::Error)]
 pub enum DemoError {
+    /// The survey failed.
     #[error("survey")]
     Sim(#[from] crate::sim::SimError),
+    /// Building the map failed.
     #[error("build")]
     Build(#[from] crate::mosaic::build::BuildError),
+    /// Reading the map back failed.
     #[error("map")]
     Map(#[from] MapError),
+    /// The mission failed.
     #[error("mission")]
     Mission(#[from] MissionError),
     /// Writing the mission's record.
     #[error("mission record")]
     Report(#[from] ReportError),
+    /// Placing the goals failed.
     #[error("control")]
     Control(#[from] crate::control::ControlError),
+    /// The demo's camera is unusable.
     #[error("camera")]
     Camera(#[from] crate::geometry::camera::CameraError),
+    /// Writing an output refused or failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
     /// A file or folder of the demo could not be read or made.
     #[error("{what} {path}")]
     Io {
+        /// What was being done ("cannot create", "cannot read", …).
         what: &'static str,
+        /// The file or folder.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// A JSON file of the demo could not be parsed or encoded.
     #[error("{what} {path}")]
     Json {
+        /// What was being done ("cannot write", "cannot parse").
         what: &'static str,
+        /// The file.
         path: PathBuf,
+        /// The JSON error.
         #[source]
         source: serde_json::Error,
     },
     /// The built map has no floor scale, so it cannot be tied to the world.
     #[error("not metric {path}: no h_mosaic_to_floor")]
-    NotMetric { path: PathBuf },
+    NotMetric {
+        /// The map folder.
+        path: PathBuf,
+    },
 }
 
 fn io(what: &'static str, path: &Path, source: std::io::Error) -> DemoError {
@@ -174,6 +192,7 @@ pub struct DemoReport {
     pub outputs: Vec<PathBuf>,
 }
 
+/// Wall time of the demo's stages, seconds.
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoTimes {
     /// Survey (world and frames), s.
@@ -213,49 +232,18 @@ pub fn run(
 
     // 1–2. World and survey.
     let survey_dir = out.join("survey");
-    let opts = SurveyOptions {
-        world: WorldSource::Procedural(world),
-        spec: SurveySpec {
-            altitude: PAPER_ALTITUDE_M,
-            forward_overlap: FORWARD_OVERLAP,
-            side_overlap: SIDE_OVERLAP,
-            ..SurveySpec::default()
-        },
-        intrinsics: camera,
-        mount: Mount::default(),
-        effects: Effects::default(),
-        vehicle: VehicleParams::default(),
-        noise_seed: seed,
-        out: survey_dir.clone(),
-        force: true,
-    };
-    progress.start("survey", 1);
-    let survey = crate::sim::run_survey(ctx, &opts, |_, _| {})?;
-    progress.finish();
+    let survey = fly_survey(ctx, &survey_dir, world, camera, seed, progress)?;
     let t_survey = t0.elapsed().as_secs_f64();
 
     // 3. Build the map with the calibrated camera and the altitude.
-    let calib = out.join("camera.json");
-    let text =
-        serde_json::to_string_pretty(&camera).map_err(|e| json_err("cannot write", &calib, e))?;
-    write_file(&calib, text.as_bytes(), FileKind::Text, &[])?;
-    let frames: Vec<PathBuf> = (0..survey.frames)
-        .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
-        .collect();
     let map_dir = out.join("map");
-    let summary = build(
+    let summary = build_map(
         ctx,
-        &BuildOptions {
-            inputs: frames,
-            out: map_dir.clone(),
-            force: true,
-            mosaic: MosaicConfig::default(),
-            calib: Some(calib.clone()),
-            altitude_m: Some(PAPER_ALTITUDE_M),
-            render: RenderConfig::default(),
-            illumination: Some(IlluminationConfig::default()),
-            frame_memory: Default::default(),
-        },
+        out,
+        &survey_dir,
+        survey.frames,
+        camera,
+        &map_dir,
         progress,
     )?;
     let t_build = t0.elapsed().as_secs_f64() - t_survey;
@@ -268,9 +256,7 @@ pub fn run(
 
     // 5. Goals and the mission.
     let planner = RoutePlanner::new(
-        &map.mask.to_mask(),
-        map.mask.width,
-        map.mask.height,
+        ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
         &RouteConfig::default(),
     )?;
     let goals = mission::clicked_goals(&map, &planner, LOOPS, PER_LOOP, GOAL_CLEARANCE_M)?;
@@ -337,6 +323,73 @@ pub fn run(
         serde_json::to_string_pretty(&report).map_err(|e| json_err("cannot write", &json, e))?;
     write_file(&json, text.as_bytes(), FileKind::Text, &[])?;
     Ok(report)
+}
+
+/// Steps 1–2 of [`run`]: the paper's lawnmower survey of the procedural `world` at
+/// [`PAPER_ALTITUDE_M`], frames written into `survey_dir` (replaced), noise seed `seed`.
+fn fly_survey(
+    ctx: &Arc<GpuContext>,
+    survey_dir: &Path,
+    world: WorldSpec,
+    camera: Intrinsics,
+    seed: u64,
+    progress: &dyn Progress,
+) -> Result<crate::sim::SurveySummary, DemoError> {
+    let opts = SurveyOptions {
+        world: WorldSource::Procedural(world),
+        spec: SurveySpec {
+            altitude: PAPER_ALTITUDE_M,
+            forward_overlap: FORWARD_OVERLAP,
+            side_overlap: SIDE_OVERLAP,
+            ..SurveySpec::default()
+        },
+        intrinsics: camera,
+        mount: Mount::default(),
+        effects: Effects::default(),
+        vehicle: VehicleParams::default(),
+        noise_seed: seed,
+        out: survey_dir.to_path_buf(),
+        force: true,
+    };
+    progress.start("survey", 1);
+    let survey = crate::sim::run_survey(ctx, &opts, |_, _| {})?;
+    progress.finish();
+    Ok(survey)
+}
+
+/// Step 3 of [`run`]: `camera` written to `out/camera.json`, then the map built from the
+/// survey's `frames` frames into `map_dir` (replaced) with that calibration and the altitude.
+fn build_map(
+    ctx: &Arc<GpuContext>,
+    out: &Path,
+    survey_dir: &Path,
+    frames: usize,
+    camera: Intrinsics,
+    map_dir: &Path,
+    progress: &dyn Progress,
+) -> Result<BuildSummary, DemoError> {
+    let calib = out.join("camera.json");
+    let text =
+        serde_json::to_string_pretty(&camera).map_err(|e| json_err("cannot write", &calib, e))?;
+    write_file(&calib, text.as_bytes(), FileKind::Text, &[])?;
+    let frames: Vec<PathBuf> = (0..frames)
+        .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
+        .collect();
+    Ok(build(
+        ctx,
+        &BuildOptions {
+            inputs: frames,
+            out: map_dir.to_path_buf(),
+            force: true,
+            mosaic: MosaicConfig::default(),
+            calib: Some(calib.clone()),
+            altitude_m: Some(PAPER_ALTITUDE_M),
+            render: RenderConfig::default(),
+            illumination: Some(IlluminationConfig::default()),
+            frame_memory: Default::default(),
+        },
+        progress,
+    )?)
 }
 
 /// Ties the built map to the simulator's world: every registered frame's corners, placed on

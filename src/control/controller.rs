@@ -75,6 +75,9 @@ pub struct Controller {
 }
 
 impl Controller {
+    /// A controller servoing with `geometry` through `model`, flying `goals` (mosaic pixels) in
+    /// order over `planner`'s grid; `reference_scale` is the map reference frame's mosaic pixels
+    /// per frame pixel. Refuses invalid settings.
     pub fn new(
         geometry: ServoGeometry,
         config: ControllerConfig,
@@ -173,6 +176,7 @@ mod tests {
     use crate::control::route::RoutePlanner;
     use crate::control::thrusters::{AxisModel, ThrusterLayout};
     use crate::geometry::camera::{CameraPose, Intrinsics, down_looking_base};
+    use crate::raster::ImageView;
 
     fn controller(goals: Vec<[f64; 2]>) -> Controller {
         let intr = Intrinsics::with_size(160, 120).unwrap();
@@ -201,7 +205,11 @@ mod tests {
             },
         };
         let cfg = ControllerConfig::default();
-        let planner = RoutePlanner::new(&vec![255u8; 200 * 200], 200, 200, &cfg.route).unwrap();
+        let planner = RoutePlanner::new(
+            ImageView::new(200, 200, &vec![255u8; 200 * 200]),
+            &cfg.route,
+        )
+        .unwrap();
         let h = CameraPose::looking_down(2.0, 2.0, 2.0, 0.0)
             .h_frame_to_world(&intr, 0.02)
             .unwrap();

@@ -17,6 +17,7 @@ use crate::plan::PlanError;
 use crate::plan::cost::{CostConfig, CostMap, build_cost_map};
 use crate::plan::planner::plan_on_map;
 use crate::plan::waypoints::WaypointConfig;
+use crate::raster::ImageView;
 
 /// Radii and planning parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -54,6 +55,7 @@ impl Default for RouteConfig {
 }
 
 impl RouteConfig {
+    /// Checks every setting is finite and in its range (`ControlError::BadParameter` otherwise).
     pub fn validate(&self) -> Result<(), ControlError> {
         for (name, v) in [
             ("switch radius (m)", self.switch_radius_m),
@@ -90,15 +92,10 @@ pub struct RoutePlanner {
 }
 
 impl RoutePlanner {
-    /// Builds the cost map from the valid mask (non-zero = covered), `width × height`.
-    pub fn new(
-        mask: &[u8],
-        width: usize,
-        height: usize,
-        cfg: &RouteConfig,
-    ) -> Result<Self, ControlError> {
+    /// Builds the cost map from the map's valid mask (non-zero = covered), mosaic pixels.
+    pub fn new(mask: ImageView<'_, u8>, cfg: &RouteConfig) -> Result<Self, ControlError> {
         Ok(Self {
-            cost: build_cost_map(mask, width, height, None, &cfg.cost)?,
+            cost: build_cost_map(mask, None, &cfg.cost)?,
             waypoints: cfg.waypoints,
         })
     }
@@ -117,7 +114,7 @@ impl RoutePlanner {
                 self.cost.full_width, self.cost.full_height
             ))
         })?;
-        let valid = self.cost.valid.get(cell).copied().unwrap_or(0);
+        let valid = self.cost.valid.at(cell).copied().unwrap_or(0);
         if valid == 0 {
             return Err(outside(format!(
                 "it is outside the mosaic's valid region (planning cell {cell} at {} px per cell is not fully covered)",
@@ -157,19 +154,25 @@ impl RoutePlanner {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum RouteEvent {
+    /// Nothing happened this step.
     None,
     /// A leg to goal `goal` was planned from the current position.
     Planned {
+        /// Index of the goal.
         goal: usize,
+        /// Waypoints of the planned leg.
         waypoints: usize,
     },
     /// Waypoint `waypoint` of goal `goal`'s leg was passed.
     Switched {
+        /// Index of the goal.
         goal: usize,
+        /// Index of the waypoint within the goal's leg.
         waypoint: usize,
     },
     /// Goal `goal` was docked.
     Docked {
+        /// Index of the goal.
         goal: usize,
     },
 }
@@ -202,6 +205,7 @@ pub struct Sequencer {
 }
 
 impl Sequencer {
+    /// A sequencer at the first of `goals` (mosaic pixels), no leg planned yet.
     pub fn new(goals: Vec<[f64; 2]>) -> Self {
         Self {
             goals,
@@ -231,6 +235,7 @@ impl Sequencer {
         self.holding_since = None;
     }
 
+    /// The goals, mosaic pixels, in flying order.
     pub fn goals(&self) -> &[[f64; 2]] {
         &self.goals
     }
@@ -358,7 +363,10 @@ mod tests {
             switch_radius_m: 0.04,
             ..RouteConfig::default()
         };
-        (RoutePlanner::new(&mask, w, h, &cfg).unwrap(), cfg)
+        (
+            RoutePlanner::new(ImageView::new(w, h, &mask), &cfg).unwrap(),
+            cfg,
+        )
     }
 
     #[test]
