@@ -73,9 +73,6 @@ pub mod map;
 pub mod model_choice;
 pub mod pose;
 pub mod render;
-// Being rewritten on another branch (issue 16 left it alone): its two undocumented fields
-// (`Candidate::i`, `j`) come with the rewrite; drop this allow then.
-#[allow(missing_docs)]
 pub mod search;
 mod sparse;
 pub mod topology;

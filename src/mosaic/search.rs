@@ -118,7 +118,9 @@ pub struct Thumb {
 /// A ranked candidate pair: frames `i` and `j` of different groups.
 #[derive(Clone, Debug)]
 pub struct Candidate {
+    /// The frame whose pixels the similarity maps (index in the survey).
     pub i: usize,
+    /// The frame it maps them into, of another group than `i`'s.
     pub j: usize,
     /// The placement's evidence `z` (see the module doc): the rank.
     pub score: f64,
@@ -1010,6 +1012,7 @@ pub struct Groups {
 }
 
 impl Groups {
+    /// The label of the group `g` is now part of (its root; `g` itself if never joined).
     pub fn find(&mut self, g: usize) -> usize {
         let mut r = g;
         while let Some(&p) = self.parent.get(&r) {
