@@ -336,6 +336,24 @@ fn read_truth(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("truth.json parses")
 }
 
+/// OpenCV's SIFT (as `peer.py register` runs it: `SIFT_create` with its default
+/// `enable_precise_upscale = false`) doubles the image with `INTER_LINEAR` resizing, which puts
+/// the doubled image's pixel 2i at original x = i − ¼, then reports a keypoint found at doubled
+/// position p as p/2: every keypoint comes out ¼ px right of and below where it is in the
+/// pixel-centre convention (opencv/opencv#23123; the precise upscale, which maps 2i to i, was
+/// added for it and left off by default). A homography fitted to such keypoints is
+/// `T(b)·H·T(−b)`, b = (¼, ¼), which frame to frame (H near the identity) is H again, but
+/// from a frame to the world the frame is turned against (H's linear part A far from I)
+/// moves every point by (I − A)·b, up to 0.7 px at 180°. Measured on this survey without
+/// effects: (I − A)·b predicts the whole 0.5–0.7 px difference to within 0.03 px, and SIFT
+/// with the precise upscale agrees with the truth to 0.01–0.06 px. This undoes it: the
+/// peer's homography in the pixel-centre convention.
+fn sift_in_pixel_centre_convention(h_sift: &Homography) -> Homography {
+    const B: f64 = 0.25;
+    let t = |d: f64| Homography::new(1.0, 0.0, d, 0.0, 1.0, d, 0.0, 0.0, 1.0);
+    t(-B) * h_sift * t(B)
+}
+
 fn matrix(v: &serde_json::Value) -> Homography {
     let vals: Vec<f64> = v
         .as_array()
@@ -425,7 +443,7 @@ fn survey_against_sift(on_the_world: bool) {
         );
         let v: serde_json::Value = serde_json::from_slice(&res.stdout).expect("peer JSON");
         assert!(!v["h"].is_null(), "SIFT found no homography for {k}: {v}");
-        let h_sift = matrix(&v["h"]);
+        let h_sift = sift_in_pixel_centre_convention(&matrix(&v["h"]));
         let err = mean_corner_error(&h_sift, &h_true, 320.0, 240.0);
         eprintln!(
             "frames {}→{k}: SIFT vs truth mean corner distance {err:.3} px ({} inliers of {})",
@@ -446,7 +464,8 @@ fn survey_against_sift(on_the_world: bool) {
         return;
     }
     // Frame-to-frame homographies cancel an error every frame shares (half a pixel in the
-    // pixel-centre convention, an offset of the world), so each frame is also registered on
+    // pixel-centre convention, an offset of the world; the peer's own quarter pixel, undone by
+    // `sift_in_pixel_centre_convention`, is one), so each frame is also registered on
     // the world picture itself (the albedo the frames were rendered from), and the truth's
     // `h_frame_to_world` must put the frame's centre and corners where SIFT does: each frame
     // within 1 px (as above), and their mean displacement, which averages SIFT's noise over
@@ -484,7 +503,7 @@ fn survey_against_sift(on_the_world: bool) {
             !v["h"].is_null(),
             "SIFT did not find frame {k} on the world: {v}"
         );
-        let h_sift = matrix(&v["h"]);
+        let h_sift = sift_in_pixel_centre_convention(&matrix(&v["h"]));
         let mut frame_err = 0.0;
         for &(x, y) in &points {
             let p = Vector3::new(x, y, 1.0);
@@ -523,11 +542,9 @@ fn survey_truth_agrees_with_sift_on_the_rendered_frames() {
     survey_against_sift(false);
 }
 
+/// Was ignored at 0.66–0.83 px per frame, a shared (0.58, 0.30) px: that was the peer's
+/// quarter-pixel keypoint convention (`sift_in_pixel_centre_convention`), not the truth.
 #[test]
-#[ignore = "measured 0.66–0.83 px per frame and a shared mean displacement of about \
-            (0.58, 0.30) px between the truth's h_frame_to_world and SIFT on world.png \
-            (frame to frame they agree to 0.15–0.3 px): not yet attributed (truth convention, \
-            renderer sampling or the reference); no open issue covers it yet"]
 fn survey_truth_puts_each_frame_where_sift_finds_it_on_the_world() {
     survey_against_sift(true);
 }
