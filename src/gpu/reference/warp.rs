@@ -5,8 +5,53 @@
 
 use super::pyramid::HostPyramid;
 use crate::gpu::warp::{
-    BlendRule, WF_MIN, WarpParams, band_planes, coarse_margin, variant_of, weight_log2,
+    BlendRule, EXACT_SLACK, WF_MIN, WarpParams, band_planes, coarse_margin, weight_log2,
 };
+
+/// Per-pixel tile → frame mapping of cell (cx, cy) of `params`' plane, as warp.wgsl takes it:
+/// the frame position (u, v) and ρ, the longer Jacobian column (frame pixels per tile pixel);
+/// `None` behind the camera.
+fn footprint(params: &WarpParams, cx: u32, cy: u32) -> Option<(f32, f32, f32)> {
+    let m = &params.h_tile_to_frame;
+    let (xf, yf) = params.target().tile_xy(cx, cy);
+    let q: [f32; 3] = std::array::from_fn(|r| m[r][0] * xf + m[r][1] * yf + m[r][2]);
+    if q[2] <= 0.0 {
+        return None;
+    }
+    let (u, v) = (q[0] / q[2], q[1] / q[2]);
+    let dx = (
+        (m[0][0] - u * m[2][0]) / q[2],
+        (m[1][0] - v * m[2][0]) / q[2],
+    );
+    let dy = (
+        (m[0][1] - u * m[2][1]) / q[2],
+        (m[1][1] - v * m[2][1]) / q[2],
+    );
+    let rho = (dx.0 * dx.0 + dx.1 * dx.1)
+        .sqrt()
+        .max((dy.0 * dy.0 + dy.1 * dy.1).sqrt());
+    Some((u, v, rho))
+}
+
+/// Whether the call may sample its plane's level l as itself, decided here from the rule the
+/// shader documents and not from the host's bound (`exact_from`, `variant_of`), so a wrong
+/// level choice there makes kernel and twin differ: every cell of the call's region is
+/// mapped into the frame (none behind the camera) with lod = log2 ρ ≤ l + `EXACT_SLACK`,
+/// where a trilinear sample would put a weight of at most `EXACT_SLACK` on level l + 1.
+/// Per cell, not on the host's 9 × 9 grid: the host's grid, taken 0.1 % larger, can only
+/// say "not exact" where this says "exact", and then only for a region whose largest lod is
+/// within log2(1.001) ≈ 0.0014 of the bound.
+fn exact_by_rule(params: &WarpParams) -> bool {
+    let plane = params.target();
+    let [x0, y0, x1, y1] = params.region;
+    let bound = plane.log2 as f32 + EXACT_SLACK as f32;
+    (y0..y1.min(plane.h)).all(|cy| {
+        (x0..x1.min(plane.w)).all(|cx| {
+            footprint(params, cx, cy)
+                .is_some_and(|(_, _, rho)| rho.max(1e-6).log2().max(0.0) <= bound)
+        })
+    })
+}
 
 fn sample_level_ref(p: &HostPyramid, l: usize, u: f32, v: f32) -> [f32; 4] {
     let e = p.table[l];
@@ -53,34 +98,19 @@ pub fn warp_reference(
 ) {
     let tw = params.tile_w as usize;
     let plane = params.target();
-    let m = &params.h_tile_to_frame;
     let (fw, fh) = (frame.width as f32, frame.height as f32);
     let [x0, y0, x1, y1] = params.region;
     let b = params
         .border
         .clamp(0.0, 0.25 * frame.width.min(frame.height) as f32);
-    let (_, _, exact) = variant_of(params);
+    let exact = exact_by_rule(params);
     let margin = coarse_margin(&plane);
     let e = weight_log2(params, &plane);
     for cy in y0..y1.min(plane.h) {
         for cx in x0..x1.min(plane.w) {
-            let (xf, yf) = plane.tile_xy(cx, cy);
-            let q: [f32; 3] = std::array::from_fn(|r| m[r][0] * xf + m[r][1] * yf + m[r][2]);
-            if q[2] <= 0.0 {
+            let Some((u, v, rho)) = footprint(params, cx, cy) else {
                 continue;
-            }
-            let (u, v) = (q[0] / q[2], q[1] / q[2]);
-            let dx = (
-                (m[0][0] - u * m[2][0]) / q[2],
-                (m[1][0] - v * m[2][0]) / q[2],
-            );
-            let dy = (
-                (m[0][1] - u * m[2][1]) / q[2],
-                (m[1][1] - v * m[2][1]) / q[2],
-            );
-            let rho = (dx.0 * dx.0 + dx.1 * dx.1)
-                .sqrt()
-                .max((dy.0 * dy.0 + dy.1 * dy.1).sqrt());
+            };
             let mg = margin * rho;
             if u < b - 0.5 - mg
                 || v < b - 0.5 - mg
