@@ -1625,7 +1625,14 @@ mod tests {
         const FACTOR: usize = 4;
         const MAX_ROT_DEG: f64 = 3.0;
         const MAX_SCALE_PCT: f64 = 5.0;
+        // Coarse (1/4) pixels, mean over A's corners (4 full-resolution pixels): the truth's
+        // projective part is small on these pairs (a planar scene seen nearly frontally), so
+        // the right similarity lies within a fraction of a pixel of it at this 212 × 170
+        // level (measured 0.2 px on 1->2 and 1->3); a turn 0.5° off moves the corners by
+        // about 1 px, and the identity is tens of pixels off (asserted below).
+        const MAX_CORNER_PX: f64 = 1.0;
         const TOP_K: usize = 4;
+        let mut compared = 0;
         let dir = require_data("boat");
         let (p1, w1, h1) = load_grey(&dir.join("img1.pgm"));
         let (a, wa, ha) = downsample(&p1, w1, h1, FACTOR);
@@ -1673,63 +1680,247 @@ mod tests {
                 );
             }
             if k <= 3 {
+                // The translation too, through the corners (see MAX_CORNER_PX).
                 let ok = cands.iter().take(TOP_K).any(|c| {
                     angle_error_deg(c.rotation_rad, tr) < MAX_ROT_DEG
                         && 100.0 * (c.scale / ts - 1.0).abs() < MAX_SCALE_PCT
+                        && mean_corner_distance(&c.h, &truth, wa, ha) < MAX_CORNER_PX
                 });
                 if !ok {
                     failures.push(format!("1->{k}: no top-{TOP_K} candidate within tolerance"));
                 }
+                // The identity must not pass these bounds (the pairs turn and zoom).
+                assert!(
+                    mean_corner_distance(&Matrix3::identity(), &truth, wa, ha) > MAX_CORNER_PX,
+                    "1->{k}: the identity would pass"
+                );
+                compared += 1;
             }
         }
+        assert_eq!(compared, 2, "pairs 1->2 and 1->3 are compared");
         assert!(failures.is_empty(), "{failures:#?}");
     }
 
-    /// Test 2b: Skerki Bank consecutive frames (no ground truth; motion is small).
+    /// Real frames of every set, each warped by known similarities (turns up to 180°, zooms
+    /// 0.7–1.4, a translation): B(y) = S(H⁻¹·y + o) sampled bilinearly from the whole frame
+    /// S (its mean outside), A = S's 192 × 192 crop at o. The truth H is known exactly, so
+    /// the recovered similarity is held to it at the corners, which the translation moves as
+    /// much as the rotation; the identity (or any wrong turn) is tens of pixels off there.
+    #[test]
+    fn real_frames_warped_by_known_similarities_are_recovered() {
+        const SIDE: usize = 192;
+        // Mean distance between the recovered and the true images of A's corners, pixels of
+        // these 192 px images: as the synthetic tests (the local refinement brings a right
+        // hypothesis to sub-pixel on textured pairs); 3 px is 0.9° of turn at a corner, or a
+        // 3 px shift, and the identity on the least turned case (30°) is ~70 px off.
+        const MAX_CORNER_PX: f64 = 3.0;
+        const TOP_K: usize = 3;
+        // (set, file, integer box-downsampling factor to a level of about 200–400 px).
+        let sources = [
+            ("skerki6", "img_1.tif", 2),
+            ("sparus", "f001.png", 1),
+            ("boat", "img1.pgm", 3),
+            ("scene-pair", "scene1.png", 5),
+        ];
+        let cases = [
+            (30.0, 1.0, 10.0, -8.0),
+            (90.0, 0.8, -15.0, 5.0),
+            (135.0, 1.25, 6.0, 14.0),
+            (180.0, 0.7, -8.0, -12.0),
+            (-60.0, 1.4, 12.0, 9.0),
+        ];
+        let cfg = InitializerConfig::default();
+        let c = image_centre(SIDE, SIDE);
+        let mut failures = Vec::new();
+        let mut compared = 0;
+        for (set, file, f) in sources {
+            let (full, w, h) = load_grey(&require_data(set).join(file));
+            let (s, sw, sh) = downsample(&full, w, h, f);
+            assert!(sw >= SIDE && sh >= SIDE, "{set}: level {sw}×{sh} < {SIDE}");
+            let o = ((sw - SIDE) / 2, (sh - SIDE) / 2);
+            let plane = Image {
+                width: sw,
+                height: sh,
+                data: s.iter().map(|&v| f64::from(v)).collect(),
+            };
+            let mean = s.iter().map(|&v| f64::from(v)).sum::<f64>() / s.len() as f64;
+            let a: Vec<f32> = (0..SIDE * SIDE)
+                .map(|i| s[(o.1 + i / SIDE) * sw + o.0 + i % SIDE])
+                .collect();
+            for &(rot_deg, zoom, tx, ty) in &cases {
+                let truth =
+                    compose_similarity(zoom, f64::to_radians(rot_deg), c, c, Vector2::new(tx, ty));
+                let inv = truth.try_inverse().expect("a similarity is invertible");
+                let b: Vec<f32> = (0..SIDE * SIDE)
+                    .map(|i| {
+                        let p = inv * Vector3::new((i % SIDE) as f64, (i / SIDE) as f64, 1.0);
+                        let (x, y) = (p.x / p.z + o.0 as f64, p.y / p.z + o.1 as f64);
+                        bilinear(plane.view(), x, y).unwrap_or(mean) as f32
+                    })
+                    .collect();
+                let cands = fourier_mellin(
+                    GreyView::new(SIDE, SIDE, &a),
+                    GreyView::new(SIDE, SIDE, &b),
+                    &cfg,
+                )
+                .unwrap_or_else(|e| panic!("{set} rot {rot_deg}: {e}"));
+                let best = best_match(&cands, &truth, TOP_K, SIDE, SIDE);
+                println!(
+                    "{set} rot {rot_deg:6.1}° zoom {zoom:.2} t ({tx}, {ty}): best-in-top{TOP_K} \
+                     (rank, rot err °, scale err %, corner px) = {best:.3?}"
+                );
+                // The control: the identity is far outside the bound on every case.
+                let identity = mean_corner_distance(&Matrix3::identity(), &truth, SIDE, SIDE);
+                assert!(
+                    identity > 10.0 * MAX_CORNER_PX,
+                    "{set} rot {rot_deg}: {identity}"
+                );
+                match best {
+                    Some((_, _, _, e)) if e < MAX_CORNER_PX => {}
+                    other => failures.push(format!("{set} rot {rot_deg} zoom {zoom}: {other:.3?}")),
+                }
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, sources.len() * cases.len());
+        assert!(failures.is_empty(), "failed cases: {failures:#?}");
+    }
+
+    /// `peer.py register A B --model similarity` (OpenCV SIFT + RANSAC, an independent
+    /// method): its similarity in the pixel-centre convention and its inlier count.
+    fn sift_similarity(a: &std::path::Path, b: &std::path::Path) -> (Matrix3<f64>, u64) {
+        let script = PathBuf::from(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../shared/peers/peer.py"
+        ));
+        let python = std::env::var_os("MOSAICNAV_PEER_PYTHON")
+            .map(PathBuf::from)
+            .or_else(|| {
+                std::env::var_os("HOME")
+                    .map(|h| PathBuf::from(h).join(".cache/mosaicnav-peers/bin/python"))
+            })
+            .filter(|p| p.exists() && script.exists())
+            .expect(
+                "this test compares with the peer: run ../shared/peers/setup.sh \
+                 (or set MOSAICNAV_PEER_PYTHON)",
+            );
+        let out = std::process::Command::new(python)
+            .arg(&script)
+            .args(["--repeat", "0", "register"])
+            .arg(a)
+            .arg(b)
+            .args(["--model", "similarity"])
+            .output()
+            .expect("the peer runs");
+        assert!(
+            out.status.success(),
+            "peer failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("peer JSON");
+        let rows: Vec<f64> = v["h"]
+            .as_array()
+            .map(|r| {
+                r.iter()
+                    .flat_map(|row| row.as_array().expect("row").iter())
+                    .map(|x| x.as_f64().expect("number"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        if rows.len() != 9 {
+            return (Matrix3::identity(), 0);
+        }
+        // OpenCV's SIFT reports keypoints ¼ px right of and below the pixel-centre
+        // convention (its doubled image, opencv/opencv#23123): H_sift = T(b)·H·T(−b).
+        let t = |d: f64| Matrix3::new(1.0, 0.0, d, 0.0, 1.0, d, 0.0, 0.0, 1.0);
+        let h = t(-0.25) * Matrix3::from_row_slice(&rows) * t(0.25);
+        (h, v["inliers"].as_u64().unwrap_or(0))
+    }
+
+    /// Test 2b: Skerki Bank consecutive frames (no ground truth: low texture, strong uneven
+    /// lighting, a forward motion of 100–210 px a frame). Where SIFT is confident (at least
+    /// 12 RANSAC inliers; on this set it finds 4–26), the initializer's similarity must put
+    /// A's corners where SIFT's does; the identity is 25–50 coarse pixels off there.
     #[test]
     fn real_skerki_consecutive() {
-        // No ground truth: "near identity" is judged loosely.
-        const MAX_ROT_DEG: f64 = 5.0;
-        const MAX_SCALE_PCT: f64 = 8.0;
+        const FACTOR: usize = 4;
+        // Coarse (1/4) pixels, mean over A's corners. The reference is itself uncertain here:
+        // the frames are not related by a similarity (a tilting ROV over relief), and SIFT's
+        // own similarity, affine and homography fits to the same matches put these corners
+        // 2–6 coarse px apart (measured on 3->4, 4->5, 5->6). 4 px keeps a hypothesis well
+        // inside the registration's coarse search radius (8 px at this level,
+        // `RegisterConfig::coarse_radius`) and still refuses the identity (25–50 px off) and
+        // the next-best hypotheses of a slightly wrong turn or zoom (5.9–6.7 px off).
+        // Measured: 1.4–3.0 px.
+        const MAX_CORNER_PX: f64 = 4.0;
+        const MIN_SIFT_INLIERS: u64 = 12;
         const TOP_K: usize = 4;
         let dir = require_data("skerki6");
-        let frames: Vec<(Vec<f32>, usize, usize)> = (1..=6)
-            .map(|i| {
-                let (p, w, h) = load_grey(&dir.join(format!("img_{i}.tif")));
+        let paths: Vec<PathBuf> = (1..=6).map(|i| dir.join(format!("img_{i}.tif"))).collect();
+        let frames: Vec<(Vec<f32>, usize, usize)> = paths
+            .iter()
+            .map(|p| {
+                let (px, w, h) = load_grey(p);
                 // 576×384 → 144×96 (same coarse level as the boat test).
-                downsample(&p, w, h, 4)
+                downsample(&px, w, h, FACTOR)
             })
             .collect();
         let cfg = InitializerConfig::default();
         let mut failures = Vec::new();
+        let mut compared = 0;
         for i in 0..5 {
             let (a, wa, ha) = &frames[i];
             let (b, wb, hb) = &frames[i + 1];
             let cands =
                 fourier_mellin(GreyView::new(*wa, *ha, a), GreyView::new(*wb, *hb, b), &cfg)
                     .unwrap_or_else(|e| panic!("skerki {}->{}: {e}", i + 1, i + 2));
-            println!("skerki {}->{}:", i + 1, i + 2);
+            let (h_sift, inliers) = sift_similarity(&paths[i], &paths[i + 1]);
+            let sift = to_coarse(&h_sift, FACTOR as f64);
+            println!(
+                "skerki {}->{}: SIFT {inliers} inliers, t ({:.1}, {:.1}) coarse px",
+                i + 1,
+                i + 2,
+                sift[(0, 2)],
+                sift[(1, 2)]
+            );
             for (j, c) in cands.iter().enumerate() {
                 println!(
-                    "   #{j}: scale {:.3} rot {:7.2}° t ({:6.1},{:6.1}) score {:.3}",
+                    "   #{j}: scale {:.3} rot {:7.2}° t ({:6.1},{:6.1}) score {:.3}, {:.2} px from SIFT",
                     c.scale,
                     c.rotation_rad.to_degrees(),
                     c.h[(0, 2)],
                     c.h[(1, 2)],
-                    c.score
+                    c.score,
+                    mean_corner_distance(&c.h, &sift, *wa, *ha)
                 );
             }
-            let ok = cands.iter().take(TOP_K).any(|c| {
-                c.rotation_rad.to_degrees().abs() < MAX_ROT_DEG
-                    && 100.0 * (c.scale - 1.0).abs() < MAX_SCALE_PCT
-            });
+            if inliers < MIN_SIFT_INLIERS {
+                continue;
+            }
+            // The control: on every compared pair the identity is outside the bound.
+            let identity = mean_corner_distance(&Matrix3::identity(), &sift, *wa, *ha);
+            assert!(
+                identity > 5.0 * MAX_CORNER_PX,
+                "{}->{}: the identity is only {identity:.1} px off",
+                i + 1,
+                i + 2
+            );
+            let ok = cands
+                .iter()
+                .take(TOP_K)
+                .any(|c| mean_corner_distance(&c.h, &sift, *wa, *ha) < MAX_CORNER_PX);
             if !ok {
                 failures.push(format!("{}->{}", i + 1, i + 2));
             }
+            compared += 1;
         }
         assert!(
+            compared >= 3,
+            "only {compared} pairs where SIFT is confident (3 expected: 3->4, 4->5, 5->6)"
+        );
+        assert!(
             failures.is_empty(),
-            "no near-identity candidate for {failures:?}"
+            "no top-{TOP_K} candidate within {MAX_CORNER_PX} px of SIFT for {failures:?}"
         );
     }
 }
