@@ -375,7 +375,12 @@ fn survey_against_sift(on_the_world: bool) {
     let (Some(ctx), Some((py, script))) = (gpu(), peer()) else {
         return;
     };
-    let out = scratch("survey-sift");
+    // One folder per variant: the two tests run at once in one process.
+    let out = scratch(if on_the_world {
+        "survey-sift-world"
+    } else {
+        "survey-sift"
+    });
     let mut vehicle = VehicleParams::default();
     // Waves rock the vehicle so consecutive frames differ by a real perspective change.
     vehicle.waves = Some(mosaicnav::sim::vehicle::Waves {
