@@ -49,7 +49,10 @@ fn warp_and_blend_kernels_match_their_cpu_twins() {
     let (tw, th) = (64u32, 56u32);
     let frames = [rgb_texture(48, 36, 1), rgb_texture(48, 36, 2)];
     // Tile → frame: one frame rotated and slightly magnified, one minified 2.6× (the area
-    // filter's trilinear path) and projective.
+    // filter's trilinear path) and projective. The twin decides per call from the pixels'
+    // own footprints whether a plane's level may be sampled as itself, not from the host's
+    // `exact_from`: a host that let the kernel skip the trilinear blend where lod is 1.3–1.5
+    // (levels 0 and 1 here) would differ from it by tens of grey levels.
     let hs = [
         similarity(0.8, 0.3, 10.0, -6.0),
         Homography::new(2.6, 0.1, -40.0, -0.2, 2.4, -30.0, 0.002, 0.001, 1.0),
@@ -381,6 +384,40 @@ fn json_matrix(v: &serde_json::Value) -> Homography {
     from_rows(&rows)
 }
 
+/// The global transform mosaic → world: least squares (similarity) over every placed frame's
+/// corners, taken through the map's `h_frame_to_mosaic` and the survey's truth.
+fn mosaic_to_world(map: &Map, truth_frames: &[serde_json::Value]) -> Homography {
+    let (fw, fh) = (map.file.frame_width as f64, map.file.frame_height as f64);
+    let mut corr = Vec::new();
+    for (mf, tf) in map.file.frames.iter().zip(truth_frames) {
+        let Some(h) = mf.h_frame_to_mosaic.as_ref().map(from_rows) else {
+            continue;
+        };
+        let t = json_matrix(&tf["h_frame_to_world"]);
+        for c in image_corners(fw, fh) {
+            corr.push(Correspondence::new(
+                transfer(&h, &c).expect("mosaic"),
+                transfer(&t, &c).expect("world"),
+            ));
+        }
+    }
+    fit_model(MotionModel::Similarity, &corr).expect("global fit")
+}
+
+/// Channel `c` of the world picture at world pixel (x, y), bilinear; `None` outside it.
+fn world_sample(world: &PlanarRgb, c: usize, x: f64, y: f64) -> Option<f64> {
+    let (ww, wh) = (world.width, world.height);
+    if !(x >= 0.0 && y >= 0.0 && x <= (ww - 1) as f64 && y <= (wh - 1) as f64) {
+        return None;
+    }
+    let (x0, y0) = ((x as usize).min(ww - 2), (y as usize).min(wh - 2));
+    let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+    let t = |xx: usize, yy: usize| f64::from(world.data[c * ww * wh + yy * ww + xx]);
+    let a = t(x0, y0) * (1.0 - fx) + t(x0 + 1, y0) * fx;
+    let b = t(x0, y0 + 1) * (1.0 - fx) + t(x0 + 1, y0 + 1) * fx;
+    Some(a * (1.0 - fy) + b * fy)
+}
+
 /// Builds the survey in `dir` into `dir/map` and compares it with the world: returns the
 /// mean absolute error (grey levels, all channels) over covered pixels at least `margin`
 /// frame pixels from every frame edge, after the best-fitting similarity mosaic → world
@@ -416,38 +453,18 @@ fn build_and_compare(
     let summary = build(ctx, &opts, &Quiet).expect("build");
     let map = Map::load(&out).expect("map loads");
     let world = load_rgb(&dir.join("world.png")).expect("world");
-    // The global transform: mosaic → world, least squares over all frames' corners.
     let (fw, fh) = (map.file.frame_width as f64, map.file.frame_height as f64);
-    let mut corr = Vec::new();
-    let mut to_frame = Vec::new();
-    for (mf, tf) in map.file.frames.iter().zip(frames) {
-        let Some(h) = mf.h_frame_to_mosaic.as_ref().map(from_rows) else {
-            continue;
-        };
-        let t = json_matrix(&tf["h_frame_to_world"]);
-        for c in image_corners(fw, fh) {
-            corr.push(Correspondence::new(
-                transfer(&h, &c).expect("mosaic"),
-                transfer(&t, &c).expect("world"),
-            ));
-        }
-        to_frame.push(h.try_inverse().expect("invertible"));
-    }
-    let g = fit_model(MotionModel::Similarity, &corr).expect("global fit");
+    let g = mosaic_to_world(&map, frames);
+    let to_frame: Vec<Homography> = map
+        .file
+        .frames
+        .iter()
+        .filter_map(|mf| mf.h_frame_to_mosaic.as_ref().map(from_rows))
+        .map(|h| h.try_inverse().expect("invertible"))
+        .collect();
     let margin = 6.0;
     let (mw, mh) = (map.mosaic.width, map.mosaic.height);
-    let (ww, wh) = (world.width, world.height);
-    let bilinear = |c: usize, x: f64, y: f64| -> Option<f64> {
-        if !(x >= 0.0 && y >= 0.0 && x <= (ww - 1) as f64 && y <= (wh - 1) as f64) {
-            return None;
-        }
-        let (x0, y0) = ((x as usize).min(ww - 2), (y as usize).min(wh - 2));
-        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
-        let t = |xx: usize, yy: usize| f64::from(world.data[c * ww * wh + yy * ww + xx]);
-        let a = t(x0, y0) * (1.0 - fx) + t(x0 + 1, y0) * fx;
-        let b = t(x0, y0 + 1) * (1.0 - fx) + t(x0 + 1, y0 + 1) * fx;
-        Some(a * (1.0 - fy) + b * fy)
-    };
+    let bilinear = |c: usize, x: f64, y: f64| world_sample(&world, c, x, y);
     let mut pairs: Vec<([f64; 3], [f64; 3])> = Vec::new();
     for y in 0..mh {
         for x in 0..mw {
@@ -1001,4 +1018,218 @@ fn a_build_that_keeps_no_frame_in_memory_writes_the_same_map() {
     assert_eq!(figures(&kept), figures(&streamed));
     let _ = std::fs::remove_dir_all(&kept_out);
     let _ = std::fs::remove_dir_all(&streamed_out);
+}
+
+/// One straight lane flown with the camera panned 90°, so the strip runs along the frames'
+/// (and the mosaic's) x axis: 18 frames of 320 × 240 over a 2816 × 640 world make a map about
+/// 2 360 px wide, past the renderer's largest tile (2048 px, the side whose multi-band
+/// accumulators fit a 128 MiB binding), with the seam between the two tiles at x = 2048.
+fn wide_strip_survey(ctx: &mosaicnav::gpu::GpuContext, dir: &Path) {
+    let opts = SurveyOptions {
+        world: WorldSource::Procedural(WorldSpec {
+            seed: 11,
+            width: 2816,
+            height: 640,
+            metres_per_pixel: 0.005,
+        }),
+        spec: SurveySpec {
+            pattern: Pattern::Lawnmower,
+            flight: Flight::Kinematic,
+            altitude: 1.5,
+            forward_overlap: 0.5,
+            side_overlap: 0.3,
+            ..SurveySpec::default()
+        },
+        intrinsics: Intrinsics::with_size(320, 240).expect("intrinsics"),
+        mount: Mount {
+            pan: std::f64::consts::FRAC_PI_2,
+            ..Mount::default()
+        },
+        effects: Effects::none(),
+        vehicle: VehicleParams::default(),
+        noise_seed: 1,
+        out: dir.to_path_buf(),
+        force: true,
+    };
+    run_survey(ctx, &opts, |_, _| {}).expect("survey");
+}
+
+#[test]
+fn a_map_wider_than_one_tile_meets_the_world_across_the_tile_seam() {
+    let Some(ctx) = gpu() else { return };
+    let dir = scratch("wide-strip");
+    wide_strip_survey(ctx, &dir);
+    let truth = read_json(&dir.join("truth.json"));
+    let frames = truth["frames"].as_array().expect("frames");
+    let out = dir.join("map");
+    let opts = BuildOptions {
+        inputs: frames
+            .iter()
+            .map(|f| dir.join(f["path"].as_str().expect("path")))
+            .collect(),
+        out: out.clone(),
+        force: false,
+        mosaic: MosaicConfig::default(),
+        calib: None,
+        altitude_m: None,
+        render: RenderConfig::default(),
+        illumination: Some(IlluminationConfig::default()),
+        frame_memory: Default::default(),
+    };
+    let s = build(ctx, &opts, &Quiet).expect("build");
+    assert_eq!(s.frames_used, frames.len(), "{:?}", s.dropped);
+    const SEAM: usize = 2048;
+    assert_eq!(s.tile_size, SEAM as u32, "the default tile side");
+    assert!(
+        s.width as usize > SEAM + 256 && s.tiles_used >= 2,
+        "{}×{} px in {} tiles: the map does not reach past one tile",
+        s.width,
+        s.height,
+        s.tiles_used
+    );
+    // The independent reference: the world picture the frames were rendered from, through
+    // the truth (mosaic → world by the least-squares similarity over the frames' corners).
+    let map = Map::load(&out).expect("map loads");
+    let world = load_rgb(&dir.join("world.png")).expect("world");
+    let g = mosaic_to_world(&map, frames);
+    let (mw, mh) = (map.mosaic.width, map.mosaic.height);
+    let covered = |x: usize, y: usize| map.mask.data[y * mw + x] > 0.5;
+    // Mean absolute difference to the world (grey levels, all channels) over the covered
+    // pixels of columns x0..x1, and how many were compared.
+    let mae = |x0: usize, x1: usize| -> (f64, usize) {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for y in 0..mh {
+            for x in x0..x1 {
+                if !covered(x, y) {
+                    continue;
+                }
+                let wp = transfer(&g, &nalgebra::Point2::new(x as f64, y as f64)).expect("world");
+                let Some(r) = (0..3)
+                    .map(|c| world_sample(&world, c, wp.x, wp.y))
+                    .collect::<Option<Vec<f64>>>()
+                else {
+                    continue;
+                };
+                let m = |c: usize| f64::from(map.mosaic.data[c * mw * mh + y * mw + x]);
+                sum += (0..3).map(|c| (m(c) - r[c]).abs()).sum::<f64>() / 3.0 * 255.0;
+                n += 1;
+            }
+        }
+        (sum / n.max(1) as f64, n)
+    };
+    let regions = [
+        ("tile 0 away from the seam", 256, SEAM - 128),
+        ("the 32 columns left of the seam", SEAM - 32, SEAM),
+        ("the seam's two columns", SEAM - 1, SEAM + 1),
+        ("the 32 columns right of the seam", SEAM, SEAM + 32),
+        ("tile 1", SEAM, mw - 32),
+    ];
+    for (name, x0, x1) in regions {
+        let (e, n) = mae(x0, x1);
+        eprintln!(
+            "{name} (x {x0}..{x1}): MAE {e:.3} grey levels against the world over {n} pixels"
+        );
+        // Every region is compared over nearly all of its rows (the strip is 240 px high,
+        // its frames' edges a few pixels ragged).
+        assert!(
+            n >= (x1 - x0) * 200,
+            "{name}: only {n} covered pixels compared"
+        );
+        // Measured 0.3–0.6 grey levels everywhere (resampling, twice, and sub-pixel
+        // geometry). A tile drawn one pixel off its neighbour adds the world's mean
+        // difference between neighbouring pixels, 3.6 grey levels here, half a pixel about
+        // half of it: 1.5 grey levels fails a shift of about 0.3 px and more.
+        assert!(e <= 1.5, "{name}: MAE {e:.2} grey levels > 1.5");
+    }
+    // No gap: every row the strip covers a few pixels either side of the seam is covered
+    // across it, column by column.
+    let mut rows = 0;
+    for y in 0..mh {
+        if covered(SEAM - 8, y) && covered(SEAM + 8, y) {
+            rows += 1;
+            let hole = (SEAM - 8..=SEAM + 8).find(|&x| !covered(x, y));
+            assert!(
+                hole.is_none(),
+                "row {y}: a hole at x = {hole:?} in the seam"
+            );
+        }
+    }
+    assert!(rows >= 200, "only {rows} rows cross the seam");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_build_holds_no_more_frames_in_memory_than_its_budgets() {
+    let Some(ctx) = gpu() else { return };
+    let dir = scratch("memory-budget");
+    const FRAMES: usize = 14;
+    survey(ctx, &dir, Effects::none(), FRAMES);
+    let truth = read_json(&dir.join("truth.json"));
+    let inputs: Vec<PathBuf> = truth["frames"]
+        .as_array()
+        .expect("frames")
+        .iter()
+        .map(|f| dir.join(f["path"].as_str().expect("path")))
+        .collect();
+    assert_eq!(inputs.len(), FRAMES);
+    // 320 × 240 frames: a grey frame (f32) is 307 200 bytes, a colour one three times that.
+    let grey = 320 * 240 * 4;
+    let colour = 3 * grey;
+    let run = |name: &str, frame_memory| {
+        let opts = BuildOptions {
+            inputs: inputs.clone(),
+            out: dir.join(name),
+            force: false,
+            mosaic: MosaicConfig::default(),
+            calib: None,
+            altitude_m: None,
+            render: RenderConfig::default(),
+            illumination: Some(IlluminationConfig::default()),
+            frame_memory,
+        };
+        build(ctx, &opts, &Quiet).expect("build")
+    };
+    // Budgets of a few frames for a build of 14: the load stage may keep 3 grey and 2 colour
+    // frames, the cache of grey frames read again 4.
+    let tight = mosaicnav::mosaic::build::FrameMemory {
+        keep_grey_bytes: 3 * grey,
+        recent_grey_bytes: 4 * grey,
+        keep_colour_bytes: 2 * colour,
+    };
+    let s = run("map-tight", tight);
+    let held = s.frame_memory_held;
+    eprintln!("tight budgets: held {held:?} (grey frame {grey} bytes, colour {colour})");
+    assert_eq!(s.frames_used, FRAMES, "{:?}", s.dropped);
+    assert!(
+        held.kept_grey_bytes <= tight.keep_grey_bytes,
+        "kept {} grey bytes over a budget of {}",
+        held.kept_grey_bytes,
+        tight.keep_grey_bytes
+    );
+    assert!(
+        held.recent_grey_peak_bytes <= tight.recent_grey_bytes,
+        "the cache of re-read frames held {} bytes over a budget of {}",
+        held.recent_grey_peak_bytes,
+        tight.recent_grey_bytes
+    );
+    assert!(
+        held.kept_colour_bytes <= tight.keep_colour_bytes,
+        "kept {} colour bytes over a budget of {}",
+        held.kept_colour_bytes,
+        tight.keep_colour_bytes
+    );
+    // The budgets were used, not avoided: the 11 frames not kept were read again through
+    // the cache, at least two of them held at once (a pair).
+    assert!(
+        held.recent_grey_peak_bytes >= 2 * grey,
+        "the cache held only {} bytes: were the frames read again?",
+        held.recent_grey_peak_bytes
+    );
+    // The control: with the default budgets (hundreds of MiB) the same build keeps every
+    // frame, so these figures are what the store holds, not a constant.
+    let d = run("map-default", Default::default()).frame_memory_held;
+    eprintln!("default budgets: held {d:?}");
+    assert_eq!(d.kept_grey_bytes, FRAMES * grey);
+    assert_eq!(d.kept_colour_bytes, FRAMES * colour);
+    let _ = std::fs::remove_dir_all(&dir);
 }

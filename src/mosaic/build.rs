@@ -251,6 +251,19 @@ pub struct BuildSummary {
     pub peak_memory_mib: Option<f64>,
     /// Device memory held by the canvas tiles, MiB.
     pub device_memory_mib: f64,
+    /// What the frame store held against [`BuildOptions::frame_memory`]'s budgets.
+    pub frame_memory_held: FrameMemoryHeld,
+}
+
+/// The frames a build held in memory, bytes, beside [`FrameMemory`]'s budgets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct FrameMemoryHeld {
+    /// Grey frames kept from the load stage.
+    pub kept_grey_bytes: usize,
+    /// The most the cache of re-read grey frames held at once.
+    pub recent_grey_peak_bytes: usize,
+    /// Colour frames kept from the load stage for the render.
+    pub kept_colour_bytes: usize,
 }
 
 /// The process's peak resident memory (VmHWM), bytes; `None` without /proc.
@@ -702,6 +715,11 @@ pub fn build(
 
     let (grey, mut colour) = load_frames(&paths, opts.frame_memory, progress)?;
     let (fw, fh) = grey.size(0)?;
+    let kept_colour_bytes = colour
+        .iter()
+        .flatten()
+        .map(|rgb| rgb.data.len() * std::mem::size_of::<f32>())
+        .sum();
     st.done("load");
 
     st.announce("geometry");
@@ -743,6 +761,11 @@ pub fn build(
         .as_ref()
         .map(|e| illumination_report(e, &overlap, &grey, &hs, &drawn_pairs, border))
         .transpose()?;
+    let frame_memory_held = FrameMemoryHeld {
+        kept_grey_bytes: grey.kept_bytes(),
+        recent_grey_peak_bytes: grey.recent_peak_bytes(),
+        kept_colour_bytes,
+    };
     // The grey frames are not needed any more: rendering streams colour frames from disk.
     drop(grey);
     st.done("quality");
@@ -815,6 +838,7 @@ pub fn build(
         seconds_total: st.t0.elapsed().as_secs_f64(),
         peak_memory_mib: peak_memory_bytes().map(mib),
         device_memory_mib: mib(rendered.device_bytes),
+        frame_memory_held,
     })
 }
 

@@ -7,6 +7,7 @@
 use std::borrow::Cow;
 use std::collections::VecDeque;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 use crate::raster::{GreyImage, RasterError};
@@ -88,6 +89,9 @@ pub struct FrameStore {
     kept: Vec<Option<GreyImage>>,
     recent: Mutex<VecDeque<(usize, Arc<GreyImage>)>>,
     recent_capacity: usize,
+    /// The most bytes the cache of re-read frames has held at once (for `build`'s report
+    /// and the test that holds it to its budget).
+    recent_peak_bytes: AtomicUsize,
 }
 
 impl FrameStore {
@@ -109,7 +113,23 @@ impl FrameStore {
             kept,
             recent: Mutex::new(VecDeque::new()),
             recent_capacity: (recent_bytes / frame_bytes).max(2),
+            recent_peak_bytes: AtomicUsize::new(0),
         }
+    }
+
+    /// Bytes of the frames held in memory for good.
+    pub fn kept_bytes(&self) -> usize {
+        self.kept
+            .iter()
+            .flatten()
+            .map(|f| f.data.len() * std::mem::size_of::<f32>())
+            .sum()
+    }
+
+    /// The most bytes the cache of re-read frames has held at once: at most the budget, or
+    /// two frames where the budget holds fewer (a pair must fit).
+    pub fn recent_peak_bytes(&self) -> usize {
+        self.recent_peak_bytes.load(Ordering::Relaxed)
     }
 
     /// Frames held in memory for good (the rest are re-read).
@@ -162,6 +182,11 @@ impl FrameSource for FrameStore {
                 recent.pop_front();
             }
             recent.push_back((index, Arc::new(frame.clone())));
+            let held = recent
+                .iter()
+                .map(|(_, f)| f.data.len() * std::mem::size_of::<f32>())
+                .sum();
+            self.recent_peak_bytes.fetch_max(held, Ordering::Relaxed);
         }
         Ok(Cow::Owned(frame))
     }
