@@ -1112,8 +1112,8 @@ fn shifted(frame: &GreyImage, dx: usize) -> GreyImage {
 /// wrong peak, a frame that is not where the others are) was fused as if nothing happened.
 /// Here the navigation pass (lighting and noise of its own) has one frame moved 20 px: its
 /// step in and its step out each move the frame centre about 20 px from where the
-/// constant-velocity prediction puts it, five times the 4 px floor (1 % of the 400 px
-/// diagonal) and far over six times the sub-pixel change of the steady steps.
+/// constant-velocity prediction puts it, over the 12 px floor (3 % of the 400 px diagonal)
+/// and far over six times the sub-pixel change of the steady steps.
 #[test]
 fn a_tracking_step_that_jumps_from_the_predicted_motion_is_not_believed() {
     use mosaicnav::nav::{TrackStep, Tracker, TrackerConfig};
@@ -1192,9 +1192,10 @@ fn the_tracker_fits_the_maps_motion_model() {
         err[4..].iter().all(|e| e.is_some_and(|e| e <= 3.0)),
         "{err:?}"
     );
-    // The map's own model (similarity) leaves the tracker as it is.
-    let loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), simulated(0.3)).expect("loc");
-    assert_eq!(run.map.file.model, "similarity");
+    // A similarity map leaves the tracker as it is.
+    let mut map = (*run.map).clone();
+    map.file.model = "similarity".into();
+    let loc = Localizer::new(arc_ctx(), Arc::new(map), simulated(0.3)).expect("loc");
     assert_eq!(
         loc.config().tracker.registration.model,
         MotionModel::Similarity

@@ -87,11 +87,11 @@ impl Default for TrackerConfig {
             min_inliers: 24,
             min_inlier_share: 0.3,
             max_reused: 2,
-            // 1 % of the diagonal is 4 px at 320×240 and 11 px at 968×608: several times
-            // what a vehicle's acceleration changes the motion by in one frame, well under a
-            // wrong peak's jump (a texture period, tens of pixels). 6× the running mean lets
-            // a manoeuvre through.
-            disagreement_floor: 0.01,
+            // 3 % of the diagonal: 6 px at 160×120, 12 px at 320×240. A start from rest at
+            // 7 Hz changed a 160-px frame's motion by 2.0, 3.6, 4.7 px on successive frames
+            // (tests/control.rs, the truth-map start); a wrong peak is a texture period or
+            // more. 6× the running mean lets a manoeuvre under way through.
+            disagreement_floor: 0.03,
             disagreement_factor: 6.0,
             inlier_collapse_share: 0.3,
             history_steps: 3,
