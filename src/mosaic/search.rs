@@ -799,16 +799,6 @@ impl Search {
         })
     }
 
-    /// Patches.
-    pub fn len(&self) -> usize {
-        self.patches.len()
-    }
-
-    /// Whether there is no patch (never, for a search that [`Search::new`] returned).
-    pub fn is_empty(&self) -> bool {
-        self.patches.is_empty()
-    }
-
     /// Patch pairs of different groups.
     pub fn cross_pairs(&self) -> usize {
         let mut per_group: HashMap<usize, usize> = HashMap::new();
