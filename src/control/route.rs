@@ -15,7 +15,7 @@ use serde::Serialize;
 use super::ControlError;
 use crate::plan::PlanError;
 use crate::plan::cost::{CostConfig, CostMap, build_cost_map};
-use crate::plan::planner::plan_on_map;
+use crate::plan::planner::{Plan, plan_on_map};
 use crate::plan::waypoints::WaypointConfig;
 use crate::raster::ImageView;
 
@@ -127,6 +127,17 @@ impl RoutePlanner {
     /// Waypoints from `from` to `to` (mosaic pixels), not including the start; the last one
     /// is `to` exactly (the planner works on cell centres; docking is at the clicked point).
     pub fn plan(&self, from: [f64; 2], to: [f64; 2]) -> Result<Vec<[f64; 2]>, ControlError> {
+        self.plan_leg(from, to).map(|(_, w)| w)
+    }
+
+    /// [`RoutePlanner::plan`] with the planner's whole answer beside the waypoints: the path
+    /// (cell centres, mosaic pixels) and its accumulated cost, what `mosaicnav plan` prints
+    /// for the same points.
+    pub fn plan_leg(
+        &self,
+        from: [f64; 2],
+        to: [f64; 2],
+    ) -> Result<(Plan, Vec<[f64; 2]>), ControlError> {
         let p = plan_on_map(
             &self.cost,
             (from[0], from[1]),
@@ -141,12 +152,12 @@ impl RoutePlanner {
             },
             other => ControlError::Plan(other),
         })?;
-        let mut w: Vec<[f64; 2]> = p.waypoints.into_iter().skip(1).collect();
+        let mut w: Vec<[f64; 2]> = p.waypoints.iter().copied().skip(1).collect();
         match w.last_mut() {
             Some(last) => *last = to,
             None => w.push(to),
         }
-        Ok(w)
+        Ok((p, w))
     }
 }
 

@@ -31,8 +31,8 @@ pub mod vision;
 
 use std::path::PathBuf;
 
-pub use route::{Prepared, clicked_goals, prepare};
-pub use runner::{Runner, Step, frame_count};
+pub use route::{Prepared, clicked_goals, prepare, prepare_start};
+pub use runner::{Flow, Runner, Step, frame_count};
 pub use spec::MissionSpec;
 pub use vision::VisionPoseSource;
 

@@ -82,6 +82,34 @@ pub fn prepare_checked(
     spec: &MissionSpec,
     checks: impl FnOnce() -> Result<(), MissionError>,
 ) -> Result<Prepared, MissionError> {
+    let metric = metric(map)?;
+    check_spec(spec)?;
+    checks()?;
+    let mut prep = start(map, spec, metric)?;
+    for (i, g) in spec.goals.iter().enumerate() {
+        prep.planner.check(&format!("goal {}", i + 1), *g)?;
+    }
+    let mut from = prep.start_px;
+    for g in &spec.goals {
+        prep.preview.push(prep.planner.plan(from, *g)?);
+        from = *g;
+    }
+    Ok(prep)
+}
+
+/// The map's metric geometry, the start and the planner, with no goal yet (`preview` is
+/// empty): what an operator's station needs to check and plan goals as they are clicked.
+/// The spec's start, heading and route settings are used; its goals, duration and camera
+/// rate are not looked at.
+pub fn prepare_start(map: &Map, spec: &MissionSpec) -> Result<Prepared, MissionError> {
+    let metric = metric(map)?;
+    start(map, spec, metric)
+}
+
+/// The map's camera, metres per pixel and mosaic ↔ floor homographies.
+type Metric = (Intrinsics, f64, Homography, Homography);
+
+fn metric(map: &Map) -> Result<Metric, MissionError> {
     let camera = map
         .file
         .camera
@@ -96,8 +124,15 @@ pub fn prepare_checked(
     let h_f2m = h_m2f
         .try_inverse()
         .ok_or_else(|| not_metric(map, "its h_mosaic_to_floor is singular"))?;
-    check_spec(spec)?;
-    checks()?;
+    Ok((camera, mpp, h_m2f, h_f2m))
+}
+
+/// The reference scale, the start and its heading, the planner (start checked on it).
+fn start(
+    map: &Map,
+    spec: &MissionSpec,
+    (camera, mpp, h_m2f, h_f2m): Metric,
+) -> Result<Prepared, MissionError> {
     let reference_h = map
         .file
         .frames
@@ -140,15 +175,6 @@ pub fn prepare_checked(
         &spec.controller.route,
     )?;
     planner.check("start", start_px)?;
-    for (i, g) in spec.goals.iter().enumerate() {
-        planner.check(&format!("goal {}", i + 1), *g)?;
-    }
-    let mut preview = Vec::new();
-    let mut from = start_px;
-    for g in &spec.goals {
-        preview.push(planner.plan(from, *g)?);
-        from = *g;
-    }
     Ok(Prepared {
         camera,
         mosaic_mpp: mpp,
@@ -159,7 +185,7 @@ pub fn prepare_checked(
         start_px,
         start_heading_rad,
         planner,
-        preview,
+        preview: Vec::new(),
     })
 }
 

@@ -1,7 +1,8 @@
 //! The closed loop, one frame at a time: the frame (with its time) → the pose source → the
 //! controller → the thrusters. The same step flies the simulator and a vehicle; what is
 //! recorded about a step (and how it is scored) is the caller's, through the `on_step`
-//! callback of [`Runner::fly`].
+//! callback of [`Runner::fly`], which also says whether to go on ([`Flow`]): an operator's
+//! stop ends the loop between two frames.
 
 use super::{Camera, Frame, MissionError, MissionSpec, PoseSource, Prepared, Thrusters};
 use crate::control::{ControlStep, Controller, Mounting, RouteEvent, ServoGeometry, VehicleModel};
@@ -29,6 +30,15 @@ pub struct Step {
     pub control: ControlStep,
     /// The waypoints of a leg planned at this step (`RouteEvent::Planned`).
     pub leg: Option<Vec<[f64; 2]>>,
+}
+
+/// Whether the loop goes on after a step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Flow {
+    /// Take the next frame.
+    Continue,
+    /// End the mission now (an operator's stop): what was flown is the record.
+    Stop,
 }
 
 /// The mission's controller and what it flies (see the module docs).
@@ -108,8 +118,8 @@ impl Runner {
     }
 
     /// The mission: starts `source` at `prior`, then steps on up to `frames` frames of
-    /// `camera` (fewer when it runs out, or when every goal is docked and the spec says to
-    /// stop), handing every step to `on_step`.
+    /// `camera` (fewer when it runs out, when every goal is docked and the spec says to
+    /// stop, or when `on_step` answers [`Flow::Stop`]), handing every step to `on_step`.
     pub fn fly(
         &mut self,
         frames: usize,
@@ -117,7 +127,7 @@ impl Runner {
         camera: &mut dyn Camera,
         source: &mut dyn PoseSource,
         thrusters: &mut dyn Thrusters,
-        on_step: &mut dyn FnMut(&Step) -> Result<(), MissionError>,
+        on_step: &mut dyn FnMut(&Step) -> Result<Flow, MissionError>,
     ) -> Result<(), MissionError> {
         source.start(prior);
         let dt = camera.period_s();
@@ -126,7 +136,9 @@ impl Runner {
                 break;
             };
             let step = self.step(index, &frame, dt, source, thrusters)?;
-            on_step(&step)?;
+            if on_step(&step)? == Flow::Stop {
+                break;
+            }
             if self.stop_when_done && self.finished() {
                 break;
             }

@@ -16,6 +16,9 @@
 //! - [`truth_map`]: a map made from the world itself.
 //!
 //! The run's record ([`MissionResult`]) is written and drawn by [`crate::report::mission`].
+//! A watcher (the operator's station, [`crate::serve`]) sees every frame as it is flown
+//! ([`run_observed`], [`LiveStep`]) and may pause the run by holding the call or end it with
+//! [`Flow::Stop`].
 
 pub mod sources;
 pub mod truth_map;
@@ -39,7 +42,7 @@ use crate::geometry::Homography;
 use crate::geometry::camera::CameraPose;
 use crate::gpu::GpuContext;
 use crate::mission::{
-    Camera, Frame, MissionError, MissionSpec, PoseSource, Prepared, Runner, Step, Thrusters,
+    Camera, Flow, Frame, MissionError, MissionSpec, PoseSource, Prepared, Runner, Step, Thrusters,
     frame_count,
 };
 use crate::mosaic::map::Map;
@@ -363,6 +366,21 @@ pub fn fly<'a>(
     source: impl Into<Localization<'a>>,
     progress: &dyn Progress,
 ) -> Result<MissionResult, MissionError> {
+    fly_observed(ctx, map, world, spec, source, progress, &mut |_| {
+        Flow::Continue
+    })
+}
+
+/// [`fly`] with a watcher of every frame ([`run_observed`]).
+pub fn fly_observed<'a>(
+    ctx: &GpuContext,
+    map: &Map,
+    world: &super::survey::WorldSource,
+    spec: &SimSpec,
+    source: impl Into<Localization<'a>>,
+    progress: &dyn Progress,
+    observer: &mut dyn FnMut(&LiveStep<'_>) -> Flow,
+) -> Result<MissionResult, MissionError> {
     let prep = prepare(map, spec)?;
     let kernels = super::world::WorldKernels::new(ctx)?;
     let world = super::survey::load_world(ctx, &kernels, world)?;
@@ -374,7 +392,24 @@ pub fn fly<'a>(
         effects: spec.effects,
         noise_seed: spec.noise_seed,
     };
-    run(ctx, &scene, map, spec, source, progress)
+    run_observed(ctx, &scene, map, spec, source, progress, observer)
+}
+
+/// What a watcher of a running mission is shown after each frame ([`run_observed`]).
+#[derive(Clone, Copy, Debug)]
+pub struct LiveStep<'a> {
+    /// The frame's record, as `trajectory.csv` will hold it.
+    pub sample: &'a Sample,
+    /// The true frame → mosaic homography (the true camera footprint).
+    pub true_h_frame_to_mosaic: &'a Homography,
+    /// The estimate's frame → mosaic homography, when the estimate was usable.
+    pub est_h_frame_to_mosaic: Option<&'a Homography>,
+    /// Every goal's outcome so far.
+    pub goals: &'a [GoalRecord],
+    /// The waypoints of a leg planned at this frame, mosaic px.
+    pub leg: Option<&'a [[f64; 2]]>,
+    /// Frames the mission takes at most.
+    pub total_frames: usize,
 }
 
 /// The truth of the frame the simulated camera rendered last.
@@ -617,6 +652,23 @@ pub fn run<'a>(
     source: impl Into<Localization<'a>>,
     progress: &dyn Progress,
 ) -> Result<MissionResult, MissionError> {
+    run_observed(ctx, scene, map, spec, source, progress, &mut |_| {
+        Flow::Continue
+    })
+}
+
+/// [`run`], handing every frame to `observer` once it is recorded. The observer runs on the
+/// mission's thread: holding the call holds the vehicle's simulated time (a pause), and
+/// [`Flow::Stop`] ends the mission there, its record what was flown until then.
+pub fn run_observed<'a>(
+    ctx: &GpuContext,
+    scene: &Scene,
+    map: &Map,
+    spec: &SimSpec,
+    source: impl Into<Localization<'a>>,
+    progress: &dyn Progress,
+    observer: &mut dyn FnMut(&LiveStep<'_>) -> Flow,
+) -> Result<MissionResult, MissionError> {
     let wall = Instant::now();
     let prep = prepare(map, spec)?;
     let h_w2m = world_to_mosaic(scene, map, &prep)?;
@@ -712,7 +764,17 @@ pub fn run<'a>(
             })?;
             recorder.record(step, &frame, vehicle.borrow().velocity());
             progress.step(step.index as u64 + 1);
-            Ok(())
+            let Some(sample) = recorder.samples.last() else {
+                return Ok(Flow::Continue);
+            };
+            Ok(observer(&LiveStep {
+                sample,
+                true_h_frame_to_mosaic: &frame.h_frame_to_mosaic,
+                est_h_frame_to_mosaic: step.h_used.as_ref(),
+                goals: &recorder.goals,
+                leg: step.leg.as_deref(),
+                total_frames,
+            }))
         },
     )?;
     progress.finish();
