@@ -36,6 +36,9 @@
 //!   above; none of them uses it.
 //! - [`report`]: pictures and written records of results: the planner's Fig. 3-like figure,
 //!   the localization plot, and a simulated mission's trajectories and Figs. 8–10.
+//! - [`serve`]: the operator's station: a local web page and JSON API over a map, where
+//!   goals are clicked and planned, and a simulated mission is started and watched live
+//!   (`mosaicnav serve`).
 //! - [`demo`]: the paper's whole system on built-in data, from nothing to results
 //!   (`mosaicnav demo`).
 //!
@@ -61,4 +64,5 @@ pub mod progress;
 pub mod raster;
 pub mod report;
 pub mod rng;
+pub mod serve;
 pub mod sim;

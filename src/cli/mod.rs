@@ -12,6 +12,7 @@ mod localize;
 mod mission;
 mod plan;
 mod register;
+mod serve;
 mod survey;
 mod truth_map;
 
@@ -62,6 +63,9 @@ enum Command {
     TruthMap(truth_map::TruthMapArgs),
     /// Localize frames on a map (tracking + mosaic matching): one estimate per frame.
     Localize(localize::LocalizeArgs),
+    /// The operator's station: a local web page showing the map, where goals are clicked,
+    /// the path is planned at once, and a simulated mission is started and watched live.
+    Serve(serve::ServeArgs),
 }
 
 /// Runs the command the arguments name.
@@ -77,6 +81,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Mission(a) => mission::run(a),
         Command::TruthMap(a) => truth_map::run(a),
         Command::Localize(a) => localize::run(a),
+        Command::Serve(a) => serve::run(a),
     }
 }
 
