@@ -23,6 +23,10 @@
 //!   bad input, the `localize` CLI), and real sparus frames held out of a built map against
 //!   the vehicle's own navigation (poses.csv).
 //!
+//! - `serve`: the operator's station: its JSON API (plans against the planner, watchers of
+//!   a live mission, pause, stop, refusals, bad requests, path traversal, the default bind)
+//!   and its page in headless Chromium through WebDriver.
+//!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
 mod common;
@@ -37,5 +41,6 @@ mod raster;
 mod registration;
 mod render;
 mod safety;
+mod serve;
 mod shaders;
 mod sim;
