@@ -385,6 +385,9 @@ const station = (() => {
       case 'started':
         S.live = freshLive(ev.mission);
         setPhase('running', `running (mission ${ev.mission}) → ${ev.out}`);
+        // A page that joins late, or watches a mission another client started, shows that
+        // mission's goals and route.
+        if (JSON.stringify(ev.goals) !== JSON.stringify(S.goals)) setGoals(ev.goals);
         break;
       case 'state': {
         if (ev.mission !== live.mission) S.live = freshLive(ev.mission);

@@ -436,6 +436,22 @@ fn bad_requests_get_clear_4xx_answers_and_no_file_is_ever_served() {
     }
     let (s, _, _) = http(addr, "DELETE", "/api/plan", None);
     assert_eq!(s, 405);
+    // Another site's page in the operator's browser: a plain-text POST, a foreign Host.
+    let mut raw = TcpStream::connect(addr).unwrap();
+    write!(raw, "POST /api/mission/stop HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\nContent-Type: text/plain\r\nContent-Length: 2\r\n\r\n{{}}").unwrap();
+    let mut answer = String::new();
+    raw.read_to_string(&mut answer).unwrap();
+    assert!(answer.starts_with("HTTP/1.1 415"), "{answer}");
+    let mut raw = TcpStream::connect(addr).unwrap();
+    write!(
+        raw,
+        "GET /api/map HTTP/1.1\r\nHost: evil.example:{}\r\nConnection: close\r\n\r\n",
+        addr.port()
+    )
+    .unwrap();
+    let mut answer = String::new();
+    raw.read_to_string(&mut answer).unwrap();
+    assert!(answer.starts_with("HTTP/1.1 421"), "{answer}");
     // Still serving, and a tile is a PNG of the asked part of the mosaic.
     let (s, ct, b) = http(addr, "GET", "/api/tile?layer=mosaic&level=0&x=0&y=0", None);
     assert_eq!((s, ct.as_str()), (200, "image/png"));
@@ -746,6 +762,36 @@ impl Browser {
         self.cmd("DELETE", "actions", &json!({}));
     }
 
+    fn pointer(&self, actions: Value) {
+        let actions = json!({"actions": [{"type": "pointer", "id": "mouse",
+            "parameters": {"pointerType": "mouse"}, "actions": actions}]});
+        self.cmd("POST", "actions", &actions);
+        self.cmd("DELETE", "actions", &json!({}));
+    }
+
+    /// A left-button drag from `a` to `b` (viewport pixels), in a few moves.
+    fn drag(&self, a: [f64; 2], b: [f64; 2]) {
+        let at = |p: [f64; 2]| json!({"type": "pointerMove", "duration": 50, "x": p[0].round() as i64, "y": p[1].round() as i64, "origin": "viewport"});
+        let mid = |t: f64| [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t];
+        self.pointer(json!([
+            at(a),
+            {"type": "pointerDown", "button": 0},
+            at(mid(0.3)),
+            at(mid(0.7)),
+            at(b),
+            {"type": "pointerUp", "button": 0},
+        ]));
+    }
+
+    /// A right click at `p`.
+    fn right_click(&self, p: [f64; 2]) {
+        self.pointer(json!([
+            {"type": "pointerMove", "duration": 0, "x": p[0].round() as i64, "y": p[1].round() as i64, "origin": "viewport"},
+            {"type": "pointerDown", "button": 2},
+            {"type": "pointerUp", "button": 2},
+        ]));
+    }
+
     /// A WebDriver element click on the element `css` selects.
     fn click_element(&self, css: &str) {
         let e = self.cmd(
@@ -943,6 +989,34 @@ fn in_a_browser_the_page_shows_the_mosaic_plans_clicked_goals_and_shows_the_miss
         browser.js("return document.getElementById('refusal').hidden;"),
         json!(true)
     );
+
+    // A third goal dragged to a new place is planned there; deleted with a right click, the
+    // route is the two goals' again.
+    browser.click(browser.screen_of([110.0, 110.0]));
+    browser.wait_for(
+        "return station.state.goals.length === 3 && station.state.route.legs.length === 3;",
+        Duration::from_secs(10),
+    );
+    browser.drag(
+        browser.screen_of([110.0, 110.0]),
+        browser.screen_of([100.0, 150.0]),
+    );
+    browser.wait_for("const g = station.state.goals[2]; return Math.abs(g[0] - 100) <= 1 && Math.abs(g[1] - 150) <= 1 && station.state.route.legs[2].to[1] === g[1];", Duration::from_secs(10));
+    let dragged: [f64; 2] =
+        serde_json::from_value(browser.js("return station.state.goals[2];")).unwrap();
+    let leg3 = browser.js("return station.state.route.legs[2].length_m;");
+    assert_close(
+        leg3.as_f64().unwrap(),
+        library_leg(&map, clicked[1], dragged).0 * mpp,
+    );
+    browser.right_click(browser.screen_of(dragged));
+    browser.wait_for(
+        "return station.state.goals.length === 2;",
+        Duration::from_secs(10),
+    );
+    let shown =
+        browser.js("return Number(document.getElementById('plan-length').dataset.lengthM);");
+    assert_close(shown.as_f64().unwrap(), want_m);
 
     // A short simulated mission: the live position moves and a goal is reached.
     browser.js("document.getElementById('pose').value = 'truth'; document.getElementById('speed').value = '5'; document.getElementById('duration').value = '60'; return true;");

@@ -25,7 +25,10 @@
 //! Only these paths exist: nothing is served from the file system, and no parameter names a
 //! file (missions are written into `mission-NNN` folders the station picks under its output
 //! folder, never replacing anything). Unknown parameters and fields are refused (400), and
-//! bodies over 1 MiB (413). The server binds to 127.0.0.1 unless told otherwise.
+//! bodies over 1 MiB (413). The server binds to 127.0.0.1 unless told otherwise; there, a
+//! request whose Host is not localhost, 127.0.0.1 or [::1] is refused (421), and a POST
+//! must be `Content-Type: application/json` (415), so that another site open in the
+//! operator's browser cannot drive the vehicle.
 
 pub mod events;
 pub mod station;
@@ -90,7 +93,7 @@ impl Server {
         let station = Arc::new(station);
         let accept = {
             let (http, station) = (http.clone(), station.clone());
-            std::thread::spawn(move || accept_loop(&http, &station))
+            std::thread::spawn(move || accept_loop(&http, &station, bound))
         };
         Ok(Self {
             http,
@@ -127,7 +130,7 @@ impl Server {
     }
 }
 
-fn accept_loop(http: &tiny_http::Server, station: &Arc<Station>) {
+fn accept_loop(http: &tiny_http::Server, station: &Arc<Station>, addr: SocketAddr) {
     let active = Arc::new(AtomicUsize::new(0));
     for request in http.incoming_requests() {
         if active.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
@@ -140,7 +143,7 @@ fn accept_loop(http: &tiny_http::Server, station: &Arc<Station>) {
         active.fetch_add(1, Ordering::SeqCst);
         let (station, active) = (station.clone(), active.clone());
         std::thread::spawn(move || {
-            handle(request, &station);
+            handle(request, &station, addr);
             active.fetch_sub(1, Ordering::SeqCst);
         });
     }
@@ -276,13 +279,61 @@ fn status_json(s: &Status) -> Value {
     serde_json::to_value(s).unwrap_or_else(|e| json!({"error": e.to_string()}))
 }
 
+/// Whether the request's Host names this machine, as a page loaded from the server itself
+/// does. On a loopback listener anything else is refused: a web page elsewhere that makes
+/// its own name resolve to 127.0.0.1 (DNS rebinding) must not drive the vehicle.
+fn host_allowed(request: &tiny_http::Request, addr: SocketAddr) -> bool {
+    if !addr.ip().is_loopback() {
+        return true;
+    }
+    let Some(host) = request
+        .headers()
+        .iter()
+        .find(|h| h.field.equiv("Host"))
+        .map(|h| h.value.as_str().to_ascii_lowercase())
+    else {
+        return false;
+    };
+    let port = format!(":{}", addr.port());
+    let name = host.strip_suffix(&port).unwrap_or(&host);
+    matches!(name, "localhost" | "127.0.0.1" | "[::1]")
+}
+
+/// Whether a POST says its body is JSON. A page of another site can send a form or a
+/// `text/plain` POST here without asking, but not an `application/json` one (the browser
+/// asks first, and nothing here answers that question): this keeps other sites from
+/// starting or stopping a mission in the operator's browser.
+fn json_body(request: &tiny_http::Request) -> bool {
+    request
+        .headers()
+        .iter()
+        .find(|h| h.field.equiv("Content-Type"))
+        .is_some_and(|h| {
+            let v = h.value.as_str().to_ascii_lowercase();
+            v == "application/json" || v.starts_with("application/json;")
+        })
+}
+
 /// Answers one request (see the module docs for the routes).
-fn handle(mut request: tiny_http::Request, station: &Station) {
+fn handle(mut request: tiny_http::Request, station: &Station, addr: SocketAddr) {
     let url = request.url().to_string();
     let (path, q) = url.split_once('?').unwrap_or((url.as_str(), ""));
     let method = request.method().clone();
-    // Only the tile endpoint takes parameters; anything else given one is told so.
-    let response = if !q.is_empty() && path != "/api/tile" {
+    let response = if !host_allowed(&request, addr) {
+        Some(error(
+            421,
+            format!(
+                "this station answers only to localhost, 127.0.0.1 or [::1] (port {})",
+                addr.port()
+            ),
+        ))
+    } else if method == tiny_http::Method::Post && !json_body(&request) {
+        Some(error(
+            415,
+            "a POST body must be JSON, sent as Content-Type: application/json",
+        ))
+    } else if !q.is_empty() && path != "/api/tile" {
+        // Only the tile endpoint takes parameters; anything else given one is told so.
         Some(error(400, format!("{path} takes no parameters")))
     } else {
         route(&mut request, &method, path, q, station)

@@ -620,7 +620,10 @@ struct Flight {
 
 impl Flight {
     fn fly(self) {
-        let outcome = self.fly_and_write();
+        // A panic in the mission must still end it as failed, or the station would refuse
+        // every later start.
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.fly_and_write()))
+            .unwrap_or_else(|_| Err("the mission stopped on an internal error (a panic); see the server's standard error".into()));
         let mut state = lock(&self.state);
         let event = match outcome {
             Ok(summary) => {
