@@ -22,9 +22,14 @@
 //! - `nav`: localization on the mosaic on simulated runs with truth (accuracy, lost and found,
 //!   bad input, the `localize` CLI), and real sparus frames held out of a built map against
 //!   the vehicle's own navigation (poses.csv).
+//! - `calibration`: OpenCV's calibration YAML and XML, written by OpenCV, and the
+//!   five-coefficient undistortion against OpenCV's.
+//! - `video`: builds and localization from H.264 and HEVC videos of simulated surveys against
+//!   their frames, keyframes by overlap against the truth, damaged and empty videos.
 //!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
+mod calibration;
 mod common;
 mod control;
 mod illumination;

@@ -29,7 +29,8 @@ pub struct BuildArgs {
     /// last-in.
     #[arg(long, default_value = "multiband")]
     blend: BlendMode,
-    /// Camera calibration (JSON: width, height, fx, fy, cx, cy, k1, k2) for a metric map.
+    /// Camera calibration for a metric map: JSON (width, height, fx, fy, cx, cy, k1, k2, p1,
+    /// p2, k3), ROS camera_info YAML, or OpenCV's calibration YAML/XML.
     #[arg(long)]
     calib: Option<PathBuf>,
     /// Camera altitude over the floor at the reference frame, metres (sets the scale).

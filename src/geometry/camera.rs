@@ -12,9 +12,10 @@
 //! `R_world→cam = [r1 r2 r3]`, `t = −R_world→cam·C`, C the camera centre. With distortion it
 //! applies to undistorted pixel coordinates.
 //!
-//! Calibration files (`--calib CAMERA.json`) are JSON objects with the fields of
-//! [`Intrinsics`]: `width`, `height`, `fx`, `fy`, `cx`, `cy` in pixels and optional `k1`, `k2`
-//! (radial distortion on normalized coordinates, default 0). Without one,
+//! Calibration files (`--calib FILE`) are JSON objects with the fields of [`Intrinsics`]:
+//! `width`, `height`, `fx`, `fy`, `cx`, `cy` in pixels and optional `k1`, `k2`, `k3` (radial)
+//! and `p1`, `p2` (tangential distortion, OpenCV's plumb-bob model on normalized coordinates,
+//! default 0), or ROS / OpenCV calibration files ([`super::calibration`]). Without one,
 //! [`Intrinsics::with_size`] is the documented default: square pixels, the principal point at
 //! the image centre, no distortion and a 56° horizontal field of view.
 
@@ -95,7 +96,8 @@ pub enum CameraError {
     /// The calibration file is not a calibration's JSON.
     #[error(
         "calibration file {path} is not a calibration (expected {{\"width\", \"height\", \"fx\", \
-         \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\"}})"
+         \"fy\", \"cx\", \"cy\", optional \"k1\", \"k2\", \"p1\", \"p2\", \"k3\"}}, or a ROS \
+         camera_info or OpenCV calibration YAML/XML)"
     )]
     CalibrationJson {
         /// The file.
@@ -106,13 +108,18 @@ pub enum CameraError {
     },
 }
 
-/// Most iterations of the fixed-point undistortion; converges to < 1e-6 px within a few for
-/// the mild distortion (|k1| r² < 0.3) of an underwater housing behind a flat port.
-pub const UNDISTORT_ITERATIONS: usize = 8;
+/// Most iterations of the fixed-point undistortion (OpenCV's `undistortPoints` iteration);
+/// converges to < 1e-6 px within a few for the mild distortion (|k1| r² < 0.3) of an
+/// underwater housing behind a flat port, and within 20 with tangential terms as well.
+pub const UNDISTORT_ITERATIONS: usize = 20;
 
-/// Pinhole intrinsics in pixels (OpenCV convention: pixel centres at integers) plus radial
-/// distortion `x_d = x_u (1 + k1 r² + k2 r⁴)` on normalized coordinates.
+/// Pinhole intrinsics in pixels (OpenCV convention: pixel centres at integers) plus OpenCV's
+/// plumb-bob distortion on normalized coordinates `(x, y)`, `r² = x² + y²`:
+/// `x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²)`,
+/// `y_d = y (1 + k1 r² + k2 r⁴ + k3 r⁶) + p1 (r² + 2 y²) + 2 p2 x y`.
+/// Unknown fields are refused when read (a misspelt coefficient must not read as 0).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Intrinsics {
     /// Image width, pixels.
     pub width: u32,
@@ -132,6 +139,15 @@ pub struct Intrinsics {
     /// Radial distortion coefficient of r⁴ (0: none).
     #[serde(default)]
     pub k2: f64,
+    /// Tangential distortion coefficient p1 (0: none).
+    #[serde(default)]
+    pub p1: f64,
+    /// Tangential distortion coefficient p2 (0: none).
+    #[serde(default)]
+    pub p2: f64,
+    /// Radial distortion coefficient of r⁶ (0: none).
+    #[serde(default)]
+    pub k3: f64,
 }
 
 /// Default horizontal field of view, degrees: about that of the paper's camera in its
@@ -166,6 +182,9 @@ impl Intrinsics {
             cy: (f64::from(height) - 1.0) / 2.0,
             k1: 0.0,
             k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
         })
     }
 
@@ -187,6 +206,9 @@ impl Intrinsics {
             ("cy", self.cy),
             ("k1", self.k1),
             ("k2", self.k2),
+            ("p1", self.p1),
+            ("p2", self.p2),
+            ("k3", self.k3),
         ] {
             if !v.is_finite() {
                 return Err(CameraError::BadParameter {
@@ -204,12 +226,32 @@ impl Intrinsics {
         Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }
 
-    /// Whether `k1` or `k2` is non-zero.
+    /// Whether any distortion coefficient is non-zero.
     pub fn has_distortion(&self) -> bool {
-        self.k1 != 0.0 || self.k2 != 0.0
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+            .iter()
+            .any(|&c| c != 0.0)
     }
 
-    /// Distorted (observed) pixel → undistorted pixel, by fixed-point iteration.
+    /// Whether the distortion is radial `k1`, `k2` only (what the simulator renders).
+    pub fn radial_k1_k2_only(&self) -> bool {
+        self.p1 == 0.0 && self.p2 == 0.0 && self.k3 == 0.0
+    }
+
+    /// The radial factor and the tangential shift of normalized point `u`.
+    fn distortion_terms(&self, u: Vector2<f64>) -> (f64, Vector2<f64>) {
+        let r2 = u.norm_squared();
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let xy = u.x * u.y;
+        let tangential = Vector2::new(
+            2.0 * self.p1 * xy + self.p2 * (r2 + 2.0 * u.x * u.x),
+            self.p1 * (r2 + 2.0 * u.y * u.y) + 2.0 * self.p2 * xy,
+        );
+        (radial, tangential)
+    }
+
+    /// Distorted (observed) pixel → undistorted pixel, by OpenCV's fixed-point iteration
+    /// `u ← (d − tangential(u)) / radial(u)`.
     pub fn undistort(&self, p: Vector2<f64>) -> Vector2<f64> {
         if !self.has_distortion() {
             return p;
@@ -217,8 +259,8 @@ impl Intrinsics {
         let d = Vector2::new((p.x - self.cx) / self.fx, (p.y - self.cy) / self.fy);
         let mut u = d;
         for _ in 0..UNDISTORT_ITERATIONS {
-            let r2 = u.norm_squared();
-            u = d / (1.0 + self.k1 * r2 + self.k2 * r2 * r2);
+            let (radial, tangential) = self.distortion_terms(u);
+            u = (d - tangential) / radial;
         }
         Vector2::new(u.x * self.fx + self.cx, u.y * self.fy + self.cy)
     }
@@ -226,8 +268,8 @@ impl Intrinsics {
     /// Undistorted pixel → distorted (observed) pixel.
     pub fn distort(&self, p: Vector2<f64>) -> Vector2<f64> {
         let u = Vector2::new((p.x - self.cx) / self.fx, (p.y - self.cy) / self.fy);
-        let r2 = u.norm_squared();
-        let d = u * (1.0 + self.k1 * r2 + self.k2 * r2 * r2);
+        let (radial, tangential) = self.distortion_terms(u);
+        let d = u * radial + tangential;
         Vector2::new(d.x * self.fx + self.cx, d.y * self.fy + self.cy)
     }
 
@@ -339,26 +381,10 @@ pub fn down_looking_base() -> Rotation3<f64> {
 }
 
 impl Intrinsics {
-    /// Reads a calibration file (see the module documentation for its fields).
+    /// Reads a calibration file: our JSON, ROS camera_info YAML or OpenCV's calibration
+    /// YAML/XML ([`super::calibration`]).
     pub fn load(path: &Path) -> Result<Self, CameraError> {
-        let err = |why: String| CameraError::Calibration {
-            path: path.to_path_buf(),
-            why,
-        };
-        // A calibration is a few hundred bytes; a megabyte is not one.
-        let text = crate::input::read_text(path, 1 << 20).map_err(|source| {
-            CameraError::CalibrationRead {
-                path: path.to_path_buf(),
-                source,
-            }
-        })?;
-        let intr: Intrinsics =
-            serde_json::from_str(&text).map_err(|source| CameraError::CalibrationJson {
-                path: path.to_path_buf(),
-                source,
-            })?;
-        intr.validate().map_err(|e| err(e.to_string()))?;
-        Ok(intr)
+        super::calibration::load(path)
     }
 
     /// Checks that frames of `width × height` are what this camera took.
@@ -518,5 +544,34 @@ mod tests {
             .to_string();
         assert!(missing.contains("none.json"), "{missing}");
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn distortion_with_tangential_terms_round_trips() {
+        let mut intr = Intrinsics::with_size(640, 480).unwrap();
+        (intr.k1, intr.k2, intr.p1, intr.p2, intr.k3) = (-0.2, 0.05, 0.001, -0.002, 0.01);
+        assert!(intr.has_distortion() && !intr.radial_k1_k2_only());
+        let mut moved = 0.0f64;
+        for y in (0..480).step_by(40) {
+            for x in (0..640).step_by(40) {
+                let p = Vector2::new(f64::from(x), f64::from(y));
+                let u = intr.undistort(p);
+                moved = moved.max((u - p).norm());
+                // 1e-6 px: the fixed point's convergence (20 iterations at |∂| ≈ 0.3).
+                let back = intr.distort(u);
+                assert!((back - p).norm() < 1e-6, "{p}: back at {back}");
+            }
+        }
+        // The corners move by tens of pixels: the round trip is not of the identity.
+        assert!(moved > 20.0, "{moved}");
+        // p1 alone shifts a point on the x axis along y (2 p1 x y = 0, p1 (r² + 2 y²) = p1 r²).
+        let mut t = Intrinsics::with_size(640, 480).unwrap();
+        t.p1 = 0.01;
+        let on_axis = Vector2::new(t.cx + t.fx * 0.5, t.cy);
+        let d = t.distort(on_axis) - on_axis;
+        assert!(
+            d.x.abs() < 1e-12 && (d.y - t.fy * 0.01 * 0.25).abs() < 1e-9,
+            "{d}"
+        );
     }
 }

@@ -12,7 +12,8 @@
 //! * randomness comes from the seeded [`crate::rng::SplitMix64`], so results are
 //!   reproducible.
 //!
-//! Submodules: `model` (motion models, correspondences), `transform`
+//! Submodules: `camera` (the calibrated camera over the floor), `calibration` (its files:
+//! JSON, ROS camera_info YAML, OpenCV YAML/XML), `model` (motion models, correspondences), `transform`
 //! (transfer, normalization, constructors, checks), `fit` (least squares),
 //! `refine` (LM), `robust` (RANSAC / MSAC / LMedS), `error`.
 
@@ -20,6 +21,7 @@
 // true for NaN, so non-finite values are rejected by the same test.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod calibration;
 pub mod camera;
 mod error;
 mod fit;
