@@ -8,7 +8,9 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
-    let result = cli::run(cli::Cli::parse());
+    let args = cli::Cli::parse();
+    args.init_logging();
+    let result = cli::run(args);
     // MOSAICNAV_PROFILE=1: the device time per label, for whichever command ran, and the
     // process's peak memory (VmHWM: this process's own, unlike a parent's rusage of it,
     // which on Linux also counts the parent's pages from before the exec).

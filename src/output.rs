@@ -734,8 +734,8 @@ impl StagedDir {
         {
             // Files that are not ours appeared in the old output after the check: they are
             // kept where they are, and the user is told.
-            eprintln!(
-                "mosaicnav: warning: files that mosaicnav did not write appeared in {} during the run; they were kept in {}",
+            log::warn!(
+                "files that mosaicnav did not write appeared in {} during the run; they were kept in {}",
                 self.out.display(),
                 old.display()
             );

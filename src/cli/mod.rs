@@ -30,8 +30,38 @@ use mosaicnav::sim::{WorldSource, WorldSpec};
     about = "Seafloor video mosaics on the GPU, and navigation over them"
 )]
 pub struct Cli {
+    /// More messages on stderr: -v mosaicnav's progress notes (debug), -vv everything's
+    /// (wgpu's too), -vvv all traces. RUST_LOG, when set, overrides -v and -q.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    /// Fewer messages on stderr: -q errors only, -qq none (results still print).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "verbose")]
+    quiet: u8,
     #[command(subcommand)]
     command: Command,
+}
+
+impl Cli {
+    /// The log filter -v/-q ask for: by default warnings from every crate, so wgpu's and
+    /// the driver's reach the user instead of being dropped.
+    fn log_filter(&self) -> &'static str {
+        match (self.verbose, self.quiet) {
+            (0, 0) => "warn",
+            (0, 1) => "error",
+            (0, _) => "off",
+            (1, _) => "warn,mosaicnav=debug",
+            (2, _) => "debug,mosaicnav=trace",
+            _ => "trace",
+        }
+    }
+
+    /// Starts logging to stderr: RUST_LOG's filter when it is set (env_logger's syntax,
+    /// e.g. `RUST_LOG=wgpu_hal=info,mosaicnav=debug`), else [`Cli::log_filter`]'s.
+    pub fn init_logging(&self) {
+        let env = env_logger::Env::default().default_filter_or(self.log_filter());
+        // A logger already set (a test harness) is left as it is.
+        let _ = env_logger::Builder::from_env(env).try_init();
+    }
 }
 
 #[derive(Subcommand)]

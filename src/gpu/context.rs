@@ -224,7 +224,7 @@ impl GpuContext {
         // Errors outside an error scope would otherwise panic inside wgpu; every operation that
         // can fail runs inside a scope, so anything reaching here is logged rather than fatal.
         device.on_uncaptured_error(Arc::new(|e: wgpu::Error| {
-            eprintln!("mosaicnav: uncaptured GPU error: {e}");
+            log::error!("uncaptured GPU error: {e}");
         }));
         Ok(Self {
             adapter,
