@@ -7,6 +7,8 @@
 //! - [`input`], [`raster`]: reading user files safely (regular files only, bounded); the
 //!   image family ([`raster::Image`], [`raster::ImageView`]) and image file I/O, with sizes
 //!   checked from headers before decoding.
+//! - [`video`]: video files as frame sequences with their timestamps, decoded by the
+//!   `ffmpeg` executable through a pipe, one frame in memory at a time.
 //! - [`rng`]: the one seeded generator (SplitMix64) behind every random draw: robust
 //!   sampling, simulated noise, and the tests' and benchmarks' data.
 //! - [`output`], [`progress`], [`parallel`]: outputs written atomically that replace only
@@ -25,6 +27,8 @@
 //!   thruster allocation, waypoint sequencing and docking (paper section IV).
 //! - [`nav`]: localization on the mosaic: tracker, map matcher with spiral search, fusion with
 //!   latency compensation, the two-rate localizer (paper section III-A).
+//! - [`keyframes`]: the frames of a video a map is built from (tracked, kept at a target
+//!   overlap) and `build` from a video.
 //! - [`localize`]: a recorded sequence localized on a map, online against offline
 //!   (`mosaicnav localize`).
 //! - [`mission`]: what a vehicle runs: the mission spec, the route planned before the first
@@ -49,6 +53,7 @@ pub mod demo;
 pub mod geometry;
 pub mod gpu;
 pub mod input;
+pub mod keyframes;
 pub mod localize;
 pub mod matching;
 pub mod mission;
@@ -62,3 +67,4 @@ pub mod raster;
 pub mod report;
 pub mod rng;
 pub mod sim;
+pub mod video;

@@ -6,10 +6,14 @@
 
 use std::sync::Arc;
 
+use nalgebra::UnitQuaternion;
+
+use crate::geometry::camera::CameraPose;
 use crate::gpu::GpuContext;
 use crate::mosaic::map::{Map, from_rows};
 use crate::nav::{Estimate, Localizer, LocalizerConfig, NavError, Prior, pose_from_homography};
 use crate::raster::GreyImage;
+use crate::video::{DecodeReport, VideoError, VideoReader};
 
 /// Errors of `mosaicnav localize` over a frame sequence.
 #[derive(Debug, thiserror::Error)]
@@ -32,6 +36,15 @@ pub enum LocalizeError {
     /// The localizer could not be set up.
     #[error(transparent)]
     Nav(#[from] NavError),
+    /// The video could not be read.
+    #[error(transparent)]
+    Video(#[from] VideoError),
+    /// A trajectory in metres was asked of a map without a floor scale.
+    #[error(
+        "the map is not metric (no camera and floor scale): a TUM trajectory needs one built \
+         with --calib or --altitude"
+    )]
+    NotMetric,
 }
 
 /// The prior's uncertainty when none is given: a quarter of the mosaic's longer side, px.
@@ -96,6 +109,75 @@ pub fn localize(
             .push(index as f64 / rate_hz, img)
             .map_err(|source| LocalizeError::Frame { index, source })?;
         out.push(e);
+    }
+    Ok(out)
+}
+
+/// Localizes the frames of a video as they decode, each at its own timestamp, keeping every
+/// `every`-th (0, n, 2n, …): one frame in memory at a time. Returns each estimate with its
+/// frame's time, and how the decode ended (a damaged video is localized as far as it
+/// decoded, and said so there).
+pub fn localize_video(
+    ctx: &Arc<GpuContext>,
+    map: &Arc<Map>,
+    prior: Prior,
+    mut reader: VideoReader,
+    every: usize,
+    cfg: LocalizerConfig,
+) -> Result<(Vec<Estimate>, DecodeReport), LocalizeError> {
+    let mut loc = Localizer::new(Arc::clone(ctx), Arc::clone(map), cfg)?;
+    loc.start(prior)?;
+    let mut out = Vec::new();
+    let every = every.max(1);
+    while let Some(f) = reader.next_frame()? {
+        if f.number % every != 0 {
+            continue;
+        }
+        let e = loc
+            .push(f.t, &f.rgb.to_grey())
+            .map_err(|source| LocalizeError::Frame {
+                index: f.number,
+                source,
+            })?;
+        out.push(e);
+    }
+    let report = reader.finish()?;
+    Ok((out, report))
+}
+
+/// Whether the map can give camera poses in metres (a camera and the mosaic → floor map).
+pub fn is_metric(map: &Map) -> bool {
+    map.file.camera.is_some() && map.file.h_mosaic_to_floor.is_some()
+}
+
+/// The localized frames' camera poses in TUM format, one line each
+/// `t x y z qx qy qz qw`: the camera centre in the floor frame (metres, Z down, as
+/// `mission`'s estimated.tum), its orientation camera → floor, and the frame's time to the
+/// microsecond (a video's timestamps are that precise). Frames not localized are left out,
+/// as evo expects; a map that is not metric is an error.
+pub fn tum_trajectory(map: &Map, estimates: &[Estimate]) -> Result<String, LocalizeError> {
+    let (Some(camera), Some(to_floor)) = (map.file.camera, map.file.h_mosaic_to_floor.as_ref())
+    else {
+        return Err(LocalizeError::NotMetric);
+    };
+    let to_floor = from_rows(to_floor);
+    let mut out = String::new();
+    for e in estimates.iter().filter(|e| e.ok) {
+        let Some(pose) = e
+            .h_frame_to_mosaic
+            .and_then(|h| (to_floor * h).try_inverse())
+            .and_then(|floor_to_frame| {
+                CameraPose::from_floor_homography(&camera, &floor_to_frame).ok()
+            })
+        else {
+            continue;
+        };
+        let q = UnitQuaternion::from_rotation_matrix(&pose.rotation);
+        let c = pose.position;
+        out.push_str(&format!(
+            "{:.6} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}\n",
+            e.t, c.x, c.y, c.z, q.i, q.j, q.k, q.w
+        ));
     }
     Ok(out)
 }

@@ -406,7 +406,9 @@ impl ImageLimits {
         }
     }
 
-    fn check(&self, path: &Path, width: u32, height: u32) -> Result<(), RasterError> {
+    /// Checks a `width × height` image read from `path` against the limits (a frame decoded
+    /// from a video is held to the same limits as an image file).
+    pub fn check(&self, path: &Path, width: u32, height: u32) -> Result<(), RasterError> {
         let too_large = |why: String| RasterError::TooLarge {
             path: path.to_path_buf(),
             width,

@@ -1,6 +1,6 @@
 //! What the tests need from the machine, and how a missing piece is reported.
 //!
-//! A test that needs the GPU, `../shared/data` or the peers' Python fails when that is
+//! A test that needs the GPU, `../shared/data`, the peers' Python or FFmpeg fails when that is
 //! missing. Locally (never when `CI` is set) `MOSAICNAV_ALLOW_SKIP=1` turns that failure into
 //! a skip that prints why; the default is to fail, because cargo hides the output of passing
 //! tests and a quiet skip would read as a pass.
@@ -79,6 +79,24 @@ pub fn peer() -> Option<(PathBuf, PathBuf)> {
         _ => missing(
             "this test compares with the peer: run ../shared/peers/setup.sh (or set MOSAICNAV_PEER_PYTHON)",
         ),
+    }
+}
+
+/// FFmpeg's `ffmpeg` and `ffprobe` executables (the video tests encode with one and
+/// mosaicnav decodes with both): `.ci/run` installs Debian's `ffmpeg`.
+pub fn ffmpeg() -> Option<()> {
+    let runs = |tool: &str| {
+        std::process::Command::new(tool)
+            .arg("-version")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if runs("ffmpeg") && runs("ffprobe") {
+        Some(())
+    } else {
+        missing("this test needs FFmpeg's ffmpeg and ffprobe on PATH (apt-get install ffmpeg)")
     }
 }
 

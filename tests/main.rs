@@ -44,3 +44,4 @@ mod render;
 mod safety;
 mod shaders;
 mod sim;
+mod video;

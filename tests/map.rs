@@ -57,6 +57,7 @@ fn write_valid(dir: &Path) {
             pose: None,
             inliers: 10,
             residual_px: 0.1,
+            t: None,
         }],
         blend: "test".into(),
         model_selection: None,

@@ -166,6 +166,7 @@ pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
                 pose: Some((&f.camera).into()),
                 inliers: 0,
                 residual_px: 0.0,
+                t: None,
             })
             .collect(),
         blend: "simulator truth (the world's albedo)".into(),

@@ -1,5 +1,7 @@
-//! `mosaicnav build FRAMES… --out MAPDIR`: the map from a sequence, with bad input refused
-//! before the device is opened ([`mosaicnav::mosaic::build::preflight`]).
+//! `mosaicnav build FRAMES… --out MAPDIR` or `mosaicnav build DIVE.mp4 --out MAPDIR`: the map
+//! from a sequence of image files or from a video's keyframes, with bad input refused before
+//! the device is opened ([`mosaicnav::mosaic::build::preflight`],
+//! [`mosaicnav::keyframes::preflight`]).
 
 use std::path::PathBuf;
 
@@ -7,17 +9,22 @@ use anyhow::{Context, Result, bail};
 
 use mosaicnav::geometry::MotionModel;
 use mosaicnav::gpu::GpuContext;
+use mosaicnav::keyframes::{KeyframeRule, VideoInput, VideoReport, build_from_video};
 use mosaicnav::mosaic::MosaicConfig;
-use mosaicnav::mosaic::build::{BuildOptions, build as build_map};
+use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build as build_map};
 use mosaicnav::mosaic::render::{BlendMode, IlluminationConfig, RenderConfig};
+use mosaicnav::video::{TimeRange, is_video};
 
 use super::OutDir;
 
 #[derive(clap::Args)]
 pub struct BuildArgs {
-    /// Frame files in order, or folders of them (image files sorted by name).
+    /// Frame files in order, or folders of them (image files sorted by name); or one video
+    /// (.mp4, .mov, .mkv, …; decoded by ffmpeg).
     #[arg(required = true)]
     frames: Vec<PathBuf>,
+    #[command(flatten)]
+    video: VideoArgs,
     /// The map directory to write.
     #[command(flatten)]
     output: OutDir,
@@ -45,6 +52,47 @@ pub struct BuildArgs {
     /// Print one JSON summary.
     #[arg(long)]
     json: bool,
+}
+
+/// How a video is read: the time range and the keyframe rule.
+#[derive(clap::Args)]
+pub struct VideoArgs {
+    /// Video only: first time read, seconds of the video.
+    #[arg(long, allow_hyphen_values = true)]
+    start: Option<f64>,
+    /// Video only: last time read, seconds of the video.
+    #[arg(long, allow_hyphen_values = true)]
+    end: Option<f64>,
+    /// Video only: keep every N-th frame (0, N, 2N, …) instead of choosing by overlap.
+    #[arg(long, conflicts_with = "overlap")]
+    every: Option<usize>,
+    /// Video only: keep a frame when its overlap with the last kept one falls below this
+    /// fraction (frames tracked one to the next) [default: 0.6].
+    #[arg(long, allow_hyphen_values = true)]
+    overlap: Option<f64>,
+}
+
+impl VideoArgs {
+    /// The flags given, by name (they apply to a video only).
+    pub fn given(&self) -> Vec<&'static str> {
+        [
+            ("--start", self.start.is_some()),
+            ("--end", self.end.is_some()),
+            ("--every", self.every.is_some()),
+            ("--overlap", self.overlap.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(n, g)| g.then_some(n))
+        .collect()
+    }
+
+    /// The time range asked for.
+    pub fn range(&self) -> TimeRange {
+        TimeRange {
+            start_s: self.start,
+            end_s: self.end,
+        }
+    }
 }
 
 /// `--model`: a fixed model, or `auto`.
@@ -96,18 +144,82 @@ pub fn run(a: BuildArgs) -> Result<()> {
         illumination: (!a.no_illumination).then(IlluminationConfig::default),
         frame_memory: Default::default(),
     };
+    if opts.inputs.iter().any(|p| is_video(p)) {
+        let video = VideoInput {
+            range: a.video.range(),
+            rule: match (a.video.every, a.video.overlap) {
+                (Some(n), _) => KeyframeRule::Every(n),
+                (None, Some(f)) => KeyframeRule::Overlap(f),
+                (None, None) => KeyframeRule::default(),
+            },
+        };
+        // Bad input is refused before the device is opened.
+        mosaicnav::keyframes::preflight(&opts, &video).context("building the map")?;
+        let ctx = GpuContext::new()?;
+        let progress = mosaicnav::progress::Terminal::new();
+        let s = build_from_video(&ctx, &opts, &video, &progress).context("building the map")?;
+        report_video(&s.video);
+        report_dropped(&s.build);
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&s)?);
+            return Ok(());
+        }
+        return print_summary(&s.build);
+    }
+    let given = a.video.given();
+    if !given.is_empty() {
+        bail!(
+            "{} appl{} to a video input only (the inputs are image files)",
+            given.join(", "),
+            if given.len() == 1 { "ies" } else { "y" }
+        );
+    }
     // Bad input is refused before the device is opened.
     mosaicnav::mosaic::build::preflight(&opts).context("building the map")?;
     let ctx = GpuContext::new()?;
     let progress = mosaicnav::progress::Terminal::new();
     let s = build_map(&ctx, &opts, &progress).context("building the map")?;
-    for d in &s.dropped {
-        eprintln!("dropped frame {} ({}): {}", d.index, d.path, d.reason);
-    }
+    report_dropped(&s);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(());
     }
+    print_summary(&s)
+}
+
+/// The video's decode and keyframe counts, and any damage, on stderr.
+fn report_video(v: &VideoReport) {
+    let i = &v.info;
+    eprintln!(
+        "video {} ({} {}×{}{}): {} frames decoded, {} tracked, {} kept ({}), {:.2} s",
+        i.path.display(),
+        i.codec,
+        i.width,
+        i.height,
+        i.frame_rate
+            .map(|r| format!(", {r:.3} fps"))
+            .unwrap_or_default(),
+        v.frames.decoded,
+        v.frames.tracked,
+        v.frames.kept,
+        v.rule,
+        v.seconds
+    );
+    if let Some(d) = &v.decode.damaged {
+        eprintln!(
+            "warning: {d}; the map is built from the {} frames that decoded",
+            v.decode.frames
+        );
+    }
+}
+
+fn report_dropped(s: &BuildSummary) {
+    for d in &s.dropped {
+        eprintln!("dropped frame {} ({}): {}", d.index, d.path, d.reason);
+    }
+}
+
+fn print_summary(s: &BuildSummary) -> Result<()> {
     for st in &s.stages {
         eprintln!(
             "{:>13}: {:8.3} s, peak memory {}",

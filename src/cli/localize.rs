@@ -9,12 +9,16 @@ use anyhow::{Context, Result, bail};
 use serde_json::json;
 
 use mosaicnav::gpu::GpuContext;
-use mosaicnav::localize::{LocalizeError, localize, online_vs_offline, prior_at, prior_from_map};
+use mosaicnav::localize::{
+    LocalizeError, is_metric, localize, localize_video, online_vs_offline, prior_at,
+    prior_from_map, tum_trajectory,
+};
 use mosaicnav::mosaic::map::{MASK_PNG, MOSAIC_PNG, Map};
-use mosaicnav::nav::{Estimate, LocalizerConfig, MatchScheduling, Source};
-use mosaicnav::output::{FileKind, check_file_replaceable};
+use mosaicnav::nav::{Estimate, LocalizerConfig, MatchScheduling, Prior, Source};
+use mosaicnav::output::{FileKind, check_file_replaceable, write_file};
 use mosaicnav::raster;
 use mosaicnav::report::save_png;
+use mosaicnav::video::{TimeRange, VideoReader, is_video};
 
 use super::rows;
 
@@ -45,9 +49,19 @@ pub struct LocalizeArgs {
     /// The map directory (mosaic.png, mask.png, map.json).
     #[arg(long)]
     map: PathBuf,
-    /// Frames in time order.
+    /// Frames in time order, or one video (.mp4, .mov, .mkv, …; decoded by ffmpeg, each
+    /// frame at its own timestamp).
     #[arg(required = true)]
     frames: Vec<PathBuf>,
+    /// Video only: first time read, seconds of the video.
+    #[arg(long, allow_hyphen_values = true)]
+    start: Option<f64>,
+    /// Video only: last time read, seconds of the video.
+    #[arg(long, allow_hyphen_values = true)]
+    end: Option<f64>,
+    /// Video only: localize every N-th frame (0, N, 2N, …) [default: 1].
+    #[arg(long)]
+    every: Option<usize>,
     /// Coarse prior "X,Y[,HEADING]": mosaic pixels, heading in degrees (the frame's rotation
     /// in the mosaic). Default: the map's first registered frame.
     #[arg(long, allow_hyphen_values = true, value_parser = prior)]
@@ -55,7 +69,8 @@ pub struct LocalizeArgs {
     /// Uncertainty of the prior, mosaic pixels (default: a quarter of the mosaic's side).
     #[arg(long, allow_hyphen_values = true)]
     prior_radius: Option<f64>,
-    /// Frame rate, Hz (frame k is at t = k / rate).
+    /// Frame rate of image files, Hz (frame k is at t = k / rate; a video's frames keep
+    /// their timestamps).
     #[arg(long, allow_hyphen_values = true, default_value_t = 10.0)]
     rate: f64,
     /// Seconds between mosaic matches to start with (adapted to the measured drift).
@@ -73,6 +88,10 @@ pub struct LocalizeArgs {
     /// One JSON object per frame, one per line.
     #[arg(long)]
     json: bool,
+    /// Write the estimate as a TUM trajectory (`t x y z qx qy qz qw`: the camera over the
+    /// floor, metres; the frames' times) for evo; needs a metric map.
+    #[arg(long)]
+    tum: Option<PathBuf>,
 }
 
 pub fn run(a: LocalizeArgs) -> Result<()> {
@@ -85,11 +104,46 @@ pub fn run(a: LocalizeArgs) -> Result<()> {
         inputs.extend(map_files.iter().map(PathBuf::as_path));
         check_file_replaceable(p, FileKind::Png, &inputs)?;
     }
+    let video = a.frames.iter().any(|p| is_video(p));
+    let range = TimeRange {
+        start_s: a.start,
+        end_s: a.end,
+    };
+    if video {
+        if a.frames.len() != 1 {
+            bail!(
+                "give one video, alone (got {} inputs): frames are localized from one video or                  from image files",
+                a.frames.len()
+            );
+        }
+        if a.every == Some(0) {
+            bail!("--every must be at least 1 (every frame)");
+        }
+        range.validate()?;
+        // Checked before the map is read and the device opened.
+        mosaicnav::video::probe(&a.frames[0])?;
+    } else if a.start.is_some() || a.end.is_some() || a.every.is_some() {
+        bail!(
+            "--start, --end and --every apply to a video input only (the inputs are image files)"
+        );
+    }
+    if let Some(p) = &a.tum {
+        let mut inputs: Vec<&Path> = a.frames.iter().map(PathBuf::as_path).collect();
+        let map_json = a.map.join("map.json");
+        inputs.push(&map_json);
+        check_file_replaceable(p, FileKind::Text, &inputs)?;
+    }
     let map = Arc::new(Map::load(&a.map)?);
+    if a.tum.is_some() && !is_metric(&map) {
+        return Err(LocalizeError::NotMetric.into());
+    }
     let prior = match a.prior {
         Some(p) => prior_at(&map, p.centre_px, p.heading_deg, a.prior_radius),
         None => prior_from_map(&map, a.prior_radius)?,
     };
+    if video {
+        return run_video(&a, &map, prior, range);
+    }
     let frames: Vec<_> = a
         .frames
         .iter()
@@ -120,6 +174,7 @@ pub fn run(a: LocalizeArgs) -> Result<()> {
     for (e, path) in main_run.iter().zip(&a.frames) {
         print_estimate(e, path, a.json);
     }
+    write_tum(&a, &map, &main_run)?;
     if let Some(plot_path) = &a.plot {
         let (online, offline) = if a.offline {
             (run(online_cfg)?, main_run)
@@ -127,23 +182,90 @@ pub fn run(a: LocalizeArgs) -> Result<()> {
             let off = run(LocalizerConfig::offline())?;
             (main_run, off)
         };
-        let (points, marks) = online_vs_offline(&online, &offline);
-        let (img, scales) = mosaicnav::report::line_plot(&mosaicnav::report::LinePlot {
-            points: &points,
-            marks: &marks,
-        })?;
-        save_png(&img, plot_path)?;
-        eprintln!(
-            "plot {}: online-vs-offline distance, t {:.1}–{:.1} s (grid {} s), 0–{:.2} px (grid {} px), {} mosaic matches circled",
-            plot_path.display(),
-            scales.t_range.0,
-            scales.t_range.1,
-            scales.t_grid,
-            scales.y_max,
-            scales.y_grid,
-            marks.len()
-        );
+        plot(plot_path, &online, &offline)?;
     }
+    Ok(())
+}
+
+/// `localize` over a video: one estimate per kept frame at its timestamp, printed with the
+/// video's path and the time; a damaged video is localized as far as it decoded, and said so.
+fn run_video(a: &LocalizeArgs, map: &Arc<Map>, prior: Prior, range: TimeRange) -> Result<()> {
+    let path = &a.frames[0];
+    let ctx = Arc::new(GpuContext::new()?);
+    let every = a.every.unwrap_or(1);
+    let run = |cfg: LocalizerConfig| -> Result<Vec<Estimate>> {
+        let reader = VideoReader::open(path, range)?;
+        let (estimates, report) = localize_video(&ctx, map, prior, reader, every, cfg)
+            .with_context(|| format!("localizing {}", path.display()))?;
+        if let Some(d) = &report.damaged {
+            eprintln!(
+                "warning: {d}; localized the {} frames that decoded",
+                report.frames
+            );
+        }
+        Ok(estimates)
+    };
+    let online_cfg = LocalizerConfig {
+        match_every_s: a.match_every,
+        scheduling: MatchScheduling::Simulated {
+            latency_s: a.latency,
+        },
+        ..LocalizerConfig::default()
+    };
+    let main_run = if a.offline {
+        run(LocalizerConfig::offline())?
+    } else {
+        run(online_cfg.clone())?
+    };
+    for e in &main_run {
+        print_estimate(e, path, a.json);
+    }
+    write_tum(a, map, &main_run)?;
+    if let Some(plot_path) = &a.plot {
+        let (online, offline) = if a.offline {
+            (run(online_cfg)?, main_run)
+        } else {
+            let off = run(LocalizerConfig::offline())?;
+            (main_run, off)
+        };
+        plot(plot_path, &online, &offline)?;
+    }
+    Ok(())
+}
+
+/// `--tum`: the estimate as a TUM trajectory (checked replaceable before any work).
+fn write_tum(a: &LocalizeArgs, map: &Map, estimates: &[Estimate]) -> Result<()> {
+    let Some(p) = &a.tum else { return Ok(()) };
+    let text = tum_trajectory(map, estimates)?;
+    let inputs: Vec<&Path> = a.frames.iter().map(PathBuf::as_path).collect();
+    write_file(p, text.as_bytes(), FileKind::Text, &inputs)?;
+    eprintln!(
+        "trajectory {}: {} of {} frames (TUM)",
+        p.display(),
+        text.lines().count(),
+        estimates.len()
+    );
+    Ok(())
+}
+
+/// The online-vs-offline distance plot, written to `plot_path`.
+fn plot(plot_path: &Path, online: &[Estimate], offline: &[Estimate]) -> Result<()> {
+    let (points, marks) = online_vs_offline(online, offline);
+    let (img, scales) = mosaicnav::report::line_plot(&mosaicnav::report::LinePlot {
+        points: &points,
+        marks: &marks,
+    })?;
+    save_png(&img, plot_path)?;
+    eprintln!(
+        "plot {}: online-vs-offline distance, t {:.1}–{:.1} s (grid {} s), 0–{:.2} px (grid {} px), {} mosaic matches circled",
+        plot_path.display(),
+        scales.t_range.0,
+        scales.t_range.1,
+        scales.t_grid,
+        scales.y_max,
+        scales.y_grid,
+        marks.len()
+    );
     Ok(())
 }
 

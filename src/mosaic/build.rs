@@ -459,6 +459,7 @@ pub fn map_for(
                     .map(|p| PoseRecord::from(&p)),
                 inliers: f.inliers,
                 residual_px: f.residual_px,
+                t: None,
             }
         })
         .collect();
@@ -522,13 +523,7 @@ fn run_inputs<'a>(opts: &'a BuildOptions, paths: &'a [PathBuf]) -> Vec<&'a Path>
 /// decompression bomb is refused here, undecoded) and the output folder. Returns the frame
 /// files and the calibration.
 pub fn preflight(opts: &BuildOptions) -> Result<(Vec<PathBuf>, Option<Intrinsics>), BuildError> {
-    if let Some(a) = opts.altitude_m
-        && !(a.is_finite() && a > 0.0)
-    {
-        return Err(BuildError::BadAltitude(a));
-    }
-    opts.render.validate()?;
-    let calib = opts.calib.as_deref().map(Intrinsics::load).transpose()?;
+    let calib = preflight_settings(opts)?;
     let paths = list_frames(&opts.inputs)?;
     crate::output::preflight(
         &opts.out,
@@ -555,6 +550,18 @@ pub fn preflight(opts: &BuildOptions) -> Result<(Vec<PathBuf>, Option<Intrinsics
         }
     }
     Ok((paths, calib))
+}
+
+/// The checks of [`preflight`] that do not look at the frames: the altitude, the render
+/// settings and the calibration (returned, loaded).
+pub fn preflight_settings(opts: &BuildOptions) -> Result<Option<Intrinsics>, BuildError> {
+    if let Some(a) = opts.altitude_m
+        && !(a.is_finite() && a > 0.0)
+    {
+        return Err(BuildError::BadAltitude(a));
+    }
+    opts.render.validate()?;
+    Ok(opts.calib.as_deref().map(Intrinsics::load).transpose()?)
 }
 
 /// The load stage: every frame decoded once, so a bad file or a frame whose size differs from
@@ -761,12 +768,6 @@ pub fn build(
     progress: &dyn Progress,
 ) -> Result<BuildSummary, BuildError> {
     let t0 = Instant::now();
-    let mut st = Stages {
-        t: t0,
-        t0,
-        list: Vec::new(),
-        progress,
-    };
     let (paths, calib) = preflight(opts)?;
     let inputs = run_inputs(opts, &paths);
     // The staging directory is made (and the output locked) before any work.
@@ -776,9 +777,45 @@ pub fn build(
         &crate::mosaic::map::MAP_OUTPUT,
         &inputs,
     )?;
+    build_staged(ctx, opts, staged, &paths, calib, None, t0, progress)
+}
+
+/// Frames taken from somewhere other than files the user named: a video's keyframes, written
+/// as files into `scratch` inside the staging directory for the stages that read frames
+/// again, and removed before the map is committed.
+#[derive(Clone, Debug)]
+pub struct FrameOrigins {
+    /// What the frames came from (the video's path), recorded as each frame's `path`.
+    pub source: String,
+    /// Each frame's time in the source, seconds (map.json's `t`).
+    pub times: Vec<f64>,
+    /// The folder of frame files inside the staging directory, removed after the render.
+    pub scratch: PathBuf,
+}
+
+/// The pipeline from the load stage on, into `staged` (begun by the caller, who checked the
+/// inputs): `paths` are the frame files, `calib` the loaded calibration, `origins` where the
+/// frames really came from when they are not user files, `t0` when the run began.
+#[allow(clippy::too_many_arguments)]
+pub fn build_staged(
+    ctx: &GpuContext,
+    opts: &BuildOptions,
+    staged: StagedDir,
+    paths: &[PathBuf],
+    calib: Option<Intrinsics>,
+    origins: Option<&FrameOrigins>,
+    t0: Instant,
+    progress: &dyn Progress,
+) -> Result<BuildSummary, BuildError> {
+    let mut st = Stages {
+        t: t0,
+        t0,
+        list: Vec::new(),
+        progress,
+    };
     st.done("frames");
 
-    let (grey, mut colour) = load_frames(&paths, opts.frame_memory, progress)?;
+    let (grey, mut colour) = load_frames(paths, opts.frame_memory, progress)?;
     let (fw, fh) = grey.size(0)?;
     let kept_colour_bytes = colour
         .iter()
@@ -862,14 +899,29 @@ pub fn build(
     st.done("render");
 
     st.announce("write map");
-    let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
-    let file = map_for(
+    let names: Vec<String> = match origins {
+        Some(o) => {
+            // Rendered: the frame files are not part of the map.
+            std::fs::remove_dir_all(&o.scratch).map_err(|source| BuildError::Io {
+                path: o.scratch.clone(),
+                source,
+            })?;
+            vec![o.source.clone(); paths.len()]
+        }
+        None => paths.iter().map(|p| p.display().to_string()).collect(),
+    };
+    let mut file = map_for(
         &geometry,
         &names,
         &canvas,
         opts.render.blend.name(),
         opts.altitude_m,
     );
+    if let Some(o) = origins {
+        for (f, &t) in file.frames.iter_mut().zip(&o.times) {
+            f.t = Some(t);
+        }
+    }
     write_map_into_8bit(staged.path(), &file, &mosaic.rgb, &mosaic.mask)?;
     let out = staged.commit()?;
     progress.finish();

@@ -168,6 +168,10 @@ pub struct MapFrame {
     /// RMS alignment residual over its pairs, frame pixels.
     #[serde(default)]
     pub residual_px: f64,
+    /// The frame's time in its video, seconds, when it was taken from one (`path` is then
+    /// the video).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub t: Option<f64>,
 }
 
 /// The scale navigation holds (auto-altitude, section IV of the paper): the reference frame
@@ -480,6 +484,7 @@ mod tests {
                 pose: None,
                 inliers: 10,
                 residual_px: 0.1,
+                t: None,
             }],
             blend: "feather".into(),
             model_selection: None,

@@ -121,6 +121,7 @@ pub fn truth_map(
             pose: Some((&pose).into()),
             inliers: 0,
             residual_px: 0.0,
+            t: None,
         }],
         blend: "truth (world box-averaged)".into(),
         model_selection: None,
