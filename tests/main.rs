@@ -22,6 +22,10 @@
 //! - `nav`: localization on the mosaic on simulated runs with truth (accuracy, lost and found,
 //!   bad input, the `localize` CLI), and real sparus frames held out of a built map against
 //!   the vehicle's own navigation (poses.csv).
+//! - `calibration`: OpenCV's calibration YAML and XML, written by OpenCV, and the
+//!   five-coefficient undistortion against OpenCV's.
+//! - `video`: builds and localization from H.264 and HEVC videos of simulated surveys against
+//!   their frames, keyframes by overlap against the truth, damaged and empty videos.
 //!
 //! - `serve`: the operator's station: its JSON API (plans against the planner, watchers of
 //!   a live mission, pause, stop, refusals, bad requests, path traversal, the default bind)
@@ -29,6 +33,7 @@
 //!
 //! GPU, data and peer requirements never pass silently: see `common`.
 
+mod calibration;
 mod common;
 mod control;
 mod illumination;
@@ -44,3 +49,4 @@ mod safety;
 mod serve;
 mod shaders;
 mod sim;
+mod video;
