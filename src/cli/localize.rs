@@ -128,9 +128,8 @@ pub fn run(a: LocalizeArgs) -> Result<()> {
         );
     }
     if let Some(p) = &a.tum {
-        let mut inputs: Vec<&Path> = a.frames.iter().map(PathBuf::as_path).collect();
-        let map_json = a.map.join("map.json");
-        inputs.push(&map_json);
+        let inputs = tum_inputs(&a);
+        let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
         check_file_replaceable(p, FileKind::Text, &inputs)?;
     }
     let map = Arc::new(Map::load(&a.map)?);
@@ -159,32 +158,11 @@ pub fn run(a: LocalizeArgs) -> Result<()> {
             other => other.into(),
         })
     };
-    let online_cfg = LocalizerConfig {
-        match_every_s: a.match_every,
-        scheduling: MatchScheduling::Simulated {
-            latency_s: a.latency,
-        },
-        ..LocalizerConfig::default()
-    };
-    let main_run = if a.offline {
-        run(LocalizerConfig::offline())?
-    } else {
-        run(online_cfg.clone())?
-    };
-    for (e, path) in main_run.iter().zip(&a.frames) {
-        print_estimate(e, path, a.json);
-    }
-    write_tum(&a, &map, &main_run)?;
-    if let Some(plot_path) = &a.plot {
-        let (online, offline) = if a.offline {
-            (run(online_cfg)?, main_run)
-        } else {
-            let off = run(LocalizerConfig::offline())?;
-            (main_run, off)
-        };
-        plot(plot_path, &online, &offline)?;
-    }
-    Ok(())
+    report_runs(&a, &map, run, |estimates| {
+        for (e, path) in estimates.iter().zip(&a.frames) {
+            print_estimate(e, path, a.json);
+        }
+    })
 }
 
 /// `localize` over a video: one estimate per kept frame at its timestamp, printed with the
@@ -205,6 +183,22 @@ fn run_video(a: &LocalizeArgs, map: &Arc<Map>, prior: Prior, range: TimeRange) -
         }
         Ok(estimates)
     };
+    report_runs(a, map, run, |estimates| {
+        for e in estimates {
+            print_estimate(e, path, a.json);
+        }
+    })
+}
+
+/// The run the flags ask for (offline, or online with the simulated match latency),
+/// printed by `print` and written as `--tum`; with `--plot`, the other run too, and the
+/// online-vs-offline plot. `run` localizes the whole input once with a configuration.
+fn report_runs(
+    a: &LocalizeArgs,
+    map: &Map,
+    run: impl Fn(LocalizerConfig) -> Result<Vec<Estimate>>,
+    print: impl Fn(&[Estimate]),
+) -> Result<()> {
     let online_cfg = LocalizerConfig {
         match_every_s: a.match_every,
         scheduling: MatchScheduling::Simulated {
@@ -217,9 +211,7 @@ fn run_video(a: &LocalizeArgs, map: &Arc<Map>, prior: Prior, range: TimeRange) -
     } else {
         run(online_cfg.clone())?
     };
-    for e in &main_run {
-        print_estimate(e, path, a.json);
-    }
+    print(&main_run);
     write_tum(a, map, &main_run)?;
     if let Some(plot_path) = &a.plot {
         let (online, offline) = if a.offline {
@@ -233,11 +225,20 @@ fn run_video(a: &LocalizeArgs, map: &Arc<Map>, prior: Prior, range: TimeRange) -
     Ok(())
 }
 
+/// What `--tum` must never replace: the frames (or the video) and the map's map.json; the
+/// same list for the check up front and for the write.
+fn tum_inputs(a: &LocalizeArgs) -> Vec<PathBuf> {
+    let mut inputs = a.frames.clone();
+    inputs.push(a.map.join("map.json"));
+    inputs
+}
+
 /// `--tum`: the estimate as a TUM trajectory (checked replaceable before any work).
 fn write_tum(a: &LocalizeArgs, map: &Map, estimates: &[Estimate]) -> Result<()> {
     let Some(p) = &a.tum else { return Ok(()) };
     let text = tum_trajectory(map, estimates)?;
-    let inputs: Vec<&Path> = a.frames.iter().map(PathBuf::as_path).collect();
+    let inputs = tum_inputs(a);
+    let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
     write_file(p, text.as_bytes(), FileKind::Text, &inputs)?;
     eprintln!(
         "trajectory {}: {} of {} frames (TUM)",
