@@ -68,6 +68,7 @@
 pub mod align;
 pub mod build;
 pub mod frames;
+pub mod geotiff;
 mod lm;
 pub mod map;
 pub mod model_choice;
