@@ -158,6 +158,7 @@ fn main() {
                 render: RenderConfig::default(),
                 illumination: Some(IlluminationConfig::default()),
                 frame_memory: Default::default(),
+                geotiff: None,
             };
             let t = Instant::now();
             let ok = build_map(&ctx, &opts, &Quiet).is_ok();

@@ -387,6 +387,7 @@ fn build_map(
             render: RenderConfig::default(),
             illumination: Some(IlluminationConfig::default()),
             frame_memory: Default::default(),
+            geotiff: None,
         },
         progress,
     )?)

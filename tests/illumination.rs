@@ -59,6 +59,7 @@ fn build_into(
         render: RenderConfig::default(),
         illumination: illumination.then(IlluminationConfig::default),
         frame_memory: Default::default(),
+        geotiff: None,
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     let _ = std::fs::remove_dir_all(out);

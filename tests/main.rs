@@ -8,6 +8,8 @@
 //!   and the CLI.
 //! - `render`: warp and blend kernels against their twins, tiling, simulated surveys
 //!   mosaicked back into their world, real sequences, and `build`'s bad input.
+//! - `geotiff`: the map's GeoTIFF as GDAL reads it (size, tiles, overviews, alpha,
+//!   geotransform, CRS, pixels against mosaic.png), on Earth with `--origin`, and BigTIFF.
 //! - `map`: the rules a map folder must hold to load (sizes, scales, fields, JSON).
 //! - `safety`: what `--force` and `demo` may replace, one writer per output, decompression
 //!   bombs, truncated files, FIFOs, file outputs, numbers checked up front, and a bounded
@@ -36,6 +38,7 @@
 mod calibration;
 mod common;
 mod control;
+mod geotiff;
 mod illumination;
 mod kernels;
 mod map;

@@ -449,6 +449,7 @@ fn build_and_compare(
         },
         illumination: illumination.then(IlluminationConfig::default),
         frame_memory: Default::default(),
+        geotiff: None,
     };
     let summary = build(ctx, &opts, &Quiet).expect("build");
     let map = Map::load(&out).expect("map loads");
@@ -618,6 +619,7 @@ fn real_set_builds(set: &str, bounds: RealSetBounds) {
         render: RenderConfig::default(),
         illumination: Some(IlluminationConfig::default()),
         frame_memory: Default::default(),
+        geotiff: None,
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     eprintln!(
@@ -994,6 +996,7 @@ fn a_build_that_keeps_no_frame_in_memory_writes_the_same_map() {
             render: RenderConfig::default(),
             illumination: Some(IlluminationConfig::default()),
             frame_memory,
+            geotiff: None,
         };
         let s = build(ctx, &opts, &Quiet).expect("build");
         (s, out)
@@ -1075,6 +1078,7 @@ fn a_map_wider_than_one_tile_meets_the_world_across_the_tile_seam() {
         render: RenderConfig::default(),
         illumination: Some(IlluminationConfig::default()),
         frame_memory: Default::default(),
+        geotiff: None,
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     assert_eq!(s.frames_used, frames.len(), "{:?}", s.dropped);
@@ -1186,6 +1190,7 @@ fn a_build_holds_no_more_frames_in_memory_than_its_budgets() {
             render: RenderConfig::default(),
             illumination: Some(IlluminationConfig::default()),
             frame_memory,
+            geotiff: None,
         };
         build(ctx, &opts, &Quiet).expect("build")
     };

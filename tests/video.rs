@@ -121,6 +121,7 @@ fn options(inputs: Vec<PathBuf>, out: PathBuf, altitude_m: Option<f64>) -> Build
         render: Default::default(),
         illumination: None,
         frame_memory: Default::default(),
+        geotiff: None,
     }
 }
 

@@ -12,6 +12,7 @@ use mosaicnav::gpu::GpuContext;
 use mosaicnav::keyframes::{KeyframeRule, VideoInput, VideoReport, build_from_video};
 use mosaicnav::mosaic::MosaicConfig;
 use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build as build_map};
+use mosaicnav::mosaic::geotiff::{GeoTiffOptions, Origin};
 use mosaicnav::mosaic::render::{BlendMode, IlluminationConfig, RenderConfig};
 use mosaicnav::video::{TimeRange, is_video};
 
@@ -49,6 +50,16 @@ pub struct BuildArgs {
     /// Largest canvas tile side, pixels.
     #[arg(long, allow_hyphen_values = true, default_value_t = 2048)]
     tile_size: u32,
+    /// Also write mosaic.tif: a tiled, deflated GeoTIFF (BigTIFF past 4 GiB) with internal
+    /// overviews and the coverage as its alpha, georeferenced in floor metres when the map is
+    /// metric.
+    #[arg(long)]
+    geotiff: bool,
+    /// With --geotiff on a metric map: the floor origin's latitude and longitude (WGS 84,
+    /// degrees) and the bearing of the floor's X axis (degrees clockwise from north, default
+    /// 0): the GeoTIFF is then a transverse Mercator centred there.
+    #[arg(long, requires = "geotiff", allow_hyphen_values = true)]
+    origin: Option<Origin>,
     /// Print one JSON summary.
     #[arg(long)]
     json: bool,
@@ -143,6 +154,10 @@ pub fn run(a: BuildArgs) -> Result<()> {
         },
         illumination: (!a.no_illumination).then(IlluminationConfig::default),
         frame_memory: Default::default(),
+        geotiff: a.geotiff.then_some(GeoTiffOptions {
+            origin: a.origin,
+            bigtiff: None,
+        }),
     };
     if opts.inputs.iter().any(|p| is_video(p)) {
         let video = VideoInput {
@@ -247,6 +262,17 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
     );
     if let Some(m) = s.metres_per_pixel {
         println!("scale: {m:.6} m per mosaic pixel");
+    }
+    if let Some(g) = &s.geotiff {
+        println!(
+            "geotiff: {} ({}, {:.1} MiB, {} levels of {} px tiles, CRS {})",
+            g.path.display(),
+            if g.bigtiff { "BigTIFF" } else { "TIFF" },
+            g.bytes as f64 / f64::from(1 << 20),
+            g.levels.len(),
+            g.tile,
+            g.crs
+        );
     }
     match &s.model_selection {
         Some(sel) => {

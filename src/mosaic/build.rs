@@ -27,15 +27,16 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use super::geotiff::{GeoTiffError, GeoTiffOptions, GeoTiffReport, GeoTiffWriter, Georef};
 use super::map::{
-    MAP_VERSION, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, to_rows,
-    write_map_into_8bit,
+    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, from_rows,
+    to_rows, write_map_into_8bit,
 };
 use super::render::illumination::Form;
 use super::render::quality::{self, PairQuality};
 use super::render::{
     self, Canvas, Canvas8, IlluminationConfig, RenderConfig, RenderError, RenderFrame, RenderInfo,
-    Renderer,
+    Renderer, TileSink,
 };
 use super::{FrameSource, FrameStatus, FrameStore, MosaicConfig, MosaicError, MosaicGeometry};
 use crate::geometry::camera::{CameraError, Intrinsics};
@@ -118,6 +119,14 @@ pub enum BuildError {
         /// The first frame's height, pixels.
         height0: usize,
     },
+    /// `--origin` needs a metric map.
+    #[error(
+        "--origin places a metric map on Earth: give --calib or --altitude so the map has a scale"
+    )]
+    OriginNeedsMetric,
+    /// Writing the GeoTIFF failed.
+    #[error(transparent)]
+    GeoTiff(#[from] GeoTiffError),
     /// `--altitude` is not finite or not positive (metres).
     #[error("bad altitude {0} m: it must be finite and > 0")]
     BadAltitude(f64),
@@ -166,6 +175,8 @@ pub struct BuildOptions {
     pub illumination: Option<IlluminationConfig>,
     /// How much of the frames is kept in memory.
     pub frame_memory: FrameMemory,
+    /// Also write `mosaic.tif`, the tiled GeoTIFF ([`super::geotiff`]), when given.
+    pub geotiff: Option<GeoTiffOptions>,
 }
 
 /// One stage's time and the process's peak memory after it.
@@ -318,6 +329,8 @@ pub struct BuildSummary {
     pub device_memory_mib: f64,
     /// What the frame store held against [`BuildOptions::frame_memory`]'s budgets.
     pub frame_memory_held: FrameMemoryHeld,
+    /// The GeoTIFF written (`--geotiff`): its file, size, format, levels and placement.
+    pub geotiff: Option<GeoTiffReport>,
 }
 
 /// The frames a build held in memory, bytes, beside [`FrameMemory`]'s budgets.
@@ -561,6 +574,12 @@ pub fn preflight_settings(opts: &BuildOptions) -> Result<Option<Intrinsics>, Bui
         return Err(BuildError::BadAltitude(a));
     }
     opts.render.validate()?;
+    if opts.geotiff.is_some_and(|g| g.origin.is_some())
+        && opts.calib.is_none()
+        && opts.altitude_m.is_none()
+    {
+        return Err(BuildError::OriginNeedsMetric);
+    }
     Ok(opts.calib.as_deref().map(Intrinsics::load).transpose()?)
 }
 
@@ -881,33 +900,8 @@ pub fn build_staged(
             None => Ok(raster::load_rgb(&paths[k])?),
         }
     };
-    // The canvas is kept as 8 bits (what the map holds), filled tile by tile as the renderer
-    // finishes each: a quarter of the f32 canvas's memory.
-    let mut mosaic = Canvas8::new(canvas.width, canvas.height);
-    let rendered: RenderInfo = renderer.render_into(
-        ctx,
-        &canvas,
-        &draw,
-        fw,
-        fh,
-        &mut load,
-        illumination,
-        &opts.render,
-        progress,
-        &mut mosaic,
-    )?;
-    st.done("render");
-
-    st.announce("write map");
     let names: Vec<String> = match origins {
-        Some(o) => {
-            // Rendered: the frame files are not part of the map.
-            std::fs::remove_dir_all(&o.scratch).map_err(|source| BuildError::Io {
-                path: o.scratch.clone(),
-                source,
-            })?;
-            vec![o.source.clone(); paths.len()]
-        }
+        Some(o) => vec![o.source.clone(); paths.len()],
         None => paths.iter().map(|p| p.display().to_string()).collect(),
     };
     let mut file = map_for(
@@ -922,8 +916,46 @@ pub fn build_staged(
             f.t = Some(t);
         }
     }
+    // The GeoTIFF is opened before the render (a bad placement fails before the work) and
+    // filled tile by tile beside the 8-bit canvas.
+    let mut tiff = opts
+        .geotiff
+        .map(|g| geotiff_writer(&g, &file, staged.path()))
+        .transpose()?;
+    // The canvas is kept as 8 bits (what the map holds), filled tile by tile as the renderer
+    // finishes each: a quarter of the f32 canvas's memory.
+    let mut mosaic = Canvas8::new(canvas.width, canvas.height);
+    let rendered: RenderInfo = renderer.render_into(
+        ctx,
+        &canvas,
+        &draw,
+        fw,
+        fh,
+        &mut load,
+        illumination,
+        &opts.render,
+        progress,
+        &mut MapSinks {
+            canvas: &mut mosaic,
+            tiff: tiff.as_mut(),
+        },
+    )?;
+    st.done("render");
+
+    st.announce("write map");
+    if let Some(o) = origins {
+        // Rendered: the frame files are not part of the map.
+        std::fs::remove_dir_all(&o.scratch).map_err(|source| BuildError::Io {
+            path: o.scratch.clone(),
+            source,
+        })?;
+    }
+    let mut geotiff = tiff.map(GeoTiffWriter::finish).transpose()?;
     write_map_into_8bit(staged.path(), &file, &mosaic.rgb, &mosaic.mask)?;
     let out = staged.commit()?;
+    if let Some(g) = &mut geotiff {
+        g.path = out.join(MOSAIC_TIF);
+    }
     progress.finish();
     st.done("write");
 
@@ -956,7 +988,53 @@ pub fn build_staged(
         peak_memory_mib: peak_memory_bytes().map(mib),
         device_memory_mib: mib(rendered.device_bytes),
         frame_memory_held,
+        geotiff,
     })
+}
+
+/// Where rendered tiles go: the 8-bit canvas, and the GeoTIFF when one is written.
+struct MapSinks<'a> {
+    canvas: &'a mut Canvas8,
+    tiff: Option<&'a mut GeoTiffWriter>,
+}
+
+impl TileSink for MapSinks<'_> {
+    fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, planes: &[f32]) {
+        self.canvas.put(x0, y0, w, h, planes);
+        if let Some(t) = self.tiff.as_deref_mut() {
+            t.put(x0, y0, w, h, planes);
+        }
+    }
+}
+
+/// Opens `mosaic.tif` in `dir` for the map `file` describes, georeferenced from its
+/// `h_mosaic_to_floor` (and `--origin`). A floor homography that is not affine leaves the
+/// GeoTIFF without georeferencing (with a warning), unless `--origin` asked to place it.
+fn geotiff_writer(
+    g: &GeoTiffOptions,
+    file: &MapFile,
+    dir: &Path,
+) -> Result<GeoTiffWriter, BuildError> {
+    let h = file.h_mosaic_to_floor.as_ref().map(from_rows);
+    let georef = match Georef::of_map(h.as_ref(), g.origin) {
+        Ok(r) => r,
+        Err(e) if g.origin.is_none() => {
+            log::warn!("{e}; mosaic.tif is written without georeferencing");
+            Georef::None
+        }
+        Err(e) => return Err(e.into()),
+    };
+    if g.origin.is_some() && georef == Georef::None {
+        return Err(BuildError::OriginNeedsMetric);
+    }
+    Ok(GeoTiffWriter::create(
+        &dir.join(MOSAIC_TIF),
+        file.width,
+        file.height,
+        super::geotiff::TIFF_TILE,
+        georef,
+        g.bigtiff,
+    )?)
 }
 
 #[cfg(test)]

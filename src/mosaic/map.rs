@@ -25,13 +25,16 @@ pub const MAP_JSON: &str = "map.json";
 pub const MOSAIC_PNG: &str = "mosaic.png";
 /// Name of the map's coverage mask (8-bit grey PNG, 255: covered).
 pub const MASK_PNG: &str = "mask.png";
+/// Name of the map's tiled GeoTIFF (`build --geotiff`; [`super::geotiff`]).
+pub const MOSAIC_TIF: &str = "mosaic.tif";
 
 /// A map directory as `--force` recognises it: our `map.json` (with its `version`, size and
-/// frames), and nothing but the three files.
+/// frames), and nothing but the three files and, when it was asked for, the GeoTIFF (maps
+/// written before the GeoTIFF existed hold a subset, and are recognised alike).
 pub static MAP_OUTPUT: OutputKind = OutputKind {
     what: "map folder",
     markers: &[(MAP_JSON, &["version", "width", "height", "frames"])],
-    files: &[MAP_JSON, MOSAIC_PNG, MASK_PNG],
+    files: &[MAP_JSON, MOSAIC_PNG, MASK_PNG, MOSAIC_TIF],
     numbered: &[],
     dirs: &[],
 };

@@ -1,0 +1,362 @@
+//! The map's GeoTIFF (`build --geotiff`, issue 21) as GDAL reads it: size, tiling, internal
+//! overviews, alpha, compression and geotransform from `gdalinfo -json`, and pixels read back
+//! by `gdal_translate` equal to mosaic.png and mask.png (level 0) and to their halving (the
+//! first overview); a placement on Earth (`--origin`) as a transverse Mercator, and a forced
+//! BigTIFF. GDAL's tools (`gdal-bin`, installed by `.ci/run`) are required: without them
+//! these tests fail, they do not skip.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use mosaicnav::geometry::Homography;
+use mosaicnav::mosaic::MosaicConfig;
+use mosaicnav::mosaic::build::{BuildOptions, build};
+use mosaicnav::mosaic::geotiff::{GeoTiffOptions, GeoTiffWriter, Georef, Origin, halve_rgba};
+use mosaicnav::mosaic::map::{MapFile, from_rows};
+use mosaicnav::mosaic::render::{IlluminationConfig, RenderConfig};
+use mosaicnav::progress::Quiet;
+use mosaicnav::sim::{
+    Effects, Flight, Intrinsics, Mount, Pattern, SurveyOptions, SurveySpec, VehicleParams,
+    WorldSource, WorldSpec, run_survey,
+};
+
+use crate::common::{gpu, mosaicnav_output as mosaicnav};
+
+/// Runs a GDAL tool; a missing tool fails the test with how to get it.
+fn gdal(tool: &str, args: &[&str]) -> String {
+    let out = Command::new(tool).args(args).output().unwrap_or_else(|e| {
+        panic!("{tool} is needed to check the GeoTIFF ({e}): apt-get install gdal-bin")
+    });
+    assert!(
+        out.status.success(),
+        "{tool} {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn gdalinfo(path: &Path) -> serde_json::Value {
+    let text = gdal("gdalinfo", &["-json", path.to_str().expect("utf-8 path")]);
+    serde_json::from_str(&text).expect("gdalinfo -json parses")
+}
+
+/// `gdal_translate` of `tif` (overview `ovr`, or the full resolution) to a PNG: its RGBA.
+fn read_back(tif: &Path, ovr: Option<usize>, png: &Path) -> (u32, u32, Vec<u8>) {
+    let mut args = vec!["-q".to_string(), "-of".into(), "PNG".into()];
+    if let Some(o) = ovr {
+        args.extend(["-ovr".into(), o.to_string()]);
+    }
+    args.push(tif.display().to_string());
+    args.push(png.display().to_string());
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    gdal("gdal_translate", &a);
+    let img = image::open(png).expect("read-back PNG").to_rgba8();
+    (img.width(), img.height(), img.into_raw())
+}
+
+fn as_f64s(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .expect("array")
+        .iter()
+        .map(|x| x.as_f64().expect("number"))
+        .collect()
+}
+
+/// The first difference between two RGBA buffers, by pixel, or `None`.
+fn first_difference(a: &[u8], b: &[u8], w: u32) -> Option<(u32, u32, [u8; 4], [u8; 4])> {
+    let i = a.chunks(4).zip(b.chunks(4)).position(|(p, q)| p != q)?;
+    let px = |v: &[u8]| [v[4 * i], v[4 * i + 1], v[4 * i + 2], v[4 * i + 3]];
+    Some((i as u32 % w, i as u32 / w, px(a), px(b)))
+}
+
+/// A simulated 8-frame survey built with the altitude (a metric map) and `--geotiff`, the
+/// render's tiles (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled
+/// from several: the GeoTIFF must say what map.json says and hold what the PNGs hold.
+#[test]
+fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_pixels() {
+    let Some(ctx) = gpu() else { return };
+    let dir = crate::common::scratch("geotiff-build");
+    let survey_dir = dir.join("survey");
+    let opts = SurveyOptions {
+        world: WorldSource::Procedural(WorldSpec {
+            seed: 21,
+            width: 1024,
+            height: 1024,
+            metres_per_pixel: 0.005,
+        }),
+        spec: SurveySpec {
+            pattern: Pattern::Lawnmower,
+            flight: Flight::Kinematic,
+            altitude: 1.5,
+            forward_overlap: 0.7,
+            side_overlap: 0.3,
+            max_frames: Some(8),
+            ..SurveySpec::default()
+        },
+        intrinsics: Intrinsics::with_size(320, 240).expect("intrinsics"),
+        mount: Mount::default(),
+        effects: Effects::default(),
+        vehicle: VehicleParams::default(),
+        noise_seed: 3,
+        out: survey_dir.clone(),
+        force: true,
+    };
+    run_survey(ctx, &opts, |_, _| {}).expect("survey");
+    let mut inputs: Vec<PathBuf> = std::fs::read_dir(&survey_dir)
+        .expect("survey dir")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("frame_"))
+        })
+        .collect();
+    inputs.sort();
+    let map_dir = dir.join("map");
+    let summary = build(
+        ctx,
+        &BuildOptions {
+            inputs,
+            out: map_dir.clone(),
+            force: false,
+            mosaic: MosaicConfig::default(),
+            calib: None,
+            altitude_m: Some(1.5),
+            render: RenderConfig {
+                tile_size: 128,
+                ..RenderConfig::default()
+            },
+            illumination: Some(IlluminationConfig::default()),
+            frame_memory: Default::default(),
+            geotiff: Some(GeoTiffOptions::default()),
+        },
+        &Quiet,
+    )
+    .expect("build");
+    let report = summary.geotiff.expect("the summary reports the GeoTIFF");
+    let tif = map_dir.join("mosaic.tif");
+    assert_eq!(report.path, tif);
+    assert!(!report.bigtiff, "a small map is a classic TIFF");
+    let file = MapFile::read(&map_dir).expect("map.json");
+    let (w, h) = (file.width, file.height);
+    // The survey spans well over one 256 px tile each way, so the file has overviews.
+    assert!(w > 512 && h > 256, "map {w}×{h} too small to test tiling");
+
+    let info = gdalinfo(&tif);
+    assert_eq!(as_f64s(&info["size"]), vec![f64::from(w), f64::from(h)]);
+    let bands = info["bands"].as_array().expect("bands");
+    assert_eq!(bands.len(), 4, "RGB and alpha");
+    assert_eq!(bands[3]["colorInterpretation"], "Alpha");
+    for b in bands {
+        assert_eq!(b["type"], "Byte");
+        assert_eq!(as_f64s(&b["block"]), vec![256.0, 256.0], "256 px tiles");
+    }
+    assert_eq!(
+        info["metadata"]["IMAGE_STRUCTURE"]["COMPRESSION"], "DEFLATE",
+        "{info}"
+    );
+    // Overviews: each level half the last (rounded up), to the first within one tile.
+    let mut want = Vec::new();
+    let (mut ow, mut oh) = (w, h);
+    while ow > 256 || oh > 256 {
+        (ow, oh) = (ow.div_ceil(2), oh.div_ceil(2));
+        want.push(vec![f64::from(ow), f64::from(oh)]);
+    }
+    let got: Vec<Vec<f64>> = bands[0]["overviews"]
+        .as_array()
+        .expect("overviews")
+        .iter()
+        .map(|o| as_f64s(&o["size"]))
+        .collect();
+    assert_eq!(got, want, "overview sizes");
+
+    // Geotransform: raster corner (−½, −½ in mosaic pixels) through h_mosaic_to_floor, with
+    // easting = floor Y and northing = floor X. Within a micrometre: f64 arithmetic on
+    // metre-sized numbers, printed by GDAL with 17 significant digits.
+    let m2f: Homography = from_rows(file.h_mosaic_to_floor.as_ref().expect("metric map"));
+    let floor = |x: f64, y: f64| {
+        let s = m2f[(2, 0)] * x + m2f[(2, 1)] * y + m2f[(2, 2)];
+        (
+            (m2f[(0, 0)] * x + m2f[(0, 1)] * y + m2f[(0, 2)]) / s,
+            (m2f[(1, 0)] * x + m2f[(1, 1)] * y + m2f[(1, 2)]) / s,
+        )
+    };
+    let gt = as_f64s(&info["geoTransform"]);
+    for (x, y) in [(-0.5, -0.5), (100.5, -0.5), (-0.5, 80.5), (300.0, 200.0)] {
+        let (fx, fy) = floor(x, y);
+        let (i, j) = (x + 0.5, y + 0.5);
+        let (e, n) = (gt[0] + gt[1] * i + gt[2] * j, gt[3] + gt[4] * i + gt[5] * j);
+        assert!(
+            (e - fy).abs() < 1e-6 && (n - fx).abs() < 1e-6,
+            "pixel ({x}, {y}): GDAL puts it at E {e}, N {n}; the floor is X {fx}, Y {fy}"
+        );
+    }
+    let wkt = info["coordinateSystem"]["wkt"].as_str().expect("a CRS");
+    assert!(
+        wkt.starts_with("ENGCRS") || wkt.starts_with("LOCAL_CS"),
+        "a local engineering CRS: {wkt}"
+    );
+    assert!(wkt.contains("metre"), "in metres: {wkt}");
+
+    // Pixels: level 0 equals mosaic.png (RGB) and mask.png (alpha), byte for byte.
+    let mosaic = image::open(map_dir.join("mosaic.png"))
+        .expect("mosaic.png")
+        .to_rgb8();
+    let mask = image::open(map_dir.join("mask.png"))
+        .expect("mask.png")
+        .to_luma8();
+    let mut rgba = Vec::with_capacity(4 * (w * h) as usize);
+    for (p, m) in mosaic.pixels().zip(mask.pixels()) {
+        rgba.extend_from_slice(&[p[0], p[1], p[2], m[0]]);
+    }
+    let (gw, gh, level0) = read_back(&tif, None, &dir.join("level0.png"));
+    assert_eq!((gw, gh), (w, h));
+    if let Some(d) = first_difference(&level0, &rgba, w) {
+        panic!("GeoTIFF level 0 differs from mosaic.png + mask.png at {d:?}");
+    }
+    // The first overview is the halving of level 0 (the 2 × 2 rounded mean, alpha alike).
+    let half = halve_rgba(&rgba, w as usize, w as usize, h as usize);
+    let (ow, oh, level1) = read_back(&tif, Some(0), &dir.join("level1.png"));
+    assert_eq!((ow, oh), (w.div_ceil(2), h.div_ceil(2)));
+    if let Some(d) = first_difference(&level1, &half, ow) {
+        panic!("GeoTIFF overview 1 differs from the halved mosaic at {d:?}");
+    }
+
+    // --force recognises a map holding mosaic.tif as ours; --origin needs a metric map, and
+    // --geotiff; both are refused before any work.
+    let (ok, _, err) = mosaicnav(&[
+        "build",
+        survey_dir.join("frame_00000.png").to_str().expect("utf-8"),
+        "--out",
+        dir.join("other").to_str().expect("utf-8"),
+        "--origin",
+        "40,3",
+    ]);
+    assert!(!ok && err.contains("--geotiff"), "{err}");
+    let (ok, _, err) = mosaicnav(&[
+        "build",
+        survey_dir.join("frame_00000.png").to_str().expect("utf-8"),
+        "--out",
+        dir.join("other").to_str().expect("utf-8"),
+        "--geotiff",
+        "--origin",
+        "40,3",
+    ]);
+    assert!(!ok && err.contains("--calib or --altitude"), "{err}");
+    let (ok, _, err) = mosaicnav(&[
+        "build",
+        survey_dir.join("frame_00000.png").to_str().expect("utf-8"),
+        "--out",
+        dir.join("other").to_str().expect("utf-8"),
+        "--geotiff",
+        "--altitude",
+        "1.5",
+        "--origin",
+        "95,3",
+    ]);
+    assert!(!ok && err.contains("latitude"), "{err}");
+    mosaicnav::output::check_replaceable(&map_dir, true, &mosaicnav::mosaic::map::MAP_OUTPUT, &[])
+        .expect("a map with mosaic.tif is ours to replace");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A GeoTIFF placed on Earth (`--origin 42.1,-8.8,30`) and forced to BigTIFF, written through
+/// the writer alone: GDAL reads a BigTIFF, a transverse Mercator on WGS 84 centred on the
+/// origin, the floor turned by the heading, and the pixels put.
+#[test]
+fn a_geotiff_placed_on_earth_reads_as_a_transverse_mercator_and_bigtiff_opens() {
+    let dir = crate::common::scratch("geotiff-earth");
+    std::fs::create_dir_all(&dir).expect("scratch");
+    let (w, h) = (600u32, 400u32);
+    // 2 cm pixels, floor X = 0.02 x − 3, Y = 0.02 y + 1.
+    let m2f = Homography::new(0.02, 0.0, -3.0, 0.0, 0.02, 1.0, 0.0, 0.0, 1.0);
+    let origin: Origin = "42.1,-8.8,30".parse().expect("origin");
+    let georef = Georef::of_map(Some(&m2f), Some(origin)).expect("affine");
+    let tif = dir.join("earth.tif");
+    let mut writer = GeoTiffWriter::create(&tif, w, h, 256, georef, Some(true)).expect("create");
+    let mut rgba = vec![0u8; (4 * w * h) as usize];
+    for (i, px) in rgba.chunks_exact_mut(4).enumerate() {
+        let (x, y) = (i as u32 % w, i as u32 / w);
+        // The right third uncovered (alpha 0, black), as no frame reached it.
+        if x < 400 {
+            px.copy_from_slice(&[(x / 3) as u8, (y / 2) as u8, ((x + y) % 251) as u8, 255]);
+        }
+    }
+    // Blocks of 200 px; the rightmost column of blocks never comes.
+    for by in 0..2u32 {
+        for bx in 0..2u32 {
+            let (x0, y0) = (bx * 200, by * 200);
+            let mut part = Vec::new();
+            for y in y0..y0 + 200 {
+                let at = (4 * (y * w + x0)) as usize;
+                part.extend_from_slice(&rgba[at..at + 800]);
+            }
+            writer.put_rgba(x0 as usize, y0 as usize, 200, 200, &part);
+        }
+    }
+    let report = writer.finish().expect("finish");
+    assert!(report.bigtiff);
+    let head = std::fs::read(&tif).expect("tif");
+    assert_eq!(&head[..4], b"II+\0", "a BigTIFF header");
+
+    let info = gdalinfo(&tif);
+    assert_eq!(as_f64s(&info["size"]), vec![600.0, 400.0]);
+    let wkt = info["coordinateSystem"]["wkt"].as_str().expect("a CRS");
+    assert!(wkt.contains("Transverse Mercator"), "{wkt}");
+    assert!(wkt.contains("WGS 84"), "{wkt}");
+    assert!(
+        wkt.contains("42.1") && wkt.contains("-8.8"),
+        "centred on the origin: {wkt}"
+    );
+    // Heading 30°: E = X sin 30° + Y cos 30°, N = X cos 30° − Y sin 30°, at the raster corner.
+    let (s, c) = 30f64.to_radians().sin_cos();
+    let (fx, fy) = (0.02 * -0.5 - 3.0, 0.02 * -0.5 + 1.0);
+    let want = [
+        fx * s + fy * c,
+        0.02 * s,
+        0.02 * c,
+        fx * c - fy * s,
+        0.02 * c,
+        -0.02 * s,
+    ];
+    let gt = as_f64s(&info["geoTransform"]);
+    for (g, w) in gt.iter().zip(want) {
+        assert!(
+            (g - w).abs() < 1e-9,
+            "geotransform {gt:?}, expected {want:?}"
+        );
+    }
+    // The floor origin (mosaic pixel (150, −50), off the raster but on its plane) is the
+    // origin's latitude and longitude: through GDAL's own transform, to 1e-7° (1 cm).
+    let pixel_of_origin = ["150.5", "-49.5"];
+    let out = Command::new("gdaltransform")
+        .args(["-t_srs", "+proj=longlat +datum=WGS84", "-output_xy"])
+        .arg(&tif)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .and_then(|mut child| {
+            use std::io::Write;
+            let mut stdin = child.stdin.take().expect("stdin");
+            writeln!(stdin, "{} {}", pixel_of_origin[0], pixel_of_origin[1])?;
+            drop(stdin);
+            child.wait_with_output()
+        })
+        .expect("gdaltransform (gdal-bin) runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: Vec<f64> = text
+        .split_whitespace()
+        .map(|t| t.parse().expect("number"))
+        .collect();
+    // A PROJ longlat string: longitude, then latitude.
+    assert!(
+        (v[0] - -8.8).abs() < 1e-7 && (v[1] - 42.1).abs() < 1e-7,
+        "the floor origin lands at {text}"
+    );
+    let (gw, gh, back) = read_back(&tif, None, &dir.join("earth.png"));
+    assert_eq!((gw, gh), (w, h));
+    if let Some(d) = first_difference(&back, &rgba, w) {
+        panic!("BigTIFF pixels differ at {d:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
