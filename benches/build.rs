@@ -159,6 +159,7 @@ fn main() {
                 illumination: Some(IlluminationConfig::default()),
                 frame_memory: Default::default(),
                 geotiff: None,
+                tiles: None,
             };
             let t = Instant::now();
             let ok = build_map(&ctx, &opts, &Quiet).is_ok();

@@ -87,6 +87,7 @@ pub static DEMO_OUTPUT: OutputKind = OutputKind {
         ("map", &crate::mosaic::map::MAP_OUTPUT),
         ("mission", &crate::report::mission::MISSION_OUTPUT),
     ],
+    numbered_dirs: None,
 };
 
 /// Errors of the demo. A stage's error is the source of the variant naming the stage, so the
@@ -388,6 +389,7 @@ fn build_map(
             illumination: Some(IlluminationConfig::default()),
             frame_memory: Default::default(),
             geotiff: None,
+            tiles: None,
         },
         progress,
     )?)

@@ -248,12 +248,22 @@ pub fn preflight(opts: &BuildOptions, video: &VideoInput) -> Result<VideoInfo, K
     }
     crate::output::preflight(&opts.out, opts.force, &MAP_OUTPUT, &inputs(opts, path))
         .map_err(BuildError::from)?;
+    if let Some(tiles) = &opts.tiles {
+        // The tile folder may not be, hold or sit inside the video or the map folder.
+        let mut others: Vec<&Path> = inputs(opts, path);
+        others.retain(|p| *p != tiles.as_path());
+        others.push(&opts.out);
+        crate::output::preflight(tiles, opts.force, &crate::mosaic::xyz::XYZ_OUTPUT, &others)
+            .map_err(BuildError::from)?;
+    }
     Ok(info)
 }
 
 fn inputs<'a>(opts: &'a BuildOptions, video: &'a Path) -> Vec<&'a Path> {
+    // The tile folder is another output: the map folder may neither be nor hold it.
     std::iter::once(video)
         .chain(opts.calib.as_deref())
+        .chain(opts.tiles.as_deref())
         .collect()
 }
 

@@ -105,6 +105,10 @@ pub struct OutputKind {
     pub numbered: &'static [(&'static str, &'static str)],
     /// Sub-directories we write, each an output of its own kind.
     pub dirs: &'static [(&'static str, &'static OutputKind)],
+    /// Sub-directories named by ASCII digits only (an XYZ pyramid's zoom levels and tile
+    /// columns), each of this kind. They carry no marker of their own: the top folder's
+    /// marker vouches for them, and they must hold nothing but this kind's entries.
+    pub numbered_dirs: Option<&'static OutputKind>,
 }
 
 impl OutputKind {
@@ -133,6 +137,11 @@ impl OutputKind {
                         .bytes()
                         .all(|b| b.is_ascii_digit())
             })
+    }
+
+    fn numbered_dir_kind(&self, name: &str) -> Option<&'static OutputKind> {
+        self.numbered_dirs
+            .filter(|_| !name.is_empty() && name.bytes().all(|b| b.is_ascii_digit()))
     }
 
     fn sub_kind(&self, name: &str) -> Option<&'static OutputKind> {
@@ -196,7 +205,9 @@ fn foreign_entries(dir: &Path, kind: &OutputKind) -> Result<(Vec<PathBuf>, bool)
             continue;
         }
         if ty.is_dir()
-            && let Some(sub) = kind.staging_kind(name_str)
+            && let Some(sub) = kind
+                .staging_kind(name_str)
+                .or_else(|| kind.numbered_dir_kind(name_str))
         {
             let (inner, _) = foreign_entries(&entry.path(), sub)?;
             foreign.extend(inner.into_iter().map(|p| Path::new(&name).join(p)));
@@ -506,7 +517,10 @@ fn remove_ours(dir: &Path, kind: &OutputKind) -> Result<bool, OutputError> {
         if ty.is_file() && (kind.owns_file(&name) || kind.owns_lock(&name)) {
             std::fs::remove_file(entry.path()).map_err(|e| io_err(&entry.path(), e))?;
         } else if ty.is_dir()
-            && let Some(sub) = kind.sub_kind(&name).or_else(|| kind.staging_kind(&name))
+            && let Some(sub) = kind
+                .sub_kind(&name)
+                .or_else(|| kind.staging_kind(&name))
+                .or_else(|| kind.numbered_dir_kind(&name))
         {
             remove_ours(&entry.path(), sub)?;
         }
@@ -946,6 +960,7 @@ mod tests {
         files: &["index.json", "data.txt"],
         numbered: &[("frame_", ".png")],
         dirs: &[],
+        numbered_dirs: None,
     };
 
     static NESTED_KIND: OutputKind = OutputKind {
@@ -954,6 +969,7 @@ mod tests {
         files: &["top.json"],
         numbered: &[],
         dirs: &[("inner", &TEST_KIND)],
+        numbered_dirs: None,
     };
 
     struct Root(PathBuf);

@@ -2,7 +2,8 @@
 //! overviews, alpha, compression and geotransform from `gdalinfo -json`, and pixels read back
 //! by `gdal_translate` equal to mosaic.png and mask.png (level 0) and to their halving (the
 //! first overview); a placement on Earth (`--origin`) as a transverse Mercator, and a forced
-//! BigTIFF. GDAL's tools (`gdal-bin`, installed by `.ci/run`) are required: without them
+//! BigTIFF; the XYZ tiles (`--tiles`) of the same build against the mosaic, and the tile
+//! folder's safety as an output of its own. GDAL's tools (`gdal-bin`, installed by `.ci/run`) are required: without them
 //! these tests fail, they do not skip.
 
 use std::path::{Path, PathBuf};
@@ -69,6 +70,39 @@ fn first_difference(a: &[u8], b: &[u8], w: u32) -> Option<(u32, u32, [u8; 4], [u
     Some((i as u32 % w, i as u32 / w, px(a), px(b)))
 }
 
+/// Checks zoom `z` of the XYZ folder `tiles` against the level's RGBA `rgba` (`w` × `h`):
+/// each written tile is its 256 px block (edge tiles padded with transparent black), byte for
+/// byte, and each tile not written is uncovered (every alpha 0). Returns the tiles written.
+fn check_xyz_level(tiles: &Path, z: usize, rgba: &[u8], w: u32, h: u32) -> usize {
+    let mut written = 0;
+    for ty in 0..h.div_ceil(256) {
+        for tx in 0..w.div_ceil(256) {
+            let mut want = vec![0u8; 256 * 256 * 4];
+            let n = (256.min(w - tx * 256) * 4) as usize;
+            for y in 0..256.min(h - ty * 256) {
+                let src = (((ty * 256 + y) * w + tx * 256) * 4) as usize;
+                let dst = (y * 256 * 4) as usize;
+                want[dst..dst + n].copy_from_slice(&rgba[src..src + n]);
+            }
+            let path = tiles.join(format!("{z}/{tx}/{ty}.png"));
+            if path.exists() {
+                let got = image::open(&path).expect("tile").to_rgba8();
+                assert_eq!((got.width(), got.height()), (256, 256), "{path:?}");
+                if let Some(d) = first_difference(got.as_raw(), &want, 256) {
+                    panic!("tile {z}/{tx}/{ty} differs from the mosaic at {d:?}");
+                }
+                written += 1;
+            } else {
+                assert!(
+                    want.chunks(4).all(|p| p[3] == 0),
+                    "tile {z}/{tx}/{ty} is missing but the mosaic covers part of it"
+                );
+            }
+        }
+    }
+    written
+}
+
 /// A simulated 8-frame survey built with the altitude (a metric map) and `--geotiff`, the
 /// render's tiles (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled
 /// from several: the GeoTIFF must say what map.json says and hold what the PNGs hold.
@@ -129,6 +163,7 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
             illumination: Some(IlluminationConfig::default()),
             frame_memory: Default::default(),
             geotiff: Some(GeoTiffOptions::default()),
+            tiles: Some(dir.join("tiles")),
         },
         &Quiet,
     )
@@ -221,6 +256,57 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
     if let Some(d) = first_difference(&level1, &half, ow) {
         panic!("GeoTIFF overview 1 differs from the halved mosaic at {d:?}");
     }
+
+    // The XYZ tiles (`--tiles`): the top zoom is mosaic.png + mask.png tile by tile, the one
+    // below it the same halving as the GeoTIFF's first overview, byte for byte; a tile not
+    // written is one no frame reached.
+    let tiles_dir = dir.join("tiles");
+    let xyz = summary.tiles.expect("the summary reports the tiles");
+    assert_eq!(xyz.dir, tiles_dir);
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(tiles_dir.join("tiles.json")).expect("tiles.json"),
+    )
+    .expect("tiles.json parses");
+    assert_eq!(meta["max_zoom"].as_u64(), Some(want.len() as u64), "{meta}");
+    assert_eq!(meta["tile"].as_u64(), Some(256));
+    let top = check_xyz_level(&tiles_dir, want.len(), &rgba, w, h);
+    let below = check_xyz_level(&tiles_dir, want.len() - 1, &half, ow, oh);
+    assert!(top > 1 && below >= 1, "{top} and {below} tiles written");
+    assert!(xyz.tiles >= (top + below) as u64);
+    // The tile folder is an output of its own: refused where it holds a user's file (even
+    // with --force), where it is or sits inside the map folder; ours is ours to replace.
+    let user = dir.join("user");
+    std::fs::create_dir_all(&user).expect("user folder");
+    std::fs::write(user.join("notes.txt"), "mine").expect("user file");
+    let frame0 = survey_dir.join("frame_00000.png");
+    for (out, tiles, force) in [
+        (dir.join("other"), user.clone(), true),
+        (dir.join("other"), dir.join("other"), true),
+        (dir.join("other"), dir.join("other").join("tiles"), true),
+        (dir.join("other"), tiles_dir.clone(), false),
+    ] {
+        let mut args = vec![
+            "build".to_string(),
+            frame0.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+            "--tiles".into(),
+            tiles.display().to_string(),
+        ];
+        if force {
+            args.push("--force".into());
+        }
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (ok, _, err) = mosaicnav(&a);
+        assert!(!ok, "build --out {out:?} --tiles {tiles:?} was not refused");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    assert_eq!(
+        std::fs::read_to_string(user.join("notes.txt")).expect("the user's file is kept"),
+        "mine"
+    );
+    mosaicnav::output::check_replaceable(&tiles_dir, true, &mosaicnav::mosaic::xyz::XYZ_OUTPUT, &[])
+        .expect("our tile folder is ours to replace");
 
     // --force recognises a map holding mosaic.tif as ours; --origin needs a metric map, and
     // --geotiff; both are refused before any work.

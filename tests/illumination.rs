@@ -60,6 +60,7 @@ fn build_into(
         illumination: illumination.then(IlluminationConfig::default),
         frame_memory: Default::default(),
         geotiff: None,
+        tiles: None,
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     let _ = std::fs::remove_dir_all(out);

@@ -329,6 +329,7 @@ pub fn built_map(ctx: &GpuContext, dir: &Path, frames: usize) -> (SimRun, BuiltG
         illumination: Some(IlluminationConfig::default()),
         frame_memory: Default::default(),
         geotiff: None,
+        tiles: None,
     };
     build(ctx, &bopts, &Quiet).expect("build");
     let map = Arc::new(Map::load(&map_dir).expect("load built map"));
@@ -987,6 +988,7 @@ fn sparus_frames_held_out_of_a_built_map_localize_where_poses_csv_puts_them() {
         illumination: Some(IlluminationConfig::default()),
         frame_memory: Default::default(),
         geotiff: None,
+        tiles: None,
     };
     let summary = build(ctx, &opts, &Quiet).expect("build");
     assert_eq!(summary.components, 1, "the odd sparus frames split");

@@ -450,6 +450,7 @@ fn build_and_compare(
         illumination: illumination.then(IlluminationConfig::default),
         frame_memory: Default::default(),
         geotiff: None,
+        tiles: None,
     };
     let summary = build(ctx, &opts, &Quiet).expect("build");
     let map = Map::load(&out).expect("map loads");
@@ -620,6 +621,7 @@ fn real_set_builds(set: &str, bounds: RealSetBounds) {
         illumination: Some(IlluminationConfig::default()),
         frame_memory: Default::default(),
         geotiff: None,
+        tiles: None,
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     eprintln!(
@@ -997,6 +999,7 @@ fn a_build_that_keeps_no_frame_in_memory_writes_the_same_map() {
             illumination: Some(IlluminationConfig::default()),
             frame_memory,
             geotiff: None,
+            tiles: None,
         };
         let s = build(ctx, &opts, &Quiet).expect("build");
         (s, out)
@@ -1079,6 +1082,7 @@ fn a_map_wider_than_one_tile_meets_the_world_across_the_tile_seam() {
         illumination: Some(IlluminationConfig::default()),
         frame_memory: Default::default(),
         geotiff: None,
+        tiles: None,
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     assert_eq!(s.frames_used, frames.len(), "{:?}", s.dropped);
@@ -1191,6 +1195,7 @@ fn a_build_holds_no_more_frames_in_memory_than_its_budgets() {
             illumination: Some(IlluminationConfig::default()),
             frame_memory,
             geotiff: None,
+            tiles: None,
         };
         build(ctx, &opts, &Quiet).expect("build")
     };

@@ -122,6 +122,7 @@ fn options(inputs: Vec<PathBuf>, out: PathBuf, altitude_m: Option<f64>) -> Build
         illumination: None,
         frame_memory: Default::default(),
         geotiff: None,
+        tiles: None,
     }
 }
 

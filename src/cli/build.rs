@@ -60,6 +60,11 @@ pub struct BuildArgs {
     /// 0): the GeoTIFF is then a transverse Mercator centred there.
     #[arg(long, requires = "geotiff", allow_hyphen_values = true)]
     origin: Option<Origin>,
+    /// Also write an XYZ tile pyramid for web viewers into this folder (its own output:
+    /// `tiles.json` and `{z}/{x}/{y}.png`, 256 px RGBA tiles, the highest zoom the full
+    /// resolution), streamed from the render like --geotiff.
+    #[arg(long, value_name = "DIR")]
+    tiles: Option<PathBuf>,
     /// Print one JSON summary.
     #[arg(long)]
     json: bool,
@@ -158,6 +163,7 @@ pub fn run(a: BuildArgs) -> Result<()> {
             origin: a.origin,
             bigtiff: None,
         }),
+        tiles: a.tiles,
     };
     if opts.inputs.iter().any(|p| is_video(p)) {
         let video = VideoInput {
@@ -272,6 +278,15 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
             g.levels.len(),
             g.tile,
             g.crs
+        );
+    }
+    if let Some(t) = &s.tiles {
+        println!(
+            "tiles: {} (zoom 0..={}, {} tiles, {:.1} MiB)",
+            t.dir.display(),
+            t.max_zoom,
+            t.tiles,
+            t.bytes as f64 / f64::from(1 << 20)
         );
     }
     match &s.model_selection {

@@ -28,6 +28,8 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::geotiff::{GeoTiffError, GeoTiffOptions, GeoTiffReport, GeoTiffWriter, Georef};
+use super::pyramid::planes_to_rgba;
+use super::xyz::{XYZ_OUTPUT, XyzError, XyzReport, XyzWriter};
 use super::map::{
     MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, from_rows,
     to_rows, write_map_into_8bit,
@@ -127,6 +129,9 @@ pub enum BuildError {
     /// Writing the GeoTIFF failed.
     #[error(transparent)]
     GeoTiff(#[from] GeoTiffError),
+    /// Writing the XYZ tiles failed.
+    #[error(transparent)]
+    Xyz(#[from] XyzError),
     /// `--altitude` is not finite or not positive (metres).
     #[error("bad altitude {0} m: it must be finite and > 0")]
     BadAltitude(f64),
@@ -177,6 +182,9 @@ pub struct BuildOptions {
     pub frame_memory: FrameMemory,
     /// Also write `mosaic.tif`, the tiled GeoTIFF ([`super::geotiff`]), when given.
     pub geotiff: Option<GeoTiffOptions>,
+    /// Also write the XYZ tile pyramid ([`super::xyz`]) into this folder, an output of its
+    /// own (staged, locked and replaced only with `force`, like the map folder).
+    pub tiles: Option<PathBuf>,
 }
 
 /// One stage's time and the process's peak memory after it.
@@ -331,6 +339,8 @@ pub struct BuildSummary {
     pub frame_memory_held: FrameMemoryHeld,
     /// The GeoTIFF written (`--geotiff`): its file, size, format, levels and placement.
     pub geotiff: Option<GeoTiffReport>,
+    /// The XYZ tiles written (`--tiles`): the folder, zoom range, tiles and bytes.
+    pub tiles: Option<XyzReport>,
 }
 
 /// The frames a build held in memory, bytes, beside [`FrameMemory`]'s budgets.
@@ -522,10 +532,23 @@ fn not_joined_reason(component: Option<usize>) -> String {
 
 /// Everything the run reads, none of which may be inside the output: `--force` replaces it.
 fn run_inputs<'a>(opts: &'a BuildOptions, paths: &'a [PathBuf]) -> Vec<&'a Path> {
+    // The tile folder is another output: the map folder may neither be nor hold it.
     opts.inputs
         .iter()
         .chain(paths)
         .chain(&opts.calib)
+        .chain(&opts.tiles)
+        .map(PathBuf::as_path)
+        .collect()
+}
+
+/// What the tile folder must not be, hold or sit inside: the run's inputs and the map folder.
+fn tile_inputs<'a>(opts: &'a BuildOptions, paths: &'a [PathBuf]) -> Vec<&'a Path> {
+    opts.inputs
+        .iter()
+        .chain(paths)
+        .chain(&opts.calib)
+        .chain(std::iter::once(&opts.out))
         .map(PathBuf::as_path)
         .collect()
 }
@@ -544,6 +567,9 @@ pub fn preflight(opts: &BuildOptions) -> Result<(Vec<PathBuf>, Option<Intrinsics
         &crate::mosaic::map::MAP_OUTPUT,
         &run_inputs(opts, &paths),
     )?;
+    if let Some(tiles) = &opts.tiles {
+        crate::output::preflight(tiles, opts.force, &XYZ_OUTPUT, &tile_inputs(opts, &paths))?;
+    }
     let mut first: Option<(u32, u32)> = None;
     for (index, p) in paths.iter().enumerate() {
         let (w, h) = raster::image_size(p, &raster::ImageLimits::FRAME)?;
@@ -917,11 +943,20 @@ pub fn build_staged(
         }
     }
     // The GeoTIFF is opened before the render (a bad placement fails before the work) and
-    // filled tile by tile beside the 8-bit canvas.
+    // filled tile by tile beside the 8-bit canvas; so is the tile folder, staged as an output
+    // of its own.
     let mut tiff = opts
         .geotiff
         .map(|g| geotiff_writer(&g, &file, staged.path()))
         .transpose()?;
+    let tiles_staged = opts
+        .tiles
+        .as_ref()
+        .map(|t| StagedDir::begin(t, opts.force, &XYZ_OUTPUT, &tile_inputs(opts, paths)))
+        .transpose()?;
+    let mut xyz = tiles_staged
+        .as_ref()
+        .map(|t| XyzWriter::create(t.path(), file.width, file.height));
     // The canvas is kept as 8 bits (what the map holds), filled tile by tile as the renderer
     // finishes each: a quarter of the f32 canvas's memory.
     let mut mosaic = Canvas8::new(canvas.width, canvas.height);
@@ -938,6 +973,7 @@ pub fn build_staged(
         &mut MapSinks {
             canvas: &mut mosaic,
             tiff: tiff.as_mut(),
+            xyz: xyz.as_mut(),
         },
     )?;
     st.done("render");
@@ -951,10 +987,16 @@ pub fn build_staged(
         })?;
     }
     let mut geotiff = tiff.map(GeoTiffWriter::finish).transpose()?;
+    let mut tiles = xyz.map(XyzWriter::finish).transpose()?;
     write_map_into_8bit(staged.path(), &file, &mosaic.rgb, &mosaic.mask)?;
     let out = staged.commit()?;
     if let Some(g) = &mut geotiff {
         g.path = out.join(MOSAIC_TIF);
+    }
+    // The tiles go in place after the map (a map without its tiles, never tiles without
+    // their map).
+    if let (Some(t), Some(staged)) = (&mut tiles, tiles_staged) {
+        t.dir = staged.commit()?;
     }
     progress.finish();
     st.done("write");
@@ -989,20 +1031,30 @@ pub fn build_staged(
         device_memory_mib: mib(rendered.device_bytes),
         frame_memory_held,
         geotiff,
+        tiles,
     })
 }
 
-/// Where rendered tiles go: the 8-bit canvas, and the GeoTIFF when one is written.
+/// Where rendered tiles go: the 8-bit canvas, and the GeoTIFF and the XYZ tiles when they
+/// are written (quantised once for both).
 struct MapSinks<'a> {
     canvas: &'a mut Canvas8,
     tiff: Option<&'a mut GeoTiffWriter>,
+    xyz: Option<&'a mut XyzWriter>,
 }
 
 impl TileSink for MapSinks<'_> {
     fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, planes: &[f32]) {
         self.canvas.put(x0, y0, w, h, planes);
+        if self.tiff.is_none() && self.xyz.is_none() {
+            return;
+        }
+        let rgba = planes_to_rgba(w, h, planes);
         if let Some(t) = self.tiff.as_deref_mut() {
-            t.put(x0, y0, w, h, planes);
+            t.put_rgba(x0, y0, w, h, &rgba);
+        }
+        if let Some(t) = self.xyz.as_deref_mut() {
+            t.put_rgba(x0, y0, w, h, &rgba);
         }
     }
 }

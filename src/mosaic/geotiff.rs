@@ -26,17 +26,18 @@
 //!
 //! Tiles arrive in any order (a canvas tile is finished after the last frame that reaches
 //! it); a TIFF tile is encoded and appended when all its pixels have arrived, and its
-//! overview parent gathers the halves of its children likewise, so the host holds only the
-//! tiles in flight. The IFDs go at the end and the header is patched to point at them.
+//! overview parent gathers the halves of its children likewise ([`super::pyramid`]), so the
+//! host holds only the tiles in flight. The IFDs go at the end and the header is patched to
+//! point at them.
 
-use std::collections::HashMap;
 use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use crate::geometry::Homography;
+pub use super::pyramid::halve_rgba;
+use super::pyramid::{DoneTile, Pyramid, planes_to_rgba};
 use crate::mosaic::render::TileSink;
-use crate::raster::unit_to_u8;
 
 /// The TIFF's tile side, pixels (GDAL's and QGIS's usual block; a multiple of 16 as TIFF
 /// requires).
@@ -209,40 +210,12 @@ impl Georef {
     }
 }
 
-/// One resolution level of the file: its size, tile grid, the tiles written and those in
-/// flight.
+/// Where one level's tiles are in the file (row-major; 0 until written).
 struct Level {
     width: u32,
     height: u32,
-    columns: u32,
-    /// Per tile (row-major): where its bytes are, once written.
     offsets: Vec<u64>,
     counts: Vec<u64>,
-    /// Tiles some of whose pixels have arrived: RGBA of the full tile, pixels filled.
-    pending: HashMap<u32, (Vec<u8>, u64)>,
-}
-
-impl Level {
-    fn new(width: u32, height: u32, tile: u32) -> Self {
-        let (columns, rows) = (width.div_ceil(tile), height.div_ceil(tile));
-        let n = (columns * rows) as usize;
-        Self {
-            width,
-            height,
-            columns,
-            offsets: vec![0; n],
-            counts: vec![0; n],
-            pending: HashMap::new(),
-        }
-    }
-
-    /// The real (unpadded) pixels of tile `index`.
-    fn tile_pixels(&self, index: u32, tile: u32) -> u64 {
-        let (tx, ty) = (index % self.columns, index / self.columns);
-        let w = tile.min(self.width - tx * tile);
-        let h = tile.min(self.height - ty * tile);
-        u64::from(w) * u64::from(h)
-    }
 }
 
 /// What `build` is asked for when it writes the GeoTIFF (`--geotiff`, `--origin`).
@@ -281,6 +254,7 @@ pub struct GeoTiffWriter {
     pos: u64,
     big: bool,
     tile: u32,
+    pyramid: Pyramid,
     levels: Vec<Level>,
     georef: Georef,
     /// The first write error; later tiles are dropped and `finish` reports it.
@@ -309,13 +283,18 @@ impl GeoTiffWriter {
             source,
         };
         let tile = tile.clamp(16, TIFF_TILE).next_power_of_two();
-        let mut levels = vec![Level::new(width, height, tile)];
-        while let Some(l) = levels.last()
-            && (l.width > tile || l.height > tile)
-        {
-            let next = Level::new(l.width.div_ceil(2), l.height.div_ceil(2), tile);
-            levels.push(next);
-        }
+        let pyramid = Pyramid::new(width, height, tile);
+        let levels: Vec<Level> = pyramid
+            .sizes()
+            .iter()
+            .zip(pyramid.grids())
+            .map(|(&[width, height], [c, r])| Level {
+                width,
+                height,
+                offsets: vec![0; (c * r) as usize],
+                counts: vec![0; (c * r) as usize],
+            })
+            .collect();
         // Deflate's worst case: stored blocks of 64 KiB, 5 bytes each, plus the zlib frame;
         // IFDs and their arrays: 16 bytes per tile and a few KiB.
         let raw = u64::from(tile) * u64::from(tile) * 4;
@@ -337,6 +316,7 @@ impl GeoTiffWriter {
             pos: header.len() as u64,
             big,
             tile,
+            pyramid,
             levels,
             georef,
             failed: None,
@@ -367,76 +347,19 @@ impl GeoTiffWriter {
             });
             return;
         }
-        if let Err(e) = self.add_block(0, x0, y0, w, h, rgba) {
+        let done = self.pyramid.put(x0, y0, w, h, rgba);
+        if let Err(e) = self.write_tiles(&done) {
             self.failed = Some(e);
         }
     }
 
-    /// Adds a block of level `lv`'s pixels to the tiles it falls in, writing each tile it
-    /// completes.
-    fn add_block(
-        &mut self,
-        lv: usize,
-        x0: usize,
-        y0: usize,
-        w: usize,
-        h: usize,
-        rgba: &[u8],
-    ) -> Result<(), GeoTiffError> {
-        let t = self.tile as usize;
-        let (tx0, ty0) = (x0 / t, y0 / t);
-        let (tx1, ty1) = ((x0 + w).div_ceil(t), (y0 + h).div_ceil(t));
-        for ty in ty0..ty1 {
-            for tx in tx0..tx1 {
-                // The block's part inside tile (tx, ty), in level pixels.
-                let (ax, ay) = ((tx * t).max(x0), (ty * t).max(y0));
-                let (bx, by) = (((tx + 1) * t).min(x0 + w), ((ty + 1) * t).min(y0 + h));
-                if bx <= ax || by <= ay {
-                    continue;
-                }
-                let level = &mut self.levels[lv];
-                let index = (ty as u32) * level.columns + tx as u32;
-                let need = level.tile_pixels(index, self.tile);
-                let entry = level
-                    .pending
-                    .entry(index)
-                    .or_insert_with(|| (vec![0u8; t * t * 4], 0));
-                for y in ay..by {
-                    let src = ((y - y0) * w + (ax - x0)) * 4;
-                    let dst = ((y - ty * t) * t + (ax - tx * t)) * 4;
-                    let n = (bx - ax) * 4;
-                    entry.0[dst..dst + n].copy_from_slice(&rgba[src..src + n]);
-                }
-                entry.1 += ((bx - ax) * (by - ay)) as u64;
-                if entry.1 >= need {
-                    let (pixels, _) = level.pending.remove(&index).unwrap_or_default();
-                    self.write_tile(lv, index, pixels)?;
-                }
-            }
-        }
-        Ok(())
-    }
-
-    /// Encodes and appends tile `index` of level `lv`, then hands its half to the next level.
-    fn write_tile(&mut self, lv: usize, index: u32, pixels: Vec<u8>) -> Result<(), GeoTiffError> {
-        let t = self.tile as usize;
-        let (offset, count) = self.append_tile(&pixels)?;
-        let more = lv + 1 < self.levels.len();
-        let level = &mut self.levels[lv];
-        level.offsets[index as usize] = offset;
-        level.counts[index as usize] = count;
-        if more {
-            let (tx, ty) = (
-                (index % level.columns) as usize,
-                (index / level.columns) as usize,
-            );
-            let (w, h) = (
-                t.min(level.width as usize - tx * t),
-                t.min(level.height as usize - ty * t),
-            );
-            let half = halve_rgba(&pixels, t, w, h);
-            let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
-            self.add_block(lv + 1, tx * t / 2, ty * t / 2, hw, hh, &half)?;
+    /// Encodes and appends finished tiles, noting where each went.
+    fn write_tiles(&mut self, done: &[DoneTile]) -> Result<(), GeoTiffError> {
+        for t in done {
+            let (offset, count) = self.append_tile(&t.rgba)?;
+            let level = &mut self.levels[t.level];
+            level.offsets[t.index as usize] = offset;
+            level.counts[t.index as usize] = count;
         }
         Ok(())
     }
@@ -488,17 +411,8 @@ impl GeoTiffWriter {
         if let Some(e) = self.failed.take() {
             return Err(e);
         }
-        for lv in 0..self.levels.len() {
-            let mut left: Vec<(u32, Vec<u8>)> = self.levels[lv]
-                .pending
-                .drain()
-                .map(|(i, (p, _))| (i, p))
-                .collect();
-            left.sort_by_key(|(i, _)| *i);
-            for (index, pixels) in left {
-                self.write_tile(lv, index, pixels)?;
-            }
-        }
+        let done = self.pyramid.flush();
+        self.write_tiles(&done)?;
         let t = self.tile as usize;
         let mut empty: Option<(u64, u64)> = None;
         for lv in 0..self.levels.len() {
@@ -663,44 +577,8 @@ impl GeoTiffWriter {
 
 impl TileSink for GeoTiffWriter {
     fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, planes: &[f32]) {
-        let n = w * h;
-        let mut rgba = vec![0u8; 4 * n];
-        for (p, px) in rgba.chunks_exact_mut(4).enumerate() {
-            for (c, v) in px.iter_mut().enumerate() {
-                *v = unit_to_u8(planes[c * n + p]);
-            }
-        }
-        self.put_rgba(x0, y0, w, h, &rgba);
+        self.put_rgba(x0, y0, w, h, &planes_to_rgba(w, h, planes));
     }
-}
-
-/// Half of the `w` × `h` pixels at the top left of a `stride`-wide RGBA tile: each pixel the
-/// rounded mean of the (up to) four it covers, every sample alike (the alpha too, so an
-/// overview's coverage is the covered fraction).
-pub fn halve_rgba(src: &[u8], stride: usize, w: usize, h: usize) -> Vec<u8> {
-    let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
-    let mut out = vec![0u8; hw * hh * 4];
-    for y in 0..hh {
-        for x in 0..hw {
-            let mut s = [0u32; 4];
-            let mut n = 0u32;
-            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                let (sx, sy) = (2 * x + dx, 2 * y + dy);
-                if sx < w && sy < h {
-                    let i = (sy * stride + sx) * 4;
-                    for (acc, &v) in s.iter_mut().zip(&src[i..i + 4]) {
-                        *acc += u32::from(v);
-                    }
-                    n += 1;
-                }
-            }
-            let o = (y * hw + x) * 4;
-            for c in 0..4 {
-                out[o + c] = ((s[c] + n / 2) / n) as u8;
-            }
-        }
-    }
-    out
 }
 
 /// One IFD entry: tag, TIFF type, value count and the values' little-endian bytes.
@@ -932,13 +810,6 @@ mod tests {
             );
         }
         let _ = std::fs::remove_dir_all(&dir);
-    }
-
-    #[test]
-    fn halving_rounds_the_mean_and_keeps_odd_edges() {
-        // 3 × 1 pixels: the first two average, the third stands alone.
-        let src = [10, 20, 30, 255, 11, 21, 31, 0, 7, 7, 7, 7];
-        assert_eq!(halve_rgba(&src, 3, 3, 1), vec![11, 21, 31, 128, 7, 7, 7, 7]);
     }
 
     #[test]

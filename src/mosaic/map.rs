@@ -37,6 +37,7 @@ pub static MAP_OUTPUT: OutputKind = OutputKind {
     files: &[MAP_JSON, MOSAIC_PNG, MASK_PNG, MOSAIC_TIF],
     numbered: &[],
     dirs: &[],
+    numbered_dirs: None,
 };
 
 /// Errors of reading or writing a map.

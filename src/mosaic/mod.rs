@@ -72,11 +72,13 @@ pub mod geotiff;
 mod lm;
 pub mod map;
 pub mod model_choice;
+pub mod pyramid;
 pub mod pose;
 pub mod render;
 pub mod search;
 mod sparse;
 pub mod topology;
+pub mod xyz;
 
 use std::collections::{HashMap, HashSet};
 

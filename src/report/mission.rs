@@ -39,6 +39,7 @@ pub static MISSION_OUTPUT: crate::output::OutputKind = crate::output::OutputKind
     files: &OUTPUT_FILES,
     numbered: &[],
     dirs: &[],
+    numbered_dirs: None,
 };
 
 const TRUE_COLOUR: [u8; 3] = [40, 220, 40];

@@ -565,6 +565,7 @@ pub static SURVEY_OUTPUT: crate::output::OutputKind = crate::output::OutputKind 
     files: &["truth.json", "world.png"],
     numbered: &[("frame_", ".png")],
     dirs: &[],
+    numbered_dirs: None,
 };
 
 /// The survey's inputs that must never be inside its output (the world photograph).
