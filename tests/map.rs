@@ -8,6 +8,7 @@ use std::path::Path;
 use mosaicnav::geometry::Homography;
 use mosaicnav::mosaic::map::{
     MAP_VERSION, Map, MapError, MapFile, MapFrame, ReferenceScale, to_rows, write_map,
+    write_map_into_8bit,
 };
 use mosaicnav::raster::{GreyImage, PlanarRgb};
 use mosaicnav::sim::Intrinsics;
@@ -308,5 +309,70 @@ fn plan_on_a_map_folder_keeps_to_its_covered_region() {
     let stderr = String::from_utf8_lossy(&off.stderr);
     assert!(!off.status.success() && off.stdout.is_empty(), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A map larger than the image crate's default decode allocation (512 MiB: 13,600² RGB is
+/// 529 MiB) loads, whole, in `Map::load` and in `plan --map`: the map's rasters are held to
+/// the size map.json declares and to what this machine can hold, not to a fixed cap (a
+/// guard: a reader left at the crate's default limits refuses this map).
+#[test]
+fn a_map_past_the_image_crates_default_decode_limit_loads_and_plans() {
+    const N: u32 = 13_600;
+    assert!(u64::from(N) * u64::from(N) * 3 > 512 << 20, "not past the old limit");
+    let root = scratch("map-large");
+    std::fs::create_dir_all(&root).expect("scratch");
+    write_valid(&root.join("small"));
+    let mut file = MapFile::read(&root.join("small")).expect("map.json");
+    file.width = N;
+    file.height = N;
+    let inside = |v: u32| (N / 4..3 * N / 4).contains(&v);
+    let dir = root.join("large");
+    std::fs::create_dir_all(&dir).expect("map folder");
+    {
+        let mosaic = image::RgbImage::from_fn(N, N, |x, y| {
+            image::Rgb([(x % 256) as u8, (y % 256) as u8, 128])
+        });
+        // Covered: the centred square of half the side.
+        let mask = image::GrayImage::from_fn(N, N, |x, y| {
+            image::Luma([if inside(x) && inside(y) { 255 } else { 0 }])
+        });
+        write_map_into_8bit(&dir, &file, &mosaic, &mask).expect("write the large map");
+    }
+    {
+        let map = Map::load(&dir).expect("a map past 512 MiB loads");
+        assert_eq!(
+            (map.mosaic.width, map.mosaic.height),
+            (N as usize, N as usize)
+        );
+        let c = f64::from(N) / 2.0;
+        assert!(map.covered(c, c) && !map.covered(10.0, 10.0));
+        // Pixel (300, 7) of the pattern: red 300 mod 256 = 44, green 7, as f32 codes / 255
+        // (within 1e-6: the conversion's last bit; one code step is 4e-3).
+        let n = (N * N) as usize;
+        let at = 7 * N as usize + 300;
+        assert!((map.mosaic.data[at] - 44.0 / 255.0).abs() < 1e-6);
+        assert!((map.mosaic.data[n + at] - 7.0 / 255.0).abs() < 1e-6);
+    }
+    let (from, to) = (format!("{0},{0}", N / 2), format!("{0},{0}", N / 2 + 2000));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(["plan", "--map"])
+        .arg(&dir)
+        .args(["--from", &from, "--to", &to, "--json"])
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .expect("the binary runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "plan --map on the large map: {stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    let path: Vec<[f64; 2]> = serde_json::from_value(v["path"].clone()).expect("path points");
+    // Within one planning cell of the goal.
+    let cell = v["grid"]["scale"].as_f64().expect("grid scale");
+    let end = path.last().expect("a path");
+    let goal = f64::from(N / 2 + 2000);
+    assert!(
+        (end[0] - goal).hypot(end[1] - goal) <= cell,
+        "ends at {end:?}"
+    );
     let _ = std::fs::remove_dir_all(&root);
 }

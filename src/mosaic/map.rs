@@ -43,6 +43,22 @@ pub static MAP_OUTPUT: OutputKind = OutputKind {
 /// Errors of reading or writing a map.
 #[derive(Debug, thiserror::Error)]
 pub enum MapError {
+    /// The map is larger than this machine's free memory can load.
+    #[error(
+        "{path}: a {width}×{height} map needs about {need_mib} MiB to load and this machine has {available_mib} MiB available"
+    )]
+    TooLargeForMemory {
+        /// The map folder.
+        path: PathBuf,
+        /// Map width, pixels.
+        width: u32,
+        /// Map height, pixels.
+        height: u32,
+        /// What loading it takes at the peak, MiB ([`load_bytes`]).
+        need_mib: u64,
+        /// What the system reports available (Linux `MemAvailable`), MiB.
+        available_mib: u64,
+    },
     /// The folder is not a map (missing files, wrong kinds).
     #[error("{path} is not a map directory: {why}")]
     NotAMap {
@@ -299,6 +315,9 @@ impl Map {
     pub fn load(dir: &Path) -> Result<Self, MapError> {
         let file = MapFile::read(dir)?;
         let (w, h) = (file.width, file.height);
+        // A map too large for this machine is refused by name, before anything is decoded,
+        // rather than ended by the kernel's out-of-memory killer halfway through.
+        fits_in_memory(dir, w, h, available_memory_bytes())?;
         let mosaic = crate::raster::load_rgb_within(
             &dir.join(MOSAIC_PNG),
             &ImageLimits::exactly("map's mosaic", w, h),
@@ -444,9 +463,60 @@ fn write_map_files(
     Ok(())
 }
 
+/// What [`Map::load`] holds at its peak for a `width` × `height` map, bytes: the f32 mosaic
+/// (12 bytes a pixel) and mask (4), the decoded 8-bit mosaic (3) and mask (1) beside them,
+/// and the compressed files (at most about as much again as the decoded bytes, counted as 4).
+pub fn load_bytes(width: u32, height: u32) -> u64 {
+    u64::from(width) * u64::from(height) * (12 + 4 + 3 + 1 + 4)
+}
+
+/// The system's available memory (Linux `MemAvailable`, bytes); `None` where it is unknown.
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Refuses a `width` × `height` map whose load ([`load_bytes`]) exceeds `available` bytes
+/// (unknown: accepted).
+pub fn fits_in_memory(
+    dir: &Path,
+    width: u32,
+    height: u32,
+    available: Option<u64>,
+) -> Result<(), MapError> {
+    let need = load_bytes(width, height);
+    match available {
+        Some(a) if need > a => Err(MapError::TooLargeForMemory {
+            path: dir.to_path_buf(),
+            width,
+            height,
+            need_mib: need.div_ceil(1 << 20),
+            available_mib: a >> 20,
+        }),
+        _ => Ok(()),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_map_larger_than_the_memory_available_is_refused_by_name() {
+        let dir = Path::new("big");
+        // 20k × 20k: 24 bytes a pixel is 8.9 GiB.
+        assert_eq!(load_bytes(20_000, 20_000), 9_600_000_000);
+        assert!(fits_in_memory(dir, 20_000, 20_000, Some(16 << 30)).is_ok());
+        assert!(fits_in_memory(dir, 20_000, 20_000, None).is_ok());
+        let e = fits_in_memory(dir, 20_000, 20_000, Some(4 << 30)).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("20000×20000") && text.contains("9156 MiB") && text.contains("4096 MiB"),
+            "{text}"
+        );
+    }
 
     fn sample() -> (MapFile, PlanarRgb, GreyImage) {
         let (w, h) = (40usize, 30usize);
