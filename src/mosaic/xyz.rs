@@ -251,3 +251,42 @@ impl XyzWriter {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::output::check_replaceable;
+
+    fn rgba(w: usize, h: usize) -> Vec<u8> {
+        (0..w * h)
+            .flat_map(|i| [(i % 251) as u8, (i / 7 % 253) as u8, 9, 255])
+            .collect()
+    }
+
+    #[test]
+    fn a_tile_folder_is_ours_to_replace_only_while_it_holds_nothing_else() {
+        let root = std::env::temp_dir().join(format!("mosaicnav-xyz-{}", std::process::id()));
+        let dir = root.join("tiles");
+        std::fs::create_dir_all(&dir).unwrap();
+        // 600 × 300: zooms 0..=2 (600 → 300 → 150), 3 × 2 tiles at the top zoom.
+        let mut w = XyzWriter::create(&dir, 600, 300);
+        w.put_rgba(0, 0, 600, 300, &rgba(600, 300));
+        let r = w.finish().unwrap();
+        assert_eq!(r.max_zoom, 2);
+        assert_eq!(r.tiles, 6 + 2 + 1);
+        assert!(dir.join("2/2/1.png").is_file() && dir.join("0/0/0.png").is_file());
+        check_replaceable(&dir, true, &XYZ_OUTPUT, &[]).expect("ours");
+        assert!(check_replaceable(&dir, false, &XYZ_OUTPUT, &[]).is_err(), "needs --force");
+        // A user's file two folders down, or a folder that is not a number, makes it not ours.
+        std::fs::write(dir.join("2/1/notes.txt"), "mine").unwrap();
+        assert!(check_replaceable(&dir, true, &XYZ_OUTPUT, &[]).is_err());
+        std::fs::remove_file(dir.join("2/1/notes.txt")).unwrap();
+        std::fs::create_dir(dir.join("2/extra")).unwrap();
+        assert!(check_replaceable(&dir, true, &XYZ_OUTPUT, &[]).is_err());
+        std::fs::remove_dir(dir.join("2/extra")).unwrap();
+        // Our names without our tiles.json are not proof enough.
+        std::fs::remove_file(dir.join(TILES_JSON)).unwrap();
+        assert!(check_replaceable(&dir, true, &XYZ_OUTPUT, &[]).is_err());
+        let _ = std::fs::remove_dir_all(&root);
+    }
+}
