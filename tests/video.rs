@@ -603,6 +603,34 @@ fn damaged_empty_and_streamless_videos_are_clear_errors_that_lose_nothing() {
         "{stderr}"
     );
     assert!(stderr.contains("frames decoded"), "{stderr}");
+    // --tiles from a video: the tile folder is written beside the map, and refused (before
+    // any work, nothing written) where it is the map folder.
+    let tiles = dir.join("tiles-video");
+    let (ok, _, stderr) = mosaicnav(&[
+        "build",
+        truncated.to_str().expect("utf-8"),
+        "--out",
+        dir.join("map-tiles").to_str().expect("utf-8"),
+        "--every",
+        "1",
+        "--tiles",
+        tiles.to_str().expect("utf-8"),
+    ]);
+    assert!(ok, "{stderr}");
+    assert!(tiles.join("tiles.json").is_file() && tiles.join("0/0/0.png").is_file());
+    let same = dir.join("map-same");
+    let (ok, _, stderr) = mosaicnav(&[
+        "build",
+        truncated.to_str().expect("utf-8"),
+        "--out",
+        same.to_str().expect("utf-8"),
+        "--every",
+        "1",
+        "--tiles",
+        same.to_str().expect("utf-8"),
+    ]);
+    assert!(!ok && !stderr.contains("panicked"), "{stderr}");
+    assert!(!same.exists(), "a refused build wrote {}", same.display());
 
     // Logging: -v shows mosaicnav's debug notes (the ffmpeg command), -q hides them, and
     // RUST_LOG overrides -q.
