@@ -14,9 +14,13 @@
 //!    ([`render::quality`]; the summary's `quality`, with the rendered mosaic's clipped
 //!    fractions added after the render);
 //! 6. render: frames streamed from disk again in colour, warped, blended ([`render`]) into
-//!    the 8-bit canvas the map holds ([`render::Canvas8`]), tile by tile as each is finished;
+//!    the 8-bit canvas the map holds ([`render::Canvas8`]), tile by tile as each is finished,
+//!    and with `geotiff` / `tiles` the same tiles streamed, quantised alike, into
+//!    `mosaic.tif` ([`super::geotiff`]) and the XYZ tile folder ([`super::xyz`]), neither
+//!    holding more than the tiles in flight;
 //! 7. write: the map, through a staging directory made *before* any work, so an unwritable
-//!    folder or an existing map fails at once and a failure at any stage leaves nothing.
+//!    folder or an existing map fails at once and a failure at any stage leaves nothing (the
+//!    tile folder is staged likewise, as an output of its own, and committed after the map).
 //!
 //! The map's mosaic frame is the canvas: `h_frame_to_mosaic = T · H` with `H` the geometry's
 //! frame → mosaic homography and `T` the canvas translation; `h_mosaic_to_floor` (metric
