@@ -158,6 +158,8 @@ fn main() {
                 render: RenderConfig::default(),
                 illumination: Some(IlluminationConfig::default()),
                 frame_memory: Default::default(),
+                geotiff: None,
+                tiles: None,
             };
             let t = Instant::now();
             let ok = build_map(&ctx, &opts, &Quiet).is_ok();

@@ -14,9 +14,13 @@
 //!    ([`render::quality`]; the summary's `quality`, with the rendered mosaic's clipped
 //!    fractions added after the render);
 //! 6. render: frames streamed from disk again in colour, warped, blended ([`render`]) into
-//!    the 8-bit canvas the map holds ([`render::Canvas8`]), tile by tile as each is finished;
+//!    the 8-bit canvas the map holds ([`render::Canvas8`]), tile by tile as each is finished,
+//!    and with `geotiff` / `tiles` the same tiles streamed, quantised alike, into
+//!    `mosaic.tif` ([`super::geotiff`]) and the XYZ tile folder ([`super::xyz`]), neither
+//!    holding more than the tiles in flight;
 //! 7. write: the map, through a staging directory made *before* any work, so an unwritable
-//!    folder or an existing map fails at once and a failure at any stage leaves nothing.
+//!    folder or an existing map fails at once and a failure at any stage leaves nothing (the
+//!    tile folder is staged likewise, as an output of its own, and committed after the map).
 //!
 //! The map's mosaic frame is the canvas: `h_frame_to_mosaic = T · H` with `H` the geometry's
 //! frame → mosaic homography and `T` the canvas translation; `h_mosaic_to_floor` (metric
@@ -27,15 +31,18 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use super::geotiff::{GeoTiffError, GeoTiffOptions, GeoTiffReport, GeoTiffWriter, Georef};
+use super::pyramid::planes_to_rgba;
+use super::xyz::{XYZ_OUTPUT, XyzError, XyzReport, XyzWriter};
 use super::map::{
-    MAP_VERSION, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, to_rows,
-    write_map_into_8bit,
+    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, from_rows,
+    to_rows, write_map_into_8bit,
 };
 use super::render::illumination::Form;
 use super::render::quality::{self, PairQuality};
 use super::render::{
     self, Canvas, Canvas8, IlluminationConfig, RenderConfig, RenderError, RenderFrame, RenderInfo,
-    Renderer,
+    Renderer, TileSink,
 };
 use super::{FrameSource, FrameStatus, FrameStore, MosaicConfig, MosaicError, MosaicGeometry};
 use crate::geometry::camera::{CameraError, Intrinsics};
@@ -118,6 +125,17 @@ pub enum BuildError {
         /// The first frame's height, pixels.
         height0: usize,
     },
+    /// `--origin` needs a metric map.
+    #[error(
+        "--origin places a metric map on Earth: give --calib or --altitude so the map has a scale"
+    )]
+    OriginNeedsMetric,
+    /// Writing the GeoTIFF failed.
+    #[error(transparent)]
+    GeoTiff(#[from] GeoTiffError),
+    /// Writing the XYZ tiles failed.
+    #[error(transparent)]
+    Xyz(#[from] XyzError),
     /// `--altitude` is not finite or not positive (metres).
     #[error("bad altitude {0} m: it must be finite and > 0")]
     BadAltitude(f64),
@@ -166,6 +184,11 @@ pub struct BuildOptions {
     pub illumination: Option<IlluminationConfig>,
     /// How much of the frames is kept in memory.
     pub frame_memory: FrameMemory,
+    /// Also write `mosaic.tif`, the tiled GeoTIFF ([`super::geotiff`]), when given.
+    pub geotiff: Option<GeoTiffOptions>,
+    /// Also write the XYZ tile pyramid ([`super::xyz`]) into this folder, an output of its
+    /// own (staged, locked and replaced only with `force`, like the map folder).
+    pub tiles: Option<PathBuf>,
 }
 
 /// One stage's time and the process's peak memory after it.
@@ -318,6 +341,10 @@ pub struct BuildSummary {
     pub device_memory_mib: f64,
     /// What the frame store held against [`BuildOptions::frame_memory`]'s budgets.
     pub frame_memory_held: FrameMemoryHeld,
+    /// The GeoTIFF written (`--geotiff`): its file, size, format, levels and placement.
+    pub geotiff: Option<GeoTiffReport>,
+    /// The XYZ tiles written (`--tiles`): the folder, zoom range, tiles and bytes.
+    pub tiles: Option<XyzReport>,
 }
 
 /// The frames a build held in memory, bytes, beside [`FrameMemory`]'s budgets.
@@ -509,10 +536,23 @@ fn not_joined_reason(component: Option<usize>) -> String {
 
 /// Everything the run reads, none of which may be inside the output: `--force` replaces it.
 fn run_inputs<'a>(opts: &'a BuildOptions, paths: &'a [PathBuf]) -> Vec<&'a Path> {
+    // The tile folder is another output: the map folder may neither be nor hold it.
     opts.inputs
         .iter()
         .chain(paths)
         .chain(&opts.calib)
+        .chain(&opts.tiles)
+        .map(PathBuf::as_path)
+        .collect()
+}
+
+/// What the tile folder must not be, hold or sit inside: the run's inputs and the map folder.
+fn tile_inputs<'a>(opts: &'a BuildOptions, paths: &'a [PathBuf]) -> Vec<&'a Path> {
+    opts.inputs
+        .iter()
+        .chain(paths)
+        .chain(&opts.calib)
+        .chain(std::iter::once(&opts.out))
         .map(PathBuf::as_path)
         .collect()
 }
@@ -531,6 +571,9 @@ pub fn preflight(opts: &BuildOptions) -> Result<(Vec<PathBuf>, Option<Intrinsics
         &crate::mosaic::map::MAP_OUTPUT,
         &run_inputs(opts, &paths),
     )?;
+    if let Some(tiles) = &opts.tiles {
+        crate::output::preflight(tiles, opts.force, &XYZ_OUTPUT, &tile_inputs(opts, &paths))?;
+    }
     let mut first: Option<(u32, u32)> = None;
     for (index, p) in paths.iter().enumerate() {
         let (w, h) = raster::image_size(p, &raster::ImageLimits::FRAME)?;
@@ -561,6 +604,12 @@ pub fn preflight_settings(opts: &BuildOptions) -> Result<Option<Intrinsics>, Bui
         return Err(BuildError::BadAltitude(a));
     }
     opts.render.validate()?;
+    if opts.geotiff.is_some_and(|g| g.origin.is_some())
+        && opts.calib.is_none()
+        && opts.altitude_m.is_none()
+    {
+        return Err(BuildError::OriginNeedsMetric);
+    }
     Ok(opts.calib.as_deref().map(Intrinsics::load).transpose()?)
 }
 
@@ -881,33 +930,8 @@ pub fn build_staged(
             None => Ok(raster::load_rgb(&paths[k])?),
         }
     };
-    // The canvas is kept as 8 bits (what the map holds), filled tile by tile as the renderer
-    // finishes each: a quarter of the f32 canvas's memory.
-    let mut mosaic = Canvas8::new(canvas.width, canvas.height);
-    let rendered: RenderInfo = renderer.render_into(
-        ctx,
-        &canvas,
-        &draw,
-        fw,
-        fh,
-        &mut load,
-        illumination,
-        &opts.render,
-        progress,
-        &mut mosaic,
-    )?;
-    st.done("render");
-
-    st.announce("write map");
     let names: Vec<String> = match origins {
-        Some(o) => {
-            // Rendered: the frame files are not part of the map.
-            std::fs::remove_dir_all(&o.scratch).map_err(|source| BuildError::Io {
-                path: o.scratch.clone(),
-                source,
-            })?;
-            vec![o.source.clone(); paths.len()]
-        }
+        Some(o) => vec![o.source.clone(); paths.len()],
         None => paths.iter().map(|p| p.display().to_string()).collect(),
     };
     let mut file = map_for(
@@ -922,8 +946,62 @@ pub fn build_staged(
             f.t = Some(t);
         }
     }
+    // The GeoTIFF is opened before the render (a bad placement fails before the work) and
+    // filled tile by tile beside the 8-bit canvas; so is the tile folder, staged as an output
+    // of its own.
+    let mut tiff = opts
+        .geotiff
+        .map(|g| geotiff_writer(&g, &file, staged.path()))
+        .transpose()?;
+    let tiles_staged = opts
+        .tiles
+        .as_ref()
+        .map(|t| StagedDir::begin(t, opts.force, &XYZ_OUTPUT, &tile_inputs(opts, paths)))
+        .transpose()?;
+    let mut xyz = tiles_staged
+        .as_ref()
+        .map(|t| XyzWriter::create(t.path(), file.width, file.height));
+    // The canvas is kept as 8 bits (what the map holds), filled tile by tile as the renderer
+    // finishes each: a quarter of the f32 canvas's memory.
+    let mut mosaic = Canvas8::new(canvas.width, canvas.height);
+    let rendered: RenderInfo = renderer.render_into(
+        ctx,
+        &canvas,
+        &draw,
+        fw,
+        fh,
+        &mut load,
+        illumination,
+        &opts.render,
+        progress,
+        &mut MapSinks {
+            canvas: &mut mosaic,
+            tiff: tiff.as_mut(),
+            xyz: xyz.as_mut(),
+        },
+    )?;
+    st.done("render");
+
+    st.announce("write map");
+    if let Some(o) = origins {
+        // Rendered: the frame files are not part of the map.
+        std::fs::remove_dir_all(&o.scratch).map_err(|source| BuildError::Io {
+            path: o.scratch.clone(),
+            source,
+        })?;
+    }
+    let mut geotiff = tiff.map(GeoTiffWriter::finish).transpose()?;
+    let mut tiles = xyz.map(XyzWriter::finish).transpose()?;
     write_map_into_8bit(staged.path(), &file, &mosaic.rgb, &mosaic.mask)?;
     let out = staged.commit()?;
+    if let Some(g) = &mut geotiff {
+        g.path = out.join(MOSAIC_TIF);
+    }
+    // The tiles go in place after the map (a map without its tiles, never tiles without
+    // their map).
+    if let (Some(t), Some(staged)) = (&mut tiles, tiles_staged) {
+        t.dir = staged.commit()?;
+    }
     progress.finish();
     st.done("write");
 
@@ -956,7 +1034,63 @@ pub fn build_staged(
         peak_memory_mib: peak_memory_bytes().map(mib),
         device_memory_mib: mib(rendered.device_bytes),
         frame_memory_held,
+        geotiff,
+        tiles,
     })
+}
+
+/// Where rendered tiles go: the 8-bit canvas, and the GeoTIFF and the XYZ tiles when they
+/// are written (quantised once for both).
+struct MapSinks<'a> {
+    canvas: &'a mut Canvas8,
+    tiff: Option<&'a mut GeoTiffWriter>,
+    xyz: Option<&'a mut XyzWriter>,
+}
+
+impl TileSink for MapSinks<'_> {
+    fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, planes: &[f32]) {
+        self.canvas.put(x0, y0, w, h, planes);
+        if self.tiff.is_none() && self.xyz.is_none() {
+            return;
+        }
+        let rgba = planes_to_rgba(w, h, planes);
+        if let Some(t) = self.tiff.as_deref_mut() {
+            t.put_rgba(x0, y0, w, h, &rgba);
+        }
+        if let Some(t) = self.xyz.as_deref_mut() {
+            t.put_rgba(x0, y0, w, h, &rgba);
+        }
+    }
+}
+
+/// Opens `mosaic.tif` in `dir` for the map `file` describes, georeferenced from its
+/// `h_mosaic_to_floor` (and `--origin`). A floor homography that is not affine leaves the
+/// GeoTIFF without georeferencing (with a warning), unless `--origin` asked to place it.
+fn geotiff_writer(
+    g: &GeoTiffOptions,
+    file: &MapFile,
+    dir: &Path,
+) -> Result<GeoTiffWriter, BuildError> {
+    let h = file.h_mosaic_to_floor.as_ref().map(from_rows);
+    let georef = match Georef::of_map(h.as_ref(), g.origin) {
+        Ok(r) => r,
+        Err(e) if g.origin.is_none() => {
+            log::warn!("{e}; mosaic.tif is written without georeferencing");
+            Georef::None
+        }
+        Err(e) => return Err(e.into()),
+    };
+    if g.origin.is_some() && georef == Georef::None {
+        return Err(BuildError::OriginNeedsMetric);
+    }
+    Ok(GeoTiffWriter::create(
+        &dir.join(MOSAIC_TIF),
+        file.width,
+        file.height,
+        super::geotiff::TIFF_TILE,
+        georef,
+        g.bigtiff,
+    )?)
 }
 
 #[cfg(test)]
