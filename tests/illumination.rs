@@ -448,3 +448,76 @@ fn a_saturated_hot_spot_does_not_bias_the_falloff_or_the_gains() {
     assert!(gain_dev < 0.005, "gains off by {:.2} %", 100.0 * gain_dev);
     assert_eq!(b.chosen, Form::FalloffAndGains, "{}", b.reason);
 }
+
+#[test]
+fn build_illumination_forces_the_form_and_the_summary_says_which_and_why() {
+    // A narrow offset lamp, as in the first case: the rule corrects it; forcing gains alone
+    // or nothing must override the rule, and the summary must say what was applied and
+    // what the rule would have done.
+    let Some(ctx) = gpu() else { return };
+    let dir = scratch("forced");
+    let effects = Effects {
+        lamp_offset: [0.2, 0.6, 0.1],
+        lamp_exponent: 8.0,
+        vignetting: 0.5,
+        ..Effects::default()
+    };
+    let inputs: Vec<String> = lit_survey(ctx, &dir.join("survey"), effects, 6, 0.0)
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    let out = dir.join("map").display().to_string();
+    let run = |extra: &[&str]| {
+        let mut a: Vec<&str> = vec!["build", "--out", &out, "--force"];
+        a.extend(inputs.iter().map(String::as_str));
+        a.extend_from_slice(extra);
+        crate::common::mosaicnav_output(&a)
+    };
+    let json = |extra: &[&str]| -> serde_json::Value {
+        let mut e = extra.to_vec();
+        e.push("--json");
+        let (ok, stdout, stderr) = run(&e);
+        assert!(ok, "{extra:?}: {stderr}");
+        serde_json::from_str(&stdout).expect("summary JSON")
+    };
+    let auto = json(&[]);
+    assert_eq!(auto["illumination_setting"], "auto");
+    let rule = auto["illumination"]["applied"]
+        .as_str()
+        .expect("applied")
+        .to_string();
+    assert_eq!(rule, "falloff+gains", "{}", auto["illumination"]["reason"]);
+    let gains = json(&["--illumination", "gains"]);
+    assert_eq!(gains["illumination_setting"], "gains");
+    assert_eq!(gains["illumination"]["applied"], "gains");
+    let reason = gains["illumination"]["reason"].as_str().expect("reason");
+    assert!(
+        reason.starts_with("gains as asked") && reason.contains("would have applied falloff+gains"),
+        "{reason}"
+    );
+    // none: not estimated at all, as --no-illumination.
+    for flag in [&["--illumination", "none"][..], &["--no-illumination"][..]] {
+        let s = json(flag);
+        assert_eq!(s["illumination_setting"], "none", "{flag:?}");
+        assert!(s["illumination"].is_null(), "{flag:?}");
+    }
+    // The summary line names the form, the setting and the reason.
+    let (ok, stdout, stderr) = run(&["--illumination", "full"]);
+    assert!(ok, "{stderr}");
+    assert!(
+        stdout.contains("illumination: falloff+gains (falloff+gains): falloff+gains as asked"),
+        "{stdout}"
+    );
+    // The conflicting pair and an unknown form are refused before any work.
+    for (extra, expect) in [
+        (
+            &["--no-illumination", "--illumination", "gains"][..],
+            "cannot be used with",
+        ),
+        (&["--illumination", "lamp"][..], "invalid value"),
+    ] {
+        let (ok, _, stderr) = run(extra);
+        assert!(!ok && stderr.contains(expect), "{extra:?}: {stderr}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -12,6 +12,7 @@ use mosaicnav::gpu::GpuContext;
 use mosaicnav::keyframes::{KeyframeRule, VideoInput, VideoReport, build_from_video};
 use mosaicnav::mosaic::MosaicConfig;
 use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build as build_map};
+use mosaicnav::mosaic::render::illumination::Form;
 use mosaicnav::mosaic::render::{BlendMode, IlluminationConfig, RenderConfig};
 use mosaicnav::video::{TimeRange, is_video};
 
@@ -43,8 +44,13 @@ pub struct BuildArgs {
     /// Camera altitude over the floor at the reference frame, metres (sets the scale).
     #[arg(long, allow_hyphen_values = true)]
     altitude: Option<f64>,
-    /// Turn the illumination correction off.
-    #[arg(long)]
+    /// Illumination correction: auto (the form the overlaps say helps: none, gains or
+    /// fall-off and gains), none (not estimated), gains (a gain per frame) or full (the
+    /// fall-off and the gains), the last two applied whatever the rule says.
+    #[arg(long, default_value = "auto", value_enum)]
+    illumination: IlluminationArg,
+    /// The same as --illumination none.
+    #[arg(long, conflicts_with = "illumination")]
     no_illumination: bool,
     /// Largest canvas tile side, pixels.
     #[arg(long, allow_hyphen_values = true, default_value_t = 2048)]
@@ -95,6 +101,31 @@ impl VideoArgs {
     }
 }
 
+/// `--illumination`: the rule's choice, or a forced form.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum IlluminationArg {
+    Auto,
+    None,
+    Gains,
+    Full,
+}
+
+impl IlluminationArg {
+    /// The build's setting: `None` for no estimate at all, else the config (forced or not).
+    fn config(self) -> Option<IlluminationConfig> {
+        let force = match self {
+            IlluminationArg::None => return None,
+            IlluminationArg::Auto => None,
+            IlluminationArg::Gains => Some(Form::Gains),
+            IlluminationArg::Full => Some(Form::FalloffAndGains),
+        };
+        Some(IlluminationConfig {
+            force,
+            ..IlluminationConfig::default()
+        })
+    }
+}
+
 /// `--model`: a fixed model, or `auto`.
 #[derive(Clone, Copy, Debug)]
 pub enum ModelArg {
@@ -141,7 +172,11 @@ pub fn run(a: BuildArgs) -> Result<()> {
             tile_size: a.tile_size,
             ..RenderConfig::default()
         },
-        illumination: (!a.no_illumination).then(IlluminationConfig::default),
+        illumination: if a.no_illumination {
+            None
+        } else {
+            a.illumination.config()
+        },
         frame_memory: Default::default(),
     };
     if opts.inputs.iter().any(|p| is_video(p)) {
@@ -247,6 +282,16 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
     );
     if let Some(m) = s.metres_per_pixel {
         println!("scale: {m:.6} m per mosaic pixel");
+    }
+    match &s.illumination {
+        Some(i) => println!(
+            "illumination: {} ({}): {}",
+            i.applied, s.illumination_setting, i.reason
+        ),
+        None => println!(
+            "illumination: none (not estimated: {})",
+            s.illumination_setting
+        ),
     }
     match &s.model_selection {
         Some(sel) => {

@@ -304,6 +304,9 @@ pub struct BuildSummary {
     pub passes: usize,
     /// Fraction of the canvas covered by some frame.
     pub coverage: f64,
+    /// What was asked of the illumination stage: "auto" (the rule decides), "none" (not
+    /// estimated), or the forced form ("gains", "falloff+gains").
+    pub illumination_setting: String,
     /// The illumination decision; `None` with the correction off.
     pub illumination: Option<IlluminationReport>,
     /// How well the mosaic holds together.
@@ -949,6 +952,10 @@ pub fn build_staged(
         tiles_used: rendered.tiles_used,
         passes: rendered.passes,
         coverage: mosaic.coverage(),
+        illumination_setting: match &opts.illumination {
+            None => "none".to_string(),
+            Some(c) => c.force.map_or("auto", Form::name).to_string(),
+        },
         illumination: report,
         quality: quality_report(overlap, &mosaic),
         stages: st.list,

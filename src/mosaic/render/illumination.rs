@@ -95,6 +95,10 @@ pub struct IlluminationConfig {
     pub margin: f64,
     /// Extra fraction of the frames' pixels a form may clip (≥ 250/255 or ≤ 5/255).
     pub clip_margin: f64,
+    /// Apply this form whatever the rule says (`build --illumination none|gains|full`); the
+    /// forms are still estimated and scored, and the reason gives the rule's own choice. A
+    /// forced form whose fit failed falls back to no correction, saying so.
+    pub force: Option<Form>,
 }
 
 impl Default for IlluminationConfig {
@@ -111,6 +115,7 @@ impl Default for IlluminationConfig {
             gain_bound: 2.0,
             margin: 0.03,
             clip_margin: 0.005,
+            force: None,
         }
     }
 }
@@ -680,7 +685,14 @@ pub fn estimate<F: FrameSource + Sync + ?Sized>(
             },
         ],
         chosen: Form::None,
-        reason: format!("no correction: {why}"),
+        reason: match cfg.force {
+            Some(f) if f != Form::None => format!(
+                "no correction: {} was asked for, but nothing could be estimated: {why}",
+                f.name()
+            ),
+            Some(_) => format!("no correction, as asked ({why})"),
+            None => format!("no correction: {why}"),
+        },
     };
     let f = (w / cfg.sample_width.max(8)).max(1);
     if w / f < 4 || h / f < 4 {
@@ -716,6 +728,10 @@ pub fn estimate<F: FrameSource + Sync + ?Sized>(
     let area = mosaic_areas(hs, &basis);
     bound_clipping(frames, &placed, &area, &mut candidates, cfg)?;
     let (chosen, reason) = choose(&candidates, scores, cfg);
+    let (chosen, reason) = match cfg.force {
+        Some(form) => forced(&candidates, form, chosen, &reason, cfg),
+        None => (chosen, reason),
+    };
     Ok(Estimate {
         candidates,
         chosen,
@@ -982,6 +998,54 @@ fn choose(
     (chosen, reason)
 }
 
+/// The decision when a form is forced ([`IlluminationConfig::force`]): that form, unless its
+/// fit failed (then none), with the rule's own choice and reason kept in the reason.
+fn forced(
+    candidates: &[Illumination],
+    form: Form,
+    rule: Form,
+    rule_reason: &str,
+    cfg: &IlluminationConfig,
+) -> (Form, String) {
+    let c = &candidates[form as usize];
+    let pct = |v: f64| 100.0 * v;
+    if form != Form::None && !c.heldout_residual.is_finite() {
+        return (
+            Form::None,
+            format!(
+                "no correction: {} was asked for but could not be fitted to the overlaps \
+                 (the rule alone: {rule_reason})",
+                form.name()
+            ),
+        );
+    }
+    let clipping = if c.extra_saturated > cfg.clip_margin || c.extra_crushed > cfg.clip_margin {
+        format!(
+            "; it saturates {:.2} % and crushes {:.2} % more of the frames' pixels (the rule \
+             allows {:.2} %)",
+            pct(c.extra_saturated),
+            pct(c.extra_crushed),
+            pct(cfg.clip_margin)
+        )
+    } else {
+        String::new()
+    };
+    let agrees = if rule == form {
+        "the rule alone chooses the same"
+    } else {
+        "the rule alone would have applied"
+    };
+    (
+        form,
+        format!(
+            "{} as asked (held-out overlap residual {:.4}){clipping}; {agrees} {}: {rule_reason}",
+            form.name(),
+            c.heldout_residual,
+            rule.name()
+        ),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1045,6 +1109,46 @@ mod tests {
             "{}",
             est.reason
         );
+    }
+
+    #[test]
+    fn a_forced_form_is_applied_and_the_reason_keeps_the_rule_s_own_choice() {
+        // Uniform light: the rule takes no correction; forced gains are applied anyway.
+        let flat = |_: f64, _: f64| 1.0;
+        let (frames, hs, pairs) = sequence(5, 30.0, &flat, &[1.0; 5]);
+        let cfg = |force| IlluminationConfig {
+            force,
+            ..IlluminationConfig::default()
+        };
+        let est = estimate(&frames, &hs, &pairs, &cfg(Some(Form::Gains))).unwrap();
+        assert_eq!(est.chosen, Form::Gains, "{}", est.reason);
+        assert!(
+            est.reason.starts_with("gains as asked")
+                && est.reason.contains("would have applied none"),
+            "{}",
+            est.reason
+        );
+        // A lamp: the rule takes the fall-off; forced none leaves it out and says what the
+        // rule would have done.
+        let lamp = |x: f64, y: f64| {
+            let (u, v) = ((x - 40.0) / 160.0, (y - 60.0) / 120.0);
+            1.0 / (1.0 + 3.0 * (u * u + v * v))
+        };
+        let (frames, hs, pairs) = sequence(6, 30.0, &lamp, &[1.0, 1.05, 0.95, 1.0, 1.1, 0.9]);
+        let est = estimate(&frames, &hs, &pairs, &cfg(Some(Form::None))).unwrap();
+        assert_eq!(est.chosen, Form::None, "{}", est.reason);
+        assert!(
+            est.reason.contains("would have applied falloff+gains"),
+            "{}",
+            est.reason
+        );
+        let est = estimate(&frames, &hs, &pairs, &cfg(Some(Form::FalloffAndGains))).unwrap();
+        assert_eq!(est.chosen, Form::FalloffAndGains, "{}", est.reason);
+        assert!(est.reason.contains("chooses the same"), "{}", est.reason);
+        // Nothing to fit (one frame, no pair): a forced form says it could not be estimated.
+        let est = estimate(&frames[..1], &hs[..1], &[], &cfg(Some(Form::Gains))).unwrap();
+        assert_eq!(est.chosen, Form::None, "{}", est.reason);
+        assert!(est.reason.contains("gains was asked for"), "{}", est.reason);
     }
 
     #[test]
