@@ -487,6 +487,23 @@ fn build_illumination_forces_the_form_and_the_summary_says_which_and_why() {
         .expect("applied")
         .to_string();
     assert_eq!(rule, "falloff+gains", "{}", auto["illumination"]["reason"]);
+    // The relief figure (issue 19) reaches the summary and map.json: a flat floor, no warning.
+    let map: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("map").join("map.json")).unwrap())
+            .unwrap();
+    for (what, fit) in [
+        ("summary", &auto["planar_fit"]),
+        ("map.json", &map["planar_fit"]),
+    ] {
+        let median = fit["median_px"].as_f64().unwrap_or(f64::NAN);
+        // At or under the 1-px inlier threshold on a plane, 0.5 px allowed for noise.
+        assert!(median <= 1.5 && fit["warning"].is_null(), "{what}: {fit}");
+    }
+    assert!(
+        auto["relief_warning"].is_null(),
+        "{}",
+        auto["relief_warning"]
+    );
     let gains = json(&["--illumination", "gains"]);
     assert_eq!(gains["illumination_setting"], "gains");
     assert_eq!(gains["illumination"]["applied"], "gains");

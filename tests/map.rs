@@ -61,6 +61,7 @@ fn write_valid(dir: &Path) {
         }],
         blend: "test".into(),
         model_selection: None,
+        planar_fit: None,
     };
     write_map(dir, false, &file, &mosaic, &mask).expect("write map");
 }

@@ -1089,3 +1089,101 @@ fn auto_keeps_the_similarity_for_a_nadir_line_and_takes_the_homography_for_an_ob
         }
     }
 }
+
+/// A straight nadir lane of `n` frames over the procedural texture draped on a heightfield of
+/// `relief` × the altitude (0: a flat floor), ray-cast per pixel: the camera at altitude A
+/// world units with a focal length of A pixels (a world unit is a pixel at the floor), moving
+/// `step` units along x per frame. Points at height z above the floor move A/(A − z) × as
+/// fast as the floor's, so no homography maps one frame onto the next.
+fn relief_lane(n: usize, step: f64, relief: f64, seed: u64) -> Vec<GreyImage> {
+    const A: f64 = 200.0;
+    // Bumps 160 units across: several per frame, smooth enough for the fixed point below.
+    let lambda = 160.0;
+    let height = |x: f64, y: f64| {
+        relief
+            * A
+            * 0.5
+            * (1.0
+                + (x * std::f64::consts::TAU / lambda).sin()
+                    * (y * std::f64::consts::TAU / lambda).cos())
+    };
+    let (cx, cy) = ((W as f64 - 1.0) / 2.0, (H as f64 - 1.0) / 2.0);
+    let mut rng = SplitMix64::new(seed);
+    (0..n)
+        .map(|k| {
+            let cam = (400.0 + step * k as f64, 400.0);
+            let mut data = Vec::with_capacity(W * H);
+            for y in 0..H {
+                for x in 0..W {
+                    let (qx, qy) = (x as f64 - cx, y as f64 - cy);
+                    // The ray's floor point at depth A − z, z the height there: a fixed point
+                    // (the slope times the ray's obliquity is below 0.4, so it contracts).
+                    let mut z = 0.0;
+                    let mut p = (cam.0 + qx, cam.1 + qy);
+                    for _ in 0..12 {
+                        let d = (A - z) / A;
+                        p = (cam.0 + qx * d, cam.1 + qy * d);
+                        z = height(p.0, p.1);
+                    }
+                    let v = render_view(seed, &similarity(1.0, 0.0, p.0, p.1), 1, 1, 1);
+                    data.push(v.data[0]);
+                }
+            }
+            noisy(
+                GreyImage {
+                    width: W,
+                    height: H,
+                    data,
+                },
+                &mut rng,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn relief_no_plane_follows_is_warned_of_and_a_flat_floor_is_not() {
+    // Issue 19: a floor with relief ghosts under every planar model; the geometry must say
+    // so (`planar_fit.warning`) instead of leaving it to the picture. Bumps of 20 % of the
+    // altitude, 50 units per frame: up to 50 · 0.2 / 0.8 ≈ 12 px of parallax between
+    // neighbours, against none on the flat floor of the same texture and path. Measured
+    // here (lavapipe): flat 0.69 px, relief 2.70 px in the median frame; matches with the
+    // largest parallax are not found at all, so the figure grows slowly with the relief
+    // (2.5 px at 15 %, 2.7 px at 25 %).
+    let Some(ctx) = gpu() else { return };
+    let registrar = Registrar::new(ctx).unwrap();
+    let cfg = MosaicConfig {
+        auto_model: true,
+        ..MosaicConfig::default()
+    };
+    let mut seen = Vec::new();
+    for relief in [0.0, 0.2] {
+        let frames = relief_lane(8, 50.0, relief, 41);
+        let geo = mosaic::estimate(ctx, &registrar, &frames, &cfg).unwrap();
+        let fit = geo.planar_fit.clone().expect("pairs were verified");
+        eprintln!(
+            "relief {relief}: model {}, {} frames placed, planar fit median {:.2} px, p90 {:.2} px \
+             over {} frames; warning {:?}",
+            geo.model.name(),
+            geo.frames
+                .iter()
+                .filter(|f| f.h_frame_to_mosaic.is_some())
+                .count(),
+            fit.median_px,
+            fit.p90_px,
+            fit.frames,
+            fit.warning
+        );
+        // Every frame of the lane took part (the figure is over the survey, not a few pairs).
+        assert!(fit.frames >= 7, "{fit:?}");
+        seen.push(fit);
+    }
+    // Flat: the 90th percentile at the 1-px inlier threshold or below (0.5 px above it
+    // allowed for sub-pixel noise), no warning.
+    assert!(seen[0].warning.is_none(), "{:?}", seen[0]);
+    assert!(seen[0].median_px <= 1.5, "{:?}", seen[0]);
+    // Relief: warned, and the figure says why.
+    let w = seen[1].warning.as_deref().expect("no relief warning");
+    assert!(w.starts_with("relief:"), "{w}");
+    assert!(seen[1].median_px > mosaicnav::mosaic::model_choice::RELIEF_THRESHOLD_PX);
+}

@@ -252,6 +252,9 @@ fn report_dropped(s: &BuildSummary) {
     for d in &s.dropped {
         eprintln!("dropped frame {} ({}): {}", d.index, d.path, d.reason);
     }
+    if let Some(w) = &s.relief_warning {
+        eprintln!("warning: {w}");
+    }
 }
 
 fn print_summary(s: &BuildSummary) -> Result<()> {
@@ -309,6 +312,17 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
             );
         }
         None => println!("model: {}", s.model),
+    }
+    if let Some(f) = &s.planar_fit {
+        println!(
+            "planar fit: a tenth of the matches beyond {:.2} px in the median frame, {:.2} px \
+             in the 90th-percentile one ({} frames; relief warned of above {} px){}",
+            f.median_px,
+            f.p90_px,
+            f.frames,
+            f.threshold_px,
+            if f.warning.is_some() { ": RELIEF" } else { "" }
+        );
     }
     Ok(())
 }

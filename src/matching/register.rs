@@ -123,6 +123,11 @@ pub struct Registration {
     pub inliers: usize,
     /// RMS transfer error of the inliers in B pixels.
     pub rms_px: f64,
+    /// 90th percentile of the transfer error of every accepted match at the finest level,
+    /// outliers included, B pixels: near the inlier threshold for a plane, several pixels
+    /// where a tenth of the matches sit on relief no homography follows (the mosaic's
+    /// relief warning, [`crate::mosaic::model_choice::planar_fit`]).
+    pub match_p90_px: f64,
     /// The robust fit's verdict: reliable, or why not.
     pub reliability: Reliability,
     /// The inlier correspondences, full-resolution pixels.
@@ -574,9 +579,21 @@ impl Registrar {
             .filter(|(_, i)| **i)
             .map(|(c, _)| *c)
             .collect();
+        let mut errors: Vec<f64> = lf
+            .correspondences
+            .iter()
+            .map(|c| geometry::transfer(&h, &c.src).map_or(f64::INFINITY, |p| (p - c.dst).norm()))
+            .collect();
+        errors.sort_by(f64::total_cmp);
+        // Reliable fits have matches, so the percentile exists.
+        let match_p90_px = errors
+            .get((errors.len() * 9 / 10).min(errors.len().saturating_sub(1)))
+            .copied()
+            .unwrap_or(0.0);
         Ok(Registration {
             h,
             model: cfg.model,
+            match_p90_px,
             matches: lf.correspondences.len(),
             inliers: lf.fit.num_inliers,
             rms_px: lf.fit.rms_px,

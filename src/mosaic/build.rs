@@ -292,6 +292,12 @@ pub struct BuildSummary {
     pub model: String,
     /// With `--model auto`: each candidate model's score and the choice.
     pub model_selection: Option<super::model_choice::ModelSelection>,
+    /// How far the matches sit from the pairs' planes, per frame ([`super::model_choice::
+    /// planar_fit`]); `None` without a verified pair.
+    pub planar_fit: Option<super::model_choice::PlanarFit>,
+    /// Set when the floor has relief no planar model follows (the mosaic will ghost): the
+    /// warning in words, with the median and 90th-percentile frame's figure (`planar_fit`).
+    pub relief_warning: Option<String>,
     /// The blend used ("multiband", "feather", …).
     pub blend: String,
     /// Multi-band levels (blend "multiband").
@@ -498,6 +504,7 @@ pub fn map_for(
         frames,
         blend: blend.to_string(),
         model_selection: geometry.model_selection.clone(),
+        planar_fit: geometry.planar_fit.clone(),
     }
 }
 
@@ -946,6 +953,8 @@ pub fn build_staged(
         metres_per_pixel: file.metres_per_pixel,
         model: file.model.clone(),
         model_selection: file.model_selection.clone(),
+        relief_warning: file.planar_fit.as_ref().and_then(|f| f.warning.clone()),
+        planar_fit: file.planar_fit.clone(),
         blend: file.blend.clone(),
         bands: rendered.bands,
         tile_size: rendered.tile_size,
@@ -1004,6 +1013,7 @@ mod tests {
             components: 1,
             align: None,
             model_selection: None,
+            planar_fit: None,
             metric: Some(MetricGeometry {
                 camera: Intrinsics::with_size(100, 80).unwrap(),
                 h_mosaic_to_floor: to_floor,

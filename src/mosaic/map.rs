@@ -218,6 +218,11 @@ pub struct MapFile {
     /// maps written before the choice existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model_selection: Option<super::model_choice::ModelSelection>,
+    /// How far the matches sit from the frame pairs' planes, and the relief warning when
+    /// the floor stands off every plane (the mosaic ghosts there); absent in maps written
+    /// before the figure existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub planar_fit: Option<super::model_choice::PlanarFit>,
 }
 
 /// A loaded map.
@@ -488,6 +493,7 @@ mod tests {
             }],
             blend: "feather".into(),
             model_selection: None,
+            planar_fit: None,
         };
         (file, mosaic, mask)
     }

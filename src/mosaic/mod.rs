@@ -252,6 +252,9 @@ pub struct VerifiedPair {
     pub inliers: usize,
     /// RMS residual of its inliers, frame j pixels.
     pub rms_px: f64,
+    /// 90th percentile of the transfer error of all its accepted matches, outliers
+    /// included, frame j pixels ([`crate::matching::register::Registration::match_p90_px`]).
+    pub match_p90_px: f64,
     /// Registered by the sequential chain (neighbours in the sequence) rather than as an
     /// extra non-consecutive pair.
     pub consecutive: bool,
@@ -280,6 +283,9 @@ pub struct MosaicGeometry {
     pub align: Option<AlignReport>,
     /// With [`MosaicConfig::auto_model`]: what the choice scored and chose.
     pub model_selection: Option<model_choice::ModelSelection>,
+    /// How far the matches sit from every frame pair's plane, and the relief warning
+    /// ([`model_choice::planar_fit`]); `None` without a verified pair in the mosaic.
+    pub planar_fit: Option<model_choice::PlanarFit>,
     /// The final stage (camera poses over the floor plane), when it ran: then the mosaic
     /// frame is the floor's, fronto-parallel and metric (see [`MetricGeometry`]).
     pub metric: Option<MetricGeometry>,
@@ -550,12 +556,20 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     };
 
     let frames_out = est.frame_summaries(reference, report.as_ref(), metric.as_ref());
+    let in_mosaic: Vec<VerifiedPair> = est
+        .verified
+        .iter()
+        .filter(|p| est.component[p.i] == est.component[reference])
+        .cloned()
+        .collect();
+    let planar_fit = model_choice::planar_fit(&in_mosaic, frames.len(), model, cfg.auto_model);
     let distinct: HashSet<usize> = est.component.iter().flatten().copied().collect();
     Ok(MosaicGeometry {
         width: width0,
         height: height0,
         model,
         model_selection,
+        planar_fit,
         reference,
         frames: frames_out,
         pairs: est.verified,
@@ -672,6 +686,7 @@ impl Estimate {
             h_i_to_j: r.h,
             inliers: r.inliers,
             rms_px: r.rms_px,
+            match_p90_px: r.match_p90_px,
             consecutive,
         });
         self.pairs.push(PairMatches {

@@ -22,9 +22,21 @@
 //! The matches come from registrations with the projective model (it takes whatever the
 //! data is; a similarity registration would keep only the matches a similarity explains and
 //! then vote for itself).
+//!
+//! Relief ([`planar_fit`]): every candidate maps a plane to a plane, and a floor with relief
+//! (rocks, a wreck, amphorae mounds) seen from a moving camera has parallax no homography
+//! follows, so the mosaic ghosts whatever model is chosen. The robust fit hides it (its
+//! inliers are the matches on one plane, within a pixel by construction), so the figure is
+//! taken over *all* accepted matches of each pair, outliers included: the 90th percentile of
+//! their transfer error under the pair's fit. On a plane only false matches lie beyond the
+//! inlier threshold, and they are fewer than a tenth; where a tenth or more of the floor
+//! stands off the plane, the percentile reads their parallax. Each frame gets the median
+//! over its pairs, and the build warns when the median frame is above
+//! [`RELIEF_THRESHOLD_PX`].
 
 use serde::{Deserialize, Serialize};
 
+use super::VerifiedPair;
 use super::align::PairMatches;
 use crate::geometry::{Correspondence, MotionModel, fit_model, transfer};
 
@@ -63,6 +75,89 @@ pub struct ModelSelection {
     pub matches: usize,
     /// Each candidate's score.
     pub scores: Vec<ModelScore>,
+}
+
+/// Above this median per-frame figure ([`PlanarFit`]), pixels, the build warns of relief.
+/// Twice the registration's 1-pixel inlier threshold: on a plane the 90th percentile of the
+/// matches' error stays at or under that threshold (inliers, then a few false matches), so
+/// above 2 px a tenth of the matches is off by more than any correlation noise, and a 2-pixel
+/// misplacement is where a blend's seams start to double edges (a ghost).
+pub const RELIEF_THRESHOLD_PX: f64 = 2.0;
+
+/// How far the matches sit from each pair's plane, per frame, and the relief warning.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanarFit {
+    /// The model the pairs were fitted with ("homography" for the chain under `--model
+    /// auto`, whatever was chosen for the extra pairs).
+    pub model: String,
+    /// Frames with a verified pair (the figures are over these).
+    pub frames: usize,
+    /// Median over frames of each frame's residual (the median over its pairs of the 90th
+    /// percentile of their matches' transfer error), pixels.
+    pub median_px: f64,
+    /// 90th percentile over frames of the same, pixels.
+    pub p90_px: f64,
+    /// [`RELIEF_THRESHOLD_PX`].
+    pub threshold_px: f64,
+    /// Set when `median_px` is above the threshold: what it means, in words.
+    pub warning: Option<String>,
+}
+
+/// The figure and the warning over `pairs` (verified pairs of the mosaic's frames, `n` frames
+/// in all) fitted with `model`; `auto`: the model was chosen from the data (the homography was
+/// tried). `None` without a pair.
+pub fn planar_fit(
+    pairs: &[VerifiedPair],
+    n: usize,
+    model: MotionModel,
+    auto: bool,
+) -> Option<PlanarFit> {
+    let mut per_frame: Vec<Vec<f64>> = vec![Vec::new(); n];
+    for p in pairs {
+        for k in [p.i, p.j] {
+            if let Some(v) = per_frame.get_mut(k) {
+                v.push(p.match_p90_px);
+            }
+        }
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut frames: Vec<f64> = per_frame
+        .into_iter()
+        .filter(|v| !v.is_empty())
+        .map(|mut v| median(&mut v))
+        .collect();
+    if frames.is_empty() {
+        return None;
+    }
+    let median_px = median(&mut frames);
+    let p90_px = frames[(frames.len() * 9 / 10).min(frames.len() - 1)];
+    let warning = (median_px > RELIEF_THRESHOLD_PX).then(|| {
+        let who = if auto || model == MotionModel::Projective {
+            "every planar model (the homography included)".to_string()
+        } else {
+            format!(
+                "the {} (--model auto or homography may fit better)",
+                model.name()
+            )
+        };
+        format!(
+            "relief: {who} leaves a tenth of the matches more than {median_px:.1} px off in \
+             the median frame ({p90_px:.1} px in the 90th-percentile frame; above \
+             {RELIEF_THRESHOLD_PX} px): the floor is not a plane at this scale and the mosaic \
+             will show ghosts where it stands off it"
+        )
+    });
+    Some(PlanarFit {
+        model: model.name().to_string(),
+        frames: frames.len(),
+        median_px,
+        p90_px,
+        threshold_px: RELIEF_THRESHOLD_PX,
+        warning,
+    })
 }
 
 fn residuals(model: MotionModel, m: &[Correspondence]) -> Option<Vec<f64>> {
@@ -172,6 +267,43 @@ mod tests {
             j: 1,
             matches,
         }
+    }
+
+    fn verified(i: usize, j: usize, p90: f64) -> VerifiedPair {
+        VerifiedPair {
+            i,
+            j,
+            h_i_to_j: Homography::identity(),
+            inliers: 100,
+            rms_px: 0.3,
+            match_p90_px: p90,
+            consecutive: true,
+        }
+    }
+
+    #[test]
+    fn relief_is_warned_of_when_the_median_frame_s_matches_leave_every_plane() {
+        // A flat chain: the 90th percentile at the inlier threshold, one bad pair (3 px)
+        // that the median over a frame's pairs and over frames does not follow.
+        let mut flat: Vec<VerifiedPair> = (0..9).map(|k| verified(k, k + 1, 0.8)).collect();
+        flat.push(verified(4, 7, 3.0));
+        let f = planar_fit(&flat, 10, MotionModel::Projective, true).unwrap();
+        assert_eq!(f.frames, 10);
+        assert!(f.warning.is_none(), "{f:?}");
+        assert!((f.median_px - 0.8).abs() < 1e-12, "{f:?}");
+        // Relief: most pairs at 4 px.
+        let relief: Vec<VerifiedPair> = (0..9)
+            .map(|k| verified(k, k + 1, if k % 3 == 0 { 1.0 } else { 4.0 }))
+            .collect();
+        let f = planar_fit(&relief, 12, MotionModel::Projective, true).unwrap();
+        assert_eq!(f.frames, 10, "frames 10 and 11 have no pair");
+        let w = f.warning.as_deref().expect("warning");
+        assert!(w.starts_with("relief: every planar model"), "{w}");
+        assert!(f.median_px > RELIEF_THRESHOLD_PX && f.p90_px >= f.median_px);
+        // A fixed simpler model says which model left the residual.
+        let f = planar_fit(&relief, 12, MotionModel::Similarity, false).unwrap();
+        assert!(f.warning.unwrap().contains("the similarity"));
+        assert!(planar_fit(&[], 3, MotionModel::Projective, true).is_none());
     }
 
     #[test]

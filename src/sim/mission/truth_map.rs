@@ -125,6 +125,7 @@ pub fn truth_map(
         }],
         blend: "truth (world box-averaged)".into(),
         model_selection: None,
+        planar_fit: None,
     };
     Ok(crate::mosaic::map::write_map(
         dir, force, &file, &mosaic, &mask,
