@@ -5,7 +5,7 @@
 use mosaicnav::geometry::camera::{CameraPose, Intrinsics};
 use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
 use mosaicnav::matching::Registrar;
-use mosaicnav::mosaic::{self, FrameStatus, MosaicConfig, MosaicError};
+use mosaicnav::mosaic::{self, FrameStatus, MosaicConfig, MosaicError, drift};
 use mosaicnav::raster::GreyImage;
 use mosaicnav::rng::SplitMix64;
 use mosaicnav::sim::procedural::render_view;
@@ -1186,4 +1186,69 @@ fn relief_no_plane_follows_is_warned_of_and_a_flat_floor_is_not() {
     let w = seen[1].warning.as_deref().expect("no relief warning");
     assert!(w.starts_with("relief:"), "{w}");
     assert!(seen[1].median_px > mosaicnav::mosaic::model_choice::RELIEF_THRESHOLD_PX);
+}
+
+#[test]
+fn a_tilted_straight_line_under_the_homography_comes_out_straight_and_of_the_true_size() {
+    // Issue 19: `--model homography` referred to frame 0 fanned a straight 8-frame line out
+    // into a wedge. The fixed model now takes the central frame as auto does; the line's
+    // frame centres must lie on a line in the mosaic (a homography keeps lines straight, so
+    // any bend is the estimate's drift), and the mosaic's extent must be the truth's referred
+    // to the same frame. (This 8-frame simulation is too short to fan out much: the truth
+    // referred to frame 0 is within 1 % of the central frame's size, measured 241 × 743 vs
+    // 243 × 748 px at 30°; the reference check is what fails with the old first-frame rule.)
+    let Some(ctx) = gpu() else { return };
+    let registrar = Registrar::new(ctx).unwrap();
+    let cfg = MosaicConfig {
+        model: MotionModel::Projective,
+        ..MosaicConfig::default()
+    };
+    let (w, h) = (W as f64, H as f64);
+    // 30° and 45° from nadir (at 55° the chain no longer registers these 240-px frames).
+    for tilt in [30.0, 45.0] {
+        let (frames, truth) = oblique_line(8, tilt, 61);
+        let geo = mosaic::estimate(ctx, &registrar, &frames, &cfg).unwrap();
+        let est: Vec<Option<Homography>> = geo.frames.iter().map(|f| f.h_frame_to_mosaic).collect();
+        assert!(est.iter().all(Option::is_some), "every frame placed");
+        let referred = |r: usize| -> Vec<Option<Homography>> {
+            let inv = truth[r].try_inverse().unwrap();
+            truth.iter().map(|t| Some(inv * t)).collect()
+        };
+        let true_here = referred(geo.reference);
+        let d = drift::line_drift(&est, w, h).unwrap();
+        let d_true = drift::line_drift(&true_here, w, h).unwrap();
+        let (ew, eh) = drift::extent(&est, w, h).unwrap();
+        let (tw, th) = drift::extent(&true_here, w, h).unwrap();
+        let (fw, fh) = drift::extent(&referred(0), w, h).unwrap();
+        eprintln!(
+            "line tilted {tilt}°, homography: reference {}, centres {:.3} px (max) / {:.3} px (RMS) off a \
+         line {:.0} px long (truth {:.2e} px); extent {ew:.0} × {eh:.0} px, truth {tw:.0} × \
+         {th:.0} px, truth referred to frame 0 {fw:.0} × {fh:.0} px",
+            geo.reference,
+            d.max_deviation_px,
+            d.rms_deviation_px,
+            d.length_px,
+            d_true.max_deviation_px
+        );
+        // The central frame, as the Stitcher takes.
+        assert!(
+            (3..=4).contains(&geo.reference),
+            "reference {} of 8",
+            geo.reference
+        );
+        // Straight: the simulated line is (its ±1° yaw jitter moves a tilted camera's centre
+        // sideways by thousandths of a pixel here), and the mosaic's within 1 px of it over a
+        // line several frames long (the issue's 1-px bound on oblique views).
+        assert!(d_true.max_deviation_px < 0.01, "{d_true:?}");
+        assert!(d.max_deviation_px <= d_true.max_deviation_px + 1.0, "{d:?}");
+        assert!(
+            (d.length_px / d_true.length_px - 1.0).abs() < 0.01,
+            "{d:?} vs {d_true:?}"
+        );
+        // The truth's size within 1 %: a fanned-out mosaic is larger.
+        assert!(
+            (ew / tw - 1.0).abs() < 0.01 && (eh / th - 1.0).abs() < 0.01,
+            "{ew:.0} × {eh:.0} vs {tw:.0} × {th:.0}"
+        );
+    }
 }

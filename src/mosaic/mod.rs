@@ -37,8 +37,8 @@
 //!    Model choice (`Estimate::choose_model`, by [`model_choice`], with
 //!    [`MosaicConfig::auto_model`]): the chain and the joins register with the homography,
 //!    then GRIC over those pairs chooses similarity, affine or homography for the rest; a
-//!    non-similarity choice re-refers the estimate to the frame nearest the component's
-//!    middle.
+//!    non-similarity model (chosen, or configured without a camera) re-refers the estimate
+//!    to the frame nearest the component's middle; [`drift`] measures what that bounds.
 //! 2. Topology inference (`Stage::topology_round`): the current estimate (joined) predicts
 //!    which non-consecutive frames overlap ([`topology`]: the cross-leg pairs of a
 //!    lawnmower); those pairs are registered with the prior the estimate gives and the
@@ -67,6 +67,7 @@
 
 pub mod align;
 pub mod build;
+pub mod drift;
 pub mod frames;
 mod lm;
 pub mod map;
@@ -1078,8 +1079,13 @@ impl Estimate {
 
     /// The motion model for everything after the joins, the reference it implies, and what
     /// the choice scored: with [`MosaicConfig::auto_model`], GRIC over the reference
-    /// component's pairs, and a non-similarity choice re-refers the estimate to the central
-    /// frame; otherwise the configured model and `reference` as they are.
+    /// component's pairs; otherwise the configured model. A non-similarity model (chosen,
+    /// or configured without a camera) re-refers the estimate to the central frame: a
+    /// cascade of homographies from the first frame of a tilted line fans the mosaic out
+    /// (issue 19: a straight 8-frame line drawn as a wedge twice the Stitcher's size, which
+    /// takes the central frame too). A configured model with a camera keeps the first
+    /// frame: its altitude (`--altitude`) is the reference frame's, and the final stage
+    /// draws the fronto-parallel floor whatever the reference.
     fn choose_model(
         &mut self,
         cfg: &MosaicConfig,
@@ -1087,19 +1093,20 @@ impl Estimate {
         w: f64,
         h: f64,
     ) -> (MotionModel, usize, Option<model_choice::ModelSelection>) {
-        if !cfg.auto_model {
-            return (cfg.model, reference, None);
-        }
         let mut reference = reference;
         let mut model_selection = None;
-        let model = match model_choice::choose(&self.pairs_in(reference)) {
-            Some((m, sel)) => {
-                model_selection = Some(sel);
-                m
+        let model = if cfg.auto_model {
+            match model_choice::choose(&self.pairs_in(reference)) {
+                Some((m, sel)) => {
+                    model_selection = Some(sel);
+                    m
+                }
+                None => cfg.model,
             }
-            None => cfg.model,
+        } else {
+            cfg.model
         };
-        if model != MotionModel::Similarity {
+        if model != MotionModel::Similarity && (cfg.auto_model || cfg.camera.is_none()) {
             reference = central_frame(&self.h_to, &self.component, reference, w, h);
             if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
                 for hk in self.h_to.iter_mut().flatten() {
