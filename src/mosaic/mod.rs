@@ -37,8 +37,8 @@
 //!    Model choice (`Estimate::choose_model`, by [`model_choice`], with
 //!    [`MosaicConfig::auto_model`]): the chain and the joins register with the homography,
 //!    then GRIC over those pairs chooses similarity, affine or homography for the rest; a
-//!    non-similarity choice re-refers the estimate to the frame nearest the component's
-//!    middle.
+//!    non-similarity model (chosen, or configured without a camera) re-refers the estimate
+//!    to the frame nearest the component's middle; [`drift`] measures what that bounds.
 //! 2. Topology inference (`Stage::topology_round`): the current estimate (joined) predicts
 //!    which non-consecutive frames overlap ([`topology`]: the cross-leg pairs of a
 //!    lawnmower); those pairs are registered with the prior the estimate gives and the
@@ -67,6 +67,7 @@
 
 pub mod align;
 pub mod build;
+pub mod drift;
 pub mod frames;
 pub mod geotiff;
 mod lm;
@@ -255,6 +256,9 @@ pub struct VerifiedPair {
     pub inliers: usize,
     /// RMS residual of its inliers, frame j pixels.
     pub rms_px: f64,
+    /// 90th percentile of the transfer error of all its accepted matches, outliers
+    /// included, frame j pixels ([`crate::matching::register::Registration::match_p90_px`]).
+    pub match_p90_px: f64,
     /// Registered by the sequential chain (neighbours in the sequence) rather than as an
     /// extra non-consecutive pair.
     pub consecutive: bool,
@@ -283,6 +287,9 @@ pub struct MosaicGeometry {
     pub align: Option<AlignReport>,
     /// With [`MosaicConfig::auto_model`]: what the choice scored and chose.
     pub model_selection: Option<model_choice::ModelSelection>,
+    /// How far the matches sit from every frame pair's plane, and the relief warning
+    /// ([`model_choice::planar_fit`]); `None` without a verified pair in the mosaic.
+    pub planar_fit: Option<model_choice::PlanarFit>,
     /// The final stage (camera poses over the floor plane), when it ran: then the mosaic
     /// frame is the floor's, fronto-parallel and metric (see [`MetricGeometry`]).
     pub metric: Option<MetricGeometry>,
@@ -553,12 +560,20 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     };
 
     let frames_out = est.frame_summaries(reference, report.as_ref(), metric.as_ref());
+    let in_mosaic: Vec<VerifiedPair> = est
+        .verified
+        .iter()
+        .filter(|p| est.component[p.i] == est.component[reference])
+        .cloned()
+        .collect();
+    let planar_fit = model_choice::planar_fit(&in_mosaic, frames.len(), model, cfg.auto_model);
     let distinct: HashSet<usize> = est.component.iter().flatten().copied().collect();
     Ok(MosaicGeometry {
         width: width0,
         height: height0,
         model,
         model_selection,
+        planar_fit,
         reference,
         frames: frames_out,
         pairs: est.verified,
@@ -675,6 +690,7 @@ impl Estimate {
             h_i_to_j: r.h,
             inliers: r.inliers,
             rms_px: r.rms_px,
+            match_p90_px: r.match_p90_px,
             consecutive,
         });
         self.pairs.push(PairMatches {
@@ -1066,8 +1082,13 @@ impl Estimate {
 
     /// The motion model for everything after the joins, the reference it implies, and what
     /// the choice scored: with [`MosaicConfig::auto_model`], GRIC over the reference
-    /// component's pairs, and a non-similarity choice re-refers the estimate to the central
-    /// frame; otherwise the configured model and `reference` as they are.
+    /// component's pairs; otherwise the configured model. A non-similarity model (chosen,
+    /// or configured without a camera) re-refers the estimate to the central frame: a
+    /// cascade of homographies from the first frame of a tilted line fans the mosaic out
+    /// (issue 19: a straight 8-frame line drawn as a wedge twice the Stitcher's size, which
+    /// takes the central frame too). A configured model with a camera keeps the first
+    /// frame: its altitude (`--altitude`) is the reference frame's, and the final stage
+    /// draws the fronto-parallel floor whatever the reference.
     fn choose_model(
         &mut self,
         cfg: &MosaicConfig,
@@ -1075,19 +1096,20 @@ impl Estimate {
         w: f64,
         h: f64,
     ) -> (MotionModel, usize, Option<model_choice::ModelSelection>) {
-        if !cfg.auto_model {
-            return (cfg.model, reference, None);
-        }
         let mut reference = reference;
         let mut model_selection = None;
-        let model = match model_choice::choose(&self.pairs_in(reference)) {
-            Some((m, sel)) => {
-                model_selection = Some(sel);
-                m
+        let model = if cfg.auto_model {
+            match model_choice::choose(&self.pairs_in(reference)) {
+                Some((m, sel)) => {
+                    model_selection = Some(sel);
+                    m
+                }
+                None => cfg.model,
             }
-            None => cfg.model,
+        } else {
+            cfg.model
         };
-        if model != MotionModel::Similarity {
+        if model != MotionModel::Similarity && (cfg.auto_model || cfg.camera.is_none()) {
             reference = central_frame(&self.h_to, &self.component, reference, w, h);
             if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
                 for hk in self.h_to.iter_mut().flatten() {
