@@ -172,6 +172,19 @@ const MAX_LEVELS: usize = 8;
 /// The identity start is accepted without the initializer when at least this share of the
 /// correlated points are inliers of its coarse fit.
 const IDENTITY_ACCEPT_SHARE: f64 = 0.6;
+/// Points per hypothesis when the Fourier–Mellin candidates are screened at the coarsest
+/// level ([`Registrar::screen`]): enough for a similarity fit's reliability (8 inliers) on a
+/// pair overlapping by a third, a sixth of the full search's up-to-300.
+const SCREEN_POINTS: usize = 48;
+/// Search radius of the screen, coarsest-level pixels: Fourier–Mellin runs on that level or a
+/// finer one and its refined candidates are good to a pixel or two there; 81 positions
+/// instead of the full search's 289. A candidate further off is still found by the full search over all of them
+/// that follows a screen with no reliable fit.
+const SCREEN_RADIUS: u32 = 4;
+/// Candidates kept by the screen for the full coarse search: the right one is first on
+/// nearly every pair; the second covers a near tie between two readings of a periodic or
+/// symmetric texture.
+const SCREEN_KEEP: usize = 2;
 /// Selected points per (A level, count, cell spacing, margin, tensor radius): a pure function
 /// of the image and these numbers.
 type PointCache = std::collections::HashMap<(usize, usize, u32, u32, u32), Vec<Point2<f64>>>;
@@ -374,8 +387,18 @@ impl Registrar {
                     h: Homography::identity(),
                     kind: StartKind::Identity,
                 }];
-                if let Ok((h, start)) = choose(
+                // As few points as the screen of the initializer's candidates: the identity
+                // is one more candidate, and one that fails here costs the pairs that need
+                // the initializer a third of what it did with all points.
+                let few = Self::screen_config(cfg);
+                if let Ok((h, start)) = self.choose_hypothesis(
+                    ctx,
+                    a,
+                    b,
+                    coarsest,
                     &identity,
+                    coarse_model,
+                    &few,
                     Some(IDENTITY_ACCEPT_SHARE),
                     cfg.coarse_radius,
                     &mut reports,
@@ -394,6 +417,21 @@ impl Registrar {
                     *initializer = Some(self.initial_hypotheses(ctx, a, b, cfg)?);
                 }
                 let hyps = initializer.as_deref().unwrap_or_default();
+                // The screen's fit is the coarsest level's: the descent's first level
+                // searches ±fine_radius around it, far more than a similarity fitted to a
+                // few dozen sub-pixel matches is off by.
+                for (fit, kind) in self.screen(ctx, a, b, coarsest, hyps, coarse_model, cfg)? {
+                    let reports = vec![fit.report];
+                    match self.descend(ctx, a, b, coarsest, fit.fit.h, kind, cfg, reports) {
+                        Ok(r) => return Ok(r),
+                        Err(MatchError::NotRegistered { .. }) => {}
+                        Err(e) => return Err(e),
+                    }
+                }
+                // The screen's few points can miss a candidate that only many points
+                // confirm (little overlap, little texture: a lawnmower's turn in dark
+                // water), or pass a wrong one that the descent then refuses: then every
+                // candidate gets the full search, as without the screen.
                 let (h, start) = choose(hyps, None, cfg.coarse_radius, &mut reports)?;
                 return self.descend(ctx, a, b, coarsest, h, start, cfg, reports);
             }
@@ -633,6 +671,56 @@ impl Registrar {
             }
         }
         Ok(out)
+    }
+
+    /// The Fourier–Mellin candidates worth a descent: each is matched at `level` with
+    /// [`SCREEN_POINTS`] points and a [`SCREEN_RADIUS`] search in one batch, and the
+    /// [`SCREEN_KEEP`] whose similarity fits are reliable with most inliers are kept, best
+    /// first (a runner-up only with at least half the best one's inliers), each with its fit.
+    /// Empty when none is reliable: the screen then has nothing to say, and the caller
+    /// searches every candidate fully (as it does when none of these descends).
+    ///
+    /// Why: the list holds one right candidate and several wrong ones, and a wrong one is
+    /// rejected as surely by a few dozen points as by a few hundred. Searching every
+    /// candidate with all points and the full radius cost eight times a pair with a prior.
+    #[allow(clippy::too_many_arguments)]
+    fn screen(
+        &self,
+        ctx: &GpuContext,
+        a: &PreparedImage,
+        b: &PreparedImage,
+        level: usize,
+        hypotheses: &[Hypothesis],
+        model: MotionModel,
+        cfg: &RegistrationConfig,
+    ) -> Result<Vec<(LevelFit, StartKind)>, MatchError> {
+        let few = Self::screen_config(cfg);
+        let hs: Vec<&Homography> = hypotheses.iter().map(|h| &h.h).collect();
+        let radius = SCREEN_RADIUS.min(cfg.coarse_radius);
+        let fits = self.match_level(ctx, a, b, level, &hs, model, radius, &few, false)?;
+        let mut reliable: Vec<(usize, LevelFit)> = fits
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, f)| f.filter(|f| f.fit.is_reliable()).map(|f| (i, f)))
+            .collect();
+        // Most inliers first; ties keep the initializer's order (its score). A runner-up
+        // with under half the best one's inliers is no contender.
+        reliable.sort_by_key(|(i, f)| (std::cmp::Reverse(f.fit.num_inliers), *i));
+        let best = reliable.first().map_or(0, |(_, f)| f.fit.num_inliers);
+        Ok(reliable
+            .into_iter()
+            .take(SCREEN_KEEP)
+            .filter(|(_, f)| 2 * f.fit.num_inliers >= best)
+            .map(|(i, f)| (f, hypotheses[i].kind))
+            .collect())
+    }
+
+    /// `cfg` with [`SCREEN_POINTS`] points per level.
+    fn screen_config(cfg: &RegistrationConfig) -> RegistrationConfig {
+        RegistrationConfig {
+            points: SCREEN_POINTS.min(cfg.points),
+            ..cfg.clone()
+        }
     }
 
     /// Tries every hypothesis at the coarsest level in one batch; keeps the best fit. With
