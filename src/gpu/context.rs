@@ -1,8 +1,9 @@
 //! [`GpuContext`]: the one instance/adapter/device/queue of the process, its limits, buffer
 //! helpers and readback with a timeout.
 
-use std::sync::Arc;
+use std::collections::HashMap;
 use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use bytemuck::Pod;
@@ -168,6 +169,9 @@ pub struct GpuContext {
     /// The limits the device was opened with (what the kernels may rely on).
     pub limits: wgpu::Limits,
     info: wgpu::AdapterInfo,
+    /// Shader modules by their composed WGSL source: one file's entry points share one
+    /// module (see [`GpuContext::shader_module`]).
+    modules: Mutex<HashMap<String, wgpu::ShaderModule>>,
 }
 
 impl GpuContext {
@@ -232,6 +236,7 @@ impl GpuContext {
             queue,
             limits,
             info,
+            modules: Mutex::new(HashMap::new()),
         })
     }
 
@@ -273,6 +278,35 @@ impl GpuContext {
     /// True for software adapters (lavapipe, llvmpipe), whose timings measure the CPU.
     pub fn is_software(&self) -> bool {
         self.info.device_type == wgpu::DeviceType::Cpu
+    }
+
+    /// The module of `source` (composed WGSL), created on first use and shared after.
+    ///
+    /// Why: wgpu parses and validates WGSL per `create_shader_module`, and one file holds
+    /// several entry points (correlation.wgsl four kernels, corners.wgsl five), each built
+    /// as its own pipeline: creating the module per kernel parsed and validated the same text
+    /// four or five times in every short command. A module whose creation reported an error
+    /// is not kept, so each kernel built from a broken file reports it.
+    pub fn shader_module(&self, label: &str, source: &str) -> Result<wgpu::ShaderModule, GpuError> {
+        if let Some(m) = self
+            .modules
+            .lock()
+            .ok()
+            .and_then(|m| m.get(source).cloned())
+        {
+            return Ok(m);
+        }
+        let module = self.scoped(label, || {
+            self.device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(label),
+                    source: wgpu::ShaderSource::Wgsl(source.into()),
+                })
+        })?;
+        if let Ok(mut m) = self.modules.lock() {
+            m.insert(source.to_string(), module.clone());
+        }
+        Ok(module)
     }
 
     /// Runs `f` inside validation and out-of-memory error scopes and turns what they caught

@@ -69,14 +69,9 @@ impl ComputeKernel {
             what: label.to_string(),
             message,
         })?;
+        let module = ctx.shader_module(label, &source)?;
         let out = ctx
             .scoped(label, || {
-                let module = ctx
-                    .device
-                    .create_shader_module(wgpu::ShaderModuleDescriptor {
-                        label: Some(label),
-                        source: wgpu::ShaderSource::Wgsl(source.clone()),
-                    });
                 let entries: Vec<wgpu::BindGroupLayoutEntry> = bindings
                     .iter()
                     .enumerate()
