@@ -730,43 +730,81 @@ fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
         .expect("prior");
     let mut est = Vec::new();
     let mut push_s = Vec::new();
+    // (matches requested, matches folded in) right after each push.
+    let mut counts = Vec::new();
     for (t, img, _) in frames {
         let t0 = std::time::Instant::now();
         est.push(loc.push(*t, img).expect("push"));
         push_s.push(t0.elapsed().as_secs_f64());
+        let s = loc.stats();
+        counts.push((s.matches_requested, s.matches_done + s.matches_failed));
         // Give the matcher thread the time a real camera interval would.
         std::thread::sleep(std::time::Duration::from_millis(150));
+    }
+    // The same frames on a localizer that matches every frame in the push (the offline
+    // reference): what a push costs when it does wait for a mosaic match, on this machine
+    // under this load.
+    let mut offline =
+        Localizer::new(arc_ctx(), Arc::clone(&run.map), LocalizerConfig::offline()).expect("loc");
+    offline
+        .start(prior_at(&truth[0], [5.0, 5.0], 20.0))
+        .expect("prior");
+    let mut offline_s = Vec::new();
+    for (t, img, _) in &frames[..8] {
+        let t0 = std::time::Instant::now();
+        offline.push(*t, img).expect("push");
+        offline_s.push(t0.elapsed().as_secs_f64());
     }
     let err = per_frame(&est, &truth);
     // The first two pushes start the search and build the tracker's pipelines (a second on
     // a loaded machine: lavapipe compiles shaders on the CPU); from the third on, a push is
     // the steady state a camera sees.
-    let steady = &push_s[2..];
-    let mut sorted = steady.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let (median, longest) = (sorted[sorted.len() / 2], sorted[sorted.len() - 1]);
+    let median = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let steady = median(&push_s[2..]);
+    let waiting = median(&offline_s[2..]);
     eprintln!(
-        "threaded: {err:?}\n{:?}\npush took median {:.1} ms, longest {:.1} ms after the first two: {:?}",
+        "threaded: {err:?}\n{:?}\npush took median {:.1} ms after the first two (a push that \
+         waits for its match: {:.1} ms): {:?}",
         loc.stats(),
-        1e3 * median,
-        1e3 * longest,
+        1e3 * steady,
+        1e3 * waiting,
         push_s
             .iter()
             .map(|s| (s * 1e4).round() / 10.0)
             .collect::<Vec<_>>()
     );
-    // Never waits: a push tracks the frame and returns, whatever the matcher thread is
-    // doing; a push that queued behind the matches or a stalled matcher would hold the frame
-    // for seconds. Measured on lavapipe with another test running: median 91–93 ms, longest
-    // 154–330 ms, against 233 ms for a push that waits for its own match (offline).
-    // PUSH_BOUND_S, three times the longest, leaves room for a loaded 2-core CI machine; on
-    // lavapipe the GPU's work is CPU time, so a tighter bound would measure the machine's
-    // load rather than the localizer.
-    const PUSH_BOUND_S: f64 = 1.0;
+    // Never waits: a push that asks for a mosaic match returns while that match is still
+    // in flight (the matcher thread has not folded it in), whatever the machine's load; a
+    // push that waited for its match would return with it counted.
+    let mut asked = 0;
+    for (k, w) in counts.windows(2).enumerate() {
+        let ((req0, _), (req1, done1)) = (w[0], w[1]);
+        if req1 > req0 {
+            asked += 1;
+            assert!(
+                done1 < req1,
+                "push {} asked for a match and returned with it done: {counts:?}",
+                k + 1
+            );
+        }
+    }
     assert!(
-        longest < PUSH_BOUND_S,
-        "a push took {:.0} ms: {push_s:?}",
-        1e3 * longest
+        asked >= 2,
+        "only {asked} pushes asked for a match: {counts:?}"
+    );
+    // And it costs less than a push that waits: the tracker's step against the tracker's
+    // step plus a mosaic match, in the same run, so the machine's load cancels. Measured on
+    // lavapipe with another test running: median 91–93 ms against 233 ms.
+    assert!(
+        steady < waiting,
+        "a threaded push took {:.0} ms (median), one that waits for its match {:.0} ms: \
+         {push_s:?}",
+        1e3 * steady,
+        1e3 * waiting
     );
     assert!(loc.stats().matches_done >= 1, "no match came back");
     assert!(err.iter().flatten().all(|e| *e <= 3.0), "{err:?}");
