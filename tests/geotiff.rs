@@ -305,8 +305,13 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
         std::fs::read_to_string(user.join("notes.txt")).expect("the user's file is kept"),
         "mine"
     );
-    mosaicnav::output::check_replaceable(&tiles_dir, true, &mosaicnav::mosaic::xyz::XYZ_OUTPUT, &[])
-        .expect("our tile folder is ours to replace");
+    mosaicnav::output::check_replaceable(
+        &tiles_dir,
+        true,
+        &mosaicnav::mosaic::xyz::XYZ_OUTPUT,
+        &[],
+    )
+    .expect("our tile folder is ours to replace");
 
     // --force recognises a map holding mosaic.tif as ours; --origin needs a metric map, and
     // --geotiff; both are refused before any work.

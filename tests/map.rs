@@ -320,7 +320,10 @@ fn plan_on_a_map_folder_keeps_to_its_covered_region() {
 #[test]
 fn a_map_past_the_image_crates_default_decode_limit_loads_and_plans() {
     const N: u32 = 13_600;
-    assert!(u64::from(N) * u64::from(N) * 3 > 512 << 20, "not past the old limit");
+    assert!(
+        u64::from(N) * u64::from(N) * 3 > 512 << 20,
+        "not past the old limit"
+    );
     let root = scratch("map-large");
     std::fs::create_dir_all(&root).expect("scratch");
     write_valid(&root.join("small"));
@@ -364,7 +367,10 @@ fn a_map_past_the_image_crates_default_decode_limit_loads_and_plans() {
         .output()
         .expect("the binary runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "plan --map on the large map: {stderr}");
+    assert!(
+        out.status.success(),
+        "plan --map on the large map: {stderr}"
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
     let path: Vec<[f64; 2]> = serde_json::from_value(v["path"].clone()).expect("path points");
     // Within one planning cell of the goal.

@@ -32,18 +32,18 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::geotiff::{GeoTiffError, GeoTiffOptions, GeoTiffReport, GeoTiffWriter, Georef};
-use super::pyramid::planes_to_rgba;
-use super::xyz::{XYZ_OUTPUT, XyzError, XyzReport, XyzWriter};
 use super::map::{
     MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, from_rows,
     to_rows, write_map_into_8bit,
 };
+use super::pyramid::planes_to_rgba;
 use super::render::illumination::Form;
 use super::render::quality::{self, PairQuality};
 use super::render::{
     self, Canvas, Canvas8, IlluminationConfig, RenderConfig, RenderError, RenderFrame, RenderInfo,
     Renderer, TileSink,
 };
+use super::xyz::{XYZ_OUTPUT, XyzError, XyzReport, XyzWriter};
 use super::{FrameSource, FrameStatus, FrameStore, MosaicConfig, MosaicError, MosaicGeometry};
 use crate::geometry::camera::{CameraError, Intrinsics};
 use crate::geometry::{Homography, normalize};

@@ -34,9 +34,9 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
-use crate::geometry::Homography;
 pub use super::pyramid::halve_rgba;
 use super::pyramid::{DoneTile, Pyramid, planes_to_rgba};
+use crate::geometry::Homography;
 use crate::mosaic::render::TileSink;
 
 /// The TIFF's tile side, pixels (GDAL's and QGIS's usual block; a multiple of 16 as TIFF

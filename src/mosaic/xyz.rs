@@ -276,7 +276,10 @@ mod tests {
         assert_eq!(r.tiles, 6 + 2 + 1);
         assert!(dir.join("2/2/1.png").is_file() && dir.join("0/0/0.png").is_file());
         check_replaceable(&dir, true, &XYZ_OUTPUT, &[]).expect("ours");
-        assert!(check_replaceable(&dir, false, &XYZ_OUTPUT, &[]).is_err(), "needs --force");
+        assert!(
+            check_replaceable(&dir, false, &XYZ_OUTPUT, &[]).is_err(),
+            "needs --force"
+        );
         // A user's file two folders down, or a folder that is not a number, makes it not ours.
         std::fs::write(dir.join("2/1/notes.txt"), "mine").unwrap();
         assert!(check_replaceable(&dir, true, &XYZ_OUTPUT, &[]).is_err());
