@@ -33,7 +33,7 @@ use serde::Serialize;
 
 use super::geotiff::{GeoTiffError, GeoTiffOptions, GeoTiffReport, GeoTiffWriter, Georef};
 use super::map::{
-    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, PoseRecord, ReferenceScale, from_rows,
+    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, MapRaster, PoseRecord, ReferenceScale, from_rows,
     to_rows, write_map_into_8bit,
 };
 use super::pyramid::planes_to_rgba;
@@ -532,6 +532,7 @@ pub fn map_for(
         blend: blend.to_string(),
         model_selection: geometry.model_selection.clone(),
         planar_fit: geometry.planar_fit.clone(),
+        raster: MapRaster::Png,
     }
 }
 

@@ -243,6 +243,22 @@ pub struct MapFile {
     /// before the figure existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub planar_fit: Option<super::model_choice::PlanarFit>,
+    /// Which files hold the map's pixels ([`MapRaster`]); maps written before the choice
+    /// existed are PNG maps.
+    #[serde(default)]
+    pub raster: MapRaster,
+}
+
+/// Which files hold a map's pixels.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MapRaster {
+    /// `mosaic.png` and `mask.png` (and `mosaic.tif` beside them when it was asked for).
+    #[default]
+    Png,
+    /// `mosaic.tif` alone, its alpha the coverage mask: a map too large for one PNG, built
+    /// tile by tile and read back a window at a time.
+    Tiff,
 }
 
 /// A loaded map.
@@ -568,6 +584,7 @@ mod tests {
             blend: "feather".into(),
             model_selection: None,
             planar_fit: None,
+            raster: MapRaster::Png,
         };
         (file, mosaic, mask)
     }

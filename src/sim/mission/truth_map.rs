@@ -9,7 +9,7 @@ use crate::geometry::Homography;
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::gpu::GpuContext;
 use crate::mission::MissionError;
-use crate::mosaic::map::{MAP_VERSION, MapFile, MapFrame, ReferenceScale, to_rows};
+use crate::mosaic::map::{MAP_VERSION, MapFile, MapFrame, MapRaster, ReferenceScale, to_rows};
 use crate::raster::{GreyImage, PlanarRgb};
 use crate::sim::SimError;
 use crate::sim::world::{GpuWorld, unpack_rgb};
@@ -126,6 +126,7 @@ pub fn truth_map(
         blend: "truth (world box-averaged)".into(),
         model_selection: None,
         planar_fit: None,
+        raster: MapRaster::Png,
     };
     Ok(crate::mosaic::map::write_map(
         dir, force, &file, &mosaic, &mask,
