@@ -253,11 +253,12 @@ pub fn run(
     let georef = tie_to_world(&map_dir, &survey_dir, camera)?;
     let map = Arc::new(Map::load(&map_dir)?);
     let mpp = map.file.metres_per_pixel.unwrap_or(f64::NAN);
-    let covered = map.mask.data.iter().filter(|&&v| v > 0.5).count() as f64;
+    let mask = map.mask_bytes()?;
+    let covered = mask.iter().filter(|&&v| v > 127).count() as f64;
 
     // 5. Goals and the mission.
     let planner = RoutePlanner::new(
-        ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
+        ImageView::new(map.width(), map.height(), &map.valid_mask()?),
         &RouteConfig::default(),
     )?;
     let goals = mission::clicked_goals(&map, &planner, LOOPS, PER_LOOP, GOAL_CLEARANCE_M)?;

@@ -49,7 +49,7 @@ pub enum LocalizeError {
 
 /// The prior's uncertainty when none is given: a quarter of the mosaic's longer side, px.
 pub fn default_radius_px(map: &Map) -> f64 {
-    0.25 * (map.mosaic.width as f64).max(map.mosaic.height as f64)
+    0.25 * (map.width() as f64).max(map.height() as f64)
 }
 
 /// A prior at `centre_px` with the frame's rotation in the mosaic `heading_deg` when known.

@@ -11,8 +11,8 @@
 
 use std::path::{Path, PathBuf};
 
-/// Rec. 601 luma weights (R, G, B).
-const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
+/// Rec. 601 luma weights of R, G and B (what every grey image of a colour one uses).
+pub const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
 
 /// Errors of image I/O.
 #[derive(Debug, thiserror::Error)]

@@ -390,7 +390,11 @@ fn a_short_mission_with_perfect_localization_reaches_every_goal_inside_the_map()
     }
     // Clicked-like goals for demos: all plannable, 0.5 m from the border, distinct.
     let planner = mosaicnav::control::RoutePlanner::new(
-        ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
+        ImageView::new(
+            map.mask().unwrap().width,
+            map.mask().unwrap().height,
+            &map.mask().unwrap().to_mask(),
+        ),
         &spec.mission.controller.route,
     )
     .expect("planner");
@@ -639,16 +643,23 @@ fn mission_cli_rejects_bad_input_before_the_mission_starts() {
     let mut file = map.file.clone();
     file.camera = None;
     let no_camera = root.join("no-camera");
-    write_map(&no_camera, false, &file, &map.mosaic, &map.mask).expect("write");
+    write_map(
+        &no_camera,
+        false,
+        &file,
+        &map.mosaic().unwrap(),
+        &map.mask().unwrap(),
+    )
+    .expect("write");
     // A map whose valid region is cut in two by a band at x = 120..136.
-    let mut mask = map.mask.clone();
+    let mut mask = map.mask().unwrap().clone();
     for y in 0..mask.height {
         for x in 120..136 {
             mask.data[y * mask.width + x] = 0.0;
         }
     }
     let split = root.join("split");
-    write_map(&split, false, &map.file, &map.mosaic, &mask).expect("write");
+    write_map(&split, false, &map.file, &map.mosaic().unwrap(), &mask).expect("write");
     let out = root.join("out");
     let o = out.to_str().expect("utf-8");
     let m = dir.to_str().expect("utf-8");
@@ -750,7 +761,10 @@ fn truth_map_cli_writes_the_world_box_averaged_over_a_disc_at_the_asked_scale() 
     assert!(stdout.contains("seed 8"), "{stdout}");
     let map = Map::load(&out).expect("a map folder that loads");
     // 1024 world px / the default downsample of 4, at 4 × 5 mm.
-    assert_eq!((map.mask.width, map.mask.height), (256, 256));
+    assert_eq!(
+        (map.mask().unwrap().width, map.mask().unwrap().height),
+        (256, 256)
+    );
     assert_eq!(map.file.metres_per_pixel, Some(0.02));
     let camera = map
         .file
@@ -759,7 +773,13 @@ fn truth_map_cli_writes_the_world_box_averaged_over_a_disc_at_the_asked_scale() 
     assert_eq!((camera.width, camera.height), (160, 120));
     // The valid region is the 2.3 m disc: π·2.3² m² / (0.02 m)² = 41 548 px, within 2 % (the
     // disc's 723 px rim, each rim pixel in or out by its centre).
-    let covered = map.mask.data.iter().filter(|&&v| v > 0.5).count() as f64;
+    let covered = map
+        .mask()
+        .unwrap()
+        .data
+        .iter()
+        .filter(|&&v| v > 0.5)
+        .count() as f64;
     let disc = std::f64::consts::PI * 2.3 * 2.3 / (0.02 * 0.02);
     assert!(
         (covered / disc - 1.0).abs() < 0.02,
@@ -991,7 +1011,10 @@ fn demo_cli_writes_the_survey_map_mission_and_report_readme_lists() {
     let map = Map::load(&out.join("map")).expect("map/ loads");
     assert!(map.file.camera.is_some() && map.file.h_mosaic_to_floor.is_some());
     assert_eq!(
-        (map.mask.width as f64, map.mask.height as f64),
+        (
+            map.mask().unwrap().width as f64,
+            map.mask().unwrap().height as f64
+        ),
         (num(build, "width"), num(build, "height"))
     );
     let area = num(&report, "mosaic_area_m2");

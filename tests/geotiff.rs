@@ -103,13 +103,18 @@ fn check_xyz_level(tiles: &Path, z: usize, rgba: &[u8], w: u32, h: u32) -> usize
     written
 }
 
-/// A simulated 8-frame survey built with the altitude (a metric map) and `--geotiff`, the
-/// render's tiles (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled
-/// from several: the GeoTIFF must say what map.json says and hold what the PNGs hold.
-#[test]
-fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_pixels() {
-    let Some(ctx) = gpu() else { return };
-    let dir = crate::common::scratch("geotiff-build");
+/// A simulated 8-frame survey (world seed 21, 320 × 240 frames) in `dir/survey`, built with
+/// the altitude (a metric map), `--geotiff` and `--tiles dir/tiles`, the render's tiles
+/// (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled from several.
+/// Returns the survey's frames, in order, the map folder and the build's summary.
+fn survey_and_build(
+    ctx: &mosaicnav::gpu::GpuContext,
+    dir: &Path,
+) -> (
+    Vec<PathBuf>,
+    PathBuf,
+    mosaicnav::mosaic::build::BuildSummary,
+) {
     let survey_dir = dir.join("survey");
     let opts = SurveyOptions {
         world: WorldSource::Procedural(WorldSpec {
@@ -150,7 +155,7 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
     let summary = build(
         ctx,
         &BuildOptions {
-            inputs,
+            inputs: inputs.clone(),
             out: map_dir.clone(),
             force: false,
             mosaic: MosaicConfig::default(),
@@ -168,6 +173,17 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
         &Quiet,
     )
     .expect("build");
+    (inputs, map_dir, summary)
+}
+
+/// The built survey of [`survey_and_build`]: the GeoTIFF must say what map.json says and hold
+/// what the PNGs hold.
+#[test]
+fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_pixels() {
+    let Some(ctx) = gpu() else { return };
+    let dir = crate::common::scratch("geotiff-build");
+    let survey_dir = dir.join("survey");
+    let (_, map_dir, summary) = survey_and_build(ctx, &dir);
     let report = summary.geotiff.expect("the summary reports the GeoTIFF");
     let tif = map_dir.join("mosaic.tif");
     assert_eq!(report.path, tif);
@@ -449,5 +465,122 @@ fn a_geotiff_placed_on_earth_reads_as_a_transverse_mercator_and_bigtiff_opens() 
     if let Some(d) = first_difference(&back, &rgba, w) {
         panic!("BigTIFF pixels differ at {d:?}");
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The same built map read back two ways, decoded whole from its PNGs and a window at a time
+/// from its `mosaic.tif` (what `Map::load` does for maps too large for memory or a PNG): the
+/// same grey pixels, the same mask, and the survey's frames localized offline on each land on
+/// the same homographies.
+#[test]
+fn a_map_read_from_its_tiff_a_window_at_a_time_holds_and_localizes_as_its_pngs() {
+    use mosaicnav::mosaic::map::{Map, MapPixels};
+    use mosaicnav::nav::{Localizer, LocalizerConfig, Prior};
+    use std::sync::Arc;
+    let Some(ctx) = crate::common::gpu_arc() else {
+        return;
+    };
+    let dir = crate::common::scratch("geotiff-tiled-reader");
+    let (inputs, map_dir, _) = survey_and_build(&ctx, &dir);
+    let whole = Arc::new(Map::load(&map_dir).expect("the map in memory"));
+    let tiled = Arc::new(Map::load_tiled(&map_dir).expect("the map from its TIFF"));
+    assert!(matches!(whole.pixels(), MapPixels::InMemory { .. }));
+    assert!(matches!(tiled.pixels(), MapPixels::Tiled(_)));
+    let (w, h) = (whole.width(), whole.height());
+    assert_eq!((tiled.width(), tiled.height()), (w, h));
+    assert!(tiled.levels() > 1, "the TIFF has overviews");
+
+    // Both convert the same 8-bit codes with the same weights: equal to f32 rounding (1e-6;
+    // one code step is 4e-3).
+    for &(x0, y0, ww, hh) in &[
+        (0, 0, w, h),
+        (w / 3, h / 5, 300, 200),
+        (w - 37, h - 19, 37, 19),
+    ] {
+        let a = whole.grey_window(x0, y0, ww, hh).expect("window in memory");
+        let b = tiled
+            .grey_window(x0, y0, ww, hh)
+            .expect("window from tiles");
+        let worst = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst <= 1e-6,
+            "window {ww}×{hh} at ({x0}, {y0}) differs by {worst}"
+        );
+    }
+    assert!(
+        whole.grey_window(w - 10, 0, 11, 5).is_err(),
+        "a window off the map is refused"
+    );
+    assert_eq!(
+        whole.mask_bytes().expect("mask"),
+        tiled.mask_bytes().expect("alpha")
+    );
+    let mut points = 0;
+    for y in (0..h).step_by(7) {
+        for x in (0..w).step_by(7) {
+            let (fx, fy) = (x as f64, y as f64);
+            assert_eq!(whole.covered(fx, fy), tiled.covered(fx, fy), "({x}, {y})");
+            points += usize::from(whole.covered(fx, fy));
+        }
+    }
+    assert!(points > 1000, "only {points} covered points compared");
+
+    let first = whole.file.frames[0]
+        .h_frame_to_mosaic
+        .map(|r| mosaicnav::mosaic::map::from_rows(&r))
+        .expect("frame 0 registered");
+    let c = mosaicnav::geometry::transfer(&first, &nalgebra::Point2::new(159.5, 119.5))
+        .expect("frame 0's centre");
+    let prior = Prior {
+        centre_px: [c.x + 8.0, c.y - 8.0],
+        radius_px: 30.0,
+        heading_rad: Some(first[(1, 0)].atan2(first[(0, 0)])),
+        scale: None,
+    };
+    let mut compared = 0;
+    let mut runs: Vec<Vec<Option<[f64; 2]>>> = Vec::new();
+    for map in [&whole, &tiled] {
+        let mut loc = Localizer::new(
+            Arc::clone(&ctx),
+            Arc::clone(map),
+            LocalizerConfig::offline(),
+        )
+        .expect("localizer");
+        loc.start(prior).expect("prior");
+        let mut centres = Vec::new();
+        for (k, p) in inputs.iter().enumerate() {
+            let frame = mosaicnav::raster::load_grey(p).expect("frame");
+            let e = loc.push(k as f64 * 0.5, &frame).expect("push");
+            centres.push(e.centre_px.filter(|_| e.ok));
+        }
+        runs.push(centres);
+    }
+    for (k, (a, b)) in runs[0].iter().zip(&runs[1]).enumerate() {
+        // The same pixels through the same kernels: the same outcome, and the same answer to
+        // well under a thousandth of a pixel.
+        match (a, b) {
+            (Some(a), Some(b)) => {
+                let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+                assert!(
+                    d <= 1e-3,
+                    "frame {k}: {a:?} in memory, {b:?} tiled ({d} px)"
+                );
+                compared += 1;
+            }
+            (None, None) => {}
+            _ => panic!("frame {k}: {a:?} in memory but {b:?} tiled"),
+        }
+    }
+    // The lawnmower's turn may lose a frame on both; most must be compared.
+    assert!(
+        compared * 4 >= inputs.len() * 3,
+        "only {compared} of {} frames localized on both: {runs:?}",
+        inputs.len()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

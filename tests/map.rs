@@ -84,7 +84,10 @@ fn maps_that_break_a_rule_are_refused_by_name() {
     let control = root.join("valid");
     write_valid(&control);
     let map = Map::load(&control).expect("the valid map loads");
-    assert_eq!((map.mosaic.width, map.mosaic.height), (W, H));
+    assert_eq!(
+        (map.mosaic().unwrap().width, map.mosaic().unwrap().height),
+        (W, H)
+    );
 
     type Break = Box<dyn Fn(&Path)>;
     let edit = |f: fn(&mut serde_json::Value)| -> Break {
@@ -347,7 +350,7 @@ fn a_map_past_the_image_crates_default_decode_limit_loads_and_plans() {
     {
         let map = Map::load(&dir).expect("a map past 512 MiB loads");
         assert_eq!(
-            (map.mosaic.width, map.mosaic.height),
+            (map.mosaic().unwrap().width, map.mosaic().unwrap().height),
             (N as usize, N as usize)
         );
         let c = f64::from(N) / 2.0;
@@ -356,8 +359,8 @@ fn a_map_past_the_image_crates_default_decode_limit_loads_and_plans() {
         // (within 1e-6: the conversion's last bit; one code step is 4e-3).
         let n = (N * N) as usize;
         let at = 7 * N as usize + 300;
-        assert!((map.mosaic.data[at] - 44.0 / 255.0).abs() < 1e-6);
-        assert!((map.mosaic.data[n + at] - 7.0 / 255.0).abs() < 1e-6);
+        assert!((map.mosaic().unwrap().data[at] - 44.0 / 255.0).abs() < 1e-6);
+        assert!((map.mosaic().unwrap().data[n + at] - 7.0 / 255.0).abs() < 1e-6);
     }
     let (from, to) = (format!("{0},{0}", N / 2), format!("{0},{0}", N / 2 + 2000));
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_mosaicnav"))

@@ -465,12 +465,12 @@ fn build_and_compare(
         .map(|h| h.try_inverse().expect("invertible"))
         .collect();
     let margin = 6.0;
-    let (mw, mh) = (map.mosaic.width, map.mosaic.height);
+    let (mw, mh) = (map.mosaic().unwrap().width, map.mosaic().unwrap().height);
     let bilinear = |c: usize, x: f64, y: f64| world_sample(&world, c, x, y);
     let mut pairs: Vec<([f64; 3], [f64; 3])> = Vec::new();
     for y in 0..mh {
         for x in 0..mw {
-            if map.mask.data[y * mw + x] < 0.5 {
+            if map.mask().unwrap().data[y * mw + x] < 0.5 {
                 continue;
             }
             let p = nalgebra::Point2::new(x as f64, y as f64);
@@ -493,8 +493,9 @@ fn build_and_compare(
             else {
                 continue;
             };
-            let m: [f64; 3] =
-                std::array::from_fn(|c| f64::from(map.mosaic.data[c * mw * mh + y * mw + x]));
+            let m: [f64; 3] = std::array::from_fn(|c| {
+                f64::from(map.mosaic().unwrap().data[c * mw * mh + y * mw + x])
+            });
             pairs.push((m, [ref_rgb[0], ref_rgb[1], ref_rgb[2]]));
         }
     }
@@ -1100,8 +1101,8 @@ fn a_map_wider_than_one_tile_meets_the_world_across_the_tile_seam() {
     let map = Map::load(&out).expect("map loads");
     let world = load_rgb(&dir.join("world.png")).expect("world");
     let g = mosaic_to_world(&map, frames);
-    let (mw, mh) = (map.mosaic.width, map.mosaic.height);
-    let covered = |x: usize, y: usize| map.mask.data[y * mw + x] > 0.5;
+    let (mw, mh) = (map.mosaic().unwrap().width, map.mosaic().unwrap().height);
+    let covered = |x: usize, y: usize| map.mask().unwrap().data[y * mw + x] > 0.5;
     // Mean absolute difference to the world (grey levels, all channels) over the covered
     // pixels of columns x0..x1, and how many were compared.
     let mae = |x0: usize, x1: usize| -> (f64, usize) {
@@ -1118,7 +1119,7 @@ fn a_map_wider_than_one_tile_meets_the_world_across_the_tile_seam() {
                 else {
                     continue;
                 };
-                let m = |c: usize| f64::from(map.mosaic.data[c * mw * mh + y * mw + x]);
+                let m = |c: usize| f64::from(map.mosaic().unwrap().data[c * mw * mh + y * mw + x]);
                 sum += (0..3).map(|c| (m(c) - r[c]).abs()).sum::<f64>() / 3.0 * 255.0;
                 n += 1;
             }

@@ -230,10 +230,13 @@ impl Watcher {
 /// Path length of the library planner's path from `from` to `to` (cell centres joined,
 /// mosaic px) and its cost: what the station must report for the same leg.
 fn library_leg(map: &Map, from: [f64; 2], to: [f64; 2]) -> (f64, f64) {
-    let mask = map.mask.to_mask();
+    let mask = map.mask().unwrap().to_mask();
     let cfg = RouteConfig::default();
-    let planner =
-        RoutePlanner::new(ImageView::new(map.mask.width, map.mask.height, &mask), &cfg).unwrap();
+    let planner = RoutePlanner::new(
+        ImageView::new(map.mask().unwrap().width, map.mask().unwrap().height, &mask),
+        &cfg,
+    )
+    .unwrap();
     let p = plan_on_map(
         &planner.cost,
         (from[0], from[1]),
@@ -458,9 +461,10 @@ fn bad_requests_get_clear_4xx_answers_and_no_file_is_ever_served() {
     let tile = image::load_from_memory(&b).unwrap().to_rgb8();
     assert_eq!(tile.dimensions(), (256, 256));
     let map = Map::load(dir).unwrap();
-    let n = map.mosaic.width * map.mosaic.height;
+    let n = map.mosaic().unwrap().width * map.mosaic().unwrap().height;
     let (x, y) = (77usize, 140usize);
-    let want = (map.mosaic.data[n + y * map.mosaic.width + x] * 255.0).round();
+    let want =
+        (map.mosaic().unwrap().data[n + y * map.mosaic().unwrap().width + x] * 255.0).round();
     // ±1 grey level: the tile is the mosaic's own 8-bit value (rounding of the f32 copy).
     assert!((f32::from(tile.get_pixel(x as u32, y as u32)[1]) - want).abs() <= 1.0);
     for layer in ["valid", "cost"] {
@@ -912,7 +916,7 @@ fn in_a_browser_the_page_shows_the_mosaic_plans_clicked_goals_and_shows_the_miss
     let right = right.as_f64().unwrap();
     let start = start_of(srv.addr());
     let (mut seen, mut want) = (Vec::new(), Vec::new());
-    let n = map.mosaic.width * map.mosaic.height;
+    let n = map.mosaic().unwrap().width * map.mosaic().unwrap().height;
     for gy in 0..20 {
         for gx in 0..20 {
             let m = [40.0 + gx as f64 * 9.0, 40.0 + gy as f64 * 9.0];
@@ -925,7 +929,9 @@ fn in_a_browser_the_page_shows_the_mosaic_plans_clicked_goals_and_shows_the_miss
             let Some(px) = q else { continue };
             seen.push(f64::from(px[1]));
             let (x, y) = (m[0] as usize, m[1] as usize);
-            want.push(f64::from(map.mosaic.data[n + y * map.mosaic.width + x]));
+            want.push(f64::from(
+                map.mosaic().unwrap().data[n + y * map.mosaic().unwrap().width + x],
+            ));
         }
     }
     assert!(seen.len() > 200, "{} sample points on screen", seen.len());

@@ -97,7 +97,7 @@ fn spec(a: &MissionArgs, map: &Map) -> Result<SimSpec> {
             // Clicked-like goals: 3 loops of 5 points, 1 m from the border.
             let route = mosaicnav::control::RouteConfig::default();
             let planner = mosaicnav::control::RoutePlanner::new(
-                ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
+                ImageView::new(map.width(), map.height(), &map.valid_mask()?),
                 &route,
             )?;
             clicked_goals(map, &planner, 3, 5, 1.0)?

@@ -8,7 +8,7 @@ use anyhow::{Context, Result, bail};
 use clap::ArgGroup;
 use serde_json::json;
 
-use mosaicnav::mosaic::map::{MASK_PNG, MOSAIC_PNG, MapFile};
+use mosaicnav::mosaic::map::{MASK_PNG, MOSAIC_PNG, MOSAIC_TIF, Map, MapFile, MapRaster};
 use mosaicnav::output::{FileKind, check_file_replaceable};
 use mosaicnav::plan::cost::{CostConfig, build_cost_map};
 use mosaicnav::plan::planner::{Plan, plan_on_cost, plan_on_map};
@@ -112,14 +112,42 @@ fn plan_mask(
     limits: &raster::ImageLimits,
 ) -> Result<(Plan, Grid<f64>, usize, Option<PlanarRgb>)> {
     let (mask, w, h) = load_mask(mask_path, "valid mask", limits)?;
+    let (p, cost, scale) = plan_valid(
+        &mask,
+        w,
+        h,
+        &mask_path.display().to_string(),
+        req,
+        waypoint_cfg,
+    )?;
+    let background = if req.plot.is_some() {
+        let pic = mosaic_path
+            .filter(|m| m.is_file())
+            .unwrap_or_else(|| mask_path.to_path_buf());
+        Some(raster::load_rgb_within(&pic, limits)?)
+    } else {
+        None
+    };
+    Ok((p, cost, scale, background))
+}
+
+/// Plans over a valid mask (1: valid) of `w` × `h` pixels, named `what` in errors: the plan,
+/// the cost grid and its scale.
+fn plan_valid(
+    mask: &[u8],
+    w: usize,
+    h: usize,
+    what: &str,
+    req: &PlanRequest,
+    waypoint_cfg: &WaypointConfig,
+) -> Result<(Plan, Grid<f64>, usize)> {
     let avoid = match &req.avoid {
         Some(p) => {
             let (a, aw, ah) = load_mask(p, "avoid mask", &raster::ImageLimits::MASK)?;
             if (aw, ah) != (w, h) {
                 bail!(
-                    "the avoid mask {} is {aw}×{ah} but the valid mask {} is {w}×{h}",
+                    "the avoid mask {} is {aw}×{ah} but the valid mask {what} is {w}×{h}",
                     p.display(),
-                    mask_path.display()
                 );
             }
             Some(a)
@@ -131,21 +159,13 @@ fn plan_mask(
         ..CostConfig::default()
     };
     let map = build_cost_map(
-        ImageView::new(w, h, &mask),
+        ImageView::new(w, h, mask),
         avoid.as_deref().map(|a| ImageView::new(w, h, a)),
         &config,
     )
-    .with_context(|| format!("cost map of {}", mask_path.display()))?;
+    .with_context(|| format!("cost map of {what}"))?;
     let p = plan_on_map(&map, req.from, req.to, waypoint_cfg)?;
-    let background = if req.plot.is_some() {
-        let pic = mosaic_path
-            .filter(|m| m.is_file())
-            .unwrap_or_else(|| mask_path.to_path_buf());
-        Some(raster::load_rgb_within(&pic, limits)?)
-    } else {
-        None
-    };
-    Ok((p, map.cost, map.scale, background))
+    Ok((p, map.cost, map.scale))
 }
 
 fn plan(req: &PlanRequest, json: bool) -> Result<()> {
@@ -154,7 +174,7 @@ fn plan(req: &PlanRequest, json: bool) -> Result<()> {
     let mut inputs: Vec<PathBuf> = req.avoid.iter().cloned().collect();
     match &req.source {
         Source::Cost(p) | Source::Mask(p) => inputs.push(p.clone()),
-        Source::Map(d) => inputs.extend([d.join(MASK_PNG), d.join(MOSAIC_PNG)]),
+        Source::Map(d) => inputs.extend([d.join(MASK_PNG), d.join(MOSAIC_PNG), d.join(MOSAIC_TIF)]),
     }
     let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
     if let Some(p) = &req.save_cost {
@@ -167,31 +187,41 @@ fn plan(req: &PlanRequest, json: bool) -> Result<()> {
         bail!("--save-cost and --plot name the same file");
     }
     // (plan, cost grid, scale, picture for --plot)
-    let (result, cost, scale, background): (Plan, Grid<f64>, usize, Option<PlanarRgb>) =
-        match &req.source {
-            Source::Cost(path) => {
-                let cost = npy::read_npy(path)
-                    .with_context(|| format!("reading the cost grid {}", path.display()))?
-                    .into_f64();
-                let p = plan_on_cost(&cost, req.from, req.to, &waypoint_cfg)?;
-                (p, cost, 1, None)
-            }
-            Source::Mask(path) => {
-                plan_mask(path, None, req, &waypoint_cfg, &raster::ImageLimits::MASK)?
-            }
-            Source::Map(dir) => {
-                // The rasters must have the size map.json declares (checked from headers).
-                let file = MapFile::read(dir)?;
-                let limits = raster::ImageLimits::exactly("map's mask", file.width, file.height);
-                plan_mask(
-                    &dir.join(MASK_PNG),
-                    Some(dir.join(MOSAIC_PNG)),
-                    req,
-                    &waypoint_cfg,
-                    &limits,
-                )?
-            }
-        };
+    let (result, cost, scale, background): (Plan, Grid<f64>, usize, Option<PlanarRgb>) = match &req
+        .source
+    {
+        Source::Cost(path) => {
+            let cost = npy::read_npy(path)
+                .with_context(|| format!("reading the cost grid {}", path.display()))?
+                .into_f64();
+            let p = plan_on_cost(&cost, req.from, req.to, &waypoint_cfg)?;
+            (p, cost, 1, None)
+        }
+        Source::Mask(path) => {
+            plan_mask(path, None, req, &waypoint_cfg, &raster::ImageLimits::MASK)?
+        }
+        Source::Map(dir) if MapFile::read(dir)?.raster == MapRaster::Tiff => {
+            // A tiled map: its mask is read from mosaic.tif's alpha, band by band; the
+            // --plot figure shows the valid region (the whole mosaic is not loaded).
+            let map = Map::load_tiled(dir)?;
+            let what = dir.join(MOSAIC_TIF).display().to_string();
+            let (w, h) = (map.width(), map.height());
+            let (p, cost, scale) = plan_valid(&map.valid_mask()?, w, h, &what, req, &waypoint_cfg)?;
+            (p, cost, scale, None)
+        }
+        Source::Map(dir) => {
+            // The rasters must have the size map.json declares (checked from headers).
+            let file = MapFile::read(dir)?;
+            let limits = raster::ImageLimits::exactly("map's mask", file.width, file.height);
+            plan_mask(
+                &dir.join(MASK_PNG),
+                Some(dir.join(MOSAIC_PNG)),
+                req,
+                &waypoint_cfg,
+                &limits,
+            )?
+        }
+    };
     if let Some(path) = &req.save_cost {
         npy::write_npy_f64(path, &cost)?;
     }

@@ -169,9 +169,9 @@ fn start(
         }
         (None, None) => 0.0,
     };
-    let mask = map.mask.to_mask();
+    let mask = map.valid_mask()?;
     let planner = RoutePlanner::new(
-        ImageView::new(map.mask.width, map.mask.height, &mask),
+        ImageView::new(map.width(), map.height(), &mask),
         &spec.controller.route,
     )?;
     planner.check("start", start_px)?;
@@ -216,11 +216,11 @@ pub fn clicked_goals(
     per_loop: usize,
     clearance_m: f64,
 ) -> Result<Vec<[f64; 2]>, MissionError> {
-    let m = &map.mask;
+    let (m, w) = (map.mask_bytes()?, map.width());
     let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
-    for y in 0..m.height {
-        for x in 0..m.width {
-            if m.data[y * m.width + x] > 0.5 {
+    for y in 0..map.height() {
+        for x in 0..w {
+            if m[y * w + x] > 127 {
                 sx += x as f64;
                 sy += y as f64;
                 n += 1.0;
@@ -249,7 +249,7 @@ pub fn clicked_goals(
         for k in 0..per_loop {
             let a = phase + std::f64::consts::TAU * k as f64 / per_loop as f64;
             // Walk inwards along the ray until the clearance holds, then a loop's share of it.
-            let mut r = m.width.max(m.height) as f64;
+            let mut r = w.max(map.height()) as f64;
             while r > 0.0 && !ok([cx + r * a.cos(), cy + r * a.sin()]) {
                 r -= 2.0;
             }

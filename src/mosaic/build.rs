@@ -33,8 +33,8 @@ use serde::Serialize;
 
 use super::geotiff::{GeoTiffError, GeoTiffOptions, GeoTiffReport, GeoTiffWriter, Georef};
 use super::map::{
-    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, MapRaster, PoseRecord, ReferenceScale, from_rows,
-    to_rows, write_map_into_8bit,
+    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, MapRaster, PoseRecord, ReferenceScale,
+    from_rows, to_rows, write_map_into_8bit,
 };
 use super::pyramid::planes_to_rgba;
 use super::render::illumination::Form;

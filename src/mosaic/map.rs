@@ -17,6 +17,8 @@ use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::output::{OutputError, OutputKind, StagedDir};
 use crate::raster::{GreyImage, ImageLimits, PlanarRgb, RasterError};
 
+use super::tiled::TiledMosaic;
+
 /// The map format this build writes and reads.
 pub const MAP_VERSION: u32 = 1;
 /// Name of the map's description in a map folder.
@@ -59,6 +61,22 @@ pub enum MapError {
         /// What the system reports available (Linux `MemAvailable`), MiB.
         available_mib: u64,
     },
+    /// The map's pixels are read a window at a time (a tiled map) and what was asked needs
+    /// them whole.
+    #[error(
+        "{path} is a {width}×{height} map read a window at a time from its {MOSAIC_TIF}; this needs the whole mosaic in memory"
+    )]
+    NotInMemory {
+        /// The map folder.
+        path: PathBuf,
+        /// Map width, pixels.
+        width: u32,
+        /// Map height, pixels.
+        height: u32,
+    },
+    /// Its tiled mosaic could not be read.
+    #[error(transparent)]
+    Tiled(#[from] super::tiled::TiledError),
     /// The folder is not a map (missing files, wrong kinds).
     #[error("{path} is not a map directory: {why}")]
     NotAMap {
@@ -317,44 +335,293 @@ impl MapFile {
     }
 }
 
-/// A map loaded from its folder: the description, the mosaic and its coverage mask.
+/// A map loaded from its folder: the description and its pixels.
 #[derive(Clone, Debug)]
 pub struct Map {
     /// The map's directory.
     pub dir: PathBuf,
     /// What map.json says.
     pub file: MapFile,
-    /// mosaic.png, f32 in [0, 1].
-    pub mosaic: PlanarRgb,
-    /// 1.0 where covered, 0.0 elsewhere.
-    pub mask: GreyImage,
+    pixels: MapPixels,
+}
+
+/// Where a loaded map's pixels are: decoded whole (a PNG map that fits in memory), or read a
+/// window at a time from its tiled `mosaic.tif` ([`super::tiled`]): a map too large for a
+/// PNG, or a PNG map too large for this machine's memory that has its GeoTIFF beside it.
+#[derive(Clone, Debug)]
+pub enum MapPixels {
+    /// The whole mosaic (f32 in [0, 1]) and its mask (1.0 covered, 0.0 elsewhere).
+    InMemory {
+        /// mosaic.png.
+        mosaic: PlanarRgb,
+        /// mask.png.
+        mask: GreyImage,
+    },
+    /// mosaic.tif, RGBA, its alpha the mask.
+    Tiled(std::sync::Arc<TiledMosaic>),
 }
 
 impl Map {
     /// Reads and checks a map directory. The rasters are checked against the size map.json
-    /// declares from their headers, before they are decoded.
+    /// declares from their headers, before they are decoded. A PNG map is decoded whole when
+    /// it fits in the memory available; one that does not, and every `raster: "tiff"` map,
+    /// is read from mosaic.tif a window at a time.
     pub fn load(dir: &Path) -> Result<Self, MapError> {
         let file = MapFile::read(dir)?;
         let (w, h) = (file.width, file.height);
-        // A map too large for this machine is refused by name, before anything is decoded,
-        // rather than ended by the kernel's out-of-memory killer halfway through.
-        fits_in_memory(dir, w, h, available_memory_bytes())?;
-        let mosaic = crate::raster::load_rgb_within(
-            &dir.join(MOSAIC_PNG),
-            &ImageLimits::exactly("map's mosaic", w, h),
-        )?;
-        let mask = crate::raster::load_grey_within(
-            &dir.join(MASK_PNG),
-            &ImageLimits::exactly("map's mask", w, h),
-        )?;
+        let tif = dir.join(MOSAIC_TIF);
+        let fits = fits_in_memory(dir, w, h, available_memory_bytes());
+        let pixels = match (file.raster, fits) {
+            (MapRaster::Png, Ok(())) => MapPixels::InMemory {
+                mosaic: crate::raster::load_rgb_within(
+                    &dir.join(MOSAIC_PNG),
+                    &ImageLimits::exactly("map's mosaic", w, h),
+                )?,
+                mask: crate::raster::load_grey_within(
+                    &dir.join(MASK_PNG),
+                    &ImageLimits::exactly("map's mask", w, h),
+                )?,
+            },
+            // A map too large for this machine is refused by name, before anything is
+            // decoded, rather than ended by the kernel's out-of-memory killer halfway through
+            // — unless its GeoTIFF can serve it a window at a time.
+            (MapRaster::Png, Err(e)) if !tif.is_file() => return Err(e),
+            (MapRaster::Png, Err(_)) | (MapRaster::Tiff, _) => {
+                if file.raster == MapRaster::Tiff && !tif.is_file() {
+                    return Err(MapError::NotAMap {
+                        path: dir.to_path_buf(),
+                        why: format!(
+                            "{MAP_JSON} says its pixels are in {MOSAIC_TIF}, which is missing"
+                        ),
+                    });
+                }
+                MapPixels::Tiled(std::sync::Arc::new(TiledMosaic::open(&tif, w, h)?))
+            }
+        };
+        Self::from_parts(dir, file, pixels)
+    }
+
+    /// Reads a map from its `mosaic.tif` a window at a time, whatever its size (a PNG map
+    /// must have been built with `--geotiff`): what [`Map::load`] does for a map too large
+    /// for memory, on demand.
+    pub fn load_tiled(dir: &Path) -> Result<Self, MapError> {
+        let file = MapFile::read(dir)?;
+        let tiled = TiledMosaic::open(&dir.join(MOSAIC_TIF), file.width, file.height)?;
+        Self::from_parts(dir, file, MapPixels::Tiled(std::sync::Arc::new(tiled)))
+    }
+
+    /// A map of pixels already decoded (the simulator's truth maps, tests).
+    pub fn in_memory(
+        dir: &Path,
+        file: MapFile,
+        mosaic: PlanarRgb,
+        mask: GreyImage,
+    ) -> Result<Self, MapError> {
+        Self::from_parts(dir, file, MapPixels::InMemory { mosaic, mask })
+    }
+
+    fn from_parts(dir: &Path, file: MapFile, pixels: MapPixels) -> Result<Self, MapError> {
         let map = Self {
             dir: dir.to_path_buf(),
             file,
-            mosaic,
-            mask,
+            pixels,
         };
         map.check()?;
         Ok(map)
+    }
+
+    /// Where the pixels are.
+    pub fn pixels(&self) -> &MapPixels {
+        &self.pixels
+    }
+
+    /// Width of the mosaic, pixels.
+    pub fn width(&self) -> usize {
+        self.file.width as usize
+    }
+
+    /// Height of the mosaic, pixels.
+    pub fn height(&self) -> usize {
+        self.file.height as usize
+    }
+
+    /// The whole mosaic, when it is in memory; what needs it whole (`serve`'s tiles, figures
+    /// of the full map) names the map that is not.
+    pub fn mosaic(&self) -> Result<&PlanarRgb, MapError> {
+        match &self.pixels {
+            MapPixels::InMemory { mosaic, .. } => Ok(mosaic),
+            MapPixels::Tiled(_) => Err(self.not_in_memory()),
+        }
+    }
+
+    /// The whole coverage mask, when it is in memory (see [`Map::mosaic`]).
+    pub fn mask(&self) -> Result<&GreyImage, MapError> {
+        match &self.pixels {
+            MapPixels::InMemory { mask, .. } => Ok(mask),
+            MapPixels::Tiled(_) => Err(self.not_in_memory()),
+        }
+    }
+
+    fn not_in_memory(&self) -> MapError {
+        MapError::NotInMemory {
+            path: self.dir.clone(),
+            width: self.file.width,
+            height: self.file.height,
+        }
+    }
+
+    /// The coverage mask's bytes as mask.png holds them (0: uncovered, 255: covered),
+    /// row-major at full resolution: one byte a pixel, what planning reads; a tiled map is
+    /// read a band of rows at a time.
+    pub fn mask_bytes(&self) -> Result<Vec<u8>, MapError> {
+        match &self.pixels {
+            MapPixels::InMemory { mask, .. } => Ok(mask
+                .data
+                .iter()
+                .map(|&v| crate::raster::unit_to_u8(v))
+                .collect()),
+            MapPixels::Tiled(t) => {
+                let (w, h) = (self.width(), self.height());
+                let mut out = vec![0u8; w * h];
+                // Bands of rows a tile high: one band's RGBA at a time.
+                let band = 256;
+                for y0 in (0..h).step_by(band) {
+                    let bh = band.min(h - y0);
+                    let rgba = t.rgba_window(0, 0, y0 as i64, w, bh)?;
+                    for (o, px) in out[y0 * w..(y0 + bh) * w]
+                        .iter_mut()
+                        .zip(rgba.chunks_exact(4))
+                    {
+                        *o = px[3];
+                    }
+                }
+                Ok(out)
+            }
+        }
+    }
+
+    /// The region planning may use: 1 where the mask is not zero, 0 elsewhere (as mask files
+    /// are read, [`GreyImage::to_mask`]), row-major at full resolution.
+    pub fn valid_mask(&self) -> Result<Vec<u8>, MapError> {
+        let mut m = self.mask_bytes()?;
+        for v in &mut m {
+            *v = u8::from(*v > 0);
+        }
+        Ok(m)
+    }
+
+    /// The grey (Rec. 601 luma, [0, 1]) mosaic in the `w` × `h` window at (`x0`, `y0`),
+    /// which must lie on the mosaic; the same values for a map in memory and a tiled one.
+    pub fn grey_window(
+        &self,
+        x0: usize,
+        y0: usize,
+        w: usize,
+        h: usize,
+    ) -> Result<GreyImage, MapError> {
+        let (mw, mh) = (self.width(), self.height());
+        if x0 + w > mw || y0 + h > mh {
+            return Err(MapError::Inconsistent {
+                path: self.dir.clone(),
+                why: format!("window {w}×{h} at ({x0}, {y0}) is off the {mw}×{mh} mosaic"),
+            });
+        }
+        let luma = crate::raster::LUMA;
+        let data = match &self.pixels {
+            MapPixels::InMemory { mosaic, .. } => {
+                let n = mw * mh;
+                let mut data = Vec::with_capacity(w * h);
+                for y in y0..y0 + h {
+                    for i in y * mw + x0..y * mw + x0 + w {
+                        data.push(
+                            luma[0] * mosaic.data[i]
+                                + luma[1] * mosaic.data[n + i]
+                                + luma[2] * mosaic.data[2 * n + i],
+                        );
+                    }
+                }
+                data
+            }
+            MapPixels::Tiled(t) => t
+                .rgba_window(0, x0 as i64, y0 as i64, w, h)?
+                .chunks_exact(4)
+                .map(|p| {
+                    let c = |k: usize| f32::from(p[k]) / 255.0;
+                    luma[0] * c(0) + luma[1] * c(1) + luma[2] * c(2)
+                })
+                .collect(),
+        };
+        Ok(GreyImage {
+            width: w,
+            height: h,
+            data,
+        })
+    }
+
+    /// The mosaic and its mask over the window [`x0`, `x1`) × [`y0`, `y1`) of level `level`
+    /// (the mosaic at `2^-level`, as the GeoTIFF's overviews hold it, each pixel the mean of
+    /// the 2 × 2 below it), for figures of part of a map at any size; a map in memory has
+    /// level 0 only.
+    pub fn level_window(
+        &self,
+        level: usize,
+        x0: i64,
+        y0: i64,
+        w: usize,
+        h: usize,
+    ) -> Result<(PlanarRgb, GreyImage), MapError> {
+        let mut rgb = PlanarRgb {
+            width: w,
+            height: h,
+            data: vec![0.0; 3 * w * h],
+        };
+        let mut mask = GreyImage {
+            width: w,
+            height: h,
+            data: vec![0.0; w * h],
+        };
+        let n = w * h;
+        match &self.pixels {
+            MapPixels::InMemory { mosaic: m, mask: k } => {
+                let (mw, mh) = (m.width as i64, m.height as i64);
+                let mn = m.width * m.height;
+                for y in 0..h {
+                    let sy = y0 + y as i64;
+                    if !(0..mh).contains(&sy) {
+                        continue;
+                    }
+                    for x in 0..w {
+                        let sx = x0 + x as i64;
+                        if !(0..mw).contains(&sx) {
+                            continue;
+                        }
+                        let (i, o) = (sy as usize * m.width + sx as usize, y * w + x);
+                        for c in 0..3 {
+                            rgb.data[c * n + o] = m.data[c * mn + i];
+                        }
+                        mask.data[o] = k.data[i];
+                    }
+                }
+            }
+            MapPixels::Tiled(t) => {
+                let rgba = t.rgba_window(level, x0, y0, w, h)?;
+                for (o, p) in rgba.chunks_exact(4).enumerate() {
+                    for c in 0..3 {
+                        rgb.data[c * n + o] = f32::from(p[c]) / 255.0;
+                    }
+                    mask.data[o] = f32::from(p[3]) / 255.0;
+                }
+            }
+        }
+        Ok((rgb, mask))
+    }
+
+    /// Levels [`Map::level_window`] can read (1 for a map in memory).
+    pub fn levels(&self) -> usize {
+        match &self.pixels {
+            MapPixels::InMemory { .. } => 1,
+            MapPixels::Tiled(t) => t.levels(),
+        }
     }
 
     fn check(&self) -> Result<(), MapError> {
@@ -362,18 +629,20 @@ impl Map {
             path: self.dir.clone(),
             why,
         };
-        let (w, h) = (self.file.width as usize, self.file.height as usize);
-        if (self.mosaic.width, self.mosaic.height) != (w, h) {
-            return Err(bad(format!(
-                "{MOSAIC_PNG} is {}×{} but {MAP_JSON} says {w}×{h}",
-                self.mosaic.width, self.mosaic.height
-            )));
-        }
-        if (self.mask.width, self.mask.height) != (w, h) {
-            return Err(bad(format!(
-                "{MASK_PNG} is {}×{} but {MAP_JSON} says {w}×{h}",
-                self.mask.width, self.mask.height
-            )));
+        let (w, h) = (self.width(), self.height());
+        if let MapPixels::InMemory { mosaic, mask } = &self.pixels {
+            if (mosaic.width, mosaic.height) != (w, h) {
+                return Err(bad(format!(
+                    "{MOSAIC_PNG} is {}×{} but {MAP_JSON} says {w}×{h}",
+                    mosaic.width, mosaic.height
+                )));
+            }
+            if (mask.width, mask.height) != (w, h) {
+                return Err(bad(format!(
+                    "{MASK_PNG} is {}×{} but {MAP_JSON} says {w}×{h}",
+                    mask.width, mask.height
+                )));
+            }
         }
         if let Some(m) = self.file.metres_per_pixel
             && !(m.is_finite() && m > 0.0)
@@ -406,7 +675,17 @@ impl Map {
             return false;
         }
         let (xi, yi) = (xi as usize, yi as usize);
-        xi < self.mask.width && yi < self.mask.height && self.mask.get(xi, yi) > 0.5
+        if !(xi < self.width() && yi < self.height()) {
+            return false;
+        }
+        match &self.pixels {
+            MapPixels::InMemory { mask, .. } => mask.get(xi, yi) > 0.5,
+            // Unreadable reads as uncovered: a search there finds nothing, and the reading
+            // error surfaces where the pixels are cut out.
+            MapPixels::Tiled(t) => t
+                .rgba_window(0, xi as i64, yi as i64, 1, 1)
+                .is_ok_and(|p| p[3] > 127),
+        }
     }
 
     /// Mosaic pixels → floor metres (X, Y, 1), when the map is metric.
@@ -635,7 +914,8 @@ mod tests {
         assert_eq!(map.file, file);
         // PNG holds 8 bits: within half a grey level.
         let worst = map
-            .mosaic
+            .mosaic()
+            .unwrap()
             .data
             .iter()
             .zip(&mosaic.data)

@@ -78,6 +78,7 @@ pub mod pyramid;
 pub mod render;
 pub mod search;
 mod sparse;
+pub mod tiled;
 pub mod topology;
 pub mod xyz;
 

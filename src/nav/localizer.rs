@@ -281,8 +281,6 @@ impl Localizer {
                 "the map records neither a camera nor the frame size".into(),
             ));
         }
-        let mosaic = Arc::new(map.mosaic.to_grey());
-        let mask = Arc::new(map.mask.clone());
         // The tracker fits at least the map's motion model: a tilted or oblique camera,
         // for which the build chose an affinity or a homography, moves between frames by
         // more than a similarity too, and a 4-DOF fit drifts on it.
@@ -293,7 +291,7 @@ impl Localizer {
             cfg.tracker.registration.model = model;
         }
         let tracker = Tracker::new(&ctx, cfg.tracker.clone())?;
-        let matcher = MapMatcher::new(&ctx, mosaic, mask, cfg.matcher.clone(), cfg.spiral)?;
+        let matcher = MapMatcher::new(&ctx, Arc::clone(&map), cfg.matcher.clone(), cfg.spiral)?;
         let matcher = match cfg.scheduling {
             MatchScheduling::Simulated { latency_s } => Matcher::Inline {
                 matcher: Box::new(matcher),
@@ -379,7 +377,7 @@ impl Localizer {
         {
             return Err(NavError::BadPrior(format!("heading {h} is not finite")));
         }
-        let (w, h) = (self.map.mosaic.width, self.map.mosaic.height);
+        let (w, h) = (self.map.width(), self.map.height());
         let step = (prior.radius_px / 8.0).max(4.0);
         let covered = spiral_offsets(prior.radius_px, step)
             .iter()

@@ -6,7 +6,9 @@
 //! as the prior: templates are sampled through it, correlated in small windows coarse to fine,
 //! and the homography fitted robustly (MSAC, then LM on the inliers). Only the cut-out goes to
 //! the device, so the cost of a try does not depend on the mosaic's size (a 4k × 4k mosaic
-//! costs what a 1k × 1k one does), and the mosaic is converted to grey once.
+//! costs what a 1k × 1k one does). The cut-out is read from the map ([`Map::grey_window`]):
+//! from the mosaic in memory, or from the tiles of a tiled map's `mosaic.tif` around the
+//! prediction, so a map of any size serves in the memory of the tiles in use.
 //!
 //! A try is accepted only when it is unambiguous: enough inliers, both absolutely and as a
 //! share of the correlated points, a scale close to the predicted one and the frame centre on
@@ -39,6 +41,7 @@ use crate::geometry::{
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
 use crate::matching::{MatchError, Registrar, RegistrationConfig};
+use crate::mosaic::map::Map;
 use crate::raster::GreyImage;
 
 use super::NavError;
@@ -190,12 +193,11 @@ pub struct SearchResult {
     pub reason: String,
 }
 
-/// The map matcher: its own registration kernels and the mosaic (grey) and its mask on the
-/// host, shared with whoever else reads the map.
+/// The map matcher: its own registration kernels and the map, shared with whoever else reads
+/// it.
 pub struct MapMatcher {
     registrar: Registrar,
-    mosaic: Arc<GreyImage>,
-    mask: Arc<GreyImage>,
+    map: Arc<Map>,
     cfg: MapMatcherConfig,
     spiral: SpiralConfig,
 }
@@ -205,21 +207,13 @@ fn translation(dx: f64, dy: f64) -> Homography {
 }
 
 impl MapMatcher {
-    /// A matcher on the grey `mosaic` and its coverage `mask` (same size), with registration `cfg`
-    /// and the search pattern `spiral`.
+    /// A matcher on `map`, with registration `cfg` and the search pattern `spiral`.
     pub fn new(
         ctx: &GpuContext,
-        mosaic: Arc<GreyImage>,
-        mask: Arc<GreyImage>,
+        map: Arc<Map>,
         cfg: MapMatcherConfig,
         spiral: SpiralConfig,
     ) -> Result<Self, NavError> {
-        if (mosaic.width, mosaic.height) != (mask.width, mask.height) {
-            return Err(NavError::Map(format!(
-                "mosaic {}×{} and mask {}×{} differ in size",
-                mosaic.width, mosaic.height, mask.width, mask.height
-            )));
-        }
         if !(spiral.step_fraction > 0.0 && spiral.max_tries > 0) {
             return Err(NavError::Config(format!(
                 "spiral step fraction {} and max tries {} must be > 0",
@@ -228,8 +222,7 @@ impl MapMatcher {
         }
         Ok(Self {
             registrar: Registrar::new(ctx)?,
-            mosaic,
-            mask,
+            map,
             cfg,
             spiral,
         })
@@ -242,12 +235,7 @@ impl MapMatcher {
 
     /// Whether mosaic pixel (`x`, `y`), rounded, is covered.
     pub fn covered(&self, x: f64, y: f64) -> bool {
-        let (xi, yi) = (x.round(), y.round());
-        if !(xi >= 0.0 && yi >= 0.0) {
-            return false;
-        }
-        let (xi, yi) = (xi as usize, yi as usize);
-        xi < self.mask.width && yi < self.mask.height && self.mask.get(xi, yi) > 0.5
+        self.map.covered(x, y)
     }
 
     /// Smaller side (mosaic px) of the bounding box of a frame's footprint under `h`.
@@ -299,8 +287,8 @@ impl MapMatcher {
         let margin = (fraction * (x1 - x0).min(y1 - y0)).max(16.0);
         let cx0 = (x0 - margin).floor().max(0.0);
         let cy0 = (y0 - margin).floor().max(0.0);
-        let cx1 = (x1 + margin).ceil().min(self.mosaic.width as f64 - 1.0);
-        let cy1 = (y1 + margin).ceil().min(self.mosaic.height as f64 - 1.0);
+        let cx1 = (x1 + margin).ceil().min(self.map.width() as f64 - 1.0);
+        let cy1 = (y1 + margin).ceil().min(self.map.height() as f64 - 1.0);
         let min_side =
             (self.cfg.registration.template + 2 * self.cfg.registration.coarse_radius) as f64 + 2.0;
         if !(cx1 - cx0 + 1.0 >= min_side && cy1 - cy0 + 1.0 >= min_side) {
@@ -308,16 +296,10 @@ impl MapMatcher {
         }
         let (ox, oy) = (cx0 as usize, cy0 as usize);
         let (cw, ch) = ((cx1 - cx0) as usize + 1, (cy1 - cy0) as usize + 1);
-        let mut data = Vec::with_capacity(cw * ch);
-        for y in oy..oy + ch {
-            let row = y * self.mosaic.width;
-            data.extend_from_slice(&self.mosaic.data[row + ox..row + ox + cw]);
-        }
-        let crop = GreyImage {
-            width: cw,
-            height: ch,
-            data,
-        };
+        let crop = self
+            .map
+            .grey_window(ox, oy, cw, ch)
+            .map_err(|e| NavError::Map(e.to_string()))?;
         let crop = match self.registrar.prepare(ctx, &crop, &self.cfg.registration) {
             Ok(c) => c,
             Err(MatchError::ImageTooSmall { .. }) => {

@@ -3,6 +3,7 @@
 //! and a simple line plot with axes, ticks and numeric tick labels (a built-in 3×5 digit
 //! font, so no font files or plotting crate are needed).
 
+use crate::mosaic::map::Map;
 use crate::raster::PlanarRgb;
 
 use super::ReportError;
@@ -21,6 +22,47 @@ pub struct MosaicView {
 }
 
 impl MosaicView {
+    /// [`MosaicView::new`] over a map's pixels, in memory or tiled: a tiled map is read at
+    /// the finest overview with no more than one of its pixels per display pixel, in the
+    /// window the region needs (a figure of a 20k × 20k map reads about a figure's worth of
+    /// pixels). Pixels off the map are white, as with `new`.
+    pub fn of_map(map: &Map, region: Option<[f64; 4]>, side: u32) -> Result<Self, ReportError> {
+        if let (Ok(m), Ok(k)) = (map.mosaic(), map.mask()) {
+            return Self::new(m, Some(k), region, side);
+        }
+        let (w, h) = (map.width() as f64, map.height() as f64);
+        let [x0, y0, x1, y1] = region.unwrap_or([-0.5, -0.5, w - 0.5, h - 0.5]);
+        let zoom = f64::from(side.max(16)) / (x1 - x0).max(1.0).max((y1 - y0).max(1.0));
+        let mut level = 0;
+        while level + 1 < map.levels() && zoom * f64::from(1u32 << (level + 1)) <= 1.0 {
+            level += 1;
+        }
+        let s = f64::from(1u32 << level);
+        // Level pixel i covers full-resolution pixels [i·s, (i + 1)·s): centre (i + ½)·s − ½.
+        let to_level = |v: f64| (v + 0.5) / s - 0.5;
+        let (lw, lh) = (
+            (map.width() as f64 / s).ceil() as i64,
+            (map.height() as f64 / s).ceil() as i64,
+        );
+        let (lx0, ly0, lx1, ly1) = (to_level(x0), to_level(y0), to_level(x1), to_level(y1));
+        let ox = (lx0.floor() as i64 - 1).clamp(0, lw - 1);
+        let oy = (ly0.floor() as i64 - 1).clamp(0, lh - 1);
+        let ex = (lx1.ceil() as i64 + 2).clamp(ox + 1, lw);
+        let ey = (ly1.ceil() as i64 + 2).clamp(oy + 1, lh);
+        let (rgb, mask) =
+            map.level_window(level, ox, oy, (ex - ox) as usize, (ey - oy) as usize)?;
+        let (fx, fy) = (ox as f64, oy as f64);
+        let mut v = Self::new(
+            &rgb,
+            Some(&mask),
+            Some([lx0 - fx, ly0 - fy, lx1 - fx, ly1 - fy]),
+            side,
+        )?;
+        v.origin = [x0, y0];
+        v.zoom /= s;
+        Ok(v)
+    }
+
     /// The region `[x0, y0, x1, y1]` of `mosaic` (whole when `None`), scaled so its longer
     /// side is `side` display pixels. Pixels outside the mosaic are white; `dim` < 1 darkens
     /// the mosaic where `mask` (same size, > 0.5 = valid) is not set.

@@ -174,7 +174,7 @@ fn est_track(samples: &[Sample]) -> Vec<[f64; 2]> {
 /// goals (yellow crosses), start (circle).
 pub fn top_view(map: &Map, result: &MissionResult) -> Result<image::RgbImage, ReportError> {
     // The valid region's bounding box (and the run's), with a margin of 5 % of its size.
-    let m = &map.mask;
+    let (m, w) = (map.mask_bytes()?, map.width());
     let (mut x0, mut y0, mut x1, mut y1) = (
         f64::INFINITY,
         f64::INFINITY,
@@ -189,9 +189,9 @@ pub fn top_view(map: &Map, result: &MissionResult) -> Result<image::RgbImage, Re
             y1 = y1.max(y);
         }
     };
-    for y in 0..m.height {
-        for x in 0..m.width {
-            if m.data[y * m.width + x] > 0.5 {
+    for y in 0..map.height() {
+        for x in 0..w {
+            if m[y * w + x] > 127 {
                 grow(x as f64, y as f64);
             }
         }
@@ -203,8 +203,7 @@ pub fn top_view(map: &Map, result: &MissionResult) -> Result<image::RgbImage, Re
         let pad = 0.05 * (x1 - x0).max(y1 - y0) + 2.0;
         [x0 - pad, y0 - pad, x1 + pad, y1 + pad]
     });
-    let mut v =
-        crate::report::draw::MosaicView::new(&map.mosaic, Some(&map.mask), region, FIGURE_SIDE)?;
+    let mut v = crate::report::draw::MosaicView::of_map(map, region, FIGURE_SIDE)?;
     let truth: Vec<[f64; 2]> = result.samples.iter().map(|s| s.true_centre_px).collect();
     v.polyline(&truth, 1.0, TRUE_COLOUR);
     for run in est_track(&result.samples).split(|p| !p[0].is_finite()) {
@@ -278,8 +277,7 @@ pub fn detail(map: &Map, result: &MissionResult) -> Result<image::RgbImage, Repo
     } else {
         None
     };
-    let mut v =
-        crate::report::draw::MosaicView::new(&map.mosaic, Some(&map.mask), region, FIGURE_SIDE)?;
+    let mut v = crate::report::draw::MosaicView::of_map(map, region, FIGURE_SIDE)?;
     for l in &legs {
         let mut line = vec![l.from_px];
         line.extend(l.waypoints_px.iter().copied());

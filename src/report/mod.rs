@@ -69,6 +69,9 @@ pub enum ReportError {
         /// Height the grid covers (`height · scale`), pixels.
         gh: usize,
     },
+    /// The map's pixels could not be read.
+    #[error(transparent)]
+    Map(#[from] crate::mosaic::map::MapError),
     /// A figure could not be encoded as PNG.
     #[error("cannot write {path}")]
     Write {
