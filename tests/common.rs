@@ -171,3 +171,26 @@ pub fn mosaicnav_cli(args: &[&str]) -> (bool, String) {
     assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
     (out.status.success(), stderr)
 }
+
+/// Runs the binary with `MOSAICNAV_PROFILE=1` and reads back the peak resident memory it
+/// reports for itself (VmHWM of its own address space; a parent's `wait4` rusage would count
+/// the test process's pages too, since Linux carries the pre-exec peak over). Returns
+/// success, stdout, stderr and the peak in MiB.
+pub fn cli_peak_mib(args: &[&str]) -> (bool, String, String, f64) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
+        .args(args)
+        .env("XDG_RUNTIME_DIR", "/tmp")
+        .env("MOSAICNAV_PROFILE", "1")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .expect("the binary runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
+    let peak = stderr
+        .lines()
+        .find_map(|l| l.strip_prefix("profile peak memory (VmHWM): "))
+        .and_then(|v| v.trim_end_matches(" MiB").parse::<f64>().ok())
+        .unwrap_or_else(|| panic!("{args:?} reported no peak memory: {stderr}"));
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    (out.status.success(), stdout, stderr, peak)
+}

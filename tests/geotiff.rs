@@ -530,6 +530,42 @@ fn a_map_read_from_its_tiff_a_window_at_a_time_holds_and_localizes_as_its_pngs()
     }
     assert!(points > 1000, "only {points} covered points compared");
 
+    // Figures: a region drawn at more than one display pixel per map pixel reads level 0,
+    // the same pixels; the whole map drawn small reads an overview, each pixel the mean of
+    // those below it where the in-memory view samples one of them: close, not equal.
+    use mosaicnav::report::draw::MosaicView;
+    let region = Some([
+        w as f64 * 0.3,
+        h as f64 * 0.3,
+        w as f64 * 0.3 + 100.0,
+        h as f64 * 0.3 + 80.0,
+    ]);
+    let a = MosaicView::of_map(&whole, region, 300).expect("view in memory");
+    let b = MosaicView::of_map(&tiled, region, 300).expect("view from tiles");
+    assert_eq!((a.origin, a.zoom), (b.origin, b.zoom));
+    assert!(a.img == b.img, "a level-0 view differs");
+    let a = MosaicView::of_map(&whole, None, 128).expect("whole view in memory");
+    let b = MosaicView::of_map(&tiled, None, 128).expect("whole view from overviews");
+    assert_eq!(a.img.dimensions(), b.img.dimensions());
+    assert!((a.zoom - b.zoom).abs() < 1e-12 && a.origin == b.origin);
+    let mean_diff = a
+        .img
+        .as_raw()
+        .iter()
+        .zip(b.img.as_raw())
+        .map(|(p, q)| f64::from(p.abs_diff(*q)))
+        .sum::<f64>()
+        / a.img.as_raw().len() as f64;
+    // A smooth seafloor texture: the mean of a few pixels and one of them differ by a few
+    // grey levels on average (2.2 measured); 12 leaves room for other textures.
+    eprintln!(
+        "whole-map view from the overviews: {mean_diff:.2} grey levels from the in-memory one"
+    );
+    assert!(
+        mean_diff < 12.0,
+        "overview view differs by {mean_diff:.1} grey levels on average"
+    );
+
     let first = whole.file.frames[0]
         .h_frame_to_mosaic
         .map(|r| mosaicnav::mosaic::map::from_rows(&r))

@@ -13,7 +13,7 @@ use mosaicnav::mosaic::map::{
 use mosaicnav::raster::{GreyImage, PlanarRgb};
 use mosaicnav::sim::Intrinsics;
 
-use crate::common::scratch;
+use crate::common::{cli_peak_mib, scratch};
 
 const W: usize = 40;
 const H: usize = 30;
@@ -386,4 +386,139 @@ fn a_map_past_the_image_crates_default_decode_limit_loads_and_plans() {
         "ends at {end:?}"
     );
     let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A 20,000 × 20,000 map held as one tiled `mosaic.tif` (map.json `raster: "tiff"`, no PNGs):
+/// `localize` finds five frames cut from it where they were cut, and its peak memory is that
+/// of the tiles around them, the device and the frames: the map whole would be 9.6 GB as
+/// `Map::load` decodes a PNG map, 1.6 GB even as 8-bit RGBA. The covered part is one
+/// textured 1,536 px square far from the origin, so the file is small and quick to write:
+/// what is measured is that nothing reads the map's whole area.
+#[test]
+fn a_20k_map_read_from_its_tiff_localizes_in_the_memory_of_the_tiles_in_use() {
+    use mosaicnav::mosaic::geotiff::{GeoTiffWriter, Georef, TIFF_TILE};
+    use mosaicnav::mosaic::map::{MOSAIC_TIF, MapPixels, MapRaster};
+    const N: u32 = 20_000;
+    const PATCH: usize = 1536;
+    const AT: usize = 12_032;
+    const FW: usize = 320;
+    const FH: usize = 240;
+    let root = scratch("map-20k-tiled");
+    let dir = root.join("map");
+    std::fs::create_dir_all(&dir).expect("map folder");
+    let texture = crate::common::texture(PATCH, PATCH, 77);
+    let code = |x: usize, y: usize| mosaicnav::raster::unit_to_u8(texture[y * PATCH + x]);
+    {
+        let mut tif =
+            GeoTiffWriter::create(&dir.join(MOSAIC_TIF), N, N, TIFF_TILE, Georef::None, None)
+                .expect("mosaic.tif");
+        let t = TIFF_TILE as usize;
+        for ty in (0..PATCH).step_by(t) {
+            for tx in (0..PATCH).step_by(t) {
+                let mut rgba = Vec::with_capacity(t * t * 4);
+                for y in ty..ty + t {
+                    for x in tx..tx + t {
+                        let g = code(x, y);
+                        rgba.extend_from_slice(&[g, g, g, 255]);
+                    }
+                }
+                tif.put_rgba(AT + tx, AT + ty, t, t, &rgba);
+            }
+        }
+        tif.finish().expect("finish mosaic.tif");
+    }
+    // The five frames, cut 45 px apart along a diagonal of the patch.
+    let cuts: Vec<(usize, usize)> = (0..5).map(|k| (300 + 45 * k, 400 + 30 * k)).collect();
+    let mut frames = Vec::new();
+    for (k, &(x0, y0)) in cuts.iter().enumerate() {
+        let img = image::GrayImage::from_fn(FW as u32, FH as u32, |x, y| {
+            image::Luma([code(x0 + x as usize, y0 + y as usize)])
+        });
+        let p = root.join(format!("frame_{k}.png"));
+        img.save(&p).expect("frame");
+        frames.push(p);
+    }
+    let (x0, y0) = ((AT + cuts[0].0) as f64, (AT + cuts[0].1) as f64);
+    let file = MapFile {
+        version: MAP_VERSION,
+        width: N,
+        height: N,
+        metres_per_pixel: None,
+        model: "similarity".into(),
+        frame_width: FW as u32,
+        frame_height: FH as u32,
+        camera: None,
+        h_mosaic_to_floor: None,
+        reference: ReferenceScale {
+            frame: 0,
+            scale: 1.0,
+            altitude_m: None,
+        },
+        frames: vec![MapFrame {
+            path: "frame_0.png".into(),
+            status: "registered".into(),
+            reason: None,
+            h_frame_to_mosaic: Some(to_rows(&Homography::new(
+                1.0, 0.0, x0, 0.0, 1.0, y0, 0.0, 0.0, 1.0,
+            ))),
+            pose: None,
+            inliers: 100,
+            residual_px: 0.0,
+            t: None,
+        }],
+        blend: "test".into(),
+        model_selection: None,
+        planar_fit: None,
+        raster: MapRaster::Tiff,
+    };
+    std::fs::write(
+        dir.join("map.json"),
+        serde_json::to_string_pretty(&file).expect("json"),
+    )
+    .expect("map.json");
+    let map = Map::load(&dir).expect("the 20k map loads");
+    assert!(
+        matches!(map.pixels(), MapPixels::Tiled(_)),
+        "read a window at a time"
+    );
+    let c = (AT + PATCH / 2) as f64;
+    assert!(map.covered(c, c) && !map.covered(100.0, 100.0));
+
+    let prior = format!("{},{},0", x0 + 159.5 + 9.0, y0 + 119.5 - 7.0);
+    let mut args = vec!["localize", "--map", dir.to_str().expect("utf-8")];
+    let names: Vec<&str> = frames.iter().map(|p| p.to_str().expect("utf-8")).collect();
+    args.extend(&names);
+    args.extend([
+        "--prior",
+        &prior,
+        "--prior-radius",
+        "40",
+        "--offline",
+        "--json",
+    ]);
+    let (ok, stdout, stderr, peak) = cli_peak_mib(&args);
+    assert!(ok, "localize on the 20k map: {stderr}");
+    let mut found = 0;
+    for (line, &(cx, cy)) in stdout.lines().zip(&cuts) {
+        let v: serde_json::Value = serde_json::from_str(line).expect("a JSON line");
+        assert_eq!(v["ok"], true, "{line}");
+        let got: [f64; 2] = serde_json::from_value(v["centre_px"].clone()).expect("centre");
+        let want = [(AT + cx) as f64 + 159.5, (AT + cy) as f64 + 119.5];
+        // An exact cut of the map's own pixels: the fit's own error is hundredths of a pixel;
+        // a quarter pixel leaves room for its sub-pixel bias on a smooth texture.
+        let d = (got[0] - want[0]).hypot(got[1] - want[1]);
+        assert!(
+            d <= 0.25,
+            "frame at {want:?} found at {got:?} ({d:.3} px off)"
+        );
+        found += 1;
+    }
+    assert_eq!(found, cuts.len(), "every frame localized: {stdout}");
+    eprintln!("localize on a {N}×{N} tiled map: peak {peak:.0} MiB");
+    // The device, lavapipe's threads, the frames and 64 MiB of tiles: a few hundred MiB. A
+    // gigabyte is less than the 8-bit RGBA map alone (1.6 GB), so any whole-map read fails it.
+    assert!(peak < 1024.0, "peak {peak:.0} MiB");
+    if std::env::var_os("KEEP_SCRATCH").is_none() {
+        let _ = std::fs::remove_dir_all(&root);
+    }
 }

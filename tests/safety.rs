@@ -4,35 +4,12 @@
 //! more exactly (the lock held by another writer, the decoders' property test).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
 use mosaicnav::raster::PlanarRgb;
 use mosaicnav::rng::SplitMix64;
 
-use crate::common::{gpu, mosaicnav_output as cli, scratch};
-
-/// Runs the binary with `MOSAICNAV_PROFILE=1` and reads back the peak resident memory it
-/// reports for itself (VmHWM of its own address space; a parent's `wait4` rusage would count
-/// the test process's pages too, since Linux carries the pre-exec peak over). Returns
-/// success, stderr and the peak in MiB.
-fn cli_peak_mib(args: &[&str]) -> (bool, String, f64) {
-    let out = Command::new(env!("CARGO_BIN_EXE_mosaicnav"))
-        .args(args)
-        .env("XDG_RUNTIME_DIR", "/tmp")
-        .env("MOSAICNAV_PROFILE", "1")
-        .stdin(Stdio::null())
-        .output()
-        .expect("the binary runs");
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!stderr.contains("panicked"), "panic on {args:?}: {stderr}");
-    let peak = stderr
-        .lines()
-        .find_map(|l| l.strip_prefix("profile peak memory (VmHWM): "))
-        .and_then(|v| v.trim_end_matches(" MiB").parse::<f64>().ok())
-        .unwrap_or_else(|| panic!("{args:?} reported no peak memory: {stderr}"));
-    (out.status.success(), stderr, peak)
-}
+use crate::common::{cli_peak_mib, gpu, mosaicnav_output as cli, scratch};
 
 fn s(p: &Path) -> String {
     p.to_str().expect("utf-8 path").to_string()
@@ -411,7 +388,7 @@ fn decompression_bombs_are_refused_from_the_header_with_little_memory() {
     // below 100 MiB (decoding this one would take 1.1 GiB as 8-bit RGB, 4.8 GiB as f32).
     const REFUSED_PEAK_MIB: f64 = 100.0;
     for args in &cases {
-        let (ok, stderr, peak) = cli_peak_mib(args);
+        let (ok, _, stderr, peak) = cli_peak_mib(args);
         assert!(!ok, "{args:?} accepted a 20000×20000 bomb");
         assert!(
             stderr.contains("20000×20000"),
