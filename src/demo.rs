@@ -15,6 +15,11 @@
 //!    a mosaic match every 5 s folded in 1 s late) and the servo law driving the simulated
 //!    ROV under current and waves;
 //! 6. the pictures (mosaic, Figs. 8–10) and `demo.json`.
+//!
+//! With `--video` ([`DemoOptions::video`]) the survey is also recorded as a camera would,
+//! `survey.mp4` (H.264, [`VIDEO_FPS`]), and the map is built from that video, as
+//! `mosaicnav build survey.mp4` builds it: every frame kept (the survey is already at the
+//! paper's frame spacing), each at its time in the video, through the codec's noise.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -65,6 +70,10 @@ const MATCH_LATENCY_S: f64 = 1.0;
 /// Four loops of five take about 5½ of the seven minutes at the demo's scale (about 16 s a
 /// goal: the leg, then 2 s of docking), the rest is station keeping on the last.
 const LOOPS: usize = 4;
+/// Frame rate of the demo's video (`--video`): its frame k is at k / VIDEO_FPS s.
+pub const VIDEO_FPS: f64 = 10.0;
+/// The demo's video, in its folder.
+pub const VIDEO_FILE: &str = "survey.mp4";
 const PER_LOOP: usize = 5;
 const GOAL_CLEARANCE_M: f64 = 0.8;
 
@@ -80,7 +89,7 @@ pub static DEMO_OUTPUT: OutputKind = OutputKind {
             &["frames", "world_metres_per_pixel", "camera"],
         ),
     ],
-    files: &["demo.json", "camera.json"],
+    files: &["demo.json", "camera.json", VIDEO_FILE],
     numbered: &[],
     dirs: &[
         ("survey", &crate::sim::survey::SURVEY_OUTPUT),
@@ -100,6 +109,9 @@ pub enum DemoError {
     /// Building the map failed.
     #[error("build")]
     Build(#[from] crate::mosaic::build::BuildError),
+    /// Recording the survey as a video, or building from it, failed.
+    #[error("build from the video")]
+    Video(#[from] crate::keyframes::KeyframeError),
     /// Reading the map back failed.
     #[error("map")]
     Map(#[from] MapError),
@@ -175,8 +187,11 @@ pub struct DemoReport {
     pub survey_frames: usize,
     /// Length of the survey's path, m.
     pub survey_path_m: f64,
-    /// What building the map from the survey's frames reported.
+    /// What building the map from the survey's frames (or its video) reported.
     pub build: BuildSummary,
+    /// With `--video`: the video the map was built from, its frames decoded and kept.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub video: Option<crate::keyframes::VideoReport>,
     /// Area the mosaic covers, m².
     pub mosaic_area_m2: f64,
     /// How well the built map was tied to the simulator's world.
@@ -206,12 +221,31 @@ pub struct DemoTimes {
     pub total: f64,
 }
 
+/// How the demo runs beyond its folder, seed and mission length.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DemoOptions {
+    /// Record the survey as `survey.mp4` and build the map from it (see the module docs).
+    pub video: bool,
+}
+
 /// Runs the demo into `out` (replaced if it holds an earlier demo), world seed `seed`.
 pub fn run(
     ctx: &Arc<GpuContext>,
     out: &Path,
     seed: u64,
     mission_s: f64,
+    progress: &dyn Progress,
+) -> Result<DemoReport, DemoError> {
+    run_with(ctx, out, seed, mission_s, DemoOptions::default(), progress)
+}
+
+/// [`run`] with its [`DemoOptions`].
+pub fn run_with(
+    ctx: &Arc<GpuContext>,
+    out: &Path,
+    seed: u64,
+    mission_s: f64,
+    options: DemoOptions,
     progress: &dyn Progress,
 ) -> Result<DemoReport, DemoError> {
     if !(mission_s.is_finite() && mission_s > 0.0) {
@@ -238,13 +272,14 @@ pub fn run(
 
     // 3. Build the map with the calibrated camera and the altitude.
     let map_dir = out.join("map");
-    let summary = build_map(
+    let (summary, video) = build_map(
         ctx,
         out,
         &survey_dir,
         survey.frames,
         camera,
         &map_dir,
+        options.video,
         progress,
     )?;
     let t_build = t0.elapsed().as_secs_f64() - t_survey;
@@ -296,6 +331,9 @@ pub fn run(
         map_dir.join(map::MOSAIC_PNG),
         map_dir.join(MAP_JSON),
     ];
+    if video.is_some() {
+        outputs.push(out.join(VIDEO_FILE));
+    }
     outputs.extend(
         crate::report::mission::OUTPUT_FILES
             .iter()
@@ -307,6 +345,7 @@ pub fn run(
         survey_frames: survey.frames,
         survey_path_m: survey.path_length_m,
         build: summary,
+        video,
         mosaic_area_m2: covered * mpp * mpp,
         georeference: georef,
         goals,
@@ -361,6 +400,7 @@ fn fly_survey(
 
 /// Step 3 of [`run`]: `camera` written to `out/camera.json`, then the map built from the
 /// survey's `frames` frames into `map_dir` (replaced) with that calibration and the altitude.
+#[allow(clippy::too_many_arguments)]
 fn build_map(
     ctx: &Arc<GpuContext>,
     out: &Path,
@@ -368,8 +408,9 @@ fn build_map(
     frames: usize,
     camera: Intrinsics,
     map_dir: &Path,
+    video: bool,
     progress: &dyn Progress,
-) -> Result<BuildSummary, DemoError> {
+) -> Result<(BuildSummary, Option<crate::keyframes::VideoReport>), DemoError> {
     let calib = out.join("camera.json");
     let text =
         serde_json::to_string_pretty(&camera).map_err(|e| json_err("cannot write", &calib, e))?;
@@ -377,23 +418,41 @@ fn build_map(
     let frames: Vec<PathBuf> = (0..frames)
         .map(|k| survey_dir.join(format!("frame_{k:05}.png")))
         .collect();
-    Ok(build(
-        ctx,
-        &BuildOptions {
-            inputs: frames,
-            out: map_dir.to_path_buf(),
-            force: true,
-            mosaic: MosaicConfig::default(),
-            calib: Some(calib.clone()),
-            altitude_m: Some(PAPER_ALTITUDE_M),
-            render: RenderConfig::default(),
-            illumination: Some(IlluminationConfig::default()),
-            frame_memory: Default::default(),
-            geotiff: None,
-            tiles: None,
-        },
-        progress,
-    )?)
+    let path = out.join(VIDEO_FILE);
+    // An earlier demo's video goes, with or without a new one: the folder passed the demo's
+    // preflight, so the file is ours, and a report without a video must not sit beside one.
+    if path.is_file() {
+        std::fs::remove_file(&path).map_err(|e| io("cannot replace", &path, e))?;
+    }
+    let inputs = if video {
+        crate::video::encode_frames(&survey_dir.join("frame_%05d.png"), VIDEO_FPS, &path)
+            .map_err(crate::keyframes::KeyframeError::from)?;
+        vec![path]
+    } else {
+        frames
+    };
+    let opts = BuildOptions {
+        inputs,
+        out: map_dir.to_path_buf(),
+        force: true,
+        mosaic: MosaicConfig::default(),
+        calib: Some(calib.clone()),
+        altitude_m: Some(PAPER_ALTITUDE_M),
+        render: RenderConfig::default(),
+        illumination: Some(IlluminationConfig::default()),
+        frame_memory: Default::default(),
+        geotiff: None,
+        tiles: None,
+    };
+    if video {
+        let rule = crate::keyframes::VideoInput {
+            range: crate::video::TimeRange::default(),
+            rule: crate::keyframes::KeyframeRule::Every(1),
+        };
+        let s = crate::keyframes::build_from_video(ctx, &opts, &rule, progress)?;
+        return Ok((s.build, Some(s.video)));
+    }
+    Ok((build(ctx, &opts, progress)?, None))
 }
 
 /// Ties the built map to the simulator's world: every registered frame's corners, placed on

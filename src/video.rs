@@ -99,6 +99,14 @@ pub enum VideoError {
         /// Why, in words (ffmpeg's errors, or the range against the duration).
         why: String,
     },
+    /// ffmpeg could not encode frames into a video.
+    #[error("cannot encode {path}: {why}")]
+    Encode {
+        /// The video being written.
+        path: PathBuf,
+        /// ffmpeg's message.
+        why: String,
+    },
     /// Reading ffmpeg's output failed.
     #[error("video {path}: reading the decoded frames from ffmpeg failed")]
     Pipe {
@@ -108,6 +116,51 @@ pub enum VideoError {
         #[source]
         source: std::io::Error,
     },
+}
+
+/// Encodes the numbered image files `pattern` names (ffmpeg's `%05d` form, from 0) into the
+/// H.264 video `out` at `fps`, as a survey camera records: 4:2:0 chroma at CRF 10 (high
+/// quality, not lossless: decoding adds a grey level or two of codec noise). `out` must be a
+/// path the caller may write (ffmpeg is told never to overwrite: a file there is an error).
+pub fn encode_frames(pattern: &Path, fps: f64, out: &Path) -> Result<(), VideoError> {
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(VideoError::Encode {
+            path: out.to_path_buf(),
+            why: format!("frame rate {fps} must be > 0"),
+        });
+    }
+    let result = Command::new("ffmpeg")
+        .args([
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-nostdin",
+            "-n",
+            "-framerate",
+        ])
+        .arg(format!("{fps}"))
+        .arg("-i")
+        .arg(pattern)
+        .args(["-c:v", "libx264", "-crf", "10", "-pix_fmt", "yuv420p"])
+        .arg(out)
+        .stdin(Stdio::null())
+        .output()
+        .map_err(|source| VideoError::ToolMissing {
+            tool: "ffmpeg",
+            source,
+        })?;
+    if !result.status.success() {
+        let why = String::from_utf8_lossy(&result.stderr);
+        return Err(VideoError::Encode {
+            path: out.to_path_buf(),
+            why: why
+                .lines()
+                .take(MAX_PROBLEM_LINES)
+                .collect::<Vec<_>>()
+                .join("; "),
+        });
+    }
+    Ok(())
 }
 
 /// The part of a video to read, seconds of its own timeline (presentation times).

@@ -1050,3 +1050,73 @@ fn demo_cli_writes_the_survey_map_mission_and_report_readme_lists() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn demo_with_video_records_its_survey_and_builds_the_map_from_the_video() {
+    // `mosaicnav demo --video`: the survey recorded as survey.mp4 (H.264) and the map built
+    // from the video, every frame kept at its time in it; then a demo without --video into
+    // the same folder leaves no stale video behind its report.
+    let Some(_) = gpu() else { return };
+    let out = scratch("control-demo-video");
+    let dir = out.to_str().expect("utf-8");
+    let (ok, stdout, stderr) = mosaicnav_output(&[
+        "demo",
+        "--out",
+        dir,
+        "--video",
+        "--mission-seconds",
+        "2",
+        "--json",
+    ]);
+    assert!(ok, "demo --video failed: {stderr}");
+    let report: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    let video = out.join("survey.mp4");
+    assert!(video.is_file(), "survey.mp4 written");
+    let listed = report["outputs"].as_array().expect("outputs");
+    assert!(
+        listed
+            .iter()
+            .any(|p| p.as_str() == Some(video.to_str().expect("utf-8"))),
+        "survey.mp4 among the outputs: {listed:?}"
+    );
+    let v = &report["video"];
+    assert_eq!(v["info"]["codec"], "h264", "{v}");
+    assert_eq!(
+        (v["info"]["width"].as_u64(), v["info"]["height"].as_u64()),
+        (Some(320), Some(240))
+    );
+    assert_eq!(v["frames"]["decoded"].as_u64(), Some(45), "{v}");
+    assert_eq!(v["frames"]["kept"].as_u64(), Some(45), "{v}");
+    let build = &report["build"];
+    assert_eq!(build["frames_used"].as_u64(), Some(45), "{build}");
+    assert_eq!(build["components"].as_u64(), Some(1), "{build}");
+    // map.json: each frame is the video at its own time, k / 10 s (ffmpeg prints times to
+    // the microsecond: 1 µs is rounding).
+    let map = Map::load(&out.join("map")).expect("map/ loads");
+    assert_eq!(map.file.frames.len(), 45);
+    for (k, f) in map.file.frames.iter().enumerate() {
+        assert_eq!(f.path, video.display().to_string(), "frame {k}");
+        let t = f.t.expect("a video frame has its time");
+        assert!(
+            (t - k as f64 / mosaicnav::demo::VIDEO_FPS).abs() < 1e-6,
+            "frame {k} at {t} s"
+        );
+    }
+    // Through the codec's noise the map still ties to the world as the frames' map does:
+    // within 2 cm rms (3 mm measured; the frames' map: 2 mm) and 1 % of scale (0.05 %).
+    let georef = &report["georeference"];
+    let rms = georef["rms_m"].as_f64().expect("rms");
+    let scale = georef["scale"].as_f64().expect("scale");
+    assert!(rms < 0.02 && (scale - 1.0).abs() < 0.01, "{georef}");
+
+    let (ok, stdout, stderr) =
+        mosaicnav_output(&["demo", "--out", dir, "--mission-seconds", "1", "--json"]);
+    assert!(ok, "demo over the video demo failed: {stderr}");
+    let again: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert!(
+        again.get("video").is_none(),
+        "no video in a frames demo's report"
+    );
+    assert!(!video.exists(), "the earlier demo's video is gone with it");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -19,6 +19,10 @@ pub struct DemoArgs {
     /// Simulated length of the mission, seconds (the paper's trial: 420).
     #[arg(long, allow_hyphen_values = true, default_value_t = mosaicnav::demo::DEFAULT_MISSION_S)]
     mission_seconds: f64,
+    /// Record the survey as an H.264 video (survey.mp4, through FFmpeg) and build the map
+    /// from the video instead of the frame files.
+    #[arg(long)]
+    video: bool,
     /// Print the report as JSON.
     #[arg(long)]
     json: bool,
@@ -35,7 +39,8 @@ pub fn run(a: DemoArgs) -> Result<()> {
         );
     }
     let progress = mosaicnav::progress::Terminal::new();
-    let r = mosaicnav::demo::run(&ctx, out, seed, mission_s, &progress)?;
+    let options = mosaicnav::demo::DemoOptions { video: a.video };
+    let r = mosaicnav::demo::run_with(&ctx, out, seed, mission_s, options, &progress)?;
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
         return Ok(());
@@ -63,6 +68,17 @@ pub fn run(a: DemoArgs) -> Result<()> {
         r.georeference.rms_m,
         (r.georeference.scale - 1.0) * 100.0
     );
+    if let Some(v) = &r.video {
+        println!(
+            "video: {} ({}, {}×{}): {} frames decoded, {} kept",
+            v.info.path.display(),
+            v.info.codec,
+            v.info.width,
+            v.info.height,
+            v.frames.decoded,
+            v.frames.kept
+        );
+    }
     println!("mission: {m}");
     println!(
         "total {:.0} s wall, peak memory {:.0} MiB; pictures and data:",
