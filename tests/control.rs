@@ -1120,3 +1120,99 @@ fn demo_with_video_records_its_survey_and_builds_the_map_from_the_video() {
     assert!(!video.exists(), "the earlier demo's video is gone with it");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A copy of the map at `src` as a tiled map (map.json `raster: "tiff"`, one mosaic.tif
+/// holding the mosaic and, as alpha, the mask; no PNGs), at `dst`.
+fn tiled_copy(src: &Path, dst: &Path) {
+    use mosaicnav::mosaic::geotiff::{GeoTiffWriter, Georef, TIFF_TILE};
+    use mosaicnav::mosaic::map::{MAP_JSON, MOSAIC_TIF, MapRaster};
+    use mosaicnav::raster::unit_to_u8;
+    let map = Map::load(src).expect("the map");
+    std::fs::create_dir_all(dst).expect("tiled map folder");
+    let (w, h) = (map.width(), map.height());
+    let (mosaic, mask) = (
+        map.mosaic().expect("in memory"),
+        map.mask().expect("in memory"),
+    );
+    let n = w * h;
+    let mut rgba = Vec::with_capacity(4 * n);
+    for i in 0..n {
+        rgba.extend_from_slice(&[
+            unit_to_u8(mosaic.data[i]),
+            unit_to_u8(mosaic.data[n + i]),
+            unit_to_u8(mosaic.data[2 * n + i]),
+            unit_to_u8(mask.data[i]),
+        ]);
+    }
+    let mut tif = GeoTiffWriter::create(
+        &dst.join(MOSAIC_TIF),
+        w as u32,
+        h as u32,
+        TIFF_TILE,
+        Georef::None,
+        None,
+    )
+    .expect("mosaic.tif");
+    tif.put_rgba(0, 0, w, h, &rgba);
+    tif.finish().expect("finish mosaic.tif");
+    let mut file = map.file.clone();
+    file.raster = MapRaster::Tiff;
+    std::fs::write(
+        dst.join(MAP_JSON),
+        serde_json::to_string_pretty(&file).expect("json"),
+    )
+    .expect("map.json");
+}
+
+#[test]
+fn mission_cli_flies_a_tiled_map_as_it_flies_its_pngs() {
+    // The mission of `mission_cli_on_the_vision_localizer_docks_its_goal_…` on the same map
+    // held as one tiled mosaic.tif: planning reads its alpha, the localizer its windows and
+    // the figures its overviews, and the vehicle docks as it does on the PNG map.
+    let Some(dir) = map_dir() else { return };
+    let root = scratch("control-mission-tiled");
+    let tiled = root.join("tiled-map");
+    tiled_copy(dir, &tiled);
+    assert!(!tiled.join("mosaic.png").exists() && !tiled.join("mask.png").exists());
+    let mut summaries = Vec::new();
+    for (name, map) in [("png", dir), ("tiled", tiled.as_path())] {
+        let out = root.join(name);
+        let (ok, stdout, stderr) = mosaicnav_output(&[
+            "mission",
+            "--map",
+            map.to_str().expect("utf-8"),
+            "--seed",
+            "8",
+            "--world-size",
+            "1024x1024",
+            "--goals",
+            "188,128",
+            "--duration",
+            "30",
+            "--stop-when-done",
+            "--out",
+            out.to_str().expect("utf-8"),
+            "--json",
+        ]);
+        assert!(ok, "mission on the {name} map failed: {stderr}");
+        for f in OUTPUT_FILES {
+            assert!(out.join(f).is_file(), "{name}: {f} missing");
+        }
+        let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+        summaries.push(s);
+    }
+    let (png, tif) = (&summaries[0], &summaries[1]);
+    for s in [png, tif] {
+        assert_eq!(s["goals_reached"].as_u64(), Some(1), "{s}");
+    }
+    // The same pixels, the same kernels, the same simulated run: the paths agree to a
+    // centimetre (a mosaic pixel is 2 cm here).
+    let d = |s: &serde_json::Value| s["distance_m"].as_f64().expect("distance");
+    assert!(
+        (d(png) - d(tif)).abs() < 0.01,
+        "{} m on the PNGs, {} m tiled",
+        d(png),
+        d(tif)
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -518,6 +518,34 @@ fn a_20k_map_read_from_its_tiff_localizes_in_the_memory_of_the_tiles_in_use() {
     // The device, lavapipe's threads, the frames and 64 MiB of tiles: a few hundred MiB. A
     // gigabyte is less than the 8-bit RGBA map alone (1.6 GB), so any whole-map read fails it.
     assert!(peak < 1024.0, "peak {peak:.0} MiB");
+
+    // plan --map plans over the covered square, the mask read from the TIFF's alpha a band
+    // of rows at a time.
+    let (from, to) = (
+        format!("{0},{0}", AT + 200),
+        format!("{},{}", AT + 1300, AT + 900),
+    );
+    let (ok, stdout, stderr, peak) = cli_peak_mib(&[
+        "plan",
+        "--map",
+        dir.to_str().expect("utf-8"),
+        "--from",
+        &from,
+        "--to",
+        &to,
+        "--json",
+    ]);
+    assert!(ok, "plan --map on the 20k map: {stderr}");
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    let path: Vec<[f64; 2]> = serde_json::from_value(v["path"].clone()).expect("path points");
+    let cell = v["grid"]["scale"].as_f64().expect("grid scale");
+    let end = path.last().expect("a path");
+    let goal = [(AT + 1300) as f64, (AT + 900) as f64];
+    assert!(
+        (end[0] - goal[0]).hypot(end[1] - goal[1]) <= cell,
+        "ends at {end:?}"
+    );
+    eprintln!("plan --map on a {N}×{N} tiled map: peak {peak:.0} MiB");
     if std::env::var_os("KEEP_SCRATCH").is_none() {
         let _ = std::fs::remove_dir_all(&root);
     }
