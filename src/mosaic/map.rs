@@ -1,7 +1,12 @@
 //! The map: what `mosaicnav build` writes and navigation loads. A map directory holds
 //! `mosaic.png` (the rendered mosaic), `mask.png` (255 where any frame covered the mosaic)
 //! and `map.json` ([`MapFile`]): the mosaic's size, its metric scale, the camera and floor
-//! plane when calibrated, and every frame's homography to the mosaic.
+//! plane when calibrated, and every frame's homography to the mosaic. A tiled map
+//! (`raster: "tiff"`, [`MapRaster::Tiff`]) holds `mosaic.tif` instead of the two PNGs, its
+//! alpha the mask; [`Map::load`] reads it, and any map too large for memory that has its
+//! GeoTIFF, a window at a time ([`MapPixels::Tiled`], [`super::tiled`]): what navigation
+//! reads goes through [`Map::grey_window`], [`Map::covered`], [`Map::mask_bytes`] and
+//! [`Map::level_window`], never the whole mosaic.
 //!
 //! Conventions: matrices are row-major nested arrays; `h_frame_to_mosaic` maps frame pixels
 //! to mosaic pixels; `h_mosaic_to_floor` maps mosaic pixels to floor metres `(X, Y, 1)` in
