@@ -57,7 +57,7 @@ fn main() {
         let map = Map::load(&dir).expect("map");
         let mspec = SimSpec::default();
         let planner = RoutePlanner::new(
-            ImageView::new(map.mask.width, map.mask.height, &map.mask.to_mask()),
+            ImageView::new(map.width(), map.height(), &map.valid_mask().expect("mask")),
             &mspec.mission.controller.route,
         )
         .expect("planner");

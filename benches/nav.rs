@@ -18,9 +18,10 @@ use nalgebra::Point2;
 
 use mosaicnav::geometry::transfer;
 use mosaicnav::gpu::GpuContext;
+use mosaicnav::mosaic::map::Map;
 use mosaicnav::nav::map_matcher::Search;
 use mosaicnav::nav::{MapMatcher, MapMatcherConfig, SpiralConfig, Tracker, TrackerConfig};
-use mosaicnav::raster::GreyImage;
+use mosaicnav::raster::{GreyImage, PlanarRgb};
 use mosaicnav::sim::{
     Effects, Intrinsics, Mount, Renderer, Scene, VehicleState, WorldKernels, WorldSpec,
 };
@@ -84,11 +85,11 @@ fn main() {
         FRAMES - 1
     );
 
-    let mask = Arc::new(GreyImage::filled(mosaic.width, mosaic.height, 1.0));
+    let mask = GreyImage::filled(mosaic.width, mosaic.height, 1.0);
+    let map = Map::of_image(PlanarRgb::from_grey(&mosaic), mask).expect("map");
     let matcher = MapMatcher::new(
         &ctx,
-        Arc::clone(&mosaic),
-        mask,
+        Arc::new(map),
         MapMatcherConfig::default(),
         SpiralConfig::default(),
     )
@@ -165,12 +166,11 @@ fn main() {
                 println!("sparus f{ka:03}/f{kb:03}: no reference registration, skipped");
                 continue;
             };
-            let bm = Arc::new(b.clone());
-            let mask = Arc::new(GreyImage::filled(b.width, b.height, 1.0));
+            let mask = GreyImage::filled(b.width, b.height, 1.0);
+            let map = Map::of_image(PlanarRgb::from_grey(&b), mask).expect("map");
             let m = MapMatcher::new(
                 &ctx,
-                bm,
-                mask,
+                Arc::new(map),
                 MapMatcherConfig::default(),
                 SpiralConfig::default(),
             )

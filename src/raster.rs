@@ -310,6 +310,20 @@ impl PlanarRgb {
         save_8bit_png(&img, path)
     }
 
+    /// The grey image in all three channels (its luma is the grey image again: the weights
+    /// sum to 1, to f32 rounding).
+    pub fn from_grey(grey: &GreyImage) -> Self {
+        let mut data = Vec::with_capacity(3 * grey.data.len());
+        for _ in 0..3 {
+            data.extend_from_slice(&grey.data);
+        }
+        Self {
+            width: grey.width,
+            height: grey.height,
+            data,
+        }
+    }
+
     /// Luma (Rec. 601).
     pub fn to_grey(&self) -> GreyImage {
         let n = self.width * self.height;

@@ -647,8 +647,8 @@ fn mission_cli_rejects_bad_input_before_the_mission_starts() {
         &no_camera,
         false,
         &file,
-        &map.mosaic().unwrap(),
-        &map.mask().unwrap(),
+        map.mosaic().unwrap(),
+        map.mask().unwrap(),
     )
     .expect("write");
     // A map whose valid region is cut in two by a band at x = 120..136.
@@ -659,7 +659,7 @@ fn mission_cli_rejects_bad_input_before_the_mission_starts() {
         }
     }
     let split = root.join("split");
-    write_map(&split, false, &map.file, &map.mosaic().unwrap(), &mask).expect("write");
+    write_map(&split, false, &map.file, map.mosaic().unwrap(), &mask).expect("write");
     let out = root.join("out");
     let o = out.to_str().expect("utf-8");
     let m = dir.to_str().expect("utf-8");

@@ -415,14 +415,32 @@ impl Map {
         Self::from_parts(dir, file, MapPixels::Tiled(std::sync::Arc::new(tiled)))
     }
 
-    /// A map of pixels already decoded (the simulator's truth maps, tests).
-    pub fn in_memory(
-        dir: &Path,
-        file: MapFile,
-        mosaic: PlanarRgb,
-        mask: GreyImage,
-    ) -> Result<Self, MapError> {
-        Self::from_parts(dir, file, MapPixels::InMemory { mosaic, mask })
+    /// A map of an image alone, in memory: no frames, no scale, no camera (a matcher
+    /// searching a picture, as the benchmarks do). `mask` must be the image's size.
+    pub fn of_image(mosaic: PlanarRgb, mask: GreyImage) -> Result<Self, MapError> {
+        let (w, h) = (mosaic.width as u32, mosaic.height as u32);
+        let file = MapFile {
+            version: MAP_VERSION,
+            width: w,
+            height: h,
+            metres_per_pixel: None,
+            model: "similarity".into(),
+            frame_width: 0,
+            frame_height: 0,
+            camera: None,
+            h_mosaic_to_floor: None,
+            reference: ReferenceScale {
+                frame: 0,
+                scale: 1.0,
+                altitude_m: None,
+            },
+            frames: Vec::new(),
+            blend: String::new(),
+            model_selection: None,
+            planar_fit: None,
+            raster: MapRaster::Png,
+        };
+        Self::from_parts(Path::new(""), file, MapPixels::InMemory { mosaic, mask })
     }
 
     fn from_parts(dir: &Path, file: MapFile, pixels: MapPixels) -> Result<Self, MapError> {
@@ -611,8 +629,8 @@ impl Map {
             MapPixels::Tiled(t) => {
                 let rgba = t.rgba_window(level, x0, y0, w, h)?;
                 for (o, p) in rgba.chunks_exact(4).enumerate() {
-                    for c in 0..3 {
-                        rgb.data[c * n + o] = f32::from(p[c]) / 255.0;
+                    for (c, &v) in p[..3].iter().enumerate() {
+                        rgb.data[c * n + o] = f32::from(v) / 255.0;
                     }
                     mask.data[o] = f32::from(p[3]) / 255.0;
                 }

@@ -63,11 +63,15 @@ struct Level {
     columns: u32,
 }
 
+/// A decoded tile and when it was last used (the cache's clock).
+type CachedTile = (Arc<Vec<u8>>, u64);
+
 struct Cache {
     decoder: Decoder<BufReader<File>>,
     /// The IFD the decoder stands at.
     at: usize,
-    tiles: HashMap<(usize, u32), (Arc<Vec<u8>>, u64)>,
+    /// By (level, tile index).
+    tiles: HashMap<(usize, u32), CachedTile>,
     clock: u64,
 }
 
