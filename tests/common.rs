@@ -194,3 +194,52 @@ pub fn cli_peak_mib(args: &[&str]) -> (bool, String, String, f64) {
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     (out.status.success(), stdout, stderr, peak)
 }
+
+/// A copy of the map at `src` as a tiled map (map.json `raster: "tiff"`, one mosaic.tif
+/// holding the mosaic and, as alpha, the mask; no PNGs), at `dst` (which may be `src`:
+/// its PNGs are then removed).
+pub fn tiled_copy(src: &std::path::Path, dst: &std::path::Path) {
+    use mosaicnav::mosaic::geotiff::{GeoTiffWriter, Georef, TIFF_TILE};
+    use mosaicnav::mosaic::map::{MAP_JSON, MOSAIC_TIF, MapRaster};
+    use mosaicnav::raster::unit_to_u8;
+    let map = mosaicnav::mosaic::map::Map::load(src).expect("the map");
+    std::fs::create_dir_all(dst).expect("tiled map folder");
+    let (w, h) = (map.width(), map.height());
+    let (mosaic, mask) = (
+        map.mosaic().expect("in memory"),
+        map.mask().expect("in memory"),
+    );
+    let n = w * h;
+    let mut rgba = Vec::with_capacity(4 * n);
+    for i in 0..n {
+        rgba.extend_from_slice(&[
+            unit_to_u8(mosaic.data[i]),
+            unit_to_u8(mosaic.data[n + i]),
+            unit_to_u8(mosaic.data[2 * n + i]),
+            unit_to_u8(mask.data[i]),
+        ]);
+    }
+    let mut tif = GeoTiffWriter::create(
+        &dst.join(MOSAIC_TIF),
+        w as u32,
+        h as u32,
+        TIFF_TILE,
+        Georef::None,
+        None,
+    )
+    .expect("mosaic.tif");
+    tif.put_rgba(0, 0, w, h, &rgba);
+    tif.finish().expect("finish mosaic.tif");
+    let mut file = map.file.clone();
+    file.raster = MapRaster::Tiff;
+    std::fs::write(
+        dst.join(MAP_JSON),
+        serde_json::to_string_pretty(&file).expect("json"),
+    )
+    .expect("map.json");
+    if src == dst {
+        for f in ["mosaic.png", "mask.png"] {
+            std::fs::remove_file(dst.join(f)).expect("remove a PNG");
+        }
+    }
+}

@@ -1121,49 +1121,6 @@ fn demo_with_video_records_its_survey_and_builds_the_map_from_the_video() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// A copy of the map at `src` as a tiled map (map.json `raster: "tiff"`, one mosaic.tif
-/// holding the mosaic and, as alpha, the mask; no PNGs), at `dst`.
-fn tiled_copy(src: &Path, dst: &Path) {
-    use mosaicnav::mosaic::geotiff::{GeoTiffWriter, Georef, TIFF_TILE};
-    use mosaicnav::mosaic::map::{MAP_JSON, MOSAIC_TIF, MapRaster};
-    use mosaicnav::raster::unit_to_u8;
-    let map = Map::load(src).expect("the map");
-    std::fs::create_dir_all(dst).expect("tiled map folder");
-    let (w, h) = (map.width(), map.height());
-    let (mosaic, mask) = (
-        map.mosaic().expect("in memory"),
-        map.mask().expect("in memory"),
-    );
-    let n = w * h;
-    let mut rgba = Vec::with_capacity(4 * n);
-    for i in 0..n {
-        rgba.extend_from_slice(&[
-            unit_to_u8(mosaic.data[i]),
-            unit_to_u8(mosaic.data[n + i]),
-            unit_to_u8(mosaic.data[2 * n + i]),
-            unit_to_u8(mask.data[i]),
-        ]);
-    }
-    let mut tif = GeoTiffWriter::create(
-        &dst.join(MOSAIC_TIF),
-        w as u32,
-        h as u32,
-        TIFF_TILE,
-        Georef::None,
-        None,
-    )
-    .expect("mosaic.tif");
-    tif.put_rgba(0, 0, w, h, &rgba);
-    tif.finish().expect("finish mosaic.tif");
-    let mut file = map.file.clone();
-    file.raster = MapRaster::Tiff;
-    std::fs::write(
-        dst.join(MAP_JSON),
-        serde_json::to_string_pretty(&file).expect("json"),
-    )
-    .expect("map.json");
-}
-
 #[test]
 fn mission_cli_flies_a_tiled_map_as_it_flies_its_pngs() {
     // The mission of `mission_cli_on_the_vision_localizer_docks_its_goal_…` on the same map
@@ -1172,7 +1129,7 @@ fn mission_cli_flies_a_tiled_map_as_it_flies_its_pngs() {
     let Some(dir) = map_dir() else { return };
     let root = scratch("control-mission-tiled");
     let tiled = root.join("tiled-map");
-    tiled_copy(dir, &tiled);
+    crate::common::tiled_copy(dir, &tiled);
     assert!(!tiled.join("mosaic.png").exists() && !tiled.join("mask.png").exists());
     let mut summaries = Vec::new();
     for (name, map) in [("png", dir), ("tiled", tiled.as_path())] {

@@ -229,6 +229,41 @@ fn maps_that_break_a_rule_are_refused_by_name() {
             Box::new(|dir: &Path| std::fs::remove_file(dir.join("mask.png")).expect("rm")),
             &["mask.png"],
         ),
+        (
+            "a tiled map without its mosaic.tif",
+            edit(|v| v["raster"] = "tiff".into()),
+            &["mosaic.tif", "missing"],
+        ),
+        (
+            "a tiled map's mosaic.tif cut in half",
+            Box::new(|dir: &Path| {
+                crate::common::tiled_copy(dir, dir);
+                let p = dir.join("mosaic.tif");
+                let bytes = std::fs::read(&p).expect("read");
+                std::fs::write(&p, &bytes[..bytes.len() / 2]).expect("write");
+            }),
+            &["mosaic.tif"],
+        ),
+        (
+            "a tiled map's mosaic.tif of another size",
+            Box::new(|dir: &Path| {
+                crate::common::tiled_copy(dir, dir);
+                let mut v = json(dir);
+                v["width"] = (W - 4).into();
+                set_json(dir, &v);
+            }),
+            &["mosaic.tif", "40×30", "36×30"],
+        ),
+        (
+            "a tiled map whose mosaic.tif is a PNG",
+            Box::new(|dir: &Path| {
+                write_valid(&dir.join("other"));
+                crate::common::tiled_copy(dir, dir);
+                std::fs::copy(dir.join("other").join("mosaic.png"), dir.join("mosaic.tif"))
+                    .expect("copy");
+            }),
+            &["mosaic.tif"],
+        ),
     ];
     let mut refused = 0;
     for (k, (what, break_it, words)) in cases.iter().enumerate() {

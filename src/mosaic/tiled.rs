@@ -37,7 +37,7 @@ pub enum TiledError {
         source: std::io::Error,
     },
     /// The TIFF decoder refused it (corrupt, truncated, an unsupported coding).
-    #[error("{path}: {why}")]
+    #[error("{path} cannot be decoded as a tiled TIFF (damaged or cut short?): {why}")]
     Decode {
         /// The file.
         path: PathBuf,
