@@ -63,6 +63,7 @@ fn write_valid(dir: &Path) {
         blend: "test".into(),
         model_selection: None,
         planar_fit: None,
+        raster: mosaicnav::mosaic::map::MapRaster::Png,
     };
     write_map(dir, false, &file, &mosaic, &mask).expect("write map");
 }

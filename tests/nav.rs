@@ -172,6 +172,7 @@ pub fn sim_map(ctx: &GpuContext, dir: &Path, frames: usize) -> SimRun {
         blend: "simulator truth (the world's albedo)".into(),
         model_selection: None,
         planar_fit: None,
+        raster: mosaicnav::mosaic::map::MapRaster::Png,
     };
     write_map(dir, true, &file, &mosaic, &mask).expect("write map");
     let map = Arc::new(Map::load(dir).expect("load map"));
