@@ -160,6 +160,7 @@ fn main() {
                 frame_memory: Default::default(),
                 geotiff: None,
                 tiles: None,
+                raster: Default::default(),
             };
             let t = Instant::now();
             let ok = build_map(&ctx, &opts, &Quiet).is_ok();

@@ -390,6 +390,7 @@ fn build_map(
             frame_memory: Default::default(),
             geotiff: None,
             tiles: None,
+            raster: crate::mosaic::build::RasterChoice::Png,
         },
         progress,
     )?)

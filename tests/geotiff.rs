@@ -13,7 +13,7 @@ use mosaicnav::geometry::Homography;
 use mosaicnav::mosaic::MosaicConfig;
 use mosaicnav::mosaic::build::{BuildOptions, build};
 use mosaicnav::mosaic::geotiff::{GeoTiffOptions, GeoTiffWriter, Georef, Origin, halve_rgba};
-use mosaicnav::mosaic::map::{MapFile, from_rows};
+use mosaicnav::mosaic::map::{MapFile, MapRaster, from_rows};
 use mosaicnav::mosaic::render::{IlluminationConfig, RenderConfig};
 use mosaicnav::progress::Quiet;
 use mosaicnav::sim::{
@@ -103,14 +103,9 @@ fn check_xyz_level(tiles: &Path, z: usize, rgba: &[u8], w: u32, h: u32) -> usize
     written
 }
 
-/// A simulated 8-frame survey built with the altitude (a metric map) and `--geotiff`, the
-/// render's tiles (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled
-/// from several: the GeoTIFF must say what map.json says and hold what the PNGs hold.
-#[test]
-fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_pixels() {
-    let Some(ctx) = gpu() else { return };
-    let dir = crate::common::scratch("geotiff-build");
-    let survey_dir = dir.join("survey");
+/// A simulated 8-frame lawnmower (320 × 240 frames, 1.5 m altitude) into `survey_dir`: its
+/// frame files, in order.
+fn survey_frames(ctx: &mosaicnav::gpu::GpuContext, survey_dir: &Path) -> Vec<PathBuf> {
     let opts = SurveyOptions {
         world: WorldSource::Procedural(WorldSpec {
             seed: 21,
@@ -132,11 +127,11 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
         effects: Effects::default(),
         vehicle: VehicleParams::default(),
         noise_seed: 3,
-        out: survey_dir.clone(),
+        out: survey_dir.to_path_buf(),
         force: true,
     };
     run_survey(ctx, &opts, |_, _| {}).expect("survey");
-    let mut inputs: Vec<PathBuf> = std::fs::read_dir(&survey_dir)
+    let mut inputs: Vec<PathBuf> = std::fs::read_dir(survey_dir)
         .expect("survey dir")
         .map(|e| e.expect("entry").path())
         .filter(|p| {
@@ -146,6 +141,18 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
         })
         .collect();
     inputs.sort();
+    inputs
+}
+
+/// A simulated 8-frame survey built with the altitude (a metric map) and `--geotiff`, the
+/// render's tiles (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled
+/// from several: the GeoTIFF must say what map.json says and hold what the PNGs hold.
+#[test]
+fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_pixels() {
+    let Some(ctx) = gpu() else { return };
+    let dir = crate::common::scratch("geotiff-build");
+    let survey_dir = dir.join("survey");
+    let inputs = survey_frames(ctx, &survey_dir);
     let map_dir = dir.join("map");
     let summary = build(
         ctx,
@@ -164,6 +171,7 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
             frame_memory: Default::default(),
             geotiff: Some(GeoTiffOptions::default()),
             tiles: Some(dir.join("tiles")),
+            raster: Default::default(),
         },
         &Quiet,
     )
@@ -348,6 +356,148 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
     assert!(!ok && err.contains("latitude"), "{err}");
     mosaicnav::output::check_replaceable(&map_dir, true, &mosaicnav::mosaic::map::MAP_OUTPUT, &[])
         .expect("a map with mosaic.tif is ours to replace");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The file names in `dir`, sorted.
+fn names_in(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .expect("map folder")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
+/// `mosaicnav build FRAMES --out OUT --altitude 1.5 --tile-size 128 --json EXTRA…`: its summary.
+fn build_json(frames: &[PathBuf], out: &Path, extra: &[&str]) -> serde_json::Value {
+    let mut args: Vec<String> = vec!["build".into()];
+    args.extend(frames.iter().map(|p| p.display().to_string()));
+    for a in ["--out", out.to_str().expect("utf-8"), "--altitude", "1.5"] {
+        args.push(a.into());
+    }
+    // Render tiles smaller than the TIFF's, as in the test above: each TIFF tile is assembled.
+    args.extend(["--tile-size".into(), "128".into(), "--json".into()]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (ok, stdout, stderr) = mosaicnav(&a);
+    assert!(ok, "build {extra:?} failed: {stderr}");
+    serde_json::from_str(&stdout).expect("build --json prints one JSON summary")
+}
+
+/// `--raster tiff` (issue 21): the same survey built as a PNG map and as a tiff map. The tiff
+/// map's folder is map.json and mosaic.tif alone, map.json says `raster: "tiff"` and is
+/// otherwise the PNG map's, mosaic.tif's RGBA (read back by GDAL) is mosaic.png + mask.png
+/// byte for byte, its XYZ tiles likewise, and the summary's quality figures and coverage are
+/// the PNG build's exactly (the same pixels counted by the same code, so no tolerance).
+/// `--force` replaces a tiff map with a tiff map, and a PNG map with a tiff map without
+/// leaving its PNGs behind (and back).
+#[test]
+fn a_tiff_map_is_its_geotiff_alone_and_holds_the_png_maps_pixels() {
+    let Some(ctx) = gpu() else { return };
+    let dir = crate::common::scratch("raster-tiff");
+    let frames = survey_frames(ctx, &dir.join("survey"));
+    let (png_dir, tiff_dir, tiles_dir) = (dir.join("png"), dir.join("tiff"), dir.join("tiles"));
+    let png = build_json(&frames, &png_dir, &["--raster", "png"]);
+    let tiff = build_json(
+        &frames,
+        &tiff_dir,
+        &[
+            "--raster",
+            "tiff",
+            "--tiles",
+            tiles_dir.to_str().expect("utf-8"),
+        ],
+    );
+    assert_eq!(png["raster"], "png");
+    assert_eq!(png["raster_setting"], "png");
+    assert_eq!(tiff["raster"], "tiff");
+    assert!(
+        png["geotiff"].is_null(),
+        "a PNG map without --geotiff has no GeoTIFF"
+    );
+    assert_eq!(names_in(&png_dir), ["map.json", "mask.png", "mosaic.png"]);
+    assert_eq!(names_in(&tiff_dir), ["map.json", "mosaic.tif"]);
+    let png_file = MapFile::read(&png_dir).expect("png map.json");
+    let mut tiff_file = MapFile::read(&tiff_dir).expect("tiff map.json");
+    assert_eq!(png_file.raster, MapRaster::Png);
+    assert_eq!(tiff_file.raster, MapRaster::Tiff);
+    // Everything else in map.json is the PNG build's: the same geometry, so the same pixels
+    // are expected below.
+    tiff_file.raster = MapRaster::Png;
+    assert_eq!(tiff_file, png_file, "map.json differs beyond its raster");
+    let (w, h) = (png_file.width, png_file.height);
+
+    // The summary's figures: the same counts of the same pixels, equal to the last bit.
+    for key in ["coverage", "width", "height", "tiles_used"] {
+        assert_eq!(png[key], tiff[key], "{key}");
+    }
+    for key in [
+        "median_abs_diff",
+        "ghosting",
+        "overlap_clipped",
+        "saturated_fraction",
+        "crushed_fraction",
+        "pairs",
+    ] {
+        assert_eq!(png["quality"][key], tiff["quality"][key], "quality.{key}");
+    }
+    let coverage = tiff["coverage"].as_f64().expect("coverage");
+    assert!(coverage > 0.3 && coverage <= 1.0, "coverage {coverage}");
+
+    // Pixels: mosaic.tif's level 0 is mosaic.png (RGB) + mask.png (alpha), byte for byte.
+    let mosaic = image::open(png_dir.join("mosaic.png"))
+        .expect("mosaic.png")
+        .to_rgb8();
+    let mask = image::open(png_dir.join("mask.png"))
+        .expect("mask.png")
+        .to_luma8();
+    let mut rgba = Vec::with_capacity(4 * (w * h) as usize);
+    for (p, m) in mosaic.pixels().zip(mask.pixels()) {
+        rgba.extend_from_slice(&[p[0], p[1], p[2], m[0]]);
+    }
+    let tif = tiff_dir.join("mosaic.tif");
+    assert_eq!(tiff["geotiff"]["path"], tif.to_str().expect("utf-8"));
+    let (gw, gh, level0) = read_back(&tif, None, &dir.join("level0.png"));
+    assert_eq!((gw, gh), (w, h));
+    if let Some(d) = first_difference(&level0, &rgba, w) {
+        panic!("the tiff map's level 0 differs from the PNG map's mosaic + mask at {d:?}");
+    }
+    // Placed as --geotiff places a metric map: in floor metres.
+    assert_eq!(tiff["geotiff"]["crs"], "local");
+    // --tiles beside a tiff map: the top zoom is the same pixels.
+    let max_zoom = tiff["tiles"]["max_zoom"].as_u64().expect("max_zoom") as usize;
+    assert!(check_xyz_level(&tiles_dir, max_zoom, &rgba, w, h) > 0);
+
+    // --force: a tiff map over a tiff map; a tiff map over a PNG map leaves no PNG behind;
+    // and a PNG map over a tiff map no GeoTIFF.
+    let again = build_json(&frames, &tiff_dir, &["--raster", "tiff", "--force"]);
+    assert_eq!(again["raster"], "tiff");
+    assert_eq!(names_in(&tiff_dir), ["map.json", "mosaic.tif"]);
+    build_json(&frames, &png_dir, &["--raster", "tiff", "--force"]);
+    assert_eq!(names_in(&png_dir), ["map.json", "mosaic.tif"]);
+    assert_eq!(
+        MapFile::read(&png_dir).expect("map.json").raster,
+        MapRaster::Tiff
+    );
+    let back = build_json(&frames, &png_dir, &["--force"]);
+    assert_eq!(
+        (&back["raster"], &back["raster_setting"]),
+        (&"png".into(), &"auto".into())
+    );
+    assert_eq!(names_in(&png_dir), ["map.json", "mask.png", "mosaic.png"]);
+
+    // --origin places the GeoTIFF: refused before any work without --geotiff or
+    // --raster tiff, taken with --raster tiff alone.
+    let one = frames[0].to_str().expect("utf-8");
+    let other = dir.join("other");
+    let other = other.to_str().expect("utf-8");
+    let (ok, _, err) = mosaicnav(&["build", one, "--out", other, "--origin", "40,3"]);
+    assert!(!ok && err.contains("--raster tiff"), "{err}");
+    let (ok, _, err) = mosaicnav(&[
+        "build", one, "--out", other, "--raster", "tiff", "--origin", "40,3",
+    ]);
+    assert!(!ok && err.contains("--calib or --altitude"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

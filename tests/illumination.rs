@@ -61,6 +61,7 @@ fn build_into(
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: Default::default(),
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     let _ = std::fs::remove_dir_all(out);

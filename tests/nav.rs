@@ -332,6 +332,7 @@ pub fn built_map(ctx: &GpuContext, dir: &Path, frames: usize) -> (SimRun, BuiltG
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: Default::default(),
     };
     build(ctx, &bopts, &Quiet).expect("build");
     let map = Arc::new(Map::load(&map_dir).expect("load built map"));
@@ -1029,6 +1030,7 @@ fn sparus_frames_held_out_of_a_built_map_localize_where_poses_csv_puts_them() {
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: Default::default(),
     };
     let summary = build(ctx, &opts, &Quiet).expect("build");
     assert_eq!(summary.components, 1, "the odd sparus frames split");

@@ -451,6 +451,7 @@ fn build_and_compare(
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: Default::default(),
     };
     let summary = build(ctx, &opts, &Quiet).expect("build");
     let map = Map::load(&out).expect("map loads");
@@ -622,6 +623,7 @@ fn real_set_builds(set: &str, bounds: RealSetBounds) {
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: Default::default(),
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     eprintln!(
@@ -1000,6 +1002,7 @@ fn a_build_that_keeps_no_frame_in_memory_writes_the_same_map() {
             frame_memory,
             geotiff: None,
             tiles: None,
+            raster: Default::default(),
         };
         let s = build(ctx, &opts, &Quiet).expect("build");
         (s, out)
@@ -1083,6 +1086,7 @@ fn a_map_wider_than_one_tile_meets_the_world_across_the_tile_seam() {
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: Default::default(),
     };
     let s = build(ctx, &opts, &Quiet).expect("build");
     assert_eq!(s.frames_used, frames.len(), "{:?}", s.dropped);
@@ -1196,6 +1200,7 @@ fn a_build_holds_no_more_frames_in_memory_than_its_budgets() {
             frame_memory,
             geotiff: None,
             tiles: None,
+            raster: Default::default(),
         };
         build(ctx, &opts, &Quiet).expect("build")
     };

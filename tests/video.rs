@@ -123,6 +123,7 @@ fn options(inputs: Vec<PathBuf>, out: PathBuf, altitude_m: Option<f64>) -> Build
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: Default::default(),
     }
 }
 

@@ -11,8 +11,11 @@ use mosaicnav::geometry::MotionModel;
 use mosaicnav::gpu::GpuContext;
 use mosaicnav::keyframes::{KeyframeRule, VideoInput, VideoReport, build_from_video};
 use mosaicnav::mosaic::MosaicConfig;
-use mosaicnav::mosaic::build::{BuildOptions, BuildSummary, build as build_map};
+use mosaicnav::mosaic::build::{
+    BuildOptions, BuildSummary, PNG_MAX_PIXELS, RasterChoice, build as build_map,
+};
 use mosaicnav::mosaic::geotiff::{GeoTiffOptions, Origin};
+use mosaicnav::mosaic::map::MapRaster;
 use mosaicnav::mosaic::render::illumination::Form;
 use mosaicnav::mosaic::render::{BlendMode, IlluminationConfig, RenderConfig};
 use mosaicnav::video::{TimeRange, is_video};
@@ -61,11 +64,17 @@ pub struct BuildArgs {
     /// metric.
     #[arg(long)]
     geotiff: bool,
-    /// With --geotiff on a metric map: the floor origin's latitude and longitude (WGS 84,
-    /// degrees) and the bearing of the floor's X axis (degrees clockwise from north, default
-    /// 0): the GeoTIFF is then a transverse Mercator centred there.
-    #[arg(long, requires = "geotiff", allow_hyphen_values = true)]
+    /// With --geotiff or --raster tiff on a metric map: the floor origin's latitude and
+    /// longitude (WGS 84, degrees) and the bearing of the floor's X axis (degrees clockwise
+    /// from north, default 0): the GeoTIFF is then a transverse Mercator centred there.
+    #[arg(long, allow_hyphen_values = true)]
     origin: Option<Origin>,
+    /// Which files hold the map's pixels: png (mosaic.png and mask.png), tiff (mosaic.tif
+    /// alone, its alpha the coverage, streamed from the render without a canvas in memory, as
+    /// --geotiff writes it), or auto: png up to 2^27 canvas pixels (about 11585 × 11585),
+    /// tiff beyond.
+    #[arg(long, default_value = "auto", value_enum)]
+    raster: RasterArg,
     /// Also write an XYZ tile pyramid for web viewers into this folder (its own output:
     /// `tiles.json` and `{z}/{x}/{y}.png`, 256 px RGBA tiles, the highest zoom the full
     /// resolution), streamed from the render like --geotiff.
@@ -117,6 +126,24 @@ impl VideoArgs {
     }
 }
 
+/// `--raster`: which files hold the map's pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum RasterArg {
+    Auto,
+    Png,
+    Tiff,
+}
+
+impl From<RasterArg> for RasterChoice {
+    fn from(a: RasterArg) -> Self {
+        match a {
+            RasterArg::Auto => RasterChoice::Auto,
+            RasterArg::Png => RasterChoice::Png,
+            RasterArg::Tiff => RasterChoice::Tiff,
+        }
+    }
+}
+
 /// `--illumination`: the rule's choice, or a forced form.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum IlluminationArg {
@@ -162,6 +189,11 @@ impl std::str::FromStr for ModelArg {
 }
 
 pub fn run(a: BuildArgs) -> Result<()> {
+    // An auto map learns its raster only from the canvas, after the geometry: the placement
+    // must be asked of a GeoTIFF that is written whatever the size.
+    if a.origin.is_some() && !a.geotiff && a.raster != RasterArg::Tiff {
+        bail!("--origin places the GeoTIFF: give --geotiff or --raster tiff with it");
+    }
     let (model, auto_model) = match a.model {
         ModelArg::Auto => (MotionModel::Similarity, true),
         ModelArg::Fixed(MotionModel::Translation) => {
@@ -194,11 +226,12 @@ pub fn run(a: BuildArgs) -> Result<()> {
             a.illumination.config()
         },
         frame_memory: Default::default(),
-        geotiff: a.geotiff.then_some(GeoTiffOptions {
+        geotiff: (a.geotiff || a.origin.is_some()).then_some(GeoTiffOptions {
             origin: a.origin,
             bigtiff: None,
         }),
         tiles: a.tiles,
+        raster: a.raster.into(),
     };
     if opts.inputs.iter().any(|p| is_video(p)) {
         let video = VideoInput {
@@ -306,6 +339,32 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
     );
     if let Some(m) = s.metres_per_pixel {
         println!("scale: {m:.6} m per mosaic pixel");
+    }
+    match s.raster {
+        MapRaster::Png => println!(
+            "raster: png (mosaic.png, mask.png; {}{})",
+            s.raster_setting,
+            if s.raster_setting == "auto" {
+                format!(
+                    ": {} px ≤ {PNG_MAX_PIXELS}",
+                    u64::from(s.width) * u64::from(s.height)
+                )
+            } else {
+                String::new()
+            }
+        ),
+        MapRaster::Tiff => println!(
+            "raster: tiff (mosaic.tif alone, its alpha the coverage; {}{})",
+            s.raster_setting,
+            if s.raster_setting == "auto" {
+                format!(
+                    ": {} px > {PNG_MAX_PIXELS}",
+                    u64::from(s.width) * u64::from(s.height)
+                )
+            } else {
+                String::new()
+            }
+        ),
     }
     if let Some(g) = &s.geotiff {
         println!(

@@ -33,15 +33,15 @@ use serde::Serialize;
 
 use super::geotiff::{GeoTiffError, GeoTiffOptions, GeoTiffReport, GeoTiffWriter, Georef};
 use super::map::{
-    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, MapRaster, PoseRecord, ReferenceScale, from_rows,
-    to_rows, write_map_into_8bit,
+    MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, MapRaster, PoseRecord, ReferenceScale,
+    from_rows, to_rows, write_map_into_8bit, write_map_json_into,
 };
 use super::pyramid::planes_to_rgba;
 use super::render::illumination::Form;
 use super::render::quality::{self, PairQuality};
 use super::render::{
-    self, Canvas, Canvas8, IlluminationConfig, RenderConfig, RenderError, RenderFrame, RenderInfo,
-    Renderer, TileSink,
+    self, Canvas, Canvas8, IlluminationConfig, MosaicCounts, RenderConfig, RenderError,
+    RenderFrame, RenderInfo, Renderer, TileSink,
 };
 use super::xyz::{XYZ_OUTPUT, XyzError, XyzReport, XyzWriter};
 use super::{FrameSource, FrameStatus, FrameStore, MosaicConfig, MosaicError, MosaicGeometry};
@@ -76,6 +76,47 @@ impl Default for FrameMemory {
             keep_grey_bytes: 256 << 20,
             recent_grey_bytes: 64 << 20,
             keep_colour_bytes: 256 << 20,
+        }
+    }
+}
+
+/// The largest canvas `--raster auto` writes as a PNG map, pixels: 2^27 (134 Mpx, e.g.
+/// 11585 × 11585). Past it, loading the map ([`super::map::load_bytes`]: 24 bytes a pixel)
+/// would take more than 3 GiB and the build's own 8-bit canvas 512 MiB, with a PNG that no
+/// reader takes a window of; such a map is the tiled `mosaic.tif` alone.
+pub const PNG_MAX_PIXELS: u64 = 1 << 27;
+
+/// Which files hold the map's pixels (`build --raster`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RasterChoice {
+    /// PNG while the canvas is at most [`PNG_MAX_PIXELS`], the tiled GeoTIFF beyond.
+    #[default]
+    Auto,
+    /// `mosaic.png` and `mask.png`, from an 8-bit canvas the size of the map.
+    Png,
+    /// `mosaic.tif` alone (its alpha the coverage), streamed from the render: no host canvas.
+    Tiff,
+}
+
+impl RasterChoice {
+    /// The setting's name, as `--raster` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            RasterChoice::Auto => "auto",
+            RasterChoice::Png => "png",
+            RasterChoice::Tiff => "tiff",
+        }
+    }
+
+    /// The raster a `width` × `height` map is written as.
+    pub fn resolve(self, width: u32, height: u32) -> MapRaster {
+        match self {
+            RasterChoice::Png => MapRaster::Png,
+            RasterChoice::Tiff => MapRaster::Tiff,
+            RasterChoice::Auto if u64::from(width) * u64::from(height) <= PNG_MAX_PIXELS => {
+                MapRaster::Png
+            }
+            RasterChoice::Auto => MapRaster::Tiff,
         }
     }
 }
@@ -167,7 +208,8 @@ pub enum BuildError {
 pub struct BuildOptions {
     /// Frame files, or folders of them (their image files sorted by name), in order.
     pub inputs: Vec<PathBuf>,
-    /// Folder the map is written into (`mosaic.png`, `mask.png`, `map.json`).
+    /// Folder the map is written into (`map.json`, and `mosaic.png` + `mask.png` or
+    /// `mosaic.tif`, as `raster` decides).
     pub out: PathBuf,
     /// Replace an existing non-empty `out`.
     pub force: bool,
@@ -184,8 +226,11 @@ pub struct BuildOptions {
     pub illumination: Option<IlluminationConfig>,
     /// How much of the frames is kept in memory.
     pub frame_memory: FrameMemory,
-    /// Also write `mosaic.tif`, the tiled GeoTIFF ([`super::geotiff`]), when given.
+    /// Also write `mosaic.tif`, the tiled GeoTIFF ([`super::geotiff`]), when given (a
+    /// `tiff` map writes it whatever this says, with these options when given).
     pub geotiff: Option<GeoTiffOptions>,
+    /// Which files hold the map's pixels: PNGs, the GeoTIFF alone, or chosen by size.
+    pub raster: RasterChoice,
     /// Also write the XYZ tile pyramid ([`super::xyz`]) into this folder, an output of its
     /// own (staged, locked and replaced only with `force`, like the map folder).
     pub tiles: Option<PathBuf>,
@@ -333,6 +378,12 @@ pub struct BuildSummary {
     pub passes: usize,
     /// Fraction of the canvas covered by some frame.
     pub coverage: f64,
+    /// Which files hold the map's pixels: "png" (`mosaic.png`, `mask.png`) or "tiff"
+    /// (`mosaic.tif` alone), as map.json's `raster` says.
+    pub raster: MapRaster,
+    /// What was asked (`--raster`): "auto" (by the canvas's size, [`PNG_MAX_PIXELS`]),
+    /// "png" or "tiff".
+    pub raster_setting: String,
     /// What was asked of the illumination stage: "auto" (the rule decides), "none" (not
     /// estimated), or the forced form ("gains", "falloff+gains").
     pub illumination_setting: String,
@@ -809,7 +860,7 @@ fn dropped_frames(file: &MapFile) -> Vec<DroppedFrame> {
 
 /// The summary's quality record: the overlaps' agreement as drawn and the rendered mosaic's
 /// clipped fractions.
-fn quality_report(overlap: quality::OverlapQuality, mosaic: &Canvas8) -> QualityReport {
+fn quality_report(overlap: quality::OverlapQuality, mosaic: &MosaicCounts) -> QualityReport {
     let (saturated_fraction, crushed_fraction) = mosaic.clipped_fractions();
     QualityReport {
         median_abs_diff: overlap.median_abs_diff,
@@ -957,11 +1008,16 @@ pub fn build_staged(
             f.t = Some(t);
         }
     }
+    file.raster = opts.raster.resolve(canvas.width, canvas.height);
+    // A tiff map's pixels are the GeoTIFF alone, placed as `--geotiff` would place it.
+    let tiff_options = match file.raster {
+        MapRaster::Png => opts.geotiff,
+        MapRaster::Tiff => Some(opts.geotiff.unwrap_or_default()),
+    };
     // The GeoTIFF is opened before the render (a bad placement fails before the work) and
-    // filled tile by tile beside the 8-bit canvas; so is the tile folder, staged as an output
-    // of its own.
-    let mut tiff = opts
-        .geotiff
+    // filled tile by tile beside the 8-bit canvas, or alone; so is the tile folder, staged as
+    // an output of its own.
+    let mut tiff = tiff_options
         .map(|g| geotiff_writer(&g, &file, staged.path()))
         .transpose()?;
     let tiles_staged = opts
@@ -972,9 +1028,12 @@ pub fn build_staged(
     let mut xyz = tiles_staged
         .as_ref()
         .map(|t| XyzWriter::create(t.path(), file.width, file.height));
-    // The canvas is kept as 8 bits (what the map holds), filled tile by tile as the renderer
-    // finishes each: a quarter of the f32 canvas's memory.
-    let mut mosaic = Canvas8::new(canvas.width, canvas.height);
+    // A PNG map's canvas is kept as 8 bits (what the map holds), filled tile by tile as the
+    // renderer finishes each: a quarter of the f32 canvas's memory. A tiff map keeps none: the
+    // tiles go to the GeoTIFF and only their counts stay.
+    let mut mosaic =
+        (file.raster == MapRaster::Png).then(|| Canvas8::new(canvas.width, canvas.height));
+    let mut counts = MosaicCounts::new(canvas.width, canvas.height);
     let rendered: RenderInfo = renderer.render_into(
         ctx,
         &canvas,
@@ -986,7 +1045,8 @@ pub fn build_staged(
         &opts.render,
         progress,
         &mut MapSinks {
-            canvas: &mut mosaic,
+            canvas: mosaic.as_mut(),
+            counts: &mut counts,
             tiff: tiff.as_mut(),
             xyz: xyz.as_mut(),
         },
@@ -1003,7 +1063,12 @@ pub fn build_staged(
     }
     let mut geotiff = tiff.map(GeoTiffWriter::finish).transpose()?;
     let mut tiles = xyz.map(XyzWriter::finish).transpose()?;
-    write_map_into_8bit(staged.path(), &file, &mosaic.rgb, &mosaic.mask)?;
+    if let Some(m) = mosaic.take() {
+        counts = m.counts;
+        write_map_into_8bit(staged.path(), &file, &m.rgb, &m.mask)?;
+    } else {
+        write_map_json_into(staged.path(), &file)?;
+    }
     let out = staged.commit()?;
     if let Some(g) = &mut geotiff {
         g.path = out.join(MOSAIC_TIF);
@@ -1039,13 +1104,15 @@ pub fn build_staged(
         tile_size: rendered.tile_size,
         tiles_used: rendered.tiles_used,
         passes: rendered.passes,
-        coverage: mosaic.coverage(),
+        coverage: counts.coverage(),
+        raster: file.raster,
+        raster_setting: opts.raster.name().to_string(),
         illumination_setting: match &opts.illumination {
             None => "none".to_string(),
             Some(c) => c.force.map_or("auto", Form::name).to_string(),
         },
         illumination: report,
-        quality: quality_report(overlap, &mosaic),
+        quality: quality_report(overlap, &counts),
         stages: st.list,
         seconds_total: st.t0.elapsed().as_secs_f64(),
         peak_memory_mib: peak_memory_bytes().map(mib),
@@ -1056,17 +1123,22 @@ pub fn build_staged(
     })
 }
 
-/// Where rendered tiles go: the 8-bit canvas, and the GeoTIFF and the XYZ tiles when they
-/// are written (quantised once for both).
+/// Where rendered tiles go: the 8-bit canvas of a PNG map (which counts as it fills) or,
+/// without one, the counts alone; and the GeoTIFF and the XYZ tiles when they are written
+/// (quantised once for both).
 struct MapSinks<'a> {
-    canvas: &'a mut Canvas8,
+    canvas: Option<&'a mut Canvas8>,
+    counts: &'a mut MosaicCounts,
     tiff: Option<&'a mut GeoTiffWriter>,
     xyz: Option<&'a mut XyzWriter>,
 }
 
 impl TileSink for MapSinks<'_> {
     fn put(&mut self, x0: usize, y0: usize, w: usize, h: usize, planes: &[f32]) {
-        self.canvas.put(x0, y0, w, h, planes);
+        match self.canvas.as_deref_mut() {
+            Some(c) => c.put(x0, y0, w, h, planes),
+            None => self.counts.put(x0, y0, w, h, planes),
+        }
         if self.tiff.is_none() && self.xyz.is_none() {
             return;
         }

@@ -465,12 +465,6 @@ fn write_map_files(
     save_mosaic: impl FnOnce() -> Result<(), crate::raster::RasterError> + Send,
     save_mask: impl FnOnce() -> Result<(), crate::raster::RasterError>,
 ) -> Result<(), MapError> {
-    let io = |e: std::io::Error| {
-        MapError::Output(OutputError::Io {
-            path: dir.join(MAP_JSON),
-            source: e,
-        })
-    };
     // Two independent PNG encodes (the mosaic's is seconds for a large canvas): one each core.
     let (m, k) = std::thread::scope(|s| {
         let m = s.spawn(save_mosaic);
@@ -479,6 +473,18 @@ fn write_map_files(
     });
     m?;
     k?;
+    write_map_json_into(dir, file)
+}
+
+/// Writes `map.json` alone into `dir` (a staging directory): the map of a `raster: "tiff"`
+/// build, whose pixels are the `mosaic.tif` already written beside it.
+pub fn write_map_json_into(dir: &Path, file: &MapFile) -> Result<(), MapError> {
+    let io = |e: std::io::Error| {
+        MapError::Output(OutputError::Io {
+            path: dir.join(MAP_JSON),
+            source: e,
+        })
+    };
     let text = serde_json::to_string_pretty(file).map_err(|e| io(e.into()))?;
     std::fs::write(dir.join(MAP_JSON), text).map_err(io)?;
     Ok(())

@@ -465,15 +465,15 @@ impl TileSink for CanvasF32 {
     }
 }
 
-/// The 8-bit canvas `build` writes: RGB interleaved and the mask, quantised as the PNG writers
-/// of [`PlanarRgb`] and [`GreyImage`] do (a quarter of the f32 canvas's memory), with the
-/// covered, saturated and crushed pixel counts taken as the tiles arrive (the figures
-/// [`quality::clipped_fractions`] takes from the f32 canvas, pixel for pixel the same).
-pub struct Canvas8 {
-    /// The mosaic, 8-bit RGB interleaved, canvas size.
-    pub rgb: image::RgbImage,
-    /// The coverage, 8-bit (0: uncovered, 255: covered), canvas size.
-    pub mask: image::GrayImage,
+/// The rendered mosaic's coverage and clipped-pixel counts, taken as the tiles arrive and
+/// quantised as the 8-bit outputs are ([`crate::raster::unit_to_u8`]): the figures
+/// [`quality::clipped_fractions`] takes from the f32 canvas, pixel for pixel the same. The
+/// 8-bit canvas ([`Canvas8`]) counts through it, and so does a build that keeps no canvas at
+/// all (the mosaic streamed into `mosaic.tif`): as a [`TileSink`] it counts and keeps nothing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MosaicCounts {
+    /// Canvas pixels (width × height), tiles no frame reached included.
+    pub pixels: usize,
     /// Pixels whose coverage is above ½.
     pub covered: usize,
     /// Covered pixels whose brightest channel is at least [`quality::SATURATED`].
@@ -482,15 +482,25 @@ pub struct Canvas8 {
     pub crushed: usize,
 }
 
-impl Canvas8 {
-    /// An uncovered canvas (its pages are only touched as tiles arrive).
+impl MosaicCounts {
+    /// Nothing counted yet on a `width` × `height` canvas.
     pub fn new(width: u32, height: u32) -> Self {
         Self {
-            rgb: image::RgbImage::new(width, height),
-            mask: image::GrayImage::new(width, height),
+            pixels: width as usize * height as usize,
             covered: 0,
             saturated: 0,
             crushed: 0,
+        }
+    }
+
+    /// Counts one pixel: its 8-bit RGB and its coverage (f32, as rendered).
+    #[inline]
+    pub fn count(&mut self, rgb: [u8; 3], coverage: f32) {
+        if coverage > 0.5 {
+            self.covered += 1;
+            let top = f32::from(rgb[0].max(rgb[1]).max(rgb[2]));
+            self.saturated += usize::from(top >= quality::SATURATED);
+            self.crushed += usize::from(top <= quality::CRUSHED);
         }
     }
 
@@ -502,8 +512,55 @@ impl Canvas8 {
 
     /// Covered fraction of the canvas.
     pub fn coverage(&self) -> f64 {
-        let n = (self.mask.width() as usize * self.mask.height() as usize).max(1);
-        self.covered as f64 / n as f64
+        self.covered as f64 / self.pixels.max(1) as f64
+    }
+}
+
+impl TileSink for MosaicCounts {
+    fn put(&mut self, _x0: usize, _y0: usize, w: usize, h: usize, v: &[f32]) {
+        use crate::raster::unit_to_u8;
+        let n = w * h;
+        for p in 0..n {
+            let px = [
+                unit_to_u8(v[p]),
+                unit_to_u8(v[n + p]),
+                unit_to_u8(v[2 * n + p]),
+            ];
+            self.count(px, v[3 * n + p]);
+        }
+    }
+}
+
+/// The 8-bit canvas `build` writes for a PNG map: RGB interleaved and the mask, quantised as
+/// the PNG writers of [`PlanarRgb`] and [`GreyImage`] do (a quarter of the f32 canvas's
+/// memory), with the [`MosaicCounts`] taken as the tiles arrive.
+pub struct Canvas8 {
+    /// The mosaic, 8-bit RGB interleaved, canvas size.
+    pub rgb: image::RgbImage,
+    /// The coverage, 8-bit (0: uncovered, 255: covered), canvas size.
+    pub mask: image::GrayImage,
+    /// Covered, saturated and crushed pixels so far.
+    pub counts: MosaicCounts,
+}
+
+impl Canvas8 {
+    /// An uncovered canvas (its pages are only touched as tiles arrive).
+    pub fn new(width: u32, height: u32) -> Self {
+        Self {
+            rgb: image::RgbImage::new(width, height),
+            mask: image::GrayImage::new(width, height),
+            counts: MosaicCounts::new(width, height),
+        }
+    }
+
+    /// Saturated and crushed fractions of the covered pixels.
+    pub fn clipped_fractions(&self) -> (f64, f64) {
+        self.counts.clipped_fractions()
+    }
+
+    /// Covered fraction of the canvas.
+    pub fn coverage(&self) -> f64 {
+        self.counts.coverage()
     }
 }
 
@@ -523,12 +580,7 @@ impl TileSink for Canvas8 {
                 rgb[3 * q..3 * q + 3].copy_from_slice(&px);
                 let m = v[3 * n + p];
                 mask[q] = unit_to_u8(m);
-                if m > 0.5 {
-                    self.covered += 1;
-                    let top = f32::from(px[0].max(px[1]).max(px[2]));
-                    self.saturated += usize::from(top >= quality::SATURATED);
-                    self.crushed += usize::from(top <= quality::CRUSHED);
-                }
+                self.counts.count(px, m);
             }
         }
     }
