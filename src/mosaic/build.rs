@@ -1,5 +1,6 @@
-//! `mosaicnav build`: frames on disk → a map directory (`mosaic.png`, `mask.png`,
-//! `map.json`), the whole pipeline in one call a test can reach.
+//! `mosaicnav build`: frames on disk → a map directory (`map.json` with `mosaic.png` and
+//! `mask.png`, or with `mosaic.tif` alone for a map too large for a PNG: [`RasterChoice`]),
+//! the whole pipeline in one call a test can reach.
 //!
 //! Stages, each timed (seconds and the process's peak resident memory after it):
 //! 1. frames: the files given, or the image files of a folder sorted by name;
@@ -13,11 +14,14 @@
 //! 5. quality: the frames' agreement in their overlaps as they will be drawn
 //!    ([`render::quality`]; the summary's `quality`, with the rendered mosaic's clipped
 //!    fractions added after the render);
-//! 6. render: frames streamed from disk again in colour, warped, blended ([`render`]) into
-//!    the 8-bit canvas the map holds ([`render::Canvas8`]), tile by tile as each is finished,
-//!    and with `geotiff` / `tiles` the same tiles streamed, quantised alike, into
-//!    `mosaic.tif` ([`super::geotiff`]) and the XYZ tile folder ([`super::xyz`]), neither
-//!    holding more than the tiles in flight;
+//! 6. render: frames streamed from disk again in colour, warped, blended ([`render`]), tile
+//!    by tile as each is finished, into the 8-bit canvas of a PNG map ([`render::Canvas8`]),
+//!    and with `geotiff` / `tiles` (or a tiff map) the same tiles streamed, quantised alike,
+//!    into `mosaic.tif` ([`super::geotiff`]) and the XYZ tile folder ([`super::xyz`]),
+//!    neither holding more than the tiles in flight. A tiff map keeps no canvas: only the
+//!    summary's coverage and clipped-pixel counts ([`render::MosaicCounts`], which the PNG
+//!    canvas counts through too), so its memory is the frames, the live tiles and the
+//!    pyramids' pending tiles, not the canvas area;
 //! 7. write: the map, through a staging directory made *before* any work, so an unwritable
 //!    folder or an existing map fails at once and a failure at any stage leaves nothing (the
 //!    tile folder is staged likewise, as an output of its own, and committed after the map).
@@ -36,14 +40,14 @@ use super::map::{
     MAP_VERSION, MOSAIC_TIF, MapError, MapFile, MapFrame, MapRaster, PoseRecord, ReferenceScale,
     from_rows, to_rows, write_map_into_8bit, write_map_json_into,
 };
-use super::pyramid::planes_to_rgba;
+use super::pyramid::{Pyramid, planes_to_rgba};
 use super::render::illumination::Form;
 use super::render::quality::{self, PairQuality};
 use super::render::{
     self, Canvas, Canvas8, IlluminationConfig, MosaicCounts, RenderConfig, RenderError,
     RenderFrame, RenderInfo, Renderer, TileSink,
 };
-use super::xyz::{XYZ_OUTPUT, XyzError, XyzReport, XyzWriter};
+use super::xyz::{XYZ_OUTPUT, XYZ_TILE, XyzError, XyzReport, XyzWriter};
 use super::{FrameSource, FrameStatus, FrameStore, MosaicConfig, MosaicError, MosaicGeometry};
 use crate::geometry::camera::{CameraError, Intrinsics};
 use crate::geometry::{Homography, normalize};
@@ -1034,6 +1038,13 @@ pub fn build_staged(
     let mut mosaic =
         (file.raster == MapRaster::Png).then(|| Canvas8::new(canvas.width, canvas.height));
     let mut counts = MosaicCounts::new(canvas.width, canvas.height);
+    // Both tiled outputs cut the same pyramid: it is assembled once and fanned out to both.
+    let mut shared = match (&tiff, &xyz) {
+        (Some(t), Some(_)) if t.tile() == XYZ_TILE => {
+            Some(Pyramid::new(canvas.width, canvas.height, XYZ_TILE))
+        }
+        _ => None,
+    };
     let rendered: RenderInfo = renderer.render_into(
         ctx,
         &canvas,
@@ -1047,6 +1058,7 @@ pub fn build_staged(
         &mut MapSinks {
             canvas: mosaic.as_mut(),
             counts: &mut counts,
+            shared: shared.as_mut(),
             tiff: tiff.as_mut(),
             xyz: xyz.as_mut(),
         },
@@ -1060,6 +1072,13 @@ pub fn build_staged(
             path: o.scratch.clone(),
             source,
         })?;
+    }
+    if let Some(p) = &mut shared {
+        let done = p.flush();
+        for (t, x) in tiff.iter_mut().zip(xyz.iter_mut()) {
+            t.put_tiles(&done);
+            x.put_tiles(&done);
+        }
     }
     let mut geotiff = tiff.map(GeoTiffWriter::finish).transpose()?;
     let mut tiles = xyz.map(XyzWriter::finish).transpose()?;
@@ -1129,6 +1148,8 @@ pub fn build_staged(
 struct MapSinks<'a> {
     canvas: Option<&'a mut Canvas8>,
     counts: &'a mut MosaicCounts,
+    /// One pyramid for both the GeoTIFF and the XYZ tiles, when both are written.
+    shared: Option<&'a mut Pyramid>,
     tiff: Option<&'a mut GeoTiffWriter>,
     xyz: Option<&'a mut XyzWriter>,
 }
@@ -1143,6 +1164,16 @@ impl TileSink for MapSinks<'_> {
             return;
         }
         let rgba = planes_to_rgba(w, h, planes);
+        if let (Some(p), Some(t), Some(x)) = (
+            self.shared.as_deref_mut(),
+            self.tiff.as_deref_mut(),
+            self.xyz.as_deref_mut(),
+        ) {
+            let done = p.put(x0, y0, w, h, &rgba);
+            t.put_tiles(&done);
+            x.put_tiles(&done);
+            return;
+        }
         if let Some(t) = self.tiff.as_deref_mut() {
             t.put_rgba(x0, y0, w, h, &rgba);
         }

@@ -353,6 +353,19 @@ impl GeoTiffWriter {
         }
     }
 
+    /// Takes tiles finished by a [`Pyramid`] the caller feeds instead of this writer's own
+    /// (one pyramid for the GeoTIFF and the XYZ tiles, `build` with both): the pyramid must
+    /// be of this mosaic's size in tiles of [`GeoTiffWriter::tile`] pixels, and flushed into
+    /// here before [`GeoTiffWriter::finish`].
+    pub fn put_tiles(&mut self, done: &[DoneTile]) {
+        if self.failed.is_some() {
+            return;
+        }
+        if let Err(e) = self.write_tiles(done) {
+            self.failed = Some(e);
+        }
+    }
+
     /// Encodes and appends finished tiles, noting where each went.
     fn write_tiles(&mut self, done: &[DoneTile]) -> Result<(), GeoTiffError> {
         for t in done {

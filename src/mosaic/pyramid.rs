@@ -9,7 +9,8 @@
 //! handed out once all its real pixels have arrived, and its half goes to its parent, so the
 //! host holds only the tiles in flight; [`Pyramid::flush`] hands out the partly filled ones
 //! at the end (their missing pixels transparent). Tiles no pixel reached are never handed
-//! out: the caller decides what an empty tile is.
+//! out: the caller decides what an empty tile is. `build` writing both outputs cuts one
+//! pyramid and hands its tiles to both writers (their tiles are the same 256 px).
 
 use std::collections::HashMap;
 

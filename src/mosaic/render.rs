@@ -189,7 +189,9 @@ pub struct RenderConfig {
     pub robust_scale: f32,
     /// Robust blend: reweighting passes after the first.
     pub robust_passes: usize,
-    /// A canvas bigger than this is refused (a wrong homography, not a real survey).
+    /// A canvas bigger than this is refused (a wrong homography, not a real survey). 2^30
+    /// (1.07 Gpx, 32768 × 32768) by default: a map that large is written tile by tile into
+    /// `mosaic.tif` without a canvas in memory, so the bound is the render's time, not memory.
     pub max_canvas_pixels: u64,
     /// Pyramid levels per frame at most (area filtering down to 1/2^(levels−1)).
     pub max_levels: usize,
@@ -206,7 +208,7 @@ impl Default for RenderConfig {
             tile_size: 2048,
             robust_scale: 0.06,
             robust_passes: 2,
-            max_canvas_pixels: 400_000_000,
+            max_canvas_pixels: 1 << 30,
             max_levels: 8,
             border_px: 2.0,
         }

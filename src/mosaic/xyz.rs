@@ -164,6 +164,18 @@ impl XyzWriter {
         }
     }
 
+    /// Takes tiles finished by a [`Pyramid`] the caller feeds instead of this writer's own
+    /// (one pyramid for the GeoTIFF and the XYZ tiles): the pyramid must be of this mosaic's
+    /// size in [`XYZ_TILE`] tiles, and flushed into here before [`XyzWriter::finish`].
+    pub fn put_tiles(&mut self, done: &[DoneTile]) {
+        if self.failed.is_some() {
+            return;
+        }
+        if let Err(e) = self.write(done) {
+            self.failed = Some(e);
+        }
+    }
+
     fn write(&mut self, done: &[DoneTile]) -> Result<(), XyzError> {
         for t in done {
             // Nothing covered: no file (the viewer draws nothing there either way).
