@@ -1234,6 +1234,20 @@ mod tests {
     }
 
     #[test]
+    fn auto_writes_a_png_map_up_to_the_limit_and_a_tiff_map_past_it() {
+        // 2^27 px exactly (2^14 × 2^13) is still a PNG; one row more is not.
+        assert_eq!(RasterChoice::Auto.resolve(1 << 14, 1 << 13), MapRaster::Png);
+        assert_eq!(
+            RasterChoice::Auto.resolve(1 << 14, (1 << 13) + 1),
+            MapRaster::Tiff
+        );
+        // The product is taken in u64: 70,000² would wrap a u32.
+        assert_eq!(RasterChoice::Auto.resolve(70_000, 70_000), MapRaster::Tiff);
+        assert_eq!(RasterChoice::Png.resolve(70_000, 70_000), MapRaster::Png);
+        assert_eq!(RasterChoice::Tiff.resolve(1, 1), MapRaster::Tiff);
+    }
+
+    #[test]
     fn the_map_keeps_every_floor_point_where_the_metric_geometry_put_it() {
         // Mosaic = floor grid at 2 cm per pixel; frame 0 (the reference) at half the floor
         // grid's resolution, frame 1 further on and turned.
