@@ -276,6 +276,16 @@ pub fn run(a: BuildArgs) -> Result<()> {
     print_summary(&s)
 }
 
+/// Why the map has its raster: the size against `--raster auto`'s limit, or the flag.
+fn why_raster(s: &BuildSummary, against: &str) -> String {
+    if s.raster_setting == "auto" {
+        let px = u64::from(s.width) * u64::from(s.height);
+        format!("auto: {px} px {against} {PNG_MAX_PIXELS}")
+    } else {
+        format!("--raster {}", s.raster_setting)
+    }
+}
+
 /// The video's decode and keyframe counts, and any damage, on stderr.
 fn report_video(v: &VideoReport) {
     let i = &v.info;
@@ -341,29 +351,10 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
         println!("scale: {m:.6} m per mosaic pixel");
     }
     match s.raster {
-        MapRaster::Png => println!(
-            "raster: png (mosaic.png, mask.png; {}{})",
-            s.raster_setting,
-            if s.raster_setting == "auto" {
-                format!(
-                    ": {} px ≤ {PNG_MAX_PIXELS}",
-                    u64::from(s.width) * u64::from(s.height)
-                )
-            } else {
-                String::new()
-            }
-        ),
+        MapRaster::Png => println!("raster: png (mosaic.png, mask.png; {})", why_raster(s, "≤")),
         MapRaster::Tiff => println!(
-            "raster: tiff (mosaic.tif alone, its alpha the coverage; {}{})",
-            s.raster_setting,
-            if s.raster_setting == "auto" {
-                format!(
-                    ": {} px > {PNG_MAX_PIXELS}",
-                    u64::from(s.width) * u64::from(s.height)
-                )
-            } else {
-                String::new()
-            }
+            "raster: tiff (mosaic.tif alone, its alpha the coverage; {})",
+            why_raster(s, ">")
         ),
     }
     if let Some(g) = &s.geotiff {
