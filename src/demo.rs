@@ -443,6 +443,7 @@ fn build_map(
         frame_memory: Default::default(),
         geotiff: None,
         tiles: None,
+        raster: crate::mosaic::build::RasterChoice::Png,
     };
     if video {
         let rule = crate::keyframes::VideoInput {
