@@ -469,6 +469,25 @@ fn a_tiff_map_is_its_geotiff_alone_and_holds_the_png_maps_pixels() {
     let max_zoom = tiff["tiles"]["max_zoom"].as_u64().expect("max_zoom") as usize;
     assert!(check_xyz_level(&tiles_dir, max_zoom, &rgba, w, h) > 0);
 
+    // The tiff map loads back read a window at a time, with the PNG map's pixels (to f32
+    // rounding of the same 8-bit codes).
+    {
+        use mosaicnav::mosaic::map::{Map, MapPixels};
+        let p = Map::load(&png_dir).expect("the png map loads");
+        let t = Map::load(&tiff_dir).expect("the tiff map loads");
+        assert!(matches!(t.pixels(), MapPixels::Tiled(_)), "tiled");
+        let (w, h) = (p.width(), p.height());
+        let a = p.grey_window(0, 0, w, h).expect("png pixels");
+        let b = t.grey_window(0, 0, w, h).expect("tiff pixels");
+        let worst = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst <= 1e-6, "the tiff map reads {worst} from the png map");
+    }
+
     // --force: a tiff map over a tiff map; a tiff map over a PNG map leaves no PNG behind;
     // and a PNG map over a tiff map no GeoTIFF.
     let again = build_json(&frames, &tiff_dir, &["--raster", "tiff", "--force"]);

@@ -36,8 +36,9 @@ pub const MASK_PNG: &str = "mask.png";
 pub const MOSAIC_TIF: &str = "mosaic.tif";
 
 /// A map directory as `--force` recognises it: our `map.json` (with its `version`, size and
-/// frames), and nothing but the three files and, when it was asked for, the GeoTIFF (maps
-/// written before the GeoTIFF existed hold a subset, and are recognised alike).
+/// frames), and nothing but the three files and, when it was asked for, the GeoTIFF; a tiled
+/// map holds map.json and the GeoTIFF alone (maps written before the GeoTIFF existed hold a
+/// subset, and are recognised alike).
 pub static MAP_OUTPUT: OutputKind = OutputKind {
     what: "map folder",
     markers: &[(MAP_JSON, &["version", "width", "height", "frames"])],
