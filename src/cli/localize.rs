@@ -46,7 +46,7 @@ fn prior(text: &str) -> Result<PriorArg, String> {
 
 #[derive(clap::Args)]
 pub struct LocalizeArgs {
-    /// The map directory (mosaic.png, mask.png, map.json).
+    /// The map directory (map.json with mosaic.png and mask.png, or a tiled map's mosaic.tif).
     #[arg(long)]
     map: PathBuf,
     /// Frames in time order, or one video (.mp4, .mov, .mkv, …; decoded by ffmpeg, each

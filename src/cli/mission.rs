@@ -46,7 +46,8 @@ fn goals(text: &str) -> Result<Goals, String> {
 
 #[derive(clap::Args)]
 pub struct MissionArgs {
-    /// Map directory (mosaic.png, mask.png, map.json); must be metric.
+    /// Map directory (map.json with mosaic.png and mask.png, or a tiled map's mosaic.tif);
+    /// must be metric.
     #[arg(long)]
     map: PathBuf,
     /// The world the map was made from.

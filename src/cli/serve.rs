@@ -12,7 +12,8 @@ use super::WorldArgs;
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
-    /// Map directory (mosaic.png, mask.png, map.json); must be metric.
+    /// Map directory (map.json, mosaic.png, mask.png: a map in memory, not a tiled one);
+    /// must be metric.
     #[arg(long)]
     map: PathBuf,
     /// TCP port (0: any free port, printed at start).
