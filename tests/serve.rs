@@ -1060,3 +1060,138 @@ fn browser_point(shot: &image::RgbImage, p: &[f64; 2], right: f64) -> Option<[u8
     (x >= 0.0 && y >= 0.0 && x < right && y < f64::from(shot.height()))
         .then(|| shot.get_pixel(x as u32, y as u32).0)
 }
+
+/// The station's tiles of a tiled map (read from its mosaic.tif's own overviews) are those
+/// of the same map in memory (built by halving its PNGs), every layer, level and tile, pixel
+/// for pixel: the two pyramids are the same rounded 2 × 2 means of the same bytes.
+#[test]
+fn a_tiled_maps_station_tiles_are_those_of_its_pngs() {
+    use mosaicnav::mosaic::map::{MAP_VERSION, MapFile, MapPixels, ReferenceScale, write_map};
+    use mosaicnav::plan::cost::{CostConfig, build_cost_map};
+    use mosaicnav::raster::{GreyImage, PlanarRgb};
+    use mosaicnav::serve::tiles::{Layer, Tiler};
+    let (w, h) = (700usize, 530usize);
+    let root = scratch("serve-tiled-tiles");
+    std::fs::create_dir_all(&root).expect("scratch");
+    let png_dir = root.join("png");
+    let tex = crate::common::texture(w, h, 5);
+    let mosaic = PlanarRgb {
+        width: w,
+        height: h,
+        data: (0..3)
+            .flat_map(|c| {
+                tex.iter()
+                    .map(move |&v| (v * (0.6 + 0.2 * c as f32)).min(1.0))
+            })
+            .collect(),
+    };
+    // Covered: a disc, so every level has covered, uncovered and mixed pixels.
+    let mask = GreyImage::new(
+        w,
+        h,
+        (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64 - 350.0, (i / w) as f64 - 260.0);
+                if x.hypot(y) < 240.0 { 1.0 } else { 0.0 }
+            })
+            .collect(),
+    )
+    .expect("mask");
+    let file = MapFile {
+        version: MAP_VERSION,
+        width: w as u32,
+        height: h as u32,
+        metres_per_pixel: None,
+        model: "similarity".into(),
+        frame_width: 160,
+        frame_height: 120,
+        camera: None,
+        h_mosaic_to_floor: None,
+        reference: ReferenceScale {
+            frame: 0,
+            scale: 1.0,
+            altitude_m: None,
+        },
+        frames: Vec::new(),
+        blend: "test".into(),
+        model_selection: None,
+        planar_fit: None,
+        raster: Default::default(),
+    };
+    write_map(&png_dir, false, &file, &mosaic, &mask).expect("png map");
+    let tiled_dir = root.join("tiled");
+    crate::common::tiled_copy(&png_dir, &tiled_dir);
+    let png = Map::load(&png_dir).expect("png map loads");
+    let tiled = Map::load(&tiled_dir).expect("tiled map loads");
+    assert!(matches!(tiled.pixels(), MapPixels::Tiled(_)));
+    let valid = png.valid_mask().expect("mask");
+    let cost = build_cost_map(ImageView::new(w, h, &valid), None, &CostConfig::default())
+        .expect("cost map");
+    let (a, b) = (Tiler::of_map(&png, &cost), Tiler::of_map(&tiled, &cost));
+    assert_eq!(a.levels(), b.levels());
+    assert!(
+        a.levels() >= 3,
+        "{} levels: the test needs overviews",
+        a.levels()
+    );
+    let mut compared = 0;
+    for level in 0..a.levels() {
+        assert_eq!(a.level_size(level), b.level_size(level), "level {level}");
+        let (lw, lh) = a.level_size(level).expect("level");
+        for ty in 0..lh.div_ceil(256) {
+            for tx in 0..lw.div_ceil(256) {
+                for layer in [Layer::Mosaic, Layer::Valid, Layer::Cost] {
+                    let pa = image::load_from_memory(&a.tile(layer, level, tx, ty).expect("tile"))
+                        .expect("png")
+                        .to_rgba8();
+                    let pb = image::load_from_memory(&b.tile(layer, level, tx, ty).expect("tile"))
+                        .expect("png")
+                        .to_rgba8();
+                    assert!(
+                        pa == pb,
+                        "{layer:?} tile {tx},{ty} of level {level} differs"
+                    );
+                    compared += 1;
+                }
+            }
+        }
+    }
+    assert!(compared >= 3 * 8, "only {compared} tiles compared");
+    assert!(
+        b.tile(Layer::Mosaic, b.levels(), 0, 0).is_err(),
+        "past the pyramid"
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The station opens on a tiled copy of its metric map (planning on the TIFF's alpha, tiles
+/// from its overviews) and serves the PNG map's tiles.
+#[test]
+fn the_station_opens_on_a_tiled_map() {
+    use mosaicnav::serve::tiles::Layer;
+    let Some(dir) = map_dir() else { return };
+    let root = scratch("serve-tiled-station");
+    std::fs::create_dir_all(&root).expect("scratch");
+    let tiled = root.join("map");
+    crate::common::tiled_copy(dir, &tiled);
+    let open = |map: &Path, out: &str| {
+        Station::open(StationConfig {
+            map_dir: map.to_path_buf(),
+            world: WorldSource::Procedural(WORLD),
+            out_dir: root.join(out),
+        })
+        .expect("station opens")
+    };
+    let (a, b) = (open(dir, "out-png"), open(&tiled, "out-tiled"));
+    assert_eq!(a.tiler().levels(), b.tiler().levels());
+    for layer in [Layer::Mosaic, Layer::Valid, Layer::Cost] {
+        let pa = image::load_from_memory(&a.tiler().tile(layer, 0, 0, 0).expect("tile"))
+            .expect("png")
+            .to_rgba8();
+        let pb = image::load_from_memory(&b.tiler().tile(layer, 0, 0, 0).expect("tile"))
+            .expect("png")
+            .to_rgba8();
+        assert!(pa == pb, "{layer:?}: the tiled station's tile differs");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

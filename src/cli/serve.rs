@@ -12,7 +12,7 @@ use super::WorldArgs;
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
-    /// Map directory (map.json, mosaic.png, mask.png: a map in memory, not a tiled one);
+    /// Map directory (map.json with mosaic.png and mask.png, or a tiled map's mosaic.tif);
     /// must be metric.
     #[arg(long)]
     map: PathBuf,

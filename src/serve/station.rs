@@ -294,13 +294,7 @@ impl Station {
         let first = next_mission_dir(out);
         crate::output::preflight(&first, false, &MISSION_OUTPUT, &[config.map_dir.as_path()])
             .map_err(|e| open(e.to_string()))?;
-        // The station's tile pyramid is made from the whole mosaic in memory: a tiled map
-        // is refused by name here.
-        let tiler = Tiler::new(
-            map.mosaic().map_err(|e| open(e.to_string()))?,
-            map.mask().map_err(|e| open(e.to_string()))?,
-            &prep.planner.cost,
-        );
+        let tiler = Tiler::of_map(&map, &prep.planner.cost);
         Ok(Self {
             config,
             map: Arc::new(map),

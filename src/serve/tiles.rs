@@ -11,7 +11,14 @@
 //!   red (the highest cost on the map), transparent where forbidden.
 //!
 //! The pyramid is built once when the station opens; a tile costs a crop and a PNG encode.
+//! A tiled map ([`crate::mosaic::map::MapPixels::Tiled`]) is not copied: its `mosaic.tif`
+//! already holds this pyramid (same tile side, the same rounded 2 × 2 means), and each tile
+//! is read from it on request.
 
+use std::sync::Arc;
+
+use crate::mosaic::map::{Map, MapPixels};
+use crate::mosaic::tiled::TiledMosaic;
 use crate::plan::cost::CostMap;
 use crate::raster::{GreyImage, PlanarRgb};
 
@@ -65,6 +72,9 @@ pub enum TileError {
     /// The PNG encoder failed.
     #[error("encoding the tile: {0}")]
     Encode(String),
+    /// A tiled map's tile could not be read.
+    #[error("reading the tile: {0}")]
+    Read(String),
 }
 
 /// One level: RGB of the mosaic and the covered fraction (0–255), `width × height`.
@@ -75,9 +85,17 @@ struct Level {
     covered: Vec<u8>,
 }
 
+/// Where the pyramid's pixels are.
+enum Pyramid {
+    /// Built from the mosaic in memory.
+    Built(Vec<Level>),
+    /// The tiled map's own overviews.
+    Tiled(Arc<TiledMosaic>),
+}
+
 /// The tile pyramid of one map (see the module docs).
 pub struct Tiler {
-    levels: Vec<Level>,
+    pyramid: Pyramid,
     cost: Vec<[u8; 4]>,
     cost_width: usize,
     cost_height: usize,
@@ -134,6 +152,14 @@ fn ramp(t: f64) -> [u8; 3] {
 }
 
 impl Tiler {
+    /// The pyramid of `map`'s pixels, in memory or tiled, and the colours of `cost`.
+    pub fn of_map(map: &Map, cost: &CostMap) -> Self {
+        match map.pixels() {
+            MapPixels::InMemory { mosaic, mask } => Self::new(mosaic, mask, cost),
+            MapPixels::Tiled(t) => Self::with_pyramid(Pyramid::Tiled(Arc::clone(t)), cost),
+        }
+    }
+
     /// The pyramid of `mosaic` with `mask` (> 0.5 = covered), and the colours of `cost`.
     pub fn new(mosaic: &PlanarRgb, mask: &GreyImage, cost: &CostMap) -> Self {
         let (w, h) = (mosaic.width, mosaic.height);
@@ -158,6 +184,10 @@ impl Tiler {
             let next = halve(last);
             levels.push(next);
         }
+        Self::with_pyramid(Pyramid::Built(levels), cost)
+    }
+
+    fn with_pyramid(pyramid: Pyramid, cost: &CostMap) -> Self {
         let finite_max = cost
             .cost
             .data
@@ -185,7 +215,7 @@ impl Tiler {
             })
             .collect();
         Self {
-            levels,
+            pyramid,
             cost: colours,
             cost_width: cost.cost.width,
             cost_height: cost.cost.height,
@@ -195,12 +225,21 @@ impl Tiler {
 
     /// How many levels the pyramid has (level 0 is the mosaic's own size).
     pub fn levels(&self) -> usize {
-        self.levels.len()
+        match &self.pyramid {
+            Pyramid::Built(l) => l.len(),
+            Pyramid::Tiled(t) => t.levels(),
+        }
     }
 
     /// Size of `level`, pixels, when it exists.
     pub fn level_size(&self, level: usize) -> Option<(usize, usize)> {
-        self.levels.get(level).map(|l| (l.width, l.height))
+        match &self.pyramid {
+            Pyramid::Built(l) => l.get(level).map(|l| (l.width, l.height)),
+            Pyramid::Tiled(t) => (level < t.levels()).then(|| {
+                let (w, h) = t.level_size(level);
+                (w as usize, h as usize)
+            }),
+        }
     }
 
     /// Tile `(x, y)` of `layer` at `level`, as PNG bytes.
@@ -215,28 +254,52 @@ impl Tiler {
             level,
             x,
             y,
-            levels: self.levels.len(),
+            levels: self.levels(),
             columns,
             rows,
         };
-        let l = self.levels.get(level).ok_or_else(|| out_of_range(0, 0))?;
-        let (cols, rows) = (l.width.div_ceil(TILE), l.height.div_ceil(TILE));
+        let (lw, lh) = self.level_size(level).ok_or_else(|| out_of_range(0, 0))?;
+        let (cols, rows) = (lw.div_ceil(TILE), lh.div_ceil(TILE));
         if x >= cols || y >= rows {
             return Err(out_of_range(cols, rows));
         }
         let (x0, y0) = (x * TILE, y * TILE);
-        let (tw, th) = (TILE.min(l.width - x0), TILE.min(l.height - y0));
+        let (tw, th) = (TILE.min(lw - x0), TILE.min(lh - y0));
+        // The tile's RGB and covered fraction (0–255), from the built levels or the file.
+        let pixel: Box<dyn Fn(usize, usize) -> ([u8; 3], u8)> = match &self.pyramid {
+            Pyramid::Built(levels) => {
+                let l = &levels[level];
+                Box::new(move |px, py| {
+                    let i = py * l.width + px;
+                    (l.rgb[i], l.covered[i])
+                })
+            }
+            Pyramid::Tiled(t) => {
+                let window = t
+                    .rgba_window(level, x0 as i64, y0 as i64, tw, th)
+                    .map_err(|e| TileError::Read(e.to_string()))?;
+                Box::new(move |px, py| {
+                    let i = 4 * ((py - y0) * tw + px - x0);
+                    let a = window[i + 3];
+                    // Level 0's coverage is thresholded as the built pyramid's is; the
+                    // overviews hold the means of level 0's alpha.
+                    let covered = if level == 0 {
+                        if a > 127 { 255 } else { 0 }
+                    } else {
+                        a
+                    };
+                    ([window[i], window[i + 1], window[i + 2]], covered)
+                })
+            }
+        };
         let mut rgba = Vec::with_capacity(tw * th * 4);
         for ty in 0..th {
             for tx in 0..tw {
                 let (px, py) = (x0 + tx, y0 + ty);
-                let i = py * l.width + px;
+                let (rgb, covered) = pixel(px, py);
                 let p = match layer {
-                    Layer::Mosaic => {
-                        let [r, g, b] = l.rgb[i];
-                        [r, g, b, 255]
-                    }
-                    Layer::Valid => [10, 20, 40, ((255 - l.covered[i]) as u32 * 180 / 255) as u8],
+                    Layer::Mosaic => [rgb[0], rgb[1], rgb[2], 255],
+                    Layer::Valid => [10, 20, 40, ((255 - covered) as u32 * 180 / 255) as u8],
                     Layer::Cost => self.cost_at(level, px, py),
                 };
                 rgba.extend_from_slice(&p);
