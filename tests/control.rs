@@ -839,20 +839,13 @@ fn tum_rows(path: &Path) -> Vec<[f64; 8]> {
         .collect()
 }
 
-#[test]
-fn mission_cli_on_the_vision_localizer_docks_its_goal_and_writes_what_readme_lists() {
-    // `mosaicnav mission` as README shows it (the default pose source, the localizer), one
-    // goal 1.2 m east of the start, stopped once docked: the printed summary, summary.json
-    // with the fields README names, the trajectory, both TUM files and the three figures.
-    let Some(dir) = map_dir() else { return };
-    let map = Map::load(dir).expect("map");
-    let root = scratch("control-mission-cli");
-    let out = root.join("mission");
-    std::fs::create_dir_all(&root).expect("dir");
-    let (ok, stdout, stderr) = mosaicnav_output(&[
+/// `mosaicnav mission` on `map` over seed 8's 1024² world, one goal 1.2 m east of the start,
+/// stopped once docked, into `out`, with --json: success, stdout and stderr.
+fn fly_one_goal(map: &Path, out: &Path) -> (bool, String, String) {
+    mosaicnav_output(&[
         "mission",
         "--map",
-        dir.to_str().expect("utf-8"),
+        map.to_str().expect("utf-8"),
         "--seed",
         "8",
         "--world-size",
@@ -865,7 +858,20 @@ fn mission_cli_on_the_vision_localizer_docks_its_goal_and_writes_what_readme_lis
         "--out",
         out.to_str().expect("utf-8"),
         "--json",
-    ]);
+    ])
+}
+
+#[test]
+fn mission_cli_on_the_vision_localizer_docks_its_goal_and_writes_what_readme_lists() {
+    // `mosaicnav mission` as README shows it (the default pose source, the localizer), one
+    // goal 1.2 m east of the start, stopped once docked: the printed summary, summary.json
+    // with the fields README names, the trajectory, both TUM files and the three figures.
+    let Some(dir) = map_dir() else { return };
+    let map = Map::load(dir).expect("map");
+    let root = scratch("control-mission-cli");
+    let out = root.join("mission");
+    std::fs::create_dir_all(&root).expect("dir");
+    let (ok, stdout, stderr) = fly_one_goal(dir, &out);
     assert!(ok, "mission failed: {stderr}");
     // --json prints summary.json's content.
     let printed: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
@@ -1134,23 +1140,7 @@ fn mission_cli_flies_a_tiled_map_as_it_flies_its_pngs() {
     let mut summaries = Vec::new();
     for (name, map) in [("png", dir), ("tiled", tiled.as_path())] {
         let out = root.join(name);
-        let (ok, stdout, stderr) = mosaicnav_output(&[
-            "mission",
-            "--map",
-            map.to_str().expect("utf-8"),
-            "--seed",
-            "8",
-            "--world-size",
-            "1024x1024",
-            "--goals",
-            "188,128",
-            "--duration",
-            "30",
-            "--stop-when-done",
-            "--out",
-            out.to_str().expect("utf-8"),
-            "--json",
-        ]);
+        let (ok, stdout, stderr) = fly_one_goal(map, &out);
         assert!(ok, "mission on the {name} map failed: {stderr}");
         for f in OUTPUT_FILES {
             assert!(out.join(f).is_file(), "{name}: {f} missing");

@@ -144,21 +144,20 @@ fn survey_frames(ctx: &mosaicnav::gpu::GpuContext, survey_dir: &Path) -> Vec<Pat
     inputs
 }
 
-/// A simulated 8-frame survey built with the altitude (a metric map) and `--geotiff`, the
-/// render's tiles (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled
-/// from several: the GeoTIFF must say what map.json says and hold what the PNGs hold.
-#[test]
-fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_pixels() {
-    let Some(ctx) = gpu() else { return };
-    let dir = crate::common::scratch("geotiff-build");
-    let survey_dir = dir.join("survey");
-    let inputs = survey_frames(ctx, &survey_dir);
-    let map_dir = dir.join("map");
-    let summary = build(
+/// `inputs` built into `map_dir` with the altitude (a metric map) and `--geotiff` (and
+/// `--tiles` when given), the render's tiles (128 px) smaller than the TIFF's (256 px) so
+/// each TIFF tile is assembled from several; the raster is `auto` (a PNG map at this size).
+fn build_with_geotiff(
+    ctx: &mosaicnav::gpu::GpuContext,
+    inputs: Vec<PathBuf>,
+    map_dir: &Path,
+    tiles: Option<PathBuf>,
+) -> mosaicnav::mosaic::build::BuildSummary {
+    build(
         ctx,
         &BuildOptions {
             inputs,
-            out: map_dir.clone(),
+            out: map_dir.to_path_buf(),
             force: false,
             mosaic: MosaicConfig::default(),
             calib: None,
@@ -170,12 +169,25 @@ fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_
             illumination: Some(IlluminationConfig::default()),
             frame_memory: Default::default(),
             geotiff: Some(GeoTiffOptions::default()),
-            tiles: Some(dir.join("tiles")),
+            tiles,
             raster: Default::default(),
         },
         &Quiet,
     )
-    .expect("build");
+    .expect("build")
+}
+
+/// A simulated 8-frame survey built with the altitude (a metric map) and `--geotiff`, the
+/// render's tiles (128 px) smaller than the TIFF's (256 px) so each TIFF tile is assembled
+/// from several: the GeoTIFF must say what map.json says and hold what the PNGs hold.
+#[test]
+fn a_built_maps_geotiff_opens_in_gdal_with_its_tiles_overviews_geotransform_and_pixels() {
+    let Some(ctx) = gpu() else { return };
+    let dir = crate::common::scratch("geotiff-build");
+    let survey_dir = dir.join("survey");
+    let inputs = survey_frames(ctx, &survey_dir);
+    let map_dir = dir.join("map");
+    let summary = build_with_geotiff(ctx, inputs, &map_dir, Some(dir.join("tiles")));
     let report = summary.geotiff.expect("the summary reports the GeoTIFF");
     let tif = map_dir.join("mosaic.tif");
     assert_eq!(report.path, tif);
@@ -636,28 +648,7 @@ fn a_map_read_from_its_tiff_a_window_at_a_time_holds_and_localizes_as_its_pngs()
     let dir = crate::common::scratch("geotiff-tiled-reader");
     let inputs = survey_frames(&ctx, &dir.join("survey"));
     let map_dir = dir.join("map");
-    build(
-        &ctx,
-        &BuildOptions {
-            inputs: inputs.clone(),
-            out: map_dir.clone(),
-            force: false,
-            mosaic: MosaicConfig::default(),
-            calib: None,
-            altitude_m: Some(1.5),
-            render: RenderConfig {
-                tile_size: 128,
-                ..RenderConfig::default()
-            },
-            illumination: Some(IlluminationConfig::default()),
-            frame_memory: Default::default(),
-            geotiff: Some(GeoTiffOptions::default()),
-            tiles: None,
-            raster: mosaicnav::mosaic::build::RasterChoice::Png,
-        },
-        &Quiet,
-    )
-    .expect("build");
+    build_with_geotiff(&ctx, inputs.clone(), &map_dir, None);
     let whole = Arc::new(Map::load(&map_dir).expect("the map in memory"));
     let tiled = Arc::new(Map::load_tiled(&map_dir).expect("the map from its TIFF"));
     assert!(matches!(whole.pixels(), MapPixels::InMemory { .. }));

@@ -475,20 +475,8 @@ fn a_20k_map_read_from_its_tiff_localizes_in_the_memory_of_the_tiles_in_use() {
     }
     let (x0, y0) = ((AT + cuts[0].0) as f64, (AT + cuts[0].1) as f64);
     let file = MapFile {
-        version: MAP_VERSION,
-        width: N,
-        height: N,
-        metres_per_pixel: None,
-        model: "similarity".into(),
         frame_width: FW as u32,
         frame_height: FH as u32,
-        camera: None,
-        h_mosaic_to_floor: None,
-        reference: ReferenceScale {
-            frame: 0,
-            scale: 1.0,
-            altitude_m: None,
-        },
         frames: vec![MapFrame {
             path: "frame_0.png".into(),
             status: "registered".into(),
@@ -501,10 +489,8 @@ fn a_20k_map_read_from_its_tiff_localizes_in_the_memory_of_the_tiles_in_use() {
             residual_px: 0.0,
             t: None,
         }],
-        blend: "test".into(),
-        model_selection: None,
-        planar_fit: None,
         raster: MapRaster::Tiff,
+        ..MapFile::image_only(N, N)
     };
     std::fs::write(
         dir.join("map.json"),

@@ -1066,7 +1066,7 @@ fn browser_point(shot: &image::RgbImage, p: &[f64; 2], right: f64) -> Option<[u8
 /// for pixel: the two pyramids are the same rounded 2 × 2 means of the same bytes.
 #[test]
 fn a_tiled_maps_station_tiles_are_those_of_its_pngs() {
-    use mosaicnav::mosaic::map::{MAP_VERSION, MapFile, MapPixels, ReferenceScale, write_map};
+    use mosaicnav::mosaic::map::{MapFile, MapPixels, write_map};
     use mosaicnav::plan::cost::{CostConfig, build_cost_map};
     use mosaicnav::raster::{GreyImage, PlanarRgb};
     use mosaicnav::serve::tiles::{Layer, Tiler};
@@ -1098,25 +1098,9 @@ fn a_tiled_maps_station_tiles_are_those_of_its_pngs() {
     )
     .expect("mask");
     let file = MapFile {
-        version: MAP_VERSION,
-        width: w as u32,
-        height: h as u32,
-        metres_per_pixel: None,
-        model: "similarity".into(),
         frame_width: 160,
         frame_height: 120,
-        camera: None,
-        h_mosaic_to_floor: None,
-        reference: ReferenceScale {
-            frame: 0,
-            scale: 1.0,
-            altitude_m: None,
-        },
-        frames: Vec::new(),
-        blend: "test".into(),
-        model_selection: None,
-        planar_fit: None,
-        raster: Default::default(),
+        ..MapFile::image_only(w as u32, h as u32)
     };
     write_map(&png_dir, false, &file, &mosaic, &mask).expect("png map");
     let tiled_dir = root.join("tiled");

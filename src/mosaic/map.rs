@@ -290,6 +290,33 @@ pub enum MapRaster {
 const MAX_MAP_JSON_BYTES: u64 = 256 << 20;
 
 impl MapFile {
+    /// The description of a `width` × `height` mosaic and nothing else: similarity, scale 1,
+    /// no frames, no camera, no metric scale, a PNG raster (what a map of a picture, or a
+    /// test's hand-made map, starts from).
+    pub fn image_only(width: u32, height: u32) -> Self {
+        MapFile {
+            version: MAP_VERSION,
+            width,
+            height,
+            metres_per_pixel: None,
+            model: "similarity".into(),
+            frame_width: 0,
+            frame_height: 0,
+            camera: None,
+            h_mosaic_to_floor: None,
+            reference: ReferenceScale {
+                frame: 0,
+                scale: 1.0,
+                altitude_m: None,
+            },
+            frames: Vec::new(),
+            blend: String::new(),
+            model_selection: None,
+            planar_fit: None,
+            raster: MapRaster::Png,
+        }
+    }
+
     /// Reads and parses `dir/map.json` alone (not the rasters): its version, and a size that
     /// is not zero.
     pub fn read(dir: &Path) -> Result<Self, MapError> {
@@ -376,33 +403,38 @@ impl Map {
         let file = MapFile::read(dir)?;
         let (w, h) = (file.width, file.height);
         let tif = dir.join(MOSAIC_TIF);
-        let fits = fits_in_memory(dir, w, h, available_memory_bytes());
-        let pixels = match (file.raster, fits) {
-            (MapRaster::Png, Ok(())) => MapPixels::InMemory {
-                mosaic: crate::raster::load_rgb_within(
-                    &dir.join(MOSAIC_PNG),
-                    &ImageLimits::exactly("map's mosaic", w, h),
-                )?,
-                mask: crate::raster::load_grey_within(
-                    &dir.join(MASK_PNG),
-                    &ImageLimits::exactly("map's mask", w, h),
-                )?,
-            },
-            // A map too large for this machine is refused by name, before anything is
-            // decoded, rather than ended by the kernel's out-of-memory killer halfway through
-            // — unless its GeoTIFF can serve it a window at a time.
-            (MapRaster::Png, Err(e)) if !tif.is_file() => return Err(e),
-            (MapRaster::Png, Err(_)) | (MapRaster::Tiff, _) => {
-                if file.raster == MapRaster::Tiff && !tif.is_file() {
-                    return Err(MapError::NotAMap {
-                        path: dir.to_path_buf(),
-                        why: format!(
-                            "{MAP_JSON} says its pixels are in {MOSAIC_TIF}, which is missing"
-                        ),
-                    });
-                }
-                MapPixels::Tiled(std::sync::Arc::new(TiledMosaic::open(&tif, w, h)?))
+        let tiled = || -> Result<MapPixels, MapError> {
+            Ok(MapPixels::Tiled(std::sync::Arc::new(TiledMosaic::open(
+                &tif, w, h,
+            )?)))
+        };
+        let pixels = match file.raster {
+            MapRaster::Tiff if !tif.is_file() => {
+                return Err(MapError::NotAMap {
+                    path: dir.to_path_buf(),
+                    why: format!(
+                        "{MAP_JSON} says its pixels are in {MOSAIC_TIF}, which is missing"
+                    ),
+                });
             }
+            MapRaster::Tiff => tiled()?,
+            MapRaster::Png => match fits_in_memory(dir, w, h, available_memory_bytes()) {
+                Ok(()) => MapPixels::InMemory {
+                    mosaic: crate::raster::load_rgb_within(
+                        &dir.join(MOSAIC_PNG),
+                        &ImageLimits::exactly("map's mosaic", w, h),
+                    )?,
+                    mask: crate::raster::load_grey_within(
+                        &dir.join(MASK_PNG),
+                        &ImageLimits::exactly("map's mask", w, h),
+                    )?,
+                },
+                // A map too large for this machine is refused by name, before anything is
+                // decoded, rather than ended by the kernel's out-of-memory killer halfway
+                // through — unless its GeoTIFF can serve it a window at a time.
+                Err(_) if tif.is_file() => tiled()?,
+                Err(e) => return Err(e),
+            },
         };
         Self::from_parts(dir, file, pixels)
     }
@@ -419,28 +451,7 @@ impl Map {
     /// A map of an image alone, in memory: no frames, no scale, no camera (a matcher
     /// searching a picture, as the benchmarks do). `mask` must be the image's size.
     pub fn of_image(mosaic: PlanarRgb, mask: GreyImage) -> Result<Self, MapError> {
-        let (w, h) = (mosaic.width as u32, mosaic.height as u32);
-        let file = MapFile {
-            version: MAP_VERSION,
-            width: w,
-            height: h,
-            metres_per_pixel: None,
-            model: "similarity".into(),
-            frame_width: 0,
-            frame_height: 0,
-            camera: None,
-            h_mosaic_to_floor: None,
-            reference: ReferenceScale {
-                frame: 0,
-                scale: 1.0,
-                altitude_m: None,
-            },
-            frames: Vec::new(),
-            blend: String::new(),
-            model_selection: None,
-            planar_fit: None,
-            raster: MapRaster::Png,
-        };
+        let file = MapFile::image_only(mosaic.width as u32, mosaic.height as u32);
         Self::from_parts(Path::new(""), file, MapPixels::InMemory { mosaic, mask })
     }
 
@@ -582,10 +593,10 @@ impl Map {
         })
     }
 
-    /// The mosaic and its mask over the window [`x0`, `x1`) × [`y0`, `y1`) of level `level`
+    /// The mosaic and its mask over the `w` × `h` window at (`x0`, `y0`) of level `level`
     /// (the mosaic at `2^-level`, as the GeoTIFF's overviews hold it, each pixel the mean of
     /// the 2 × 2 below it), for figures of part of a map at any size; a map in memory has
-    /// level 0 only.
+    /// level 0 only. What lies off the level is black and uncovered.
     pub fn level_window(
         &self,
         level: usize,

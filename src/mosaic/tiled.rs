@@ -219,8 +219,8 @@ impl TiledMosaic {
         w: usize,
         h: usize,
     ) -> Result<Vec<u8>, TiledError> {
-        let lv = self.levels[level.min(self.levels.len() - 1)];
         let level = level.min(self.levels.len() - 1);
+        let lv = self.levels[level];
         let mut out = vec![0u8; w * h * 4];
         let t = i64::from(self.tile);
         let (lw, lh) = (i64::from(lv.width), i64::from(lv.height));
