@@ -977,6 +977,93 @@ fn tiles_are_freed_after_their_last_frame_so_device_memory_follows_the_strip_not
 }
 
 #[test]
+fn a_canvas_bigger_than_the_tile_budget_is_drawn_in_batches_with_the_same_pixels() {
+    let Some(ctx) = gpu() else { return };
+    let (w, h) = (64usize, 48usize);
+    let frames: Vec<PlanarRgb> = (0..3)
+        .map(|seed| PlanarRgb {
+            width: w,
+            height: h,
+            data: rgb_texture(w, h, 20 + seed),
+        })
+        .collect();
+    let renderer = Renderer::new(ctx).expect("renderer");
+    // A lawnmower of three lanes of six frames, the lanes a third of a frame apart (the
+    // middle one flown back), over 32 px tiles: a lane's tiles are still reached by the
+    // next lane, so unbatched the whole canvas is live at the end of each lane.
+    let mut draw = Vec::new();
+    for lane in 0..3usize {
+        for step in 0..6usize {
+            let along = if lane == 1 { 5 - step } else { step };
+            draw.push(RenderFrame {
+                index: draw.len(),
+                h_frame_to_canvas: similarity(
+                    1.0,
+                    0.02 * lane as f64,
+                    6.0 + (along * w / 2) as f64,
+                    6.0 + (lane * h * 2 / 3) as f64,
+                ),
+            });
+        }
+    }
+    let canvas = Canvas {
+        width: (5 * w / 2 + w + 16) as u32,
+        height: (2 * h * 2 / 3 + h + 16) as u32,
+        h_mosaic_to_canvas: Homography::identity(),
+    };
+    for blend in [BlendMode::MultiBand, BlendMode::Robust] {
+        let run = |tile_memory: u64| {
+            let cfg = RenderConfig {
+                blend,
+                tile_size: 32,
+                tile_memory,
+                ..RenderConfig::default()
+            };
+            let mut loads = 0usize;
+            let mut load = |k: usize| {
+                loads += 1;
+                Ok(frames[k % 3].clone())
+            };
+            let out = renderer
+                .render(ctx, &canvas, &draw, w, h, &mut load, None, &cfg, &Quiet)
+                .expect("render");
+            (out, loads)
+        };
+        let (whole, whole_loads) = run(u64::MAX);
+        let per_tile = accumulator_cells(32, 32, whole.bands) * 16
+            + if whole.passes > 1 { 32 * 32 * 16 } else { 0 };
+        // Room for three of the canvas's 32 tiles.
+        let budget = 3 * per_tile;
+        let (batched, batched_loads) = run(budget);
+        eprintln!(
+            "{blend:?}: {} tiles used; unbatched peak {} bytes, 1 batch, {whole_loads} loads; \
+             budget {budget}: peak {} bytes, {} batches, {batched_loads} loads",
+            whole.tiles_used, whole.device_bytes, batched.device_bytes, batched.batches
+        );
+        assert_eq!(whole.batches, 1);
+        assert_eq!(whole_loads, draw.len() * whole.passes, "{blend:?}: one load a frame and pass");
+        assert!(
+            whole.device_bytes > budget,
+            "{blend:?}: the case must need more than the budget unbatched ({} bytes)",
+            whole.device_bytes
+        );
+        assert!(
+            batched.device_bytes <= budget,
+            "{blend:?}: {} bytes held against a budget of {budget}",
+            batched.device_bytes
+        );
+        assert!(batched.batches > 1);
+        assert_eq!(batched.frame_loads, batched_loads, "{blend:?}: loads reported as made");
+        assert!(batched_loads > whole_loads, "{blend:?}: batches read their frames again");
+        assert_eq!(batched.tiles_used, whole.tiles_used);
+        // Each tile sees the same frames in the same order with the same homography: the
+        // same floats, not merely close ones.
+        assert_eq!(batched.mosaic.data, whole.mosaic.data, "{blend:?}: pixels differ");
+        assert_eq!(batched.mask, whole.mask, "{blend:?}: masks differ");
+    }
+}
+
+#[test]
 fn a_build_that_keeps_no_frame_in_memory_writes_the_same_map() {
     let (Some(ctx), Some(dir)) = (gpu(), data("sparus")) else {
         return;

@@ -59,6 +59,11 @@ pub struct BuildArgs {
     /// Largest canvas tile side, pixels.
     #[arg(long, allow_hyphen_values = true, default_value_t = 2048)]
     tile_size: u32,
+    /// Device memory the render's tiles may hold at once, MiB (on an integrated GPU or
+    /// lavapipe, host memory). Beyond it the canvas is drawn in batches of tiles, each
+    /// reading its frames again: slower, not different.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 512)]
+    tile_memory: u64,
     /// Also write mosaic.tif: a tiled, deflated GeoTIFF (BigTIFF past 4 GiB) with internal
     /// overviews and the coverage as its alpha, georeferenced in floor metres when the map is
     /// metric.
@@ -218,6 +223,7 @@ pub fn run(a: BuildArgs) -> Result<()> {
         render: RenderConfig {
             blend: a.blend,
             tile_size: a.tile_size,
+            tile_memory: a.tile_memory.saturating_mul(1 << 20),
             ..RenderConfig::default()
         },
         illumination: if a.no_illumination {

@@ -165,6 +165,13 @@ pub struct PreparedImage {
     points: std::sync::Mutex<PointCache>,
 }
 
+impl PreparedImage {
+    /// Device memory its pyramid holds, bytes.
+    pub fn device_bytes(&self) -> u64 {
+        self.pyramid.levels.iter().map(|l| l.buffer.size()).sum()
+    }
+}
+
 /// The kernels registration needs, built once.
 pub struct Registrar {
     pyramid: PyramidKernel,

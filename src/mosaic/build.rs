@@ -380,6 +380,11 @@ pub struct BuildSummary {
     pub tiles_used: usize,
     /// Passes over the frames (robust blend: 1 + reweighting passes).
     pub passes: usize,
+    /// Batches of tiles the render drew one after another to keep its device memory within
+    /// the render's `tile_memory` (1: every tile at once).
+    pub render_batches: usize,
+    /// Frames the render loaded, batches and passes together.
+    pub render_frame_loads: usize,
     /// Fraction of the canvas covered by some frame.
     pub coverage: f64,
     /// Which files hold the map's pixels: "png" (`mosaic.png`, `mask.png`) or "tiff"
@@ -1123,6 +1128,8 @@ pub fn build_staged(
         tile_size: rendered.tile_size,
         tiles_used: rendered.tiles_used,
         passes: rendered.passes,
+        render_batches: rendered.batches,
+        render_frame_loads: rendered.frame_loads,
         coverage: counts.coverage(),
         raster: file.raster,
         raster_setting: opts.raster.name().to_string(),

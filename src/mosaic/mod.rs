@@ -312,11 +312,16 @@ pub struct MetricGeometry {
     pub reference_altitude_m: f64,
 }
 
-/// Frames uploaded with their pyramids, reused across the pairs that need them. Bounded:
-/// when full it starts over, so device memory stays at `PREPARED_CACHE_FRAMES` frames.
+/// Frames uploaded with their pyramids, reused across the pairs that need them. Bounded in
+/// bytes, not frames: 32 frames of 640 × 480 are 52 MB of pyramids, 32 of 4096 × 3072 are
+/// 2.1 GB, and on an integrated GPU or lavapipe device memory is host memory. When a pair
+/// needs room, the frames used longest ago go first; the pair itself always fits.
 #[derive(Default)]
 struct PreparedCache {
-    frames: HashMap<usize, PreparedImage>,
+    frames: HashMap<usize, (PreparedImage, u64)>,
+    bytes: u64,
+    /// Increases with every use: a frame's stamp says when it was last used.
+    clock: u64,
 }
 
 /// Join search: full registrations tried per pair of groups before that pair is given up
@@ -391,8 +396,12 @@ impl Joiner {
 /// that the join search joined are tried (see `Stage::topology_round`).
 const JOINED_MIN_OVERLAP: f64 = 0.15;
 
-/// Frames kept on the device by [`PreparedCache`].
+/// Frames [`PreparedCache`] holds at most: enough that topology's pairs around a frame
+/// rarely upload it again.
 const PREPARED_CACHE_FRAMES: usize = 32;
+/// Device memory [`PreparedCache`] may hold, bytes: the 32 frames up to about 1200 × 900
+/// (32 of 640 × 480 are 52 MB), 18 of 1920 × 1080, 3 of 4096 × 3072.
+const PREPARED_CACHE_BYTES: u64 = 192 << 20;
 
 impl PreparedCache {
     fn ensure<F: FrameSource + ?Sized>(
@@ -403,32 +412,58 @@ impl PreparedCache {
         wanted: &[usize],
         cfg: &RegistrationConfig,
     ) -> Result<(), MosaicError> {
-        let missing = wanted
-            .iter()
-            .filter(|k| !self.frames.contains_key(k))
-            .count();
-        if self.frames.len() + missing > PREPARED_CACHE_FRAMES {
-            self.frames.retain(|k, _| wanted.contains(k));
-        }
         for &k in wanted {
-            if let std::collections::hash_map::Entry::Vacant(e) = self.frames.entry(k) {
-                e.insert(registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?);
+            self.clock += 1;
+            if let Some(entry) = self.frames.get_mut(&k) {
+                entry.1 = self.clock;
+                continue;
             }
+            let image = registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?;
+            self.make_room(image.device_bytes(), wanted);
+            self.bytes += image.device_bytes();
+            self.frames.insert(k, (image, self.clock));
         }
         Ok(())
+    }
+
+    /// Evicts the frames used longest ago, none of `keep`, until one more frame of `bytes`
+    /// fits the budgets (or only `keep` is left).
+    fn make_room(&mut self, bytes: u64, keep: &[usize]) {
+        while self.bytes + bytes > PREPARED_CACHE_BYTES
+            || self.frames.len() >= PREPARED_CACHE_FRAMES
+        {
+            let oldest = self
+                .frames
+                .iter()
+                .filter(|(k, _)| !keep.contains(k))
+                .min_by_key(|(_, (_, used))| *used)
+                .map(|(&k, _)| k);
+            let Some(k) = oldest else { break };
+            if let Some((image, _)) = self.frames.remove(&k) {
+                self.bytes -= image.device_bytes();
+            }
+        }
     }
 
     /// Keeps an image prepared elsewhere (the sequential stage's) while there is room, so
     /// the later pairs need not upload it, rebuild its pyramid or select its points again.
     fn offer(&mut self, k: usize, image: PreparedImage) {
-        if self.frames.len() < PREPARED_CACHE_FRAMES {
-            self.frames.entry(k).or_insert(image);
+        let bytes = image.device_bytes();
+        if self.frames.contains_key(&k)
+            || self.frames.len() >= PREPARED_CACHE_FRAMES
+            || self.bytes + bytes > PREPARED_CACHE_BYTES
+        {
+            return;
         }
+        self.clock += 1;
+        self.bytes += bytes;
+        self.frames.insert(k, (image, self.clock));
     }
 
     fn get(&self, k: usize) -> Result<&PreparedImage, MosaicError> {
         self.frames
             .get(&k)
+            .map(|(image, _)| image)
             .ok_or_else(|| MosaicError::Inconsistent {
                 reason: format!("frame {k} was not prepared"),
             })

@@ -6,14 +6,20 @@
 //! - Tiles (`tiles_of`, each frame's place by `place_frames`): the canvas is cut into square
 //!   tiles small enough that one tile's accumulators fit a storage binding of
 //!   `Limits::default()` (128 MiB), so neither a texture nor a binding limit caps the
-//!   mosaic. A tile's accumulators are allocated when a frame first touches it and live
-//!   until the end: device memory is bounded by the covered canvas, not by the number of
-//!   frames.
-//! - Streaming ([`Renderer::render`]'s passes, `Renderer::draw_frame` per frame, the tiles
-//!   read back by `Renderer::resolve`): frames are loaded one at a time through the caller's
-//!   loader, corrected ([`illumination`]), uploaded with their pyramid, warped into the tiles
-//!   their footprint touches (one submission per frame), and dropped. The correction is
-//!   whichever form [`illumination::estimate`] chose (none, gains alone, fall-off and gains).
+//!   mosaic. A tile's accumulators are allocated when a frame first touches it and freed
+//!   once its last frame is drawn.
+//! - Batches (`tile_batches`): the tiles being drawn hold at most
+//!   [`RenderConfig::tile_memory`] of device memory. Where the used tiles need more, they
+//!   are drawn a batch at a time (runs of tiles in row or column order, whichever loads
+//!   fewer frames), each batch streaming the frames that reach it, so device memory is
+//!   bounded by the budget, not by the canvas or the survey's pattern. Each tile still sees
+//!   all its frames in drawing order, so the pixels are those of one batch.
+//! - Streaming ([`Renderer::render_into`]'s batches and passes, `Renderer::draw_frame` per
+//!   frame, the tiles read back by `Renderer::retire_tile`): frames are loaded one at a time
+//!   through the caller's loader, corrected ([`illumination`]), uploaded with their pyramid,
+//!   warped into the batch's tiles their footprint touches (one submission per frame), and
+//!   dropped. The correction is whichever form [`illumination::estimate`] chose (none, gains
+//!   alone, fall-off and gains).
 //! - [`quality`]: the figures `build` reports and tests hold: overlapping frames' agreement
 //!   as drawn, and the rendered mosaic's saturated and crushed fractions.
 //! - Blend modes ([`BlendMode`]): last-in, average, robust (iteratively reweighted mean:
@@ -184,6 +190,10 @@ pub struct RenderConfig {
     pub bands: u32,
     /// Largest tile side, pixels (reduced until one tile's accumulators fit a binding).
     pub tile_size: u32,
+    /// Device memory the tiles being drawn may hold at once, bytes (at least one tile is
+    /// always held). Where the canvas's tiles need more, they are drawn a batch at a time
+    /// and each batch reads its frames again. 512 MiB: six multi-band tiles of 2048 px.
+    pub tile_memory: u64,
     /// Robust blend: Cauchy scale, colour units (0.06 ≈ 15 grey levels: sensor noise and
     /// residual lighting pass, a fish does not) and reweighting passes after the first.
     pub robust_scale: f32,
@@ -206,6 +216,7 @@ impl Default for RenderConfig {
             blend: BlendMode::default(),
             bands: 5,
             tile_size: 2048,
+            tile_memory: 512 << 20,
             robust_scale: 0.06,
             robust_passes: 2,
             max_canvas_pixels: 1 << 30,
@@ -224,6 +235,9 @@ impl RenderConfig {
         }
         if self.tile_size < 16 {
             return bad("tile_size", f64::from(self.tile_size), "must be ≥ 16");
+        }
+        if self.tile_memory == 0 {
+            return bad("tile_memory", 0.0, "must be > 0");
         }
         if !(self.robust_scale.is_finite() && self.robust_scale > 0.0) {
             return bad("robust_scale", f64::from(self.robust_scale), "must be > 0");
@@ -418,6 +432,11 @@ pub struct Rendered {
     pub bands: u32,
     /// Device memory held by the tiles' buffers at the peak, bytes.
     pub device_bytes: u64,
+    /// Batches of tiles drawn one after another to stay within
+    /// [`RenderConfig::tile_memory`] (1 when every tile fits at once).
+    pub batches: usize,
+    /// Frames loaded, all passes and batches together (frames × passes when one batch).
+    pub frame_loads: usize,
 }
 
 /// What [`Renderer::render_into`] did (the mosaic itself went to the sink).
@@ -435,6 +454,11 @@ pub struct RenderInfo {
     pub bands: u32,
     /// Device memory held by the tiles' buffers at the peak, bytes.
     pub device_bytes: u64,
+    /// Batches of tiles drawn one after another to stay within
+    /// [`RenderConfig::tile_memory`] (1 when every tile fits at once).
+    pub batches: usize,
+    /// Frames loaded, all passes and batches together (frames × passes when one batch).
+    pub frame_loads: usize,
 }
 
 /// Where resolved tiles go: `planes` holds R, G, B and coverage of the `w` × `h` tile at
@@ -680,6 +704,65 @@ fn tiles_of(canvas: &Canvas, side: u32) -> Vec<Tile> {
         .collect()
 }
 
+/// Tiles drawn together, and the frames (indices into the placed frames, in drawing order)
+/// that reach any of them.
+#[derive(Debug, PartialEq)]
+struct TileBatch {
+    tiles: Vec<usize>,
+    frames: Vec<usize>,
+}
+
+/// The used tiles (some frame reaches them) of an `nx` × `ny` grid cut into batches whose
+/// device bytes stay within `budget` (a tile over it alone is a batch of its own): runs of
+/// consecutive tiles in row order or in column order, whichever loads fewer frames in all
+/// (a frame is loaded once per batch it reaches). When everything fits, one batch: each
+/// frame loaded once, as the render always did.
+fn tile_batches(
+    nx: usize,
+    ny: usize,
+    reached_by: &[Vec<usize>],
+    tile_bytes: &[u64],
+    budget: u64,
+) -> Vec<TileBatch> {
+    let cut = |order: &mut dyn Iterator<Item = usize>| {
+        let mut batches: Vec<TileBatch> = Vec::new();
+        let mut held = 0u64;
+        for t in order.filter(|&t| !reached_by[t].is_empty()) {
+            match batches.last_mut() {
+                Some(b) if held + tile_bytes[t] <= budget => {
+                    b.tiles.push(t);
+                    held += tile_bytes[t];
+                }
+                _ => {
+                    batches.push(TileBatch {
+                        tiles: vec![t],
+                        frames: Vec::new(),
+                    });
+                    held = tile_bytes[t];
+                }
+            }
+        }
+        for b in &mut batches {
+            let mut frames: Vec<usize> = b.tiles.iter().flat_map(|&t| reached_by[t].clone()).collect();
+            frames.sort_unstable();
+            frames.dedup();
+            b.frames = frames;
+        }
+        batches
+    };
+    let by_rows = cut(&mut (0..nx * ny));
+    if by_rows.len() <= 1 {
+        return by_rows;
+    }
+    let by_columns = cut(&mut (0..nx).flat_map(|x| (0..ny).map(move |y| y * nx + x)));
+    let loads = |b: &[TileBatch]| b.iter().map(|b| b.frames.len()).sum::<usize>();
+    if loads(&by_columns) < loads(&by_rows) {
+        by_columns
+    } else {
+        by_rows
+    }
+}
+
 /// Where each frame lands ([`PlacedFrame`]); an error names a frame whose homography does
 /// not map it in front of the camera or is singular.
 fn place_frames(
@@ -781,6 +864,8 @@ impl Renderer {
             passes: info.passes,
             bands: info.bands,
             device_bytes: info.device_bytes,
+            batches: info.batches,
+            frame_loads: info.frame_loads,
         })
     }
 
@@ -845,67 +930,93 @@ impl Renderer {
             // all.
             scratch: UploadScratch::default(),
         };
-        // The last frame (in drawing order) that reaches each tile: after it, in the last
-        // pass, nothing writes the tile again.
-        let last_frame: Vec<Option<usize>> = tiles
+        // Which frames (in drawing order) reach each tile, and what a tile holds on the
+        // device while it is drawn.
+        let reached_by: Vec<Vec<usize>> = tiles
             .iter()
             .map(|t| {
-                placed
-                    .iter()
-                    .rposition(|f| reaches(&f.canvas_box, t, pass_state.reach))
+                (0..placed.len())
+                    .filter(|&f| reaches(&placed[f].canvas_box, t, pass_state.reach))
+                    .collect()
             })
             .collect();
-        let mut tiles_used = 0;
-        for pass in 0..passes {
-            progress.start(
-                &if passes > 1 {
-                    format!("render pass {}/{passes}", pass + 1)
-                } else {
-                    "render".to_string()
-                },
-                placed.len() as u64,
-            );
-            for (done, frame) in placed.iter().enumerate() {
-                let mut rgb = timed("cpu render load", || load(frame.index))?;
-                if (rgb.width, rgb.height) != (frame_w, frame_h) {
-                    return Err(RenderError::SizeMismatch {
-                        index: frame.index,
-                        width: rgb.width,
-                        height: rgb.height,
-                        expected_w: frame_w,
-                        expected_h: frame_h,
-                    });
-                }
-                timed("cpu render illumination", || {
-                    if let Some(c) = correction {
-                        c.apply(frame.index, &mut rgb);
+        let tile_bytes: Vec<u64> = tiles
+            .iter()
+            .map(|t| {
+                let reference = if passes > 1 { u64::from(t.w * t.h) * 16 } else { 0 };
+                accumulator_cells(t.w, t.h, bands) * 16 + reference
+            })
+            .collect();
+        let (nx, ny) = (
+            canvas.width.div_ceil(side) as usize,
+            canvas.height.div_ceil(side) as usize,
+        );
+        let batches = tile_batches(nx, ny, &reached_by, &tile_bytes, cfg.tile_memory);
+        let draws: usize = batches.iter().map(|b| b.frames.len()).sum::<usize>() * passes;
+        progress.start(
+            &match (passes, batches.len()) {
+                (1, 1) => "render".to_string(),
+                (p, 1) => format!("render, {p} passes"),
+                (1, n) => format!("render, {n} batches of tiles"),
+                (p, n) => format!("render, {n} batches of tiles × {p} passes"),
+            },
+            draws as u64,
+        );
+        let (mut tiles_used, mut done) = (0, 0u64);
+        for batch in &batches {
+            // After a tile's last frame (in the last pass) nothing writes it again.
+            let last_frame: Vec<(usize, usize)> = batch
+                .tiles
+                .iter()
+                .filter_map(|&t| reached_by[t].last().map(|&f| (t, f)))
+                .collect();
+            for pass in 0..passes {
+                for &f in &batch.frames {
+                    let frame = &placed[f];
+                    let mut rgb = timed("cpu render load", || load(frame.index))?;
+                    if (rgb.width, rgb.height) != (frame_w, frame_h) {
+                        return Err(RenderError::SizeMismatch {
+                            index: frame.index,
+                            width: rgb.width,
+                            height: rgb.height,
+                            expected_w: frame_w,
+                            expected_h: frame_h,
+                        });
                     }
-                });
-                self.draw_frame(
-                    ctx,
-                    canvas,
-                    &mut tiles,
-                    frame,
-                    rgb,
-                    cfg,
-                    pass,
-                    &mut pass_state,
-                )?;
-                if pass + 1 == passes {
-                    for (t, last) in tiles.iter_mut().zip(&last_frame) {
-                        if *last == Some(done) {
-                            pass_state.live_bytes -= self.retire_tile(ctx, t, bands, sink)?;
-                            tiles_used += 1;
+                    timed("cpu render illumination", || {
+                        if let Some(c) = correction {
+                            c.apply(frame.index, &mut rgb);
+                        }
+                    });
+                    self.draw_frame(
+                        ctx,
+                        canvas,
+                        &mut tiles,
+                        &batch.tiles,
+                        frame,
+                        rgb,
+                        cfg,
+                        pass,
+                        &mut pass_state,
+                    )?;
+                    if pass + 1 == passes {
+                        for &(t, last) in &last_frame {
+                            if last == f {
+                                pass_state.live_bytes -=
+                                    self.retire_tile(ctx, &mut tiles[t], bands, sink)?;
+                                tiles_used += 1;
+                            }
                         }
                     }
+                    done += 1;
+                    progress.step(done);
                 }
-                progress.step(done as u64 + 1);
-            }
-            progress.finish();
-            if pass + 1 < passes {
-                self.keep_as_reference(ctx, &mut tiles, &mut pass_state)?;
+                if pass + 1 < passes {
+                    self.keep_as_reference(ctx, &mut tiles, &batch.tiles, &mut pass_state)?;
+                }
             }
         }
+        progress.finish();
         Ok(RenderInfo {
             tile_size: side,
             tiles_used,
@@ -913,18 +1024,22 @@ impl Renderer {
             passes,
             bands,
             device_bytes: pass_state.device_bytes,
+            batches: batches.len(),
+            frame_loads: draws,
         })
     }
 
-    /// Uploads one (corrected) frame with its pyramid and warps it into every tile its
-    /// footprint touches or comes near (multi-band's halo), allocating a tile's
-    /// accumulators when a frame first touches it: one submission per frame.
+    /// Uploads one (corrected) frame with its pyramid and warps it into every tile of `batch`
+    /// (indices into `tiles`) its footprint touches or comes near (multi-band's halo),
+    /// allocating a tile's accumulators when a frame first touches it: one submission per
+    /// frame.
     #[allow(clippy::too_many_arguments)]
     fn draw_frame(
         &self,
         ctx: &GpuContext,
         canvas: &Canvas,
         tiles: &mut [Tile],
+        batch: &[usize],
         frame: &PlacedFrame,
         rgb: PlanarRgb,
         cfg: &RenderConfig,
@@ -946,7 +1061,8 @@ impl Renderer {
         )?;
         drop(rgb);
         crate::gpu::profile::add("cpu render upload", timer);
-        for t in tiles.iter_mut() {
+        for &ti in batch {
+            let t = &mut tiles[ti];
             let region = [
                 bx[0].max(t.x0),
                 bx[1].max(t.y0),
@@ -997,16 +1113,18 @@ impl Renderer {
         Ok(())
     }
 
-    /// Between the robust blend's passes: each tile's blend so far becomes the reference of
-    /// the next pass, and its accumulators start over.
+    /// Between the robust blend's passes: each tile of `batch` gets its blend so far as the
+    /// reference of the next pass, and its accumulators start over.
     fn keep_as_reference(
         &self,
         ctx: &GpuContext,
         tiles: &mut [Tile],
+        batch: &[usize],
         st: &mut PassState,
     ) -> Result<(), RenderError> {
         let mut enc = kernel_encoder(ctx, "render reference");
-        for t in tiles.iter_mut() {
+        for &ti in batch {
+            let t = &mut tiles[ti];
             let Some(acc) = t.acc.as_ref() else { continue };
             let n = u64::from(t.w * t.h) * 16;
             let out = ctx.storage_buffer("render tile resolve", n)?;
@@ -1120,6 +1238,47 @@ impl Renderer {
 mod tests {
     use super::*;
     use crate::geometry::similarity;
+
+    #[test]
+    fn tile_batches_hold_the_budget_cover_every_used_tile_once_and_load_the_fewest_frames() {
+        // A 3 × 4 grid (3 columns, 4 rows) of 10-byte tiles; the last column never reached.
+        // Frames run down the columns: frame c·4 + r reaches tile (c, r) and (c, r + 1).
+        let (nx, ny) = (3usize, 4usize);
+        let mut reached_by = vec![Vec::new(); nx * ny];
+        for c in 0..2 {
+            for r in 0..ny {
+                let f = c * ny + r;
+                reached_by[r * nx + c].push(f);
+                if r + 1 < ny {
+                    reached_by[(r + 1) * nx + c].push(f);
+                }
+            }
+        }
+        for v in &mut reached_by {
+            v.sort_unstable();
+        }
+        let bytes = vec![10u64; nx * ny];
+        // Everything fits: one batch, every frame once.
+        let one = tile_batches(nx, ny, &reached_by, &bytes, 1000);
+        assert_eq!(one.len(), 1);
+        assert_eq!(one[0].frames, (0..8).collect::<Vec<_>>());
+        // Room for four tiles: columns (each column's frames its own) beat rows (every row
+        // batch reaches both columns' frames).
+        let four = tile_batches(nx, ny, &reached_by, &bytes, 40);
+        let mut seen: Vec<usize> = four.iter().flat_map(|b| b.tiles.clone()).collect();
+        seen.sort_unstable();
+        let used: Vec<usize> = (0..nx * ny).filter(|&t| !reached_by[t].is_empty()).collect();
+        assert_eq!(seen, used, "every used tile once, no unused one");
+        for b in &four {
+            assert!(b.tiles.len() * 10 <= 40, "{b:?} is over the budget");
+        }
+        assert_eq!(four.len(), 2);
+        assert_eq!(four[0].frames, vec![0, 1, 2, 3]);
+        assert_eq!(four[1].frames, vec![4, 5, 6, 7]);
+        // A budget below one tile: one tile a batch, still every tile drawn.
+        let tiny = tile_batches(nx, ny, &reached_by, &bytes, 5);
+        assert_eq!(tiny.len(), used.len());
+    }
 
     #[test]
     fn slabs_cut_the_footprint_to_the_columns_it_reaches() {
