@@ -313,15 +313,42 @@ pub struct MetricGeometry {
 }
 
 /// Frames uploaded with their pyramids, reused across the pairs that need them. Bounded in
-/// bytes, not frames: 32 frames of 640 × 480 are 52 MB of pyramids, 32 of 4096 × 3072 are
-/// 2.1 GB, and on an integrated GPU or lavapipe device memory is host memory. When a pair
-/// needs room, the frames used longest ago go first; the pair itself always fits.
-#[derive(Default)]
-struct PreparedCache {
-    frames: HashMap<usize, (PreparedImage, u64)>,
+/// bytes as well as frames: 32 frames of 640 × 480 are 52 MB of pyramids, 32 of
+/// 4096 × 3072 are 2.1 GB, and on an integrated GPU or lavapipe device memory is host
+/// memory. When a pair needs room, the frames used longest ago go first; the pair itself
+/// always fits. Generic over what it holds only so that the policy is tested without a
+/// device.
+struct PreparedCache<I = PreparedImage> {
+    frames: HashMap<usize, (I, u64)>,
     bytes: u64,
     /// Increases with every use: a frame's stamp says when it was last used.
     clock: u64,
+    /// The budgets: frames and device bytes held at most.
+    max_frames: usize,
+    max_bytes: u64,
+}
+
+/// What [`PreparedCache`] needs to know of what it holds.
+trait DeviceBytes {
+    fn device_bytes(&self) -> u64;
+}
+
+impl DeviceBytes for PreparedImage {
+    fn device_bytes(&self) -> u64 {
+        PreparedImage::device_bytes(self)
+    }
+}
+
+impl<I> Default for PreparedCache<I> {
+    fn default() -> Self {
+        Self {
+            frames: HashMap::new(),
+            bytes: 0,
+            clock: 0,
+            max_frames: PREPARED_CACHE_FRAMES,
+            max_bytes: PREPARED_CACHE_BYTES,
+        }
+    }
 }
 
 /// Join search: full registrations tried per pair of groups before that pair is given up
@@ -413,25 +440,33 @@ impl PreparedCache {
         cfg: &RegistrationConfig,
     ) -> Result<(), MosaicError> {
         for &k in wanted {
-            self.clock += 1;
-            if let Some(entry) = self.frames.get_mut(&k) {
-                entry.1 = self.clock;
-                continue;
+            if !self.touch(k) {
+                let image = registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?;
+                self.insert(k, image, wanted);
             }
-            let image = registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?;
-            self.make_room(image.device_bytes(), wanted);
-            self.bytes += image.device_bytes();
-            self.frames.insert(k, (image, self.clock));
         }
         Ok(())
     }
+}
 
-    /// Evicts the frames used longest ago, none of `keep`, until one more frame of `bytes`
-    /// fits the budgets (or only `keep` is left).
-    fn make_room(&mut self, bytes: u64, keep: &[usize]) {
-        while self.bytes + bytes > PREPARED_CACHE_BYTES
-            || self.frames.len() >= PREPARED_CACHE_FRAMES
-        {
+impl<I: DeviceBytes> PreparedCache<I> {
+    /// Marks `k` used now; whether it is held.
+    fn touch(&mut self, k: usize) -> bool {
+        self.clock += 1;
+        match self.frames.get_mut(&k) {
+            Some(entry) => {
+                entry.1 = self.clock;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Holds `image` as frame `k`, first evicting the frames used longest ago, none of
+    /// `keep`, until it fits the budgets (or only `keep` is left: a pair always fits).
+    fn insert(&mut self, k: usize, image: I, keep: &[usize]) {
+        let bytes = image.device_bytes();
+        while self.bytes + bytes > self.max_bytes || self.frames.len() >= self.max_frames {
             let oldest = self
                 .frames
                 .iter()
@@ -439,34 +474,87 @@ impl PreparedCache {
                 .min_by_key(|(_, (_, used))| *used)
                 .map(|(&k, _)| k);
             let Some(k) = oldest else { break };
-            if let Some((image, _)) = self.frames.remove(&k) {
-                self.bytes -= image.device_bytes();
+            if let Some((old, _)) = self.frames.remove(&k) {
+                self.bytes -= old.device_bytes();
             }
+        }
+        self.clock += 1;
+        self.bytes += bytes;
+        if let Some((old, _)) = self.frames.insert(k, (image, self.clock)) {
+            self.bytes -= old.device_bytes();
         }
     }
 
     /// Keeps an image prepared elsewhere (the sequential stage's) while there is room, so
     /// the later pairs need not upload it, rebuild its pyramid or select its points again.
-    fn offer(&mut self, k: usize, image: PreparedImage) {
-        let bytes = image.device_bytes();
-        if self.frames.contains_key(&k)
-            || self.frames.len() >= PREPARED_CACHE_FRAMES
-            || self.bytes + bytes > PREPARED_CACHE_BYTES
-        {
-            return;
+    fn offer(&mut self, k: usize, image: I) {
+        let fits = self.frames.len() < self.max_frames
+            && self.bytes + image.device_bytes() <= self.max_bytes;
+        if fits && !self.frames.contains_key(&k) {
+            self.insert(k, image, &[]);
         }
-        self.clock += 1;
-        self.bytes += bytes;
-        self.frames.insert(k, (image, self.clock));
     }
 
-    fn get(&self, k: usize) -> Result<&PreparedImage, MosaicError> {
+    fn get(&self, k: usize) -> Result<&I, MosaicError> {
         self.frames
             .get(&k)
             .map(|(image, _)| image)
             .ok_or_else(|| MosaicError::Inconsistent {
                 reason: format!("frame {k} was not prepared"),
             })
+    }
+}
+
+#[cfg(test)]
+mod prepared_cache_tests {
+    use super::*;
+
+    struct Fake(u64);
+    impl DeviceBytes for Fake {
+        fn device_bytes(&self) -> u64 {
+            self.0
+        }
+    }
+
+    #[test]
+    fn the_prepared_cache_holds_its_byte_budget_evicts_the_least_recent_and_keeps_the_pair() {
+        let mut c = PreparedCache::<Fake> {
+            max_frames: 32,
+            max_bytes: 100,
+            ..Default::default()
+        };
+        for k in 0..3 {
+            c.offer(k, Fake(30));
+        }
+        assert_eq!((c.frames.len(), c.bytes), (3, 90));
+        // Offered beyond the budget: refused, nothing evicted for it.
+        c.offer(3, Fake(30));
+        assert!(c.get(3).is_err());
+        assert_eq!(c.bytes, 90);
+        // Frame 0 used again: frame 1 is now the oldest, and goes for the pair (0, 4).
+        assert!(c.touch(0));
+        assert!(!c.touch(4));
+        c.insert(4, Fake(30), &[0, 4]);
+        assert!(c.get(1).is_err(), "the least recently used frame is evicted");
+        assert!(c.get(0).is_ok() && c.get(2).is_ok() && c.get(4).is_ok());
+        assert_eq!(c.bytes, 90);
+        // A pair bigger than the budget: everything else goes, the pair stays.
+        c.insert(5, Fake(80), &[5, 6]);
+        c.insert(6, Fake(80), &[5, 6]);
+        assert_eq!(c.frames.len(), 2);
+        assert!(c.get(5).is_ok() && c.get(6).is_ok());
+        assert_eq!(c.bytes, 160);
+        // The frame budget holds as well.
+        let mut n = PreparedCache::<Fake> {
+            max_frames: 2,
+            max_bytes: u64::MAX,
+            ..Default::default()
+        };
+        for k in 0..5 {
+            n.insert(k, Fake(1), &[k]);
+        }
+        assert_eq!(n.frames.len(), 2);
+        assert!(n.get(3).is_ok() && n.get(4).is_ok());
     }
 }
 
