@@ -505,59 +505,6 @@ impl<I: DeviceBytes> PreparedCache<I> {
     }
 }
 
-#[cfg(test)]
-mod prepared_cache_tests {
-    use super::*;
-
-    struct Fake(u64);
-    impl DeviceBytes for Fake {
-        fn device_bytes(&self) -> u64 {
-            self.0
-        }
-    }
-
-    #[test]
-    fn the_prepared_cache_holds_its_byte_budget_evicts_the_least_recent_and_keeps_the_pair() {
-        let mut c = PreparedCache::<Fake> {
-            max_frames: 32,
-            max_bytes: 100,
-            ..Default::default()
-        };
-        for k in 0..3 {
-            c.offer(k, Fake(30));
-        }
-        assert_eq!((c.frames.len(), c.bytes), (3, 90));
-        // Offered beyond the budget: refused, nothing evicted for it.
-        c.offer(3, Fake(30));
-        assert!(c.get(3).is_err());
-        assert_eq!(c.bytes, 90);
-        // Frame 0 used again: frame 1 is now the oldest, and goes for the pair (0, 4).
-        assert!(c.touch(0));
-        assert!(!c.touch(4));
-        c.insert(4, Fake(30), &[0, 4]);
-        assert!(c.get(1).is_err(), "the least recently used frame is evicted");
-        assert!(c.get(0).is_ok() && c.get(2).is_ok() && c.get(4).is_ok());
-        assert_eq!(c.bytes, 90);
-        // A pair bigger than the budget: everything else goes, the pair stays.
-        c.insert(5, Fake(80), &[5, 6]);
-        c.insert(6, Fake(80), &[5, 6]);
-        assert_eq!(c.frames.len(), 2);
-        assert!(c.get(5).is_ok() && c.get(6).is_ok());
-        assert_eq!(c.bytes, 160);
-        // The frame budget holds as well.
-        let mut n = PreparedCache::<Fake> {
-            max_frames: 2,
-            max_bytes: u64::MAX,
-            ..Default::default()
-        };
-        for k in 0..5 {
-            n.insert(k, Fake(1), &[k]);
-        }
-        assert_eq!(n.frames.len(), 2);
-        assert!(n.get(3).is_ok() && n.get(4).is_ok());
-    }
-}
-
 /// The frame of `reference`'s component whose centre lies nearest the middle of the
 /// component's frame centres (under the current estimate): the reference that keeps a
 /// projective cascade's distortion smallest, as a stitcher's central frame does.
@@ -1481,5 +1428,58 @@ impl Estimate {
             }
         }
         frames_out
+    }
+}
+
+#[cfg(test)]
+mod prepared_cache_tests {
+    use super::*;
+
+    struct Fake(u64);
+    impl DeviceBytes for Fake {
+        fn device_bytes(&self) -> u64 {
+            self.0
+        }
+    }
+
+    #[test]
+    fn the_prepared_cache_holds_its_byte_budget_evicts_the_least_recent_and_keeps_the_pair() {
+        let mut c = PreparedCache::<Fake> {
+            max_frames: 32,
+            max_bytes: 100,
+            ..Default::default()
+        };
+        for k in 0..3 {
+            c.offer(k, Fake(30));
+        }
+        assert_eq!((c.frames.len(), c.bytes), (3, 90));
+        // Offered beyond the budget: refused, nothing evicted for it.
+        c.offer(3, Fake(30));
+        assert!(c.get(3).is_err());
+        assert_eq!(c.bytes, 90);
+        // Frame 0 used again: frame 1 is now the oldest, and goes for the pair (0, 4).
+        assert!(c.touch(0));
+        assert!(!c.touch(4));
+        c.insert(4, Fake(30), &[0, 4]);
+        assert!(c.get(1).is_err(), "the least recently used frame is evicted");
+        assert!(c.get(0).is_ok() && c.get(2).is_ok() && c.get(4).is_ok());
+        assert_eq!(c.bytes, 90);
+        // A pair bigger than the budget: everything else goes, the pair stays.
+        c.insert(5, Fake(80), &[5, 6]);
+        c.insert(6, Fake(80), &[5, 6]);
+        assert_eq!(c.frames.len(), 2);
+        assert!(c.get(5).is_ok() && c.get(6).is_ok());
+        assert_eq!(c.bytes, 160);
+        // The frame budget holds as well.
+        let mut n = PreparedCache::<Fake> {
+            max_frames: 2,
+            max_bytes: u64::MAX,
+            ..Default::default()
+        };
+        for k in 0..5 {
+            n.insert(k, Fake(1), &[k]);
+        }
+        assert_eq!(n.frames.len(), 2);
+        assert!(n.get(3).is_ok() && n.get(4).is_ok());
     }
 }
