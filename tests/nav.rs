@@ -1193,6 +1193,7 @@ fn a_tracking_step_that_jumps_from_the_predicted_motion_is_not_believed() {
     // the rule above is what made the difference.
     let believed = steps(TrackerConfig {
         disagreement_floor: f64::INFINITY,
+        suspicion_floor: f64::INFINITY,
         ..TrackerConfig::default()
     });
     let jump = match &believed[10] {
@@ -1247,4 +1248,96 @@ fn the_tracker_fits_the_maps_motion_model() {
         loc.config().tracker.registration.model,
         MotionModel::Similarity
     );
+}
+
+/// A registration can lock on something that moves with the camera: the vehicle's own arm,
+/// a tether, a lamp's reflection on the dome port. Here frames 10–13 of the navigation pass
+/// carry the same textured object over the left 60 % of the image, so their steps can fit
+/// "no motion" on it: about 24 px (the pass's step) from the constant-velocity prediction.
+/// With the steady-floor limit raised to 10 % of the diagonal (40 px) so that it stays out
+/// of the way, the two-back check alone must tell that step from the pass's real motion: it
+/// registers the frame to the one two back, which does not carry the same confusion in the
+/// same place. A dropped frame (the step doubles, a real 24 px change) must pass the same
+/// check.
+#[test]
+fn the_frame_two_back_tells_a_step_locked_on_the_camera_from_a_manoeuvre() {
+    use mosaicnav::nav::{TrackStep, Tracker, TrackerConfig};
+    let Some(run) = run() else { return };
+    let ctx = gpu().expect("GPU");
+    let clean: Vec<GreyImage> = run.frames[..18].iter().map(|f| f.1.clone()).collect();
+    let (w, h) = (FRAME_W as usize, FRAME_H as usize);
+    let object = texture(w, h, 77);
+    let mut occluded = clean.clone();
+    for f in &mut occluded[10..14] {
+        for y in 0..h {
+            for x in 0..(w * 6 / 10) {
+                f.data[y * w + x] = object[y * w + x];
+            }
+        }
+    }
+    let cfg = |check: bool| TrackerConfig {
+        disagreement_floor: 0.1,
+        suspicion_floor: if check { 0.01 } else { f64::INFINITY },
+        ..TrackerConfig::default()
+    };
+    let track = |frames: &[GreyImage], cfg: TrackerConfig| -> Vec<TrackStep> {
+        let mut tracker = Tracker::new(ctx, cfg).expect("tracker");
+        frames
+            .iter()
+            .map(|f| tracker.track(ctx, f).expect("track"))
+            .collect()
+    };
+    // The truth of each step, current → previous, from the pass's frame → mosaic truth.
+    let truth_step = |frames: &[(f64, GreyImage, Homography)], k: usize| {
+        let inv = frames[k - 1].2.try_inverse().expect("invertible");
+        inv * frames[k].2
+    };
+    let err_of = |step: &TrackStep, truth: &Homography| {
+        step.motion().map(|m| {
+            let c = Point2::new((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+            let (p, q) = (
+                transfer(&m, &c).expect("finite"),
+                transfer(truth, &c).expect("finite"),
+            );
+            (p - q).norm()
+        })
+    };
+    let trusting = track(&occluded, cfg(false));
+    let checked = track(&occluded, cfg(true));
+    // Once lost, the tracker has no prediction to judge by: the localizer turns to the
+    // mosaic then. Judged here: the steps up to the first loss of the checked tracker.
+    let judged = checked
+        .iter()
+        .position(|s| matches!(s, TrackStep::Lost { .. }))
+        .unwrap_or(checked.len());
+    let mut believed_wrong = 0;
+    for k in 1..judged {
+        let truth = truth_step(&run.frames[..18], k);
+        let (t, c) = (err_of(&trusting[k], &truth), err_of(&checked[k], &truth));
+        eprintln!("step {k}: trusting {:?}, {t:?} px; checked {:?}", trusting[k], checked[k]);
+        let wrong = matches!(trusting[k], TrackStep::Measured { .. }) && t.is_some_and(|e| e > 10.0);
+        if wrong {
+            believed_wrong += 1;
+            assert!(
+                !matches!(checked[k], TrackStep::Measured { .. }),
+                "step {k}: the check believed the step the trusting tracker got {t:?} px wrong"
+            );
+        }
+        if matches!(checked[k], TrackStep::Measured { .. }) {
+            assert!(c.is_some_and(|e| e <= 3.0), "step {k} measured {c:?} px off the truth");
+        }
+    }
+    assert!(
+        believed_wrong >= 1,
+        "the case must fool the tracker without the check (no step was believed wrong)"
+    );
+    // A dropped frame: the step after it doubles, a real change the check confirms.
+    let dropped: Vec<GreyImage> = clean[..10].iter().chain(&clean[11..]).cloned().collect();
+    let steps = track(&dropped, cfg(true));
+    assert!(
+        matches!(steps[10], TrackStep::Measured { .. }),
+        "the step over the dropped frame was not believed: {:?}",
+        steps[10]
+    );
+    assert!(steps[1..].iter().all(|s| matches!(s, TrackStep::Measured { .. })));
 }

@@ -19,6 +19,16 @@
 //! inliers steps have had), so a shaky hand-held camera is not held to a steady vehicle's
 //! bound. The localizer answers a discarded step with a mosaic match at once.
 //!
+//! Between a smaller "suspicion" bound and that limit a step is checked against the frame
+//! two back instead of being taken on trust: the current frame is registered to it from the
+//! trusted prediction, and the step, chained with the last measured one, must land the frame
+//! centre where that registration does. A manoeuvre agrees with itself over two frames; a
+//! registration on a wrong peak (a repeated texture, an object that moves with the camera
+//! such as the vehicle's own arm or a tether) does not, because the frame two back does not
+//! share the same confusion. So a wrong step of a few pixels is caught well under the
+//! limit a steady floor alone would need, at the price of one registration per suspicious
+//! step.
+//!
 //! Frames larger than `max_side` are tracked at a coarser pyramid level (2×2 box averages on
 //! the CPU, the registrar's level convention): the tracker only has to be good to a fraction
 //! of a pixel between two mosaic matches, and 4× fewer pixels is what makes it fast.
@@ -62,6 +72,15 @@ pub struct TrackerConfig {
     pub inlier_collapse_share: f64,
     /// Steps kept before the two history rules judge.
     pub history_steps: usize,
+    /// A step whose centre is farther from the prediction than `max(suspicion_floor ×
+    /// frame diagonal, suspicion_factor × recent change)` (but within the limit above) is
+    /// checked against the frame two back; `f64::INFINITY` turns the check off.
+    pub suspicion_floor: f64,
+    /// See `suspicion_floor`.
+    pub suspicion_factor: f64,
+    /// The two-back check fails when the chained steps and the direct registration put the
+    /// frame centre farther apart than this, pixels at the tracking level.
+    pub two_back_tolerance_px: f64,
 }
 
 impl Default for TrackerConfig {
@@ -95,8 +114,27 @@ impl Default for TrackerConfig {
             disagreement_factor: 6.0,
             inlier_collapse_share: 0.3,
             history_steps: 3,
+            // 1 % of the diagonal: 4 px at 320×240, 11 px at 968×608, where the held-out
+            // oblique clip's wrong step was 16 px. A start from rest (2–5 px a frame at
+            // 160×120) is checked and passes: one registration more on those steps.
+            suspicion_floor: 0.01,
+            suspicion_factor: 3.0,
+            // Each registration is good to a few tenths of a pixel at the tracking level; a
+            // wrong peak is a texture period or an object's motion off, several pixels.
+            two_back_tolerance_px: 2.0,
         }
     }
+}
+
+/// What the two-back check found.
+enum TwoBack {
+    /// No frame two back with a motion to it: nothing to check against.
+    NotNeeded,
+    /// The chained steps and the direct registration put the frame centre this far apart,
+    /// full-resolution pixels.
+    Apart(f64),
+    /// The direct registration failed or was unreliable: the step is not confirmed.
+    Failed(String),
 }
 
 /// Running means of what the kept steps looked like (the history rules' reference).
@@ -171,6 +209,9 @@ pub struct Tracker {
     registrar: Registrar,
     cfg: TrackerConfig,
     prev: Option<PreparedImage>,
+    /// The frame before `prev`, and `prev` → it as the chain has it (measured or reused; None
+    /// when lost), full resolution: the two-back check's reference.
+    prev2: Option<(PreparedImage, Option<Homography>)>,
     last_reliable: Option<Homography>,
     reused_in_row: usize,
     history: History,
@@ -218,6 +259,7 @@ impl Tracker {
             registrar: Registrar::new(ctx)?,
             cfg,
             prev: None,
+            prev2: None,
             last_reliable: None,
             reused_in_row: 0,
             history: History::default(),
@@ -232,6 +274,7 @@ impl Tracker {
     /// Forgets the previous frame and the motion (a new start, a kidnap).
     pub fn reset(&mut self) {
         self.prev = None;
+        self.prev2 = None;
         self.last_reliable = None;
         self.reused_in_row = 0;
         self.history = History::default();
@@ -294,15 +337,97 @@ impl Tracker {
         }
         let cur = self.registrar.prepare(ctx, &work, &self.cfg.registration)?;
         let Some(prev) = self.prev.replace(cur) else {
+            self.prev2 = None;
             return Ok(TrackStep::First);
         };
-        let cur = self.prev.as_ref().expect("just set");
+        let step = self.step(ctx, &prev, f, frame.width as f64, frame.height as f64)?;
+        // `prev` becomes the frame two back, with the motion the chain used to reach it
+        // (measured, or the reused guess: the chain rests on it either way).
+        self.prev2 = Some((prev, step.motion()));
+        Ok(step)
+    }
+
+    /// Whether a step that passed [`Tracker::judge`] is still suspicious: its centre change
+    /// past the suspicion bound, once the history judges at all.
+    fn suspicious(&self, change: Option<f64>, diagonal: f64) -> bool {
+        let h = &self.history;
+        let bound = (self.cfg.suspicion_floor * diagonal)
+            .max(self.cfg.suspicion_factor * h.mean_change_px);
+        matches!(change, Some(c) if h.changes >= self.cfg.history_steps && c > bound)
+    }
+
+    /// The two-back check of step `h` (current → previous, full resolution): registers the
+    /// current frame to the one two back, starting from the trusted prediction (the last
+    /// reliable motion chained twice) or else from `h` chained with the previous step, and
+    /// says how far apart that registration and the chain put the frame centre,
+    /// full-resolution pixels. `NotNeeded`: no frame two
+    /// back to check against (the chain starts at the previous frame).
+    fn two_back(
+        &self,
+        ctx: &GpuContext,
+        cur: &PreparedImage,
+        h: &Homography,
+        f: usize,
+        (w, hgt): (f64, f64),
+    ) -> Result<TwoBack, NavError> {
+        let (Some((prev2, Some(h_prev))), Some(trusted)) = (&self.prev2, self.last_reliable)
+        else {
+            return Ok(TwoBack::NotNeeded);
+        };
+        let ff = f as f64;
+        let chained = h_prev * h;
+        let mut why = String::new();
+        // From the trusted prediction first: a step on a wrong peak must not pull the check
+        // onto its own answer. From the step itself when that fails: a real manoeuvre (a
+        // dropped frame, a sudden stop) is beyond the prediction's search window.
+        for start in [h_prev * trusted, chained] {
+            let prior = level_change(&start, ff, ff);
+            let reg = match self.registrar.register_prepared(
+                ctx,
+                cur,
+                prev2,
+                Some(&prior),
+                &self.cfg.registration,
+            ) {
+                Ok(reg) => reg,
+                Err(MatchError::NotRegistered { reason }) => {
+                    why = reason;
+                    continue;
+                }
+                Err(e) => return Err(e.into()),
+            };
+            let points = reg.levels.last().map_or(0, |l| l.points).max(1);
+            if reg.inliers < self.cfg.min_inliers
+                || (reg.inliers as f64 / points as f64) < self.cfg.min_inlier_share
+            {
+                why = format!("{} inliers of {points} points", reg.inliers);
+                continue;
+            }
+            let direct = level_change(&reg.h, 1.0 / ff, 1.0 / ff);
+            if let Some(d) = centre_distance(&direct, &chained, w, hgt) {
+                return Ok(TwoBack::Apart(d));
+            }
+        }
+        Ok(TwoBack::Failed(why))
+    }
+
+    /// One step: the current frame (`self.prev`, just set) against `prev`, tracked at
+    /// factor `f`, for a frame of `w` × `hgt` full-resolution pixels.
+    fn step(
+        &mut self,
+        ctx: &GpuContext,
+        prev: &PreparedImage,
+        f: usize,
+        w: f64,
+        hgt: f64,
+    ) -> Result<TrackStep, NavError> {
+        let cur = self.prev.as_ref().expect("set by track");
         let ff = f as f64;
         let prior = self.last_reliable.map(|h| level_change(&h, ff, ff));
         let mut result = self.registrar.register_prepared(
             ctx,
             cur,
-            &prev,
+            prev,
             prior.as_ref(),
             &self.cfg.registration,
         );
@@ -310,18 +435,37 @@ impl Tracker {
             // The constant-velocity guess can be what failed (a sudden stop or turn).
             result =
                 self.registrar
-                    .register_prepared(ctx, cur, &prev, None, &self.cfg.registration);
+                    .register_prepared(ctx, cur, prev, None, &self.cfg.registration);
         }
         let why = match result {
             Ok(reg) => {
                 let points = reg.levels.last().map_or(0, |l| l.points).max(1);
                 let share = reg.inliers as f64 / points as f64;
                 let h = level_change(&reg.h, 1.0 / ff, 1.0 / ff);
-                let (w, hgt) = (frame.width as f64, frame.height as f64);
                 let change = self
                     .last_reliable
                     .and_then(|p| centre_distance(&h, &p, w, hgt));
-                match self.judge(reg.inliers, points, change, w.hypot(hgt)) {
+                let diagonal = w.hypot(hgt);
+                let mut verdict = self.judge(reg.inliers, points, change, diagonal);
+                if verdict.is_none() && self.suspicious(change, diagonal) {
+                    let tolerance = self.cfg.two_back_tolerance_px * ff;
+                    let c = change.unwrap_or(f64::NAN);
+                    verdict = match self.two_back(ctx, cur, &h, f, (w, hgt))? {
+                        TwoBack::NotNeeded => None,
+                        TwoBack::Apart(d) if d <= tolerance => None,
+                        TwoBack::Apart(d) => Some(format!(
+                            "the motion is {c:.1} px from the constant-velocity prediction and \
+                             the frame two back puts it {d:.1} px elsewhere (tolerance \
+                             {tolerance:.1} px)"
+                        )),
+                        // Suspicious and not confirmed: not believed either.
+                        TwoBack::Failed(why) => Some(format!(
+                            "the motion is {c:.1} px from the constant-velocity prediction and \
+                             the frame two back does not confirm it ({why})"
+                        )),
+                    };
+                }
+                match verdict {
                     None => {
                         self.last_reliable = Some(h);
                         self.reused_in_row = 0;
