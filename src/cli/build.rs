@@ -407,6 +407,13 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
                 sel.sigma_px,
                 scores.join(", ")
             );
+            for r in &sel.rejected {
+                println!(
+                    "model: auto's {} mosaic (its chain registered with the homography) set \
+                     aside, {}: registered again with the similarity",
+                    r.model, r.why
+                );
+            }
         }
         None => println!("model: {}", s.model),
     }

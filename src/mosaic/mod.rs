@@ -554,8 +554,58 @@ pub fn estimate(
 }
 
 /// [`estimate`] from any [`FrameSource`], reporting each stage's progress. The stages run
-/// in the module's order, one function each.
+/// in the module's order, one function each ([`estimate_once`]).
+///
+/// Under `auto` the chain is registered with the projective model so that the model can be
+/// chosen from its matches. On weak texture (a dark or upsampled floor: a few dozen matches
+/// at 2048 px) a projective registration can fit 8 parameters to the wrong half of them
+/// and still pass, and the mosaic aligned from those matches then runs away, whichever
+/// model is chosen (a frame's footprint 10^7 times its area). When the result is not
+/// believable ([`model_choice::implausible_footprint`]), the geometry is estimated again
+/// as `--model similarity` would: every pair registered with the similarity, whose four
+/// parameters such pairs do constrain. The selection records the model set aside and why.
 pub fn estimate_with_progress<F: FrameSource + ?Sized>(
+    ctx: &GpuContext,
+    registrar: &Registrar,
+    frames: &F,
+    cfg: &MosaicConfig,
+    progress: &dyn Progress,
+) -> Result<MosaicGeometry, MosaicError> {
+    let geometry = estimate_once(ctx, registrar, frames, cfg, progress)?;
+    if !cfg.auto_model {
+        return Ok(geometry);
+    }
+    let in_mosaic = geometry.frames.iter().enumerate().filter_map(|(k, f)| {
+        (f.status == FrameStatus::Registered)
+            .then_some(f.h_frame_to_mosaic)
+            .flatten()
+            .map(|h| (k, h))
+    });
+    let Some(why) =
+        model_choice::implausible_footprint(in_mosaic, geometry.width as f64, geometry.height as f64)
+    else {
+        return Ok(geometry);
+    };
+    let fixed = MosaicConfig {
+        auto_model: false,
+        model: MotionModel::Similarity,
+        ..cfg.clone()
+    };
+    let mut again = estimate_once(ctx, registrar, frames, &fixed, progress)?;
+    let mut selection = geometry.model_selection.clone();
+    if let Some(sel) = selection.as_mut() {
+        sel.rejected.push(model_choice::RejectedModel {
+            model: sel.chosen.clone(),
+            why,
+        });
+        sel.chosen = MotionModel::Similarity.name().to_string();
+    }
+    again.model_selection = selection;
+    Ok(again)
+}
+
+/// One estimate of the geometry, the stages in order.
+fn estimate_once<F: FrameSource + ?Sized>(
     ctx: &GpuContext,
     registrar: &Registrar,
     frames: &F,
@@ -716,6 +766,7 @@ struct Stage<'a, F: ?Sized> {
 /// The estimate as the stages build it: per frame its status, frame → mosaic homography and
 /// component; the verified pairs (for topology and the report) and their matches (for the
 /// global alignment).
+#[derive(Clone)]
 struct Estimate {
     status: Vec<FrameStatus>,
     h_to: Vec<Option<Homography>>,
@@ -1167,7 +1218,6 @@ impl Estimate {
         w: f64,
         h: f64,
     ) -> (MotionModel, usize, Option<model_choice::ModelSelection>) {
-        let mut reference = reference;
         let mut model_selection = None;
         let model = if cfg.auto_model {
             match model_choice::choose(&self.pairs_in(reference)) {
@@ -1180,17 +1230,33 @@ impl Estimate {
         } else {
             cfg.model
         };
-        if model != MotionModel::Similarity && (cfg.auto_model || cfg.camera.is_none()) {
-            reference = central_frame(&self.h_to, &self.component, reference, w, h);
-            if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
-                for hk in self.h_to.iter_mut().flatten() {
-                    if let Some(n) = normalize(&(inv * *hk)) {
-                        *hk = n;
-                    }
+        let reference = self.refer_for(model, cfg, reference, w, h);
+        (model, reference, model_selection)
+    }
+
+    /// The reference for `model` (see [`Estimate::choose_model`]): the central frame of
+    /// `reference`'s component for a non-similarity model chosen by `auto` or configured
+    /// without a camera, the estimate re-referred to it; `reference` otherwise.
+    fn refer_for(
+        &mut self,
+        model: MotionModel,
+        cfg: &MosaicConfig,
+        reference: usize,
+        w: f64,
+        h: f64,
+    ) -> usize {
+        if model == MotionModel::Similarity || !(cfg.auto_model || cfg.camera.is_none()) {
+            return reference;
+        }
+        let reference = central_frame(&self.h_to, &self.component, reference, w, h);
+        if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
+            for hk in self.h_to.iter_mut().flatten() {
+                if let Some(n) = normalize(&(inv * *hk)) {
+                    *hk = n;
                 }
             }
         }
-        (model, reference, model_selection)
+        reference
     }
 }
 

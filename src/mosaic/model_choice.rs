@@ -38,7 +38,8 @@ use serde::{Deserialize, Serialize};
 
 use super::VerifiedPair;
 use super::align::PairMatches;
-use crate::geometry::{Correspondence, MotionModel, fit_model, transfer};
+use super::topology::{footprint, signed_area};
+use crate::geometry::{Correspondence, Homography, MotionModel, fit_model, image_corners, transfer};
 
 /// The candidates, fewest parameters first (ties go to the simpler model).
 pub const CANDIDATES: [MotionModel; 3] = [
@@ -75,6 +76,70 @@ pub struct ModelSelection {
     pub matches: usize,
     /// Each candidate's score.
     pub scores: Vec<ModelScore>,
+    /// What `auto` set aside because its mosaic was not believable (a frame folded, at the
+    /// horizon or blown up: see [`implausible_footprint`]): the model chosen then and why.
+    /// `chosen` is then the similarity, the chain registered again with it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub rejected: Vec<RejectedModel>,
+}
+
+/// A model set aside after its alignment, and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RejectedModel {
+    /// The model's name.
+    pub model: String,
+    /// What was wrong with its mosaic, in words.
+    pub why: String,
+}
+
+/// The largest factor by which a frame's footprint may differ in area from the frame itself
+/// before a mosaic estimated under `auto` is disbelieved. A survey flies at one altitude
+/// and attitude, more or less; a tilted one changes each frame's footprint by its
+/// foreshortening, a factor of two or three across a long oblique line seen from its
+/// central frame. Sixteen is far past that and far short of a projective cascade that has
+/// run away (footprints of 10^8 pixels, or folded).
+pub const MAX_FOOTPRINT_AREA_RATIO: f64 = 16.0;
+
+/// Why a mosaic is not believable, or `None` when it is: a frame of `frames` (each
+/// `(index, frame → mosaic)`) whose `w` × `h` footprint has a corner at or behind the
+/// horizon, is not convex or is mirrored against the frame's own orientation, or differs in
+/// area from the frame by more than [`MAX_FOOTPRINT_AREA_RATIO`]. A similarity keeps every
+/// frame's shape but not its size: a run-away scale is caught by the area.
+pub fn implausible_footprint(
+    frames: impl IntoIterator<Item = (usize, Homography)>,
+    w: f64,
+    h: f64,
+) -> Option<String> {
+    let area = w * h;
+    for (k, hk) in frames {
+        let corners = image_corners(w, h);
+        let behind = corners.iter().any(|c| {
+            let z = hk[(2, 0)] * c.x + hk[(2, 1)] * c.y + hk[(2, 2)];
+            !(z > 0.0)
+        });
+        let Some(quad) = (!behind).then(|| footprint(&hk, w, h)).flatten() else {
+            return Some(format!("frame {k}'s footprint reaches the horizon"));
+        };
+        let turns: Vec<f64> = (0..4)
+            .map(|i| {
+                let (a, b, c) = (quad[i], quad[(i + 1) % 4], quad[(i + 2) % 4]);
+                (b - a).perp(&(c - b))
+            })
+            .collect();
+        // The frame's own corners turn the way the identity maps them.
+        let own = (corners[1] - corners[0]).perp(&(corners[2] - corners[1]));
+        if turns.iter().any(|t| !(t * own > 0.0)) {
+            return Some(format!("frame {k}'s footprint is folded or mirrored"));
+        }
+        let ratio = signed_area(&quad).abs() / area;
+        if !(ratio <= MAX_FOOTPRINT_AREA_RATIO && ratio >= 1.0 / MAX_FOOTPRINT_AREA_RATIO) {
+            return Some(format!(
+                "frame {k}'s footprint is {ratio:.3} times the frame's area (beyond \
+                 1/{MAX_FOOTPRINT_AREA_RATIO} .. {MAX_FOOTPRINT_AREA_RATIO})"
+            ));
+        }
+    }
+    None
 }
 
 /// Above this median per-frame figure ([`PlanarFit`]), pixels, the build warns of relief.
@@ -232,6 +297,7 @@ pub fn choose(pairs: &[PairMatches]) -> Option<(MotionModel, ModelSelection)> {
             pairs: per_pair.len(),
             matches,
             scores,
+            rejected: Vec::new(),
         },
     ))
 }
@@ -239,8 +305,38 @@ pub fn choose(pairs: &[PairMatches]) -> Option<(MotionModel, ModelSelection)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{Homography, similarity};
+    use crate::geometry::similarity;
     use nalgebra::Point2;
+
+    #[test]
+    fn a_mosaic_is_disbelieved_for_a_run_away_folded_mirrored_or_horizon_footprint() {
+        let (w, h) = (640.0, 480.0);
+        let fine = [
+            (0, Homography::identity()),
+            (1, similarity(1.0, 0.3, 400.0, -50.0)),
+            // A tilted camera's foreshortening: a mild perspective.
+            (2, Homography::new(1.1, 0.05, 800.0, 0.02, 0.95, 10.0, 1e-4, 2e-5, 1.0)),
+            // Zoomed 3.5× either way: within the 16× area bound.
+            (3, similarity(3.5, 0.0, 0.0, 0.0)),
+            (4, similarity(1.0 / 3.5, 0.0, 0.0, 0.0)),
+        ];
+        assert_eq!(implausible_footprint(fine, w, h), None);
+        let why = |k: usize, hk: Homography| {
+            implausible_footprint([(0, Homography::identity()), (k, hk)], w, h)
+                .unwrap_or_else(|| panic!("frame {k} ({hk:?}) believed"))
+        };
+        // The ring survey's run-away similarity: a scale of 7,000.
+        let blown = why(17, similarity(7000.0, 1.9, -5.9e6, 8.3e6));
+        assert!(blown.contains("frame 17") && blown.contains("times the frame's area"), "{blown}");
+        assert!(why(5, similarity(4.5, 0.0, 0.0, 0.0)).contains("area"));
+        assert!(why(5, similarity(0.2, 0.0, 0.0, 0.0)).contains("area"));
+        // Mirrored: x flipped.
+        let mirror = Homography::new(-1.0, 0.0, 640.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
+        assert!(why(6, mirror).contains("folded or mirrored"));
+        // The horizon crosses the frame: w = 1 − x/320 is negative past x = 320.
+        let horizon = Homography::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0 / 320.0, 0.0, 1.0);
+        assert!(why(7, horizon).contains("horizon"));
+    }
 
     /// Matches of a grid through `h` with deterministic ±`noise` px jitter.
     fn pair(h: &Homography, noise: f64, seed: u64) -> PairMatches {
