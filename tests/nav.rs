@@ -1314,8 +1314,12 @@ fn the_frame_two_back_tells_a_step_locked_on_the_camera_from_a_manoeuvre() {
     for k in 1..judged {
         let truth = truth_step(&run.frames[..18], k);
         let (t, c) = (err_of(&trusting[k], &truth), err_of(&checked[k], &truth));
-        eprintln!("step {k}: trusting {:?}, {t:?} px; checked {:?}", trusting[k], checked[k]);
-        let wrong = matches!(trusting[k], TrackStep::Measured { .. }) && t.is_some_and(|e| e > 10.0);
+        eprintln!(
+            "step {k}: trusting {:?}, {t:?} px; checked {:?}",
+            trusting[k], checked[k]
+        );
+        let wrong =
+            matches!(trusting[k], TrackStep::Measured { .. }) && t.is_some_and(|e| e > 10.0);
         if wrong {
             believed_wrong += 1;
             assert!(
@@ -1324,7 +1328,10 @@ fn the_frame_two_back_tells_a_step_locked_on_the_camera_from_a_manoeuvre() {
             );
         }
         if matches!(checked[k], TrackStep::Measured { .. }) {
-            assert!(c.is_some_and(|e| e <= 3.0), "step {k} measured {c:?} px off the truth");
+            assert!(
+                c.is_some_and(|e| e <= 3.0),
+                "step {k} measured {c:?} px off the truth"
+            );
         }
     }
     assert!(
@@ -1339,5 +1346,9 @@ fn the_frame_two_back_tells_a_step_locked_on_the_camera_from_a_manoeuvre() {
         "the step over the dropped frame was not believed: {:?}",
         steps[10]
     );
-    assert!(steps[1..].iter().all(|s| matches!(s, TrackStep::Measured { .. })));
+    assert!(
+        steps[1..]
+            .iter()
+            .all(|s| matches!(s, TrackStep::Measured { .. }))
+    );
 }

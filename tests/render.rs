@@ -1041,7 +1041,11 @@ fn a_canvas_bigger_than_the_tile_budget_is_drawn_in_batches_with_the_same_pixels
             whole.tiles_used, whole.device_bytes, batched.device_bytes, batched.batches
         );
         assert_eq!(whole.batches, 1);
-        assert_eq!(whole_loads, draw.len() * whole.passes, "{blend:?}: one load a frame and pass");
+        assert_eq!(
+            whole_loads,
+            draw.len() * whole.passes,
+            "{blend:?}: one load a frame and pass"
+        );
         assert!(
             whole.device_bytes > budget,
             "{blend:?}: the case must need more than the budget unbatched ({} bytes)",
@@ -1053,12 +1057,21 @@ fn a_canvas_bigger_than_the_tile_budget_is_drawn_in_batches_with_the_same_pixels
             batched.device_bytes
         );
         assert!(batched.batches > 1);
-        assert_eq!(batched.frame_loads, batched_loads, "{blend:?}: loads reported as made");
-        assert!(batched_loads > whole_loads, "{blend:?}: batches read their frames again");
+        assert_eq!(
+            batched.frame_loads, batched_loads,
+            "{blend:?}: loads reported as made"
+        );
+        assert!(
+            batched_loads > whole_loads,
+            "{blend:?}: batches read their frames again"
+        );
         assert_eq!(batched.tiles_used, whole.tiles_used);
         // Each tile sees the same frames in the same order with the same homography: the
         // same floats, not merely close ones.
-        assert_eq!(batched.mosaic.data, whole.mosaic.data, "{blend:?}: pixels differ");
+        assert_eq!(
+            batched.mosaic.data, whole.mosaic.data,
+            "{blend:?}: pixels differ"
+        );
         assert_eq!(batched.mask, whole.mask, "{blend:?}: masks differ");
     }
 }

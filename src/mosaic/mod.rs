@@ -581,9 +581,11 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
             .flatten()
             .map(|h| (k, h))
     });
-    let Some(why) =
-        model_choice::implausible_footprint(in_mosaic, geometry.width as f64, geometry.height as f64)
-    else {
+    let Some(why) = model_choice::implausible_footprint(
+        in_mosaic,
+        geometry.width as f64,
+        geometry.height as f64,
+    ) else {
         return Ok(geometry);
     };
     let fixed = MosaicConfig {
@@ -1527,7 +1529,10 @@ mod prepared_cache_tests {
         assert!(c.touch(0));
         assert!(!c.touch(4));
         c.insert(4, Fake(30), &[0, 4]);
-        assert!(c.get(1).is_err(), "the least recently used frame is evicted");
+        assert!(
+            c.get(1).is_err(),
+            "the least recently used frame is evicted"
+        );
         assert!(c.get(0).is_ok() && c.get(2).is_ok() && c.get(4).is_ok());
         assert_eq!(c.bytes, 90);
         // A pair bigger than the budget: everything else goes, the pair stays.

@@ -39,7 +39,9 @@ use serde::{Deserialize, Serialize};
 use super::VerifiedPair;
 use super::align::PairMatches;
 use super::topology::{footprint, signed_area};
-use crate::geometry::{Correspondence, Homography, MotionModel, fit_model, image_corners, transfer};
+use crate::geometry::{
+    Correspondence, Homography, MotionModel, fit_model, image_corners, transfer,
+};
 
 /// The candidates, fewest parameters first (ties go to the simpler model).
 pub const CANDIDATES: [MotionModel; 3] = [
@@ -115,7 +117,7 @@ pub fn implausible_footprint(
         let corners = image_corners(w, h);
         let behind = corners.iter().any(|c| {
             let z = hk[(2, 0)] * c.x + hk[(2, 1)] * c.y + hk[(2, 2)];
-            !(z > 0.0)
+            z.is_nan() || z <= 0.0
         });
         let Some(quad) = (!behind).then(|| footprint(&hk, w, h)).flatten() else {
             return Some(format!("frame {k}'s footprint reaches the horizon"));
@@ -128,11 +130,11 @@ pub fn implausible_footprint(
             .collect();
         // The frame's own corners turn the way the identity maps them.
         let own = (corners[1] - corners[0]).perp(&(corners[2] - corners[1]));
-        if turns.iter().any(|t| !(t * own > 0.0)) {
+        if turns.iter().any(|t| t.is_nan() || t * own <= 0.0) {
             return Some(format!("frame {k}'s footprint is folded or mirrored"));
         }
         let ratio = signed_area(&quad).abs() / area;
-        if !(ratio <= MAX_FOOTPRINT_AREA_RATIO && ratio >= 1.0 / MAX_FOOTPRINT_AREA_RATIO) {
+        if !(1.0 / MAX_FOOTPRINT_AREA_RATIO..=MAX_FOOTPRINT_AREA_RATIO).contains(&ratio) {
             return Some(format!(
                 "frame {k}'s footprint is {ratio:.3} times the frame's area (beyond \
                  1/{MAX_FOOTPRINT_AREA_RATIO} .. {MAX_FOOTPRINT_AREA_RATIO})"
@@ -315,7 +317,10 @@ mod tests {
             (0, Homography::identity()),
             (1, similarity(1.0, 0.3, 400.0, -50.0)),
             // A tilted camera's foreshortening: a mild perspective.
-            (2, Homography::new(1.1, 0.05, 800.0, 0.02, 0.95, 10.0, 1e-4, 2e-5, 1.0)),
+            (
+                2,
+                Homography::new(1.1, 0.05, 800.0, 0.02, 0.95, 10.0, 1e-4, 2e-5, 1.0),
+            ),
             // Zoomed 3.5× either way: within the 16× area bound.
             (3, similarity(3.5, 0.0, 0.0, 0.0)),
             (4, similarity(1.0 / 3.5, 0.0, 0.0, 0.0)),
@@ -327,7 +332,10 @@ mod tests {
         };
         // The ring survey's run-away similarity: a scale of 7,000.
         let blown = why(17, similarity(7000.0, 1.9, -5.9e6, 8.3e6));
-        assert!(blown.contains("frame 17") && blown.contains("times the frame's area"), "{blown}");
+        assert!(
+            blown.contains("frame 17") && blown.contains("times the frame's area"),
+            "{blown}"
+        );
         assert!(why(5, similarity(4.5, 0.0, 0.0, 0.0)).contains("area"));
         assert!(why(5, similarity(0.2, 0.0, 0.0, 0.0)).contains("area"));
         // Mirrored: x flipped.

@@ -743,7 +743,11 @@ fn tile_batches(
             }
         }
         for b in &mut batches {
-            let mut frames: Vec<usize> = b.tiles.iter().flat_map(|&t| reached_by[t].clone()).collect();
+            let mut frames: Vec<usize> = b
+                .tiles
+                .iter()
+                .flat_map(|&t| reached_by[t].clone())
+                .collect();
             frames.sort_unstable();
             frames.dedup();
             b.frames = frames;
@@ -943,7 +947,11 @@ impl Renderer {
         let tile_bytes: Vec<u64> = tiles
             .iter()
             .map(|t| {
-                let reference = if passes > 1 { u64::from(t.w * t.h) * 16 } else { 0 };
+                let reference = if passes > 1 {
+                    u64::from(t.w * t.h) * 16
+                } else {
+                    0
+                };
                 accumulator_cells(t.w, t.h, bands) * 16 + reference
             })
             .collect();
@@ -1267,7 +1275,9 @@ mod tests {
         let four = tile_batches(nx, ny, &reached_by, &bytes, 40);
         let mut seen: Vec<usize> = four.iter().flat_map(|b| b.tiles.clone()).collect();
         seen.sort_unstable();
-        let used: Vec<usize> = (0..nx * ny).filter(|&t| !reached_by[t].is_empty()).collect();
+        let used: Vec<usize> = (0..nx * ny)
+            .filter(|&t| !reached_by[t].is_empty())
+            .collect();
         assert_eq!(seen, used, "every used tile once, no unused one");
         for b in &four {
             assert!(b.tiles.len() * 10 <= 40, "{b:?} is over the budget");

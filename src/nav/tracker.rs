@@ -351,8 +351,8 @@ impl Tracker {
     /// past the suspicion bound, once the history judges at all.
     fn suspicious(&self, change: Option<f64>, diagonal: f64) -> bool {
         let h = &self.history;
-        let bound = (self.cfg.suspicion_floor * diagonal)
-            .max(self.cfg.suspicion_factor * h.mean_change_px);
+        let bound =
+            (self.cfg.suspicion_floor * diagonal).max(self.cfg.suspicion_factor * h.mean_change_px);
         matches!(change, Some(c) if h.changes >= self.cfg.history_steps && c > bound)
     }
 
@@ -370,8 +370,7 @@ impl Tracker {
         f: usize,
         (w, hgt): (f64, f64),
     ) -> Result<TwoBack, NavError> {
-        let (Some((prev2, Some(h_prev))), Some(trusted)) = (&self.prev2, self.last_reliable)
-        else {
+        let (Some((prev2, Some(h_prev))), Some(trusted)) = (&self.prev2, self.last_reliable) else {
             return Ok(TwoBack::NotNeeded);
         };
         let ff = f as f64;
@@ -433,9 +432,9 @@ impl Tracker {
         );
         if prior.is_some() && matches!(result, Err(MatchError::NotRegistered { .. })) {
             // The constant-velocity guess can be what failed (a sudden stop or turn).
-            result =
-                self.registrar
-                    .register_prepared(ctx, cur, prev, None, &self.cfg.registration);
+            result = self
+                .registrar
+                .register_prepared(ctx, cur, prev, None, &self.cfg.registration);
         }
         let why = match result {
             Ok(reg) => {
