@@ -768,7 +768,6 @@ struct Stage<'a, F: ?Sized> {
 /// The estimate as the stages build it: per frame its status, frame → mosaic homography and
 /// component; the verified pairs (for topology and the report) and their matches (for the
 /// global alignment).
-#[derive(Clone)]
 struct Estimate {
     status: Vec<FrameStatus>,
     h_to: Vec<Option<Homography>>,
@@ -1232,33 +1231,18 @@ impl Estimate {
         } else {
             cfg.model
         };
-        let reference = self.refer_for(model, cfg, reference, w, h);
-        (model, reference, model_selection)
-    }
-
-    /// The reference for `model` (see [`Estimate::choose_model`]): the central frame of
-    /// `reference`'s component for a non-similarity model chosen by `auto` or configured
-    /// without a camera, the estimate re-referred to it; `reference` otherwise.
-    fn refer_for(
-        &mut self,
-        model: MotionModel,
-        cfg: &MosaicConfig,
-        reference: usize,
-        w: f64,
-        h: f64,
-    ) -> usize {
-        if model == MotionModel::Similarity || !(cfg.auto_model || cfg.camera.is_none()) {
-            return reference;
-        }
-        let reference = central_frame(&self.h_to, &self.component, reference, w, h);
-        if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
-            for hk in self.h_to.iter_mut().flatten() {
-                if let Some(n) = normalize(&(inv * *hk)) {
-                    *hk = n;
+        let mut reference = reference;
+        if model != MotionModel::Similarity && (cfg.auto_model || cfg.camera.is_none()) {
+            reference = central_frame(&self.h_to, &self.component, reference, w, h);
+            if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
+                for hk in self.h_to.iter_mut().flatten() {
+                    if let Some(n) = normalize(&(inv * *hk)) {
+                        *hk = n;
+                    }
                 }
             }
         }
-        reference
+        (model, reference, model_selection)
     }
 }
 

@@ -40,7 +40,7 @@ use super::VerifiedPair;
 use super::align::PairMatches;
 use super::topology::{footprint, signed_area};
 use crate::geometry::{
-    Correspondence, Homography, MotionModel, fit_model, image_corners, transfer,
+    Correspondence, Homography, MotionModel, check_homography, fit_model, image_corners, transfer,
 };
 
 /// The candidates, fewest parameters first (ties go to the simpler model).
@@ -104,41 +104,32 @@ pub const MAX_FOOTPRINT_AREA_RATIO: f64 = 16.0;
 
 /// Why a mosaic is not believable, or `None` when it is: a frame of `frames` (each
 /// `(index, frame → mosaic)`) whose `w` × `h` footprint has a corner at or behind the
-/// horizon, is not convex or is mirrored against the frame's own orientation, or differs in
-/// area from the frame by more than [`MAX_FOOTPRINT_AREA_RATIO`]. A similarity keeps every
+/// horizon, differs in area from the frame by more than [`MAX_FOOTPRINT_AREA_RATIO`], or
+/// that [`check_homography`] refuses (folded, twisted or mirrored). A similarity keeps every
 /// frame's shape but not its size: a run-away scale is caught by the area.
 pub fn implausible_footprint(
     frames: impl IntoIterator<Item = (usize, Homography)>,
     w: f64,
     h: f64,
 ) -> Option<String> {
-    let area = w * h;
     for (k, hk) in frames {
-        let corners = image_corners(w, h);
-        let behind = corners.iter().any(|c| {
-            let z = hk[(2, 0)] * c.x + hk[(2, 1)] * c.y + hk[(2, 2)];
-            z.is_nan() || z <= 0.0
-        });
-        let Some(quad) = (!behind).then(|| footprint(&hk, w, h)).flatten() else {
+        // In front of the camera: positive w at every corner (the estimate is normalised
+        // so that the reference's is 1).
+        let in_front = image_corners(w, h)
+            .iter()
+            .all(|c| hk[(2, 0)] * c.x + hk[(2, 1)] * c.y + hk[(2, 2)] > 0.0);
+        let Some(quad) = footprint(&hk, w, h).filter(|_| in_front) else {
             return Some(format!("frame {k}'s footprint reaches the horizon"));
         };
-        let turns: Vec<f64> = (0..4)
-            .map(|i| {
-                let (a, b, c) = (quad[i], quad[(i + 1) % 4], quad[(i + 2) % 4]);
-                (b - a).perp(&(c - b))
-            })
-            .collect();
-        // The frame's own corners turn the way the identity maps them.
-        let own = (corners[1] - corners[0]).perp(&(corners[2] - corners[1]));
-        if turns.iter().any(|t| t.is_nan() || t * own <= 0.0) {
-            return Some(format!("frame {k}'s footprint is folded or mirrored"));
-        }
-        let ratio = signed_area(&quad).abs() / area;
+        let ratio = signed_area(&quad).abs() / (w * h);
         if !(1.0 / MAX_FOOTPRINT_AREA_RATIO..=MAX_FOOTPRINT_AREA_RATIO).contains(&ratio) {
             return Some(format!(
                 "frame {k}'s footprint is {ratio:.3} times the frame's area (beyond \
                  1/{MAX_FOOTPRINT_AREA_RATIO} .. {MAX_FOOTPRINT_AREA_RATIO})"
             ));
+        }
+        if let Err(e) = check_homography(&hk, w, h) {
+            return Some(format!("frame {k}'s footprint is folded or mirrored: {e}"));
         }
     }
     None

@@ -578,16 +578,6 @@ impl Canvas8 {
             counts: MosaicCounts::new(width, height),
         }
     }
-
-    /// Saturated and crushed fractions of the covered pixels.
-    pub fn clipped_fractions(&self) -> (f64, f64) {
-        self.counts.clipped_fractions()
-    }
-
-    /// Covered fraction of the canvas.
-    pub fn coverage(&self) -> f64 {
-        self.counts.coverage()
-    }
 }
 
 impl TileSink for Canvas8 {
@@ -746,7 +736,7 @@ fn tile_batches(
             let mut frames: Vec<usize> = b
                 .tiles
                 .iter()
-                .flat_map(|&t| reached_by[t].clone())
+                .flat_map(|&t| reached_by[t].iter().copied())
                 .collect();
             frames.sort_unstable();
             frames.dedup();

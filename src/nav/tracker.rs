@@ -37,7 +37,7 @@ use nalgebra::Point2;
 
 use crate::geometry::{Homography, MotionModel, RobustConfig, level_change, transfer};
 use crate::gpu::GpuContext;
-use crate::matching::register::PreparedImage;
+use crate::matching::register::{PreparedImage, Registration};
 use crate::matching::{MatchError, Registrar, RegistrationConfig};
 use crate::raster::GreyImage;
 
@@ -228,6 +228,11 @@ fn centre_distance(a: &Homography, b: &Homography, w: f64, h: f64) -> Option<f64
     Some((p - q).norm())
 }
 
+/// The points a registration's finest level correlated (at least 1: a share's divisor).
+fn fit_points(reg: &Registration) -> usize {
+    reg.levels.last().map_or(0, |l| l.points).max(1)
+}
+
 /// 2×2 box average (odd last row/column dropped): pyramid level `l + 1` of level `l`.
 pub fn halve(img: &GreyImage) -> GreyImage {
     let (w, h) = (img.width / 2, img.height / 2);
@@ -289,6 +294,18 @@ impl Tracker {
         f
     }
 
+    /// Why a fit has too few inliers to be believed (`None`: enough): under `min_inliers`, or
+    /// under `min_inlier_share` of the `points` correlated.
+    fn thin_fit(&self, inliers: usize, points: usize) -> Option<String> {
+        let share = inliers as f64 / points.max(1) as f64;
+        (inliers < self.cfg.min_inliers || share < self.cfg.min_inlier_share).then(|| {
+            format!(
+                "{inliers} inliers ({:.0} % of {points} points): close to the minimum",
+                100.0 * share
+            )
+        })
+    }
+
     /// Why a fitted step is not believed (`None`: it is): too few inliers for the fit, or,
     /// once the history has enough steps, a motion far from the prediction (`change`, the
     /// frame centre's distance in pixels, over a frame of `diagonal` pixels) or collapsed
@@ -300,12 +317,8 @@ impl Tracker {
         change: Option<f64>,
         diagonal: f64,
     ) -> Option<String> {
-        let share = inliers as f64 / points.max(1) as f64;
-        if inliers < self.cfg.min_inliers || share < self.cfg.min_inlier_share {
-            return Some(format!(
-                "{inliers} inliers ({:.0} % of {points} points): close to the minimum",
-                100.0 * share
-            ));
+        if let Some(why) = self.thin_fit(inliers, points) {
+            return Some(why);
         }
         let h = &self.history;
         if h.kept >= self.cfg.history_steps
@@ -360,8 +373,8 @@ impl Tracker {
     /// current frame to the one two back, starting from the trusted prediction (the last
     /// reliable motion chained twice) or else from `h` chained with the previous step, and
     /// says how far apart that registration and the chain put the frame centre,
-    /// full-resolution pixels. `NotNeeded`: no frame two
-    /// back to check against (the chain starts at the previous frame).
+    /// full-resolution pixels. `NotNeeded`: no frame two back to check against (the chain
+    /// starts at the previous frame).
     fn two_back(
         &self,
         ctx: &GpuContext,
@@ -395,11 +408,8 @@ impl Tracker {
                 }
                 Err(e) => return Err(e.into()),
             };
-            let points = reg.levels.last().map_or(0, |l| l.points).max(1);
-            if reg.inliers < self.cfg.min_inliers
-                || (reg.inliers as f64 / points as f64) < self.cfg.min_inlier_share
-            {
-                why = format!("{} inliers of {points} points", reg.inliers);
+            if let Some(thin) = self.thin_fit(reg.inliers, fit_points(&reg)) {
+                why = thin;
                 continue;
             }
             let direct = level_change(&reg.h, 1.0 / ff, 1.0 / ff);
@@ -408,6 +418,35 @@ impl Tracker {
             }
         }
         Ok(TwoBack::Failed(why))
+    }
+
+    /// Why a suspicious step `h` (its centre `change` px from the prediction) is not
+    /// believed after the two-back check, or `None` when the check confirms it or has
+    /// nothing to check against.
+    fn unconfirmed(
+        &self,
+        ctx: &GpuContext,
+        cur: &PreparedImage,
+        h: &Homography,
+        change: Option<f64>,
+        f: usize,
+        size: (f64, f64),
+    ) -> Result<Option<String>, NavError> {
+        let tolerance = self.cfg.two_back_tolerance_px * f as f64;
+        let c = change.unwrap_or(f64::NAN);
+        Ok(match self.two_back(ctx, cur, h, f, size)? {
+            TwoBack::NotNeeded => None,
+            TwoBack::Apart(d) if d <= tolerance => None,
+            TwoBack::Apart(d) => Some(format!(
+                "the motion is {c:.1} px from the constant-velocity prediction and the frame \
+                 two back puts it {d:.1} px elsewhere (tolerance {tolerance:.1} px)"
+            )),
+            // Suspicious and not confirmed: not believed either.
+            TwoBack::Failed(why) => Some(format!(
+                "the motion is {c:.1} px from the constant-velocity prediction and the frame \
+                 two back does not confirm it ({why})"
+            )),
+        })
     }
 
     /// One step: the current frame (`self.prev`, just set) against `prev`, tracked at
@@ -438,32 +477,19 @@ impl Tracker {
         }
         let why = match result {
             Ok(reg) => {
-                let points = reg.levels.last().map_or(0, |l| l.points).max(1);
+                let points = fit_points(&reg);
                 let share = reg.inliers as f64 / points as f64;
                 let h = level_change(&reg.h, 1.0 / ff, 1.0 / ff);
                 let change = self
                     .last_reliable
                     .and_then(|p| centre_distance(&h, &p, w, hgt));
                 let diagonal = w.hypot(hgt);
-                let mut verdict = self.judge(reg.inliers, points, change, diagonal);
-                if verdict.is_none() && self.suspicious(change, diagonal) {
-                    let tolerance = self.cfg.two_back_tolerance_px * ff;
-                    let c = change.unwrap_or(f64::NAN);
-                    verdict = match self.two_back(ctx, cur, &h, f, (w, hgt))? {
-                        TwoBack::NotNeeded => None,
-                        TwoBack::Apart(d) if d <= tolerance => None,
-                        TwoBack::Apart(d) => Some(format!(
-                            "the motion is {c:.1} px from the constant-velocity prediction and \
-                             the frame two back puts it {d:.1} px elsewhere (tolerance \
-                             {tolerance:.1} px)"
-                        )),
-                        // Suspicious and not confirmed: not believed either.
-                        TwoBack::Failed(why) => Some(format!(
-                            "the motion is {c:.1} px from the constant-velocity prediction and \
-                             the frame two back does not confirm it ({why})"
-                        )),
-                    };
-                }
+                let verdict = match self.judge(reg.inliers, points, change, diagonal) {
+                    None if self.suspicious(change, diagonal) => {
+                        self.unconfirmed(ctx, cur, &h, change, f, (w, hgt))?
+                    }
+                    verdict => verdict,
+                };
                 match verdict {
                     None => {
                         self.last_reliable = Some(h);
