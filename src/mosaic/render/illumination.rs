@@ -348,27 +348,56 @@ impl Small {
 }
 
 const MAX_SAMPLES_PER_PAIR: usize = 1024;
+/// At most about this many samples in all: a dive of thousands of frames has thousands of
+/// pairs, and 2²⁰ samples already pin down a 15-coefficient fall-off and a gain per frame
+/// (several hundred samples a frame at 2,000 frames) in under 100 MB.
+const MAX_SAMPLES: usize = 1 << 20;
+/// Fewest samples a pair is asked for, however many pairs there are.
+const MIN_SAMPLES_PER_PAIR: usize = 64;
 /// Common exposure steps tried, in order, for a form that saturates (or crushes) too much.
 const EXPOSURE_DOWN: [f32; 6] = [0.95, 0.9, 0.85, 0.8, 0.75, 0.7];
 const EXPOSURE_UP: [f32; 6] = [1.05, 1.1, 1.15, 1.2, 1.3, 1.4];
 /// Checkerboard blocks across a frame for the held-out score.
 const FOLD_BLOCKS: usize = 4;
 
-/// One overlap sample: the two frames, where it lies in each, its log ratio and its fold.
+/// One overlap sample: the two frames, where it lies in each (frame pixels), its log ratio
+/// and its fold. Its basis difference lives in [`Samples::dphi`].
 struct Sample {
-    dphi: Vec<f64>,
-    i: usize,
-    j: usize,
-    xi: (f64, f64),
-    xj: (f64, f64),
-    r: f64,
+    i: u32,
+    j: u32,
+    xi: (f32, f32),
+    xj: (f32, f32),
+    r: f32,
     fold: u8,
+}
+
+/// The overlaps' samples, with their basis differences φ(xi) − φ(xj) in one flat array
+/// (`p` a sample): about 90 bytes a sample where a `Vec` each took about 190, which at the
+/// 800,000 samples of a 500-frame dive was most of the illumination stage's memory.
+struct Samples {
+    p: usize,
+    list: Vec<Sample>,
+    dphi: Vec<f32>,
+}
+
+impl Samples {
+    fn len(&self) -> usize {
+        self.list.len()
+    }
+
+    fn is_empty(&self) -> bool {
+        self.list.is_empty()
+    }
+
+    fn dphi(&self, k: usize) -> &[f32] {
+        &self.dphi[k * self.p..(k + 1) * self.p]
+    }
 }
 
 /// Fits log gains (and, with `falloff`, the fall-off's coefficients) to the samples `take`
 /// accepts. Returns the p coefficients (zeros without `falloff`) followed by n log gains.
 fn fit(
-    samples: &[Sample],
+    samples: &Samples,
     take: &dyn Fn(&Sample) -> bool,
     basis: &Basis,
     n: usize,
@@ -376,7 +405,9 @@ fn fit(
     cfg: &IlluminationConfig,
 ) -> Option<DVector<f64>> {
     let p = basis.exps.len();
-    let used: Vec<&Sample> = samples.iter().filter(|s| take(s)).collect();
+    let used: Vec<usize> = (0..samples.len())
+        .filter(|&k| take(&samples.list[k]))
+        .collect();
     if used.is_empty() {
         return None;
     }
@@ -387,20 +418,24 @@ fn fit(
     for _iter in 0..cfg.iterations.max(1) {
         let mut ata = DMatrix::<f64>::zeros(dim, dim);
         let mut atb = DVector::<f64>::zeros(dim);
-        for (s, &wt) in used.iter().zip(&weights) {
-            let (gi, gj) = (q + s.i, q + s.j);
+        for (&k, &wt) in used.iter().zip(&weights) {
+            let s = &samples.list[k];
+            let dphi = samples.dphi(k);
+            let r = f64::from(s.r);
+            let (gi, gj) = (q + s.i as usize, q + s.j as usize);
             for a in 0..q {
-                atb[a] += wt * s.dphi[a] * s.r;
+                let da = f64::from(dphi[a]);
+                atb[a] += wt * da * r;
                 for b in 0..q {
-                    ata[(a, b)] += wt * s.dphi[a] * s.dphi[b];
+                    ata[(a, b)] += wt * da * f64::from(dphi[b]);
                 }
-                ata[(a, gi)] += wt * s.dphi[a];
-                ata[(gi, a)] += wt * s.dphi[a];
-                ata[(a, gj)] -= wt * s.dphi[a];
-                ata[(gj, a)] -= wt * s.dphi[a];
+                ata[(a, gi)] += wt * da;
+                ata[(gi, a)] += wt * da;
+                ata[(a, gj)] -= wt * da;
+                ata[(gj, a)] -= wt * da;
             }
-            atb[gi] += wt * s.r;
-            atb[gj] -= wt * s.r;
+            atb[gi] += wt * r;
+            atb[gj] -= wt * r;
             ata[(gi, gi)] += wt;
             ata[(gj, gj)] += wt;
             ata[(gi, gj)] -= wt;
@@ -429,15 +464,16 @@ fn fit(
         // Cauchy reweighting with a robust (MAD) scale.
         let res: Vec<f64> = used
             .iter()
-            .map(|s| {
-                let l: f64 = s
-                    .dphi
+            .map(|&k| {
+                let s = &samples.list[k];
+                let l: f64 = samples
+                    .dphi(k)
                     .iter()
                     .zip(solution.iter())
                     .take(q)
-                    .map(|(a, b)| a * b)
+                    .map(|(&a, b)| f64::from(a) * b)
                     .sum();
-                s.r - l - solution[q + s.i] + solution[q + s.j]
+                f64::from(s.r) - l - solution[q + s.i as usize] + solution[q + s.j as usize]
             })
             .collect();
         let mut abs: Vec<f64> = res.iter().map(|r| r.abs()).collect();
@@ -537,9 +573,9 @@ impl<'a> Realised<'a> {
 
     /// The sample's residual after this correction.
     fn residual(&self, s: &Sample) -> f64 {
-        s.r - self.log_falloff(s.xi.0, s.xi.1) + self.log_falloff(s.xj.0, s.xj.1)
-            - self.log_gains[s.i]
-            + self.log_gains[s.j]
+        let at = |(x, y): (f32, f32)| self.log_falloff(f64::from(x), f64::from(y));
+        f64::from(s.r) - at(s.xi) + at(s.xj) - self.log_gains[s.i as usize]
+            + self.log_gains[s.j as usize]
     }
 
     /// The fall-off at every pixel. Per row the polynomial is folded into one in ξ alone
@@ -747,12 +783,18 @@ fn overlap_samples(
     hs: &[Option<Homography>],
     pairs: &[(usize, usize)],
     basis: &Basis,
-) -> (Vec<Sample>, usize) {
+) -> (Samples, usize) {
     let p = basis.exps.len();
     let mut phi_a = vec![0.0; p];
     let mut phi_b = vec![0.0; p];
-    let mut samples = Vec::new();
+    let mut samples = Samples {
+        p,
+        list: Vec::new(),
+        dphi: Vec::new(),
+    };
     let mut pairs_used = 0;
+    let per_pair =
+        (MAX_SAMPLES / pairs.len().max(1)).clamp(MIN_SAMPLES_PER_PAIR, MAX_SAMPLES_PER_PAIR);
     for &(i, j) in pairs {
         let (Some(si), Some(sj)) = (
             small.get(i).and_then(|s| s.as_ref()),
@@ -767,8 +809,8 @@ fn overlap_samples(
             continue;
         };
         let before = samples.len();
-        // At most about MAX_SAMPLES_PER_PAIR samples per pair: slow video has many pairs.
-        let stride = ((si.w * si.h) as f64 / MAX_SAMPLES_PER_PAIR as f64)
+        // At most about `per_pair` samples a pair: slow video and long dives have many pairs.
+        let stride = ((si.w * si.h) as f64 / per_pair as f64)
             .sqrt()
             .ceil()
             .max(1.0) as usize;
@@ -787,13 +829,15 @@ fn overlap_samples(
                 let Some(b) = sj.at(q.x, q.y) else { continue };
                 basis.eval(fx, fy, &mut phi_a);
                 basis.eval(q.x, q.y, &mut phi_b);
-                samples.push(Sample {
-                    dphi: phi_a.iter().zip(&phi_b).map(|(u, v)| u - v).collect(),
-                    i,
-                    j,
-                    xi: (fx, fy),
-                    xj: (q.x, q.y),
-                    r: f64::from(a.ln() - b.ln()),
+                samples
+                    .dphi
+                    .extend(phi_a.iter().zip(&phi_b).map(|(u, v)| (u - v) as f32));
+                samples.list.push(Sample {
+                    i: i as u32,
+                    j: j as u32,
+                    xi: (fx as f32, fy as f32),
+                    xj: (q.x as f32, q.y as f32),
+                    r: a.ln() - b.ln(),
                     fold: ((x / block + y / block) % 2) as u8,
                 });
             }
@@ -809,16 +853,16 @@ fn overlap_samples(
 /// and their held-out scores in that order (`dims`: frame width, height and count). A form
 /// whose fit fails is the identity with a NaN score.
 fn fit_forms(
-    samples: &[Sample],
+    samples: &Samples,
     pairs_used: usize,
     basis: &Basis,
     (w, h, n): (usize, usize, usize),
     cfg: &IlluminationConfig,
 ) -> (Vec<Illumination>, [f64; 3]) {
     let mut with_data = vec![false; n];
-    for s in samples {
-        with_data[s.i] = true;
-        with_data[s.j] = true;
+    for s in &samples.list {
+        with_data[s.i as usize] = true;
+        with_data[s.j as usize] = true;
     }
     // Held-out scores: each fold's residuals under the fit to the other fold.
     let heldout = |falloff: bool| -> f64 {
@@ -830,6 +874,7 @@ fn fit_forms(
             let r = Realised::new(basis, &sol, &with_data, w, h, cfg);
             res.extend(
                 samples
+                    .list
                     .iter()
                     .filter(|s| s.fold == fold)
                     .map(|s| r.residual(s)),
@@ -837,7 +882,7 @@ fn fit_forms(
         }
         median_abs(res)
     };
-    let score_none = median_abs(samples.iter().map(|s| s.r).collect());
+    let score_none = median_abs(samples.list.iter().map(|s| f64::from(s.r)).collect());
     let score_gains = heldout(false);
     let score_full = heldout(true);
     let all = |_: &Sample| true;
@@ -1190,5 +1235,60 @@ mod tests {
         let est = estimate(&frames, &hs, &pairs, &cfg).unwrap();
         assert_eq!(est.chosen, Form::None, "{}", est.reason);
         assert!(est.reason.contains("would saturate"), "{}", est.reason);
+    }
+}
+
+#[cfg(test)]
+mod sample_budget_tests {
+    use super::*;
+
+    /// A long dive's many pairs share the sample budget: the total stays near
+    /// [`MAX_SAMPLES`] (within one pair's worth of rounding a pair, 25 %), while a short
+    /// sequence's pairs each still get up to [`MAX_SAMPLES_PER_PAIR`].
+    #[test]
+    fn the_samples_of_many_pairs_stay_within_the_total_budget() {
+        let (w, h) = (64usize, 48usize);
+        let small = Small {
+            w,
+            h,
+            f: 10,
+            data: (0..w * h).map(|p| 0.3 + 0.001 * (p % 97) as f32).collect(),
+        };
+        let basis = Basis {
+            exps: exponents(4),
+            cx: 319.5,
+            cy: 239.5,
+            sx: 320.0,
+            sy: 240.0,
+        };
+        let count = |frames: usize| {
+            let smalls: Vec<Option<Small>> = (0..frames)
+                .map(|_| {
+                    Some(Small {
+                        data: small.data.clone(),
+                        ..small
+                    })
+                })
+                .collect();
+            // Every frame over the same floor: each pair overlaps wholly.
+            let hs = vec![Some(Homography::identity()); frames];
+            let pairs: Vec<(usize, usize)> = (1..frames).map(|k| (k - 1, k)).collect();
+            let (samples, used) = overlap_samples(&smalls, &hs, &pairs, &basis);
+            assert_eq!(used, pairs.len());
+            assert_eq!(samples.dphi.len(), samples.len() * basis.exps.len());
+            (samples.len(), pairs.len())
+        };
+        let (few, few_pairs) = count(4);
+        // 3 pairs: each sampled on the stride that gives about 1024 of the 64 × 48 cells.
+        assert!(few >= few_pairs * MAX_SAMPLES_PER_PAIR / 2, "{few} samples");
+        let (many, many_pairs) = count(4001);
+        assert!(
+            many <= MAX_SAMPLES + MAX_SAMPLES / 4,
+            "{many} samples from {many_pairs} pairs"
+        );
+        assert!(
+            many >= many_pairs * MIN_SAMPLES_PER_PAIR / 2,
+            "{many} samples"
+        );
     }
 }
