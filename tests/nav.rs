@@ -817,6 +817,51 @@ fn the_threaded_localizer_never_waits_and_agrees_with_the_truth() {
 }
 
 #[test]
+fn the_first_push_after_start_waits_for_its_fix() {
+    let Some(run) = run() else { return };
+    let frames = &run.frames[..4];
+    let truth: Vec<Homography> = frames.iter().map(|f| f.2).collect();
+    let localize = |first_fix_waits: bool| {
+        let cfg = LocalizerConfig {
+            first_fix_waits,
+            ..LocalizerConfig::default()
+        };
+        let mut loc = Localizer::new(arc_ctx(), Arc::clone(&run.map), cfg).expect("loc");
+        loc.start(prior_at(&truth[0], [5.0, 5.0], 20.0))
+            .expect("prior");
+        let est: Vec<Estimate> = frames
+            .iter()
+            .map(|(t, img, _)| loc.push(*t, img).expect("push"))
+            .collect();
+        (est, loc.stats())
+    };
+    // Waiting (the default): the first frame is placed by its own mosaic match, within the
+    // online bound of 3 px, and the wait is counted.
+    let (est, stats) = localize(true);
+    eprintln!("first fix waits: {stats:?}");
+    assert!(
+        est[0].ok && est[0].source == Source::Mosaic && est[0].mosaic_match,
+        "{:?}",
+        est[0]
+    );
+    let err = per_frame(&est, &truth);
+    assert!(err[0].is_some_and(|e| e <= 3.0), "{err:?}");
+    assert!(stats.first_fix_wait_s > 0.0, "{stats:?}");
+    assert_eq!(
+        stats.matches_requested, 1,
+        "one match in 4 frames: {stats:?}"
+    );
+    assert!(est.iter().all(|x| x.ok), "{est:?}");
+    // Not waiting: the first push returns with its match in flight (a match takes hundreds
+    // of milliseconds, the send and the check for a result microseconds), so the first
+    // frame has no position.
+    let (est, stats) = localize(false);
+    eprintln!("first fix does not wait: {stats:?}");
+    assert!(!est[0].ok && est[0].centre_px.is_none(), "{:?}", est[0]);
+    assert_eq!(stats.first_fix_wait_s, 0.0);
+}
+
+#[test]
 fn the_localize_cli_prints_one_json_object_per_frame_and_refuses_bad_input() {
     let Some(run) = run() else { return };
     let dir = scratch("nav-cli");
@@ -874,10 +919,10 @@ fn the_localize_cli_prints_one_json_object_per_frame_and_refuses_bad_input() {
         Some(3)
     );
     assert!(last["position_m"].as_array().is_some() && last["heading_deg"].is_number());
-    assert_eq!(
-        lines[0]["ok"], false,
-        "nothing is known before the first match lands"
-    );
+    // The first frame's match is not delayed by the latency (the first fix waits): it is
+    // placed by its own mosaic match.
+    assert_eq!(lines[0]["ok"], true, "{}", lines[0]);
+    assert_eq!(lines[0]["source"], "mosaic", "{}", lines[0]);
     assert!(plot.is_file(), "plot written");
 
     // A missing map, and frames of another size than the map's camera.

@@ -67,6 +67,12 @@ pub struct LocalizerConfig {
     pub max_history: usize,
     /// Headings tried at each spiral position when the prior has none (evenly spaced).
     pub unknown_heading_steps: usize,
+    /// The first push after [`Localizer::start`] waits for the mosaic match it asks for, so
+    /// the first frame has a position at once when the prior holds: before that first fix
+    /// the vehicle has no position anyway, and without the wait the frames that come while
+    /// the match runs (0.2–0.5 s on lavapipe) have none either. Later pushes never wait. In
+    /// `Simulated` scheduling the first match is delivered without its latency.
+    pub first_fix_waits: bool,
 }
 
 impl Default for LocalizerConfig {
@@ -84,6 +90,7 @@ impl Default for LocalizerConfig {
             scheduling: MatchScheduling::Threaded,
             max_history: 2000,
             unknown_heading_steps: 16,
+            first_fix_waits: true,
         }
     }
 }
@@ -178,6 +185,9 @@ pub struct LocalizerStats {
     pub accumulated_error_px: Vec<f64>,
     /// Why the last failed mosaic match failed.
     pub last_failure: Option<String>,
+    /// Wall time the first push after the last start waited for its mosaic match, s
+    /// ([`LocalizerConfig::first_fix_waits`]; 0 in `Simulated` scheduling).
+    pub first_fix_wait_s: f64,
 }
 
 #[derive(Clone, Debug)]
@@ -242,6 +252,9 @@ pub struct Localizer {
     last_motion: Option<Homography>,
     /// The tracker bridged a step since the last mosaic match (a kidnap looks like that).
     unverified: bool,
+    /// The first mosaic match since the last start has not come back yet, and the push
+    /// that asked for it waits for it ([`LocalizerConfig::first_fix_waits`]).
+    first_fix_pending: bool,
     stats: LocalizerStats,
     frame_w: usize,
     frame_h: usize,
@@ -347,6 +360,7 @@ impl Localizer {
             last_good: None,
             last_motion: None,
             unverified: false,
+            first_fix_pending: false,
             frame_w,
             frame_h,
             mosaic_side,
@@ -418,6 +432,8 @@ impl Localizer {
         self.last_good = None;
         self.last_motion = None;
         self.unverified = false;
+        self.first_fix_pending = self.cfg.first_fix_waits;
+        self.stats.first_fix_wait_s = 0.0;
         self.interval_s = self.cfg.match_every_s;
         self.stats.match_interval_s = self.interval_s;
         self.drop_pending();
@@ -608,6 +624,7 @@ impl Localizer {
         self.last_request_t = t;
         self.stats.matches_requested += 1;
         let generation = self.generation;
+        let first_fix = self.first_fix_pending;
         match &mut self.matcher {
             Matcher::Inline {
                 matcher,
@@ -618,7 +635,7 @@ impl Localizer {
                     .search(&self.ctx, frame, &search)
                     .map_err(|e| e.to_string());
                 *pending = Some((
-                    t + *latency_s,
+                    if first_fix { t } else { t + *latency_s },
                     Outcome {
                         generation,
                         index,
@@ -640,22 +657,31 @@ impl Localizer {
         Ok(())
     }
 
-    /// Folds in a result that is due; true when a match was folded in.
+    /// Folds in a result that is due; true when a match was folded in. Waits for the
+    /// matcher thread only for the first fix after a start.
     fn deliver(&mut self, t: f64) -> Result<bool, NavError> {
+        let stopped = || NavError::MatcherThread("it stopped unexpectedly".into());
         let outcome = match &mut self.matcher {
             Matcher::Inline { pending, .. } => match pending {
                 Some((due, _)) if t + 1e-9 >= *due => pending.take().map(|(_, o)| o),
                 _ => None,
             },
+            Matcher::Thread { rx, busy, .. } if *busy && self.first_fix_pending => {
+                let waited = std::time::Instant::now();
+                let o = rx.recv().map_err(|_| stopped())?;
+                *busy = false;
+                if o.generation == self.generation {
+                    self.stats.first_fix_wait_s += waited.elapsed().as_secs_f64();
+                }
+                Some(o)
+            }
             Matcher::Thread { rx, busy, .. } => match rx.try_recv() {
                 Ok(o) => {
                     *busy = false;
                     Some(o)
                 }
                 Err(TryRecvError::Empty) => None,
-                Err(TryRecvError::Disconnected) => {
-                    return Err(NavError::MatcherThread("it stopped unexpectedly".into()));
-                }
+                Err(TryRecvError::Disconnected) => return Err(stopped()),
             },
         };
         let Some(o) = outcome else {
@@ -664,6 +690,7 @@ impl Localizer {
         if o.generation != self.generation {
             return Ok(false);
         }
+        self.first_fix_pending = false;
         let r = o.result.map_err(NavError::MatcherThread)?;
         self.stats.spiral_tries += r.tries;
         let Some(m) = r.found else {
