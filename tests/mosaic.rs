@@ -202,7 +202,12 @@ fn bad_sequences_are_clear_errors() {
 /// placed, and checks a sample of its verified pairs against the peer where it is confident
 /// and, with `photometric`, against the images themselves; returns how many were compared
 /// with a confident peer (`None` where a requirement is missing and skipping is allowed).
-fn real_sequence_is_one_component(set: &str, names: &[String], photometric: bool) -> Option<usize> {
+fn real_sequence_is_one_component(
+    set: &str,
+    names: &[String],
+    photometric: bool,
+    cfg: &MosaicConfig,
+) -> Option<usize> {
     let (Some(ctx), Some(dir)) = (gpu(), crate::common::data(set)) else {
         return None;
     };
@@ -211,7 +216,11 @@ fn real_sequence_is_one_component(set: &str, names: &[String], photometric: bool
         .map(|n| mosaicnav::raster::load_grey(&dir.join(n)).unwrap())
         .collect();
     let registrar = Registrar::new(ctx).unwrap();
-    let geo = mosaic::estimate(ctx, &registrar, &frames, &MosaicConfig::default()).unwrap();
+    let geo = mosaic::estimate(ctx, &registrar, &frames, cfg).unwrap();
+    eprintln!(
+        "{set}: model {:?}",
+        geo.model_selection.as_ref().map(|m| &m.chosen)
+    );
     let placed = geo
         .frames
         .iter()
@@ -316,7 +325,9 @@ fn real_sequence_is_one_component(set: &str, names: &[String], photometric: bool
 #[test]
 fn sparus_aligns_into_one_component() {
     let names: Vec<String> = (1..=24).map(|k| format!("f{k:03}.png")).collect();
-    let Some(compared) = real_sequence_is_one_component("sparus", &names, true) else {
+    let Some(compared) =
+        real_sequence_is_one_component("sparus", &names, true, &MosaicConfig::default())
+    else {
         return;
     };
     // SIFT finds 9–25 matches on these hazy frames and is confident on 3 of the 8 sampled
@@ -328,18 +339,22 @@ fn sparus_aligns_into_one_component() {
 fn skerki_aligns_into_one_component() {
     let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();
     // One component with every frame placed; the placement itself is judged below.
-    real_sequence_is_one_component("skerki6", &names, false);
+    real_sequence_is_one_component("skerki6", &names, false, &MosaicConfig::default());
 }
 
 #[test]
-#[ignore = "skerki6's mosaic pairs (default configuration) are off the images' \
-            alignment by more than 1.5 px (pair 2→3: overlap ZNCC 0.061 where 2 px / 0.75° \
-            away reaches 0.164): the motion model of issue 19"]
-fn skerki_mosaic_pairs_align_photometrically() {
+fn skerki_mosaic_pairs_align_photometrically_under_the_chosen_model() {
     // SIFT is rarely confident here: the photometric check, asserted on every sampled pair,
-    // is this set's reference.
+    // is this set's reference. Under `build`'s default, `--model auto`, which picks the
+    // homography for these oblique frames (2026-12-21): pair 2→3's overlap ZNCC is 0.266
+    // and no 2 px / 0.75° offset beats it, where the similarity's placement read 0.059
+    // against 0.160 two pixels away.
     let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();
-    real_sequence_is_one_component("skerki6", &names, true);
+    let auto = MosaicConfig {
+        auto_model: true,
+        ..MosaicConfig::default()
+    };
+    real_sequence_is_one_component("skerki6", &names, true, &auto);
 }
 
 /// A lawnmower survey: `legs` legs of `per_leg` views of `w × h`, heading alternating along
