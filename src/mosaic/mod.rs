@@ -842,6 +842,72 @@ impl Estimate {
     }
 }
 
+/// Under `--model auto` a pair registered with the homography whose robust fit kept fewer
+/// than this fraction of its matches is registered again with the similarity.
+pub const AUTO_RECHECK_INLIER_FRACTION: f64 = 0.7;
+
+/// How many more inliers (as a factor) the similarity must keep to replace the homography.
+pub const AUTO_SPECIAL_MODEL_MARGIN: f64 = 1.2;
+
+/// Registers `a` to `b` with `reg_cfg`; with `auto` (`--model auto`, where `reg_cfg` is the
+/// homography), a pair whose homography fails, or keeps under
+/// [`AUTO_RECHECK_INLIER_FRACTION`] of its matches, is registered again with the similarity,
+/// and the similarity's result is taken when the homography failed or when it keeps
+/// [`AUTO_SPECIAL_MODEL_MARGIN`] times the inliers. A homography contains every similarity,
+/// so one that explains fewer matches than a similarity has converged on a wrong answer: on
+/// weak texture (broad correlation peaks) the matches follow whatever fit is refined, and an
+/// 8-parameter fit can settle on half of them. The model choice must then see the right
+/// fit's matches, and the chain must not carry the wrong link; where the homography is
+/// right it explains at least as many matches and is kept.
+fn register_pair(
+    registrar: &Registrar,
+    ctx: &GpuContext,
+    (a, b): (&PreparedImage, &PreparedImage),
+    prior: Option<&Homography>,
+    reg_cfg: &RegistrationConfig,
+    auto: bool,
+) -> Result<crate::matching::register::Registration, MatchError> {
+    let general = registrar.register_prepared(ctx, a, b, prior, reg_cfg);
+    if !auto || reg_cfg.model == MotionModel::Similarity {
+        return general;
+    }
+    let counts = general.as_ref().ok().map(|r| (r.inliers, r.matches));
+    if !recheck_with_similarity(counts) {
+        return general;
+    }
+    let similarity = RegistrationConfig {
+        model: MotionModel::Similarity,
+        ..reg_cfg.clone()
+    };
+    let special = registrar.register_prepared(ctx, a, b, prior, &similarity);
+    let take = similarity_replaces(
+        counts.map(|c| c.0),
+        special.as_ref().ok().map(|r| r.inliers),
+    );
+    match (general, special) {
+        (_, Ok(s)) if take => Ok(s),
+        (general, _) => general,
+    }
+}
+
+/// Whether a homography registration (`(inliers, matches)`, `None` when it failed) is
+/// registered again with the similarity ([`register_pair`]).
+fn recheck_with_similarity(general: Option<(usize, usize)>) -> bool {
+    general.is_none_or(|(inliers, matches)| {
+        (inliers as f64) < AUTO_RECHECK_INLIER_FRACTION * matches as f64
+    })
+}
+
+/// Whether the similarity's registration (its inliers, `None` when it failed) replaces the
+/// homography's (likewise) ([`register_pair`]).
+fn similarity_replaces(general: Option<usize>, special: Option<usize>) -> bool {
+    match (general, special) {
+        (_, None) => false,
+        (None, Some(_)) => true,
+        (Some(g), Some(s)) => s as f64 >= AUTO_SPECIAL_MODEL_MARGIN * g as f64,
+    }
+}
+
 impl<F: FrameSource + ?Sized> Stage<'_, F> {
     /// The sequential stage (step 1 of the module): each frame registered to the anchor,
     /// else to the frame that failed just before it, and cascaded; duplicates found; frames
@@ -877,9 +943,10 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         // turn, so it serves the pair after one too); without one, or if it fails, the
         // registrar's own start (identity, then the global initializer).
         let link = |prev: &PreparedImage, cur: &PreparedImage, prior: Option<&Homography>| {
-            let mut result = registrar.register_prepared(ctx, prev, cur, prior, reg_cfg);
+            let pair = (prev, cur);
+            let mut result = register_pair(registrar, ctx, pair, prior, reg_cfg, cfg.auto_model);
             if result.is_err() && prior.is_some() {
-                result = registrar.register_prepared(ctx, prev, cur, None, reg_cfg);
+                result = register_pair(registrar, ctx, pair, None, reg_cfg, cfg.auto_model);
             }
             result
         };
@@ -1536,5 +1603,34 @@ mod prepared_cache_tests {
         }
         assert_eq!(n.frames.len(), 2);
         assert!(n.get(3).is_ok() && n.get(4).is_ok());
+    }
+}
+
+#[cfg(test)]
+mod auto_pair_tests {
+    use super::*;
+
+    /// The ring survey's pair 1→0 at 2048 px (weak, upsampled texture): the homography kept
+    /// 27 of 55 matches and was wrong, the similarity 46 and matched the truth.
+    #[test]
+    fn a_homography_that_explains_fewer_matches_than_a_similarity_gives_way() {
+        assert!(recheck_with_similarity(Some((27, 55))));
+        assert!(similarity_replaces(Some(27), Some(46)));
+        // A failed homography is retried, and any similarity result links the pair.
+        assert!(recheck_with_similarity(None));
+        assert!(similarity_replaces(None, Some(12)));
+        assert!(!similarity_replaces(None, None));
+    }
+
+    /// A tilted camera: the homography explains most matches (no second registration), and
+    /// where it does not, a similarity with about as many inliers does not replace it.
+    #[test]
+    fn a_homography_that_explains_the_matches_is_kept() {
+        assert!(!recheck_with_similarity(Some((300, 360))));
+        assert!(!recheck_with_similarity(Some((70, 100))));
+        assert!(recheck_with_similarity(Some((69, 100))));
+        assert!(!similarity_replaces(Some(40), Some(47)));
+        assert!(!similarity_replaces(Some(40), None));
+        assert!(similarity_replaces(Some(40), Some(48)));
     }
 }
