@@ -21,7 +21,12 @@
 //!
 //! The matches come from registrations with the projective model (it takes whatever the
 //! data is; a similarity registration would keep only the matches a similarity explains and
-//! then vote for itself).
+//! then vote for itself). One exception: a chain pair whose homography failed or kept under
+//! 70 % of its matches is registered with the similarity too, and where the similarity keeps
+//! 1.2 times the inliers its registration is the pair's (`mosaic::register_pair`): a
+//! homography that explains fewer matches than one of its special cases has converged
+//! wrongly (weak texture at 2048 px: 27 of 55 matches kept, against the similarity's 46), and
+//! its matches would vote for a model the floor does not need.
 //!
 //! Relief ([`planar_fit`]): every candidate maps a plane to a plane, and a floor with relief
 //! (rocks, a wreck, amphorae mounds) seen from a moving camera has parallax no homography
