@@ -23,10 +23,27 @@ impl Progress for Quiet {
     fn finish(&self) {}
 }
 
-/// A progress bar on stderr; draws nothing when stderr is not a terminal (CI, pipes).
+/// A progress bar on stderr; draws nothing when stderr is not a terminal (CI, pipes). Each
+/// stage's end is also a debug note with its steps and seconds (`-v`), so a long build run
+/// from a script still says where its time went.
 #[derive(Debug, Default)]
 pub struct Terminal {
     bar: std::sync::Mutex<Option<indicatif::ProgressBar>>,
+    /// The stage under way: its name, steps and start.
+    current: std::sync::Mutex<Option<(String, u64, std::time::Instant)>>,
+}
+
+impl Terminal {
+    fn note_end(&self) {
+        if let Ok(mut c) = self.current.lock()
+            && let Some((stage, total, t0)) = c.take()
+        {
+            log::debug!(
+                "{stage}: {total} steps in {:.1} s",
+                t0.elapsed().as_secs_f64()
+            );
+        }
+    }
 }
 
 impl Terminal {
@@ -38,6 +55,10 @@ impl Terminal {
 
 impl Progress for Terminal {
     fn start(&self, stage: &str, total: u64) {
+        self.note_end();
+        if let Ok(mut c) = self.current.lock() {
+            *c = Some((stage.to_string(), total, std::time::Instant::now()));
+        }
         let bar = indicatif::ProgressBar::with_draw_target(
             Some(total),
             indicatif::ProgressDrawTarget::stderr(),
@@ -65,6 +86,7 @@ impl Progress for Terminal {
     }
 
     fn finish(&self) {
+        self.note_end();
         if let Ok(mut b) = self.bar.lock()
             && let Some(bar) = b.take()
         {
