@@ -2,7 +2,8 @@
 //! map matcher now and then on its own thread, fused with latency compensation.
 //!
 //! States: after [`Localizer::start`] the localizer *searches* around the prior (spiral up to
-//! the prior's radius, a fan of headings when the prior has none); after a match it *tracks*,
+//! the prior's radius, a fan of headings when the prior has none; the first push waits for
+//! that first match, [`LocalizerConfig::first_fix_waits`]); after a match it *tracks*,
 //! asking for a mosaic match every `match_every_s` (adapted to the measured drift when
 //! `adaptive`); when the tracker loses the chain (textureless stretch, kidnap) it is *lost*
 //! and searches a wide spiral of global tries (any heading) around the last good position,
