@@ -1384,37 +1384,24 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
                 .into_iter()
                 .filter(|&(i, j, o)| o >= cfg.min_overlap || seq_group[i] != seq_group[j])
                 .collect();
-        // Which pairs: the largest overlaps first, each frame up to `max_partners` (a pair
-        // chosen here that then fails to register leaves its frames' slots to the next
-        // round). In what order: by frame, so that consecutive registrations share their
-        // frames and the prepared-frame cache (32 frames) holds them. In overlap order
-        // nearly every pair of a long dive missed it and read both frames from their files
-        // again: at 2,000 frames, most of the geometry stage.
+        progress.start(
+            &format!("topology round {}", round + 1),
+            candidates.len() as u64,
+        );
+        let mut added = 0;
         let mut degree = vec![0usize; n];
         for p in &est.pairs {
             degree[p.i] += 1;
             degree[p.j] += 1;
         }
-        let mut chosen: Vec<(usize, usize)> = Vec::new();
-        for (i, j, _) in candidates {
+        for (done, (i, j, _)) in candidates.into_iter().enumerate() {
+            progress.step(done as u64);
             if est.component[i] != est.component[j]
                 || degree[i] >= cfg.max_partners
                 || degree[j] >= cfg.max_partners
             {
                 continue;
             }
-            degree[i] += 1;
-            degree[j] += 1;
-            chosen.push((i, j));
-        }
-        chosen.sort_unstable();
-        progress.start(
-            &format!("topology round {}", round + 1),
-            chosen.len() as u64,
-        );
-        let mut added = 0;
-        for (done, (i, j)) in chosen.into_iter().enumerate() {
-            progress.step(done as u64);
             known.insert((i, j));
             let (Some(hi), Some(hj)) = (est.h_to[i], est.h_to[j]) else {
                 continue;
@@ -1426,6 +1413,8 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             let (a, b) = (prepared.get(i)?, prepared.get(j)?);
             if let Ok(r) = registrar.register_prepared(ctx, a, b, Some(&prior), reg_cfg) {
                 est.keep_pair(i, j, r, false);
+                degree[i] += 1;
+                degree[j] += 1;
                 added += 1;
             }
         }
