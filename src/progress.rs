@@ -29,21 +29,16 @@ impl Progress for Quiet {
 #[derive(Debug, Default)]
 pub struct Terminal {
     bar: std::sync::Mutex<Option<indicatif::ProgressBar>>,
-    /// The stage under way: its name, steps and start.
-    current: std::sync::Mutex<Option<(String, u64, std::time::Instant)>>,
 }
 
-impl Terminal {
-    fn note_end(&self) {
-        if let Ok(mut c) = self.current.lock()
-            && let Some((stage, total, t0)) = c.take()
-        {
-            log::debug!(
-                "{stage}: {total} steps in {:.1} s",
-                t0.elapsed().as_secs_f64()
-            );
-        }
-    }
+/// The debug note of a stage's end: the bar keeps its name, steps and start.
+fn note_end(bar: &indicatif::ProgressBar) {
+    log::debug!(
+        "{}: {} steps in {:.1} s",
+        bar.message(),
+        bar.length().unwrap_or(0),
+        bar.elapsed().as_secs_f64()
+    );
 }
 
 impl Terminal {
@@ -55,10 +50,6 @@ impl Terminal {
 
 impl Progress for Terminal {
     fn start(&self, stage: &str, total: u64) {
-        self.note_end();
-        if let Ok(mut c) = self.current.lock() {
-            *c = Some((stage.to_string(), total, std::time::Instant::now()));
-        }
         let bar = indicatif::ProgressBar::with_draw_target(
             Some(total),
             indicatif::ProgressDrawTarget::stderr(),
@@ -71,6 +62,7 @@ impl Progress for Terminal {
         bar.set_message(stage.to_string());
         if let Ok(mut b) = self.bar.lock() {
             if let Some(old) = b.take() {
+                note_end(&old);
                 old.finish_and_clear();
             }
             *b = Some(bar);
@@ -86,10 +78,10 @@ impl Progress for Terminal {
     }
 
     fn finish(&self) {
-        self.note_end();
         if let Ok(mut b) = self.bar.lock()
             && let Some(bar) = b.take()
         {
+            note_end(&bar);
             bar.finish_and_clear();
         }
     }

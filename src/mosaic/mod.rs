@@ -36,10 +36,11 @@
 //!    The reference (`Estimate::reference`): the first frame of the largest component.
 //!    Model choice (`Estimate::choose_model`, by [`model_choice`], with
 //!    [`MosaicConfig::auto_model`]): the chain and the joins register with the homography
-//!    (a chain pair it explains worse than a similarity takes the similarity's registration:
-//!    [`register_pair`]), then GRIC over those pairs chooses similarity, affine or homography for the rest; a
-//!    non-similarity model (chosen, or configured without a camera) re-refers the estimate
-//!    to the frame nearest the component's middle; [`drift`] measures what that bounds.
+//!    (a chain pair it explains worse than a similarity takes the similarity's
+//!    registration: [`register_pair`]), then GRIC over those pairs chooses similarity,
+//!    affine or homography for the rest; a non-similarity model (chosen, or configured
+//!    without a camera) re-refers the estimate to the frame nearest the component's middle;
+//!    [`drift`] measures what that bounds.
 //! 2. Topology inference (`Stage::topology_round`): the current estimate (joined) predicts
 //!    which non-consecutive frames overlap ([`topology`]: the cross-leg pairs of a
 //!    lawnmower); those pairs are registered with the prior the estimate gives and the
