@@ -44,7 +44,9 @@
 //! 2. Topology inference (`Stage::topology_round`): the current estimate (joined) predicts
 //!    which non-consecutive frames overlap ([`topology`]: the cross-leg pairs of a
 //!    lawnmower); those pairs are registered with the prior the estimate gives and the
-//!    reliable ones kept.
+//!    reliable ones kept, largest overlap first and up to `max_partners` a frame, but
+//!    registered ahead in frame order ([`topology::RoundSchedule`]) so that a long dive's
+//!    frames are prepared about once a round rather than once a pair.
 //! 3. Global alignment ([`align`]): all frames' homographies refined together over the
 //!    matches of every verified pair, gauge fixed on the reference frame. Steps 2 and 3
 //!    alternate until no new pair is found (`Stage::topology_and_alignment`).
@@ -328,6 +330,9 @@ struct PreparedCache<I = PreparedImage> {
     /// The budgets: frames and device bytes held at most.
     max_frames: usize,
     max_bytes: u64,
+    /// Frames prepared (loaded and sent to the device) so far: each miss costs a decode
+    /// and a pyramid.
+    prepared: usize,
 }
 
 /// What [`PreparedCache`] needs to know of what it holds.
@@ -349,6 +354,7 @@ impl<I> Default for PreparedCache<I> {
             clock: 0,
             max_frames: PREPARED_CACHE_FRAMES,
             max_bytes: PREPARED_CACHE_BYTES,
+            prepared: 0,
         }
     }
 }
@@ -428,6 +434,10 @@ const JOINED_MIN_OVERLAP: f64 = 0.15;
 /// Frames [`PreparedCache`] holds at most: enough that topology's pairs around a frame
 /// rarely upload it again.
 const PREPARED_CACHE_FRAMES: usize = 32;
+/// A topology round registers at most this many pairs ahead of deciding them (see
+/// [`topology::RoundSchedule`]): a batch's registrations, matches included, are held until
+/// decided, some tens of megabytes at this size.
+const TOPOLOGY_BATCH_PAIRS: usize = 4096;
 /// Device memory [`PreparedCache`] may hold, bytes: the 32 frames up to about 1200 × 900
 /// (32 of 640 × 480 are 52 MB), 18 of 1920 × 1080, 3 of 4096 × 3072.
 const PREPARED_CACHE_BYTES: u64 = 192 << 20;
@@ -444,6 +454,7 @@ impl PreparedCache {
         for &k in wanted {
             if !self.touch(k) {
                 let image = registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?;
+                self.prepared += 1;
                 self.insert(k, image, wanted);
             }
         }
@@ -1389,36 +1400,69 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             &format!("topology round {}", round + 1),
             candidates.len() as u64,
         );
-        let mut added = 0;
         let mut degree = vec![0usize; n];
         for p in &est.pairs {
             degree[p.i] += 1;
             degree[p.j] += 1;
         }
-        for (done, (i, j, _)) in candidates.into_iter().enumerate() {
-            progress.step(done as u64);
-            if est.component[i] != est.component[j]
-                || degree[i] >= cfg.max_partners
-                || degree[j] >= cfg.max_partners
-            {
-                continue;
-            }
-            known.insert((i, j));
-            let (Some(hi), Some(hj)) = (est.h_to[i], est.h_to[j]) else {
-                continue;
-            };
-            let Some(prior) = invert(&hj).map(|hji| hji * hi) else {
-                continue;
-            };
-            prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
-            let (a, b) = (prepared.get(i)?, prepared.get(j)?);
-            if let Ok(r) = registrar.register_prepared(ctx, a, b, Some(&prior), reg_cfg) {
-                est.keep_pair(i, j, r, false);
-                degree[i] += 1;
-                degree[j] += 1;
-                added += 1;
+        // Components do not change within a round, so pairs across them are dropped here
+        // rather than at their turn.
+        let pairs: Vec<(usize, usize)> = candidates
+            .into_iter()
+            .filter(|&(i, j, _)| est.component[i] == est.component[j])
+            .map(|(i, j, _)| (i, j))
+            .collect();
+        let mut schedule =
+            topology::RoundSchedule::new(pairs, degree, cfg.max_partners, TOPOLOGY_BATCH_PAIRS);
+        let mut registered: HashMap<usize, crate::matching::register::Registration> =
+            HashMap::new();
+        let (mut added, mut batches, mut registrations) = (0, 0, 0);
+        let prepared_before = prepared.prepared;
+        loop {
+            match schedule.next() {
+                topology::RoundStep::Register(batch) => {
+                    batches += 1;
+                    registrations += batch.len();
+                    for index in batch {
+                        let (i, j) = schedule.pair(index);
+                        let prior = match (est.h_to[i], est.h_to[j]) {
+                            (Some(hi), Some(hj)) => invert(&hj).map(|hji| hji * hi),
+                            _ => None,
+                        };
+                        let result = match prior {
+                            Some(prior) => {
+                                prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
+                                let (a, b) = (prepared.get(i)?, prepared.get(j)?);
+                                registrar
+                                    .register_prepared(ctx, a, b, Some(&prior), reg_cfg)
+                                    .ok()
+                            }
+                            None => None,
+                        };
+                        schedule.record(index, result.is_some());
+                        if let Some(r) = result {
+                            registered.insert(index, r);
+                        }
+                    }
+                }
+                topology::RoundStep::Take { index, succeeded } => {
+                    progress.step(schedule.decided() as u64);
+                    let (i, j) = schedule.pair(index);
+                    known.insert((i, j));
+                    if succeeded && let Some(r) = registered.remove(&index) {
+                        est.keep_pair(i, j, r, false);
+                        added += 1;
+                    }
+                }
+                topology::RoundStep::Done => break,
             }
         }
+        log::debug!(
+            "topology round {}: {registrations} pairs registered in {batches} batches, \
+             {added} kept, {} frames prepared",
+            round + 1,
+            prepared.prepared - prepared_before
+        );
         Ok(added)
     }
 }

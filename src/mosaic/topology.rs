@@ -6,6 +6,9 @@
 //! of two frames is the area of the intersection of their footprints (Sutherland–Hodgman
 //! clipping of one convex polygon by the other, shoelace area) over the smaller footprint's
 //! area: 1 when one frame lies inside the other.
+//!
+//! [`RoundSchedule`] orders a round's work: which candidates are kept is decided in overlap
+//! order, what is registered is done ahead of that, in frame order.
 
 use nalgebra::Point2;
 
@@ -112,9 +115,291 @@ pub fn predicted_pairs(
     out
 }
 
+/// What became of a candidate pair of a [`RoundSchedule`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Outcome {
+    Unregistered,
+    Succeeded,
+    Failed,
+}
+
+/// What a topology round does next, as told by [`RoundSchedule::next`].
+#[derive(Debug, PartialEq, Eq)]
+pub enum RoundStep {
+    /// Register these candidates (indices into the round's list, in frame order) and
+    /// [`record`](RoundSchedule::record) each outcome before asking again.
+    Register(Vec<usize>),
+    /// The round takes candidate `index`: it was registered, `succeeded` or not. A pair that
+    /// succeeded is kept; its frames have one free partner slot fewer.
+    Take {
+        /// The candidate's index in the round's list.
+        index: usize,
+        /// Whether it registered (and so is kept).
+        succeeded: bool,
+    },
+    /// Every candidate is decided.
+    Done,
+}
+
+/// The order of work of one topology round.
+///
+/// Which pairs a round keeps is decided largest predicted overlap first: a candidate is taken
+/// while both its frames have a free partner slot (`max_partners`), and one that fails to
+/// register frees those slots for the next. Registering in that order, though, jumps about the
+/// whole survey, and once a dive outgrows the prepared-frame cache nearly every pair re-reads
+/// both its frames from disk: at 2,000 frames that made time per frame grow with the dive.
+///
+/// So pairs are registered ahead of the decision, in batches in frame order. A batch is the
+/// pairs the decision would take if every unregistered one succeeded; the decision then
+/// replays in overlap order over the outcomes, and asks for another batch only when a failure
+/// freed a slot for a pair nobody registered yet. The pairs kept are exactly those of
+/// registering one by one in overlap order (registration is deterministic); what a batch may
+/// waste is a pair that a freed slot's new partner then crowds out, which is rare.
+pub struct RoundSchedule {
+    pairs: Vec<(usize, usize)>,
+    outcome: Vec<Outcome>,
+    degree: Vec<usize>,
+    max_partners: usize,
+    batch_cap: usize,
+    next: usize,
+}
+
+impl RoundSchedule {
+    /// `pairs` in decision order (largest overlap first); `degree[k]` is frame `k`'s partners
+    /// already; a batch holds at most `batch_cap` pairs (it bounds the registrations held
+    /// before they are decided).
+    pub fn new(
+        pairs: Vec<(usize, usize)>,
+        degree: Vec<usize>,
+        max_partners: usize,
+        batch_cap: usize,
+    ) -> Self {
+        let n = pairs.len();
+        Self {
+            pairs,
+            outcome: vec![Outcome::Unregistered; n],
+            degree,
+            max_partners,
+            batch_cap: batch_cap.max(1),
+            next: 0,
+        }
+    }
+
+    /// The candidate pair at `index`.
+    pub fn pair(&self, index: usize) -> (usize, usize) {
+        self.pairs[index]
+    }
+
+    /// How many candidates the decision has passed (for progress).
+    pub fn decided(&self) -> usize {
+        self.next
+    }
+
+    fn has_room(&self, degree: &[usize], (i, j): (usize, usize)) -> bool {
+        degree[i] < self.max_partners && degree[j] < self.max_partners
+    }
+
+    /// Records whether a candidate of the last batch registered.
+    pub fn record(&mut self, index: usize, succeeded: bool) {
+        self.outcome[index] = if succeeded {
+            Outcome::Succeeded
+        } else {
+            Outcome::Failed
+        };
+    }
+
+    /// Advances the decision: the next pair taken, or the batch to register first.
+    pub fn next(&mut self) -> RoundStep {
+        while self.next < self.pairs.len() {
+            let index = self.next;
+            let pair = self.pairs[index];
+            if !self.has_room(&self.degree, pair) {
+                self.next += 1;
+                continue;
+            }
+            match self.outcome[index] {
+                Outcome::Unregistered => return RoundStep::Register(self.batch()),
+                Outcome::Succeeded => {
+                    self.degree[pair.0] += 1;
+                    self.degree[pair.1] += 1;
+                    self.next += 1;
+                    return RoundStep::Take {
+                        index,
+                        succeeded: true,
+                    };
+                }
+                Outcome::Failed => {
+                    self.next += 1;
+                    return RoundStep::Take {
+                        index,
+                        succeeded: false,
+                    };
+                }
+            }
+        }
+        RoundStep::Done
+    }
+
+    /// The unregistered pairs the decision would take from here on if each succeeded, in
+    /// frame order; never empty when called on an unregistered candidate with room.
+    fn batch(&self) -> Vec<usize> {
+        let mut degree = self.degree.clone();
+        let mut batch = Vec::new();
+        for index in self.next..self.pairs.len() {
+            let (i, j) = self.pairs[index];
+            if !self.has_room(&degree, (i, j)) {
+                continue;
+            }
+            match self.outcome[index] {
+                Outcome::Failed => continue,
+                Outcome::Succeeded => {}
+                Outcome::Unregistered => batch.push(index),
+            }
+            degree[i] += 1;
+            degree[j] += 1;
+            if batch.len() == self.batch_cap {
+                break;
+            }
+        }
+        let pairs = &self.pairs;
+        batch.sort_by_key(|&index| {
+            let (i, j) = pairs[index];
+            (i.min(j), i.max(j))
+        });
+        batch
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use crate::rng::SplitMix64;
+
+    /// Registering one by one in decision order: the pairs kept.
+    fn one_by_one(
+        pairs: &[(usize, usize)],
+        mut degree: Vec<usize>,
+        max_partners: usize,
+        succeeds: &dyn Fn(usize) -> bool,
+    ) -> Vec<usize> {
+        let mut kept = Vec::new();
+        for (index, &(i, j)) in pairs.iter().enumerate() {
+            if degree[i] >= max_partners || degree[j] >= max_partners {
+                continue;
+            }
+            if succeeds(index) {
+                degree[i] += 1;
+                degree[j] += 1;
+                kept.push(index);
+            }
+        }
+        kept
+    }
+
+    /// Runs a schedule to the end: the pairs kept, the pairs taken (registered and decided),
+    /// and every batch of registrations in the order made.
+    fn scheduled(
+        pairs: &[(usize, usize)],
+        degree: Vec<usize>,
+        max_partners: usize,
+        batch_cap: usize,
+        succeeds: &dyn Fn(usize) -> bool,
+    ) -> (Vec<usize>, usize, Vec<Vec<usize>>) {
+        let mut schedule = RoundSchedule::new(pairs.to_vec(), degree, max_partners, batch_cap);
+        let (mut kept, mut taken, mut batches) = (Vec::new(), 0, Vec::new());
+        loop {
+            match schedule.next() {
+                RoundStep::Register(batch) => {
+                    for &index in &batch {
+                        schedule.record(index, succeeds(index));
+                    }
+                    batches.push(batch);
+                }
+                RoundStep::Take { index, succeeded } => {
+                    assert_eq!(succeeded, succeeds(index));
+                    taken += 1;
+                    if succeeded {
+                        kept.push(index);
+                    }
+                }
+                RoundStep::Done => break,
+            }
+        }
+        (kept, taken, batches)
+    }
+
+    #[test]
+    fn a_schedule_keeps_exactly_the_pairs_of_registering_one_by_one() {
+        let mut rng = SplitMix64::new(7);
+        let (mut registrations, mut taken_total) = (0, 0);
+        for case in 0..400 {
+            let frames = 5 + (rng.next_u64() % 60) as usize;
+            let count = (rng.next_u64() % 300) as usize;
+            let pairs: Vec<(usize, usize)> = (0..count)
+                .map(|_| {
+                    let i = (rng.next_u64() % frames as u64) as usize;
+                    let j = (i + 2 + (rng.next_u64() % 6) as usize) % frames;
+                    (i.min(j), i.max(j))
+                })
+                .filter(|&(i, j)| i != j)
+                .collect();
+            let degree: Vec<usize> = (0..frames).map(|_| (rng.next_u64() % 3) as usize).collect();
+            // From none failing to 3 in 4 failing.
+            let (fail_seed, fail_in_4) = (rng.next_u64(), rng.next_u64() % 4);
+            let succeeds = move |index: usize| {
+                SplitMix64::new(fail_seed ^ index as u64).next_u64() % 4 >= fail_in_4
+            };
+            let cap = [1, 3, 16, 4096][case % 4];
+            let want = one_by_one(&pairs, degree.clone(), 4, &succeeds);
+            let (kept, taken, batches) = scheduled(&pairs, degree, 4, cap, &succeeds);
+            assert_eq!(kept, want, "case {case}");
+            let mut registered: Vec<usize> = batches.iter().flatten().copied().collect();
+            let made = registered.len();
+            registered.sort_unstable();
+            registered.dedup();
+            assert_eq!(
+                registered.len(),
+                made,
+                "case {case}: a pair registered twice"
+            );
+            for batch in &batches {
+                assert!(!batch.is_empty() && batch.len() <= cap, "case {case}");
+                assert!(
+                    batch.windows(2).all(|w| pairs[w[0]] <= pairs[w[1]]),
+                    "case {case}: a batch out of frame order"
+                );
+            }
+            if fail_in_4 == 0 {
+                assert_eq!(made, taken, "case {case}: nothing fails, nothing is wasted");
+            }
+            registrations += made;
+            taken_total += taken;
+        }
+        let wasted = registrations - taken_total;
+        eprintln!("{wasted} of {registrations} registrations not taken");
+        assert!(taken_total > 1000);
+        assert!(
+            wasted * 10 < registrations,
+            "{wasted} of {registrations} wasted"
+        );
+    }
+
+    /// A failed pair frees its frames' slots for the next candidate, which no batch took yet.
+    #[test]
+    fn a_failure_frees_a_slot_for_the_next_candidate() {
+        // Frame 0 has room for one partner; (0, 2) fails, so (0, 3) is taken instead and
+        // (0, 4) is not.
+        let pairs = vec![(0, 2), (0, 3), (0, 4), (5, 7)];
+        let succeeds = |index: usize| index != 0;
+        let (kept, taken, batches) =
+            scheduled(&pairs, vec![3, 0, 0, 0, 0, 0, 0, 0], 4, 64, &succeeds);
+        assert_eq!(kept, vec![1, 3]);
+        assert_eq!(taken, 3);
+        // First the pairs that would be taken if all succeeded, in frame order; then the one
+        // the failure let in.
+        assert_eq!(batches, vec![vec![0, 3], vec![1]]);
+    }
 
     fn square(x: f64, y: f64, s: f64) -> Vec<Point2<f64>> {
         vec![
