@@ -438,6 +438,9 @@ const PREPARED_CACHE_FRAMES: usize = 32;
 /// [`topology::RoundSchedule`]): a batch's registrations, matches included, are held until
 /// decided, some tens of megabytes at this size.
 const TOPOLOGY_BATCH_PAIRS: usize = 4096;
+/// Failed registrations a frame may have in one topology round before its remaining
+/// candidates wait for the next (see [`topology::RoundSchedule::with_failure_budget`]).
+const TOPOLOGY_FAILURES_PER_FRAME: usize = 3;
 /// Device memory [`PreparedCache`] may hold, bytes: the 32 frames up to about 1200 × 900
 /// (32 of 640 × 480 are 52 MB), 18 of 1920 × 1080, 3 of 4096 × 3072.
 const PREPARED_CACHE_BYTES: u64 = 192 << 20;
@@ -1413,7 +1416,8 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             .map(|(i, j, _)| (i, j))
             .collect();
         let mut schedule =
-            topology::RoundSchedule::new(pairs, degree, cfg.max_partners, TOPOLOGY_BATCH_PAIRS);
+            topology::RoundSchedule::new(pairs, degree, cfg.max_partners, TOPOLOGY_BATCH_PAIRS)
+                .with_failure_budget(TOPOLOGY_FAILURES_PER_FRAME);
         let mut registered: HashMap<usize, crate::matching::register::Registration> =
             HashMap::new();
         let (mut added, mut batches, mut registrations) = (0, 0, 0);
@@ -1433,9 +1437,14 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
                             Some(prior) => {
                                 prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
                                 let (a, b) = (prepared.get(i)?, prepared.get(j)?);
-                                registrar
-                                    .register_prepared(ctx, a, b, Some(&prior), reg_cfg)
-                                    .ok()
+                                match registrar.register_prepared(ctx, a, b, Some(&prior), reg_cfg)
+                                {
+                                    Ok(r) => Some(r),
+                                    Err(e) => {
+                                        log::trace!("topology: {i}→{j} not kept: {e}");
+                                        None
+                                    }
+                                }
                             }
                             None => None,
                         };

@@ -155,12 +155,20 @@ pub enum RoundStep {
 /// freed a slot for a pair nobody registered yet. The pairs kept are exactly those of
 /// registering one by one in overlap order (registration is deterministic); what a batch may
 /// waste is a pair that a freed slot's new partner then crowds out, which is rare.
+///
+/// A frame's failures are bounded per round ([`RoundSchedule::with_failure_budget`]): the
+/// candidates it has left wait for the next round's estimate instead of failing in turn,
+/// each one a scattered registration of its own batch.
 pub struct RoundSchedule {
     pairs: Vec<(usize, usize)>,
     outcome: Vec<Outcome>,
     degree: Vec<usize>,
     max_partners: usize,
     batch_cap: usize,
+    /// Failed registrations this round, per frame, and how many a frame may have before its
+    /// remaining candidates wait for the next round.
+    failures: Vec<usize>,
+    max_failures: usize,
     next: usize,
 }
 
@@ -178,11 +186,23 @@ impl RoundSchedule {
         Self {
             pairs,
             outcome: vec![Outcome::Unregistered; n],
+            failures: vec![0; degree.len()],
+            max_failures: usize::MAX,
             degree,
             max_partners,
             batch_cap: batch_cap.max(1),
             next: 0,
         }
+    }
+
+    /// A frame whose registrations failed `max_failures` times this round has its remaining
+    /// candidates left to the next round: they are neither registered nor taken. A pair fails
+    /// mostly because the estimate that predicted it is off there (a chain that drifted
+    /// between two lanes): its frame's next candidates come from the same estimate and fail
+    /// the same way, each a registration, until global alignment has corrected it.
+    pub fn with_failure_budget(mut self, max_failures: usize) -> Self {
+        self.max_failures = max_failures.max(1);
+        self
     }
 
     /// The candidate pair at `index`.
@@ -195,8 +215,12 @@ impl RoundSchedule {
         self.next
     }
 
-    fn has_room(&self, degree: &[usize], (i, j): (usize, usize)) -> bool {
-        degree[i] < self.max_partners && degree[j] < self.max_partners
+    fn has_room(degree: &[usize], (i, j): (usize, usize), limit: usize) -> bool {
+        degree[i] < limit && degree[j] < limit
+    }
+
+    fn within_budget(&self, failures: &[usize], (i, j): (usize, usize)) -> bool {
+        failures[i] < self.max_failures && failures[j] < self.max_failures
     }
 
     /// Records whether a candidate of the last batch registered.
@@ -213,7 +237,9 @@ impl RoundSchedule {
         while self.next < self.pairs.len() {
             let index = self.next;
             let pair = self.pairs[index];
-            if !self.has_room(&self.degree, pair) {
+            if !Self::has_room(&self.degree, pair, self.max_partners)
+                || !self.within_budget(&self.failures, pair)
+            {
                 self.next += 1;
                 continue;
             }
@@ -229,6 +255,8 @@ impl RoundSchedule {
                     };
                 }
                 Outcome::Failed => {
+                    self.failures[pair.0] += 1;
+                    self.failures[pair.1] += 1;
                     self.next += 1;
                     return RoundStep::Take {
                         index,
@@ -244,14 +272,21 @@ impl RoundSchedule {
     /// frame order; never empty when called on an unregistered candidate with room.
     fn batch(&self) -> Vec<usize> {
         let mut degree = self.degree.clone();
+        let mut failures = self.failures.clone();
         let mut batch = Vec::new();
         for index in self.next..self.pairs.len() {
             let (i, j) = self.pairs[index];
-            if !self.has_room(&degree, (i, j)) {
+            if !Self::has_room(&degree, (i, j), self.max_partners)
+                || !self.within_budget(&failures, (i, j))
+            {
                 continue;
             }
             match self.outcome[index] {
-                Outcome::Failed => continue,
+                Outcome::Failed => {
+                    failures[i] += 1;
+                    failures[j] += 1;
+                    continue;
+                }
                 Outcome::Succeeded => {}
                 Outcome::Unregistered => batch.push(index),
             }
@@ -280,18 +315,25 @@ mod tests {
     fn one_by_one(
         pairs: &[(usize, usize)],
         mut degree: Vec<usize>,
-        max_partners: usize,
+        (max_partners, max_failures): (usize, usize),
         succeeds: &dyn Fn(usize) -> bool,
     ) -> Vec<usize> {
         let mut kept = Vec::new();
+        let mut failures = vec![0; degree.len()];
         for (index, &(i, j)) in pairs.iter().enumerate() {
             if degree[i] >= max_partners || degree[j] >= max_partners {
+                continue;
+            }
+            if failures[i] >= max_failures || failures[j] >= max_failures {
                 continue;
             }
             if succeeds(index) {
                 degree[i] += 1;
                 degree[j] += 1;
                 kept.push(index);
+            } else {
+                failures[i] += 1;
+                failures[j] += 1;
             }
         }
         kept
@@ -302,11 +344,12 @@ mod tests {
     fn scheduled(
         pairs: &[(usize, usize)],
         degree: Vec<usize>,
-        max_partners: usize,
+        (max_partners, max_failures): (usize, usize),
         batch_cap: usize,
         succeeds: &dyn Fn(usize) -> bool,
     ) -> (Vec<usize>, usize, Vec<Vec<usize>>) {
-        let mut schedule = RoundSchedule::new(pairs.to_vec(), degree, max_partners, batch_cap);
+        let mut schedule = RoundSchedule::new(pairs.to_vec(), degree, max_partners, batch_cap)
+            .with_failure_budget(max_failures);
         let (mut kept, mut taken, mut batches) = (Vec::new(), 0, Vec::new());
         loop {
             match schedule.next() {
@@ -351,8 +394,9 @@ mod tests {
                 SplitMix64::new(fail_seed ^ index as u64).next_u64() % 4 >= fail_in_4
             };
             let cap = [1, 3, 16, 4096][case % 4];
-            let want = one_by_one(&pairs, degree.clone(), 4, &succeeds);
-            let (kept, taken, batches) = scheduled(&pairs, degree, 4, cap, &succeeds);
+            let limits = (4, [usize::MAX, 1, 3][(case / 4) % 3]);
+            let want = one_by_one(&pairs, degree.clone(), limits, &succeeds);
+            let (kept, taken, batches) = scheduled(&pairs, degree, limits, cap, &succeeds);
             assert_eq!(kept, want, "case {case}");
             let mut registered: Vec<usize> = batches.iter().flatten().copied().collect();
             let made = registered.len();
@@ -369,6 +413,9 @@ mod tests {
                     batch.windows(2).all(|w| pairs[w[0]] <= pairs[w[1]]),
                     "case {case}: a batch out of frame order"
                 );
+            }
+            if limits.1 != usize::MAX {
+                continue;
             }
             if fail_in_4 == 0 {
                 assert_eq!(made, taken, "case {case}: nothing fails, nothing is wasted");
@@ -392,13 +439,19 @@ mod tests {
         // (0, 4) is not.
         let pairs = vec![(0, 2), (0, 3), (0, 4), (5, 7)];
         let succeeds = |index: usize| index != 0;
+        let degree = vec![3, 0, 0, 0, 0, 0, 0, 0];
         let (kept, taken, batches) =
-            scheduled(&pairs, vec![3, 0, 0, 0, 0, 0, 0, 0], 4, 64, &succeeds);
+            scheduled(&pairs, degree.clone(), (4, usize::MAX), 64, &succeeds);
         assert_eq!(kept, vec![1, 3]);
         assert_eq!(taken, 3);
         // First the pairs that would be taken if all succeeded, in frame order; then the one
         // the failure let in.
         assert_eq!(batches, vec![vec![0, 3], vec![1]]);
+        // With a budget of one failure per frame, frame 0's next candidates wait for the
+        // next round: only (5, 7) is kept, and (0, 3) is never registered.
+        let (kept, taken, batches) = scheduled(&pairs, degree, (4, 1), 64, &succeeds);
+        assert_eq!((kept, taken), (vec![3], 2));
+        assert_eq!(batches, vec![vec![0, 3]]);
     }
 
     fn square(x: f64, y: f64, s: f64) -> Vec<Point2<f64>> {
