@@ -1423,7 +1423,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         let (mut added, mut batches, mut registrations) = (0, 0, 0);
         let prepared_before = prepared.prepared;
         loop {
-            match schedule.next() {
+            match schedule.step() {
                 topology::RoundStep::Register(batch) => {
                     batches += 1;
                     registrations += batch.len();

@@ -123,7 +123,7 @@ enum Outcome {
     Failed,
 }
 
-/// What a topology round does next, as told by [`RoundSchedule::next`].
+/// What a topology round does next, as told by [`RoundSchedule::step`].
 #[derive(Debug, PartialEq, Eq)]
 pub enum RoundStep {
     /// Register these candidates (indices into the round's list, in frame order) and
@@ -233,7 +233,7 @@ impl RoundSchedule {
     }
 
     /// Advances the decision: the next pair taken, or the batch to register first.
-    pub fn next(&mut self) -> RoundStep {
+    pub fn step(&mut self) -> RoundStep {
         while self.next < self.pairs.len() {
             let index = self.next;
             let pair = self.pairs[index];
@@ -352,7 +352,7 @@ mod tests {
             .with_failure_budget(max_failures);
         let (mut kept, mut taken, mut batches) = (Vec::new(), 0, Vec::new());
         loop {
-            match schedule.next() {
+            match schedule.step() {
                 RoundStep::Register(batch) => {
                     for &index in &batch {
                         schedule.record(index, succeeds(index));
