@@ -332,7 +332,7 @@ struct PreparedCache<I = PreparedImage> {
     max_bytes: u64,
     /// Frames prepared (loaded and sent to the device) so far: each miss costs a decode
     /// and a pyramid.
-    prepared: usize,
+    preparations: usize,
 }
 
 /// What [`PreparedCache`] needs to know of what it holds.
@@ -354,7 +354,7 @@ impl<I> Default for PreparedCache<I> {
             clock: 0,
             max_frames: PREPARED_CACHE_FRAMES,
             max_bytes: PREPARED_CACHE_BYTES,
-            prepared: 0,
+            preparations: 0,
         }
     }
 }
@@ -457,7 +457,7 @@ impl PreparedCache {
         for &k in wanted {
             if !self.touch(k) {
                 let image = registrar.prepare(ctx, frames.load(k)?.as_ref(), cfg)?;
-                self.prepared += 1;
+                self.preparations += 1;
                 self.insert(k, image, wanted);
             }
         }
@@ -1421,7 +1421,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         let mut registered: HashMap<usize, crate::matching::register::Registration> =
             HashMap::new();
         let (mut added, mut batches, mut registrations) = (0, 0, 0);
-        let prepared_before = prepared.prepared;
+        let prepared_before = prepared.preparations;
         loop {
             match schedule.step() {
                 topology::RoundStep::Register(batch) => {
@@ -1470,7 +1470,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             "topology round {}: {registrations} pairs registered in {batches} batches, \
              {added} kept, {} frames prepared",
             round + 1,
-            prepared.prepared - prepared_before
+            prepared.preparations - prepared_before
         );
         Ok(added)
     }

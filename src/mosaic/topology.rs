@@ -215,12 +215,10 @@ impl RoundSchedule {
         self.next
     }
 
-    fn has_room(degree: &[usize], (i, j): (usize, usize), limit: usize) -> bool {
-        degree[i] < limit && degree[j] < limit
-    }
-
-    fn within_budget(&self, failures: &[usize], (i, j): (usize, usize)) -> bool {
-        failures[i] < self.max_failures && failures[j] < self.max_failures
+    /// Whether both frames of `(i, j)` still have a free partner slot and failures to spare.
+    fn admissible(&self, degree: &[usize], failures: &[usize], (i, j): (usize, usize)) -> bool {
+        let open = |k: usize| degree[k] < self.max_partners && failures[k] < self.max_failures;
+        open(i) && open(j)
     }
 
     /// Records whether a candidate of the last batch registered.
@@ -237,33 +235,23 @@ impl RoundSchedule {
         while self.next < self.pairs.len() {
             let index = self.next;
             let pair = self.pairs[index];
-            if !Self::has_room(&self.degree, pair, self.max_partners)
-                || !self.within_budget(&self.failures, pair)
-            {
+            if !self.admissible(&self.degree, &self.failures, pair) {
                 self.next += 1;
                 continue;
             }
-            match self.outcome[index] {
-                Outcome::Unregistered => return RoundStep::Register(self.batch()),
-                Outcome::Succeeded => {
-                    self.degree[pair.0] += 1;
-                    self.degree[pair.1] += 1;
-                    self.next += 1;
-                    return RoundStep::Take {
-                        index,
-                        succeeded: true,
-                    };
-                }
-                Outcome::Failed => {
-                    self.failures[pair.0] += 1;
-                    self.failures[pair.1] += 1;
-                    self.next += 1;
-                    return RoundStep::Take {
-                        index,
-                        succeeded: false,
-                    };
-                }
+            if self.outcome[index] == Outcome::Unregistered {
+                return RoundStep::Register(self.batch());
             }
+            let succeeded = self.outcome[index] == Outcome::Succeeded;
+            let count = if succeeded {
+                &mut self.degree
+            } else {
+                &mut self.failures
+            };
+            count[pair.0] += 1;
+            count[pair.1] += 1;
+            self.next += 1;
+            return RoundStep::Take { index, succeeded };
         }
         RoundStep::Done
     }
@@ -276,9 +264,7 @@ impl RoundSchedule {
         let mut batch = Vec::new();
         for index in self.next..self.pairs.len() {
             let (i, j) = self.pairs[index];
-            if !Self::has_room(&degree, (i, j), self.max_partners)
-                || !self.within_budget(&failures, (i, j))
-            {
+            if !self.admissible(&degree, &failures, (i, j)) {
                 continue;
             }
             match self.outcome[index] {
