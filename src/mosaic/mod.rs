@@ -38,9 +38,11 @@
 //!    [`MosaicConfig::auto_model`]): the chain and the joins register with the homography
 //!    (a chain pair it explains worse than a similarity takes the similarity's
 //!    registration: [`register_pair`]), then GRIC over those pairs chooses similarity,
-//!    affine or homography for the rest; a non-similarity model (chosen, or configured
-//!    without a camera) re-refers the estimate to the frame nearest the component's middle;
-//!    [`drift`] measures what that bounds.
+//!    affine or homography for the rest. A simpler model chosen recomposes the estimate
+//!    from its own fit to each pair's matches (`Estimate::recompose`): the homography's
+//!    cascade drifts over a long chain, and would be the next stages' start. A
+//!    non-similarity model (chosen, or configured without a camera) re-refers the estimate
+//!    to the frame nearest the component's middle; [`drift`] measures what that bounds.
 //! 2. Topology inference (`Stage::topology_round`): the current estimate (joined) predicts
 //!    which non-consecutive frames overlap ([`topology`]: the cross-leg pairs of a
 //!    lawnmower); those pairs are registered with the prior the estimate gives and the
@@ -848,6 +850,66 @@ impl Estimate {
         self.components - 1
     }
 
+    /// Composes the estimate again from `model`'s least-squares fit to each kept pair's
+    /// matches, along a breadth-first spanning tree of the pairs from `reference` (and from
+    /// the first frame of every other component), each root at the identity.
+    ///
+    /// Under `auto` the chain is registered with the homography and composed from its
+    /// fits. When a simpler model is chosen, that composition is the wrong start for the
+    /// rounds that follow: eight free parameters per link let perspective accumulate along
+    /// a chain of hundreds of frames (a 2,000-frame nadir survey predicted 90,689 candidate
+    /// pairs from it against 7,256 from similarity links, and its alignment ran away to a
+    /// frame 85 times its own area). Composed from the chosen model's links, the start is
+    /// the one `--model similarity` builds from the same matches. A frame in no pair keeps
+    /// its pose; duplicates follow the frame they copy.
+    fn recompose(&mut self, model: MotionModel, reference: usize) {
+        let n = self.h_to.len();
+        // Per frame: (neighbour, the matrix taking this frame's pose to the neighbour's).
+        let mut links: Vec<Vec<(usize, Homography)>> = vec![Vec::new(); n];
+        for p in &self.pairs {
+            let Some(t) = crate::geometry::fit_model(model, &p.matches)
+                .ok()
+                .and_then(|t| normalize(&t))
+            else {
+                continue;
+            };
+            let Some(t_inv) = invert(&t) else {
+                continue;
+            };
+            // `t` maps frame i's pixels to frame j's: H_j = H_i t⁻¹ and H_i = H_j t.
+            links[p.i].push((p.j, t_inv));
+            links[p.j].push((p.i, t));
+        }
+        let mut placed = vec![false; n];
+        for root in std::iter::once(reference).chain(0..n) {
+            if placed[root] || links[root].is_empty() || self.h_to[root].is_none() {
+                continue;
+            }
+            placed[root] = true;
+            self.h_to[root] = Some(Homography::identity());
+            let mut queue = std::collections::VecDeque::from([root]);
+            while let Some(a) = queue.pop_front() {
+                let Some(h_a) = self.h_to[a] else {
+                    continue;
+                };
+                for &(b, step) in &links[a] {
+                    // Only within the component the earlier stages gave `a`: a pair never
+                    // joins what the join search left apart.
+                    if placed[b] || self.h_to[b].is_none() || self.component[b] != self.component[a]
+                    {
+                        continue;
+                    }
+                    if let Some(h_b) = normalize(&(h_a * step)) {
+                        placed[b] = true;
+                        self.h_to[b] = Some(h_b);
+                        queue.push_back(b);
+                    }
+                }
+            }
+        }
+        self.place_duplicates();
+    }
+
     /// The pairs within `reference`'s component.
     fn pairs_in(&self, reference: usize) -> Vec<PairMatches> {
         self.pairs
@@ -1314,6 +1376,9 @@ impl Estimate {
         } else {
             cfg.model
         };
+        if cfg.auto_model && model != MotionModel::Projective {
+            self.recompose(model, reference);
+        }
         let mut reference = reference;
         if model != MotionModel::Similarity && (cfg.auto_model || cfg.camera.is_none()) {
             reference = central_frame(&self.h_to, &self.component, reference, w, h);
@@ -1687,5 +1752,97 @@ mod auto_pair_tests {
         assert!(!similarity_replaces(Some(40), Some(47)));
         assert!(!similarity_replaces(Some(40), None));
         assert!(similarity_replaces(Some(40), Some(48)));
+    }
+}
+
+#[cfg(test)]
+mod recompose_tests {
+    use super::*;
+    use crate::geometry::Correspondence;
+    use nalgebra::{Matrix3, Point2};
+
+    /// A similarity: rotation `theta` (radians), scale `s`, translation (tx, ty).
+    fn sim(theta: f64, s: f64, tx: f64, ty: f64) -> Homography {
+        let (c, n) = (s * theta.cos(), s * theta.sin());
+        Matrix3::new(c, -n, tx, n, c, ty, 0.0, 0.0, 1.0)
+    }
+
+    /// Matches over a 640 × 480 frame i mapped into frame j by `t`, with a deterministic
+    /// ±0.25 px jitter (what subpixel correlation leaves).
+    fn matches(t: &Homography, seed: u64) -> Vec<Correspondence> {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+        let mut jitter = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.5
+        };
+        let mut out = Vec::new();
+        for gy in 0..8 {
+            for gx in 0..10 {
+                let src = Point2::new(32.0 + 64.0 * gx as f64, 30.0 + 60.0 * gy as f64);
+                let d = transfer(t, &src).unwrap();
+                out.push(Correspondence {
+                    src,
+                    dst: Point2::new(d.x + jitter(), d.y + jitter()),
+                    weight: 1.0,
+                });
+            }
+        }
+        out
+    }
+
+    /// A 40-frame turning line and a second 5-frame piece, started from poses that a
+    /// cascade of perspective-drifting links left (what an 8-parameter chain does over
+    /// hundreds of frames): recomposed from similarity fits, every frame of the line lies
+    /// within 1 px (mean corner error; the jitter's least-squares error compounded over 39
+    /// links is a fraction of that) of its true pose relative to the reference, the other
+    /// piece starts again at the identity at its first frame, and a frame in no pair keeps
+    /// its pose.
+    #[test]
+    fn recomposing_from_similarity_fits_replaces_a_drifted_projective_chain() {
+        let n = 46;
+        let truth: Vec<Homography> = (0..n)
+            .map(|k| sim(0.01 * k as f64, 1.0, 55.0 * k as f64, 3.0 * k as f64))
+            .collect();
+        let drift = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 2e-5, 1e-5, 1.0);
+        let mut est = Estimate::new(n);
+        let mut pose = Homography::identity();
+        for k in 0..n {
+            est.h_to[k] = Some(pose);
+            est.component[k] = Some(usize::from(k >= 40));
+            if k + 1 < n {
+                // H_{k+1} = H_k t⁻¹, each link bent by the drift.
+                let step = truth[k].try_inverse().unwrap() * truth[k + 1];
+                pose = normalize(&(pose * drift * step)).unwrap();
+            }
+        }
+        let inv0 = truth[0].try_inverse().unwrap();
+        let before = mean_corner_error(&est.h_to[39].unwrap(), &(inv0 * truth[39]), 640.0, 480.0);
+        assert!(before > 50.0, "the start is drifted: {before:.1} px");
+        // Frame 45 is in no pair; frames 40..45 form the second piece.
+        for k in (0..39).chain(40..44) {
+            // `t` maps frame k's pixels to frame k+1's.
+            let t = truth[k + 1].try_inverse().unwrap() * truth[k];
+            est.pairs.push(PairMatches {
+                i: k,
+                j: k + 1,
+                matches: matches(&t, k as u64),
+            });
+        }
+        let lone = est.h_to[45].unwrap();
+        est.recompose(MotionModel::Similarity, 0);
+
+        for (k, t) in truth.iter().enumerate().take(40) {
+            let e = mean_corner_error(&est.h_to[k].unwrap(), &(inv0 * t), 640.0, 480.0);
+            assert!(e < 1.0, "frame {k}: {e:.3} px from the truth");
+        }
+        let inv40 = truth[40].try_inverse().unwrap();
+        assert_eq!(est.h_to[40], Some(Homography::identity()));
+        for (k, t) in truth.iter().enumerate().take(45).skip(41) {
+            let e = mean_corner_error(&est.h_to[k].unwrap(), &(inv40 * t), 640.0, 480.0);
+            assert!(e < 1.0, "frame {k} of the second piece: {e:.3} px");
+        }
+        assert_eq!(est.h_to[45], Some(lone));
     }
 }
