@@ -62,6 +62,11 @@ pub struct SurveyArgs {
     blur_samples: u32,
     #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
     exposure_ms: f64,
+    /// Algae sway amplitude, metres (0: the algae hold still; default 0.015, none with
+    /// --no-effects). The world is not rigid where algae sway: what a mosaicker must not
+    /// take for the camera's motion.
+    #[arg(long, allow_hyphen_values = true)]
+    sway: Option<f64>,
     /// Water current, "X,Y" m/s in the world frame (vehicle flight).
     #[arg(long, allow_hyphen_values = true, value_parser = current)]
     current: Option<[f64; 3]>,
@@ -95,6 +100,9 @@ fn options(a: &SurveyArgs) -> Result<SurveyOptions> {
     };
     effects.blur_samples = a.blur_samples;
     effects.exposure_time_s = a.exposure_ms / 1000.0;
+    if let Some(sway) = a.sway {
+        effects.sway_amplitude_m = sway;
+    }
     let mut vehicle = VehicleParams::default();
     if let Some(c) = a.current {
         vehicle.current = c;
