@@ -554,6 +554,44 @@ fn survey_truth_puts_each_frame_where_sift_finds_it_on_the_world() {
     survey_against_sift(true);
 }
 
+/// `--sway` sets the algae's amplitude and the truth records it (0 holds them still, as a
+/// test of a mosaicker's accuracy must when it is not about non-rigid scenes); without it
+/// the renderer's default sways.
+#[test]
+fn survey_cli_sway_sets_the_amplitude_the_truth_records() {
+    let dir = scratch("survey-sway");
+    std::fs::create_dir_all(&dir).expect("dir");
+    for (sway, want) in [(Some("0"), 0.0), (Some("0.004"), 0.004), (None, 0.015)] {
+        let out = dir.join(format!("s{}", sway.unwrap_or("default")));
+        let o = out.to_str().expect("utf-8");
+        let mut args = vec![
+            "survey",
+            "--seed",
+            "1",
+            "--world-size",
+            "1024x1024",
+            "--altitude",
+            "1",
+            "--size",
+            "160x120",
+            "--frames",
+            "2",
+            "--out",
+            o,
+        ];
+        if let Some(s) = sway {
+            args.extend(["--sway", s]);
+        }
+        let (ok, stderr) = mosaicnav(&args);
+        assert!(ok, "{args:?}: {stderr}");
+        let got = read_truth(&out)["effects"]["sway_amplitude_m"]
+            .as_f64()
+            .expect("sway");
+        assert_eq!(got, want, "{sway:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn survey_cli_rejects_bad_input_clearly() {
     let dir = scratch("survey-bad");
@@ -582,6 +620,8 @@ fn survey_cli_rejects_bad_input_clearly() {
             vec!["--seed", "1", "--forward-overlap", "1.5"],
             "forward overlap",
         ),
+        (vec!["--seed", "1", "--sway", "-0.01"], "sway"),
+        (vec!["--seed", "1", "--sway", "NaN"], "sway"),
     ];
     for (args, want) in cases {
         let mut all = vec!["survey", "--out", o];
