@@ -335,6 +335,54 @@ fn sparus_aligns_into_one_component() {
     assert!(compared >= 3, "sparus: {compared} pairs compared with SIFT");
 }
 
+/// Sparus out of flight order, built as a user would (`mosaicnav build FILES`): the folder
+/// a user might hand over after a copy that lost the names' order. Frames 21 and 22 of the
+/// set are byte-identical (as are 23 and 24): here f021 comes first, between frames it does
+/// not overlap, and used to be left out ("the join search found no overlapping frame"); it
+/// is now found to be a copy of f022 wherever f022 is, and placed with it. The reference
+/// is the files' bytes (compared here, not by the code under test).
+#[test]
+fn a_copy_of_a_frame_far_from_its_original_is_its_duplicate() {
+    let Some(dir) = crate::common::data("sparus") else {
+        return;
+    };
+    let order = [
+        2, 4, 15, 7, 3, 6, 21, 10, 16, 20, 11, 9, 22, 24, 5, 8, 13, 19, 23, 1, 12, 18, 17, 14,
+    ];
+    let paths: Vec<String> = order
+        .iter()
+        .map(|k| dir.join(format!("f{k:03}.png")).display().to_string())
+        .collect();
+    let (copy, original) = (6, 12);
+    assert_eq!(
+        std::fs::read(&paths[copy]).unwrap(),
+        std::fs::read(&paths[original]).unwrap(),
+        "the set's f021 and f022 are byte-identical"
+    );
+    let out = crate::common::scratch("sparus-shuffled");
+    let o = out.display().to_string();
+    let mut args = vec!["build", "--out", o.as_str(), "--json"];
+    args.extend(paths.iter().map(String::as_str));
+    let (ok, _, stderr) = crate::common::mosaicnav_output(&args);
+    assert!(ok, "{stderr}");
+    let map: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("map.json")).unwrap()).unwrap();
+    let frames = map["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 24);
+    assert_eq!(frames[copy]["status"], "duplicate", "{}", frames[copy]);
+    assert!(frames[original]["h_frame_to_mosaic"].is_array());
+    assert_eq!(
+        frames[copy]["h_frame_to_mosaic"],
+        frames[original]["h_frame_to_mosaic"]
+    );
+    let placed = frames
+        .iter()
+        .filter(|f| f["h_frame_to_mosaic"].is_array())
+        .count();
+    assert_eq!(placed, 24, "every frame placed");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn skerki_aligns_into_one_component() {
     let names: Vec<String> = (1..=6).map(|k| format!("img_{k}.tif")).collect();

@@ -557,6 +557,15 @@ fn central_frame(
         .map_or(reference, |(k, _)| *k)
 }
 
+/// A hash of a frame's size and pixels (their bit patterns): equal frames hash equal.
+fn content_hash(image: &GreyImage) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut hasher = std::collections::hash_map::DefaultHasher::new();
+    (image.width, image.height).hash(&mut hasher);
+    hasher.write(bytemuck::cast_slice(&image.data));
+    hasher.finish()
+}
+
 fn invert(h: &Homography) -> Option<Homography> {
     h.try_inverse().and_then(|m| normalize(&m))
 }
@@ -661,6 +670,7 @@ fn estimate_once<F: FrameSource + ?Sized>(
     let chain = stage.sequential(&mut est, &mut prepared, cfg, &reg_cfg)?;
     let sequential = est.h_to.clone();
     let seq_group = stage.join(&mut est, &mut prepared, &chain.thumbs, &reg_cfg)?;
+    stage.adopt_identical(&mut est, &chain.content);
     est.place_duplicates();
     let reference = est.reference(chain.first_frame)?;
     let (model, reference, model_selection) = est.choose_model(cfg, reference, stage.w, stage.h);
@@ -802,6 +812,9 @@ struct Chain {
     thumbs: Vec<Option<search::Thumb>>,
     /// The first frame that could be prepared: the mosaic when nothing else registers.
     first_frame: Option<usize>,
+    /// Per loaded frame, a hash of its pixels: how `Stage::adopt_identical` finds a copy
+    /// anywhere in the sequence, not only next to its original.
+    content: Vec<Option<u64>>,
 }
 
 impl Estimate {
@@ -1016,6 +1029,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         let mut chain = Chain {
             thumbs: vec![None; n],
             first_frame: None,
+            content: vec![None; n],
         };
         // Constant-velocity prior first (the camera's motion in its own frame survives a
         // turn, so it serves the pair after one too); without one, or if it fails, the
@@ -1041,6 +1055,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
                     continue;
                 }
             };
+            chain.content[i] = Some(content_hash(&image));
             if let (Some((p, _)), Some(prev)) = (&last, &last_pixels)
                 && image.data == *prev
             {
@@ -1163,6 +1178,44 @@ impl Estimate {
 }
 
 impl<F: FrameSource + ?Sized> Stage<'_, F> {
+    /// A frame left unplaced that is identical to a placed one becomes its duplicate. The
+    /// chain only sees a copy next to its original; in a folder out of flight order (or a
+    /// video that repeats a frame later) the original may come first and fail to link to
+    /// its neighbours in time, and then nothing would place it (sparus shuffled: frame 21,
+    /// byte-identical to frame 22, was left out). The hash finds candidates; the pixels are
+    /// compared before anything is decided.
+    fn adopt_identical(&self, est: &mut Estimate, content: &[Option<u64>]) {
+        let mut by_hash: HashMap<u64, Vec<usize>> = HashMap::new();
+        for (k, c) in content.iter().enumerate() {
+            if let Some(c) = c {
+                by_hash.entry(*c).or_default().push(k);
+            }
+        }
+        let placed = |est: &Estimate, k: usize| {
+            est.status[k] == FrameStatus::Registered
+                && est.h_to[k].is_some()
+                && est.component[k].is_some()
+        };
+        let mut groups: Vec<Vec<usize>> = by_hash.into_values().filter(|g| g.len() > 1).collect();
+        groups.sort();
+        for group in groups {
+            let Some(&original) = group.iter().find(|&&k| placed(est, k)) else {
+                continue;
+            };
+            let Ok(pixels) = self.frames.load(original) else {
+                continue;
+            };
+            for &k in &group {
+                if !matches!(est.status[k], FrameStatus::Unregistered { .. }) {
+                    continue;
+                }
+                if self.frames.load(k).is_ok_and(|img| img.data == pixels.data) {
+                    est.status[k] = FrameStatus::Duplicate { of: original };
+                }
+            }
+        }
+    }
+
     /// The join search: the components, and the frames left out (unregistered but with
     /// texture, each a group of its own), joined where frames of two groups overlap, found
     /// by the search's placements and verified by full registration. Unregistered frames'
