@@ -10,10 +10,11 @@
 //!    motion, and the motions are cascaded into frame-to-mosaic homographies (the
 //!    approximate topology of the camera path). Identical frames are reported as
 //!    duplicates: a copy next to its original by the chain, one anywhere else after the
-//!    join search (`Stage::adopt_identical`) when the search left it out. A frame that will not register to the anchor is registered to the frame
-//!    that failed just before it, if any: a turn, a blurred or blank frame breaks the chain,
-//!    and the frames after the break link to each other and start a new component (the
-//!    failed frame with them), instead of being tried against an anchor they do not overlap.
+//!    join search (`Stage::adopt_identical`) when the search left it out. A frame that will
+//!    not register to the anchor is registered to the frame that failed just before it, if
+//!    any: a turn, a blurred or blank frame breaks the chain, and the frames after the break
+//!    link to each other and start a new component (the failed frame with them), instead of
+//!    being tried against an anchor they do not overlap.
 //!    The anchor is kept for up to `max_skip` failures in a row, so a few bad frames are
 //!    bridged; never a corrupted chain.
 //!
