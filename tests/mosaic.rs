@@ -335,14 +335,16 @@ fn sparus_aligns_into_one_component() {
     assert!(compared >= 3, "sparus: {compared} pairs compared with SIFT");
 }
 
-/// Sparus out of flight order, built as a user would (`mosaicnav build FILES`): the folder
-/// a user might hand over after a copy that lost the names' order. Frames 21 and 22 of the
-/// set are byte-identical (as are 23 and 24): here f021 comes first, between frames it does
-/// not overlap, and used to be left out ("the join search found no overlapping frame"); it
-/// is now found to be a copy of f022 wherever f022 is, and placed with it. The reference
-/// is the files' bytes (compared here, not by the code under test).
+/// Sparus out of flight order, built as a user would (`mosaicnav build FILES`, model
+/// `auto`): the folder a user might hand over after a copy that lost the names' order.
+/// Frames 21 and 22 of the set are byte-identical (as are 23 and 24): here f021 comes
+/// first, between frames it does not overlap, and used to be left out ("the join search
+/// found no overlapping frame": its three joins were refused for disagreeing with the
+/// search at the frame corners). Every frame is placed, and f021 where f022 is (within
+/// 0.5 px at the corners: the same pixels, placed by the join or as a duplicate). The
+/// reference is the files' bytes, compared here.
 #[test]
-fn a_copy_of_a_frame_far_from_its_original_is_its_duplicate() {
+fn sparus_out_of_flight_order_places_every_frame_and_a_copy_with_its_original() {
     let Some(dir) = crate::common::data("sparus") else {
         return;
     };
@@ -369,17 +371,23 @@ fn a_copy_of_a_frame_far_from_its_original_is_its_duplicate() {
         serde_json::from_str(&std::fs::read_to_string(out.join("map.json")).unwrap()).unwrap();
     let frames = map["frames"].as_array().unwrap();
     assert_eq!(frames.len(), 24);
-    assert_eq!(frames[copy]["status"], "duplicate", "{}", frames[copy]);
-    assert!(frames[original]["h_frame_to_mosaic"].is_array());
-    assert_eq!(
-        frames[copy]["h_frame_to_mosaic"],
-        frames[original]["h_frame_to_mosaic"]
-    );
+    let h = |k: usize| -> Homography {
+        let rows = frames[k]["h_frame_to_mosaic"]
+            .as_array()
+            .unwrap_or_else(|| panic!("frame {k} not placed: {}", frames[k]));
+        Homography::from_fn(|r, c| rows[r][c].as_f64().unwrap())
+    };
     let placed = frames
         .iter()
         .filter(|f| f["h_frame_to_mosaic"].is_array())
         .count();
     assert_eq!(placed, 24, "every frame placed");
+    let apart = mean_corner_error(&h(copy), &h(original), 384.0, 288.0);
+    assert!(
+        apart <= 0.5,
+        "f021 {apart:.2} px from f022 ({})",
+        frames[copy]["status"]
+    );
     let _ = std::fs::remove_dir_all(&out);
 }
 

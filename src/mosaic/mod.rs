@@ -370,8 +370,9 @@ const JOIN_TRIES_PER_GROUP_PAIR: usize = 3;
 /// registrations of a survey whose groups truly do not overlap (each costs about a second at
 /// 480×360 on lavapipe).
 const JOIN_FAILURE_BUDGET_PER_GROUP: usize = 4;
-/// A join's registration must land within this fraction of the frame's diagonal (mean corner
-/// distance) of the similarity the search voted for: two independent findings that agree.
+/// A join's registration must land within this fraction of the frame's diagonal (mean
+/// distance over its matched points, `disagreement_where_matched`) of the similarity the
+/// search voted for: two independent findings that agree.
 /// The search's placements are good to several pixels; a registration elsewhere is a
 /// different answer.
 const JOIN_AGREEMENT_OF_DIAGONAL: f64 = 0.05;
@@ -557,6 +558,37 @@ fn central_frame(
                 .then(a.0.cmp(&b.0))
         })
         .map_or(reference, |(k, _)| *k)
+}
+
+/// How far apart a join's registration and the search's placement put frame i's matched
+/// points in frame j (mean, pixels): where the two frames overlap, which is what both
+/// findings are about. At the frame corners a homography fitted to a partial overlap can
+/// lie far from the search's similarity while agreeing with it over the overlap (sparus out
+/// of flight order: three correct joins of one frame were 24–28 px apart at the corners,
+/// over the 24 px bound, under the homography and joined under the similarity). Without
+/// matches, the corners'.
+fn disagreement_where_matched(
+    r: &crate::matching::register::Registration,
+    search: &Homography,
+    w: f64,
+    h: f64,
+) -> f64 {
+    let mut sum = 0.0;
+    let mut count = 0usize;
+    for c in &r.correspondences {
+        match (transfer(&r.h, &c.src), transfer(search, &c.src)) {
+            (Some(a), Some(b)) => {
+                sum += (a - b).norm();
+                count += 1;
+            }
+            _ => return f64::INFINITY,
+        }
+    }
+    if count == 0 {
+        mean_corner_error(&r.h, search, w, h)
+    } else {
+        sum / count as f64
+    }
 }
 
 /// A hash of a frame's size and pixels (their bit patterns): equal frames hash equal.
@@ -1180,42 +1212,15 @@ impl Estimate {
 }
 
 impl<F: FrameSource + ?Sized> Stage<'_, F> {
-    /// A frame left unplaced that is identical to a placed one becomes its duplicate. The
-    /// chain only sees a copy next to its original; in a folder out of flight order (or a
-    /// video that repeats a frame later) the original may come first and fail to link to
-    /// its neighbours in time, and then nothing would place it (sparus shuffled: frame 21,
-    /// byte-identical to frame 22, was left out). The hash finds candidates; the pixels are
-    /// compared before anything is decided.
+    /// A frame left unplaced that is identical to a placed one becomes its duplicate
+    /// (`Estimate::adopt_identical`, the pixels compared by loading both frames).
     fn adopt_identical(&self, est: &mut Estimate, content: &[Option<u64>]) {
-        let mut by_hash: HashMap<u64, Vec<usize>> = HashMap::new();
-        for (k, c) in content.iter().enumerate() {
-            if let Some(c) = c {
-                by_hash.entry(*c).or_default().push(k);
+        est.adopt_identical(content, |a, b| {
+            match (self.frames.load(a), self.frames.load(b)) {
+                (Ok(x), Ok(y)) => x.data == y.data && (x.width, x.height) == (y.width, y.height),
+                _ => false,
             }
-        }
-        let placed = |est: &Estimate, k: usize| {
-            est.status[k] == FrameStatus::Registered
-                && est.h_to[k].is_some()
-                && est.component[k].is_some()
-        };
-        let mut groups: Vec<Vec<usize>> = by_hash.into_values().filter(|g| g.len() > 1).collect();
-        groups.sort();
-        for group in groups {
-            let Some(&original) = group.iter().find(|&&k| placed(est, k)) else {
-                continue;
-            };
-            let Ok(pixels) = self.frames.load(original) else {
-                continue;
-            };
-            for &k in &group {
-                if !matches!(est.status[k], FrameStatus::Unregistered { .. }) {
-                    continue;
-                }
-                if self.frames.load(k).is_ok_and(|img| img.data == pixels.data) {
-                    est.status[k] = FrameStatus::Duplicate { of: original };
-                }
-            }
-        }
+        });
     }
 
     /// The join search: the components, and the frames left out (unregistered but with
@@ -1309,15 +1314,22 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         let (i, j) = (cand.i, cand.j);
         prepared.ensure(ctx, registrar, frames, &[i, j], reg_cfg)?;
         let (a, b) = (prepared.get(i)?, prepared.get(j)?);
-        let r = registrar
-            .register_prepared(ctx, a, b, Some(&cand.h_i_to_j), reg_cfg)
-            .ok()
-            .filter(|r| {
+        let r = match registrar.register_prepared(ctx, a, b, Some(&cand.h_i_to_j), reg_cfg) {
+            Ok(r) => {
                 // Two independent findings must agree: a registration far from what
                 // the search said is not trusted to join surveys.
-                mean_corner_error(&r.h, &cand.h_i_to_j, w, h)
-                    <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h)
-            });
+                let off = disagreement_where_matched(&r, &cand.h_i_to_j, w, h);
+                let agrees = off <= JOIN_AGREEMENT_OF_DIAGONAL * w.hypot(h);
+                if !agrees {
+                    log::trace!("join: {i}→{j} registered {off:.1} px from the search's placement");
+                }
+                agrees.then_some(r)
+            }
+            Err(e) => {
+                log::trace!("join: {i}→{j} not registered: {e}");
+                None
+            }
+        };
         let Some(r) = r else {
             *tries.entry(key).or_default() += 1;
             return Ok(JoinOutcome::Failed);
@@ -1365,6 +1377,38 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
 }
 
 impl Estimate {
+    /// A frame left unplaced whose `content` hash equals a placed frame's, and whose pixels
+    /// do (`same`), becomes that frame's duplicate. The chain only sees a copy next to its
+    /// original; in a folder out of flight order (or a video that repeats a frame later) the
+    /// original may come first and fail to link to its neighbours in time, and then only the
+    /// join search could place it (sparus shuffled: f021, byte-identical to f022, was left
+    /// out under the homography until the join's agreement was measured over the matches).
+    /// The hash finds candidates; `same` decides.
+    fn adopt_identical(&mut self, content: &[Option<u64>], same: impl Fn(usize, usize) -> bool) {
+        let mut by_hash: HashMap<u64, Vec<usize>> = HashMap::new();
+        for (k, c) in content.iter().enumerate() {
+            if let Some(c) = c {
+                by_hash.entry(*c).or_default().push(k);
+            }
+        }
+        let mut groups: Vec<Vec<usize>> = by_hash.into_values().filter(|g| g.len() > 1).collect();
+        groups.sort();
+        for group in groups {
+            let Some(&original) = group.iter().find(|&&k| {
+                self.status[k] == FrameStatus::Registered
+                    && self.h_to[k].is_some()
+                    && self.component[k].is_some()
+            }) else {
+                continue;
+            };
+            for &k in &group {
+                if matches!(self.status[k], FrameStatus::Unregistered { .. }) && same(k, original) {
+                    self.status[k] = FrameStatus::Duplicate { of: original };
+                }
+            }
+        }
+    }
+
     /// Duplicates follow the frame they copy (which the joins may have placed or moved).
     fn place_duplicates(&mut self) {
         for k in 0..self.status.len() {
@@ -1899,5 +1943,48 @@ mod recompose_tests {
             assert!(e < 1.0, "frame {k} of the second piece: {e:.3} px");
         }
         assert_eq!(est.h_to[45], Some(lone));
+    }
+}
+
+#[cfg(test)]
+mod identical_frame_tests {
+    use super::*;
+
+    /// Frames 1 and 4 hash alike and are the same; 2 and 5 hash alike but differ (a
+    /// collision: the pixels decide); 3 and 6 are the same but both unplaced (nothing to
+    /// follow); 0 is placed and alone.
+    #[test]
+    fn an_unplaced_copy_follows_a_placed_original_and_a_hash_alone_decides_nothing() {
+        let mut est = Estimate::new(7);
+        let unplaced = || FrameStatus::Unregistered {
+            reason: "no registration to its neighbours in time".into(),
+        };
+        for k in [0, 4, 5] {
+            est.h_to[k] = Some(Homography::identity());
+            est.component[k] = Some(0);
+        }
+        for k in [1, 2, 3, 6] {
+            est.status[k] = unplaced();
+        }
+        let content = [
+            Some(9),
+            Some(1),
+            Some(2),
+            Some(3),
+            Some(1),
+            Some(2),
+            Some(3),
+        ];
+        let same = |a: usize, b: usize| [(1, 4), (4, 1), (3, 6), (6, 3)].contains(&(a, b));
+        est.adopt_identical(&content, same);
+        assert_eq!(est.status[1], FrameStatus::Duplicate { of: 4 });
+        assert_eq!(est.status[2], unplaced(), "a hash collision is not a copy");
+        assert_eq!(
+            (est.status[3].clone(), est.status[6].clone()),
+            (unplaced(), unplaced())
+        );
+        est.place_duplicates();
+        assert_eq!(est.h_to[1], est.h_to[4]);
+        assert_eq!(est.component[1], Some(0));
     }
 }
