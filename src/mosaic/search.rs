@@ -1142,7 +1142,8 @@ mod tests {
         let size = (w as f64, h as f64);
         let mut verify = |c: &Candidate, groups: &mut Groups| {
             let truth = poses[c.j].try_inverse().unwrap() * poses[c.i];
-            // The join's agreement rule: 5 % of the diagonal (mean corner distance).
+            // The join's bound, 5 % of the diagonal, here at the corners (the join measures
+            // over its matches; between two similarities the corners are the stricter).
             if mean_corner_error(&c.h_i_to_j, &truth, size.0, size.1) <= 0.05 * size.0.hypot(size.1)
             {
                 let (a, b) = (
