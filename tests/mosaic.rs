@@ -367,26 +367,25 @@ fn sparus_out_of_flight_order_places_every_frame_and_a_copy_with_its_original() 
     args.extend(paths.iter().map(String::as_str));
     let (ok, _, stderr) = crate::common::mosaicnav_output(&args);
     assert!(ok, "{stderr}");
-    let map: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("map.json")).unwrap()).unwrap();
-    let frames = map["frames"].as_array().unwrap();
+    let map = mosaic::map::MapFile::read(&out).unwrap();
+    let frames = &map.frames;
     assert_eq!(frames.len(), 24);
     let h = |k: usize| -> Homography {
-        let rows = frames[k]["h_frame_to_mosaic"]
-            .as_array()
-            .unwrap_or_else(|| panic!("frame {k} not placed: {}", frames[k]));
-        Homography::from_fn(|r, c| rows[r][c].as_f64().unwrap())
+        let rows = frames[k]
+            .h_frame_to_mosaic
+            .unwrap_or_else(|| panic!("frame {k} not placed: {:?}", frames[k]));
+        mosaic::map::from_rows(&rows)
     };
     let placed = frames
         .iter()
-        .filter(|f| f["h_frame_to_mosaic"].is_array())
+        .filter(|f| f.h_frame_to_mosaic.is_some())
         .count();
     assert_eq!(placed, 24, "every frame placed");
     let apart = mean_corner_error(&h(copy), &h(original), 384.0, 288.0);
     assert!(
         apart <= 0.5,
         "f021 {apart:.2} px from f022 ({})",
-        frames[copy]["status"]
+        frames[copy].status
     );
     let _ = std::fs::remove_dir_all(&out);
 }

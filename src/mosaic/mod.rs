@@ -1857,14 +1857,8 @@ mod auto_pair_tests {
 #[cfg(test)]
 mod recompose_tests {
     use super::*;
-    use crate::geometry::Correspondence;
+    use crate::geometry::{Correspondence, similarity};
     use nalgebra::{Matrix3, Point2};
-
-    /// A similarity: rotation `theta` (radians), scale `s`, translation (tx, ty).
-    fn sim(theta: f64, s: f64, tx: f64, ty: f64) -> Homography {
-        let (c, n) = (s * theta.cos(), s * theta.sin());
-        Matrix3::new(c, -n, tx, n, c, ty, 0.0, 0.0, 1.0)
-    }
 
     /// Matches over a 640 × 480 frame i mapped into frame j by `t`, with a deterministic
     /// ±0.25 px jitter (what subpixel correlation leaves).
@@ -1881,11 +1875,10 @@ mod recompose_tests {
             for gx in 0..10 {
                 let src = Point2::new(32.0 + 64.0 * gx as f64, 30.0 + 60.0 * gy as f64);
                 let d = transfer(t, &src).unwrap();
-                out.push(Correspondence {
+                out.push(Correspondence::new(
                     src,
-                    dst: Point2::new(d.x + jitter(), d.y + jitter()),
-                    weight: 1.0,
-                });
+                    Point2::new(d.x + jitter(), d.y + jitter()),
+                ));
             }
         }
         out
@@ -1894,15 +1887,16 @@ mod recompose_tests {
     /// A 40-frame turning line and a second 5-frame piece, started from poses that a
     /// cascade of perspective-drifting links left (what an 8-parameter chain does over
     /// hundreds of frames): recomposed from similarity fits, every frame of the line lies
-    /// within 1 px (mean corner error; the jitter's least-squares error compounded over 39
-    /// links is a fraction of that) of its true pose relative to the reference, the other
+    /// within 1 px (mean corner error) of its true pose relative to the reference (the
+    /// jitter's fit errors compound along the 39 links: 0.68 px at frame 39 with this
+    /// deterministic jitter, where the start is over 50 px off), the other
     /// piece starts again at the identity at its first frame, and a frame in no pair keeps
     /// its pose.
     #[test]
     fn recomposing_from_similarity_fits_replaces_a_drifted_projective_chain() {
         let n = 46;
         let truth: Vec<Homography> = (0..n)
-            .map(|k| sim(0.01 * k as f64, 1.0, 55.0 * k as f64, 3.0 * k as f64))
+            .map(|k| similarity(1.0, 0.01 * k as f64, 55.0 * k as f64, 3.0 * k as f64))
             .collect();
         let drift = Matrix3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 2e-5, 1e-5, 1.0);
         let mut est = Estimate::new(n);
