@@ -59,8 +59,11 @@ pub fn run(r: RegisterArgs) -> Result<()> {
     let t_ctx = t0.elapsed().as_secs_f64();
     let registrar = Registrar::new(&ctx)?;
     let t_kernels = t0.elapsed().as_secs_f64();
+    // A prior the user gives may carry the perspective of oblique views: kept at the
+    // coarsest level where it explains the matches clearly better than a similarity.
     let mut cfg = RegistrationConfig {
         model: r.model,
+        coarse_fit_after_prior: true,
         ..RegistrationConfig::default()
     };
     cfg.robust.method = r.robust.into();

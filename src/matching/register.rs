@@ -68,6 +68,12 @@ pub struct RegistrationConfig {
     /// costs (2·coarse_radius+1)² / (2·prior_radius+1)² times as much per point (289 / 49
     /// positions for 8 / 3). `None`: always `coarse_radius`.
     pub prior_radius: Option<u32>,
+    /// Where a hypothesis is not a similarity (a projective prior), the coarsest level also
+    /// fits its similarity *after* the hypothesis and keeps that fit where it explains
+    /// clearly more (see `keeps_its_shape`): what oblique views of one floor from different
+    /// headings need. Off by default: a prior's projective part can be wrong too, and on
+    /// nadir or mildly oblique sequences the plain similarity lets the finer levels find it.
+    pub coarse_fit_after_prior: bool,
 }
 
 impl Default for RegistrationConfig {
@@ -89,6 +95,7 @@ impl Default for RegistrationConfig {
             },
             fine_passes: 3,
             prior_radius: None,
+            coarse_fit_after_prior: false,
         }
     }
 }
@@ -826,6 +833,7 @@ impl Registrar {
             cfg,
             finest,
             corr,
+            hypotheses,
             &a_levels,
             &point_counts,
         ))
@@ -1060,12 +1068,14 @@ struct PendingPoint {
 /// Step 3 of [`Registrar::match_level`]: `model` fitted robustly to each hypothesis's
 /// correspondences (the threshold scaled from level pixels to full resolution; LM refinement
 /// only on the finest pass). `None` where too few correspondences or the fit failed.
+#[allow(clippy::too_many_arguments)]
 fn fit_hypotheses(
     level: usize,
     model: MotionModel,
     cfg: &RegistrationConfig,
     finest: bool,
     corr: Vec<Vec<Correspondence>>,
+    hypotheses: &[&Homography],
     a_levels: &[usize],
     point_counts: &[usize],
 ) -> Vec<Option<LevelFit>> {
@@ -1081,7 +1091,15 @@ fn fit_hypotheses(
             continue;
         }
         let t = crate::gpu::profile::start();
-        let fit = fit_robust(model, &c, &robust);
+        let plain = fit_robust(model, &c, &robust);
+        let fit = match hypotheses
+            .get(hi)
+            .copied()
+            .filter(|h| cfg.coarse_fit_after_prior && keeps_its_shape(model, h))
+        {
+            Some(h) => clearly_better(plain, fit_after(model, h, &c, &robust)),
+            None => plain,
+        };
         crate::gpu::profile::add("cpu robust fit", t);
         let fit = match fit {
             Ok(f) => f,
@@ -1105,6 +1123,82 @@ fn fit_hypotheses(
         }));
     }
     out
+}
+
+/// True when `model` is the coarse similarity and `h` lies outside it (a projective or
+/// affine hypothesis: a prior from a tilted survey's estimate, or the join search's placement
+/// of two rectified legs): then the coarse level also fits a similarity *after* `h`
+/// ([`fit_after`]), and keeps it where it is [`clearly_better`] than a similarity in `h`'s
+/// place.
+///
+/// Why: two oblique views of one floor from opposite headings differ by a homography whose
+/// local scale runs from ×0.6 to ×1.7 across their overlap; the best similarity to it is
+/// several coarse pixels off at the overlap's ends, so the true matches failed the coarse
+/// fit even from the exact homography as prior (measured on a 35°-tilted lawnmower: 6 of 11
+/// cross-view pairs with the true prior had no consistent coarse matches, 1 of 11 with the
+/// fit after it). Why not always after: a prior's projective part can be wrong too (a
+/// perturbed or constant-velocity one), and a similarity in its place lets the finer levels
+/// find the true one; kept after `h` everywhere, boat 1→4 from a perturbed prior ended
+/// 1.15 px from the true prior's answer. A similarity hypothesis (the identity,
+/// Fourier–Mellin's candidates, a nadir prior) is fitted only as before: composing with it
+/// changes nothing but rounding.
+fn keeps_its_shape(model: MotionModel, h: &Homography) -> bool {
+    if model != MotionModel::Similarity {
+        return false;
+    }
+    let Some(h) = normalize(h) else { return false };
+    let scale = (h[(0, 0)].abs() + h[(0, 1)].abs() + h[(1, 0)].abs() + h[(1, 1)].abs()).max(1e-12);
+    let non_similar = (h[(0, 0)] - h[(1, 1)]).abs() + (h[(0, 1)] + h[(1, 0)]).abs();
+    // Projective terms are per pixel: 1e-7 / px moves a 2000-px frame's corner by ~0.04 %.
+    non_similar > 1e-6 * scale || h[(2, 0)].abs() + h[(2, 1)].abs() > 1e-7
+}
+
+/// The fit after the hypothesis where the plain one is unreliable or it explains a quarter
+/// more of the matches; the plain fit otherwise.
+fn clearly_better(
+    plain: Result<RobustFit, geometry::GeometryError>,
+    after: Result<RobustFit, geometry::GeometryError>,
+) -> Result<RobustFit, geometry::GeometryError> {
+    match (plain, after) {
+        (Ok(p), Ok(a))
+            if a.is_reliable() && (!p.is_reliable() || a.num_inliers * 4 > p.num_inliers * 5) =>
+        {
+            Ok(a)
+        }
+        (Ok(p), _) => Ok(p),
+        (Err(_), after) => after,
+    }
+}
+
+/// The robust fit of `model` to the matches as a correction after `h`: `model` fitted to
+/// (h(src), dst), then composed with `h`. Inlier flags and RMS are the same matches' (the
+/// residuals are in B's pixels either way).
+fn fit_after(
+    model: MotionModel,
+    h: &Homography,
+    matches: &[Correspondence],
+    robust: &RobustConfig,
+) -> Result<RobustFit, geometry::GeometryError> {
+    let moved: Vec<Correspondence> = matches
+        .iter()
+        .filter_map(|m| {
+            transfer(h, &m.src).map(|src| Correspondence {
+                src,
+                dst: m.dst,
+                weight: m.weight,
+            })
+        })
+        .collect();
+    if moved.len() != matches.len() {
+        // A point on h's line at infinity cannot be a match; fall back to the plain fit.
+        return fit_robust(model, matches, robust);
+    }
+    let mut fit = fit_robust(model, &moved, robust)?;
+    fit.h = normalize(&(fit.h * h)).ok_or_else(|| geometry::GeometryError::Degenerate {
+        model: "similarity after the hypothesis",
+        reason: "the composition has h33 = 0".into(),
+    })?;
+    Ok(fit)
 }
 
 /// How many levels finer than the coarsest a registration may start when nothing registers
