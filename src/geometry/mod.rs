@@ -12,7 +12,8 @@
 //! * randomness comes from the seeded [`crate::rng::SplitMix64`], so results are
 //!   reproducible.
 //!
-//! Submodules: `camera` (the calibrated camera over the floor), `calibration` (its files:
+//! Submodules: `camera` (the calibrated camera over the floor), `nadir` (a survey's tilt
+//! read off its homographies, and the view straight down), `calibration` (its files:
 //! JSON, ROS camera_info YAML, OpenCV YAML/XML), `model` (motion models, correspondences), `transform`
 //! (transfer, normalization, constructors, checks), `fit` (least squares),
 //! `refine` (LM), `robust` (RANSAC / MSAC / LMedS), `error`.
@@ -26,6 +27,7 @@ pub mod camera;
 mod error;
 mod fit;
 mod model;
+pub mod nadir;
 mod refine;
 mod robust;
 mod transform;
