@@ -2,6 +2,8 @@
 //! through known homographies, with sensor noise, so registration errors accumulate along the
 //! chain and global alignment has something to remove.
 
+use std::path::PathBuf;
+
 use mosaicnav::geometry::camera::{CameraPose, Intrinsics};
 use mosaicnav::geometry::{Homography, MotionModel, mean_corner_error, similarity, transfer};
 use mosaicnav::matching::Registrar;
@@ -881,7 +883,17 @@ fn corner_errors_after_global_homography(
     est: &[Option<Homography>],
     truth: &[Homography],
 ) -> Vec<f64> {
-    let corners = mosaicnav::geometry::image_corners(W as f64, H as f64);
+    corner_errors_after_global_homography_of(est, truth, W as f64, H as f64)
+}
+
+/// [`corner_errors_after_global_homography`] for frames of `w × h` pixels.
+fn corner_errors_after_global_homography_of(
+    est: &[Option<Homography>],
+    truth: &[Homography],
+    w: f64,
+    h: f64,
+) -> Vec<f64> {
+    let corners = mosaicnav::geometry::image_corners(w, h);
     let mut corr = Vec::new();
     for (e, t) in est.iter().zip(truth) {
         let Some(e) = e else { continue };
@@ -1321,4 +1333,146 @@ fn a_tilted_straight_line_under_the_homography_comes_out_straight_and_of_the_tru
             "{ew:.0} × {eh:.0} vs {tw:.0} × {th:.0}"
         );
     }
+}
+
+/// A simulated lawnmower (`mosaicnav survey`: 4 legs over a 8 × 8 m floor at 2 m, 60 %
+/// forward overlap, lamp, vignetting and noise, the algae held still) flown by a camera
+/// tilted `tilt_deg` forward, 320 × 240: the survey's folder, its frames in order and their
+/// true frame → world homographies.
+fn tilted_survey(name: &str, seed: u64, tilt_deg: f64) -> (PathBuf, Vec<String>, Vec<Homography>) {
+    let dir = crate::common::scratch(name);
+    let (seed, tilt) = (seed.to_string(), tilt_deg.to_string());
+    let d = dir.display().to_string();
+    let args = [
+        "survey",
+        "--seed",
+        &seed,
+        "--world-size",
+        "1600x1600",
+        "--pattern",
+        "lawnmower",
+        "--tilt",
+        &tilt,
+        "--size",
+        "320x240",
+        "--altitude",
+        "2",
+        "--forward-overlap",
+        "0.6",
+        "--sway",
+        "0",
+        "--out",
+        &d,
+    ];
+    let (ok, _, stderr) = crate::common::mosaicnav_output(&args);
+    assert!(ok, "{args:?}: {stderr}");
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let (mut paths, mut homographies) = (Vec::new(), Vec::new());
+    for f in truth["frames"].as_array().expect("frames") {
+        paths.push(
+            dir.join(f["path"].as_str().expect("path"))
+                .display()
+                .to_string(),
+        );
+        let rows = f["h_frame_to_world"].as_array().expect("rows");
+        homographies.push(Homography::from_fn(|i, j| {
+            rows[i][j].as_f64().expect("number")
+        }));
+    }
+    (dir, paths, homographies)
+}
+
+/// Issue 18 (a tilted lawnmower's legs did not join): a camera tilted 25° forward sees the
+/// next leg's floor from the other side after each 180° turn, in perspective. The join search
+/// now renders its patches as seen straight down (the tilt read off the chain's own poses),
+/// and the mosaic, which the reference frame's grid cannot hold (the legs flown the other way
+/// blow up towards its horizon), is drawn on that view instead of being estimated again as a
+/// similarity. Before: 6 of 31 frames in the map, 5 components. Now every frame, one map,
+/// within the issue's bounds against the truth; and the tilt it reports is the survey's.
+#[test]
+fn a_forward_tilted_lawnmower_is_one_map_seen_straight_down() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey("tilted-lawnmower", 7, 25.0);
+    assert_eq!(paths.len(), 31, "the survey's frames");
+    let out = dir.join("map");
+    let o = out.display().to_string();
+    let mut args = vec!["build", "--out", o.as_str(), "--json"];
+    args.extend(paths.iter().map(String::as_str));
+    let (ok, stdout, stderr) = crate::common::mosaicnav_output(&args);
+    assert!(ok, "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).expect("--json");
+    let map = mosaic::map::MapFile::read(&out).unwrap();
+    let est: Vec<Option<Homography>> = map
+        .frames
+        .iter()
+        .map(|f| f.h_frame_to_mosaic.as_ref().map(mosaic::map::from_rows))
+        .collect();
+    let placed = est.iter().filter(|h| h.is_some()).count();
+    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
+    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    let seen = &summary["model_selection"]["seen_straight_down"];
+    eprintln!(
+        "tilted 25° lawnmower: {placed} of {} frames placed, {} components, model {}, seen \
+         straight down {seen}, corner error median {med:.3} px, max {max:.3} px",
+        est.len(),
+        summary["components"],
+        summary["model"]
+    );
+    assert_eq!(placed, 31, "every frame placed");
+    assert_eq!(summary["components"], 1);
+    assert_eq!(summary["model"], "homography");
+    // The chain's poses are exact views of a plane: the tilt they give is the survey's to
+    // the pose search's last step and the registrations' noise (measured 24.98°).
+    let tilt = seen["tilt_deg"].as_f64().expect("drawn seen straight down");
+    assert!((tilt - 25.0).abs() < 1.0, "tilt {tilt:.2}°");
+    // The issue's bounds.
+    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
+    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `register --prior` on views of one floor from a 35°-tilted camera flown on headings 90°
+/// and more apart (the frames of a lawnmower's turn against the next legs): from the true
+/// homography as prior each pair registers to within 1 px of it over their overlap. The
+/// coarsest level used to fit a similarity in the prior's place, which is several coarse
+/// pixels off such a pair's perspective at the overlap's ends: these three failed with
+/// "no starting hypothesis found consistent matches".
+#[test]
+fn oblique_views_from_different_headings_register_from_their_true_prior() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey("tilted-pairs", 7, 35.0);
+    let mut compared = 0;
+    for (i, j) in [(8, 17), (6, 21), (15, 28)] {
+        let h = truth[j].try_inverse().unwrap() * truth[i];
+        let h = h / h[(2, 2)];
+        let prior: Vec<String> = h.transpose().iter().map(|v| format!("{v:.12e}")).collect();
+        let prior = format!("--prior={}", prior.join(","));
+        let args = ["register", &paths[i], &paths[j], &prior, "--json"];
+        let (ok, stdout, stderr) = crate::common::mosaicnav_output(&args);
+        assert!(ok, "{i}→{j}: {stderr}");
+        let r: serde_json::Value = serde_json::from_str(&stdout).expect("--json");
+        let rows = r["h"].as_array().expect("h");
+        let got = Homography::from_fn(|a, b| rows[a][b].as_f64().expect("number"));
+        // Over frame i's pixels that land in frame j (a grid), where the matches are.
+        let mut worst: f64 = 0.0;
+        for gy in 0..=12 {
+            for gx in 0..=16 {
+                let p = nalgebra::Point2::new(f64::from(gx) * 20.0, f64::from(gy) * 20.0);
+                let Some(t) = transfer(&h, &p) else { continue };
+                if !(0.0..=320.0).contains(&t.x) || !(0.0..=240.0).contains(&t.y) {
+                    continue;
+                }
+                worst = worst.max((transfer(&got, &p).unwrap() - t).norm());
+            }
+        }
+        eprintln!(
+            "tilted 35°, {i}→{j}: {} inliers, {worst:.3} px from the truth at worst",
+            r["inliers"]
+        );
+        assert!(worst <= 1.0, "{i}→{j}: {worst:.3} px from the truth");
+        compared += 1;
+    }
+    assert_eq!(compared, 3);
+    let _ = std::fs::remove_dir_all(&dir);
 }

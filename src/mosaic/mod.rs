@@ -33,7 +33,13 @@
 //!    correlations each, not the square of its length.
 //!    Surveys that do not overlap stay apart (nothing joins without a verified registration
 //!    that agrees with the search). Frames that cannot be placed (no texture, no overlap
-//!    found) are reported with the reason.
+//!    found) are reported with the reason. Before the search, the chain's poses are asked
+//!    whether the camera is tilted ([`nadir::nadir_view`], with the configured camera or
+//!    the documented default): if so the pieces are rendered as seen straight down (legs
+//!    flown in opposite directions then meet by a rotation and a shift, not a perspective
+//!    the search cannot place), and every registration from here on keeps its prior's
+//!    perspective at the coarsest level where that explains clearly more
+//!    ([`crate::matching::register::RegistrationConfig::coarse_fit_after_prior`]).
 //!
 //!    The reference (`Estimate::reference`): the first frame of the largest component.
 //!    Model choice (`Estimate::choose_model`, by [`model_choice`], with
@@ -67,7 +73,9 @@
 //!
 //! The mosaic frame is the reference frame's pixel grid (the first frame of the largest
 //! component; only that component is placed), or with the final stage the floor's (world X,
-//! Y in metres / metres per pixel).
+//! Y in metres / metres per pixel). Under `auto`, a homography mosaic that the reference
+//! frame's grid cannot hold (a tilted camera's legs flown the other way blow up towards its
+//! horizon) is drawn on the floor seen straight down instead (`seen_straight_down`).
 //!
 //! After the geometry: [`render`] warps and blends the frames on the GPU into a tiled canvas
 //! (illumination corrected, with the valid-region mask), and [`build`] runs the whole
@@ -93,6 +101,7 @@ pub mod xyz;
 use std::collections::{HashMap, HashSet};
 
 use crate::geometry::camera::{CameraPose, Intrinsics};
+use crate::geometry::nadir;
 use crate::geometry::{Homography, MotionModel, mean_corner_error, normalize, transfer};
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
@@ -625,6 +634,8 @@ pub fn estimate(
 /// believable ([`model_choice::implausible_footprint`]), the geometry is estimated again
 /// as `--model similarity` would: every pair registered with the similarity, whose four
 /// parameters such pairs do constrain. The selection records the model set aside and why.
+/// Before that, a homography mosaic of a tilted camera is tried on the floor seen straight
+/// down ([`seen_straight_down`]): its footprints are then believable, and its pairs kept.
 pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     ctx: &GpuContext,
     registrar: &Registrar,
@@ -649,6 +660,9 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     ) else {
         return Ok(geometry);
     };
+    if let Some(seen_down) = seen_straight_down(&geometry, cfg, &why) {
+        return Ok(seen_down);
+    }
     let fixed = MosaicConfig {
         auto_model: false,
         model: MotionModel::Similarity,
@@ -665,6 +679,70 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     }
     again.model_selection = selection;
     Ok(again)
+}
+
+/// A homography mosaic whose reference frame's grid cannot hold it (`why`), drawn instead on
+/// the floor as the camera would see it straight down ([`nadir::nadir_view`], with the
+/// calibration or the documented default camera): `None` unless the mosaic is a homography
+/// one without the final stage, its poses say the camera is tilted, and every footprint is
+/// believable on that plane.
+///
+/// Why: a camera tilted 35° forward flies a lawnmower's next leg facing the other way, and
+/// the reference frame's grid sees those frames from behind its own horizon (a footprint 22
+/// times the frame's area, measured), so the mosaic was disbelieved and estimated again as
+/// a similarity, which cannot fit oblique views (7 px RMS there) and dropped the legs. Seen
+/// straight down, every frame's footprint is its view of the floor: believable, and the
+/// pairs' homographies are kept. The map is then the floor's up to the default camera's
+/// error when uncalibrated: a calibration (`--calib`, `--altitude`) gives the metric one.
+fn seen_straight_down(
+    geometry: &MosaicGeometry,
+    cfg: &MosaicConfig,
+    why: &str,
+) -> Option<MosaicGeometry> {
+    if geometry.metric.is_some() || geometry.model != MotionModel::Projective {
+        return None;
+    }
+    let camera = cfg
+        .camera
+        .or_else(|| Intrinsics::with_size(geometry.width as u32, geometry.height as u32).ok())?;
+    let registered = |f: &FrameGeometry| {
+        (f.status == FrameStatus::Registered)
+            .then_some(f.h_frame_to_mosaic)
+            .flatten()
+    };
+    let poses: Vec<Homography> = geometry.frames.iter().filter_map(registered).collect();
+    let view = nadir::nadir_view(&camera, &poses)?;
+    let mut seen = geometry.clone();
+    for f in &mut seen.frames {
+        f.h_frame_to_mosaic = f.h_frame_to_mosaic.and_then(|h| normalize(&(view.h * h)));
+    }
+    for h in seen.sequential.iter_mut().flatten() {
+        if let Some(moved) = normalize(&(view.h * *h)) {
+            *h = moved;
+        }
+    }
+    let in_mosaic = seen
+        .frames
+        .iter()
+        .enumerate()
+        .filter_map(|(k, f)| registered(f).map(|h| (k, h)));
+    if let Some(still) =
+        model_choice::implausible_footprint(in_mosaic, seen.width as f64, seen.height as f64)
+    {
+        log::debug!(
+            "seen straight down (tilt {:.1}°) the mosaic is still not believable: {still}",
+            view.tilt_deg
+        );
+        return None;
+    }
+    if let Some(sel) = seen.model_selection.as_mut() {
+        sel.seen_straight_down = Some(model_choice::SeenStraightDown {
+            tilt_deg: view.tilt_deg,
+            azimuth_deg: view.azimuth_deg,
+            why: why.to_string(),
+        });
+    }
+    Some(seen)
 }
 
 /// One estimate of the geometry, the stages in order.
@@ -703,7 +781,21 @@ fn estimate_once<F: FrameSource + ?Sized>(
     // 1. Sequential stage, then the join search and the model choice.
     let chain = stage.sequential(&mut est, &mut prepared, cfg, &reg_cfg)?;
     let sequential = est.h_to.clone();
-    let seq_group = stage.join(&mut est, &mut prepared, &chain.thumbs, &reg_cfg)?;
+    // A tilted camera (read off the chain's poses): the join search looks at the floor
+    // straight down, and the registrations from here on keep their priors' perspective at
+    // the coarsest level (`RegistrationConfig::coarse_fit_after_prior`).
+    let tilt = cfg
+        .camera
+        .or_else(|| Intrinsics::with_size(width0 as u32, height0 as u32).ok())
+        .and_then(|c| nadir::nadir_view(&c, est.h_to.iter().flatten()));
+    reg_cfg.coarse_fit_after_prior = tilt.is_some();
+    let seq_group = stage.join(
+        &mut est,
+        &mut prepared,
+        &chain.thumbs,
+        &reg_cfg,
+        tilt.map(|t| t.h).as_ref(),
+    )?;
     stage.adopt_identical(&mut est, &chain.content);
     est.place_duplicates();
     let reference = est.reference(chain.first_frame)?;
@@ -1228,12 +1320,16 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
     /// by the search's placements and verified by full registration. Unregistered frames'
     /// reasons say why the search could not place them. Returns each frame's group before
     /// the joins (what topology tells cross-component pairs by).
+    ///
+    /// `rectifier`: a tilted survey's view straight down ([`nadir::nadir_view`]), which the
+    /// search renders its patches in.
     fn join(
         &self,
         est: &mut Estimate,
         prepared: &mut PreparedCache,
         thumbs: &[Option<search::Thumb>],
         reg_cfg: &RegistrationConfig,
+        rectifier: Option<&Homography>,
     ) -> Result<Vec<Option<usize>>, MosaicError> {
         let (w, h) = (self.w, self.h);
         let n = est.status.len();
@@ -1257,7 +1353,8 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             };
             // Where the groups meet in time, then, with the poses those joins gave, a sweep
             // over the joined groups' patches (search.rs's module doc, 5).
-            if let Some(search) = search::Search::new(thumbs, &group, &est.h_to, (w, h)) {
+            if let Some(search) = search::Search::new(thumbs, &group, &est.h_to, (w, h), rectifier)
+            {
                 let mut groups = std::mem::take(&mut joiner.groups);
                 search.join_where_groups_meet_in_time(&mut groups, |cand, groups| {
                     joiner.verify(self, est, prepared, reg_cfg, &group, cand, groups)
@@ -1268,7 +1365,8 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             let mut groups = std::mem::take(&mut joiner.groups);
             let joined: Vec<Option<usize>> =
                 group.iter().map(|g| g.map(|g| groups.find(g))).collect();
-            if let Some(search) = search::Search::new(thumbs, &joined, &est.h_to, (w, h)) {
+            if let Some(search) = search::Search::new(thumbs, &joined, &est.h_to, (w, h), rectifier)
+            {
                 search.join_by_sweep(&mut groups, self.progress, |cand, groups| {
                     joiner.verify(self, est, prepared, reg_cfg, &group, cand, groups)
                 });

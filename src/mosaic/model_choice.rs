@@ -88,6 +88,23 @@ pub struct ModelSelection {
     /// `chosen` is then the similarity, the chain registered again with it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rejected: Vec<RejectedModel>,
+    /// When the chosen homography mosaic did not fit the reference frame's grid and is
+    /// drawn on the floor seen straight down instead (a tilted camera; see
+    /// `mosaic::seen_straight_down`): the tilt read off the poses and why.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seen_straight_down: Option<SeenStraightDown>,
+}
+
+/// A homography mosaic drawn on the floor seen straight down rather than in the reference
+/// frame's grid.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SeenStraightDown {
+    /// The camera's tilt from nadir that the aligned poses say, degrees.
+    pub tilt_deg: f64,
+    /// The tilt axis' direction in the image, degrees from its x axis.
+    pub azimuth_deg: f64,
+    /// What was wrong with the reference frame's grid.
+    pub why: String,
 }
 
 /// A model set aside after its alignment, and why.
@@ -296,6 +313,7 @@ pub fn choose(pairs: &[PairMatches]) -> Option<(MotionModel, ModelSelection)> {
             matches,
             scores,
             rejected: Vec::new(),
+            seen_straight_down: None,
         },
     ))
 }

@@ -47,6 +47,13 @@
 //!    patch pairs per break, linear in the dive; groups that truly stay apart (two disjoint
 //!    patches of floor, a shuffled folder) cost the full sweep between them.
 //!
+//! A tilted camera (forward-looking, as many ROVs fly) sees a lawnmower's next leg from the
+//! other side, in perspective: no rotation and shift places those patches. The caller then
+//! passes the view straight down ([`crate::geometry::nadir`], read off the chain's own
+//! poses), and every frame's pose is composed with it before its patch is rendered, so the
+//! patches are all seen from above and differ by a similarity again; the candidates' priors
+//! come out as the full homographies between the frames.
+//!
 //! Scale is not searched: frames of one survey are within a few per cent of one altitude
 //! (the registration's verification takes the rest). Cost: per pair of patches
 //! `360 / COARSE_STEP_DEG` rotations × two FFTs of about (patch side)² points, and about
@@ -764,15 +771,25 @@ pub struct SearchCost {
 impl Search {
     /// The search over frames `group[k]` (`None`: takes no part) posed by `h_in_group[k]`
     /// (frame → the group's pixels, from the chain; `None` for a lone frame, its own), frames
-    /// of `w × h` pixels; `None` when fewer than two groups have a thumbnail.
+    /// of `w × h` pixels, rendered through `rectifier` (frame pixels → the same camera's
+    /// view straight down) when the survey is tilted; `None` when fewer than two groups have
+    /// a thumbnail.
     pub fn new(
         thumbs: &[Option<Thumb>],
         group: &[Option<usize>],
         h_in_group: &[Option<Homography>],
         (w, h): (f64, f64),
+        rectifier: Option<&Homography>,
     ) -> Option<Self> {
         let factor = thumbs.iter().flatten().map(|t| t.factor).next()?;
-        let pieces = pieces(thumbs, group, h_in_group);
+        let mut pieces = pieces(thumbs, group, h_in_group);
+        if let Some(m) = rectifier {
+            for (_, list) in &mut pieces {
+                for (_, pose) in list.iter_mut() {
+                    *pose = m * *pose;
+                }
+            }
+        }
         let patches: Vec<Patch> = par_map(&pieces, |(g, list)| {
             render_patch(*g, list.clone(), thumbs, factor)
         })
@@ -991,8 +1008,10 @@ pub fn rank(
     group: &[Option<usize>],
     h_in_group: &[Option<Homography>],
     frame_size: (f64, f64),
+    rectifier: Option<&Homography>,
 ) -> Vec<Candidate> {
-    Search::new(thumbs, group, h_in_group, frame_size).map_or_else(Vec::new, |s| s.rank_all())
+    Search::new(thumbs, group, h_in_group, frame_size, rectifier)
+        .map_or_else(Vec::new, |s| s.rank_all())
 }
 
 /// Union–find over group labels, for the joins.
@@ -1069,7 +1088,7 @@ mod tests {
                 Some(first.try_inverse().unwrap() * frames[k])
             })
             .collect();
-        let ranked = rank(&thumbs, &group, &in_group, (w as f64, h as f64));
+        let ranked = rank(&thumbs, &group, &in_group, (w as f64, h as f64), None);
         let best = ranked.first().expect("the legs' overlap is a candidate");
         let truth = frames[best.j].try_inverse().unwrap() * frames[best.i];
         // The registration's prior: within 10 px (mean corner distance), which its coarse
@@ -1085,7 +1104,7 @@ mod tests {
         for (k, p) in frames.iter().enumerate().skip(3) {
             other[k] = thumbnail(&render_view(6, p, w, h, 1));
         }
-        let unrelated = rank(&other, &group, &in_group, (w as f64, h as f64));
+        let unrelated = rank(&other, &group, &in_group, (w as f64, h as f64), None);
         assert!(
             unrelated.is_empty(),
             "z {:.1} for unrelated floors",
@@ -1155,7 +1174,7 @@ mod tests {
             true
         };
         let mut groups = Groups::default();
-        let first = Search::new(&thumbs, &group, &in_group(&group), size).unwrap();
+        let first = Search::new(&thumbs, &group, &in_group(&group), size, None).unwrap();
         let met = first.join_where_groups_meet_in_time(&mut groups, &mut verify);
         // Four breaks (three turns and the stray), each the two patches either side of it
         // times the two on the other side: at most 4 pairs a break.
@@ -1163,7 +1182,7 @@ mod tests {
         let joined: Vec<Option<usize>> = group.iter().map(|g| g.map(|g| groups.find(g))).collect();
         let legs: HashSet<usize> = joined[..40].iter().flatten().copied().collect();
         assert_eq!(legs.len(), 1, "the legs are not joined by their turns");
-        let second = Search::new(&thumbs, &joined, &in_group(&joined), size).unwrap();
+        let second = Search::new(&thumbs, &joined, &in_group(&joined), size, None).unwrap();
         let swept = second.join_by_sweep(&mut groups, &crate::progress::Quiet, &mut verify);
         // The survey's 5 patches against the stray's one, and nothing else.
         assert_eq!(swept.correlated, 5, "{swept:?}");
