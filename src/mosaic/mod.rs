@@ -713,8 +713,11 @@ fn seen_straight_down(
     let poses: Vec<Homography> = geometry.frames.iter().filter_map(registered).collect();
     let view = nadir::nadir_view(&camera, &poses)?;
     let mut seen = geometry.clone();
+    // A frame the view sends to its line at infinity cannot be drawn on it: keep the grid.
     for f in &mut seen.frames {
-        f.h_frame_to_mosaic = f.h_frame_to_mosaic.and_then(|h| normalize(&(view.h * h)));
+        if let Some(h) = f.h_frame_to_mosaic {
+            f.h_frame_to_mosaic = Some(normalize(&(view.h * h))?);
+        }
     }
     for h in seen.sequential.iter_mut().flatten() {
         if let Some(moved) = normalize(&(view.h * *h)) {
