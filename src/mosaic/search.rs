@@ -131,8 +131,9 @@ pub struct Candidate {
     pub j: usize,
     /// The placement's evidence `z` (see the module doc): the rank.
     pub score: f64,
-    /// The placement's similarity, frame i's pixels → frame j's: the prior of the
-    /// verification.
+    /// The placement, frame i's pixels → frame j's: the prior of the verification. A
+    /// similarity composed with the chain's poses, and for a tilted survey with the view
+    /// straight down, so then a full homography.
     pub h_i_to_j: Homography,
 }
 
