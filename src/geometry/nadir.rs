@@ -85,17 +85,18 @@ fn rotation_to_nadir(camera: &Intrinsics, tilt: f64, azimuth: f64) -> Homography
     k * Rotation3::from_axis_angle(&axis, tilt).matrix() * k_inv
 }
 
-/// How far `m · h · m⁻¹` is from a similarity, in normalised camera coordinates: the 2 × 2
-/// part's departure from a scaled rotation and the projective row, both relative to the
-/// scale. `None` where the product is singular.
-fn view_residual(
-    camera: &Intrinsics,
-    m: &Homography,
-    m_inv: &Homography,
-    h: &Homography,
-) -> Option<[f64; 4]> {
+/// `m · h · m⁻¹` seen in normalised camera coordinates is `left · h · right`, with
+/// `left = K⁻¹ m` and `right = m⁻¹ K`: made once per tilt, not per pose.
+fn conjugators(camera: &Intrinsics, m: &Homography) -> Option<(Homography, Homography)> {
     let (k, k_inv) = k_matrix(camera);
-    let n = k_inv * m * h * m_inv * k;
+    Some((k_inv * m, m.try_inverse()? * k))
+}
+
+/// How far `left · h · right` ([`conjugators`]) is from a similarity: the 2 × 2 part's
+/// departure from a scaled rotation and the projective row, both relative to the scale.
+/// `None` where the product is singular.
+fn view_residual(left: &Homography, right: &Homography, h: &Homography) -> Option<[f64; 4]> {
+    let n = left * h * right;
     if !(n[(2, 2)].abs() > 1e-12) {
         return None;
     }
@@ -139,7 +140,7 @@ pub fn nadir_view<'a>(
     let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]];
     let cost = |tilt: f64, azimuth: f64| -> f64 {
         let m = rotation_to_nadir(camera, tilt, azimuth);
-        let Some(m_inv) = m.try_inverse() else {
+        let Some((left, right)) = conjugators(camera, &m) else {
             return f64::INFINITY;
         };
         let below_horizon = corners
@@ -151,7 +152,7 @@ pub fn nadir_view<'a>(
         poses
             .iter()
             .map(|p| {
-                let e2 = view_residual(camera, &m, &m_inv, p).map_or(1e6, |r| {
+                let e2 = view_residual(&left, &right, p).map_or(1e6, |r| {
                     r.iter().map(|v| v * v).sum::<f64>() / (COST_SCALE * COST_SCALE)
                 });
                 e2.ln_1p()
@@ -266,9 +267,9 @@ mod tests {
             );
             // Seen straight down, every pose is a similarity (to the residual's scale of
             // relative departure, 1e-3 = 0.1 %).
-            let m_inv = view.h.try_inverse().unwrap();
+            let (left, right) = conjugators(&camera, &view.h).unwrap();
             for (k, p) in poses.iter().enumerate() {
-                let r = view_residual(&camera, &view.h, &m_inv, p).unwrap();
+                let r = view_residual(&left, &right, p).unwrap();
                 let e = r.iter().map(|v| v * v).sum::<f64>().sqrt();
                 assert!(e < 1e-3, "tilt {tilt}°, frame {k}: {r:?}");
             }

@@ -1190,8 +1190,12 @@ fn fit_after(
         })
         .collect();
     if moved.len() != matches.len() {
-        // A point on h's line at infinity cannot be a match; fall back to the plain fit.
-        return fit_robust(model, matches, robust);
+        // A point on h's line at infinity cannot be a match: no fit after h (the plain one,
+        // already made, stands).
+        return Err(geometry::GeometryError::Degenerate {
+            model: "similarity after the hypothesis",
+            reason: "a match lies on the hypothesis' line at infinity".into(),
+        });
     }
     let mut fit = fit_robust(model, &moved, robust)?;
     fit.h = normalize(&(fit.h * h)).ok_or_else(|| geometry::GeometryError::Degenerate {

@@ -681,6 +681,13 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     Ok(again)
 }
 
+/// The camera the tilt is read with: the configured one, else the documented default for
+/// frames of `width × height` (`None` only for a frame size no camera can have).
+fn survey_camera(cfg: &MosaicConfig, width: usize, height: usize) -> Option<Intrinsics> {
+    cfg.camera
+        .or_else(|| Intrinsics::with_size(width as u32, height as u32).ok())
+}
+
 /// A homography mosaic whose reference frame's grid cannot hold it (`why`), drawn instead on
 /// the floor as the camera would see it straight down ([`nadir::nadir_view`], with the
 /// calibration or the documented default camera): `None` unless the mosaic is a homography
@@ -702,9 +709,7 @@ fn seen_straight_down(
     if geometry.metric.is_some() || geometry.model != MotionModel::Projective {
         return None;
     }
-    let camera = cfg
-        .camera
-        .or_else(|| Intrinsics::with_size(geometry.width as u32, geometry.height as u32).ok())?;
+    let camera = survey_camera(cfg, geometry.width, geometry.height)?;
     let registered = |f: &FrameGeometry| {
         (f.status == FrameStatus::Registered)
             .then_some(f.h_frame_to_mosaic)
@@ -787,9 +792,7 @@ fn estimate_once<F: FrameSource + ?Sized>(
     // A tilted camera (read off the chain's poses): the join search looks at the floor
     // straight down, and the registrations from here on keep their priors' perspective at
     // the coarsest level (`RegistrationConfig::coarse_fit_after_prior`).
-    let tilt = cfg
-        .camera
-        .or_else(|| Intrinsics::with_size(width0 as u32, height0 as u32).ok())
+    let tilt = survey_camera(cfg, width0, height0)
         .and_then(|c| nadir::nadir_view(&c, est.h_to.iter().flatten()));
     reg_cfg.coarse_fit_after_prior = tilt.is_some();
     let seq_group = stage.join(
@@ -1312,7 +1315,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
     fn adopt_identical(&self, est: &mut Estimate, content: &[Option<u64>]) {
         est.adopt_identical(content, |a, b| {
             match (self.frames.load(a), self.frames.load(b)) {
-                (Ok(x), Ok(y)) => x.data == y.data && (x.width, x.height) == (y.width, y.height),
+                (Ok(x), Ok(y)) => x == y,
                 _ => false,
             }
         });
