@@ -1134,9 +1134,9 @@ fn fit_hypotheses(
 /// Why: two oblique views of one floor from opposite headings differ by a homography whose
 /// local scale runs from ×0.6 to ×1.7 across their overlap; the best similarity to it is
 /// several coarse pixels off at the overlap's ends, so the true matches failed the coarse
-/// fit even from the exact homography as prior (measured on a 35°-tilted lawnmower: 6 of 11
-/// cross-view pairs with the true prior had no consistent coarse matches, 1 of 11 with the
-/// fit after it). Why not always after: a prior's projective part can be wrong too (a
+/// fit even from the exact homography as prior (measured on a 35°-tilted lawnmower: of 9
+/// cross-view pairs registered from their true homography, 6 failed, 5 of them with no
+/// consistent coarse matches; with the fit after it, 1 did). Why not always after: a prior's projective part can be wrong too (a
 /// perturbed or constant-velocity one), and a similarity in its place lets the finer levels
 /// find the true one; kept after `h` everywhere, boat 1→4 from a perturbed prior ended
 /// 1.15 px from the true prior's answer. A similarity hypothesis (the identity,
