@@ -23,8 +23,8 @@
 
 use nalgebra::{Rotation3, Unit, Vector3};
 
-use super::Homography;
 use super::camera::Intrinsics;
+use super::{Correspondence, Homography, MotionModel, fit_model, transfer};
 
 /// Largest tilt from nadir considered, degrees: past it a 56° camera's far edge looks more
 /// than 80° from straight down, where the floor is a sliver of pixels.
@@ -205,22 +205,150 @@ pub fn nadir_view<'a>(
     if !(tilt.to_degrees() >= MIN_TILT_DEG && c.is_finite() && c <= MAX_COST_SHARE * nadir) {
         return None;
     }
-    let m = rotation_to_nadir(camera, tilt, azimuth);
-    // Unit area scale at the frame's centre: the map keeps the resolution of its middle.
-    let centre = Vector3::new(camera.cx, camera.cy, 1.0);
-    let z = (m * centre).z;
-    let j = m / z - (m * centre) * (m.row(2) / (z * z));
-    let det = (j[(0, 0)] * j[(1, 1)] - j[(0, 1)] * j[(1, 0)]).abs();
-    let scale = if det > 1e-12 && det.is_finite() {
-        1.0 / det.sqrt()
-    } else {
-        1.0
+    Some(NadirView::at(camera, tilt, azimuth))
+}
+
+impl NadirView {
+    /// The view of `camera` tilted `tilt` (radians) about the image-plane axis at `azimuth`
+    /// (radians), scaled to unit area at the frame's centre: the map keeps the resolution
+    /// of its middle.
+    pub fn at(camera: &Intrinsics, tilt: f64, azimuth: f64) -> Self {
+        let m = rotation_to_nadir(camera, tilt, azimuth);
+        let centre = Vector3::new(camera.cx, camera.cy, 1.0);
+        let z = (m * centre).z;
+        let j = m / z - (m * centre) * (m.row(2) / (z * z));
+        let det = (j[(0, 0)] * j[(1, 1)] - j[(0, 1)] * j[(1, 0)]).abs();
+        let scale = if det > 1e-12 && det.is_finite() {
+            1.0 / det.sqrt()
+        } else {
+            1.0
+        };
+        NadirView {
+            h: Homography::new(scale, 0.0, 0.0, 0.0, scale, 0.0, 0.0, 0.0, 1.0) * m,
+            tilt_deg: tilt.to_degrees(),
+            azimuth_deg: azimuth.to_degrees().rem_euclid(360.0),
+        }
+    }
+}
+
+/// The frame-to-frame homography of a pair seen straight down through `view` (frame pixels
+/// → the view's): `view⁻¹ · S · view`, `S` the least-squares similarity between the
+/// matches as the view sees them. `None` where the view sends a match to infinity or the
+/// fit is degenerate.
+///
+/// Why a similarity there: a camera fixed to a level vehicle at one tilt sees the floor
+/// from every place and heading through the same `view`, so two of its frames differ,
+/// seen straight down, by a rotation, a shift and (with the altitude) a scale: four
+/// parameters per pair where a homography has eight, which a pair whose matches crowd into
+/// one corner of the overlap cannot pin down (the far side of the overlap is then
+/// extrapolated, tens of pixels off).
+pub fn similarity_seen_down(view: &Homography, m: &[Correspondence]) -> Option<Homography> {
+    let seen: Vec<Correspondence> = m
+        .iter()
+        .map(|c| {
+            Some(Correspondence {
+                src: transfer(view, &c.src)?,
+                dst: transfer(view, &c.dst)?,
+                weight: c.weight,
+            })
+        })
+        .collect::<Option<_>>()?;
+    let s = fit_model(MotionModel::Similarity, &seen).ok()?;
+    let back = view.try_inverse()? * s * view;
+    (back[(2, 2)].abs() > 1e-12).then(|| back / back[(2, 2)])
+}
+
+/// Scale of [`refine_on_matches`]' robust cost, pixels: match noise is a tenth of a pixel
+/// to a pixel, and a match several pixels off is a wrong one (or moving texture).
+const MATCH_SCALE_PX: f64 = 1.0;
+/// At most this many matches of a pair enter [`refine_on_matches`]' cost (evenly spaced in
+/// their order): a similarity's four parameters are fixed by far fewer.
+const REFINE_MATCHES_PER_PAIR: usize = 64;
+
+/// `start`'s tilt and azimuth refined on the matches of verified pairs (frame pixels, `src`
+/// in one frame and `dst` in the other): the view under which each pair's matches are best
+/// explained by [`similarity_seen_down`], by their transfer error in the second frame
+/// (Cauchy cost, [`MATCH_SCALE_PX`]), from a pattern search around `start`.
+///
+/// Why: the chain's composed poses carry each link's error (on a swaying-algae survey the
+/// poses said 28.1° of a 30° tilt), and a view a degree or two off leaves a pair seen from
+/// opposite headings pixels off at the frame's edges; the matches are the measurement
+/// itself.
+pub fn refine_on_matches(
+    camera: &Intrinsics,
+    start: &NadirView,
+    pairs: &[&[Correspondence]],
+) -> NadirView {
+    let sampled: Vec<Vec<Correspondence>> = pairs
+        .iter()
+        .filter(|m| m.len() >= 2 * MotionModel::Similarity.min_samples())
+        .map(|m| {
+            let step = m.len().div_ceil(REFINE_MATCHES_PER_PAIR).max(1);
+            m.iter().step_by(step).copied().collect()
+        })
+        .collect();
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]];
+    let cost = |tilt: f64, azimuth: f64| -> f64 {
+        let view = NadirView::at(camera, tilt, azimuth);
+        let below_horizon = corners
+            .iter()
+            .all(|c| (view.h * Vector3::new(c[0], c[1], 1.0)).z > 0.0);
+        if !below_horizon {
+            return f64::INFINITY;
+        }
+        sampled
+            .iter()
+            .map(|m| {
+                let Some(map) = similarity_seen_down(&view.h, m) else {
+                    return m.len() as f64 * 1e3;
+                };
+                m.iter()
+                    .map(|c| {
+                        transfer(&map, &c.src).map_or(1e3, |p| {
+                            ((p - c.dst).norm_squared() / (MATCH_SCALE_PX * MATCH_SCALE_PX)).ln_1p()
+                        })
+                    })
+                    .sum::<f64>()
+            })
+            .sum()
     };
-    Some(NadirView {
-        h: Homography::new(scale, 0.0, 0.0, 0.0, scale, 0.0, 0.0, 0.0, 1.0) * m,
-        tilt_deg: tilt.to_degrees(),
-        azimuth_deg: azimuth.to_degrees().rem_euclid(360.0),
-    })
+    let (t0, a0) = (start.tilt_deg.to_radians(), start.azimuth_deg.to_radians());
+    let mut best = (cost(t0, a0), t0, a0);
+    if sampled.is_empty() || !best.0.is_finite() {
+        return *start;
+    }
+    let first = best.0;
+    let (mut dt, mut da) = (1f64.to_radians(), 5f64.to_radians());
+    while dt > FINEST_STEP_DEG.to_radians() {
+        let mut moved = false;
+        for (st, sa) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            let (t, a) = (best.1 + st * dt, best.2 + sa * da);
+            if !(MIN_TILT_DEG.to_radians()..=MAX_TILT_DEG.to_radians()).contains(&t) {
+                continue;
+            }
+            let c = cost(t, a);
+            if c < best.0 {
+                best = (c, t, a);
+                moved = true;
+            }
+        }
+        if !moved {
+            dt /= 2.0;
+            da /= 2.0;
+        }
+    }
+    log::debug!(
+        "the matches of {} pairs move the tilt from {:.2}° to {:.2}° (azimuth {:.1}° to \
+         {:.1}°; cost {first:.1} to {:.1})",
+        sampled.len(),
+        start.tilt_deg,
+        best.1.to_degrees(),
+        start.azimuth_deg,
+        best.2.to_degrees().rem_euclid(360.0),
+        best.0
+    );
+    NadirView::at(camera, best.1, best.2)
 }
 
 #[cfg(test)]
@@ -272,6 +400,67 @@ mod tests {
                 let r = view_residual(&left, &right, p).unwrap();
                 let e = r.iter().map(|v| v * v).sum::<f64>().sqrt();
                 assert!(e < 1e-3, "tilt {tilt}°, frame {k}: {r:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_matches_of_a_tilted_survey_refine_a_tilt_read_two_degrees_off() {
+        let camera = Intrinsics::with_size(320, 240).unwrap();
+        let poses = tilted_poses(&camera, 30.0, 5);
+        // Each frame with the next and with the frame of the other leg across from it: a
+        // 12 × 9 grid of frame i's pixels that frame j sees.
+        let mut pairs: Vec<Vec<Correspondence>> = Vec::new();
+        for (i, j) in [
+            (0, 1),
+            (1, 2),
+            (2, 3),
+            (3, 4),
+            (4, 5),
+            (0, 6),
+            (2, 8),
+            (5, 11),
+            (1, 8),
+        ] {
+            let to_j = poses[j].try_inverse().unwrap() * poses[i];
+            let m: Vec<Correspondence> = (0..108)
+                .filter_map(|k| {
+                    let p = nalgebra::Point2::new(
+                        10.0 + 300.0 * f64::from(k % 12) / 11.0,
+                        10.0 + 220.0 * f64::from(k / 12) / 8.0,
+                    );
+                    let q = transfer(&to_j, &p)?;
+                    ((0.0..320.0).contains(&q.x) && (0.0..240.0).contains(&q.y))
+                        .then(|| Correspondence::new(p, q))
+                })
+                .collect();
+            pairs.push(m);
+        }
+        let counts: Vec<usize> = pairs.iter().map(Vec::len).collect();
+        assert!(
+            counts.iter().all(|&n| n >= 8),
+            "every pair overlaps: {counts:?}"
+        );
+        let refs: Vec<&[Correspondence]> = pairs.iter().map(Vec::as_slice).collect();
+        // The exact poses give the azimuth (the test of `nadir_view` above); start 2° of tilt
+        // and 4° of azimuth off it.
+        let exact = nadir_view(&camera, &poses).unwrap();
+        let start = NadirView::at(
+            &camera,
+            (exact.tilt_deg - 2.0).to_radians(),
+            (exact.azimuth_deg + 4.0).to_radians(),
+        );
+        let view = refine_on_matches(&camera, &start, &refs);
+        // Exact matches: what is left is the search's last step (0.01°).
+        assert!((view.tilt_deg - 30.0).abs() < 0.05, "{view:?}");
+        let az = (view.azimuth_deg - exact.azimuth_deg + 180.0).rem_euclid(360.0) - 180.0;
+        assert!(az.abs() < 0.2, "{view:?} against {exact:?}");
+        // Seen through it, each pair is the similarity it is, to a thousandth of a pixel.
+        for m in &refs {
+            let map = similarity_seen_down(&view.h, m).unwrap();
+            for c in m.iter() {
+                let e = (transfer(&map, &c.src).unwrap() - c.dst).norm();
+                assert!(e < 0.05, "{e} px");
             }
         }
     }
