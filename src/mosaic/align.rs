@@ -62,6 +62,12 @@ pub struct AlignConfig {
     /// Solve each LM step by the exact envelope factorisation (`mosaic::sparse`) when its
     /// envelope fits [`MAX_ENVELOPE_ENTRIES`]; `false` always uses PCG.
     pub direct_solve: bool,
+    /// A tilted camera's view straight down (frame pixels → the view's,
+    /// [`crate::geometry::nadir::NadirView`]): each frame's homography is then `P(p) · V`,
+    /// `P` of `model` (the similarity seen straight down: four parameters a frame, where the
+    /// homography's eight let matches crowded into a corner of an overlap bend the rest of
+    /// the frame). `None`: `P(p)` alone.
+    pub rectifier: Option<Homography>,
 }
 
 impl Default for AlignConfig {
@@ -75,6 +81,7 @@ impl Default for AlignConfig {
             cg_tolerance: 1e-10,
             max_matches_per_pair: 64,
             direct_solve: true,
+            rectifier: None,
         }
     }
 }
@@ -136,10 +143,12 @@ fn dh_times(model: MotionModel, q: &Vector3<f64>) -> [[f64; 8]; 3] {
 /// A transfer residual (2 components) and its Jacobians for p_i and p_j (2 rows of ≤ 8).
 type TransferResidual = ([f64; 2], [[f64; 8]; 2], [[f64; 8]; 2]);
 
-/// The transfer residual π(H_j⁻¹ H_i x̃) − y and its Jacobians (2 × k) for p_i and p_j.
-/// `None` where the point maps to infinity.
+/// The transfer residual π(H_j⁻¹ H_i x̃) − y and its Jacobians (2 × k) for p_i and p_j,
+/// `H = P(p) · V` with `V` the rectifier (the identity when `None`): ∂(H q)/∂p is then
+/// ∂(P(p) V q)/∂p. `None` where the point maps to infinity.
 fn transfer_residual(
     model: MotionModel,
+    rectifier: Option<&Homography>,
     hi: &Homography,
     hj_inv: &Homography,
     x: &Point2<f64>,
@@ -163,7 +172,11 @@ fn transfer_residual(
             m[row][col] = (0..3).map(|t| dpi[row][t] * hj_inv[(t, col)]).sum();
         }
     }
-    let (di, dj) = (dh_times(model, &xt), dh_times(model, &z));
+    let through = |q: &Vector3<f64>| rectifier.map_or(*q, |v| v * q);
+    let (di, dj) = (
+        dh_times(model, &through(&xt)),
+        dh_times(model, &through(&z)),
+    );
     let mut ji = [[0.0; 8]; 2];
     let mut jj = [[0.0; 8]; 2];
     for row in 0..2 {
@@ -180,6 +193,7 @@ fn transfer_residual(
 /// frame's model parameters (empty for frames without an estimate).
 struct HomographyProblem<'a> {
     model: MotionModel,
+    rectifier: Option<Homography>,
     huber_px: f64,
     pairs: &'a [PairMatches],
     subsampled: Vec<Vec<Correspondence>>,
@@ -209,13 +223,21 @@ impl LmProblem for HomographyProblem<'_> {
     }
 
     fn pair_map(&self, params: &Self::State, p: &PairMatches) -> Option<Self::PairMap> {
-        let hi = h_of(self.model, &params[p.i]);
-        let hj_inv = h_of(self.model, &params[p.j]).try_inverse()?;
+        let hi = self.h_of(&params[p.i]);
+        let hj_inv = self.h_of(&params[p.j]).try_inverse()?;
         Some((hi, hj_inv))
     }
 
     fn residual(&self, (hi, hj_inv): &Self::PairMap, m: &Correspondence) -> Option<[f64; 2]> {
-        transfer_residual(self.model, hi, hj_inv, &m.src, &m.dst).map(|(r, _, _)| r)
+        transfer_residual(
+            self.model,
+            self.rectifier.as_ref(),
+            hi,
+            hj_inv,
+            &m.src,
+            &m.dst,
+        )
+        .map(|(r, _, _)| r)
     }
 
     fn linearize(&self, params: &Self::State, normal: &mut NormalBuilder) {
@@ -227,8 +249,14 @@ impl LmProblem for HomographyProblem<'_> {
             let fi = self.free_index.get(&p.i).copied();
             let fj = self.free_index.get(&p.j).copied();
             for m in ms {
-                let Some((r, ja, jb)) = transfer_residual(self.model, &hi, &hj_inv, &m.src, &m.dst)
-                else {
+                let Some((r, ja, jb)) = transfer_residual(
+                    self.model,
+                    self.rectifier.as_ref(),
+                    &hi,
+                    &hj_inv,
+                    &m.src,
+                    &m.dst,
+                ) else {
                     continue;
                 };
                 let w = huber_weight((r[0] * r[0] + r[1] * r[1]).sqrt(), self.huber_px);
@@ -247,6 +275,24 @@ impl LmProblem for HomographyProblem<'_> {
             }
         }
         trial
+    }
+}
+
+impl HomographyProblem<'_> {
+    /// A frame's homography from its parameters: `P(p)`, or `P(p) · V` with a rectifier.
+    fn h_of(&self, p: &[f64]) -> Homography {
+        let h = h_of(self.model, p);
+        self.rectifier.map_or(h, |v| h * v)
+    }
+
+    /// A frame's parameters from its homography, `H · V⁻¹` with a rectifier. `None` where
+    /// that is singular.
+    fn params_of(&self, h: &Homography) -> Option<Vec<f64>> {
+        let p = match self.rectifier {
+            Some(v) => normalize(&(h * v.try_inverse()?))?,
+            None => normalize(h)?,
+        };
+        Some(params_of(self.model, &p))
     }
 }
 
@@ -280,6 +326,7 @@ pub fn align(
     }
     let problem = HomographyProblem {
         model,
+        rectifier: cfg.rectifier,
         huber_px: cfg.huber_px,
         pairs,
         subsampled: pairs
@@ -291,11 +338,7 @@ pub fn align(
     };
     let mut params: Vec<Vec<f64>> = h_to_mosaic
         .iter()
-        .map(|h| {
-            h.and_then(|h| normalize(&h))
-                .map(|h| params_of(model, &h))
-                .unwrap_or_default()
-        })
+        .map(|h| h.and_then(|h| problem.params_of(&h)).unwrap_or_default())
         .collect();
     let report =
         lm::minimise(&problem, &mut params, cfg).ok_or_else(|| MosaicError::Inconsistent {
@@ -303,8 +346,84 @@ pub fn align(
         })?;
     for (f, h) in h_to_mosaic.iter_mut().enumerate() {
         if h.is_some() && !params[f].is_empty() {
-            *h = Some(h_of(model, &params[f]));
+            *h = normalize(&problem.h_of(&params[f])).or(*h);
         }
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::camera::Intrinsics;
+    use crate::geometry::nadir::NadirView;
+    use crate::geometry::{similarity, transfer};
+
+    /// Matches of frame i's pixels in `[x0, x0 + w] × [y0, y0 + h]` (a 6 × 6 grid) that
+    /// frame j sees, under the true poses.
+    fn matches(
+        truth: &[Homography],
+        i: usize,
+        j: usize,
+        (x0, y0, w, h): (f64, f64, f64, f64),
+    ) -> PairMatches {
+        let to_j = truth[j].try_inverse().unwrap() * truth[i];
+        let mut m = Vec::new();
+        for gy in 0..6 {
+            for gx in 0..6 {
+                let p = Point2::new(x0 + w * f64::from(gx) / 5.0, y0 + h * f64::from(gy) / 5.0);
+                m.push(Correspondence::new(p, transfer(&to_j, &p).unwrap()));
+            }
+        }
+        PairMatches { i, j, matches: m }
+    }
+
+    #[test]
+    fn a_tilted_survey_aligns_as_similarities_seen_straight_down() {
+        let camera = Intrinsics::with_size(320, 240).unwrap();
+        let view = NadirView::at(&camera, 30f64.to_radians(), 0.0).h;
+        // Four frames, the last two flown the other way (180°), each `S_k · V`.
+        let sims = [
+            similarity(1.0, 0.0, 0.0, 0.0),
+            similarity(1.0, 0.02, 0.0, 90.0),
+            similarity(0.98, 3.1, 330.0, 250.0),
+            similarity(1.01, 3.16, 330.0, 160.0),
+        ];
+        let truth: Vec<Homography> = sims.iter().map(|s| s * view).collect();
+        // Matches crowded into 60 × 40 px of each overlap: a homography per frame would not
+        // be pinned by them, four parameters are.
+        let pairs = vec![
+            matches(&truth, 0, 1, (130.0, 150.0, 60.0, 40.0)),
+            matches(&truth, 1, 2, (130.0, 40.0, 60.0, 40.0)),
+            matches(&truth, 2, 3, (130.0, 150.0, 60.0, 40.0)),
+            matches(&truth, 0, 3, (120.0, 20.0, 60.0, 40.0)),
+        ];
+        // Start a few pixels off: each free frame's similarity moved.
+        let mut h: Vec<Option<Homography>> = truth
+            .iter()
+            .enumerate()
+            .map(|(k, t)| {
+                let nudge = if k == 0 {
+                    Homography::identity()
+                } else {
+                    similarity(1.01, 0.01, 4.0, -3.0)
+                };
+                Some(nudge * t)
+            })
+            .collect();
+        let cfg = AlignConfig {
+            rectifier: Some(view),
+            ..AlignConfig::default()
+        };
+        let report = align(&mut h, 0, &pairs, &cfg).unwrap();
+        // Exact matches: the solve ends at the truth, to its tolerance (1e-4 px).
+        assert!(report.final_rms_px < 1e-4, "{report:?}");
+        for (k, (got, want)) in h.iter().zip(&truth).enumerate() {
+            let got = got.unwrap();
+            for c in crate::geometry::image_corners(320.0, 240.0) {
+                let e = (transfer(&got, &c).unwrap() - transfer(want, &c).unwrap()).norm();
+                assert!(e < 1e-3, "frame {k}: corner {c:?} {e:.2e} px off");
+            }
+        }
+    }
 }
