@@ -1139,7 +1139,18 @@ fn auto_keeps_the_similarity_for_a_nadir_line_and_takes_the_homography_for_an_ob
         } else {
             assert_ne!(geo.model, MotionModel::Similarity, "tilt {tilt}°");
         }
-        assert_eq!(sel.scores.len(), 3);
+        // A camera at one tilt (the oblique line's) also gets the similarity seen straight
+        // down as a candidate, and it wins (measured: GRIC 9232 against the affine's 9326
+        // and the homography's 9399); the nadir line offers no view.
+        let seen_down = sel.chosen == mosaic::model_choice::SEEN_DOWN_NAME;
+        if want == MotionModel::Similarity {
+            assert_eq!(sel.scores.len(), 3);
+        } else {
+            assert_eq!(sel.scores.len(), 4, "{sel:?}");
+            assert!(seen_down, "{sel:?}");
+            let tilt_found = sel.seen_straight_down.as_ref().expect("the view").tilt_deg;
+            assert!((tilt_found - tilt).abs() < 1.0, "tilt {tilt_found:.2}°");
+        }
         assert!(sel.pairs >= 7, "{} pairs scored of 7 links", sel.pairs);
         for (k, f) in geo.frames.iter().enumerate() {
             assert!(
@@ -1161,8 +1172,9 @@ fn auto_keeps_the_similarity_for_a_nadir_line_and_takes_the_homography_for_an_ob
         // The issue's bound for oblique views: the mosaic within 1 px of the truth (median).
         assert!(med <= 1.0, "tilt {tilt}°: median corner error {med:.3} px");
         assert!(max <= 2.0, "tilt {tilt}°: max corner error {max:.3} px");
-        if want != MotionModel::Similarity {
-            // A non-similarity chain is referred to its middle, not its first frame.
+        if want != MotionModel::Similarity && !seen_down {
+            // A non-similarity chain is referred to its middle, not its first frame (seen
+            // straight down the floor's grid is the same for every frame).
             assert!(
                 (2..=5).contains(&geo.reference),
                 "reference {} of 8",
@@ -1340,10 +1352,21 @@ fn a_tilted_straight_line_under_the_homography_comes_out_straight_and_of_the_tru
 /// tilted `tilt_deg` forward, 320 × 240: the survey's folder, its frames in order and their
 /// true frame → world homographies.
 fn tilted_survey(name: &str, seed: u64, tilt_deg: f64) -> (PathBuf, Vec<String>, Vec<Homography>) {
+    tilted_survey_with(name, seed, tilt_deg, true)
+}
+
+/// [`tilted_survey`], the algae held still or swaying (the simulator's default: texture
+/// that moves between frames, as real weed and turbid water do).
+fn tilted_survey_with(
+    name: &str,
+    seed: u64,
+    tilt_deg: f64,
+    algae_still: bool,
+) -> (PathBuf, Vec<String>, Vec<Homography>) {
     let dir = crate::common::scratch(name);
     let (seed, tilt) = (seed.to_string(), tilt_deg.to_string());
     let d = dir.display().to_string();
-    let args = [
+    let mut args = vec![
         "survey",
         "--seed",
         &seed,
@@ -1359,11 +1382,12 @@ fn tilted_survey(name: &str, seed: u64, tilt_deg: f64) -> (PathBuf, Vec<String>,
         "2",
         "--forward-overlap",
         "0.6",
-        "--sway",
-        "0",
         "--out",
         &d,
     ];
+    if algae_still {
+        args.extend(["--sway", "0"]);
+    }
     let (ok, _, stderr) = crate::common::mosaicnav_output(&args);
     assert!(ok, "{args:?}: {stderr}");
     let truth: serde_json::Value =
@@ -1429,6 +1453,110 @@ fn a_forward_tilted_lawnmower_is_one_map_seen_straight_down() {
     // The issue's bounds.
     assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
     assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `mosaicnav build` of a tilted survey's frames: its `--json` summary and each frame's
+/// homography to the mosaic from `map.json` (`None`: not in the mosaic).
+fn build_tilted(
+    dir: &std::path::Path,
+    paths: &[String],
+) -> (serde_json::Value, Vec<Option<Homography>>) {
+    let out = dir.join("map");
+    let o = out.display().to_string();
+    let mut args = vec!["build", "--out", o.as_str(), "--json"];
+    args.extend(paths.iter().map(String::as_str));
+    let (ok, stdout, stderr) = crate::common::mosaicnav_output(&args);
+    assert!(ok, "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(&stdout).expect("--json");
+    let map = mosaic::map::MapFile::read(&out).unwrap();
+    let est = map
+        .frames
+        .iter()
+        .map(|f| f.h_frame_to_mosaic.as_ref().map(mosaic::map::from_rows))
+        .collect();
+    (summary, est)
+}
+
+/// Issue 18, a false chain link at a turn: at 35° the consecutive frames 13 and 14 (turned
+/// 32° apart) register as a 78° rotation on 14 matches, and frame 14 was placed through it
+/// 275 px from the truth. Seen straight down every other pair of this survey is a similarity
+/// to its matches' noise, and that link misses its own matches by 12 px RMS: the model
+/// choice takes the similarity seen straight down, names the link as contradicting it, and
+/// it is dropped, with frame 14, which nothing else placed. Every frame left in the map is
+/// within the issue's bounds (before: 8.3 px median, 275 px max).
+#[test]
+fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey("tilted-false-link", 7, 35.0);
+    let (summary, est) = build_tilted(&dir, &paths);
+    let placed = est.iter().filter(|h| h.is_some()).count();
+    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
+    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    let sel = &summary["model_selection"];
+    eprintln!(
+        "tilted 35°: {placed} of {} placed, {} components, chosen {}, contradicting {}, corner \
+         error median {med:.3} px, max {max:.3} px",
+        est.len(),
+        summary["components"],
+        sel["chosen"],
+        sel["contradicting_pairs"]
+    );
+    assert_eq!(sel["chosen"], "similarity seen straight down");
+    let tilt = sel["seen_straight_down"]["tilt_deg"]
+        .as_f64()
+        .expect("tilt");
+    assert!((tilt - 35.0).abs() < 1.0, "tilt {tilt:.2}°");
+    let dropped = sel["contradicting_pairs"]
+        .as_array()
+        .expect("a pair dropped");
+    assert!(
+        dropped.iter().any(|p| p == &serde_json::json!([13, 14])),
+        "{dropped:?}"
+    );
+    assert!(
+        est[14].is_none(),
+        "frame 14 left the map with its false link"
+    );
+    // Measured 20 of 31 (the rest are in two pieces no verified pair joins).
+    assert!(placed >= 20, "{placed} frames placed");
+    assert_eq!(errors.len(), placed, "every placed frame compared");
+    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
+    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 18, a tilted lawnmower over swaying algae: the texture moves between frames, and
+/// a pair's homography fitted to matches crowded into a corner of its overlap bent the
+/// frames after it (before: every frame placed but 7.8 px median, 226 px max). Seen
+/// straight down each frame has four parameters, which such matches do pin down. This is
+/// not yet within the issue's bounds (0.5 px median, 2 px max, frame by frame as the mean of
+/// its corners): measured 0.75 px and 3.4 px, the swaying texture itself, which the
+/// alignment's matches follow. The bounds here, 1 px and 4 px, hold that gain (before:
+/// tens of pixels) with a quarter of a pixel's margin for the noise of the registrations.
+#[test]
+fn a_tilted_lawnmower_over_swaying_algae_is_one_map_within_pixels() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey_with("tilted-swaying", 7, 25.0, false);
+    let (summary, est) = build_tilted(&dir, &paths);
+    let placed = est.iter().filter(|h| h.is_some()).count();
+    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
+    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    eprintln!(
+        "tilted 25°, swaying: {placed} of {} placed, {} components, chosen {}, corner error \
+         median {med:.3} px, max {max:.3} px",
+        est.len(),
+        summary["components"],
+        summary["model_selection"]["chosen"]
+    );
+    assert_eq!(placed, 31, "every frame placed");
+    assert_eq!(summary["components"], 1);
+    assert_eq!(
+        summary["model_selection"]["chosen"],
+        "similarity seen straight down"
+    );
+    assert!(med <= 1.0, "median corner error {med:.3} px > 1 px");
+    assert!(max <= 4.0, "max corner error {max:.3} px > 4 px");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

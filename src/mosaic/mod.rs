@@ -46,7 +46,11 @@
 //!    [`MosaicConfig::auto_model`]): the chain and the joins register with the homography
 //!    (a chain pair it explains worse than a similarity takes the similarity's
 //!    registration: [`register_pair`]), then GRIC over those pairs chooses similarity,
-//!    affine or homography for the rest. A simpler model chosen recomposes the estimate
+//!    affine or homography for the rest; for a tilted camera (no final stage) also the
+//!    similarity seen straight down, through the view refined on the pairs' matches
+//!    ([`nadir::refine_on_matches`]), which then drops the few pairs it contradicts
+//!    (`Estimate::drop_pairs`) and has the alignment fit a similarity a frame on that view
+//!    ([`AlignConfig::rectifier`]). A simpler model chosen recomposes the estimate
 //!    from its own fit to each pair's matches (`Estimate::recompose`): the homography's
 //!    cascade drifts over a long chain, and would be the next stages' start. A
 //!    non-similarity model (chosen, or configured without a camera) re-refers the estimate
@@ -102,7 +106,9 @@ use std::collections::{HashMap, HashSet};
 
 use crate::geometry::camera::{CameraPose, Intrinsics};
 use crate::geometry::nadir;
-use crate::geometry::{Homography, MotionModel, mean_corner_error, normalize, transfer};
+use crate::geometry::{
+    Correspondence, Homography, MotionModel, mean_corner_error, normalize, transfer,
+};
 use crate::gpu::GpuContext;
 use crate::matching::register::PreparedImage;
 use crate::matching::{MatchError, Registrar, RegistrationConfig};
@@ -805,12 +811,28 @@ fn estimate_once<F: FrameSource + ?Sized>(
     stage.adopt_identical(&mut est, &chain.content);
     est.place_duplicates();
     let reference = est.reference(chain.first_frame)?;
-    let (model, reference, model_selection) = est.choose_model(cfg, reference, stage.w, stage.h);
+    // A calibrated survey's final stage fits each frame's tilt itself: no view is offered.
+    let camera = survey_camera(cfg, width0, height0);
+    let offered = match (&camera, &tilt, &metric_setup) {
+        (Some(c), Some(t), None) => Some((c, t)),
+        _ => None,
+    };
+    let ChosenModel {
+        model,
+        reference,
+        selection: model_selection,
+        seen_down,
+    } = est.choose_model(cfg, reference, (stage.w, stage.h), offered);
     reg_cfg.model = model;
 
-    // 2 ⇄ 3. Topology and global alignment.
+    // 2 ⇄ 3. Topology and global alignment (seen straight down: a similarity a frame).
     let align_cfg = AlignConfig {
-        model,
+        model: if seen_down.is_some() {
+            MotionModel::Similarity
+        } else {
+            model
+        },
+        rectifier: seen_down,
         ..cfg.align.clone()
     };
     let mut report = stage.topology_and_alignment(
@@ -1007,15 +1029,21 @@ impl Estimate {
     /// frame 85 times its own area). Composed from the chosen model's links, the start is
     /// the one `--model similarity` builds from the same matches. A frame in no pair keeps
     /// its pose; duplicates follow the frame they copy.
-    fn recompose(&mut self, model: MotionModel, reference: usize) {
+    ///
+    /// `seen_down`: the similarity seen straight down through this view was chosen
+    /// ([`nadir::similarity_seen_down`]); each root is then at the view, so that every pose
+    /// is a similarity times it (what the alignment's rectifier expects).
+    fn recompose(&mut self, model: MotionModel, reference: usize, seen_down: Option<&Homography>) {
         let n = self.h_to.len();
+        let fit = |m: &[Correspondence]| match seen_down {
+            Some(view) => nadir::similarity_seen_down(view, m),
+            None => crate::geometry::fit_model(model, m).ok(),
+        };
+        let root_pose = seen_down.copied().unwrap_or_else(Homography::identity);
         // Per frame: (neighbour, the matrix taking this frame's pose to the neighbour's).
         let mut links: Vec<Vec<(usize, Homography)>> = vec![Vec::new(); n];
         for p in &self.pairs {
-            let Some(t) = crate::geometry::fit_model(model, &p.matches)
-                .ok()
-                .and_then(|t| normalize(&t))
-            else {
+            let Some(t) = fit(&p.matches).and_then(|t| normalize(&t)) else {
                 continue;
             };
             let Some(t_inv) = invert(&t) else {
@@ -1031,7 +1059,7 @@ impl Estimate {
                 continue;
             }
             placed[root] = true;
-            self.h_to[root] = Some(Homography::identity());
+            self.h_to[root] = Some(root_pose);
             let mut queue = std::collections::VecDeque::from([root]);
             while let Some(a) = queue.pop_front() {
                 let Some(h_a) = self.h_to[a] else {
@@ -1513,6 +1541,80 @@ impl Estimate {
         }
     }
 
+    /// Forgets the pairs `dropped` (`(i, j)` either way round: their matches and their
+    /// verified record) and splits every component they held together: the part with
+    /// `reference` (else the largest) keeps its number, the others get new ones, so that a
+    /// frame placed only through a dropped pair is no longer in the mosaic. Duplicates
+    /// follow the frame they copy.
+    fn drop_pairs(&mut self, dropped: &[(usize, usize)], reference: usize) {
+        if dropped.is_empty() {
+            return;
+        }
+        let gone = |i: usize, j: usize| {
+            dropped
+                .iter()
+                .any(|&(a, b)| (a, b) == (i, j) || (a, b) == (j, i))
+        };
+        self.pairs.retain(|p| !gone(p.i, p.j));
+        self.verified.retain(|p| !gone(p.i, p.j));
+        let n = self.status.len();
+        let mut links: Vec<Vec<usize>> = vec![Vec::new(); n];
+        for p in &self.pairs {
+            links[p.i].push(p.j);
+            links[p.j].push(p.i);
+        }
+        let mut part = vec![usize::MAX; n];
+        let mut parts: Vec<(Option<usize>, Vec<usize>)> = Vec::new();
+        for start in 0..n {
+            let duplicate = matches!(self.status[start], FrameStatus::Duplicate { .. });
+            if part[start] != usize::MAX || self.component[start].is_none() || duplicate {
+                continue;
+            }
+            part[start] = parts.len();
+            let mut members = vec![start];
+            let mut queue = std::collections::VecDeque::from([start]);
+            while let Some(a) = queue.pop_front() {
+                for &b in &links[a] {
+                    if part[b] == usize::MAX && self.component[b] == self.component[start] {
+                        part[b] = parts.len();
+                        members.push(b);
+                        queue.push_back(b);
+                    }
+                }
+            }
+            parts.push((self.component[start], members));
+        }
+        // Per old component, its parts: the one that keeps the number first.
+        let mut by_component: HashMap<usize, Vec<usize>> = HashMap::new();
+        for (k, (c, _)) in parts.iter().enumerate() {
+            if let Some(c) = c {
+                by_component.entry(*c).or_default().push(k);
+            }
+        }
+        let mut components: Vec<_> = by_component.into_iter().collect();
+        components.sort();
+        for (_, mut ks) in components {
+            ks.sort_by_key(|&k| {
+                let members = &parts[k].1;
+                (
+                    !members.contains(&reference),
+                    std::cmp::Reverse(members.len()),
+                )
+            });
+            for &k in &ks[1..] {
+                for &m in &parts[k].1 {
+                    self.component[m] = Some(self.components);
+                }
+                log::debug!(
+                    "frames {:?} leave the mosaic's component with the pairs dropped",
+                    parts[k].1
+                );
+                self.components += 1;
+            }
+        }
+        self.place_duplicates();
+    }
+
     /// Duplicates follow the frame they copy (which the joins may have placed or moved).
     fn place_duplicates(&mut self) {
         for k in 0..self.status.len() {
@@ -1560,30 +1662,58 @@ impl Estimate {
     /// takes the central frame too). A configured model with a camera keeps the first
     /// frame: its altitude (`--altitude`) is the reference frame's, and the final stage
     /// draws the fronto-parallel floor whatever the reference.
+    /// The model for the stages that follow ([`model_choice::choose`] under `auto`, else
+    /// the configured one), the reference, the selection, and the view straight down when
+    /// the similarity seen through it won (a camera at one tilt: `tilt`, the view the
+    /// chain's poses gave, refined first on the pairs' matches, [`nadir::refine_on_matches`]).
     fn choose_model(
         &mut self,
         cfg: &MosaicConfig,
         reference: usize,
-        w: f64,
-        h: f64,
-    ) -> (MotionModel, usize, Option<model_choice::ModelSelection>) {
+        (w, h): (f64, f64),
+        tilt: Option<(&Intrinsics, &nadir::NadirView)>,
+    ) -> ChosenModel {
         let mut model_selection = None;
+        let mut seen_down = None;
         let model = if cfg.auto_model {
-            match model_choice::choose(&self.pairs_in(reference)) {
-                Some((m, sel)) => {
+            let pairs = self.pairs_in(reference);
+            let view = tilt.map(|(camera, start)| {
+                let matches: Vec<&[Correspondence]> =
+                    pairs.iter().map(|p| p.matches.as_slice()).collect();
+                nadir::refine_on_matches(camera, start, &matches)
+            });
+            match model_choice::choose(&pairs, view.as_ref().map(|v| &v.h)) {
+                Some((choice, mut sel)) => {
+                    if let (Some(v), Some(_)) = (view, choice.seen_down) {
+                        self.drop_pairs(&choice.contradicting, reference);
+                        sel.seen_straight_down = Some(model_choice::SeenStraightDown {
+                            tilt_deg: v.tilt_deg,
+                            azimuth_deg: v.azimuth_deg,
+                            why: format!(
+                                "the pairs' matches are best explained by the {} (GRIC)",
+                                model_choice::SEEN_DOWN_NAME
+                            ),
+                        });
+                        seen_down = Some(v.h);
+                    }
                     model_selection = Some(sel);
-                    m
+                    choice.model
                 }
                 None => cfg.model,
             }
         } else {
             cfg.model
         };
-        if cfg.auto_model && model != MotionModel::Projective {
-            self.recompose(model, reference);
+        if cfg.auto_model && (model != MotionModel::Projective || seen_down.is_some()) {
+            self.recompose(model, reference, seen_down.as_ref());
         }
         let mut reference = reference;
-        if model != MotionModel::Similarity && (cfg.auto_model || cfg.camera.is_none()) {
+        // Seen straight down every frame is already on the floor's grid: re-referring to a
+        // central frame would undo the view.
+        if model != MotionModel::Similarity
+            && seen_down.is_none()
+            && (cfg.auto_model || cfg.camera.is_none())
+        {
             reference = central_frame(&self.h_to, &self.component, reference, w, h);
             if let Some(inv) = self.h_to[reference].and_then(|r| invert(&r)) {
                 for hk in self.h_to.iter_mut().flatten() {
@@ -1593,8 +1723,26 @@ impl Estimate {
                 }
             }
         }
-        (model, reference, model_selection)
+        ChosenModel {
+            model,
+            reference,
+            selection: model_selection,
+            seen_down,
+        }
     }
+}
+
+/// What [`Estimate::choose_model`] decided.
+struct ChosenModel {
+    /// The model the pairs are registered with from here on, and the family of the frames'
+    /// maps (the homography for a survey seen straight down).
+    model: MotionModel,
+    /// The frame whose grid the mosaic is in (or, seen straight down, whose view it is).
+    reference: usize,
+    selection: Option<model_choice::ModelSelection>,
+    /// The view straight down the alignment composes each frame's similarity with
+    /// ([`AlignConfig::rectifier`]).
+    seen_down: Option<Homography>,
 }
 
 impl<F: FrameSource + ?Sized> Stage<'_, F> {
@@ -2028,7 +2176,7 @@ mod recompose_tests {
             });
         }
         let lone = est.h_to[45].unwrap();
-        est.recompose(MotionModel::Similarity, 0);
+        est.recompose(MotionModel::Similarity, 0, None);
 
         for (k, t) in truth.iter().enumerate().take(40) {
             let e = mean_corner_error(&est.h_to[k].unwrap(), &(inv0 * t), 640.0, 480.0);
@@ -2041,6 +2189,36 @@ mod recompose_tests {
             assert!(e < 1.0, "frame {k} of the second piece: {e:.3} px");
         }
         assert_eq!(est.h_to[45], Some(lone));
+    }
+
+    /// A chain 0‒1‒2‒3‒4 in one component with a cross pair 0‒2, frame 5 a duplicate of 4,
+    /// and frames 6‒7 another component: dropping 2‒3 (given as 3‒2) leaves 0, 1, 2 in the
+    /// reference's component and puts 3, 4 and their duplicate in a new one; 6‒7 and the
+    /// other pairs stay as they were.
+    #[test]
+    fn dropping_a_pair_splits_off_what_it_alone_held_in_the_mosaic() {
+        let mut est = Estimate::new(8);
+        for k in 0..8 {
+            est.h_to[k] = Some(Homography::identity());
+            est.component[k] = Some(usize::from(k >= 6));
+        }
+        est.components = 2;
+        est.status[5] = FrameStatus::Duplicate { of: 4 };
+        for (i, j) in [(0, 1), (1, 2), (2, 3), (3, 4), (0, 2), (6, 7)] {
+            est.pairs.push(PairMatches {
+                i,
+                j,
+                matches: matches(&Homography::identity(), i as u64),
+            });
+        }
+        est.drop_pairs(&[(3, 2)], 1);
+        assert_eq!(est.pairs.len(), 5);
+        assert!(est.pairs.iter().all(|p| (p.i, p.j) != (2, 3)));
+        assert_eq!(est.components, 3);
+        let c: Vec<Option<usize>> = est.component.clone();
+        assert_eq!(&c[..3], &[Some(0); 3]);
+        assert_eq!(&c[3..6], &[Some(2); 3], "3, 4 and 4's duplicate split off");
+        assert_eq!(&c[6..], &[Some(1); 2]);
     }
 }
 

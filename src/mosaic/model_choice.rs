@@ -28,6 +28,11 @@
 //! wrongly (weak texture at 2048 px: 27 of 55 matches kept, against the similarity's 46), and
 //! its matches would vote for a model the floor does not need.
 //!
+//! A camera tilted on a level vehicle adds a candidate ([`SEEN_DOWN_NAME`]): each pair's
+//! similarity between the frames seen straight down through one view for the whole survey
+//! (`geometry::nadir`), four parameters a pair. It is what such a survey is, exactly, and it
+//! exposes a false registration that its own homography hides ([`CONTRADICTION_PX`]).
+//!
 //! Relief ([`planar_fit`]): every candidate maps a plane to a plane, and a floor with relief
 //! (rocks, a wreck, amphorae mounds) seen from a moving camera has parallax no homography
 //! follows, so the mosaic ghosts whatever model is chosen. The robust fit hides it (its
@@ -45,7 +50,8 @@ use super::VerifiedPair;
 use super::align::PairMatches;
 use super::topology::{footprint, signed_area};
 use crate::geometry::{
-    Correspondence, Homography, MotionModel, check_homography, fit_model, image_corners, transfer,
+    Correspondence, Homography, MotionModel, check_homography, fit_model, image_corners, nadir,
+    transfer,
 };
 
 /// The candidates, fewest parameters first (ties go to the simpler model).
@@ -88,11 +94,16 @@ pub struct ModelSelection {
     /// `chosen` is then the similarity, the chain registered again with it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rejected: Vec<RejectedModel>,
-    /// When the chosen homography mosaic did not fit the reference frame's grid and is
-    /// drawn on the floor seen straight down instead (a tilted camera; see
-    /// `mosaic::seen_straight_down`): the tilt read off the poses and why.
+    /// When the mosaic is drawn on the floor seen straight down (a tilted camera): chosen
+    /// as [`SEEN_DOWN_NAME`], or a homography mosaic that did not fit the reference frame's
+    /// grid (`mosaic::seen_straight_down`). The tilt and why.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seen_straight_down: Option<SeenStraightDown>,
+    /// Chosen the similarity seen straight down: the pairs `[i, j]` it contradicts
+    /// ([`CONTRADICTION_PX`]), dropped from the mosaic as false registrations; `pairs`,
+    /// `matches` and `scores` are over the rest.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub contradicting_pairs: Vec<[usize; 2]>,
 }
 
 /// A homography mosaic drawn on the floor seen straight down rather than in the reference
@@ -103,7 +114,8 @@ pub struct SeenStraightDown {
     pub tilt_deg: f64,
     /// The tilt axis' direction in the image, degrees from its x axis.
     pub azimuth_deg: f64,
-    /// What was wrong with the reference frame's grid.
+    /// Why: what was wrong with the reference frame's grid, or that the model choice found
+    /// the similarity seen straight down explains the pairs best.
     pub why: String,
 }
 
@@ -240,52 +252,172 @@ pub fn planar_fit(
     })
 }
 
-fn residuals(model: MotionModel, m: &[Correspondence]) -> Option<Vec<f64>> {
-    let h = fit_model(model, m).ok()?;
+fn residuals(h: Homography, m: &[Correspondence]) -> Option<Vec<f64>> {
     m.iter()
         .map(|c| transfer(&h, &c.src).map(|p| (p - c.dst).norm_squared()))
         .collect()
 }
 
-/// Chooses among [`CANDIDATES`] over `pairs` (their matches in full-resolution pixels).
-/// `None` without a pair that all candidates can be fitted to.
-pub fn choose(pairs: &[PairMatches]) -> Option<(MotionModel, ModelSelection)> {
-    const R: f64 = 4.0;
-    const D: f64 = 2.0;
-    const LAMBDA3: f64 = 2.0;
-    // Per usable pair, each candidate's squared residuals.
-    let per_pair: Vec<Vec<Vec<f64>>> = pairs
+/// The name of the candidate [`choose`] adds for a tilted camera: the similarity between
+/// frames seen straight down ([`nadir::similarity_seen_down`]).
+pub const SEEN_DOWN_NAME: &str = "similarity seen straight down";
+
+/// What [`choose`] decided.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Choice {
+    /// The family of the frames' maps to the mosaic: the homography when `seen_down` is set
+    /// (a similarity seen through a tilted view is one).
+    pub model: MotionModel,
+    /// Set when the similarity seen straight down through this view won: frame pixels →
+    /// the view's (the [`nadir::NadirView`]'s `h`).
+    pub seen_down: Option<Homography>,
+    /// With `seen_down`: the pairs (`(i, j)` of the input) it contradicts
+    /// ([`CONTRADICTION_PX`]), false registrations the survey's own geometry rules out.
+    pub contradicting: Vec<(usize, usize)>,
+}
+
+/// A pair whose matches the similarity seen straight down misses by more than this in the
+/// median, pixels, contradicts it: most of its matches lie beyond the global alignment's
+/// Huber threshold (2 px), where a right pair's matches lie within their correlation noise
+/// (a few tenths of a pixel) and a pair on swaying algae within a pixel or two. Measured on
+/// a 35° simulated lawnmower: the one false chain link (its frames turned 32°, registered
+/// as 78°) 12 px RMS, every other pair under 1.6 px.
+pub const CONTRADICTION_PX: f64 = 2.0;
+
+/// At most this share of the pairs may contradict the similarity seen straight down for it
+/// to be chosen over the rest: a survey that is not flown at one tilt (a camera pitching on
+/// its mount) contradicts it in many pairs, a false registration or two in a few.
+pub const MAX_CONTRADICTING_SHARE: f64 = 0.1;
+
+/// Chooses among [`CANDIDATES`] over `pairs` (their matches in full-resolution pixels),
+/// and, given a tilted camera's view straight down (`seen_down`, frame pixels → the view's),
+/// also the similarity seen through it ([`SEEN_DOWN_NAME`], four parameters per pair like
+/// the similarity; the view's two are shared by the whole survey and not counted). `None`
+/// without a pair that all candidates can be fitted to.
+///
+/// With a view, the pairs that contradict it ([`CONTRADICTION_PX`]; at most
+/// [`MAX_CONTRADICTING_SHARE`] of them) are left out of the score first: a false
+/// registration's matches are by construction what its own homography explains, and its
+/// capped cost under any other model would otherwise count against the model that exposes
+/// it. Where the view then does not win, the choice is the one over all pairs, as without
+/// a view.
+pub fn choose(
+    pairs: &[PairMatches],
+    seen_down: Option<&Homography>,
+) -> Option<(Choice, ModelSelection)> {
+    // The candidates: (name, parameters per pair, the pair's fit).
+    type Fit<'a> = Box<dyn Fn(&[Correspondence]) -> Option<Homography> + 'a>;
+    let mut candidates: Vec<(&str, usize, Fit)> = CANDIDATES
+        .iter()
+        .map(|&m| {
+            let fit: Fit = Box::new(move |c: &[Correspondence]| fit_model(m, c).ok());
+            (m.name(), m.dof(), fit)
+        })
+        .collect();
+    if let Some(view) = seen_down {
+        let fit: Fit = Box::new(move |c: &[Correspondence]| nadir::similarity_seen_down(view, c));
+        candidates.push((SEEN_DOWN_NAME, MotionModel::Similarity.dof(), fit));
+    }
+    // Per usable pair, its (i, j) and each candidate's squared residuals.
+    type PairResiduals = ((usize, usize), Vec<Vec<f64>>);
+    let per_pair: Vec<PairResiduals> = pairs
         .iter()
         .filter(|p| p.matches.len() > 2 * MotionModel::Projective.min_samples())
         .filter_map(|p| {
-            CANDIDATES
+            let r = candidates
                 .iter()
-                .map(|&m| residuals(m, &p.matches))
-                .collect::<Option<Vec<_>>>()
+                .map(|(_, _, fit)| residuals(fit(&p.matches)?, &p.matches))
+                .collect::<Option<Vec<_>>>()?;
+            if log::log_enabled!(log::Level::Debug) {
+                let rms: Vec<String> = r
+                    .iter()
+                    .map(|e| format!("{:.2}", (e.iter().sum::<f64>() / e.len() as f64).sqrt()))
+                    .collect();
+                log::debug!(
+                    "model choice: pair {}→{} ({} matches), RMS px per candidate {}",
+                    p.i,
+                    p.j,
+                    p.matches.len(),
+                    rms.join(" ")
+                );
+            }
+            Some(((p.i, p.j), r))
         })
         .collect();
     if per_pair.is_empty() {
         return None;
     }
+    let names: Vec<&str> = candidates.iter().map(|c| c.0).collect();
+    let dofs: Vec<usize> = candidates.iter().map(|c| c.1).collect();
+    let everything: Vec<&Vec<Vec<f64>>> = per_pair.iter().map(|(_, r)| r).collect();
+    let (mut best, mut selection) = score(&names, &dofs, &everything)?;
+    let mut contradicting = Vec::new();
+    if seen_down.is_some() {
+        let view = CANDIDATES.len();
+        let contradicts = |r: &Vec<Vec<f64>>| {
+            let mut e = r[view].clone();
+            e.sort_by(f64::total_cmp);
+            e[e.len() / 2] > CONTRADICTION_PX * CONTRADICTION_PX
+        };
+        let (against, agree): (Vec<_>, Vec<_>) = per_pair.iter().partition(|(_, r)| contradicts(r));
+        let few = (against.len() as f64) <= MAX_CONTRADICTING_SHARE * per_pair.len() as f64;
+        if !against.is_empty() && !agree.is_empty() && few {
+            let kept: Vec<&Vec<Vec<f64>>> = agree.iter().map(|(_, r)| r).collect();
+            if let Some((b, sel)) = score(&names, &dofs, &kept).filter(|(b, _)| *b == view) {
+                (best, selection) = (b, sel);
+                contradicting = against.iter().map(|(ij, _)| *ij).collect();
+            }
+        }
+    }
+    let choice = if best < CANDIDATES.len() {
+        Choice {
+            model: CANDIDATES[best],
+            seen_down: None,
+            contradicting: Vec::new(),
+        }
+    } else {
+        selection.contradicting_pairs = contradicting.iter().map(|&(i, j)| [i, j]).collect();
+        Choice {
+            model: MotionModel::Projective,
+            seen_down: seen_down.copied(),
+            contradicting,
+        }
+    };
+    Some((choice, selection))
+}
+
+/// GRIC of each candidate (`names`, `dofs` parameters per pair) over the pairs' squared
+/// residuals (`per_pair[pair][candidate]`), the best candidate's index (ties to the
+/// earlier) and the selection it makes.
+fn score(
+    names: &[&str],
+    dofs: &[usize],
+    per_pair: &[&Vec<Vec<f64>>],
+) -> Option<(usize, ModelSelection)> {
+    const R: f64 = 4.0;
+    const D: f64 = 2.0;
+    const LAMBDA3: f64 = 2.0;
+    let projective = CANDIDATES.len() - 1;
     let mut rms: Vec<f64> = per_pair
         .iter()
         .map(|r| {
-            let e = &r[CANDIDATES.len() - 1];
+            let e = &r[projective];
             (e.iter().sum::<f64>() / e.len() as f64).sqrt()
         })
         .collect();
     rms.sort_by(f64::total_cmp);
-    let sigma = rms[rms.len() / 2].max(MIN_SIGMA_PX);
+    let sigma = rms.get(rms.len() / 2)?.max(MIN_SIGMA_PX);
     let cap = LAMBDA3 * (R - D);
     let matches: usize = per_pair.iter().map(|r| r[0].len()).sum();
-    let scores: Vec<ModelScore> = CANDIDATES
+    let scores: Vec<ModelScore> = names
         .iter()
+        .zip(dofs)
         .enumerate()
-        .map(|(c, &model)| {
-            let k = model.dof() as f64;
+        .map(|(c, (name, dof))| {
+            let k = *dof as f64;
             let mut gric = 0.0;
             let mut sq = 0.0;
-            for r in &per_pair {
+            for r in per_pair {
                 let n = r[c].len() as f64;
                 gric += r[c]
                     .iter()
@@ -296,24 +428,27 @@ pub fn choose(pairs: &[PairMatches]) -> Option<(MotionModel, ModelSelection)> {
                 sq += r[c].iter().sum::<f64>();
             }
             ModelScore {
-                model: model.name().to_string(),
+                model: name.to_string(),
                 gric,
                 rms_px: (sq / matches as f64).sqrt(),
             }
         })
         .collect();
-    let best = (0..CANDIDATES.len())
+    // Ties go to the earlier candidate: the simpler model, and the nadir models before the
+    // view straight down.
+    let best = (0..names.len())
         .min_by(|&a, &b| scores[a].gric.total_cmp(&scores[b].gric).then(a.cmp(&b)))?;
     Some((
-        CANDIDATES[best],
+        best,
         ModelSelection {
-            chosen: CANDIDATES[best].name().to_string(),
+            chosen: names[best].to_string(),
             sigma_px: sigma,
             pairs: per_pair.len(),
             matches,
             scores,
             rejected: Vec::new(),
             seen_straight_down: None,
+            contradicting_pairs: Vec::new(),
         },
     ))
 }
@@ -430,21 +565,87 @@ mod tests {
         let nadir: Vec<PairMatches> = (0..6)
             .map(|k| pair(&similarity(1.01, 0.02, 300.0, 20.0 * k as f64), 0.3, k))
             .collect();
-        let (m, sel) = choose(&nadir).unwrap();
-        assert_eq!(m, MotionModel::Similarity, "{sel:?}");
+        let (c, sel) = choose(&nadir, None).unwrap();
+        assert_eq!(c.model, MotionModel::Similarity, "{sel:?}");
         // A few degrees of tilt: the perspective terms move the far corners by ~10 px.
         let mut tilt = similarity(1.0, 0.01, 300.0, 0.0);
         tilt[(2, 0)] = 1.5e-5;
         tilt[(2, 1)] = -1.0e-5;
         let tilted: Vec<PairMatches> = (0..6).map(|k| pair(&tilt, 0.3, 10 + k)).collect();
-        let (m, sel) = choose(&tilted).unwrap();
-        assert_eq!(m, MotionModel::Projective, "{sel:?}");
+        let (c, sel) = choose(&tilted, None).unwrap();
+        assert_eq!(c.model, MotionModel::Projective, "{sel:?}");
+        assert_eq!(c.seen_down, None);
         assert_eq!(sel.scores.len(), 3);
         assert!(
             sel.sigma_px >= MIN_SIGMA_PX && sel.sigma_px < 0.5,
             "{sel:?}"
         );
         // Nothing to score: no choice.
-        assert!(choose(&[]).is_none());
+        assert!(choose(&[], None).is_none());
+    }
+
+    #[test]
+    fn a_camera_at_one_tilt_gets_the_similarity_seen_straight_down() {
+        use crate::geometry::camera::Intrinsics;
+        use crate::geometry::nadir::NadirView;
+        let camera = Intrinsics::with_size(1360, 1024).unwrap();
+        let view = NadirView::at(&camera, 30f64.to_radians(), 0.2);
+        let inv = view.h.try_inverse().unwrap();
+        // Pairs of a lawnmower's legs and turns: headings up to 180° apart, ±3 % altitude.
+        let tilted: Vec<PairMatches> = (0..6)
+            .map(|k| {
+                let s = similarity(1.0 + 0.01 * k as f64, 0.6 * k as f64, 50.0, 20.0);
+                pair(&(inv * s * view.h), 0.3, 20 + k)
+            })
+            .collect();
+        let (c, sel) = choose(&tilted, Some(&view.h)).unwrap();
+        assert_eq!(c.seen_down, Some(view.h), "{sel:?}");
+        assert_eq!(
+            c.model,
+            MotionModel::Projective,
+            "the frames' maps are homographies"
+        );
+        assert_eq!(sel.chosen, SEEN_DOWN_NAME);
+        assert_eq!(sel.scores.len(), 4);
+        // Its fits are as good as the homography's (the match noise, 0.3 px uniform: an RMS
+        // of about 0.25 px) with half the parameters.
+        assert!(sel.scores[3].rms_px < 0.3, "{sel:?}");
+        // Without the view the homography is all that fits.
+        let (c, _) = choose(&tilted, None).unwrap();
+        assert_eq!(c.model, MotionModel::Projective);
+        assert_eq!(c.seen_down, None);
+        // A nadir survey offered a view it was not flown with keeps the similarity.
+        let nadir: Vec<PairMatches> = (0..6)
+            .map(|k| pair(&similarity(1.01, 0.4 * k as f64, 300.0, 20.0), 0.3, 40 + k))
+            .collect();
+        let (c, sel) = choose(&nadir, Some(&view.h)).unwrap();
+        assert_eq!(c.model, MotionModel::Similarity, "{sel:?}");
+        assert_eq!(c.seen_down, None);
+
+        // Ten pairs of the tilted survey and one false registration (a homography no
+        // similarity seen straight down makes: perspective the other way round): the view
+        // is chosen over the other ten and the false pair named.
+        let mut with_false: Vec<PairMatches> = (0..10)
+            .map(|k| {
+                let s = similarity(1.0, 0.3 * k as f64, 40.0, -30.0);
+                pair(&(inv * s * view.h), 0.3, 60 + k)
+            })
+            .collect();
+        let mut wrong = similarity(1.0, 1.4, 500.0, 100.0);
+        wrong[(2, 0)] = -2.0e-4;
+        wrong[(2, 1)] = 1.0e-4;
+        let mut false_pair = pair(&wrong, 0.3, 99);
+        (false_pair.i, false_pair.j) = (7, 8);
+        with_false.push(false_pair);
+        let (c, sel) = choose(&with_false, Some(&view.h)).unwrap();
+        assert_eq!(c.seen_down, Some(view.h), "{sel:?}");
+        assert_eq!(c.contradicting, vec![(7, 8)]);
+        assert_eq!(sel.contradicting_pairs, vec![[7, 8]]);
+        assert_eq!(sel.pairs, 10, "scored without the false pair");
+        // Two false pairs of eleven are more than a survey at one tilt has: no view.
+        let mut two = with_false.clone();
+        two[0] = two[10].clone();
+        let (c, sel) = choose(&two, Some(&view.h)).unwrap();
+        assert_eq!(c.seen_down, None, "{sel:?}");
     }
 }
