@@ -1526,6 +1526,33 @@ fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Issue 18, the turns of a tilted camera: at 30° the chain breaks at each turn, where
+/// consecutive frames differ by a strong perspective, and the join search's rotations of
+/// the rendered pieces did not place those frames (its candidates were over 100° off).
+/// Seen straight down two such frames differ by a similarity, which the registration finds
+/// with no prior: the breaks the search leaves open are registered so, and the whole survey
+/// is one map (before: 23 of 31 frames, 3 components), within the issue's bounds.
+#[test]
+fn a_tilted_lawnmower_s_turns_are_registered_seen_straight_down() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey("tilted-turns", 5, 30.0);
+    let (summary, est) = build_tilted(&dir, &paths);
+    let placed = est.iter().filter(|h| h.is_some()).count();
+    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
+    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    eprintln!(
+        "tilted 30°: {placed} of {} placed, {} components, corner error median {med:.3} px, \
+         max {max:.3} px",
+        est.len(),
+        summary["components"]
+    );
+    assert_eq!(placed, 31, "every frame placed");
+    assert_eq!(summary["components"], 1);
+    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
+    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Issue 18, a tilted lawnmower over swaying algae: the texture moves between frames, and
 /// a pair's homography fitted to matches crowded into a corner of its overlap bent the
 /// frames after it (before: every frame placed but 7.8 px median, 226 px max). Seen

@@ -960,6 +960,80 @@ struct Estimate {
     components: usize,
 }
 
+/// Largest side of a frame seen straight down, as a multiple of the frame's: a camera
+/// tilted towards the horizon magnifies its far edge without bound, and past this the
+/// registration would spend its points on a few smeared rows.
+const MAX_SEEN_DOWN_SIDE: f64 = 2.5;
+
+/// `img` as seen through `view` (frame pixels → the view's, unit scale at the frame's
+/// centre), on the smallest grid holding the frame's footprint there, and the map from the
+/// frame's pixels to that grid's; outside the footprint the frame's mean grey, so that the
+/// footprint's border is a weak edge rather than a step to black. `None` where the view
+/// puts a corner at or past the horizon or the footprint is too large
+/// ([`MAX_SEEN_DOWN_SIDE`]).
+///
+/// On the CPU, like the join search's thumbnails: a frame or two per chain break, bilinear.
+fn seen_down_frame(img: &GreyImage, view: &Homography) -> Option<(GreyImage, Homography)> {
+    let (w, h) = (img.width as f64, img.height as f64);
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for c in crate::geometry::image_corners(w, h) {
+        let q = view * nalgebra::Vector3::new(c.x, c.y, 1.0);
+        if q.z.is_nan() || q.z <= 0.0 {
+            return None;
+        }
+        for (d, v) in [q.x / q.z, q.y / q.z].into_iter().enumerate() {
+            lo[d] = lo[d].min(v);
+            hi[d] = hi[d].max(v);
+        }
+    }
+    let (ow, oh) = (hi[0] - lo[0] + 1.0, hi[1] - lo[1] + 1.0);
+    if !(ow <= MAX_SEEN_DOWN_SIDE * w && oh <= MAX_SEEN_DOWN_SIDE * h) {
+        return None;
+    }
+    let (ow, oh) = (ow.ceil() as usize, oh.ceil() as usize);
+    let to_grid = normalize(
+        &(Homography::new(
+            1.0,
+            0.0,
+            -lo[0].floor(),
+            0.0,
+            1.0,
+            -lo[1].floor(),
+            0.0,
+            0.0,
+            1.0,
+        ) * view),
+    )?;
+    let back = to_grid.try_inverse()?;
+    let mean = img.data.iter().map(|&v| f64::from(v)).sum::<f64>() / img.data.len().max(1) as f64;
+    let mut data = vec![mean as f32; ow * oh];
+    let at = |x: usize, y: usize| img.data[y * img.width + x];
+    for y in 0..oh {
+        for x in 0..ow {
+            let Some(p) = transfer(&back, &nalgebra::Point2::new(x as f64, y as f64)) else {
+                continue;
+            };
+            if !(p.x >= 0.0 && p.y >= 0.0 && p.x <= w - 1.0 && p.y <= h - 1.0) {
+                continue;
+            }
+            let (x0, y0) = (p.x.floor() as usize, p.y.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
+            let (fx, fy) = ((p.x - x0 as f64) as f32, (p.y - y0 as f64) as f32);
+            let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+            let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+            data[y * ow + x] = top * (1.0 - fy) + bottom * fy;
+        }
+    }
+    Some((
+        GreyImage {
+            width: ow,
+            height: oh,
+            data,
+        },
+        to_grid,
+    ))
+}
+
 /// What the sequential stage leaves for the join search.
 struct Chain {
     /// Per frame, what the join search compares (made while the frame is loaded anyway).
@@ -1405,7 +1479,49 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
                     joiner.verify(self, est, prepared, reg_cfg, &group, cand, groups)
                 });
             }
+            joiner.groups = groups;
             joiner.error_or_ok()?;
+            // Last, for a tilted camera: the breaks still open are mostly its turns, where
+            // consecutive frames differ by a strong perspective; seen straight down they
+            // differ by a similarity, which the registration's initializer can find with no
+            // prior. After the search, so that what it joins is never decided differently.
+            if let Some(view) = rectifier {
+                // Each candidate here is a registration already: the search's budgets of
+                // failed verifications and tries per pair of groups start again.
+                joiner.failed = 0;
+                joiner.tries.clear();
+                let mut groups = std::mem::take(&mut joiner.groups);
+                for k in 1..n {
+                    let (Some(ga), Some(gb)) = (group[k - 1], group[k]) else {
+                        continue;
+                    };
+                    if groups.find(ga) == groups.find(gb) {
+                        continue;
+                    }
+                    match self.seen_down_candidate(k, k - 1, view, reg_cfg) {
+                        Ok(Some(cand)) => {
+                            if !joiner.verify(
+                                self,
+                                est,
+                                prepared,
+                                reg_cfg,
+                                &group,
+                                &cand,
+                                &mut groups,
+                            ) {
+                                break;
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(e) => {
+                            joiner.error = Some(e);
+                            break;
+                        }
+                    }
+                }
+                joiner.groups = groups;
+                joiner.error_or_ok()?;
+            }
         }
         for (thumb, status) in thumbs.iter().zip(est.status.iter_mut()) {
             if thumb.is_none()
@@ -1417,6 +1533,52 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             }
         }
         Ok(seq_group)
+    }
+
+    /// Frames `i` and `j` registered as seen straight down through `view` (both warped into
+    /// the view's grid, [`seen_down_frame`], and registered there as a similarity with no
+    /// prior), as a join candidate in frame pixels: `None` where that registration fails.
+    /// The candidate is then verified like the search's, from its homography, on the
+    /// frames themselves.
+    fn seen_down_candidate(
+        &self,
+        i: usize,
+        j: usize,
+        view: &Homography,
+        reg_cfg: &RegistrationConfig,
+    ) -> Result<Option<search::Candidate>, MosaicError> {
+        let (a, b) = (self.frames.load(i)?, self.frames.load(j)?);
+        let (Some((wa, to_a)), Some((wb, to_b))) =
+            (seen_down_frame(&a, view), seen_down_frame(&b, view))
+        else {
+            return Ok(None);
+        };
+        let cfg = RegistrationConfig {
+            model: MotionModel::Similarity,
+            coarse_fit_after_prior: false,
+            ..reg_cfg.clone()
+        };
+        let r = match self.registrar.register(self.ctx, &wa, &wb, None, &cfg) {
+            Ok(r) => r,
+            Err(MatchError::NotRegistered { reason }) => {
+                log::trace!("join: {i}→{j} seen straight down not registered: {reason}");
+                return Ok(None);
+            }
+            Err(MatchError::ImageTooSmall { .. }) => return Ok(None),
+            Err(e) => return Err(e.into()),
+        };
+        let Some(h) = to_b
+            .try_inverse()
+            .and_then(|b_inv| normalize(&(b_inv * r.h * to_a)))
+        else {
+            return Ok(None);
+        };
+        Ok(Some(search::Candidate {
+            i,
+            j,
+            score: f64::from(r.inliers as u32),
+            h_i_to_j: h,
+        }))
     }
 
     /// One candidate of the join search verified by full registration and, where the
@@ -2219,6 +2381,62 @@ mod recompose_tests {
         assert_eq!(&c[..3], &[Some(0); 3]);
         assert_eq!(&c[3..6], &[Some(2); 3], "3, 4 and 4's duplicate split off");
         assert_eq!(&c[6..], &[Some(1); 2]);
+    }
+}
+
+#[cfg(test)]
+mod seen_down_frame_tests {
+    use super::*;
+    use crate::geometry::camera::Intrinsics;
+
+    /// A 30°-tilted view of a ramp frame: each grid pixel holds the frame's value where
+    /// the map sends it back (a ramp is exact under bilinear sampling), the footprint's
+    /// outside the frame's mean, and a view past the horizon gives nothing.
+    #[test]
+    fn a_frame_seen_straight_down_is_the_frame_resampled_on_its_footprint() {
+        let (w, h) = (64usize, 48usize);
+        let ramp = |x: f64, y: f64| (0.01 * x + 0.005 * y) as f32;
+        let img = GreyImage {
+            width: w,
+            height: h,
+            data: (0..w * h)
+                .map(|k| ramp((k % w) as f64, (k / w) as f64))
+                .collect(),
+        };
+        let camera = Intrinsics::with_size(w as u32, h as u32).unwrap();
+        let view = nadir::NadirView::at(&camera, 30f64.to_radians(), 0.0).h;
+        let (seen, to_grid) = seen_down_frame(&img, &view).expect("a footprint");
+        assert!(
+            seen.width > w / 2 && seen.height > h / 2,
+            "{}×{}",
+            seen.width,
+            seen.height
+        );
+        let back = to_grid.try_inverse().unwrap();
+        let mean = img.data.iter().sum::<f32>() / img.data.len() as f32;
+        let (mut inside, mut outside) = (0, 0);
+        for y in 0..seen.height {
+            for x in 0..seen.width {
+                let p = transfer(&back, &nalgebra::Point2::new(x as f64, y as f64)).unwrap();
+                let v = seen.data[y * seen.width + x];
+                if p.x >= 0.0 && p.y >= 0.0 && p.x <= (w - 1) as f64 && p.y <= (h - 1) as f64 {
+                    // f32 bilinear weights: a few ulps of values under 1.
+                    assert!((v - ramp(p.x, p.y)).abs() < 1e-5, "({x}, {y})");
+                    inside += 1;
+                } else {
+                    // The mean is summed in f64 and stored as f32: within an f32 ulp or two.
+                    assert!((v - mean).abs() < 1e-6, "({x}, {y}): {v} against {mean}");
+                    outside += 1;
+                }
+            }
+        }
+        assert!(
+            inside > 0 && outside > 0,
+            "{inside} inside, {outside} outside"
+        );
+        // Tilted past the horizon: a corner at or behind it.
+        let horizon = Homography::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0 / 32.0, 0.0, 1.0);
+        assert!(seen_down_frame(&img, &horizon).is_none());
     }
 }
 
