@@ -1528,7 +1528,7 @@ fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
 
 /// Issue 18, the turns of a tilted camera: at 30° the chain breaks at each turn, where
 /// consecutive frames differ by a strong perspective, and the join search's rotations of
-/// the rendered pieces did not place those frames (its candidates were over 100° off).
+/// the rendered pieces did not place those frames (its candidates were 44° to 145° off).
 /// Seen straight down two such frames differ by a similarity, which the registration finds
 /// with no prior: the breaks the search leaves open are registered so, and the whole survey
 /// is one map (before: 23 of 31 frames, 3 components), within the issue's bounds.

@@ -40,6 +40,9 @@
 //!    the search cannot place), and every registration from here on keeps its prior's
 //!    perspective at the coarsest level where that explains clearly more
 //!    ([`crate::matching::register::RegistrationConfig::coarse_fit_after_prior`]).
+//!    After the search, the breaks it left open are registered with both frames seen
+//!    straight down (`Stage::seen_down_candidate`: a tilted camera's turn is a similarity
+//!    there, which the registration finds with no prior) and verified like its candidates.
 //!
 //!    The reference (`Estimate::reference`): the first frame of the largest component.
 //!    Model choice (`Estimate::choose_model`, by [`model_choice`], with

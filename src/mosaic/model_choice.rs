@@ -281,7 +281,7 @@ pub struct Choice {
 /// Huber threshold (2 px), where a right pair's matches lie within their correlation noise
 /// (a few tenths of a pixel) and a pair on swaying algae within a pixel or two. Measured on
 /// a 35° simulated lawnmower: the one false chain link (its frames turned 32°, registered
-/// as 78°) 12 px RMS, every other pair under 1.6 px.
+/// as 78°) 12 px RMS, every other pair 0.16–0.30 px (under 1.6 px with the algae swaying).
 pub const CONTRADICTION_PX: f64 = 2.0;
 
 /// At most this share of the pairs may contradict the similarity seen straight down for it
