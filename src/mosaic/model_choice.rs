@@ -642,6 +642,20 @@ mod tests {
         assert_eq!(c.contradicting, vec![(7, 8)]);
         assert_eq!(sel.contradicting_pairs, vec![[7, 8]]);
         assert_eq!(sel.pairs, 10, "scored without the false pair");
+        // A camera pitching on its mount (the tilt 27–33°, each frame its own): no one view
+        // makes the pairs similarities, and the homography is kept.
+        let pitching: Vec<PairMatches> = (0..10)
+            .map(|k| {
+                let tilt = |f: usize| (30.0 + 3.0 * ((f * 7 % 5) as f64 - 2.0) / 2.0).to_radians();
+                let vi = NadirView::at(&camera, tilt(k), 0.2).h;
+                let vj = NadirView::at(&camera, tilt(k + 1), 0.2).h;
+                let s = similarity(1.0, 0.3 * k as f64, 40.0, -30.0);
+                pair(&(vj.try_inverse().unwrap() * s * vi), 0.3, 80 + k as u64)
+            })
+            .collect();
+        let (c, sel) = choose(&pitching, Some(&view.h)).unwrap();
+        assert_eq!(c.seen_down, None, "{sel:?}");
+        assert_eq!(c.model, MotionModel::Projective, "{sel:?}");
         // Two false pairs of eleven are more than a survey at one tilt has: no view.
         let mut two = with_false.clone();
         two[0] = two[10].clone();
