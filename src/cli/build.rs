@@ -400,13 +400,38 @@ fn print_summary(s: &BuildSummary) -> Result<()> {
                 .iter()
                 .map(|c| format!("{} {:.0} ({:.2} px)", c.model, c.gric, c.rms_px))
                 .collect();
+            // The similarity seen straight down maps frames by homographies: say both.
+            let chosen = if sel.chosen == s.model {
+                String::new()
+            } else {
+                format!(": the {}", sel.chosen)
+            };
             println!(
-                "model: {} (auto, GRIC over {} pairs at σ {:.2} px: {})",
+                "model: {} (auto{chosen}, GRIC over {} pairs at σ {:.2} px: {})",
                 s.model,
                 sel.pairs,
                 sel.sigma_px,
                 scores.join(", ")
             );
+            if let Some(down) = &sel.seen_straight_down {
+                println!(
+                    "model: drawn on the floor seen straight down, the camera tilted {:.1}° \
+                     (azimuth {:.0}°): {}",
+                    down.tilt_deg, down.azimuth_deg, down.why
+                );
+            }
+            if !sel.contradicting_pairs.is_empty() {
+                let pairs: Vec<String> = sel
+                    .contradicting_pairs
+                    .iter()
+                    .map(|[i, j]| format!("{i}→{j}"))
+                    .collect();
+                println!(
+                    "model: dropped as false registrations, contradicting the similarity seen \
+                     straight down: {}",
+                    pairs.join(", ")
+                );
+            }
             for r in &sel.rejected {
                 println!(
                     "model: auto's {} mosaic (its chain registered with the homography) set \
