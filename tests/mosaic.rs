@@ -1419,22 +1419,14 @@ fn a_forward_tilted_lawnmower_is_one_map_seen_straight_down() {
     let Some(_) = gpu() else { return };
     let (dir, paths, truth) = tilted_survey("tilted-lawnmower", 7, 25.0);
     assert_eq!(paths.len(), 31, "the survey's frames");
-    let out = dir.join("map");
-    let o = out.display().to_string();
-    let mut args = vec!["build", "--out", o.as_str(), "--json"];
-    args.extend(paths.iter().map(String::as_str));
-    let (ok, stdout, stderr) = crate::common::mosaicnav_output(&args);
-    assert!(ok, "{stderr}");
-    let summary: serde_json::Value = serde_json::from_str(&stdout).expect("--json");
-    let map = mosaic::map::MapFile::read(&out).unwrap();
-    let est: Vec<Option<Homography>> = map
-        .frames
-        .iter()
-        .map(|f| f.h_frame_to_mosaic.as_ref().map(mosaic::map::from_rows))
-        .collect();
-    let placed = est.iter().filter(|h| h.is_some()).count();
-    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
-    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        med,
+        max,
+        ..
+    } = build_tilted(&dir, &paths, &truth);
     let seen = &summary["model_selection"]["seen_straight_down"];
     eprintln!(
         "tilted 25° lawnmower: {placed} of {} frames placed, {} components, model {}, seen \
@@ -1456,12 +1448,22 @@ fn a_forward_tilted_lawnmower_is_one_map_seen_straight_down() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `mosaicnav build` of a tilted survey's frames: its `--json` summary and each frame's
-/// homography to the mosaic from `map.json` (`None`: not in the mosaic).
-fn build_tilted(
-    dir: &std::path::Path,
-    paths: &[String],
-) -> (serde_json::Value, Vec<Option<Homography>>) {
+/// `mosaicnav build` of a tilted survey's frames, measured against its `truth`.
+struct TiltedMap {
+    /// The `--json` summary.
+    summary: serde_json::Value,
+    /// Each frame's homography to the mosaic from `map.json` (`None`: not in the mosaic).
+    est: Vec<Option<Homography>>,
+    /// Frames in the mosaic.
+    placed: usize,
+    /// Per placed frame, its mean corner error after the best global homography.
+    errors: Vec<f64>,
+    /// Median and max of `errors`, pixels.
+    med: f64,
+    max: f64,
+}
+
+fn build_tilted(dir: &std::path::Path, paths: &[String], truth: &[Homography]) -> TiltedMap {
     let out = dir.join("map");
     let o = out.display().to_string();
     let mut args = vec!["build", "--out", o.as_str(), "--json"];
@@ -1470,12 +1472,22 @@ fn build_tilted(
     assert!(ok, "{stderr}");
     let summary: serde_json::Value = serde_json::from_str(&stdout).expect("--json");
     let map = mosaic::map::MapFile::read(&out).unwrap();
-    let est = map
+    let est: Vec<Option<Homography>> = map
         .frames
         .iter()
         .map(|f| f.h_frame_to_mosaic.as_ref().map(mosaic::map::from_rows))
         .collect();
-    (summary, est)
+    let placed = est.iter().filter(|h| h.is_some()).count();
+    let errors = corner_errors_after_global_homography_of(&est, truth, 320.0, 240.0);
+    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    TiltedMap {
+        summary,
+        est,
+        placed,
+        errors,
+        med,
+        max,
+    }
 }
 
 /// Issue 18, a false chain link at a turn: at 35° the consecutive frames 13 and 14 (turned
@@ -1484,15 +1496,19 @@ fn build_tilted(
 /// to its matches' noise, and that link misses its own matches by 12 px RMS: the model
 /// choice takes the similarity seen straight down, names the link as contradicting it, and
 /// it is dropped, with frame 14, which nothing else placed. Every frame left in the map is
-/// within the issue's bounds (before: 8.3 px median, 275 px max).
+/// within the issue's bounds (before, at 3e106e7: 15.5 px median, 396 px max).
 #[test]
 fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
     let Some(_) = gpu() else { return };
     let (dir, paths, truth) = tilted_survey("tilted-false-link", 7, 35.0);
-    let (summary, est) = build_tilted(&dir, &paths);
-    let placed = est.iter().filter(|h| h.is_some()).count();
-    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
-    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        errors,
+        med,
+        max,
+    } = build_tilted(&dir, &paths, &truth);
     let sel = &summary["model_selection"];
     eprintln!(
         "tilted 35°: {placed} of {} placed, {} components, chosen {}, contradicting {}, corner \
@@ -1536,10 +1552,14 @@ fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
 fn a_tilted_lawnmower_s_turns_are_registered_seen_straight_down() {
     let Some(_) = gpu() else { return };
     let (dir, paths, truth) = tilted_survey("tilted-turns", 5, 30.0);
-    let (summary, est) = build_tilted(&dir, &paths);
-    let placed = est.iter().filter(|h| h.is_some()).count();
-    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
-    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        med,
+        max,
+        ..
+    } = build_tilted(&dir, &paths, &truth);
     eprintln!(
         "tilted 30°: {placed} of {} placed, {} components, corner error median {med:.3} px, \
          max {max:.3} px",
@@ -1555,20 +1575,24 @@ fn a_tilted_lawnmower_s_turns_are_registered_seen_straight_down() {
 
 /// Issue 18, a tilted lawnmower over swaying algae: the texture moves between frames, and
 /// a pair's homography fitted to matches crowded into a corner of its overlap bent the
-/// frames after it (before: every frame placed but 7.8 px median, 226 px max). Seen
+/// frames after it (before, at 3e106e7: every frame placed but 7.3 px median, 33 px max). Seen
 /// straight down each frame has four parameters, which such matches do pin down. This is
 /// not yet within the issue's bounds (0.5 px median, 2 px max, frame by frame as the mean of
 /// its corners): measured 0.75 px and 3.4 px, the swaying texture itself, which the
-/// alignment's matches follow. The bounds here, 1 px and 4 px, hold that gain (before:
-/// tens of pixels) with a quarter of a pixel's margin for the noise of the registrations.
+/// alignment's matches follow. The bounds here, 1 px and 4 px, hold that gain with
+/// 0.25 and 0.6 px of margin for the noise of the registrations.
 #[test]
 fn a_tilted_lawnmower_over_swaying_algae_is_one_map_within_pixels() {
     let Some(_) = gpu() else { return };
     let (dir, paths, truth) = tilted_survey_with("tilted-swaying", 7, 25.0, false);
-    let (summary, est) = build_tilted(&dir, &paths);
-    let placed = est.iter().filter(|h| h.is_some()).count();
-    let errors = corner_errors_after_global_homography_of(&est, &truth, 320.0, 240.0);
-    let (med, max) = (median(&errors), errors.iter().copied().fold(0.0, f64::max));
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        med,
+        max,
+        ..
+    } = build_tilted(&dir, &paths, &truth);
     eprintln!(
         "tilted 25°, swaying: {placed} of {} placed, {} components, chosen {}, corner error \
          median {med:.3} px, max {max:.3} px",

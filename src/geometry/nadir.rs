@@ -17,9 +17,12 @@
 //! mild anisotropy between headings, which a registration takes.
 //!
 //! What uses it: the join search (patches of a tilted survey rendered as seen straight
-//! down, so that legs flown in opposite directions correlate by a rotation and a shift) and
-//! the mosaic plane of a homography mosaic whose reference frame's own grid cannot hold it
-//! (frames seen from the opposite heading blow up towards its horizon).
+//! down, so that legs flown in opposite directions correlate by a rotation and a shift, and
+//! the breaks it leaves registered with both frames seen so), the model choice and the
+//! global alignment (the similarity seen straight down, [`similarity_seen_down`], on the
+//! view refined on the pairs' matches, [`refine_on_matches`]), and the mosaic plane of a
+//! homography mosaic whose reference frame's own grid cannot hold it (frames seen from the
+//! opposite heading blow up towards its horizon).
 
 use nalgebra::{Rotation3, Unit, Vector3};
 
@@ -113,6 +116,46 @@ fn view_residual(left: &Homography, right: &Homography, h: &Homography) -> Optio
     ])
 }
 
+/// Whether `m` keeps every corner of `camera`'s frame in front of the view, its third
+/// coordinate above `margin`.
+fn below_horizon(camera: &Intrinsics, m: &Homography, margin: f64) -> bool {
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]]
+        .iter()
+        .all(|c| (m * Vector3::new(c[0], c[1], 1.0)).z > margin)
+}
+
+/// `cost` over (tilt, azimuth) minimised from `best` (cost, tilt, azimuth; radians) by a
+/// pattern search: a step in each direction, halving both steps (`steps` at first) when
+/// none lowers the cost, down to [`FINEST_STEP_DEG`]; tilts kept in `min_tilt` ..
+/// [`MAX_TILT_DEG`].
+fn pattern_search(
+    mut best: (f64, f64, f64),
+    (mut dt, mut da): (f64, f64),
+    min_tilt: f64,
+    cost: &dyn Fn(f64, f64) -> f64,
+) -> (f64, f64, f64) {
+    while dt > FINEST_STEP_DEG.to_radians() {
+        let mut moved = false;
+        for (st, sa) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
+            let (t, a) = (best.1 + st * dt, best.2 + sa * da);
+            if !(min_tilt..=MAX_TILT_DEG.to_radians()).contains(&t) {
+                continue;
+            }
+            let c = cost(t, a);
+            if c < best.0 {
+                best = (c, t, a);
+                moved = true;
+            }
+        }
+        if !moved {
+            dt /= 2.0;
+            da /= 2.0;
+        }
+    }
+    best
+}
+
 /// The tilt of the camera that makes `poses` (homographies between frames of one survey:
 /// frame → its group's reference frame, or frame → frame) most nearly similarities when
 /// seen straight down, and the homography that undoes it; `None` when the best tilt is
@@ -136,17 +179,12 @@ pub fn nadir_view<'a>(
     if poses.is_empty() {
         return None;
     }
-    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
-    let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]];
     let cost = |tilt: f64, azimuth: f64| -> f64 {
         let m = rotation_to_nadir(camera, tilt, azimuth);
         let Some((left, right)) = conjugators(camera, &m) else {
             return f64::INFINITY;
         };
-        let below_horizon = corners
-            .iter()
-            .all(|c| (m * Vector3::new(c[0], c[1], 1.0)).z > 0.1);
-        if !below_horizon {
+        if !below_horizon(camera, &m, 0.1) {
             return f64::INFINITY;
         }
         poses
@@ -175,26 +213,8 @@ pub fn nadir_view<'a>(
             }
         }
     }
-    let (mut dt, mut da) = (TILT_STEP_DEG.to_radians(), AZIMUTH_STEP_DEG.to_radians());
-    while dt > FINEST_STEP_DEG.to_radians() {
-        let mut moved = false;
-        for (st, sa) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
-            let (t, a) = (best.1 + st * dt, best.2 + sa * da);
-            if !(0.0..=MAX_TILT_DEG.to_radians()).contains(&t) {
-                continue;
-            }
-            let c = cost(t, a);
-            if c < best.0 {
-                best = (c, t, a);
-                moved = true;
-            }
-        }
-        if !moved {
-            dt /= 2.0;
-            da /= 2.0;
-        }
-    }
-    let (c, tilt, azimuth) = best;
+    let steps = (TILT_STEP_DEG.to_radians(), AZIMUTH_STEP_DEG.to_radians());
+    let (c, tilt, azimuth) = pattern_search(best, steps, 0.0, &cost);
     log::debug!(
         "the poses say the camera is tilted {:.1}° from nadir (azimuth {:.0}°; cost {c:.1}, \
          {nadir:.1} straight down, over {} poses)",
@@ -287,14 +307,9 @@ pub fn refine_on_matches(
             m.iter().step_by(step).copied().collect()
         })
         .collect();
-    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
-    let corners = [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]];
     let cost = |tilt: f64, azimuth: f64| -> f64 {
         let view = NadirView::at(camera, tilt, azimuth);
-        let below_horizon = corners
-            .iter()
-            .all(|c| (view.h * Vector3::new(c[0], c[1], 1.0)).z > 0.0);
-        if !below_horizon {
+        if !below_horizon(camera, &view.h, 0.0) {
             return f64::INFINITY;
         }
         sampled
@@ -319,25 +334,8 @@ pub fn refine_on_matches(
         return *start;
     }
     let first = best.0;
-    let (mut dt, mut da) = (1f64.to_radians(), 5f64.to_radians());
-    while dt > FINEST_STEP_DEG.to_radians() {
-        let mut moved = false;
-        for (st, sa) in [(1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)] {
-            let (t, a) = (best.1 + st * dt, best.2 + sa * da);
-            if !(MIN_TILT_DEG.to_radians()..=MAX_TILT_DEG.to_radians()).contains(&t) {
-                continue;
-            }
-            let c = cost(t, a);
-            if c < best.0 {
-                best = (c, t, a);
-                moved = true;
-            }
-        }
-        if !moved {
-            dt /= 2.0;
-            da /= 2.0;
-        }
-    }
+    let steps = (1f64.to_radians(), 5f64.to_radians());
+    best = pattern_search(best, steps, MIN_TILT_DEG.to_radians(), &cost);
     log::debug!(
         "the matches of {} pairs move the tilt from {:.2}° to {:.2}° (azimuth {:.1}° to \
          {:.1}°; cost {first:.1} to {:.1})",

@@ -445,6 +445,14 @@ impl Joiner {
         }
     }
 
+    /// The budgets of failed verifications and of tries per pair of groups start again:
+    /// for candidates that are registrations already (the breaks registered seen straight
+    /// down after the search), which the search's spent budgets must not turn away.
+    fn restart_budgets(&mut self) {
+        self.failed = 0;
+        self.tries.clear();
+    }
+
     fn error_or_ok(&mut self) -> Result<(), MosaicError> {
         self.error.take().map_or(Ok(()), Err)
     }
@@ -762,6 +770,70 @@ fn seen_straight_down(
     Some(seen)
 }
 
+/// Largest side of a frame seen straight down, as a multiple of the frame's: a camera
+/// tilted towards the horizon magnifies its far edge without bound, and past this the
+/// registration would spend its points on a few smeared rows.
+const MAX_SEEN_DOWN_SIDE: f64 = 2.5;
+
+/// `img` as seen through `view` (frame pixels → the view's, unit scale at the frame's
+/// centre), on the smallest grid holding the frame's footprint there, and the map from the
+/// frame's pixels to that grid's; outside the footprint the frame's mean grey, so that the
+/// footprint's border is a weak edge rather than a step to black. `None` where the view
+/// puts a corner at or past the horizon or the footprint is too large
+/// ([`MAX_SEEN_DOWN_SIDE`]).
+///
+/// On the CPU, like the join search's thumbnails: a frame or two per chain break, bilinear.
+fn seen_down_frame(img: &GreyImage, view: &Homography) -> Option<(GreyImage, Homography)> {
+    let (w, h) = (img.width as f64, img.height as f64);
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for c in crate::geometry::image_corners(w, h) {
+        let q = view * nalgebra::Vector3::new(c.x, c.y, 1.0);
+        if q.z.is_nan() || q.z <= 0.0 {
+            return None;
+        }
+        for (d, v) in [q.x / q.z, q.y / q.z].into_iter().enumerate() {
+            lo[d] = lo[d].min(v);
+            hi[d] = hi[d].max(v);
+        }
+    }
+    let (ow, oh) = (hi[0] - lo[0] + 1.0, hi[1] - lo[1] + 1.0);
+    if !(ow <= MAX_SEEN_DOWN_SIDE * w && oh <= MAX_SEEN_DOWN_SIDE * h) {
+        return None;
+    }
+    let (ow, oh) = (ow.ceil() as usize, oh.ceil() as usize);
+    let shift =
+        Homography::new_translation(&nalgebra::Vector2::new(-lo[0].floor(), -lo[1].floor()));
+    let to_grid = normalize(&(shift * view))?;
+    let back = to_grid.try_inverse()?;
+    let mean = img.data.iter().map(|&v| f64::from(v)).sum::<f64>() / img.data.len().max(1) as f64;
+    let mut data = vec![mean as f32; ow * oh];
+    let at = |x: usize, y: usize| img.data[y * img.width + x];
+    for y in 0..oh {
+        for x in 0..ow {
+            let Some(p) = transfer(&back, &nalgebra::Point2::new(x as f64, y as f64)) else {
+                continue;
+            };
+            if !(p.x >= 0.0 && p.y >= 0.0 && p.x <= w - 1.0 && p.y <= h - 1.0) {
+                continue;
+            }
+            let (x0, y0) = (p.x.floor() as usize, p.y.floor() as usize);
+            let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
+            let (fx, fy) = ((p.x - x0 as f64) as f32, (p.y - y0 as f64) as f32);
+            let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+            let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+            data[y * ow + x] = top * (1.0 - fy) + bottom * fy;
+        }
+    }
+    Some((
+        GreyImage {
+            width: ow,
+            height: oh,
+            data,
+        },
+        to_grid,
+    ))
+}
+
 /// One estimate of the geometry, the stages in order.
 fn estimate_once<F: FrameSource + ?Sized>(
     ctx: &GpuContext,
@@ -801,8 +873,10 @@ fn estimate_once<F: FrameSource + ?Sized>(
     // A tilted camera (read off the chain's poses): the join search looks at the floor
     // straight down, and the registrations from here on keep their priors' perspective at
     // the coarsest level (`RegistrationConfig::coarse_fit_after_prior`).
-    let tilt = survey_camera(cfg, width0, height0)
-        .and_then(|c| nadir::nadir_view(&c, est.h_to.iter().flatten()));
+    let camera = survey_camera(cfg, width0, height0);
+    let tilt = camera
+        .as_ref()
+        .and_then(|c| nadir::nadir_view(c, est.h_to.iter().flatten()));
     reg_cfg.coarse_fit_after_prior = tilt.is_some();
     let seq_group = stage.join(
         &mut est,
@@ -815,7 +889,6 @@ fn estimate_once<F: FrameSource + ?Sized>(
     est.place_duplicates();
     let reference = est.reference(chain.first_frame)?;
     // A calibrated survey's final stage fits each frame's tilt itself: no view is offered.
-    let camera = survey_camera(cfg, width0, height0);
     let offered = match (&camera, &tilt, &metric_setup) {
         (Some(c), Some(t), None) => Some((c, t)),
         _ => None,
@@ -961,80 +1034,6 @@ struct Estimate {
     verified: Vec<VerifiedPair>,
     /// Components numbered so far (the next new one's number).
     components: usize,
-}
-
-/// Largest side of a frame seen straight down, as a multiple of the frame's: a camera
-/// tilted towards the horizon magnifies its far edge without bound, and past this the
-/// registration would spend its points on a few smeared rows.
-const MAX_SEEN_DOWN_SIDE: f64 = 2.5;
-
-/// `img` as seen through `view` (frame pixels → the view's, unit scale at the frame's
-/// centre), on the smallest grid holding the frame's footprint there, and the map from the
-/// frame's pixels to that grid's; outside the footprint the frame's mean grey, so that the
-/// footprint's border is a weak edge rather than a step to black. `None` where the view
-/// puts a corner at or past the horizon or the footprint is too large
-/// ([`MAX_SEEN_DOWN_SIDE`]).
-///
-/// On the CPU, like the join search's thumbnails: a frame or two per chain break, bilinear.
-fn seen_down_frame(img: &GreyImage, view: &Homography) -> Option<(GreyImage, Homography)> {
-    let (w, h) = (img.width as f64, img.height as f64);
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for c in crate::geometry::image_corners(w, h) {
-        let q = view * nalgebra::Vector3::new(c.x, c.y, 1.0);
-        if q.z.is_nan() || q.z <= 0.0 {
-            return None;
-        }
-        for (d, v) in [q.x / q.z, q.y / q.z].into_iter().enumerate() {
-            lo[d] = lo[d].min(v);
-            hi[d] = hi[d].max(v);
-        }
-    }
-    let (ow, oh) = (hi[0] - lo[0] + 1.0, hi[1] - lo[1] + 1.0);
-    if !(ow <= MAX_SEEN_DOWN_SIDE * w && oh <= MAX_SEEN_DOWN_SIDE * h) {
-        return None;
-    }
-    let (ow, oh) = (ow.ceil() as usize, oh.ceil() as usize);
-    let to_grid = normalize(
-        &(Homography::new(
-            1.0,
-            0.0,
-            -lo[0].floor(),
-            0.0,
-            1.0,
-            -lo[1].floor(),
-            0.0,
-            0.0,
-            1.0,
-        ) * view),
-    )?;
-    let back = to_grid.try_inverse()?;
-    let mean = img.data.iter().map(|&v| f64::from(v)).sum::<f64>() / img.data.len().max(1) as f64;
-    let mut data = vec![mean as f32; ow * oh];
-    let at = |x: usize, y: usize| img.data[y * img.width + x];
-    for y in 0..oh {
-        for x in 0..ow {
-            let Some(p) = transfer(&back, &nalgebra::Point2::new(x as f64, y as f64)) else {
-                continue;
-            };
-            if !(p.x >= 0.0 && p.y >= 0.0 && p.x <= w - 1.0 && p.y <= h - 1.0) {
-                continue;
-            }
-            let (x0, y0) = (p.x.floor() as usize, p.y.floor() as usize);
-            let (x1, y1) = ((x0 + 1).min(img.width - 1), (y0 + 1).min(img.height - 1));
-            let (fx, fy) = ((p.x - x0 as f64) as f32, (p.y - y0 as f64) as f32);
-            let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
-            let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
-            data[y * ow + x] = top * (1.0 - fy) + bottom * fy;
-        }
-    }
-    Some((
-        GreyImage {
-            width: ow,
-            height: oh,
-            data,
-        },
-        to_grid,
-    ))
 }
 
 /// What the sequential stage leaves for the join search.
@@ -1489,10 +1488,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             // differ by a similarity, which the registration's initializer can find with no
             // prior. After the search, so that what it joins is never decided differently.
             if let Some(view) = rectifier {
-                // Each candidate here is a registration already: the search's budgets of
-                // failed verifications and tries per pair of groups start again.
-                joiner.failed = 0;
-                joiner.tries.clear();
+                joiner.restart_budgets();
                 let mut groups = std::mem::take(&mut joiner.groups);
                 for k in 1..n {
                     let (Some(ga), Some(gb)) = (group[k - 1], group[k]) else {
@@ -1579,7 +1575,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         Ok(Some(search::Candidate {
             i,
             j,
-            score: f64::from(r.inliers as u32),
+            score: r.inliers as f64,
             h_i_to_j: h,
         }))
     }
@@ -1827,10 +1823,11 @@ impl Estimate {
     /// takes the central frame too). A configured model with a camera keeps the first
     /// frame: its altitude (`--altitude`) is the reference frame's, and the final stage
     /// draws the fronto-parallel floor whatever the reference.
-    /// The model for the stages that follow ([`model_choice::choose`] under `auto`, else
-    /// the configured one), the reference, the selection, and the view straight down when
-    /// the similarity seen through it won (a camera at one tilt: `tilt`, the view the
-    /// chain's poses gave, refined first on the pairs' matches, [`nadir::refine_on_matches`]).
+    ///
+    /// `tilt`: a tilted camera and the view its chain's poses gave, refined first on the
+    /// pairs' matches ([`nadir::refine_on_matches`]); where the similarity seen through it
+    /// wins, the pairs it contradicts are dropped, the estimate is recomposed on that view
+    /// and kept there (no central frame), and the view is returned for the alignment.
     fn choose_model(
         &mut self,
         cfg: &MosaicConfig,
