@@ -290,10 +290,11 @@ const REFINE_MATCHES_PER_PAIR: usize = 64;
 /// explained by [`similarity_seen_down`], by their transfer error in the second frame
 /// (Cauchy cost, [`MATCH_SCALE_PX`]), from a pattern search around `start`.
 ///
-/// Why: the chain's composed poses carry each link's error (on a swaying-algae survey the
-/// poses said 28.1° of a 30° tilt), and a view a degree or two off leaves a pair seen from
-/// opposite headings pixels off at the frame's edges; the matches are the measurement
-/// itself.
+/// Why: composed poses carry each link's error (on a swaying-algae survey at 30° the
+/// aligned homography poses once said 28.1°), and a view a degree or two off leaves a pair
+/// seen from opposite headings pixels off at the frame's edges; the matches are the
+/// measurement itself. Where the chain's poses are already close it moves little (29.80° to
+/// 29.91° on that survey's chain).
 pub fn refine_on_matches(
     camera: &Intrinsics,
     start: &NadirView,
