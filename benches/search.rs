@@ -97,12 +97,12 @@ fn joins(
     let mut groups = Groups::default();
     let mut correlated = 0;
     let mut offered = 0;
-    if let Some(s) = Search::new(thumbs, group, &in_group(group), size) {
+    if let Some(s) = Search::new(thumbs, group, &in_group(group), size, None) {
         let c = s.join_where_groups_meet_in_time(&mut groups, &mut verify);
         (correlated, offered) = (c.correlated, c.candidates);
     }
     let joined: Vec<Option<usize>> = group.iter().map(|g| g.map(|g| groups.find(g))).collect();
-    if let Some(s) = Search::new(thumbs, &joined, &in_group(&joined), size) {
+    if let Some(s) = Search::new(thumbs, &joined, &in_group(&joined), size, None) {
         let c = s.join_by_sweep(&mut groups, &Quiet, &mut verify);
         correlated += c.correlated;
         offered += c.candidates;
@@ -147,7 +147,7 @@ fn main() {
                     })
                     .collect();
                 let t = Instant::now();
-                let found = rank(&thumbs, &group, &in_group, (W as f64, H as f64));
+                let found = rank(&thumbs, &group, &in_group, (W as f64, H as f64), None);
                 let s = t.elapsed().as_secs_f64();
                 per_pair.retain(|p| p.0 != per_group);
                 per_pair.push((per_group, s / pairs as f64));
