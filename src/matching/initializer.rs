@@ -122,8 +122,16 @@ const ZNCC_MIN_PIXELS: usize = 64;
 /// Score given to hypotheses that cannot be evaluated (no overlap, degenerate H).
 const NO_SCORE: f64 = -1.0;
 
+/// Pixel stride of the first score of every translation peak: it only ranks them (a
+/// 240 × 180 level still gives ~10,000 samples); what is returned is scored on every pixel.
+const CANDIDATE_SCORE_STRIDE: usize = 2;
 /// Number of best-ranked candidates refined by a local ZNCC search.
 const REFINE_TOP: usize = 4;
+/// Of those, only candidates scoring at least this share of the best one are refined: a
+/// refinement moves a score by a few hundredths, so one at under half the best can neither
+/// overtake it nor change which start the registration takes, and refining such candidates
+/// was most of the initializer's scoring time on pairs with one decisive candidate.
+const REFINE_MIN_SHARE: f64 = 0.5;
 /// Pixel stride of the ZNCC evaluations inside the refinement (speed; final score uses 1).
 const REFINE_STRIDE: usize = 2;
 /// Budget of ZNCC evaluations per refined candidate.
@@ -347,7 +355,7 @@ fn rotation_scale_hypotheses(
         fft_lp.forward(&mut f_lpa);
         fft_lp.forward(&mut f_lpb);
         let surface = phase_correlation_surface(
-            &f_lpa,
+            f_lpa,
             &f_lpb,
             lp.n_phi,
             lp.n_r,
@@ -445,7 +453,7 @@ fn translation_candidates(
         };
         let mut f_w = warp_into_canvas(&pre_a, &m_inv, c_a, c_b, img_b.width, img_b.height, n);
         fft_n.forward(&mut f_w);
-        let t_surface = phase_correlation_surface(&f_w, &f_b, n, n, TRANSLATION_PEAK_SIGMA, fft_n);
+        let t_surface = phase_correlation_surface(f_w, &f_b, n, n, TRANSLATION_PEAK_SIGMA, fft_n);
         let t_peaks = find_peaks(
             &t_surface,
             n,
@@ -456,7 +464,7 @@ fn translation_candidates(
         );
         for tp in t_peaks {
             let h = compose_similarity(scale, theta, c_a, c_b, Vector2::new(tp.x, tp.y));
-            let score = scorer.score(&h, 1);
+            let score = scorer.score(&h, CANDIDATE_SCORE_STRIDE);
             candidates.push(SimilarityCandidate {
                 scale,
                 rotation_rad: theta,
@@ -491,9 +499,23 @@ fn rank_and_refine(
     let diag = ((img_b.width * img_b.width + img_b.height * img_b.height) as f64).sqrt();
     let merge_px = (DEDUP_CORNER_FRACTION * diag).max(DEDUP_MIN_PX);
     let mut ranked = rank_and_merge(candidates, usize::MAX, merge_px, img_a.width, img_a.height);
-    let top = ranked.len().min(REFINE_TOP);
+    let best = ranked.first().map_or(NO_SCORE, |c| c.score);
+    let top = ranked
+        .iter()
+        .take(REFINE_TOP)
+        .take_while(|c| c.score >= REFINE_MIN_SHARE * best)
+        .count();
     let refined = par_map(&ranked[..top], |cand| refine(cand, scorer, c_b));
     ranked.splice(..top, refined);
+    // The rest carry their sub-sampled first score: rescore on every pixel what could be
+    // returned, so every score returned is on the same grid and the order is by it.
+    let keep = ranked.len().min(cfg.max_candidates + top);
+    let rescored = par_map(&ranked[top..keep], |c| SimilarityCandidate {
+        score: scorer.score(&c.h, 1),
+        ..*c
+    });
+    ranked.splice(top..keep, rescored);
+    ranked.truncate(keep);
     rank_and_merge(
         ranked,
         cfg.max_candidates,
@@ -574,6 +596,7 @@ fn refine(c: &SimilarityCandidate, scorer: &Scorer, pivot: Vector2<f64>) -> Simi
     };
     let mut params = [0.0f64; 4];
     let mut steps = REFINE_INITIAL_STEPS;
+    let start = scorer.score(&c.h, 1);
     let mut best = scorer.score(&c.h, REFINE_STRIDE);
     let mut evals = 1;
     'search: while evals < REFINE_MAX_EVALS {
@@ -606,9 +629,9 @@ fn refine(c: &SimilarityCandidate, scorer: &Scorer, pivot: Vector2<f64>) -> Simi
     }
     let h = perturb(&c.h, &params);
     let score = scorer.score(&h, 1);
-    if score < c.score {
+    if score < start {
         // The sub-sampled optimum can be marginally worse on the full grid: keep the original.
-        return *c;
+        return SimilarityCandidate { score: start, ..*c };
     }
     let (scale, rotation_rad) = similarity_of(&h);
     SimilarityCandidate {
@@ -709,8 +732,9 @@ fn bilinear(img: ImageView<'_, f64>, x: f64, y: f64) -> Option<f64> {
         return None;
     }
     // Clamp the cell so x == w−1 uses the last cell with weight 1 on its right column.
-    let x0 = (x.floor() as usize).min(w - 2);
-    let y0 = (y.floor() as usize).min(h - 2);
+    // x, y ≥ 0 here, so truncation is the floor (libm's floor was 4 % of a profile).
+    let x0 = (x as usize).min(w - 2);
+    let y0 = (y as usize).min(h - 2);
     let fx = x - x0 as f64;
     let fy = y - y0 as f64;
     let i = y0 * w + x0;
@@ -778,6 +802,12 @@ fn validate_view(v: &GreyView, which: &'static str) -> Result<(Image<f64>, f64),
     ))
 }
 
+thread_local! {
+    /// [`Fft2::run`]'s transpose buffer, one per thread.
+    static TRANSPOSE_SCRATCH: std::cell::RefCell<Vec<Complex<f64>>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// 2-D complex FFT of a row-major `w × h` buffer (rows, then columns via a transpose).
 struct Fft2 {
     w: usize,
@@ -818,18 +848,18 @@ impl Fft2 {
             return;
         }
         row.process(buf);
-        let mut t = vec![Complex::new(0.0, 0.0); w * h];
-        for y in 0..h {
-            for x in 0..w {
-                t[x * h + y] = buf[y * w + x];
-            }
-        }
-        col.process(&mut t);
-        for y in 0..h {
-            for x in 0..w {
-                buf[y * w + x] = t[x * h + y];
-            }
-        }
+        // The columns are transformed as rows of the transpose. A cache-blocked transpose:
+        // the naive one strides a whole row (4 KiB at N = 256) per element, which keeps
+        // evicting its own cache sets, and took twice the butterflies' time in a profile.
+        // The scratch is the thread's own and reused: a fresh megabyte per transform was
+        // paid in page faults (a quarter of the initializer's time was the kernel's).
+        TRANSPOSE_SCRATCH.with_borrow_mut(|t| {
+            // No clearing: the transpose writes every element.
+            t.resize(w * h, Complex::new(0.0, 0.0));
+            transpose::transpose(buf, t, w, h);
+            col.process(t);
+            transpose::transpose(t, buf, h, w);
+        });
     }
 }
 
@@ -963,14 +993,18 @@ impl LogPolarGrid {
 /// `img2(x) = img1(x − d)`. The normalised cross-power is multiplied by a Gaussian of
 /// spatial standard deviation `sigma`, which equals smoothing the surface.
 fn phase_correlation_surface(
-    f1: &[Complex<f64>],
+    f1: Vec<Complex<f64>>,
     f2: &[Complex<f64>],
     w: usize,
     h: usize,
     sigma: f64,
     fft: &Fft2,
 ) -> Vec<f64> {
-    let mut cross: Vec<Complex<f64>> = f1.iter().zip(f2).map(|(a, b)| a.conj() * b).collect();
+    // The cross-power spectrum is built in `f1`'s buffer (its last use).
+    let mut cross = f1;
+    for (c, b) in cross.iter_mut().zip(f2) {
+        *c = c.conj() * b;
+    }
     let max_mag = cross.iter().map(magnitude).fold(0.0, f64::max);
     // Bins with (relatively) no energy carry no phase information: drop them instead of
     // amplifying rounding noise to unit magnitude.
@@ -1023,24 +1057,28 @@ fn find_peaks(
 ) -> Vec<Peak> {
     let at = |x: usize, y: usize| surf[y * w + x];
     let mut maxima: Vec<(usize, usize, f64)> = Vec::new();
+    // Wrapped neighbours without `%`: an integer division per pixel was a tenth of the
+    // initializer's time in a profile.
+    let before = |i: usize, n: usize| if i == 0 { n - 1 } else { i - 1 };
+    let after = |i: usize, n: usize| if i + 1 == n { 0 } else { i + 1 };
     for y in 0..h {
-        let ym = (y + h - 1) % h;
-        let yp = (y + 1) % h;
-        for x in 0..w {
-            let xm = (x + w - 1) % w;
-            let xp = (x + 1) % w;
-            let v = at(x, y);
-            let neighbours = [
-                at(xm, ym),
-                at(x, ym),
-                at(xp, ym),
-                at(xm, y),
-                at(xp, y),
-                at(xm, yp),
-                at(x, yp),
-                at(xp, yp),
-            ];
-            if neighbours.iter().all(|&q| v >= q) {
+        let (up, row, down) = (
+            &surf[before(y, h) * w..][..w],
+            &surf[y * w..][..w],
+            &surf[after(y, h) * w..][..w],
+        );
+        for (x, &v) in row.iter().enumerate() {
+            let (xm, xp) = (before(x, w), after(x, w));
+            // Same-row neighbours first: most pixels fail there, and `&&` stops at the first.
+            let is_max = v >= row[xm]
+                && v >= row[xp]
+                && v >= up[xm]
+                && v >= up[x]
+                && v >= up[xp]
+                && v >= down[xm]
+                && v >= down[x]
+                && v >= down[xp];
+            if is_max {
                 maxima.push((x, y, v));
             }
         }
@@ -1193,16 +1231,22 @@ fn zncc_overlap(
     let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0.0, 0.0, 0.0, 0.0, 0.0);
     let mut count = 0usize;
     let stride = stride.max(1);
+    let a_view = a.view();
+    // B's pixel (x, y) maps to h_inv · (x, y, 1) = row + x · column 0: one multiply-add per
+    // coordinate instead of a matrix product per pixel.
+    let col = h_inv.column(0).into_owned();
     for y in (0..b.height).step_by(stride) {
+        let row = h_inv * Vector3::new(0.0, y as f64, 1.0);
+        let b_row = &b.data[y * b.width..(y + 1) * b.width];
         for x in (0..b.width).step_by(stride) {
-            let p = h_inv * Vector3::new(x as f64, y as f64, 1.0);
+            let p = row + col * x as f64;
             if p.z.abs() < f64::EPSILON {
                 continue;
             }
-            let Some(va) = bilinear(a.view(), p.x / p.z, p.y / p.z) else {
+            let Some(va) = bilinear(a_view, p.x / p.z, p.y / p.z) else {
                 continue;
             };
-            let vb = b.data[y * b.width + x];
+            let vb = b_row[x];
             sa += va;
             sb += vb;
             saa += va * va;
