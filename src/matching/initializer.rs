@@ -732,9 +732,10 @@ fn bilinear(img: ImageView<'_, f64>, x: f64, y: f64) -> Option<f64> {
         return None;
     }
     // Clamp the cell so x == w−1 uses the last cell with weight 1 on its right column.
-    // x, y ≥ 0 here, so truncation is the floor (libm's floor was 4 % of a profile).
-    let x0 = (x as usize).min(w - 2);
-    let y0 = (y as usize).min(h - 2);
+    // x, y ≥ 0 here, so truncation is the floor (libm's floor was 4 % of a profile); through
+    // i64, because x86-64 has no unsigned conversion and `as usize` costs a branchy sequence.
+    let x0 = (x as i64 as usize).min(w - 2);
+    let y0 = (y as i64 as usize).min(h - 2);
     let fx = x - x0 as f64;
     let fy = y - y0 as f64;
     let i = y0 * w + x0;
@@ -1232,27 +1233,56 @@ fn zncc_overlap(
     let mut count = 0usize;
     let stride = stride.max(1);
     let a_view = a.view();
-    // B's pixel (x, y) maps to h_inv · (x, y, 1) = row + x · column 0: one multiply-add per
-    // coordinate instead of a matrix product per pixel.
-    let col = h_inv.column(0).into_owned();
-    for y in (0..b.height).step_by(stride) {
-        let row = h_inv * Vector3::new(0.0, y as f64, 1.0);
-        let b_row = &b.data[y * b.width..(y + 1) * b.width];
-        for x in (0..b.width).step_by(stride) {
-            let p = row + col * x as f64;
-            if p.z.abs() < f64::EPSILON {
+    let mut add = |va: f64, vb: f64| {
+        sa += va;
+        sb += vb;
+        saa += va * va;
+        sbb += vb * vb;
+        sab += va * vb;
+        count += 1;
+    };
+    let z = h_inv[(2, 2)];
+    if h_inv[(2, 0)] == 0.0 && h_inv[(2, 1)] == 0.0 && z != 0.0 {
+        // Affine (every hypothesis here is a similarity): B's row y maps to a line through
+        // A, so only the span of x whose pre-image lies inside A is walked, one
+        // multiply-add per coordinate and no division.
+        let (cx, cy) = (h_inv[(0, 0)] / z, h_inv[(1, 0)] / z);
+        let (max_x, max_y) = (a.width as f64 - 1.0, a.height as f64 - 1.0);
+        for y in (0..b.height).step_by(stride) {
+            let rx = (h_inv[(0, 1)] * y as f64 + h_inv[(0, 2)]) / z;
+            let ry = (h_inv[(1, 1)] * y as f64 + h_inv[(1, 2)]) / z;
+            let (lx, hx) = inside_span(rx, cx, max_x);
+            let (ly, hy) = inside_span(ry, cy, max_y);
+            let (lo, hi) = (lx.max(ly).max(0.0), hx.min(hy).min(b.width as f64 - 1.0));
+            if !(lo <= hi) {
                 continue;
             }
-            let Some(va) = bilinear(a_view, p.x / p.z, p.y / p.z) else {
-                continue;
-            };
-            let vb = b_row[x];
-            sa += va;
-            sb += vb;
-            saa += va * va;
-            sbb += vb * vb;
-            sab += va * vb;
-            count += 1;
+            // First stride multiple at or after lo (one before, for rounding: the sample
+            // test below is the exact one).
+            let first = ((lo as usize) / stride).saturating_sub(1) * stride;
+            let last = (hi as usize + 1).min(b.width - 1);
+            let b_row = &b.data[y * b.width..(y + 1) * b.width];
+            for x in (first..=last).step_by(stride) {
+                let xf = x as f64;
+                if let Some(va) = bilinear(a_view, rx + cx * xf, ry + cy * xf) {
+                    add(va, b_row[x]);
+                }
+            }
+        }
+    } else {
+        let col = h_inv.column(0).into_owned();
+        for y in (0..b.height).step_by(stride) {
+            let row = h_inv * Vector3::new(0.0, y as f64, 1.0);
+            let b_row = &b.data[y * b.width..(y + 1) * b.width];
+            for x in (0..b.width).step_by(stride) {
+                let p = row + col * x as f64;
+                if p.z.abs() < f64::EPSILON {
+                    continue;
+                }
+                if let Some(va) = bilinear(a_view, p.x / p.z, p.y / p.z) {
+                    add(va, b_row[x]);
+                }
+            }
         }
     }
     if count * stride * stride < ZNCC_MIN_PIXELS {
@@ -1267,6 +1297,19 @@ fn zncc_overlap(
         return None;
     }
     Some((cov / denom, count))
+}
+
+/// The `x` for which `r + c·x` lies in `[0, max]`, as a closed interval (empty: lo > hi).
+fn inside_span(r: f64, c: f64, max: f64) -> (f64, f64) {
+    if c == 0.0 {
+        return if (0.0..=max).contains(&r) {
+            (f64::NEG_INFINITY, f64::INFINITY)
+        } else {
+            (f64::INFINITY, f64::NEG_INFINITY)
+        };
+    }
+    let (a, b) = (-r / c, (max - r) / c);
+    (a.min(b), a.max(b))
 }
 
 /// Mean distance between the images of A's four corners under `h1` and `h2` (pixels).
@@ -1462,6 +1505,55 @@ mod tests {
     }
 
     // ---------------------------------------------------------------- unit tests
+
+    /// The ZNCC's affine walk (a span of each row) counts the same pixels and gives the same
+    /// score as the per-pixel projective walk, for pairs overlapping fully, partly, at a
+    /// corner, and not at all.
+    #[test]
+    fn affine_zncc_walk_matches_the_projective_one() {
+        let blobs = scene(11, -200.0, 460.0);
+        let a = render(&blobs, &Matrix3::identity(), 240, 180);
+        let a = band_pass(&Image {
+            width: 240,
+            height: 180,
+            data: a.iter().map(|&v| f64::from(v)).collect(),
+        });
+        let c = image_centre(240, 180);
+        let mut compared = 0;
+        for (i, (theta, scale, tx, ty)) in [
+            (0.0, 1.0, 0.0, 0.0),
+            (0.7, 0.9, 30.0, -20.0),
+            (2.5, 1.3, 150.0, 100.0),
+            (-1.9, 0.7, -110.0, 70.0),
+            (0.3, 1.0, 1000.0, 0.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let h = compose_similarity(scale, theta, c, c, Vector2::new(tx, ty));
+            // The same map with a last row that is not exactly (0, 0, 1): the general walk.
+            let mut tilted = h;
+            tilted[(2, 0)] = 1e-300;
+            for stride in [1, 2, 3] {
+                let affine = zncc_overlap(&a, &a, &h, stride);
+                let general = zncc_overlap(&a, &a, &tilted, stride);
+                match (affine, general) {
+                    (Some((za, na)), Some((zg, ng))) => {
+                        assert_eq!(na, ng, "case {i}, stride {stride}: pixel counts");
+                        // Same pixels, same sums up to rounding (scores lie in [-1, 1]).
+                        assert!(
+                            (za - zg).abs() < 1e-9,
+                            "case {i}, stride {stride}: {za} vs {zg}"
+                        );
+                        compared += 1;
+                    }
+                    (None, None) => assert_eq!(i, 4, "case {i}: only the far shift has no overlap"),
+                    other => panic!("case {i}, stride {stride}: {other:?}"),
+                }
+            }
+        }
+        assert_eq!(compared, 12, "four overlapping cases at three strides");
+    }
 
     #[test]
     fn compose_maps_centre_and_matches_formula() {
