@@ -3,9 +3,11 @@
 //!    4096² procedural world at 3 m, 1 frame px ≈ 1 world px), each tracked against the last;
 //! 2. map-match latency: one 640 × 480 frame against the 4096 × 4096 mosaic (the world), the
 //!    prediction 10 px off: cut-out, upload, pyramid, registration, checks;
-//! 3. the breakdown experiment of the paper's footnote (on the simulated seafloor): single
+//! 3. kidnap recovery: a lost search (global tries, any heading) from a prediction 0.4 of the
+//!    footprint off and turned 100°, timed to the match;
+//! 4. the breakdown experiment of the paper's footnote (on the simulated seafloor): single
 //!    tries with the prediction offset by growing distances in 8 directions;
-//! 4. beside them the peer: `peer.py register` (SIFT + MAGSAC++, similarity) on the same
+//! 5. beside them the peer: `peer.py register` (SIFT + MAGSAC++, similarity) on the same
 //!    consecutive pair, whole process.
 //!
 //! `cargo bench --bench nav`. Prints medians.
@@ -116,8 +118,43 @@ fn main() {
         1e3 * median(lat)
     );
 
-    // Breakdown offsets (footnote): fraction of 8 directions that still match.
+    // Kidnap recovery: the camera is where the last good pose is not, turned. A lost search
+    // as the localizer runs it (`Localizer`'s lost mode: global tries, any heading, out to
+    // `lost_radius_fraction` of the footprint), from a prediction 0.4 of the footprint off and
+    // turned 100°; timed to the match, which must land within 1 px of the truth.
+    let mut recover = Vec::new();
+    let mut recover_tries = Vec::new();
     let c = Point2::new(319.5, 239.5);
+    for (img, truth) in frames.iter().skip(3).take(7) {
+        let side = MapMatcher::footprint_side(truth, img.width, img.height).expect("side");
+        let pc = transfer(truth, &c).expect("c");
+        let turn = shift(&nalgebra::Matrix3::identity(), pc.x, pc.y)
+            * mosaicnav::geometry::similarity(1.0, 100f64.to_radians(), 0.0, 0.0)
+            * shift(&nalgebra::Matrix3::identity(), -pc.x, -pc.y);
+        let s = Search {
+            prediction: shift(&(turn * truth), 0.4 * side, -0.1 * side),
+            radius_px: SpiralConfig::default().lost_radius_fraction * side,
+            angles: vec![0.0],
+            skip: 0,
+            global: true,
+        };
+        let t = Instant::now();
+        let r = matcher.search(&ctx, img, &s).expect("search");
+        recover.push(t.elapsed().as_secs_f64());
+        recover_tries.push(r.tries as f64);
+        let m = r
+            .found
+            .unwrap_or_else(|| panic!("kidnap not recovered: {}", r.reason));
+        let err = (transfer(&m.h_frame_to_mosaic, &c).expect("c") - pc).norm();
+        assert!(err < 1.0, "kidnap recovered {err:.2} px off");
+    }
+    println!(
+        "kidnap recovery 640×480 on 4096×4096 (0.4 of the footprint off, turned 100°): median {:.1} ms of 7, median {} tries",
+        1e3 * median(recover),
+        median(recover_tries)
+    );
+
+    // Breakdown offsets (footnote): fraction of 8 directions that still match.
     let (img, truth) = &frames[3];
     let prepared = matcher.prepare(&ctx, img).expect("prepare");
     for off in [0.0, 16.0, 32.0, 48.0, 64.0, 80.0, 96.0, 128.0] {
