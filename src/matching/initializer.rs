@@ -1254,7 +1254,8 @@ fn zncc_overlap(
             let (lx, hx) = inside_span(rx, cx, max_x);
             let (ly, hy) = inside_span(ry, cy, max_y);
             let (lo, hi) = (lx.max(ly).max(0.0), hx.min(hy).min(b.width as f64 - 1.0));
-            if !(lo <= hi) {
+            // An empty span, or a NaN from a degenerate map: nothing of this row inside A.
+            if lo.is_nan() || hi.is_nan() || lo > hi {
                 continue;
             }
             // First stride multiple at or after lo (one before, for rounding: the sample
