@@ -1611,6 +1611,37 @@ fn a_tilted_lawnmower_over_swaying_algae_is_one_map_within_pixels() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Issue 18, a 35° lawnmower over swaying algae: its legs are joined through the turns, and
+/// a join used to move a leg by the turn pair's homography, whose perspective (from matches
+/// crowded into a corner) the camera's view straight down does not have; the moved leg then
+/// no longer correlated with the legs beside it, and 15 of 31 frames were placed (at
+/// e56a33d). A join now moves its group by the pair's similarity seen straight down. Not
+/// every frame is placed yet (measured: 23, in 3 components); the bound holds the gain with
+/// one frame of margin, and the accuracy to the 25° swaying survey's bounds.
+#[test]
+fn a_steep_tilted_lawnmower_over_swaying_algae_joins_its_legs_seen_straight_down() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey_with("tilted-swaying-35", 7, 35.0, false);
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        med,
+        max,
+        ..
+    } = build_tilted(&dir, &paths, &truth);
+    eprintln!(
+        "tilted 35°, swaying: {placed} of {} placed, {} components, corner error median \
+         {med:.3} px, max {max:.3} px",
+        est.len(),
+        summary["components"]
+    );
+    assert!(placed >= 22, "{placed} of 31 frames placed, fewer than 22");
+    assert!(med <= 1.5, "median corner error {med:.3} px > 1.5 px");
+    assert!(max <= 4.0, "max corner error {max:.3} px > 4 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// `register --prior` on views of one floor from a 35°-tilted camera flown on headings 90°
 /// and more apart (the frames of a lawnmower's turn against the next legs): from the true
 /// homography as prior each pair registers to within 1 px of it over their overlap. The

@@ -413,6 +413,9 @@ struct Joiner {
     failed: usize,
     max_failed: usize,
     error: Option<MosaicError>,
+    /// A tilted survey's view straight down: a join moves its group by the pair's
+    /// similarity seen through it (see `Stage::try_join`).
+    seen_down: Option<Homography>,
 }
 
 impl Joiner {
@@ -432,7 +435,23 @@ impl Joiner {
         if self.error.is_some() || self.failed >= self.max_failed {
             return false;
         }
-        match stage.try_join(est, prepared, reg_cfg, group, cand, groups, &mut self.tries) {
+        log::trace!(
+            "join: candidate {}→{} (z {:.1})",
+            cand.i,
+            cand.j,
+            cand.score
+        );
+        let view = self.seen_down.as_ref();
+        match stage.try_join(
+            est,
+            prepared,
+            reg_cfg,
+            group,
+            cand,
+            groups,
+            &mut self.tries,
+            view,
+        ) {
             Ok(JoinOutcome::Joined | JoinOutcome::Skipped) => true,
             Ok(JoinOutcome::Failed) => {
                 self.failed += 1;
@@ -456,6 +475,26 @@ impl Joiner {
     fn error_or_ok(&mut self) -> Result<(), MosaicError> {
         self.error.take().map_or(Ok(()), Err)
     }
+}
+
+/// A join moves its group by the pair's similarity seen straight down when that similarity
+/// leaves at most this median residual over the pair's matches, pixels: the contradiction
+/// bound of the model choice (`model_choice::CONTRADICTION_PX`), above which a pair is not
+/// what the view says.
+const SEEN_DOWN_JOIN_PX: f64 = model_choice::CONTRADICTION_PX;
+
+/// Median distance between `h`'s image of each match's source and its destination, pixels
+/// (infinite for no matches or a point sent to infinity).
+fn median_transfer_px(h: &Homography, m: &[Correspondence]) -> f64 {
+    let mut d: Vec<f64> = m
+        .iter()
+        .map(|c| transfer(h, &c.src).map_or(f64::INFINITY, |p| (p - c.dst).norm()))
+        .collect();
+    if d.is_empty() {
+        return f64::INFINITY;
+    }
+    d.sort_by(f64::total_cmp);
+    d[d.len() / 2]
 }
 
 /// Topology: predicted overlap (fraction of a frame) down to which pairs across components
@@ -1460,6 +1499,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
                 failed: 0,
                 max_failed: JOIN_FAILURE_BUDGET_PER_GROUP * distinct_groups.len(),
                 error: None,
+                seen_down: rectifier.copied(),
             };
             // Where the groups meet in time, then, with the poses those joins gave, a sweep
             // over the joined groups' patches (search.rs's module doc, 5).
@@ -1593,6 +1633,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         cand: &search::Candidate,
         groups: &mut search::Groups,
         tries: &mut HashMap<(usize, usize), usize>,
+        seen_down: Option<&Homography>,
     ) -> Result<JoinOutcome, MosaicError> {
         let (ctx, registrar, frames) = (self.ctx, self.registrar, self.frames);
         let (w, h) = (self.w, self.h);
@@ -1627,13 +1668,24 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
             *tries.entry(key).or_default() += 1;
             return Ok(JoinOutcome::Failed);
         };
+        // A tilted survey's group moves by the pair's similarity seen straight down, where
+        // that explains the matches: the group is then searched and aligned through the
+        // view, and a turn pair's homography (its matches crowded into a corner) carries
+        // perspective the view does not have, which distorts everything moved by it: the
+        // moved leg's patch then no longer correlates with the legs beside it (a simulated
+        // 35° lawnmower over swaying algae: 15 of 31 frames placed with the pair's
+        // homography, 23 with this).
+        let link = seen_down
+            .and_then(|view| nadir::similarity_seen_down(view, &r.correspondences))
+            .filter(|s| median_transfer_px(s, &r.correspondences) <= SEEN_DOWN_JOIN_PX)
+            .unwrap_or(r.h);
         // The group of the later root moves into the other's frame: the moved
         // frame's new pose from the pair, and the same change for its whole group.
         // A lone frame sits in its own pixel grid (identity).
         let (stay, moved, step, g_stay, g_moved) = if ri <= rj {
-            (i, j, invert(&r.h), ri, rj)
+            (i, j, invert(&link), ri, rj)
         } else {
-            (j, i, Some(r.h), rj, ri)
+            (j, i, Some(link), rj, ri)
         };
         let stay_h = est.h_to[stay].unwrap_or_else(Homography::identity);
         let old = est.h_to[moved].unwrap_or_else(Homography::identity);
