@@ -47,14 +47,16 @@
 //!    every "rotation about the centre" look good. Overlaps below
 //!    [`InitializerConfig::min_overlap_fraction`] are penalised linearly.
 //! 6. **Output.** Near-duplicate hypotheses (mean corner distance below ~3 % of B's
-//!    diagonal) are merged and the rest sorted by score. The best few are refined by a local
-//!    pattern search on the same score over (θ, ln s, tx, ty), which removes most of the bias
-//!    the windows leave in the Fourier–Mellin estimate; then the list is merged, sorted and
-//!    truncated to `max_candidates` again.
+//!    diagonal) are merged and the rest sorted by score (step 5 scores on every second
+//!    pixel: it only ranks). The best few that score at least half the best one are refined
+//!    by a local pattern search on the same score over (θ, ln s, tx, ty), which removes most
+//!    of the bias the windows leave in the Fourier–Mellin estimate; what can be returned is
+//!    scored on every pixel, then the list is merged, sorted and truncated to
+//!    `max_candidates` again.
 //!
-//! Cost: about ten `N × N` complex FFTs per rotation/scale peak pair plus a few dozen ZNCC
-//! evaluations; ~0.2 s for a 256 × 256 pair in an `opt-level = 2` test build on a loaded
-//! 2-core machine.
+//! Cost: two `N × N` complex FFTs per translation try (two tries per rotation/scale peak),
+//! a few more for the spectra, and some tens of ZNCC evaluations; 40–60 ms for a 480 × 360
+//! pair (its 240 × 180 level, `N` = 256) inside `mosaicnav register` on the 2-core box.
 
 use std::f64::consts::PI;
 use std::sync::Arc;
