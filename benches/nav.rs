@@ -128,9 +128,11 @@ fn main() {
     for (img, truth) in frames.iter().skip(3).take(7) {
         let side = MapMatcher::footprint_side(truth, img.width, img.height).expect("side");
         let pc = transfer(truth, &c).expect("c");
-        let turn = shift(&nalgebra::Matrix3::identity(), pc.x, pc.y)
+        let about =
+            |x: f64, y: f64| nalgebra::Matrix3::new_translation(&nalgebra::Vector2::new(x, y));
+        let turn = about(pc.x, pc.y)
             * mosaicnav::geometry::similarity(1.0, 100f64.to_radians(), 0.0, 0.0)
-            * shift(&nalgebra::Matrix3::identity(), -pc.x, -pc.y);
+            * about(-pc.x, -pc.y);
         let s = Search {
             prediction: shift(&(turn * truth), 0.4 * side, -0.1 * side),
             radius_px: SpiralConfig::default().lost_radius_fraction * side,

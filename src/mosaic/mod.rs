@@ -477,26 +477,6 @@ impl Joiner {
     }
 }
 
-/// A join moves its group by the pair's similarity seen straight down when that similarity
-/// leaves at most this median residual over the pair's matches, pixels: the contradiction
-/// bound of the model choice (`model_choice::CONTRADICTION_PX`), above which a pair is not
-/// what the view says.
-const SEEN_DOWN_JOIN_PX: f64 = model_choice::CONTRADICTION_PX;
-
-/// Median distance between `h`'s image of each match's source and its destination, pixels
-/// (infinite for no matches or a point sent to infinity).
-fn median_transfer_px(h: &Homography, m: &[Correspondence]) -> f64 {
-    let mut d: Vec<f64> = m
-        .iter()
-        .map(|c| transfer(h, &c.src).map_or(f64::INFINITY, |p| (p - c.dst).norm()))
-        .collect();
-    if d.is_empty() {
-        return f64::INFINITY;
-    }
-    d.sort_by(f64::total_cmp);
-    d[d.len() / 2]
-}
-
 /// Topology: predicted overlap (fraction of a frame) down to which pairs across components
 /// that the join search joined are tried (see `Stage::topology_round`).
 const JOINED_MIN_OVERLAP: f64 = 0.15;
@@ -1677,7 +1657,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         // homography, 23 with this).
         let link = seen_down
             .and_then(|view| nadir::similarity_seen_down(view, &r.correspondences))
-            .filter(|s| median_transfer_px(s, &r.correspondences) <= SEEN_DOWN_JOIN_PX)
+            .filter(|s| !model_choice::contradicts(s, &r.correspondences))
             .unwrap_or(r.h);
         // The group of the later root moves into the other's frame: the moved
         // frame's new pose from the pair, and the same change for its whole group.

@@ -252,6 +252,26 @@ pub fn planar_fit(
     })
 }
 
+/// Whether squared residuals (px²) have their median over [`CONTRADICTION_PX`]: a pair the
+/// map explains that badly is not what the map says it is.
+fn median_contradicts(mut squared: Vec<f64>) -> bool {
+    squared.sort_by(f64::total_cmp);
+    squared
+        .get(squared.len() / 2)
+        .is_none_or(|&e| e > CONTRADICTION_PX * CONTRADICTION_PX)
+}
+
+/// Whether a pair's matches contradict the frame-to-frame map `h` (its similarity seen
+/// straight down, say) by [`CONTRADICTION_PX`] in the median; a match `h` sends to
+/// infinity counts as infinitely far, no matches as a contradiction.
+pub fn contradicts(h: &Homography, m: &[Correspondence]) -> bool {
+    median_contradicts(
+        m.iter()
+            .map(|c| transfer(h, &c.src).map_or(f64::INFINITY, |p| (p - c.dst).norm_squared()))
+            .collect(),
+    )
+}
+
 fn residuals(h: Homography, m: &[Correspondence]) -> Option<Vec<f64>> {
     m.iter()
         .map(|c| transfer(&h, &c.src).map(|p| (p - c.dst).norm_squared()))
@@ -354,11 +374,7 @@ pub fn choose(
     let mut contradicting = Vec::new();
     if seen_down.is_some() {
         let view = CANDIDATES.len();
-        let contradicts = |r: &Vec<Vec<f64>>| {
-            let mut e = r[view].clone();
-            e.sort_by(f64::total_cmp);
-            e[e.len() / 2] > CONTRADICTION_PX * CONTRADICTION_PX
-        };
+        let contradicts = |r: &Vec<Vec<f64>>| median_contradicts(r[view].clone());
         let (against, agree): (Vec<_>, Vec<_>) = per_pair.iter().partition(|(_, r)| contradicts(r));
         let few = (against.len() as f64) <= MAX_CONTRADICTING_SHARE * per_pair.len() as f64;
         if !against.is_empty() && !agree.is_empty() && few {
