@@ -1642,6 +1642,39 @@ fn a_steep_tilted_lawnmower_over_swaying_algae_joins_its_legs_seen_straight_down
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Issue 18, the join search's thumbnails under a lamp: their local level was a box mean
+/// whose window shrinks at the border, which on a lamp's or vignetting's fall-off leaves
+/// every frame the same dark ring there, fixed to the camera. The search matched those rings
+/// between turn frames (placements off by the frames' difference in heading), and at seed
+/// 12, 30°, a false join bent the whole map: all 31 frames placed, 191 px off in the median,
+/// 997 px at worst (at 1d345b3). With the level a least-squares line through the window the
+/// survey is one map within the issue's bounds (measured 0.10 px median, 0.18 px max).
+#[test]
+fn a_lamp_lit_tilted_lawnmower_is_not_joined_by_its_thumbnails_border_ring() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey("tilted-ring", 12, 30.0);
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        errors,
+        med,
+        max,
+    } = build_tilted(&dir, &paths, &truth);
+    eprintln!(
+        "tilted 30°, seed 12: {placed} of {} placed, {} components, corner error median \
+         {med:.3} px, max {max:.3} px",
+        est.len(),
+        summary["components"]
+    );
+    assert_eq!(placed, 31, "every frame placed");
+    assert_eq!(summary["components"], 1);
+    assert_eq!(errors.len(), placed, "every placed frame compared");
+    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
+    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// `register --prior` on views of one floor from a 35°-tilted camera flown on headings 90°
 /// and more apart (the frames of a lawnmower's turn against the next legs): from the true
 /// homography as prior each pair registers to within 1 px of it over their overlap. The

@@ -17,7 +17,9 @@
 //!    block means over `f × f` pixels (`f` brings the longer side to at most [`THUMB_SIDE`]),
 //!    a 3 × 3 box for noise, then local contrast normalisation, which removes lamp
 //!    vignetting and dark, low-contrast exposure: `n = (v − μ_R) / sqrt(σ²_R + (σ_g / 2)²)`,
-//!    μ_R, σ²_R the box mean and variance of radius [`NORM_RADIUS`], σ_g the thumbnail's
+//!    μ_R the local level of radius [`NORM_RADIUS`] (the box mean, but a least-squares line
+//!    through the window where the border cuts it, so that a lamp's fall-off leaves no
+//!    camera-fixed ring at the border), σ²_R the box variance of v − μ_R, σ_g the thumbnail's
 //!    high-passed deviation (the floor keeps flat regions from amplifying noise). A thumbnail
 //!    whose σ_g is below [`MIN_TEXTURE`] has none: nothing to search with.
 //! 2. Each group (component, or lone frame) is cut into patches of at most [`PATCH_FRAMES`]
@@ -165,6 +167,54 @@ fn box_mean(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     out
 }
 
+/// Local level of radius r: per line (rows, then columns), the least-squares line through the
+/// window's values, evaluated at the pixel. Where the window is whole (symmetric about the
+/// pixel) that is the box mean exactly; where the border cuts it, a box mean would be the
+/// level of a point inside the image, and on the brightness falloff of a lamp or vignetting
+/// every frame's thumbnail then carried the same dark ring at its border. That ring, fixed
+/// to the camera, was what the search matched between turn frames of a tilted survey
+/// (placements off by the frames' difference in heading, z above the true ones).
+fn local_level(src: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    // One line of `n` values at `stride` from `start`, written the same way into `out`.
+    let line = |src: &[f32], out: &mut [f32], start: usize, stride: usize, n: usize| {
+        let mut sv = vec![0.0f64; n + 1];
+        let mut siv = vec![0.0f64; n + 1];
+        for i in 0..n {
+            let v = f64::from(src[start + i * stride]);
+            sv[i + 1] = sv[i] + v;
+            siv[i + 1] = siv[i] + i as f64 * v;
+        }
+        for i in 0..n {
+            let (a, b) = (i.saturating_sub(r), (i + r + 1).min(n));
+            let count = (b - a) as f64;
+            let mean_v = (sv[b] - sv[a]) / count;
+            // Σ i and Σ i² over a..b in closed form (integers: exact in f64).
+            let (fa, fb) = (a as f64, b as f64);
+            let si = (fb * (fb - 1.0) - fa * (fa - 1.0)) / 2.0;
+            let sii =
+                ((fb - 1.0) * fb * (2.0 * fb - 1.0) - (fa - 1.0) * fa * (2.0 * fa - 1.0)) / 6.0;
+            let mean_i = si / count;
+            let spread = sii - count * mean_i * mean_i;
+            let level = if spread > 0.0 && mean_i != i as f64 {
+                let slope = (siv[b] - siv[a] - count * mean_i * mean_v) / spread;
+                mean_v + slope * (i as f64 - mean_i)
+            } else {
+                mean_v
+            };
+            out[start + i * stride] = level as f32;
+        }
+    };
+    let mut tmp = vec![0.0f32; w * h];
+    for y in 0..h {
+        line(src, &mut tmp, y * w, 1, w);
+    }
+    let mut out = vec![0.0f32; w * h];
+    for x in 0..w {
+        line(&tmp, &mut out, x, w, h);
+    }
+    out
+}
+
 fn bilinear(img: &[f32], w: usize, h: usize, x: f32, y: f32) -> f32 {
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = (x - x0, y - y0);
@@ -202,7 +252,7 @@ pub fn thumbnail(img: &GreyImage) -> Option<Thumb> {
         return None;
     }
     let thumb = box_mean(&thumb, tw, th, 1);
-    let mean = box_mean(&thumb, tw, th, NORM_RADIUS);
+    let mean = local_level(&thumb, tw, th, NORM_RADIUS);
     let hp: Vec<f32> = thumb.iter().zip(&mean).map(|(v, m)| v - m).collect();
     let sq: Vec<f32> = hp.iter().map(|v| v * v).collect();
     let var = box_mean(&sq, tw, th, NORM_RADIUS);
@@ -1056,6 +1106,85 @@ mod tests {
     use super::*;
     use crate::geometry::{mean_corner_error, similarity};
     use crate::sim::procedural::render_view;
+
+    /// The local level is exact on a linear ramp, at the border too (a box mean whose
+    /// window the border cuts is the level of a point inside: off by the ramp's slope times
+    /// half the window, 0.4 × 2 = 0.8 grey levels here at the corner).
+    #[test]
+    fn the_local_level_follows_a_ramp_to_the_border() {
+        let (w, h) = (40usize, 30usize);
+        let ramp: Vec<f32> = (0..w * h)
+            .map(|k| 50.0 + 0.4 * (k % w) as f32 - 0.25 * (k / w) as f32)
+            .collect();
+        let level = local_level(&ramp, w, h, NORM_RADIUS);
+        let worst = ramp
+            .iter()
+            .zip(&level)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        // f32 rounding of values near 50: 1e-3 grey levels is far below any texture.
+        assert!(worst < 1e-3, "{worst} grey levels off the ramp");
+        let boxed = box_mean(&ramp, w, h, NORM_RADIUS);
+        let box_worst = ramp
+            .iter()
+            .zip(&boxed)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(box_worst > 1.0, "the box mean is {box_worst} off at worst");
+    }
+
+    /// A lamp's fall-off leaves no ring at the thumbnail's border: the normalised
+    /// thumbnail's mean over its 2-pixel border is what it is inside. With the box mean as
+    /// the level every frame had the same dark ring there, fixed to the camera, and the join
+    /// search matched those rings between the turn frames of tilted surveys.
+    #[test]
+    fn a_lamp_falloff_leaves_no_ring_at_the_thumbnail_border() {
+        let (w, h) = (320usize, 240usize);
+        // Grain on an 8-pixel lattice, bilinear between: texture at the thumbnail's scale
+        // (five frame pixels a thumbnail pixel), as a seafloor's pebbles and weed are.
+        let (gw, gh) = (w / 8 + 2, h / 8 + 2);
+        let mut state = 12345u64;
+        let lattice: Vec<f32> = (0..gw * gh)
+            .map(|_| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((state >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+            })
+            .collect();
+        let data: Vec<f32> = (0..w * h)
+            .map(|k| {
+                let (px, py) = (k % w, k / w);
+                let grain = bilinear(&lattice, gw, gh, px as f32 / 8.0, py as f32 / 8.0);
+                let (x, y) = (px as f32 / w as f32 - 0.6, py as f32 / h as f32 - 0.4);
+                let lamp = (1.0 - 1.6 * (x * x + y * y)).max(0.05);
+                lamp * (0.5 + 0.2 * grain)
+            })
+            .collect();
+        let t = thumbnail(&GreyImage::new(w, h, data).unwrap()).expect("textured");
+        let (tw, th) = (t.width, t.height);
+        let (mut border, mut nb, mut inner, mut ni) = (0.0f64, 0usize, 0.0f64, 0usize);
+        for y in 0..th {
+            for x in 0..tw {
+                let v = f64::from(t.data[y * tw + x]);
+                if x < 2 || y < 2 || x >= tw - 2 || y >= th - 2 {
+                    border += v;
+                    nb += 1;
+                } else {
+                    inner += v;
+                    ni += 1;
+                }
+            }
+        }
+        let (border, inner) = (border / nb as f64, inner / ni as f64);
+        // In local deviations. Measured: border 0.06, inside 0.20 (the lamp's curvature
+        // puts a window's level a little under its centre's); with the box mean as the
+        // level the border was -1.03 against 0.11 inside. A ring shows as the difference.
+        assert!(
+            (border - inner).abs() < 0.4,
+            "border mean {border:.3} against {inner:.3} inside: a ring"
+        );
+    }
 
     #[test]
     fn a_turned_side_overlap_is_found_and_unrelated_floor_is_not() {
