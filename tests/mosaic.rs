@@ -1675,6 +1675,45 @@ fn a_lamp_lit_tilted_lawnmower_is_not_joined_by_its_thumbnails_border_ring() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Issue 18, a tilted survey over swaying algae whose chosen homography runs away: at seed
+/// 14, 30°, GRIC prefers the homography (its eight parameters follow the swaying texture in
+/// matches crowded into a corner), and its mosaic puts frame 9 at the horizon. Estimated
+/// again as a similarity, which a tilted camera's frames are not related by, 7 of 31 frames
+/// were left, 36 px off in the median (at 49e5db0). Now the survey is estimated again with
+/// the similarity seen straight down taken, and is one map. The swaying texture keeps it
+/// outside the issue's bounds (measured 2.68 px median, 8.45 px max; the 25° swaying survey
+/// above is 0.75 / 3.4 px): the bounds here hold the gain with about 30 % margin.
+#[test]
+fn a_tilted_survey_whose_homography_runs_away_over_swaying_algae_is_seen_straight_down() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey_with("tilted-runaway", 14, 30.0, false);
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        errors,
+        med,
+        max,
+    } = build_tilted(&dir, &paths, &truth);
+    let sel = &summary["model_selection"];
+    eprintln!(
+        "tilted 30°, seed 14, swaying: {placed} of {} placed, {} components, chosen {}, \
+         rejected {}, corner error median {med:.3} px, max {max:.3} px",
+        est.len(),
+        summary["components"],
+        sel["chosen"],
+        sel["rejected"]
+    );
+    assert_eq!(sel["chosen"], "similarity seen straight down");
+    assert_eq!(sel["rejected"][0]["model"], "homography", "{sel}");
+    assert_eq!(placed, 31, "every frame placed");
+    assert_eq!(summary["components"], 1);
+    assert_eq!(errors.len(), placed, "every placed frame compared");
+    assert!(med <= 3.5, "median corner error {med:.3} px > 3.5 px");
+    assert!(max <= 11.0, "max corner error {max:.3} px > 11 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// `register --prior` on views of one floor from a 35°-tilted camera flown on headings 90°
 /// and more apart (the frames of a lawnmower's turn against the next legs): from the true
 /// homography as prior each pair registers to within 1 px of it over their overlap. The

@@ -82,7 +82,10 @@
 //! component; only that component is placed), or with the final stage the floor's (world X,
 //! Y in metres / metres per pixel). Under `auto`, a homography mosaic that the reference
 //! frame's grid cannot hold (a tilted camera's legs flown the other way blow up towards its
-//! horizon) is drawn on the floor seen straight down instead (`seen_straight_down`).
+//! horizon) is drawn on the floor seen straight down instead (`seen_straight_down`); where
+//! that is not believable either, a survey the chain finds tilted is estimated again with
+//! the similarity seen straight down taken over GRIC's choice (`estimated_seen_down`), and
+//! only then as a similarity.
 //!
 //! After the geometry: [`render`] warps and blends the frames on the GPU into a tiled canvas
 //! (illumination corrected, with the valid-region mask), and [`build`] runs the whole
@@ -671,7 +674,9 @@ pub fn estimate(
 /// as `--model similarity` would: every pair registered with the similarity, whose four
 /// parameters such pairs do constrain. The selection records the model set aside and why.
 /// Before that, a homography mosaic of a tilted camera is tried on the floor seen straight
-/// down ([`seen_straight_down`]): its footprints are then believable, and its pairs kept.
+/// down ([`seen_straight_down`]): its footprints are then believable, and its pairs kept;
+/// then, where the chain finds a tilt, the geometry is estimated again with the similarity
+/// seen straight down taken over what GRIC preferred ([`estimated_seen_down`]).
 pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     ctx: &GpuContext,
     registrar: &Registrar,
@@ -679,7 +684,7 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     cfg: &MosaicConfig,
     progress: &dyn Progress,
 ) -> Result<MosaicGeometry, MosaicError> {
-    let geometry = estimate_once(ctx, registrar, frames, cfg, progress)?;
+    let geometry = estimate_once(ctx, registrar, frames, cfg, progress, false)?;
     if !cfg.auto_model {
         return Ok(geometry);
     }
@@ -699,12 +704,17 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     if let Some(seen_down) = seen_straight_down(&geometry, cfg, &why) {
         return Ok(seen_down);
     }
+    if let Some(forced) =
+        estimated_seen_down(ctx, registrar, frames, cfg, progress, &geometry, &why)?
+    {
+        return Ok(forced);
+    }
     let fixed = MosaicConfig {
         auto_model: false,
         model: MotionModel::Similarity,
         ..cfg.clone()
     };
-    let mut again = estimate_once(ctx, registrar, frames, &fixed, progress)?;
+    let mut again = estimate_once(ctx, registrar, frames, &fixed, progress, false)?;
     let mut selection = geometry.model_selection.clone();
     if let Some(sel) = selection.as_mut() {
         sel.rejected.push(model_choice::RejectedModel {
@@ -715,6 +725,67 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
     }
     again.model_selection = selection;
     Ok(again)
+}
+
+/// A tilted survey whose chosen model's mosaic is not believable (`why`), estimated again
+/// with the similarity seen straight down taken wherever the chain finds a tilt
+/// ([`model_choice::choose_seen_down`]): `None` where it finds none, the view is not taken,
+/// or that mosaic is not believable either. Over swaying algae GRIC can prefer the
+/// homography, and its mosaic run away (a simulated 30° lawnmower: a frame at the horizon;
+/// estimated again as a similarity, which a tilted camera's frames are not related by, 7 of
+/// 31 frames were left, 36 px off in the median).
+fn estimated_seen_down<F: FrameSource + ?Sized>(
+    ctx: &GpuContext,
+    registrar: &Registrar,
+    frames: &F,
+    cfg: &MosaicConfig,
+    progress: &dyn Progress,
+    rejected: &MosaicGeometry,
+    why: &str,
+) -> Result<Option<MosaicGeometry>, MosaicError> {
+    // Only where the first estimate offered the view (it is among the scores) and did not
+    // take it: the estimate is run again in full.
+    let offered_not_taken = rejected.model_selection.as_ref().is_some_and(|s| {
+        s.chosen != model_choice::SEEN_DOWN_NAME
+            && s.scores
+                .iter()
+                .any(|c| c.model == model_choice::SEEN_DOWN_NAME)
+    });
+    if !offered_not_taken || rejected.metric.is_some() {
+        return Ok(None);
+    }
+    let mut again = estimate_once(ctx, registrar, frames, cfg, progress, true)?;
+    let Some(sel) = again.model_selection.as_mut() else {
+        return Ok(None);
+    };
+    if sel.chosen != model_choice::SEEN_DOWN_NAME {
+        return Ok(None);
+    }
+    let in_mosaic = again.frames.iter().enumerate().filter_map(|(k, f)| {
+        (f.status == FrameStatus::Registered)
+            .then_some(f.h_frame_to_mosaic)
+            .flatten()
+            .map(|h| (k, h))
+    });
+    if let Some(still) =
+        model_choice::implausible_footprint(in_mosaic, again.width as f64, again.height as f64)
+    {
+        log::debug!("seen straight down, chosen, the mosaic is still not believable: {still}");
+        return Ok(None);
+    }
+    if let Some(first) = rejected.model_selection.as_ref() {
+        sel.rejected.push(model_choice::RejectedModel {
+            model: first.chosen.clone(),
+            why: why.to_string(),
+        });
+    }
+    if let Some(seen) = sel.seen_straight_down.as_mut() {
+        seen.why = format!(
+            "the {} mosaic was not believable ({why}); seen straight down it is",
+            sel.rejected.last().map_or("first", |r| r.model.as_str())
+        );
+    }
+    Ok(Some(again))
 }
 
 /// The camera the tilt is read with: the configured one, else the documented default for
@@ -860,6 +931,7 @@ fn estimate_once<F: FrameSource + ?Sized>(
     frames: &F,
     cfg: &MosaicConfig,
     progress: &dyn Progress,
+    prefer_seen_down: bool,
 ) -> Result<MosaicGeometry, MosaicError> {
     let (width0, height0) = frame_size(frames)?;
     let metric_setup = metric_setup(cfg, width0, height0)?;
@@ -917,7 +989,13 @@ fn estimate_once<F: FrameSource + ?Sized>(
         reference,
         selection: model_selection,
         seen_down,
-    } = est.choose_model(cfg, reference, (stage.w, stage.h), offered);
+    } = est.choose_model(
+        cfg,
+        reference,
+        (stage.w, stage.h),
+        offered,
+        prefer_seen_down,
+    );
     reg_cfg.model = model;
 
     // 2 ⇄ 3. Topology and global alignment (seen straight down: a similarity a frame).
@@ -1866,6 +1944,7 @@ impl Estimate {
         reference: usize,
         (w, h): (f64, f64),
         tilt: Option<(&Intrinsics, &nadir::NadirView)>,
+        prefer_seen_down: bool,
     ) -> ChosenModel {
         let mut model_selection = None;
         let mut seen_down = None;
@@ -1876,7 +1955,12 @@ impl Estimate {
                     pairs.iter().map(|p| p.matches.as_slice()).collect();
                 nadir::refine_on_matches(camera, start, &matches)
             });
-            match model_choice::choose(&pairs, view.as_ref().map(|v| &v.h)) {
+            let choice = match &view {
+                Some(v) if prefer_seen_down => model_choice::choose_seen_down(&pairs, &v.h)
+                    .or_else(|| model_choice::choose(&pairs, Some(&v.h))),
+                _ => model_choice::choose(&pairs, view.as_ref().map(|v| &v.h)),
+            };
+            match choice {
                 Some((choice, mut sel)) => {
                     if let (Some(v), Some(_)) = (view, choice.seen_down) {
                         self.drop_pairs(&choice.contradicting, reference);

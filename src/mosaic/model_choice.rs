@@ -91,7 +91,8 @@ pub struct ModelSelection {
     pub scores: Vec<ModelScore>,
     /// What `auto` set aside because its mosaic was not believable (a frame folded, at the
     /// horizon or blown up: see [`implausible_footprint`]): the model chosen then and why.
-    /// `chosen` is then the similarity, the chain registered again with it.
+    /// `chosen` is then the similarity seen straight down (a tilted survey, estimated again
+    /// with it taken) or the similarity, the chain registered again with it.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub rejected: Vec<RejectedModel>,
     /// When the mosaic is drawn on the floor seen straight down (a tilted camera): chosen
@@ -402,6 +403,47 @@ pub fn choose(
     Some((choice, selection))
 }
 
+/// [`choose`], but the similarity seen straight down through `view` is taken whenever most
+/// pairs do not contradict it, winner or not: for a tilted survey whose chosen model's
+/// mosaic was not believable. Over swaying algae GRIC can prefer the homography, whose eight
+/// parameters follow the texture's motion in matches crowded into a corner of an overlap,
+/// and the mosaic aligned from those matches runs away; seen straight down each frame has
+/// four parameters that such matches do pin down. The pairs that contradict the view are
+/// dropped as in [`choose`]; `None` (no choice forced) where half of them or more do.
+pub fn choose_seen_down(
+    pairs: &[PairMatches],
+    view: &Homography,
+) -> Option<(Choice, ModelSelection)> {
+    let (choice, mut selection) = choose(pairs, Some(view))?;
+    if choice.seen_down.is_some() {
+        return Some((choice, selection));
+    }
+    let (mut contradicting, mut usable) = (Vec::new(), 0usize);
+    for p in pairs
+        .iter()
+        .filter(|p| p.matches.len() > 2 * MotionModel::Projective.min_samples())
+    {
+        usable += 1;
+        let fit = nadir::similarity_seen_down(view, &p.matches);
+        if fit.is_none_or(|h| contradicts(&h, &p.matches)) {
+            contradicting.push((p.i, p.j));
+        }
+    }
+    if 2 * contradicting.len() >= usable {
+        return None;
+    }
+    selection.chosen = SEEN_DOWN_NAME.to_string();
+    selection.contradicting_pairs = contradicting.iter().map(|&(i, j)| [i, j]).collect();
+    Some((
+        Choice {
+            model: MotionModel::Projective,
+            seen_down: Some(*view),
+            contradicting,
+        },
+        selection,
+    ))
+}
+
 /// GRIC of each candidate (`names`, `dofs` parameters per pair) over the pairs' squared
 /// residuals (`per_pair[pair][candidate]`), the best candidate's index (ties to the
 /// earlier) and the selection it makes.
@@ -677,5 +719,24 @@ mod tests {
         two[0] = two[10].clone();
         let (c, sel) = choose(&two, Some(&view.h)).unwrap();
         assert_eq!(c.seen_down, None, "{sel:?}");
+
+        // Taken when the chosen model's mosaic was not believable: the view, both false
+        // pairs named, where GRIC gave the homography.
+        let (c, sel) = choose_seen_down(&two, &view.h).expect("the view");
+        assert_eq!(c.seen_down, Some(view.h));
+        assert_eq!(c.contradicting, vec![(7, 8), (7, 8)]);
+        assert_eq!(sel.chosen, SEEN_DOWN_NAME);
+        assert_eq!(sel.contradicting_pairs, vec![[7, 8], [7, 8]]);
+        // Where GRIC takes the view anyway the choice is the same.
+        assert_eq!(
+            choose_seen_down(&with_false, &view.h).map(|(c, _)| c),
+            choose(&with_false, Some(&view.h)).map(|(c, _)| c)
+        );
+        // Where half the pairs or more contradict the view it is not forced on them.
+        let mut mostly_false = with_false.clone();
+        for p in mostly_false.iter_mut().take(5) {
+            *p = with_false[10].clone();
+        }
+        assert!(choose_seen_down(&mostly_false, &view.h).is_none());
     }
 }
