@@ -1464,9 +1464,20 @@ struct TiltedMap {
 }
 
 fn build_tilted(dir: &std::path::Path, paths: &[String], truth: &[Homography]) -> TiltedMap {
+    build_tilted_with(dir, paths, truth, &[])
+}
+
+/// [`build_tilted`] with more `build` options.
+fn build_tilted_with(
+    dir: &std::path::Path,
+    paths: &[String],
+    truth: &[Homography],
+    options: &[&str],
+) -> TiltedMap {
     let out = dir.join("map");
     let o = out.display().to_string();
     let mut args = vec!["build", "--out", o.as_str(), "--json"];
+    args.extend_from_slice(options);
     args.extend(paths.iter().map(String::as_str));
     let (ok, stdout, stderr) = crate::common::mosaicnav_output(&args);
     assert!(ok, "{stderr}");
@@ -1496,7 +1507,10 @@ fn build_tilted(dir: &std::path::Path, paths: &[String], truth: &[Homography]) -
 /// to its matches' noise, and that link misses its own matches by 12 px RMS: the model
 /// choice takes the similarity seen straight down, names the link as contradicting it, and
 /// it is dropped, with frame 14, which nothing else placed. Every frame left in the map is
-/// within the issue's bounds (before, at 3e106e7: 15.5 px median, 396 px max).
+/// within the issue's bounds (before, at 3e106e7: 15.5 px median, 396 px max). Built with
+/// `--no-flat-field`: with the lamp's light divided out that link registers truly, and the
+/// whole survey is one map (below), so only the frames as they were read show the false
+/// link that the model choice must drop.
 #[test]
 fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
     let Some(_) = gpu() else { return };
@@ -1508,7 +1522,7 @@ fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
         errors,
         med,
         max,
-    } = build_tilted(&dir, &paths, &truth);
+    } = build_tilted_with(&dir, &paths, &truth, &["--no-flat-field"]);
     let sel = &summary["model_selection"];
     eprintln!(
         "tilted 35°: {placed} of {} placed, {} components, chosen {}, contradicting {}, corner \
@@ -1536,6 +1550,33 @@ fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
     );
     // Measured 20 of 31 (the rest are in two pieces no verified pair joins).
     assert!(placed >= 20, "{placed} frames placed");
+    assert_eq!(errors.len(), placed, "every placed frame compared");
+    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
+    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+
+    // With the camera's light divided out (the default): one map, every frame placed, within
+    // the issue's bounds (measured 0.25 / 0.38 px).
+    let _ = std::fs::remove_dir_all(dir.join("map"));
+    let TiltedMap {
+        summary,
+        placed,
+        errors,
+        med,
+        max,
+        ..
+    } = build_tilted(&dir, &paths, &truth);
+    eprintln!(
+        "tilted 35°, light divided out: {placed} placed, {} components, corner error median \
+         {med:.3} px, max {max:.3} px",
+        summary["components"]
+    );
+    assert!(
+        summary["flat_field"]["gain_min"].is_number(),
+        "{}",
+        summary["flat_field"]
+    );
+    assert_eq!(placed, 31);
+    assert_eq!(summary["components"], 1);
     assert_eq!(errors.len(), placed, "every placed frame compared");
     assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
     assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
@@ -1682,7 +1723,9 @@ fn a_lamp_lit_tilted_lawnmower_is_not_joined_by_its_thumbnails_border_ring() {
 /// were left, 36 px off in the median (at 49e5db0). Now the survey is estimated again with
 /// the similarity seen straight down taken, and is one map. The swaying texture keeps it
 /// outside the issue's bounds (measured 2.68 px median, 8.45 px max; the 25° swaying survey
-/// above is 0.75 / 3.4 px): the bounds here hold the gain with about 30 % margin.
+/// above is 0.75 / 3.4 px): the bounds here hold the gain with about 30 % margin. Built with
+/// `--no-flat-field`, as measured: with the lamp's light divided out this survey takes
+/// another path (BENCHMARKS.md, "Tilted lawnmowers").
 #[test]
 fn a_tilted_survey_whose_homography_runs_away_over_swaying_algae_is_seen_straight_down() {
     let Some(_) = gpu() else { return };
@@ -1694,7 +1737,7 @@ fn a_tilted_survey_whose_homography_runs_away_over_swaying_algae_is_seen_straigh
         errors,
         med,
         max,
-    } = build_tilted(&dir, &paths, &truth);
+    } = build_tilted_with(&dir, &paths, &truth, &["--no-flat-field"]);
     let sel = &summary["model_selection"];
     eprintln!(
         "tilted 30°, seed 14, swaying: {placed} of {} placed, {} components, chosen {}, \
@@ -1711,6 +1754,102 @@ fn a_tilted_survey_whose_homography_runs_away_over_swaying_algae_is_seen_straigh
     assert_eq!(errors.len(), placed, "every placed frame compared");
     assert!(med <= 3.5, "median corner error {med:.3} px > 3.5 px");
     assert!(max <= 11.0, "max corner error {max:.3} px > 11 px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 18's held-out lawnmower, by class: a real seafloor photograph (`scene-pair/scene1.png`
+/// of ../shared/data, about one photograph pixel a frame pixel) flown as 3 legs of 14 frames
+/// with 60 % forward and 30 % side overlap, rendered dark and lamp-lit (the survey's lamp,
+/// vignetting, haze and noise: the frames' light falls from the centre to about a quarter at
+/// the corners), once with its 180° turns flown and once with the turns' frames taken out,
+/// so that the consecutive pair at each turn is turned 180° on the side overlap. Before
+/// (5101674): 48 of 48 placed but 1.9 px off in the median and 9.1 px at worst; without the
+/// turns 14 of 42 placed, 3 components. The lamp's fixed light biased every pair the same
+/// way, and the chain's drift was held only by pairs of 30 % overlap and more; with the light
+/// divided out ([`mosaic::flat_field`]) and the chain's far pairs taken down to 15 %, measured
+/// 0.14 / 0.31 px and 0.15 / 0.35 px, every frame in one component.
+#[test]
+fn a_dark_lamp_lit_lawnmower_over_a_real_seafloor_is_one_map_within_half_a_pixel() {
+    let (Some(_), Some(data)) = (gpu(), crate::common::data("scene-pair")) else {
+        return;
+    };
+    let dir = crate::common::scratch("real-floor-lawnmower");
+    let world = data.join("scene1.png").display().to_string();
+    let d = dir.display().to_string();
+    let (ok, _, stderr) = crate::common::mosaicnav_output(&[
+        "survey",
+        "--world",
+        &world,
+        "--world-mpp",
+        "0.007",
+        "--pattern",
+        "lawnmower",
+        "--size",
+        "320x240",
+        "--altitude",
+        "2",
+        "--forward-overlap",
+        "0.6",
+        "--side-overlap",
+        "0.3",
+        "--out",
+        &d,
+    ]);
+    assert!(ok, "{stderr}");
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let (mut paths, mut homographies) = (Vec::new(), Vec::new());
+    for f in truth["frames"].as_array().expect("frames") {
+        paths.push(dir.join(f["path"].as_str().unwrap()).display().to_string());
+        let rows = f["h_frame_to_world"].as_array().expect("rows");
+        homographies.push(Homography::from_fn(|i, j| rows[i][j].as_f64().unwrap()));
+    }
+    assert_eq!(paths.len(), 48, "3 legs of 14 and 2 turns of 3 frames");
+    // The legs run along the world's y axis, up then down: a turn's frames are those whose
+    // heading is more than 10° off the legs'.
+    let heading = |h: &Homography| h[(1, 0)].atan2(h[(0, 0)]).to_degrees();
+    let on_legs: Vec<usize> = (0..paths.len())
+        .filter(|&k| (heading(&homographies[k]).abs() - 90.0).abs() < 10.0)
+        .collect();
+    assert_eq!(on_legs.len(), 42, "6 turn frames");
+    for (label, keep) in [
+        ("turns flown", (0..paths.len()).collect::<Vec<_>>()),
+        ("turns dropped", on_legs),
+    ] {
+        let p: Vec<String> = keep.iter().map(|&k| paths[k].clone()).collect();
+        let t: Vec<Homography> = keep.iter().map(|&k| homographies[k]).collect();
+        let _ = std::fs::remove_dir_all(dir.join("map"));
+        let TiltedMap {
+            summary,
+            est,
+            placed,
+            errors,
+            med,
+            max,
+        } = build_tilted(&dir, &p, &t);
+        eprintln!(
+            "real floor, {label}: {placed} of {} placed, {} components, light divided out {}, \
+             corner error median {med:.3} px, max {max:.3} px",
+            est.len(),
+            summary["components"],
+            summary["flat_field"]
+        );
+        // The survey's lamp and vignetting leave the corners at about a quarter of the
+        // centre's light (its white-floor frames: 50 against 198 grey levels).
+        let lo = summary["flat_field"]["gain_min"]
+            .as_f64()
+            .expect("light divided out");
+        assert!(lo < 0.5, "{label}: darkest gain {lo:.2}");
+        assert_eq!(placed, keep.len(), "{label}: every frame placed");
+        assert_eq!(summary["components"], 1, "{label}");
+        assert_eq!(errors.len(), placed, "{label}: every placed frame compared");
+        // The issue's bounds.
+        assert!(
+            med <= 0.5,
+            "{label}: median corner error {med:.3} px > 0.5 px"
+        );
+        assert!(max <= 2.0, "{label}: max corner error {max:.3} px > 2 px");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -56,6 +56,11 @@ pub struct BuildArgs {
     /// The same as --illumination none.
     #[arg(long, conflicts_with = "illumination")]
     no_illumination: bool,
+    /// Register the frames as they are read: the camera's fixed light (lamp, vignetting) is
+    /// not estimated from the sequence nor divided out before registration (for frames
+    /// already flat-fielded).
+    #[arg(long)]
+    no_flat_field: bool,
     /// Largest canvas tile side, pixels.
     #[arg(long, allow_hyphen_values = true, default_value_t = 2048)]
     tile_size: u32,
@@ -216,6 +221,7 @@ pub fn run(a: BuildArgs) -> Result<()> {
         mosaic: MosaicConfig {
             model,
             auto_model,
+            flat_field: !a.no_flat_field,
             ..MosaicConfig::default()
         },
         calib: a.calib,

@@ -367,6 +367,9 @@ pub struct BuildSummary {
     /// How far the matches sit from the pairs' planes, per frame ([`super::model_choice::
     /// planar_fit`]); `None` without a verified pair.
     pub planar_fit: Option<super::model_choice::PlanarFit>,
+    /// The camera's light (lamp, vignetting) divided out of the frames before registration,
+    /// when the sequence showed one ([`super::flat_field`]).
+    pub flat_field: Option<super::flat_field::FlatFieldSummary>,
     /// Set when the floor has relief no planar model follows (the mosaic will ghost): the
     /// warning in words, with the median and 90th-percentile frame's figure (`planar_fit`).
     pub relief_warning: Option<String>,
@@ -1123,6 +1126,7 @@ pub fn build_staged(
         model_selection: file.model_selection.clone(),
         relief_warning: file.planar_fit.as_ref().and_then(|f| f.warning.clone()),
         planar_fit: file.planar_fit.clone(),
+        flat_field: geometry.flat_field,
         blend: file.blend.clone(),
         bands: rendered.bands,
         tile_size: rendered.tile_size,
@@ -1273,6 +1277,7 @@ mod tests {
             align: None,
             model_selection: None,
             planar_fit: None,
+            flat_field: None,
             metric: Some(MetricGeometry {
                 camera: Intrinsics::with_size(100, 80).unwrap(),
                 h_mosaic_to_floor: to_floor,
