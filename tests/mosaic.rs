@@ -1388,7 +1388,14 @@ fn tilted_survey_with(
     if algae_still {
         args.extend(["--sway", "0"]);
     }
-    let (ok, _, stderr) = crate::common::mosaicnav_output(&args);
+    let (paths, homographies) = survey_with_truth(&dir, &args);
+    (dir, paths, homographies)
+}
+
+/// Runs `mosaicnav` with `args` (a `survey … --out dir`), then reads the survey's
+/// `truth.json`: each frame's path and its true frame → world homography.
+fn survey_with_truth(dir: &std::path::Path, args: &[&str]) -> (Vec<String>, Vec<Homography>) {
+    let (ok, _, stderr) = crate::common::mosaicnav_output(args);
     assert!(ok, "{args:?}: {stderr}");
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
@@ -1404,7 +1411,7 @@ fn tilted_survey_with(
             rows[i][j].as_f64().expect("number")
         }));
     }
-    (dir, paths, homographies)
+    (paths, homographies)
 }
 
 /// Issue 18 (a tilted lawnmower's legs did not join): a camera tilted 25° forward sees the
@@ -1767,7 +1774,7 @@ fn a_tilted_survey_whose_homography_runs_away_over_swaying_algae_is_seen_straigh
 /// turns 14 of 42 placed, 3 components. The lamp's fixed light biased every pair the same
 /// way, and the chain's drift was held only by pairs of 30 % overlap and more; with the light
 /// divided out ([`mosaic::flat_field`]) and the chain's far pairs taken down to 15 %, measured
-/// 0.14 / 0.31 px and 0.15 / 0.35 px, every frame in one component.
+/// 0.15 / 0.32 px and 0.17 / 0.38 px, every frame in one component.
 #[test]
 fn a_dark_lamp_lit_lawnmower_over_a_real_seafloor_is_one_map_within_half_a_pixel() {
     let (Some(_), Some(data)) = (gpu(), crate::common::data("scene-pair")) else {
@@ -1776,34 +1783,28 @@ fn a_dark_lamp_lit_lawnmower_over_a_real_seafloor_is_one_map_within_half_a_pixel
     let dir = crate::common::scratch("real-floor-lawnmower");
     let world = data.join("scene1.png").display().to_string();
     let d = dir.display().to_string();
-    let (ok, _, stderr) = crate::common::mosaicnav_output(&[
-        "survey",
-        "--world",
-        &world,
-        "--world-mpp",
-        "0.007",
-        "--pattern",
-        "lawnmower",
-        "--size",
-        "320x240",
-        "--altitude",
-        "2",
-        "--forward-overlap",
-        "0.6",
-        "--side-overlap",
-        "0.3",
-        "--out",
-        &d,
-    ]);
-    assert!(ok, "{stderr}");
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
-    let (mut paths, mut homographies) = (Vec::new(), Vec::new());
-    for f in truth["frames"].as_array().expect("frames") {
-        paths.push(dir.join(f["path"].as_str().unwrap()).display().to_string());
-        let rows = f["h_frame_to_world"].as_array().expect("rows");
-        homographies.push(Homography::from_fn(|i, j| rows[i][j].as_f64().unwrap()));
-    }
+    let (paths, homographies) = survey_with_truth(
+        &dir,
+        &[
+            "survey",
+            "--world",
+            &world,
+            "--world-mpp",
+            "0.007",
+            "--pattern",
+            "lawnmower",
+            "--size",
+            "320x240",
+            "--altitude",
+            "2",
+            "--forward-overlap",
+            "0.6",
+            "--side-overlap",
+            "0.3",
+            "--out",
+            &d,
+        ],
+    );
     assert_eq!(paths.len(), 48, "3 legs of 14 and 2 turns of 3 frames");
     // The legs run along the world's y axis, up then down: a turn's frames are those whose
     // heading is more than 10° off the legs'.

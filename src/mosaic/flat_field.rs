@@ -7,8 +7,8 @@
 //! moves: every match is pulled a little towards no motion, the same way in every pair. Along
 //! a chain that compounds (a simulated lawnmower over a real seafloor photograph, 48 frames of
 //! 320 × 240, lamp and vignetting on: each pair's similarity 0.05 % too large on average, the
-//! map 6.6 px off in the median, 26 px at worst; with the lamp divided out as here, about
-//! 1 px).
+//! map 6.6 px off in the median, 26 px at worst; with the lamp divided out, 1.7 px, and
+//! 0.26 px with topology's far pairs as well: BENCHMARKS.md).
 //!
 //! The estimate: up to [`MAX_SAMPLES`] frames spread over the sequence, each reduced to a grid
 //! of [`CELLS_ACROSS`] cells across (the log of each cell's mean), the median over the
@@ -66,10 +66,8 @@ pub struct FlatField {
     width: usize,
     height: usize,
     gain: Vec<f32>,
-    /// Frames the median was taken over.
-    pub frames_sampled: usize,
-    /// Darkest and brightest gain (1 is the frame's mean).
-    pub gain_range: (f32, f32),
+    /// How many frames it was estimated from, and the gain's range.
+    pub summary: FlatFieldSummary,
 }
 
 impl FlatField {
@@ -142,19 +140,27 @@ impl FlatField {
             .svd(true, true)
             .solve(&DVector::from_vec(median), 1e-9)
             .ok()?;
-        let mut log_gain = vec![0.0f64; width * height];
-        for y in 0..height {
-            for x in 0..width {
-                let (u, v) = at(x as f64 + 0.5, y as f64 + 0.5);
-                log_gain[y * width + x] = terms
+        // The monomials' powers once per column and per row, not per pixel and term.
+        let powers = |t: f64| -> Vec<f64> { (0..=DEGREE as i32).map(|k| t.powi(k)).collect() };
+        let u_pow: Vec<Vec<f64>> = (0..width)
+            .map(|x| powers(at(x as f64 + 0.5, 0.0).0))
+            .collect();
+        let v_pow: Vec<Vec<f64>> = (0..height)
+            .map(|y| powers(at(0.0, y as f64 + 0.5).1))
+            .collect();
+        let mut light = Vec::with_capacity(width * height);
+        for vp in &v_pow {
+            for up in &u_pow {
+                let log: f64 = terms
                     .iter()
                     .zip(coef.iter())
-                    .map(|(&(i, j), c)| c * u.powi(i) * v.powi(j))
+                    .map(|(&(i, j), c)| c * up[i as usize] * vp[j as usize])
                     .sum();
+                light.push(log.exp());
             }
         }
-        let mean = log_gain.iter().map(|l| l.exp()).sum::<f64>() / (width * height) as f64;
-        let gain: Vec<f32> = log_gain.iter().map(|l| (l.exp() / mean) as f32).collect();
+        let mean = light.iter().sum::<f64>() / (width * height) as f64;
+        let gain: Vec<f32> = light.iter().map(|l| (l / mean) as f32).collect();
         let (lo, hi) = gain.iter().fold((f32::INFINITY, 0.0f32), |(lo, hi), &g| {
             (lo.min(g), hi.max(g))
         });
@@ -165,18 +171,12 @@ impl FlatField {
             width,
             height,
             gain,
-            frames_sampled: sampled,
-            gain_range: (lo, hi),
+            summary: FlatFieldSummary {
+                frames_sampled: sampled,
+                gain_min: lo,
+                gain_max: hi,
+            },
         })
-    }
-
-    /// Its figures for the build's report.
-    pub fn summary(&self) -> FlatFieldSummary {
-        FlatFieldSummary {
-            frames_sampled: self.frames_sampled,
-            gain_min: self.gain_range.0,
-            gain_max: self.gain_range.1,
-        }
     }
 
     /// `frame` under even light: divided by the gain, clamped to [0, 1]. A frame of another
@@ -211,11 +211,6 @@ impl<'a, F: FrameSource + ?Sized> FlatFielded<'a, F> {
     /// `frames` with `flat` divided out of each as it is loaded (as they are with `None`).
     pub fn new(frames: &'a F, flat: Option<FlatField>) -> Self {
         Self { frames, flat }
-    }
-
-    /// The light divided out, if any.
-    pub fn flat(&self) -> Option<&FlatField> {
-        self.flat.as_ref()
     }
 }
 
@@ -274,7 +269,7 @@ mod tests {
     fn a_lamp_s_fall_off_is_divided_out_of_a_moving_view() {
         let (frames, light) = lamp_lit(24, 160, 120);
         let flat = FlatField::estimate(&frames).expect("the lamp is far from even");
-        assert_eq!(flat.frames_sampled, 24);
+        assert_eq!(flat.summary.frames_sampled, 24);
         // The estimated gain has the light's shape: its ratio to the true light is the same
         // everywhere to within 5 % (measured 3.0 %: the degree-4 polynomial's own best fit of
         // this light is 2.9 % off at worst, at the far corners; the rest is the texture's

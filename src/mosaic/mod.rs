@@ -710,12 +710,12 @@ pub fn estimate_with_progress<F: FrameSource + ?Sized>(
         log::debug!(
             "the camera's light, over {} frames, spans gains {:.2} to {:.2}: divided out \
              before registration",
-            f.frames_sampled,
-            f.gain_range.0,
-            f.gain_range.1
+            f.summary.frames_sampled,
+            f.summary.gain_min,
+            f.summary.gain_max
         );
     }
-    let summary = flat.as_ref().map(flat_field::FlatField::summary);
+    let summary = flat.as_ref().map(|f| f.summary);
     let fielded = flat_field::FlatFielded::new(frames, flat);
     let mut geometry = estimate_auto(ctx, registrar, &fielded, cfg, progress)?;
     geometry.flat_field = summary;
@@ -735,17 +735,7 @@ fn estimate_auto<F: FrameSource + ?Sized>(
     if !cfg.auto_model {
         return Ok(geometry);
     }
-    let in_mosaic = geometry.frames.iter().enumerate().filter_map(|(k, f)| {
-        (f.status == FrameStatus::Registered)
-            .then_some(f.h_frame_to_mosaic)
-            .flatten()
-            .map(|h| (k, h))
-    });
-    let Some(why) = model_choice::implausible_footprint(
-        in_mosaic,
-        geometry.width as f64,
-        geometry.height as f64,
-    ) else {
+    let Some(why) = not_believable(&geometry) else {
         return Ok(geometry);
     };
     if let Some(seen_down) = seen_straight_down(&geometry, cfg, &why) {
@@ -772,6 +762,18 @@ fn estimate_auto<F: FrameSource + ?Sized>(
     }
     again.model_selection = selection;
     Ok(again)
+}
+
+/// Why `geometry`'s mosaic is not believable (a registered frame folded, at the horizon or
+/// blown up: [`model_choice::implausible_footprint`]), if it is not.
+fn not_believable(geometry: &MosaicGeometry) -> Option<String> {
+    let in_mosaic = geometry.frames.iter().enumerate().filter_map(|(k, f)| {
+        (f.status == FrameStatus::Registered)
+            .then_some(f.h_frame_to_mosaic)
+            .flatten()
+            .map(|h| (k, h))
+    });
+    model_choice::implausible_footprint(in_mosaic, geometry.width as f64, geometry.height as f64)
 }
 
 /// A tilted survey whose chosen model's mosaic is not believable (`why`), estimated again
@@ -802,35 +804,31 @@ fn estimated_seen_down<F: FrameSource + ?Sized>(
         return Ok(None);
     }
     let mut again = estimate_once(ctx, registrar, frames, cfg, progress, true)?;
-    let Some(sel) = again.model_selection.as_mut() else {
-        return Ok(None);
-    };
-    if sel.chosen != model_choice::SEEN_DOWN_NAME {
+    let taken = again
+        .model_selection
+        .as_ref()
+        .is_some_and(|s| s.chosen == model_choice::SEEN_DOWN_NAME);
+    if !taken {
         return Ok(None);
     }
-    let in_mosaic = again.frames.iter().enumerate().filter_map(|(k, f)| {
-        (f.status == FrameStatus::Registered)
-            .then_some(f.h_frame_to_mosaic)
-            .flatten()
-            .map(|h| (k, h))
-    });
-    if let Some(still) =
-        model_choice::implausible_footprint(in_mosaic, again.width as f64, again.height as f64)
-    {
+    if let Some(still) = not_believable(&again) {
         log::debug!("seen straight down, chosen, the mosaic is still not believable: {still}");
         return Ok(None);
     }
-    if let Some(first) = rejected.model_selection.as_ref() {
+    if let (Some(sel), Some(first)) = (
+        again.model_selection.as_mut(),
+        rejected.model_selection.as_ref(),
+    ) {
         sel.rejected.push(model_choice::RejectedModel {
             model: first.chosen.clone(),
             why: why.to_string(),
         });
-    }
-    if let Some(seen) = sel.seen_straight_down.as_mut() {
-        seen.why = format!(
-            "the {} mosaic was not believable ({why}); seen straight down it is",
-            sel.rejected.last().map_or("first", |r| r.model.as_str())
-        );
+        if let Some(seen) = sel.seen_straight_down.as_mut() {
+            seen.why = format!(
+                "the {} mosaic was not believable ({why}); seen straight down it is",
+                first.chosen
+            );
+        }
     }
     Ok(Some(again))
 }
@@ -883,14 +881,7 @@ fn seen_straight_down(
             *h = moved;
         }
     }
-    let in_mosaic = seen
-        .frames
-        .iter()
-        .enumerate()
-        .filter_map(|(k, f)| registered(f).map(|h| (k, h)));
-    if let Some(still) =
-        model_choice::implausible_footprint(in_mosaic, seen.width as f64, seen.height as f64)
-    {
+    if let Some(still) = not_believable(&seen) {
         log::debug!(
             "seen straight down (tilt {:.1}°) the mosaic is still not believable: {still}",
             view.tilt_deg
@@ -2140,7 +2131,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
         // frame apart along the legs share 15 % or so. Those are the pairs that hold the
         // chain's drift: on lawnmowers over real seafloor photographs (dark, lamp-lit, 3–4
         // legs with 180° turns flown through), only the pairs of 30 % and more left the
-        // legs' ends 4–6 px off, bowed; with these, 0.6–1.8 px at worst.
+        // legs' ends 4–6 px off, bowed; with these, 0.3–1.7 px at worst (BENCHMARKS.md).
         let candidates: Vec<_> =
             topology::predicted_pairs(&footprints, cfg.min_overlap.min(JOINED_MIN_OVERLAP), known)
                 .into_iter()

@@ -1116,20 +1116,16 @@ mod tests {
         let ramp: Vec<f32> = (0..w * h)
             .map(|k| 50.0 + 0.4 * (k % w) as f32 - 0.25 * (k / w) as f32)
             .collect();
-        let level = local_level(&ramp, w, h, NORM_RADIUS);
-        let worst = ramp
-            .iter()
-            .zip(&level)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
+        let worst_off_the_ramp = |level: Vec<f32>| {
+            ramp.iter()
+                .zip(&level)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let worst = worst_off_the_ramp(local_level(&ramp, w, h, NORM_RADIUS));
         // f32 rounding of values near 50: 1e-3 grey levels is far below any texture.
         assert!(worst < 1e-3, "{worst} grey levels off the ramp");
-        let boxed = box_mean(&ramp, w, h, NORM_RADIUS);
-        let box_worst = ramp
-            .iter()
-            .zip(&boxed)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
+        let box_worst = worst_off_the_ramp(box_mean(&ramp, w, h, NORM_RADIUS));
         assert!(box_worst > 1.0, "the box mean is {box_worst} off at worst");
     }
 
