@@ -243,3 +243,28 @@ pub fn tiled_copy(src: &std::path::Path, dst: &std::path::Path) {
         }
     }
 }
+
+/// Runs `mosaicnav` with `args` (a `survey … --out dir`), then reads the survey's
+/// `truth.json`: each frame's path and its true frame → world homography.
+pub fn survey_with_truth(
+    dir: &std::path::Path,
+    args: &[&str],
+) -> (Vec<String>, Vec<mosaicnav::geometry::Homography>) {
+    let (ok, _, stderr) = mosaicnav_output(args);
+    assert!(ok, "{args:?}: {stderr}");
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
+    let (mut paths, mut homographies) = (Vec::new(), Vec::new());
+    for f in truth["frames"].as_array().expect("frames") {
+        paths.push(
+            dir.join(f["path"].as_str().expect("path"))
+                .display()
+                .to_string(),
+        );
+        let rows = f["h_frame_to_world"].as_array().expect("rows");
+        homographies.push(mosaicnav::geometry::Homography::from_fn(|i, j| {
+            rows[i][j].as_f64().expect("number")
+        }));
+    }
+    (paths, homographies)
+}

@@ -969,3 +969,147 @@ fn cli_rejects_bad_input_clearly() {
     }
     std::fs::remove_dir_all(&tmp).ok();
 }
+
+/// `v` (`w × h`, row-major) blurred by a Gaussian of `sigma` pixels, edges clamped: taps
+/// within 3σ below σ = 3, three box passes of the same variance above (their cost does not
+/// grow with σ).
+fn blurred(v: &[f64], w: usize, h: usize, sigma: f64) -> Vec<f64> {
+    let along = |src: &[f64], len: usize, stride: usize, lines: usize, step: usize| {
+        let mut out = vec![0.0; src.len()];
+        if sigma < 3.0 {
+            let r = (3.0 * sigma).ceil() as i64;
+            let taps: Vec<f64> = (-r..=r)
+                .map(|d| (-(d * d) as f64 / (2.0 * sigma * sigma)).exp())
+                .collect();
+            let norm: f64 = taps.iter().sum();
+            for line in 0..lines {
+                let at = |i: i64| src[line * step + i.clamp(0, len as i64 - 1) as usize * stride];
+                for i in 0..len as i64 {
+                    let s: f64 = (-r..=r).map(|d| taps[(d + r) as usize] * at(i + d)).sum();
+                    out[line * step + i as usize * stride] = s / norm;
+                }
+            }
+        } else {
+            // Three boxes of width 2r + 1 have variance 3((2r + 1)² − 1) / 12.
+            let r = (((4.0 * sigma * sigma + 1.0).sqrt() - 1.0) / 2.0).round() as i64;
+            out.copy_from_slice(src);
+            let mut line_buf = vec![0.0; len];
+            for _ in 0..3 {
+                for line in 0..lines {
+                    for (i, b) in line_buf.iter_mut().enumerate() {
+                        *b = out[line * step + i * stride];
+                    }
+                    let at = |i: i64| line_buf[i.clamp(0, len as i64 - 1) as usize];
+                    let mut s: f64 = (-r..=r).map(at).sum();
+                    for i in 0..len as i64 {
+                        out[line * step + i as usize * stride] = s / (2 * r + 1) as f64;
+                        s += at(i + r + 1) - at(i - r);
+                    }
+                }
+            }
+        }
+        out
+    };
+    let rows = along(v, w, 1, h, w);
+    along(&rows, h, w, w, 1)
+}
+
+/// A faint sediment floor, `w × h` world pixels of reflectance about 0.45: grain (white noise
+/// blurred to σ 0.8 and 2.5 px) and blobs (σ 20 and 150 px), each of a fixed spread, all
+/// scaled by `contrast`. At contrast 0.4 the grain's spread is 0.012 of reflectance: under a
+/// lamp, a few code values under the sensor noise at full resolution.
+fn sediment_floor(w: usize, h: usize, seed: u64, contrast: f64) -> GreyImage {
+    let mut rng = SplitMix64::new(seed);
+    let mut floor = vec![0.45; w * h];
+    for (sigma, spread) in [(0.8, 0.03), (2.5, 0.012), (20.0, 0.02), (150.0, 0.04)] {
+        let noise: Vec<f64> = (0..w * h).map(|_| rng.gaussian()).collect();
+        let band = blurred(&noise, w, h, sigma);
+        let sd = (band.iter().map(|v| v * v).sum::<f64>() / band.len() as f64).sqrt();
+        for (f, b) in floor.iter_mut().zip(&band) {
+            *f += contrast * spread * b / sd;
+        }
+    }
+    GreyImage::new(w, h, floor.iter().map(|&v| v as f32).collect()).unwrap()
+}
+
+/// Issue 18's ROV class (1360 × 1024 frames over faint sediment under a lamp): the survey's
+/// consecutive pairs hold texture only at the half- and quarter-resolution levels, so a
+/// registration starts finer than the coarsest level and ends before full resolution. Where
+/// the texture is that faint, a wrong start also leaves few matches at the next level, which
+/// read as "no texture there" and used to end the descent at a 170 × 128 level that a dozen
+/// chance inliers "confirmed": here pair 19 → 20 came back 1,608 px off (on the survey this
+/// test was made from, 2 of 32 pairs, 630 and 4,270 px). And where full resolution matched a
+/// few dozen of its 400 points, the registration ended there on them: median 0.6 px, up to
+/// 1.75. Now a level confirms only when a good share of its points are inliers, and a full
+/// resolution that only a few points match ends the registration at the finer of the levels
+/// that confirmed (half resolution here). Every pair that registers must be right (2 px mean
+/// corner error, against true registrations within 0.4 px and false ones hundreds off), nearly
+/// all must register (SIFT + MAGSAC++ finds none of them, with or without CLAHE, on the
+/// survey this test was made from), and they must be as accurate as half resolution allows.
+#[test]
+fn faint_sediment_pairs_at_rov_resolution_register_right_or_not_at_all() {
+    let Some(ctx) = gpu() else { return };
+    let dir = crate::common::scratch("faint-sediment");
+    std::fs::create_dir_all(&dir).unwrap();
+    let world = dir.join("floor.png");
+    sediment_floor(6400, 4800, 2, 0.4).save_png(&world).unwrap();
+    let out = dir.join("survey");
+    let (w, o) = (world.display().to_string(), out.display().to_string());
+    #[rustfmt::skip]
+    let args = [
+        "survey", "--world", &w, "--world-mpp", "0.0016", "--pattern", "lawnmower",
+        "--size", "1360x1024", "--altitude", "2", "--forward-overlap", "0.6",
+        "--side-overlap", "0.3", "--sway", "0", "--out", &o,
+    ];
+    let (paths, truth) = crate::common::survey_with_truth(&out, &args);
+    assert!(paths.len() >= 30, "{} frames", paths.len());
+    let registrar = Registrar::new(ctx).unwrap();
+    let cfg = RegistrationConfig::default();
+    let prepared: Vec<_> = paths
+        .iter()
+        .map(|p| {
+            let img = raster::load_grey(Path::new(p)).unwrap();
+            registrar.prepare(ctx, &img, &cfg).unwrap()
+        })
+        .collect();
+    let (mut errors, mut wrong) = (Vec::new(), Vec::new());
+    for k in 0..paths.len() - 1 {
+        let h_true = truth[k + 1].try_inverse().unwrap() * truth[k];
+        match registrar.register_prepared(ctx, &prepared[k], &prepared[k + 1], None, &cfg) {
+            Ok(reg) => {
+                let e = mean_corner_error(&reg.h, &h_true, 1360.0, 1024.0);
+                let ends = reg.levels.last().map(|l| l.level);
+                eprintln!(
+                    "{k} -> {}: {} inliers, ends at level {ends:?}, {e:.2} px",
+                    k + 1,
+                    reg.inliers
+                );
+                errors.push(e);
+                if e > 2.0 {
+                    wrong.push((k, e));
+                }
+            }
+            Err(e) => eprintln!("{k} -> {}: not registered: {e}", k + 1),
+        }
+    }
+    let (pairs, registered) = (paths.len() - 1, errors.len());
+    eprintln!("{registered} of {pairs} pairs registered, wrong: {wrong:?}");
+    assert!(
+        wrong.is_empty(),
+        "wrong registrations (pair, px): {wrong:?}"
+    );
+    assert!(
+        registered * 10 >= pairs * 9,
+        "{registered} of {pairs} registered"
+    );
+    // Ending at the level whose texture most points match, not at a full resolution where a
+    // few dozen of 400 points matched: measured 0.06-0.22 px, where the few-point fits at
+    // full resolution were 0.11-1.75 px (median 0.6). 0.5 px is a quarter of a half-resolution
+    // pixel, what a fit to hundreds of sub-pixel peaks there is good to.
+    errors.sort_by(f64::total_cmp);
+    let (median, max) = (errors[errors.len() / 2], errors[errors.len() - 1]);
+    assert!(
+        median <= 0.3 && max <= 0.5,
+        "corner error median {median:.2} px, max {max:.2} px"
+    );
+}

@@ -463,11 +463,14 @@ impl Registrar {
     /// A level where the frames' texture is under the noise (a dark, low-contrast frame at
     /// full resolution: its templates correlate below `min_score`) yields few matches, not
     /// wrong ones: when fewer than [`TEXTURELESS_MATCH_SHARE`] of a level's points match,
-    /// and the estimate has already passed a level below the coarsest one (so it is
-    /// confirmed by a second, independent level and not only the coarse choice), the
-    /// registration finishes at the finest level that matched, with that level's fine
+    /// and the estimate has already passed a level below the coarsest one with at least
+    /// [`CONFIRMING_INLIER_SHARE`] of that level's points as inliers (so it is confirmed by a
+    /// second, independent level with texture, not only by the coarse choice), the
+    /// registration finishes at the finest level that confirmed, with that level's fine
     /// passes; `levels` in the result says where it ended. A level whose matches are many
-    /// but inconsistent still rejects the pair.
+    /// but inconsistent still rejects the pair. Full resolution that matches but does not
+    /// confirm (few of its points: its texture near the noise) also ends the registration at
+    /// the confirming level, where that level's fit is the surer one ([`fit_spread`]).
     #[allow(clippy::too_many_arguments)]
     fn descend(
         &self,
@@ -480,14 +483,16 @@ impl Registrar {
         cfg: &RegistrationConfig,
         mut reports: Vec<LevelReport>,
     ) -> Result<Registration, MatchError> {
-        // The finest level that matched after the coarse choice.
-        let mut confirmed: Option<usize> = None;
+        // The finest level that confirmed the estimate after the coarse choice: the level, its
+        // fit and that fit's report.
+        let mut confirmed: Option<(usize, Homography, LevelReport)> = None;
         for level in (0..coarsest).rev() {
             let passes = if level == 0 {
                 cfg.fine_passes.max(1)
             } else {
                 1
             };
+            let mut level_confirms = false;
             for pass in 0..passes {
                 let last = level == 0 && pass + 1 == passes;
                 let lf = self
@@ -526,7 +531,7 @@ impl Registrar {
                         let (matches, points, reason) = failure.unwrap_or_default();
                         let textureless =
                             (matches as f64) < TEXTURELESS_MATCH_SHARE * points as f64 && pass == 0;
-                        if let (true, Some(finest)) = (textureless, confirmed) {
+                        if let (true, Some((finest, h, _))) = (textureless, confirmed) {
                             return self.finish_at(ctx, a, b, finest, h, start, cfg, reports);
                         }
                         return Err(MatchError::NotRegistered { reason });
@@ -534,11 +539,22 @@ impl Registrar {
                 };
                 h = lf.fit.h;
                 reports.push(lf.report.clone());
+                level_confirms = confirms(&lf.report);
                 if last {
+                    // Full resolution matched, but only a few of its points: the texture is
+                    // near the noise there, and where the confirming level's fit to most of
+                    // its points is the surer one, the registration ends there.
+                    if let (false, Some((finest, h, report))) = (level_confirms, &confirmed)
+                        && fit_spread(report) < fit_spread(&lf.report)
+                    {
+                        return self.finish_at(ctx, a, b, *finest, *h, start, cfg, reports);
+                    }
                     return self.finish(a, h, lf, cfg, reports, start);
                 }
             }
-            confirmed = Some(level);
+            if level_confirms && let Some(report) = reports.last() {
+                confirmed = Some((level, h, report.clone()));
+            }
         }
         // Tiny images: the coarsest level was full resolution, decided in choose_hypothesis.
         let lf = self
@@ -1215,6 +1231,31 @@ pub const TEXTURE_FALLBACK_LEVELS: usize = 2;
 /// 600 points at full resolution and over half at half resolution; a wrong estimate leaves
 /// many matches that disagree, not few.
 const TEXTURELESS_MATCH_SHARE: f64 = 0.1;
+
+/// A level confirms the estimate for an early finish (see `Registrar::descend`) only when at
+/// least this share of its points are inliers. On frames whose texture is faint everywhere a
+/// wrong estimate also leaves few matches, and an 8-parameter fit to a couple of dozen peaks
+/// in ±`fine_radius` windows finds a dozen "inliers" by chance: measured on a simulated
+/// 1360 × 1024 sediment survey, a false start confirmed by 12 inliers of 156 points (8 %) at
+/// 170 × 128 and finished there 630 px off, where the true pairs' confirming level holds
+/// 80–90 % of its points.
+const CONFIRMING_INLIER_SHARE: f64 = 0.3;
+
+/// Whether a level's fit confirms the estimate: [`CONFIRMING_INLIER_SHARE`] of its points.
+fn confirms(report: &LevelReport) -> bool {
+    report.inliers as f64 >= CONFIRMING_INLIER_SHARE * report.points.max(1) as f64
+}
+
+/// How far a level's fit is likely off, full-resolution pixels up to a factor the levels
+/// share: its inliers' RMS over the root of their number (a least-squares fit's spread).
+/// Measured on the two kinds of weak full resolution: on faint sediment, 41 inliers at
+/// 0.18 px (0.028) against half resolution's 186 at 0.20 px (0.015), and the fit ended at
+/// half resolution was the more accurate (0.19 against 1.75 px off the truth); on skerki6's
+/// amphorae (img_3 → img_4), 63 at 0.47 px (0.059) against 77 at 1.15 px (0.13), and
+/// full resolution aligned the images better (band-passed ZNCC 0.78 against 0.68).
+fn fit_spread(report: &LevelReport) -> f64 {
+    report.rms_px / (report.inliers.max(1) as f64).sqrt()
+}
 
 /// The deepest level of `b` whose smaller side is still at least `min_side` (level 0 when
 /// even that is smaller).
