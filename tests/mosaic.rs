@@ -1388,30 +1388,8 @@ fn tilted_survey_with(
     if algae_still {
         args.extend(["--sway", "0"]);
     }
-    let (paths, homographies) = survey_with_truth(&dir, &args);
+    let (paths, homographies) = crate::common::survey_with_truth(&dir, &args);
     (dir, paths, homographies)
-}
-
-/// Runs `mosaicnav` with `args` (a `survey … --out dir`), then reads the survey's
-/// `truth.json`: each frame's path and its true frame → world homography.
-fn survey_with_truth(dir: &std::path::Path, args: &[&str]) -> (Vec<String>, Vec<Homography>) {
-    let (ok, _, stderr) = crate::common::mosaicnav_output(args);
-    assert!(ok, "{args:?}: {stderr}");
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
-    let (mut paths, mut homographies) = (Vec::new(), Vec::new());
-    for f in truth["frames"].as_array().expect("frames") {
-        paths.push(
-            dir.join(f["path"].as_str().expect("path"))
-                .display()
-                .to_string(),
-        );
-        let rows = f["h_frame_to_world"].as_array().expect("rows");
-        homographies.push(Homography::from_fn(|i, j| {
-            rows[i][j].as_f64().expect("number")
-        }));
-    }
-    (paths, homographies)
 }
 
 /// Issue 18 (a tilted lawnmower's legs did not join): a camera tilted 25° forward sees the
@@ -1783,7 +1761,7 @@ fn a_dark_lamp_lit_lawnmower_over_a_real_seafloor_is_one_map_within_half_a_pixel
     let dir = crate::common::scratch("real-floor-lawnmower");
     let world = data.join("scene1.png").display().to_string();
     let d = dir.display().to_string();
-    let (paths, homographies) = survey_with_truth(
+    let (paths, homographies) = crate::common::survey_with_truth(
         &dir,
         &[
             "survey",
@@ -1896,5 +1874,42 @@ fn oblique_views_from_different_headings_register_from_their_true_prior() {
         compared += 1;
     }
     assert_eq!(compared, 3);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 18, a false link that nothing contradicts directly: at 35° with the algae still
+/// (seed 14), the turn's consecutive pair 16 → 17 (38 % overlap, the heading turning)
+/// registers falsely on 34 matches, and frames 17–20 hang on it alone: they were placed
+/// 400–550 px off (31 frames, median 64 px, max 547 px), and every overlap the map then
+/// predicted for them (29 pairs) failed to register. Such a link is now cut: the frames
+/// beyond it are reported as a component of their own, and the map holds only what agrees.
+#[test]
+fn a_group_hung_on_a_contradicted_link_is_cut_off_not_drawn_in_the_wrong_place() {
+    let Some(_) = gpu() else { return };
+    let (dir, paths, truth) = tilted_survey("contradicted-link", 14, 35.0);
+    assert_eq!(paths.len(), 31);
+    let TiltedMap {
+        summary,
+        est,
+        placed,
+        med,
+        max,
+        ..
+    } = build_tilted(&dir, &paths, &truth);
+    let cut: Vec<usize> = (0..est.len()).filter(|&k| est[k].is_none()).collect();
+    eprintln!(
+        "contradicted link: {placed} of 31 frames placed, {} components, left out {cut:?}, \
+         corner error median {med:.3} px, max {max:.3} px",
+        summary["components"]
+    );
+    // The issue's bounds over what is drawn, and no more left out than the group on the
+    // false link (4 frames).
+    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
+    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    assert!(placed >= 27, "{placed} frames placed");
+    assert!(
+        summary["components"].as_u64().unwrap_or(0) >= 2,
+        "the group is reported apart"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

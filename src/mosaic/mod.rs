@@ -1055,6 +1055,28 @@ fn estimate_once<F: FrameSource + ?Sized>(
         &seq_group,
         reference,
     )?;
+    // A mosaic that is not believable is estimated again under `--model auto` (see
+    // `estimate_auto`), which the frames that run away are what tells: cutting them here
+    // would hide it (seen on a tilted survey over swaying algae: 6 frames cut, the rest
+    // 34 px off, where estimated again seen straight down it is one map of 2.7 px).
+    let believable = !cfg.auto_model || {
+        let in_mosaic = (0..est.status.len()).filter_map(|k| {
+            (est.status[k] == FrameStatus::Registered
+                && est.component[k] == est.component[reference])
+                .then_some(est.h_to[k])
+                .flatten()
+                .map(|h| (k, h))
+        });
+        model_choice::implausible_footprint(in_mosaic, stage.w, stage.h).is_none()
+    };
+    if believable && est.cut_contradicted_bridges(reference) > 0 {
+        let in_ref = est.pairs_in(reference);
+        report = if in_ref.is_empty() {
+            None
+        } else {
+            Some(align::align(&mut est.h_to, reference, &in_ref, &align_cfg)?)
+        };
+    }
     // Duplicates take the aligned estimate of the frame they copy (they are in no pair).
     for k in 0..est.status.len() {
         if let FrameStatus::Duplicate { of } = est.status[k] {
@@ -1168,6 +1190,9 @@ struct Estimate {
     component: Vec<Option<usize>>,
     pairs: Vec<PairMatches>,
     verified: Vec<VerifiedPair>,
+    /// Pairs topology predicted to overlap that did not register (what
+    /// [`topology::contradicted_bridge`] holds a lone link against).
+    failed: Vec<(usize, usize)>,
     /// Components numbered so far (the next new one's number).
     components: usize,
 }
@@ -1191,6 +1216,7 @@ impl Estimate {
             component: vec![None; n],
             pairs: Vec::new(),
             verified: Vec::new(),
+            failed: Vec::new(),
             components: 0,
         }
     }
@@ -1204,6 +1230,12 @@ impl Estimate {
         r: crate::matching::register::Registration,
         consecutive: bool,
     ) {
+        log::debug!(
+            "pair {i}→{j} kept: {} inliers of {} matches, RMS {:.2} px",
+            r.inliers,
+            r.matches,
+            r.rms_px
+        );
         self.verified.push(VerifiedPair {
             i,
             j,
@@ -1296,6 +1328,47 @@ impl Estimate {
     }
 
     /// The pairs within `reference`'s component.
+    /// Cuts off the groups of the reference's component that hang on a link the map's own
+    /// predictions contradict ([`topology::contradicted_bridge`]), one at a time, each into a
+    /// component of its own; returns how many were cut. On a tilted lawnmower, a turn's
+    /// false link (34 matches) placed the 4 frames after it 400–550 px off, and the 29
+    /// overlaps the map then predicted for them did not register.
+    fn cut_contradicted_bridges(&mut self, reference: usize) -> usize {
+        let mut cuts = 0;
+        while let Some(c) = self.component[reference] {
+            let members: Vec<usize> = (0..self.component.len())
+                .filter(|&k| self.component[k] == Some(c))
+                .collect();
+            let links: Vec<(usize, usize)> = self.pairs.iter().map(|p| (p.i, p.j)).collect();
+            let Some(cut) =
+                topology::contradicted_bridge(&members, &links, &self.failed, reference)
+            else {
+                break;
+            };
+            log::warn!(
+                "frames {:?} hang on the link {}→{} alone, and {} overlaps the map predicts \
+                 for them did not register: the link is taken for a false registration and \
+                 they are left out as a component of their own",
+                cut.side,
+                cut.link.0,
+                cut.link.1,
+                cut.failed_across
+            );
+            let new = self.components;
+            self.components += 1;
+            for &k in &cut.side {
+                self.component[k] = Some(new);
+            }
+            let component = &self.component;
+            self.pairs.retain(|p| component[p.i] == component[p.j]);
+            self.verified.retain(|p| component[p.i] == component[p.j]);
+            // Copies of the cut frames go with them.
+            self.place_duplicates();
+            cuts += 1;
+        }
+        cuts
+    }
+
     fn pairs_in(&self, reference: usize) -> Vec<PairMatches> {
         self.pairs
             .iter()
@@ -2184,6 +2257,7 @@ impl<F: FrameSource + ?Sized> Stage<'_, F> {
                                     Ok(r) => Some(r),
                                     Err(e) => {
                                         log::trace!("topology: {i}→{j} not kept: {e}");
+                                        est.failed.push((i, j));
                                         None
                                     }
                                 }

@@ -9,6 +9,10 @@
 //!
 //! [`RoundSchedule`] orders a round's work: which candidates are kept is decided in overlap
 //! order, what is registered is done ahead of that, in frame order.
+//!
+//! [`contradicted_bridge`] checks the result: a group of frames the map holds by one link
+//! alone, where the overlaps the map predicts across that link did not register, hangs on a
+//! false registration and is cut off rather than drawn in the wrong place.
 
 use nalgebra::Point2;
 
@@ -291,6 +295,118 @@ impl RoundSchedule {
     }
 }
 
+/// A link that a group of frames hangs on alone (a bridge of the pair graph), which the
+/// map's own predictions contradict ([`contradicted_bridge`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ContradictedBridge {
+    /// The link, as given.
+    pub link: (usize, usize),
+    /// The frames on its far side from the reference, ascending.
+    pub side: Vec<usize>,
+    /// Pairs across it that the map predicted to overlap and that did not register.
+    pub failed_across: usize,
+}
+
+/// Failed predicted overlaps across a bridge that contradict it: at least this many, and at
+/// least [`CONTRADICTED_PER_FRAME`] per frame on its far side. Measured on 29 simulated
+/// lawnmowers (dark, lamp-lit, tilted 25–35°, algae still and swaying): in the right maps a
+/// bridge had at most 3 failed overlaps across it (a 2-frame side on a low-texture floor),
+/// in the wrong ones 8 to 108 (a turn's false link: 29 across a 4-frame side).
+pub const CONTRADICTED_MIN_FAILED: usize = 8;
+
+/// See [`CONTRADICTED_MIN_FAILED`].
+pub const CONTRADICTED_PER_FRAME: usize = 2;
+
+/// Among `links` (verified pairs of frames; any order, repeats allowed) restricted to the
+/// frames in `members`, the bridge whose far side from `reference` is crossed by the most
+/// `failed` predicted overlaps, if that many contradict it ([`CONTRADICTED_MIN_FAILED`],
+/// [`CONTRADICTED_PER_FRAME`]). A right link that a group hangs on alone can have a failed
+/// overlap or two across it (little texture, a turn seen in another perspective); a false
+/// one places its group where nothing it is predicted to overlap agrees with it.
+pub fn contradicted_bridge(
+    members: &[usize],
+    links: &[(usize, usize)],
+    failed: &[(usize, usize)],
+    reference: usize,
+) -> Option<ContradictedBridge> {
+    let index: std::collections::HashMap<usize, usize> =
+        members.iter().enumerate().map(|(k, &f)| (f, k)).collect();
+    let n = members.len();
+    let root = *index.get(&reference)?;
+    let mut adjacency: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n];
+    for (e, &(a, b)) in links.iter().enumerate() {
+        if let (Some(&u), Some(&v)) = (index.get(&a), index.get(&b))
+            && u != v
+        {
+            adjacency[u].push((v, e));
+            adjacency[v].push((u, e));
+        }
+    }
+    // Depth-first from the reference (iterative: a chain of thousands of frames is that
+    // deep): entry times, subtree exits and low-links (Tarjan's bridges). A tree edge
+    // parent → v is a bridge when nothing in v's subtree reaches above v by another link;
+    // v's subtree is then the far side.
+    const UNSEEN: usize = usize::MAX;
+    let (mut tin, mut tout, mut low) = (vec![UNSEEN; n], vec![0; n], vec![0; n]);
+    let mut tree_edge = vec![(UNSEEN, UNSEEN); n]; // (parent, link index)
+    let mut clock = 0;
+    let mut stack = vec![(root, 0usize)];
+    tin[root] = clock;
+    low[root] = clock;
+    while let Some(&mut (u, ref mut next)) = stack.last_mut() {
+        if let Some(&(v, e)) = adjacency[u].get(*next) {
+            *next += 1;
+            if e == tree_edge[u].1 {
+                continue;
+            }
+            if tin[v] == UNSEEN {
+                clock += 1;
+                tin[v] = clock;
+                low[v] = clock;
+                tree_edge[v] = (u, e);
+                stack.push((v, 0));
+            } else {
+                low[u] = low[u].min(tin[v]);
+            }
+        } else {
+            stack.pop();
+            tout[u] = clock;
+            let (parent, _) = tree_edge[u];
+            if parent != UNSEEN {
+                low[parent] = low[parent].min(low[u]);
+            }
+        }
+    }
+    let inside = |v: usize, x: usize| tin[x] != UNSEEN && tin[v] <= tin[x] && tin[x] <= tout[v];
+    let failed: Vec<(usize, usize)> = failed
+        .iter()
+        .filter_map(|(a, b)| Some((*index.get(a)?, *index.get(b)?)))
+        .collect();
+    (0..n)
+        .filter(|&v| tree_edge[v].0 != UNSEEN && low[v] > tin[tree_edge[v].0])
+        .filter_map(|v| {
+            let across = failed
+                .iter()
+                .filter(|&&(a, b)| inside(v, a) != inside(v, b))
+                .count();
+            let side: Vec<usize> = (0..n)
+                .filter(|&x| inside(v, x))
+                .map(|x| members[x])
+                .collect();
+            let needed = CONTRADICTED_MIN_FAILED.max(CONTRADICTED_PER_FRAME * side.len());
+            (across >= needed).then(|| ContradictedBridge {
+                link: links[tree_edge[v].1],
+                side: {
+                    let mut s = side;
+                    s.sort_unstable();
+                    s
+                },
+                failed_across: across,
+            })
+        })
+        .max_by_key(|b| (b.failed_across, std::cmp::Reverse(b.side.len())))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -469,5 +585,72 @@ mod tests {
         b.reverse();
         let o = overlap_fraction(&square(0.0, 0.0, 10.0), &b);
         assert!((o - 0.25).abs() < 1e-12, "{o}");
+    }
+
+    /// Frames 0–3 hold each other by a loop; 4 and 5 hang on the link 3–4 alone.
+    fn loop_and_tail() -> (Vec<usize>, Vec<(usize, usize)>) {
+        let members = (0..6).collect();
+        let links = vec![(0, 1), (1, 2), (2, 3), (3, 0), (3, 4), (4, 5)];
+        (members, links)
+    }
+
+    #[test]
+    fn a_bridge_whose_predicted_overlaps_failed_is_found_with_its_far_side() {
+        let (members, links) = loop_and_tail();
+        // 8 failed overlaps across 3–4 (the tail placed where nothing agrees with it), and
+        // some within either side, which say nothing about the link.
+        let failed = [
+            (4, 0),
+            (4, 1),
+            (4, 2),
+            (5, 0),
+            (5, 1),
+            (5, 2),
+            (0, 4),
+            (5, 3),
+            (0, 2),
+            (1, 3),
+        ];
+        let b = contradicted_bridge(&members, &links, &failed, 0).expect("contradicted");
+        assert_eq!(b.link, (3, 4));
+        assert_eq!(b.side, vec![4, 5]);
+        assert_eq!(b.failed_across, 8);
+        // From the tail's side the far side is the loop (4 frames: 8 is still enough).
+        let b = contradicted_bridge(&members, &links, &failed, 5).expect("contradicted");
+        assert_eq!(b.side, vec![0, 1, 2, 3]);
+    }
+
+    #[test]
+    fn a_bridge_with_a_few_failed_overlaps_and_a_loop_with_many_are_kept() {
+        let (members, links) = loop_and_tail();
+        let few = [(4, 0), (5, 1), (4, 2)];
+        assert_eq!(contradicted_bridge(&members, &links, &few, 0), None);
+        // Failures between frames that other links hold together contradict no bridge.
+        let within = [
+            (0, 2),
+            (1, 3),
+            (0, 2),
+            (1, 3),
+            (0, 2),
+            (1, 3),
+            (0, 2),
+            (1, 3),
+            (2, 0),
+        ];
+        assert_eq!(contradicted_bridge(&members, &links, &within, 0), None);
+        // Closing the tail into the loop: no bridge is left to contradict.
+        let mut closed = links.clone();
+        closed.push((5, 2));
+        let failed = [
+            (4, 0),
+            (4, 1),
+            (4, 2),
+            (5, 0),
+            (5, 1),
+            (5, 2),
+            (0, 4),
+            (5, 3),
+        ];
+        assert_eq!(contradicted_bridge(&members, &closed, &failed, 0), None);
     }
 }
