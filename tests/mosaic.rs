@@ -1428,8 +1428,7 @@ fn a_forward_tilted_lawnmower_is_one_map_seen_straight_down() {
     let tilt = seen["tilt_deg"].as_f64().expect("drawn seen straight down");
     assert!((tilt - 25.0).abs() < 1.0, "tilt {tilt:.2}°");
     // The issue's bounds.
-    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
-    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    assert_within_issue_bounds(med, max);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1536,8 +1535,7 @@ fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
     // Measured 20 of 31 (the rest are in two pieces no verified pair joins).
     assert!(placed >= 20, "{placed} frames placed");
     assert_eq!(errors.len(), placed, "every placed frame compared");
-    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
-    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    assert_within_issue_bounds(med, max);
 
     // With the camera's light divided out (the default): one map, every frame placed, within
     // the issue's bounds (measured 0.25 / 0.38 px).
@@ -1563,8 +1561,7 @@ fn a_false_link_in_a_tilted_survey_is_dropped_not_placed() {
     assert_eq!(placed, 31);
     assert_eq!(summary["components"], 1);
     assert_eq!(errors.len(), placed, "every placed frame compared");
-    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
-    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    assert_within_issue_bounds(med, max);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1594,8 +1591,7 @@ fn a_tilted_lawnmower_s_turns_are_registered_seen_straight_down() {
     );
     assert_eq!(placed, 31, "every frame placed");
     assert_eq!(summary["components"], 1);
-    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
-    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    assert_within_issue_bounds(med, max);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1696,8 +1692,7 @@ fn a_lamp_lit_tilted_lawnmower_is_not_joined_by_its_thumbnails_border_ring() {
     assert_eq!(placed, 31, "every frame placed");
     assert_eq!(summary["components"], 1);
     assert_eq!(errors.len(), placed, "every placed frame compared");
-    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
-    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    assert_within_issue_bounds(med, max);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -1904,12 +1899,19 @@ fn a_group_hung_on_a_contradicted_link_is_cut_off_not_drawn_in_the_wrong_place()
     );
     // The issue's bounds over what is drawn, and no more left out than the group on the
     // false link (4 frames).
-    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
-    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
+    assert_within_issue_bounds(med, max);
     assert!(placed >= 27, "{placed} frames placed");
     assert!(
         summary["components"].as_u64().unwrap_or(0) >= 2,
         "the group is reported apart"
     );
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Issue 18's bounds on a survey's placed frames (their corners after the best global
+/// homography, as issue 3's tests measure): median within 0.5 px, max within 2 px.
+#[track_caller]
+fn assert_within_issue_bounds(med: f64, max: f64) {
+    assert!(med <= 0.5, "median corner error {med:.3} px > 0.5 px");
+    assert!(max <= 2.0, "max corner error {max:.3} px > 2 px");
 }

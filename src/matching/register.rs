@@ -483,9 +483,9 @@ impl Registrar {
         cfg: &RegistrationConfig,
         mut reports: Vec<LevelReport>,
     ) -> Result<Registration, MatchError> {
-        // The finest level that confirmed the estimate after the coarse choice: the level, its
-        // fit and that fit's report.
-        let mut confirmed: Option<(usize, Homography, LevelReport)> = None;
+        // The finest level that confirmed the estimate after the coarse choice: its fit and
+        // that fit's report (which names the level).
+        let mut confirmed: Option<(Homography, LevelReport)> = None;
         for level in (0..coarsest).rev() {
             let passes = if level == 0 {
                 cfg.fine_passes.max(1)
@@ -531,8 +531,8 @@ impl Registrar {
                         let (matches, points, reason) = failure.unwrap_or_default();
                         let textureless =
                             (matches as f64) < TEXTURELESS_MATCH_SHARE * points as f64 && pass == 0;
-                        if let (true, Some((finest, h, _))) = (textureless, confirmed) {
-                            return self.finish_at(ctx, a, b, finest, h, start, cfg, reports);
+                        if let (true, Some((h, finest))) = (textureless, confirmed) {
+                            return self.finish_at(ctx, a, b, finest.level, h, start, cfg, reports);
                         }
                         return Err(MatchError::NotRegistered { reason });
                     }
@@ -544,16 +544,16 @@ impl Registrar {
                     // Full resolution matched, but only a few of its points: the texture is
                     // near the noise there, and where the confirming level's fit to most of
                     // its points is the surer one, the registration ends there.
-                    if let (false, Some((finest, h, report))) = (level_confirms, &confirmed)
-                        && fit_spread(report) < fit_spread(&lf.report)
+                    if let (false, Some((h, finest))) = (level_confirms, &confirmed)
+                        && fit_spread(finest) < fit_spread(&lf.report)
                     {
-                        return self.finish_at(ctx, a, b, *finest, *h, start, cfg, reports);
+                        return self.finish_at(ctx, a, b, finest.level, *h, start, cfg, reports);
                     }
                     return self.finish(a, h, lf, cfg, reports, start);
                 }
             }
             if level_confirms && let Some(report) = reports.last() {
-                confirmed = Some((level, h, report.clone()));
+                confirmed = Some((h, report.clone()));
             }
         }
         // Tiny images: the coarsest level was full resolution, decided in choose_hypothesis.

@@ -767,13 +767,30 @@ fn estimate_auto<F: FrameSource + ?Sized>(
 /// Why `geometry`'s mosaic is not believable (a registered frame folded, at the horizon or
 /// blown up: [`model_choice::implausible_footprint`]), if it is not.
 fn not_believable(geometry: &MosaicGeometry) -> Option<String> {
-    let in_mosaic = geometry.frames.iter().enumerate().filter_map(|(k, f)| {
-        (f.status == FrameStatus::Registered)
-            .then_some(f.h_frame_to_mosaic)
+    placed_not_believable(
+        geometry
+            .frames
+            .iter()
+            .map(|f| (&f.status, f.h_frame_to_mosaic)),
+        geometry.width as f64,
+        geometry.height as f64,
+    )
+}
+
+/// [`not_believable`] over `(status, frame → mosaic)` per frame in frame order, for frames
+/// of `w × h`: the registered frames that are placed are what is judged.
+fn placed_not_believable<'a>(
+    frames: impl Iterator<Item = (&'a FrameStatus, Option<Homography>)>,
+    w: f64,
+    h: f64,
+) -> Option<String> {
+    let placed = frames.enumerate().filter_map(|(k, (status, h))| {
+        (*status == FrameStatus::Registered)
+            .then_some(h)
             .flatten()
             .map(|h| (k, h))
     });
-    model_choice::implausible_footprint(in_mosaic, geometry.width as f64, geometry.height as f64)
+    model_choice::implausible_footprint(placed, w, h)
 }
 
 /// A tilted survey whose chosen model's mosaic is not believable (`why`), estimated again
@@ -1060,14 +1077,10 @@ fn estimate_once<F: FrameSource + ?Sized>(
     // would hide it (seen on a tilted survey over swaying algae: 6 frames cut, the rest
     // 34 px off, where estimated again seen straight down it is one map of 2.7 px).
     let believable = !cfg.auto_model || {
-        let in_mosaic = (0..est.status.len()).filter_map(|k| {
-            (est.status[k] == FrameStatus::Registered
-                && est.component[k] == est.component[reference])
-                .then_some(est.h_to[k])
-                .flatten()
-                .map(|h| (k, h))
-        });
-        model_choice::implausible_footprint(in_mosaic, stage.w, stage.h).is_none()
+        let in_reference = |k: usize| est.component[k] == est.component[reference];
+        let frames = (est.status.iter().zip(&est.h_to).enumerate())
+            .map(|(k, (status, h))| (status, h.filter(|_| in_reference(k))));
+        placed_not_believable(frames, stage.w, stage.h).is_none()
     };
     if believable && est.cut_contradicted_bridges(reference) > 0 {
         let in_ref = est.pairs_in(reference);
@@ -1327,7 +1340,6 @@ impl Estimate {
         self.place_duplicates();
     }
 
-    /// The pairs within `reference`'s component.
     /// Cuts off the groups of the reference's component that hang on a link the map's own
     /// predictions contradict ([`topology::contradicted_bridge`]), one at a time, each into a
     /// component of its own; returns how many were cut. On a tilted lawnmower, a turn's
@@ -1369,6 +1381,7 @@ impl Estimate {
         cuts
     }
 
+    /// The pairs within `reference`'s component.
     fn pairs_in(&self, reference: usize) -> Vec<PairMatches> {
         self.pairs
             .iter()

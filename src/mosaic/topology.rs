@@ -594,23 +594,24 @@ mod tests {
         (members, links)
     }
 
+    /// 8 failed overlaps across the link 3–4 of [`loop_and_tail`] (the tail placed where
+    /// nothing agrees with it).
+    const ACROSS_THE_TAIL: [(usize, usize); 8] = [
+        (4, 0),
+        (4, 1),
+        (4, 2),
+        (5, 0),
+        (5, 1),
+        (5, 2),
+        (0, 4),
+        (5, 3),
+    ];
+
     #[test]
     fn a_bridge_whose_predicted_overlaps_failed_is_found_with_its_far_side() {
         let (members, links) = loop_and_tail();
-        // 8 failed overlaps across 3–4 (the tail placed where nothing agrees with it), and
-        // some within either side, which say nothing about the link.
-        let failed = [
-            (4, 0),
-            (4, 1),
-            (4, 2),
-            (5, 0),
-            (5, 1),
-            (5, 2),
-            (0, 4),
-            (5, 3),
-            (0, 2),
-            (1, 3),
-        ];
+        // And some within either side, which say nothing about the link.
+        let failed = [&ACROSS_THE_TAIL[..], &[(0, 2), (1, 3)]].concat();
         let b = contradicted_bridge(&members, &links, &failed, 0).expect("contradicted");
         assert_eq!(b.link, (3, 4));
         assert_eq!(b.side, vec![4, 5]);
@@ -626,31 +627,14 @@ mod tests {
         let few = [(4, 0), (5, 1), (4, 2)];
         assert_eq!(contradicted_bridge(&members, &links, &few, 0), None);
         // Failures between frames that other links hold together contradict no bridge.
-        let within = [
-            (0, 2),
-            (1, 3),
-            (0, 2),
-            (1, 3),
-            (0, 2),
-            (1, 3),
-            (0, 2),
-            (1, 3),
-            (2, 0),
-        ];
+        let within = [[(0, 2), (1, 3)].repeat(4), vec![(2, 0)]].concat();
         assert_eq!(contradicted_bridge(&members, &links, &within, 0), None);
         // Closing the tail into the loop: no bridge is left to contradict.
         let mut closed = links.clone();
         closed.push((5, 2));
-        let failed = [
-            (4, 0),
-            (4, 1),
-            (4, 2),
-            (5, 0),
-            (5, 1),
-            (5, 2),
-            (0, 4),
-            (5, 3),
-        ];
-        assert_eq!(contradicted_bridge(&members, &closed, &failed, 0), None);
+        assert_eq!(
+            contradicted_bridge(&members, &closed, &ACROSS_THE_TAIL, 0),
+            None
+        );
     }
 }
